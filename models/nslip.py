@@ -1,0 +1,51 @@
+"""NSLIP: a point mass on a two-segment leg with a linear torsional knee spring.
+
+Segments of l0/2 each, knee angle beta = arccos(1 - 2 l^2 / l0^2) = 2 asin(l / l0), spring
+torque c (beta0 - beta); the force along the leg is F = c (beta0 - beta) / ((l0/2) cos(beta/2)).
+Touchdown and liftoff at the resting length l_r = l0 sin(beta0 / 2), where F = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models import spring_mass
+from models.base import DEG
+from models.slip import AXES as AXES  # same Q-space as SLIP
+
+NAME = "nslip"
+TRANSITION_FIGURE = "fig:rummelT"
+
+
+@dataclass(frozen=True)
+class Params:
+    """NSLIP parameters (the paper's, after Rummel & Seyfarth 2008)."""
+
+    gravity: float = 9.81  # m/s^2
+    mass: float = 80.0  # kg
+    rest_length: float = 1.0  # l0, fully extended leg length, m
+    stiffness: float = 704.0  # c, torsional knee stiffness, Nm/rad
+    rest_angle_deg: float = 170.0  # beta0, resting knee angle, deg
+    energy: float = 1860.0  # total energy E, J
+
+
+def check(params: Params) -> list[str]:
+    """Reasons these parameters cannot work, as 'model.<key>: reason'."""
+    bad = [f"model.{k}: must be > 0 (got {v})" for k, v in vars(params).items() if not v > 0]
+    if not params.rest_angle_deg < 180.0:
+        bad.append(f"model.rest_angle_deg: must be < 180 (got {params.rest_angle_deg})")
+    return bad
+
+
+def touchdown_length(params: Params) -> float:
+    """Resting leg length l_r = l0 sin(beta0 / 2): touchdown and liftoff happen here."""
+    return params.rest_length * np.sin(0.5 * params.rest_angle_deg * DEG)
+
+
+def step(params: Params, points: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """(s, alpha [rad]) points (N, 2) -> next s (N, 1), outcome codes (N,)."""
+    return spring_mass.run_batch(
+        spring_mass.KNEE, (params.stiffness, params.rest_angle_deg * DEG, params.rest_length),
+        touchdown_length(params), params.mass, params.gravity, params.energy, points, tol)

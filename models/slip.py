@@ -1,0 +1,50 @@
+"""SLIP: spring-loaded inverted pendulum, a point mass on a linear prismatic spring leg.
+
+P(s, alpha) at constant energy E; stance force F = k (l0 - l) along the leg; touchdown and
+liftoff at l = l0 (see :mod:`models.spring_mass` for the phases).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models import spring_mass
+from models.base import DEG, Axis
+
+NAME = "slip"
+TRANSITION_FIGURE = "fig:slipT"
+
+AXES = (
+    Axis("s", "state", "1", 0.0, 1.0, 800, 1.0, "1"),
+    Axis("alpha", "action", "deg", -10.0, 70.0, 800, DEG, "rad"),
+)
+
+
+@dataclass(frozen=True)
+class Params:
+    """SLIP parameters (the paper's, after Rummel & Seyfarth 2008)."""
+
+    gravity: float = 9.81  # m/s^2
+    mass: float = 80.0  # kg
+    rest_length: float = 1.0  # l0, m
+    stiffness: float = 8200.0  # k, N/m
+    energy: float = 1860.0  # total energy E, J
+
+
+def check(params: Params) -> list[str]:
+    """Reasons these parameters cannot work, as 'model.<key>: reason'."""
+    return [f"model.{k}: must be > 0 (got {v})" for k, v in vars(params).items() if not v > 0]
+
+
+def touchdown_length(params: Params) -> float:
+    """Leg length at touchdown and liftoff: l0."""
+    return params.rest_length
+
+
+def step(params: Params, points: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """(s, alpha [rad]) points (N, 2) -> next s (N, 1), outcome codes (N,)."""
+    return spring_mass.run_batch(
+        spring_mass.LINEAR, (params.stiffness, params.rest_length, 0.0),
+        touchdown_length(params), params.mass, params.gravity, params.energy, points, tol)
