@@ -1,0 +1,5 @@
+defaults:
+  - figures_schema
+  - _self_
+dpi: 200
+pdf: false

@@ -1,0 +1,132 @@
+"""Content-keyed Zarr stores: keys, layout, completion.
+
+A store's key is a hash of exactly what determines its content: the stage name and its
+version string (bumped when the stage's semantics change), the model's parameters, the grid,
+the stage's own parameters, and the keys of its upstream stores. The store lives at
+``<root>/<stage>/<model>-<key>.zarr`` and records the key, the resolved config and package
+versions in its attributes. ``complete: true`` is written last, after the data and the
+consolidated metadata, so a store killed at any moment is never taken for complete.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import logging
+import warnings
+from dataclasses import asdict, dataclass, is_dataclass
+from typing import Any
+
+import fsspec
+import zarr
+
+log = logging.getLogger(__name__)
+
+PACKAGES = ("viability-sweeps", "numpy", "scipy", "numba", "zarr", "dask", "distributed")
+
+
+def store_key(stage: str, version: str, content: dict[str, Any]) -> str:
+    """Hex digest (20 chars) of the canonical JSON of stage, version and content."""
+    payload = {"stage": stage, "version": version, "content": _plain(content)}
+    blob = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def _plain(value: Any) -> Any:
+    if is_dataclass(value) and not isinstance(value, type):
+        return _plain(asdict(value))
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, float):
+        return repr(value)  # exact, and 1860 == 1860.0 after the schema's float coercion
+    return value
+
+
+@dataclass(frozen=True)
+class StoreRef:
+    """Where a store lives and what it holds."""
+
+    stage: str
+    key: str
+    url: str
+
+
+def store_ref(root: str, stage: str, model: str, key: str) -> StoreRef:
+    return StoreRef(stage, key, f"{root.rstrip('/')}/{stage}/{model}-{key}.zarr")
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+def exists(url: str) -> bool:
+    fs, path = fsspec.core.url_to_fs(url)
+    return fs.exists(f"{path}/zarr.json")
+
+
+def open_group(url: str, mode: str = "r") -> zarr.Group:
+    return zarr.open_group(url, mode=mode, zarr_format=3)
+
+
+def read_attrs(url: str) -> dict[str, Any]:
+    return dict(open_group(url).attrs) if exists(url) else {}
+
+
+def is_complete(url: str) -> bool:
+    """True iff the store exists and was marked complete."""
+    return bool(read_attrs(url).get("complete", False))
+
+
+def remove(url: str) -> None:
+    fs, path = fsspec.core.url_to_fs(url)
+    if fs.exists(path):
+        fs.rm(path, recursive=True)
+
+
+def create_group(ref: StoreRef, attrs: dict[str, Any]) -> zarr.Group:
+    """A new, empty store (any old one is removed) with its identity in the attributes."""
+    remove(ref.url)
+    group = open_group(ref.url, mode="w")
+    group.attrs.update({"stage": ref.stage, "key": ref.key, "complete": False,
+                        "versions": package_versions(), **_plain(attrs)})
+    return group
+
+
+def mark_complete(url: str) -> None:
+    """Consolidate the metadata, then flag the store complete (the very last write)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+        zarr.consolidate_metadata(url, zarr_format=3)
+    open_group(url, mode="r+").attrs["complete"] = True
+
+
+def require_complete(ref: StoreRef) -> zarr.Group:
+    """Open a store for reading; refuse one that is not complete."""
+    if not is_complete(ref.url):
+        raise RuntimeError(f"{ref.stage} store {ref.url} is incomplete; rerun to finish it")
+    return open_group(ref.url)
+
+
+def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str, Any]]],
+                 arrays: dict[str, tuple[list[str], Any, dict[str, Any]]],
+                 attrs: dict[str, Any]) -> None:
+    """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it."""
+    import numpy as np
+
+    group = create_group(ref, attrs)
+    for name, (dims, values, meta) in {**coords, **arrays}.items():
+        values = np.asarray(values)
+        arr = group.create_array(name, shape=values.shape, dtype=values.dtype,
+                                 chunks=values.shape or None, dimension_names=dims)
+        arr[...] = values
+        arr.attrs.update(meta)
+    mark_complete(ref.url)

@@ -1,0 +1,193 @@
+"""Typed configuration: structured-config schemas registered in Hydra's ConfigStore.
+
+Every config group under ``conf/`` has a schema here, so a misspelled key or a wrong type
+fails when Hydra composes the config, before anything runs. Model schemas are built from
+each model module's ``Params`` dataclass and ``AXES`` (adding a model is adding its module and
+its ``conf/model/<name>.yaml``). :func:`resolve` turns a composed config into a frozen
+:class:`RunSpec` and checks every value (SPEC §8), raising :class:`ConfigError` with one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+import pkgutil
+import typing
+import uuid
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+import models
+from models.base import Axis
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot work; the message names the key and the reason."""
+
+
+@dataclass
+class AxisConfig:
+    lo: float = MISSING  # in the axis' config unit (degrees for angles)
+    hi: float = MISSING
+    n: int | None = None  # null: take the top-level `grid`
+
+
+@dataclass
+class StoreConfig:
+    root: str = "outputs/cache"  # local path or fsspec URL
+
+
+@dataclass
+class ClusterConfig:
+    address: str | None = None  # tcp://HOST:PORT of an existing scheduler; null: embedded
+    n_workers: int | None = None  # embedded cluster: null = one per core
+    processes: bool = True  # embedded cluster: worker processes (threads if false)
+
+
+@dataclass
+class TransitionConfig:
+    chunk_points: int = 16384  # target points per chunk (one Dask task each)
+    tol: float = 1e-10  # integrator rtol = atol
+
+
+@dataclass
+class FiguresConfig:
+    dpi: int = 200
+    pdf: bool = False
+
+
+@dataclass
+class Config:
+    model: Any = MISSING
+    grid: int = 800
+    force: bool = False  # recompute every store, even complete ones
+    progress: bool | None = None  # null: a bar when stderr is a terminal and not under CI
+    store: StoreConfig = field(default_factory=StoreConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    transition: TransitionConfig = field(default_factory=TransitionConfig)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)
+
+
+def model_modules() -> dict[str, ModuleType]:
+    """Every module of the ``models`` package that defines a model (has ``NAME``)."""
+    found = {}
+    for info in pkgutil.iter_modules(models.__path__):
+        module = importlib.import_module(f"models.{info.name}")
+        if hasattr(module, "NAME") and hasattr(module, "AXES"):
+            found[module.NAME] = module
+    return found
+
+
+def model_schema(module: ModuleType) -> type:
+    """Schema of ``conf/model/<NAME>.yaml``: name, axes (lo, hi, n) and the physical params."""
+    axes = dataclasses.make_dataclass(
+        f"{module.NAME}_axes",
+        [(a.name, AxisConfig, field(default_factory=_axis_default(a))) for a in module.AXES],
+    )
+    hints = typing.get_type_hints(module.Params)
+    params = [(f.name, hints[f.name], field(default=f.default))
+              for f in dataclasses.fields(module.Params)]
+    return dataclasses.make_dataclass(
+        f"{module.NAME}_model",
+        [("name", str, field(default=module.NAME)),
+         ("axes", axes, field(default_factory=axes)), *params],
+    )
+
+
+def _axis_default(axis: Axis):
+    return lambda: AxisConfig(lo=axis.lo, hi=axis.hi, n=None)
+
+
+def register() -> None:
+    """Register the schemas: ``config_schema`` and ``<group>/<name>_schema`` per group."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    cs.store(group="cluster", name="cluster_schema", node=ClusterConfig)
+    cs.store(group="transition", name="transition_schema", node=TransitionConfig)
+    cs.store(group="figures", name="figures_schema", node=FiguresConfig)
+    cs.store(group="store", name="store_schema", node=StoreConfig)
+    for name, module in model_modules().items():
+        cs.store(group="model", name=f"{name}_schema", node=model_schema(module))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything a run needs, checked and frozen (picklable, sent to Dask workers)."""
+
+    model: str
+    params: Any  # the model module's Params
+    axes: tuple[Axis, ...]
+    store_root: str
+    transition: TransitionConfig
+    figures: FiguresConfig
+    cluster: ClusterConfig
+    force: bool
+    progress: bool | None
+
+    @property
+    def module(self) -> ModuleType:
+        return importlib.import_module(f"models.{self.model}")
+
+
+def resolve(cfg: DictConfig) -> RunSpec:
+    """Check a composed config (SPEC §8) and freeze it; raises ConfigError on bad input."""
+    modules = model_modules()
+    name = cfg.model.name
+    if name not in modules:
+        raise ConfigError(f"model: unknown model '{name}' (known: {', '.join(sorted(modules))})")
+    module = modules[name]
+    if cfg.grid < 2:
+        raise ConfigError(f"grid: must be >= 2 (got {cfg.grid})")
+    axes = []
+    for default in module.AXES:
+        a = cfg.model.axes[default.name]
+        n = cfg.grid if a.n is None else a.n
+        key = f"model.axes.{default.name}"
+        if n < 2:
+            raise ConfigError(f"{key}.n: must be >= 2 (got {n})")
+        if not a.lo < a.hi:
+            raise ConfigError(f"{key}: lo must be < hi (got lo={a.lo}, hi={a.hi})")
+        axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
+    params = module.Params(**{f.name: cfg.model[f.name] for f in dataclasses.fields(module.Params)})
+    problems = module.check(params)
+    if problems:
+        raise ConfigError(problems[0])
+    transition = OmegaConf.to_object(cfg.transition)
+    if transition.chunk_points < 1:
+        raise ConfigError(f"transition.chunk_points: must be >= 1 (got {transition.chunk_points})")
+    if not 0 < transition.tol < 1e-3:
+        raise ConfigError(f"transition.tol: must be in (0, 1e-3) (got {transition.tol})")
+    cluster = OmegaConf.to_object(cfg.cluster)
+    if cluster.n_workers is not None and cluster.n_workers < 1:
+        raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
+    if cluster.address is not None and "://" not in cluster.address:
+        raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{cluster.address}')")
+    figures = OmegaConf.to_object(cfg.figures)
+    if figures.dpi < 10:
+        raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
+    root = _checked_store_root(cfg.store.root)
+    return RunSpec(name, params, tuple(axes), root, transition, figures, cluster,
+                   bool(cfg.force), cfg.progress)
+
+
+def _checked_store_root(root: str) -> str:
+    """Absolute local path (or the URL as given), after proving it is writable."""
+    if "://" not in root:
+        root = os.path.abspath(root)
+    try:
+        import fsspec
+
+        fs, path = fsspec.core.url_to_fs(root)
+        fs.makedirs(path, exist_ok=True)
+        probe = f"{path.rstrip('/')}/.write-probe-{uuid.uuid4().hex}"
+        fs.pipe_file(probe, b"")
+        fs.rm_file(probe)
+    except Exception as exc:  # any failure to write is the same answer for the user
+        raise ConfigError(
+            f"store.root: cannot write to '{root}' ({type(exc).__name__}: {exc})") from None
+    return root

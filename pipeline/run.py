@@ -1,0 +1,104 @@
+"""One run: transition map -> viable sets -> figure -> report (``run(cfg)`` is what tests call)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from models.base import OUTCOME_NAMES
+from pipeline.cluster import dask_client
+from pipeline.config import RunSpec, resolve
+from pipeline.grid import Grid
+from pipeline.stages import figures, report
+from pipeline.transition_store import ensure_transition_store, show_progress, transition_ref
+from pipeline.viable_store import ensure_viable_store, load_transition
+
+log = logging.getLogger("pipeline")
+
+
+def output_dir() -> Path:
+    """Hydra's run (or sweep job) directory, or the working directory outside Hydra."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.output_dir)
+    return Path.cwd()
+
+
+def _log_stage(stage: str, status: dict[str, Any]) -> None:
+    extra = ""
+    if status.get("chunks_total"):
+        extra = f", {status['chunks_computed']}/{status['chunks_total']} chunks"
+    log.info("stage %s: %s in %.2f s (%s%s)", stage, status["action"], status["seconds"],
+             status["why"], extra)
+
+
+def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
+    """Run the pipeline for one composed config; returns the report (also written to disk)."""
+    t_start = time.perf_counter()
+    spec: RunSpec = resolve(cfg)  # raises ConfigError before anything is computed
+    out = Path(out_dir) if out_dir is not None else output_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    stages: dict[str, dict[str, Any]] = {}
+
+    ref = transition_ref(spec)
+    from pipeline import cache
+
+    if cache.is_complete(ref.url) and not spec.force:
+        ref, stages["transition"] = ensure_transition_store(spec, None, config, False)
+    else:
+        with dask_client(spec.cluster) as client:
+            ref, stages["transition"] = ensure_transition_store(
+                spec, client, config, show_progress(spec.progress))
+    _log_stage("transition", stages["transition"])
+
+    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, config)
+    _log_stage("viable", stages["viable"])
+
+    t0 = time.perf_counter()
+    grid = Grid(spec.axes)
+    outcome, next_state = load_transition(ref)
+    label = spec.module.TRANSITION_FIGURE
+    fig = figures.transition_map_figure(
+        grid, outcome, next_state,
+        f"{spec.model.upper()} transition map, E = {getattr(spec.params, 'energy', '?')} J")
+    paths = figures.save(fig, str(out / label.replace(":", "_")), spec.figures.dpi,
+                         spec.figures.pdf)
+    stages["figures"] = {"action": "computed", "why": "figures are always drawn",
+                         "seconds": time.perf_counter() - t0, "files": paths}
+    _log_stage("figures", stages["figures"])
+
+    counts = report.set_counts(outcome, sets)
+    rep: dict[str, Any] = {
+        "model": spec.model,
+        "grid": {a.name: a.n for a in spec.axes},
+        "axes": {a.name: {"lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit} for a in spec.axes},
+        "params": {k: v for k, v in vars(spec.params).items()},
+        "stores": {"transition": ref.url, "viable": viable_ref.url},
+        "counts": counts,
+        "fractions": report.fractions(counts),
+        "hypervolume": counts["Q_V"] / counts["Q"],
+        "outcomes": report.outcome_fractions(outcome, OUTCOME_NAMES),
+        "viable_iterations": sets.iterations,
+        "robust": [],
+        "threshold_deg": {},
+        "stages": stages,
+        "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
+                  "ours": {}},
+    }
+    if hasattr(spec.params, "energy"):
+        rep["energy_J"] = spec.params.energy
+    rep["timings_s"] = {k: v["seconds"] for k, v in stages.items()}
+    rep["timings_s"]["total"] = time.perf_counter() - t_start
+    (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
+    (out / "report.md").write_text(report.markdown(rep))
+    log.info("report: %s (total %.2f s)", os.fspath(out / "report.json"),
+             rep["timings_s"]["total"])
+    return rep

@@ -1,0 +1,1 @@
+"""Pure stages: functions from arrays and their own config slice to arrays (no I/O)."""

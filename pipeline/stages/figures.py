@@ -1,0 +1,54 @@
+"""Figures of the paper (SPEC §6), drawn from arrays; saving is the caller's business."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap, TwoSlopeNorm  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from models.base import INFEASIBLE, OK  # noqa: E402
+from pipeline.grid import Grid  # noqa: E402
+
+FAIL_GRAY = "0.62"
+
+
+def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
+                          title: str) -> Figure:
+    """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black."""
+    s_axis, a_axis = grid.axes
+    s = s_axis.values()
+    alpha = a_axis.values()
+    delta = np.where(outcome == OK, next_state[..., 0] - s[:, None], np.nan)
+    lim = float(np.nanmax(np.abs(delta))) if np.isfinite(delta).any() else 1.0
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
+    extent = (alpha[0], alpha[-1], s[0], s[-1])
+    status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
+    ax.imshow(status, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
+              cmap=ListedColormap([FAIL_GRAY, "black"]), vmin=0, vmax=1)
+    im = ax.imshow(delta, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
+                   cmap="RdBu_r", norm=TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim))
+    fig.colorbar(im, ax=ax, label=r"$s_{k+1} - s_k$")
+    ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
+    ax.set_ylabel(r"normalized apex height $s_k$")
+    ax.set_title(title)
+    ax.legend(handles=[Patch(color=FAIL_GRAY, label="fails (Q_F)"),
+                       Patch(color="black", label="infeasible")],
+              loc="upper left", fontsize="small", framealpha=0.9)
+    return fig
+
+
+def save(fig: Figure, path_stem: str, dpi: int, pdf: bool) -> list[str]:
+    """Write ``<stem>.png`` (and ``.pdf``); returns the paths."""
+    paths = [f"{path_stem}.png"]
+    fig.savefig(paths[0], dpi=dpi)
+    if pdf:
+        paths.append(f"{path_stem}.pdf")
+        fig.savefig(paths[1])
+    plt.close(fig)
+    return paths

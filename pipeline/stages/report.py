@@ -1,0 +1,62 @@
+"""The run's report: counts and measures of the sets (SPEC §4-5), as JSON and Markdown."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pipeline.stages.viable import ViableSets
+
+# Published values (SPEC §7), per model; a comparison needs both models' runs.
+PAPER = {
+    "slip": {"Q_R_empty_above_deg": 10.75},
+    "nslip": {"Q_R_empty_above_deg": 20.00},
+    "both": {"S_V_equal": True, "Q_V_ratio_nslip_over_slip": 1.36,
+             "S_R_equal_below_deg": 5.0},
+}
+
+
+def set_counts(outcome: np.ndarray, sets: ViableSets) -> dict[str, int]:
+    """|Q|, |Q_feas|, |Q_N|, |Q_V|, |S|, |S_N|, |S_V| (grid points)."""
+    return {"Q": int(outcome.size), "Q_feas": int(np.count_nonzero(outcome != 1)),
+            "Q_N": int(sets.q_n.sum()), "Q_V": int(sets.q_v.sum()),
+            "S": int(sets.s_v.size), "S_N": int(sets.s_n.sum()), "S_V": int(sets.s_v.sum())}
+
+
+def fractions(counts: dict[str, int]) -> dict[str, float]:
+    """|S_X| / |S|, |Q_X| / |Q| and |Q_X| / |Q_feas|."""
+    out = {}
+    for x in ("S_N", "S_V"):
+        out[f"{x}/S"] = counts[x] / counts["S"]
+    for x in ("Q_feas", "Q_N", "Q_V"):
+        out[f"{x}/Q"] = counts[x] / counts["Q"]
+    for x in ("Q_N", "Q_V"):
+        out[f"{x}/Q_feas"] = counts[x] / counts["Q_feas"] if counts["Q_feas"] else 0.0
+    return out
+
+
+def outcome_fractions(outcome: np.ndarray, names: dict[int, str]) -> dict[str, float]:
+    return {name: float(np.mean(outcome == code)) for code, name in names.items()}
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """A short human-readable report."""
+    c, f = report["counts"], report["fractions"]
+    grid = " x ".join(f"{n} {k}" for k, n in report["grid"].items())
+    lines = [f"# {report['model']}: viable sets", "",
+             f"Grid: {grid}" + (f"; energy {report['energy_J']} J" if "energy_J" in report else ""),
+             "", "| set | points | fraction |", "| --- | ---: | ---: |"]
+    for key, frac in (("Q_feas", "Q_feas/Q"), ("Q_N", "Q_N/Q"), ("Q_V", "Q_V/Q"),
+                      ("S_N", "S_N/S"), ("S_V", "S_V/S")):
+        lines.append(f"| {key} | {c[key]} | {f[frac]:.4f} |")
+    lines += ["", f"|Q| = {c['Q']}, |S| = {c['S']}; hypervolume |Q_V|/|Q| = "
+              f"{report['hypervolume']:.4f}", "", "Outcomes: " + ", ".join(
+                  f"{k} {v:.3f}" for k, v in report["outcomes"].items()), "",
+              "## Stages", "", "| stage | action | seconds | why |", "| --- | --- | ---: | --- |"]
+    for stage, st in report["stages"].items():
+        lines.append(f"| {stage} | {st['action']} | {st['seconds']:.2f} | {st['why']} |")
+    lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
+    lines += ["", "## Published values (SPEC §7)", ""] + [
+        f"* {k}: {v}" for k, v in report["paper"]["published"].items()]
+    return "\n".join(lines) + "\n"
