@@ -1,0 +1,38 @@
+"""Shared fixtures: composing the real Hydra config, and running the CLI in a subprocess."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from pipeline.config import register
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+
+register()
+
+
+@pytest.fixture
+def make_cfg(tmp_path):
+    """Compose ``conf/config.yaml`` with overrides; the store goes under tmp_path."""
+
+    def make(*overrides: str, store: Path | None = None):
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            return compose(config_name="config", overrides=[
+                f"store.root={store or tmp_path / 'cache'}", "cluster.processes=false",
+                "progress=false", *overrides])
+
+    return make
+
+
+def run_cli(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m pipeline ARGS`` in a subprocess (as a user would run it)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)

@@ -1,0 +1,70 @@
+"""Bad input fails before any computation with one clear line (SPEC §8); help computes nothing."""
+
+from __future__ import annotations
+
+import pytest
+from hydra.errors import ConfigCompositionException
+
+from pipeline.config import ConfigError, resolve
+from tests.conftest import run_cli
+
+BAD = [
+    (["grid=1"], "grid: must be >= 2"),
+    (["model.axes.s.lo=0.5", "model.axes.s.hi=0.5"], "model.axes.s: lo must be < hi"),
+    (["model.axes.alpha.n=1"], "model.axes.alpha.n: must be >= 2"),
+    (["model=slip", "model.mass=-80"], "model.mass: must be > 0"),
+    (["model.energy=0"], "model.energy: must be > 0"),
+    (["model.rest_angle_deg=180"], "model.rest_angle_deg: must be < 180"),
+    (["transition.chunk_points=0"], "transition.chunk_points: must be >= 1"),
+    (["transition.tol=0"], "transition.tol: must be in"),
+    (["cluster.n_workers=0"], "cluster.n_workers: must be >= 1"),
+    (["cluster.address=localhost:8786"], "cluster.address: expected tcp://HOST:PORT"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "message"), BAD)
+def test_resolve_rejects(make_cfg, overrides, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+        resolve(make_cfg(*overrides))
+
+
+def test_unwritable_store_root(make_cfg, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(ConfigError, match="store.root: cannot write"):
+        resolve(make_cfg(store=blocker / "cache"))
+
+
+@pytest.mark.parametrize("override", ["model.stifness=1", "grid=abc", "transition.chunks=3",
+                                      "model.axes.beta.n=3"])
+def test_typos_and_wrong_types_fail_at_compose_time(make_cfg, override):
+    with pytest.raises(ConfigCompositionException):
+        make_cfg(override)
+
+
+def test_cli_bad_value_one_line_nonzero_and_nothing_computed(tmp_path):
+    r = run_cli("grid=1", f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
+                cwd=tmp_path)
+    assert r.returncode != 0
+    assert r.stderr.strip().splitlines() == ["error: grid: must be >= 2 (got 1)"]
+    assert not (tmp_path / "cache" / "transition").exists()
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("model=nosuch", "error: In 'config': Could not find 'model/nosuch' (available: nslip, slip)"),
+    ("model.stifness=1", "error: Could not override 'model.stifness': Key 'stifness' not in"),
+])
+def test_cli_composition_errors_are_one_line(tmp_path, override, message):
+    r = run_cli(override, f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), r.stderr
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("flag", [["--help"], ["--cfg", "job"]])
+def test_help_and_cfg_compute_nothing(tmp_path, flag):
+    r = run_cli(*flag, f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "grid" in r.stdout
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "outputs").exists()
