@@ -157,17 +157,17 @@ def resolve(cfg: DictConfig) -> RunSpec:
     problems = module.check(params)
     if problems:
         raise ConfigError(problems[0])
-    transition = OmegaConf.to_object(cfg.transition)
+    transition = TransitionConfig(**OmegaConf.to_container(cfg.transition, resolve=True))
     if transition.chunk_points < 1:
         raise ConfigError(f"transition.chunk_points: must be >= 1 (got {transition.chunk_points})")
     if not 0 < transition.tol < 1e-3:
         raise ConfigError(f"transition.tol: must be in (0, 1e-3) (got {transition.tol})")
-    cluster = OmegaConf.to_object(cfg.cluster)
+    cluster = ClusterConfig(**OmegaConf.to_container(cfg.cluster, resolve=True))
     if cluster.n_workers is not None and cluster.n_workers < 1:
         raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
     if cluster.address is not None and "://" not in cluster.address:
         raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{cluster.address}')")
-    figures = OmegaConf.to_object(cfg.figures)
+    figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
     if figures.dpi < 10:
         raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
     root = _checked_store_root(cfg.store.root)

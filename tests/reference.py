@@ -71,7 +71,8 @@ class Stance:
         return self.z[:, -1]
 
 
-def stance(params, s: float, alpha: float, reversal_event: bool = True) -> Stance:
+def stance(params, s: float, alpha: float, reversal_event: bool = True, method: str = "DOP853",
+           rtol: float = RTOL, atol: float = ATOL) -> Stance:
     """Flight to touchdown (analytic), then stance to liftoff (solve_ivp with events)."""
     m, g, energy = params.mass, params.gravity, params.energy
     lg = leg(params)
@@ -105,7 +106,7 @@ def stance(params, s: float, alpha: float, reversal_event: bool = True) -> Stanc
     ground.terminal, ground.direction = True, -1
     reversal.terminal, reversal.direction = True, -1
     events = [liftoff, ground] + ([reversal] if reversal_event else [])
-    sol = solve_ivp(rhs, (t_td, MAX_STEP_TIME), z_td, method="DOP853", rtol=RTOL, atol=ATOL,
+    sol = solve_ivp(rhs, (t_td, MAX_STEP_TIME), z_td, method=method, rtol=rtol, atol=atol,
                     events=events)
     fired = [i for i, te in enumerate(sol.t_events) if te.size]
     if not fired:  # no liftoff within the time limit
@@ -122,9 +123,11 @@ def apex_after_liftoff(params, z_lo: np.ndarray) -> float:
     return m * g * (z_lo[1] + z_lo[3] ** 2 / (2.0 * g)) / params.energy
 
 
-def reference_step(params, s: float, alpha: float) -> tuple[float, int]:
-    """(next s, outcome) for one point; next s is NaN unless the outcome is OK."""
-    st = stance(params, s, alpha)
+def reference_step(params, s: float, alpha: float, **solver) -> tuple[float, int]:
+    """(next s, outcome) for one point; next s is NaN unless the outcome is OK.
+
+    ``solver`` (method, rtol, atol) overrides the reference integrator, e.g. for a baseline."""
+    st = stance(params, s, alpha, **solver)
     if st.outcome != OK:
         return np.nan, st.outcome
     t_lo = st.t[-1]
@@ -138,9 +141,9 @@ def reference_step(params, s: float, alpha: float) -> tuple[float, int]:
     return apex_after_liftoff(params, st.liftoff), OK
 
 
-def reference_batch(params, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def reference_batch(params, points: np.ndarray, **solver) -> tuple[np.ndarray, np.ndarray]:
     """:func:`reference_step` over (N, 2) points: next s (N, 1) and outcomes (N,) int8."""
-    res = [reference_step(params, float(s), float(a)) for s, a in np.asarray(points)]
+    res = [reference_step(params, float(s), float(a), **solver) for s, a in np.asarray(points)]
     next_s = np.array([r[0] for r in res], dtype=np.float64)[:, None]
     return next_s, np.array([r[1] for r in res], dtype=np.int8)
 

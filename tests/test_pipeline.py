@@ -1,0 +1,162 @@
+"""End-to-end runs on tiny grids: report contract, store layout, cache reuse, multirun."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline import cache
+from pipeline.config import resolve
+from pipeline.run import run
+from pipeline.transition_store import transition_ref
+from tests.conftest import run_cli
+
+REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "threshold_deg",
+               "hypervolume", "timings_s", "paper"}
+
+
+@pytest.fixture(scope="module")
+def slip_run(tmp_path_factory):
+    """One tiny SLIP run shared by the tests below (its own store root and run dir)."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF
+
+    tmp = tmp_path_factory.mktemp("slip")
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[
+            "model=slip", "grid=40", "transition.chunk_points=300", f"store.root={tmp / 'cache'}",
+            "cluster.processes=false", "progress=false"])
+    rep = run(cfg, out_dir=tmp / "run")
+    return cfg, rep, tmp
+
+
+def test_report_contract(slip_run):
+    cfg, rep, tmp = slip_run
+    assert REPORT_KEYS <= rep.keys()
+    on_disk = json.loads((tmp / "run" / "report.json").read_text())
+    assert on_disk["counts"] == rep["counts"]
+    assert (tmp / "run" / "report.md").read_text().startswith("# slip")
+    assert (tmp / "run" / "fig_slipT.png").stat().st_size > 10_000
+    assert rep["grid"] == {"s": 40, "alpha": 40}
+    c = rep["counts"]
+    assert set(c) == {"Q", "Q_feas", "Q_N", "Q_V", "S", "S_N", "S_V"}
+    assert c["Q"] == 1600 and c["S"] == 40
+    assert c["Q"] >= c["Q_feas"] >= c["Q_N"] >= c["Q_V"] > 0 and c["S"] >= c["S_N"] >= c["S_V"] > 0
+    assert rep["hypervolume"] == pytest.approx(c["Q_V"] / c["Q"])
+    assert rep["robust"] == [] and rep["threshold_deg"] == {}
+    assert rep["stages"]["transition"]["action"] == "computed"
+    assert rep["paper"]["published"]["Q_R_empty_above_deg"] == 10.75
+
+
+def test_store_layout_opens_with_xarray(slip_run):
+    cfg, rep, tmp = slip_run
+    ds = xr.open_zarr(rep["stores"]["transition"])
+    assert ds["next_state"].dims == ("s", "alpha", "state_dim")
+    assert ds["outcome"].dims == ("s", "alpha") and ds["outcome"].dtype == np.int8
+    assert ds["alpha"].attrs["units"] == "rad"
+    np.testing.assert_allclose(ds["alpha"].values, np.deg2rad(np.linspace(-10, 70, 40)))
+    assert ds.attrs["complete"] is True and ds.attrs["key"] == transition_ref(resolve(cfg)).key
+    assert ds.attrs["content"]["model"] == "slip" and "numba" in ds.attrs["versions"]
+    assert ds.attrs["config"]["grid"] == 40
+    ok = ds["outcome"].values == 0
+    assert np.isfinite(ds["next_state"].values[ok]).all()
+    assert np.isnan(ds["next_state"].values[~ok]).all()
+    assert ds["chunk_complete"].values.all()
+    viable = xr.open_zarr(rep["stores"]["viable"])
+    assert int(viable["Q_V"].sum()) == rep["counts"]["Q_V"]
+    assert viable["S_V"].dims == ("s",)
+
+
+def test_rerun_reuses_and_force_recomputes(slip_run):
+    cfg, rep, tmp = slip_run
+    again = run(cfg, out_dir=tmp / "run2")
+    assert again["stages"]["transition"]["action"] == "reused"
+    assert again["stages"]["viable"]["action"] == "reused"
+    assert again["counts"] == rep["counts"]
+    cfg.force = True
+    forced = run(cfg, out_dir=tmp / "run3")
+    cfg.force = False
+    assert forced["stages"]["transition"]["action"] == "computed"
+    assert forced["stages"]["transition"]["why"] == "force=true"
+    assert forced["counts"] == rep["counts"]
+
+
+def test_key_changes_with_content_only(make_cfg):
+    base = transition_ref(resolve(make_cfg("model=slip", "grid=40"))).key
+    assert transition_ref(resolve(make_cfg("model=slip", "grid=40",
+                                           "transition.chunk_points=7"))).key == base
+    assert transition_ref(resolve(make_cfg("model=slip", "grid=40", "figures.dpi=50"))).key == base
+    assert transition_ref(resolve(make_cfg("model=slip", "model.axes.s.n=40",
+                                           "model.axes.alpha.n=40", "grid=9"))).key == base
+    for other in (["model=nslip", "grid=40"], ["model=slip", "grid=41"],
+                  ["model=slip", "grid=40", "model.stiffness=9000"],
+                  ["model=slip", "grid=40", "model.axes.alpha.hi=60"],
+                  ["model=slip", "grid=40", "transition.tol=1e-9"]):
+        assert transition_ref(resolve(make_cfg(*other))).key != base
+
+
+def test_downstream_refuses_incomplete_store(make_cfg, tmp_path):
+    from pipeline.viable_store import load_transition
+
+    cfg = make_cfg("model=slip", "grid=20")
+    spec = resolve(cfg)
+    ref = transition_ref(spec)
+    run(cfg, out_dir=tmp_path / "run")
+    cache.open_group(ref.url, mode="r+").attrs["complete"] = False
+    with pytest.raises(RuntimeError, match="incomplete"):
+        load_transition(ref)
+
+
+def test_override_of_physical_parameter_changes_the_map(make_cfg, tmp_path):
+    a = run(make_cfg("model=slip", "grid=30"), out_dir=tmp_path / "a")
+    b = run(make_cfg("model=slip", "grid=30", "model.energy=2000"), out_dir=tmp_path / "b")
+    assert a["stores"]["transition"] != b["stores"]["transition"]
+    assert b["energy_J"] == 2000.0 and a["counts"] != b["counts"]
+
+
+@pytest.mark.slow
+def test_multirun_shares_one_cache(tmp_path):
+    args = ("-m", "model=slip,nslip", "grid=24", f"store.root={tmp_path / 'cache'}",
+            f"hydra.sweep.dir={tmp_path / 'sweep'}")
+    first = run_cli(*args, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    stores = sorted(p.name.split("-")[0] for p in (tmp_path / "cache" / "transition").iterdir())
+    assert stores == ["nslip", "slip"]
+    reports = sorted((tmp_path / "sweep").glob("*/report.json"))
+    assert [json.loads(p.read_text())["model"] for p in reports] == ["slip", "nslip"]
+    second = run_cli(*args, cwd=tmp_path)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout.count("stage transition: reused") == 2, second.stdout
+
+
+def _run_in_daemon(cfg_yaml: str, out: str, queue) -> None:
+    from omegaconf import OmegaConf
+
+    try:
+        rep = run(OmegaConf.create(cfg_yaml), out_dir=out)
+        queue.put(("ok", rep["counts"]["Q_V"]))
+    except BaseException as exc:  # report anything, including daemonic-process errors
+        queue.put(("error", repr(exc)))
+
+
+@pytest.mark.slow
+def test_runs_inside_a_daemonic_process(make_cfg, tmp_path):
+    """A Hydra launcher may run jobs in daemonic processes, which may not start children."""
+    import multiprocessing
+
+    from omegaconf import OmegaConf
+
+    cfg = make_cfg("model=slip", "grid=16", "cluster.processes=true")
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_run_in_daemon, daemon=True,
+                       args=(OmegaConf.to_yaml(cfg), str(tmp_path / "run"), queue))
+    proc.start()
+    status, value = queue.get(timeout=240)
+    proc.join(timeout=60)
+    assert status == "ok", value
+    assert value > 0
