@@ -160,3 +160,35 @@ def test_runs_inside_a_daemonic_process(make_cfg, tmp_path):
     proc.join(timeout=60)
     assert status == "ok", value
     assert value > 0
+
+
+@pytest.mark.slow
+def test_existing_scheduler_is_used_and_no_local_cluster_started(tmp_path):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                      host="127.0.0.1", dashboard_address=None) as existing:
+        r = run_cli("model=slip", "grid=16", f"cluster.address={existing.scheduler_address}",
+                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
+                    cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert f"dask: connected to {existing.scheduler_address} (1 workers)" in r.stdout
+        assert "embedded LocalCluster" not in r.stdout
+        # the tasks ran on the existing cluster's worker
+        assert existing.scheduler.task_prefixes.get("write_chunk") is not None
+
+
+@pytest.mark.parametrize(("setting", "tty", "ci", "expected"), [
+    (None, True, None, True), (None, False, None, False), (None, True, "true", False),
+    (True, False, "true", True), (False, True, None, False)])
+def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch, setting, tty, ci, expected):
+    import sys
+
+    from pipeline.transition_store import show_progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
+    if ci is None:
+        monkeypatch.delenv("CI", raising=False)
+    else:
+        monkeypatch.setenv("CI", ci)
+    assert show_progress(setting) is expected
