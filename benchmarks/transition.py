@@ -91,7 +91,7 @@ def pipeline_wall(grid: int) -> list[str]:
 
 
 def viable_time(grid: int) -> list[str]:
-    from pipeline.grid import Grid
+    from pipeline.stages.grid import Grid
     from pipeline.stages.lookup import successor_corners
     from pipeline.stages.viable import viable_sets
 

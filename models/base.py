@@ -4,6 +4,7 @@ A model is a Poincaré map between flight apexes, s_{k+1} = P(s_k, a_k), evaluat
 batch of Q-space points. A model module provides:
 
 * ``NAME`` (str), ``TRANSITION_FIGURE`` (the paper label of its transition-map figure),
+  ``VERSION`` (str, bumped whenever the kernel's results change: it is part of the cache key),
 * ``Params``: a dataclass of physical parameters (config units, defaults = the paper's),
 * ``AXES``: the Q-space axes, state axes first, then action axes,
 * ``step(params, points, tol) -> (next_state, outcome)``: ``points`` is an (N, d) float64
@@ -42,6 +43,7 @@ class Axis:
     n: int = 800
     si_scale: float = 1.0
     si_unit: str = ""
+    bounds: tuple[float, float] | None = None  #: the domain a grid may cover (config unit)
 
     def values(self) -> np.ndarray:
         """Grid values in the config unit, both ends included."""

@@ -7,6 +7,7 @@ Touchdown and liftoff at the resting length l_r = l0 sin(beta0 / 2), where F = 0
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +18,7 @@ from models.slip import AXES as AXES  # same Q-space as SLIP
 
 NAME = "nslip"
 TRANSITION_FIGURE = "fig:rummelT"
+VERSION = spring_mass.VERSION  # part of every transition store's key
 
 
 @dataclass(frozen=True)
@@ -33,7 +35,8 @@ class Params:
 
 def check(params: Params) -> list[str]:
     """Reasons these parameters cannot work, as 'model.<key>: reason'."""
-    bad = [f"model.{k}: must be > 0 (got {v})" for k, v in vars(params).items() if not v > 0]
+    bad = [f"model.{k}: must be finite and > 0 (got {v})" for k, v in vars(params).items()
+           if not 0 < v < math.inf]
     if not params.rest_angle_deg < 180.0:
         bad.append(f"model.rest_angle_deg: must be < 180 (got {params.rest_angle_deg})")
     return bad

@@ -6,6 +6,7 @@ liftoff at l = l0 (see :mod:`models.spring_mass` for the phases).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,9 +16,10 @@ from models.base import DEG, Axis
 
 NAME = "slip"
 TRANSITION_FIGURE = "fig:slipT"
+VERSION = spring_mass.VERSION  # part of every transition store's key
 
 AXES = (
-    Axis("s", "state", "1", 0.0, 1.0, 800, 1.0, "1"),
+    Axis("s", "state", "1", 0.0, 1.0, 800, 1.0, "1", bounds=(0.0, 1.0)),
     Axis("alpha", "action", "deg", -10.0, 70.0, 800, DEG, "rad"),
 )
 
@@ -35,7 +37,8 @@ class Params:
 
 def check(params: Params) -> list[str]:
     """Reasons these parameters cannot work, as 'model.<key>: reason'."""
-    return [f"model.{k}: must be > 0 (got {v})" for k, v in vars(params).items() if not v > 0]
+    return [f"model.{k}: must be finite and > 0 (got {v})" for k, v in vars(params).items()
+            if not 0 < v < math.inf]
 
 
 def touchdown_length(params: Params) -> float:

@@ -17,6 +17,12 @@ Leg laws (``law``): ``LINEAR`` F = k (l0 - l); ``KNEE`` (two segments l0/2 and a
 spring c at rest angle beta0) F = c (beta0 - beta) / ((l0/2) cos(beta/2)) with
 l = l0 sin(beta/2).
 
+Speed (the stages are a chain of dependent evaluations, so latency is what counts): the state
+is a tuple of scalars (x, y, vx, vy, t, beta) and the tableau's zeros are skipped; the knee
+angle beta is integrated with the state (dbeta/dt = 2 ldot / (l0 cos(beta/2))) instead of
+calling asin in every stage; the first step comes from the law's time scale at touchdown and
+Gustafsson's predictive control follows the shrinking steps of a knee leg nearing liftoff.
+
 All jitted functions live in this module and call only each other, so numba's on-disk cache
 (keyed by this file) cannot serve a stale kernel.
 """
@@ -29,89 +35,158 @@ from scipy.integrate._ivp import dop853_coefficients as _dop
 
 from models.base import FALL, INFEASIBLE, MAX_STEP_TIME, OK, REVERSAL
 
+VERSION = "2"  # bump whenever results change: part of every SLIP/NSLIP transition store's key
+
 LINEAR = 0
 KNEE = 1
 
-# DOP853 tableau (Hairer's coefficients, as tabulated by scipy); 12 stages, FSAL.
+# DOP853 tableau (Hairer's coefficients, as tabulated by scipy): 12 stages, FSAL. Stage s uses
+# only the earlier stages in _USES[s] (the rest of A is zero); B, E3 and E5 use _OUT. The
+# nonzero coefficients are module-level tuples, so numba freezes them into the machine code.
 _NS = _dop.N_STAGES
-_A = np.ascontiguousarray(_dop.A[:_NS, :_NS])
-_B = np.ascontiguousarray(_dop.B)
-_C = np.ascontiguousarray(_dop.C[:_NS])
-_E3 = np.ascontiguousarray(_dop.E3[:_NS])
-_E5 = np.ascontiguousarray(_dop.E5[:_NS])
+_USES = tuple(tuple(int(r) for r in np.flatnonzero(_dop.A[s, :s])) for s in range(_NS))
+_OUT = tuple(int(r) for r in np.flatnonzero(_dop.B))
+_AN = tuple(tuple(float(_dop.A[s, r]) for r in _USES[s]) for s in range(_NS))
+_BN = tuple(float(_dop.B[r]) for r in _OUT)
+_E3N = tuple(float(_dop.E3[r]) for r in _OUT)
+_E5N = tuple(float(_dop.E5[r]) for r in _OUT)
+assert _USES[1:] == ((0,), (0, 1), (0, 2), (0, 2, 3), (0, 3, 4), (0, 3, 4, 5), (0, 3, 4, 5, 6),
+                     (0, 3, 4, 5, 6, 7), (0, 3, 4, 5, 6, 7, 8), (0, 3, 4, 5, 6, 7, 8, 9),
+                     (0, 3, 4, 5, 6, 7, 8, 9, 10))  # hard-wired in _rk_step
+assert _OUT == (0, 5, 6, 7, 8, 9, 10, 11)
 
 _SAFETY = 0.9
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
-_H0 = 1e-3  # first stance step [s]; the controller adapts from there
+_H0 = 1e-3  # time step [s] to restart with if the leg stops extending short of liftoff
 _H_MIN = 1e-12
 
 
 @njit(cache=True, nogil=True, inline="always")
-def leg_force(law: int, l: float, p0: float, p1: float, p2: float) -> float:
+def leg_force(law: int, l: float, p0: float, p1: float, p2: float) -> float:  # noqa: E741
     """Spring force along the leg (positive = pushing the body away from the foot)."""
     if law == LINEAR:  # p0 = k, p1 = l0
         return p0 * (p1 - l)
-    # KNEE: p0 = c, p1 = beta0 [rad], p2 = l0; beta = 2 asin(l / l0), cos(beta/2) = sqrt(1 - (l/l0)^2)
+    # KNEE: p0 = c, p1 = beta0 [rad], p2 = l0; beta = 2 asin(l / l0),
+    # cos(beta/2) = sqrt(1 - (l/l0)^2)
     u = l / p2
     return p0 * (p1 - 2.0 * np.arcsin(u)) / (0.5 * p2 * np.sqrt(1.0 - u * u))
 
 
+@njit(cache=True, nogil=True)
+def _law_constants(law, p0, p1, p2, m, g):
+    """P = (law, c0, c1, c2, g): the constants of _accel, folded once per batch."""
+    if law == LINEAR:
+        return (law, p0 / m, p1, 0.0, g)
+    return (law, 2.0 * p0 / (m * p2), p1, 1.0 / p2, g)
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _rhs(law, p0, p1, p2, m, g, z, mode, out):
-    """Stance vector field; mode 0: d/dt of (x, y, vx, vy, t); mode 1: d/dl (Hénon)."""
+def _accel(P, x, y, vx, vy, beta):
+    """(F / (m l), dbeta/dt) at hip (x, y), velocity (vx, vy), knee angle beta (KNEE only).
+
+    The knee angle beta = 2 asin(l / l0) is integrated along (dbeta/dt = 2 ldot / (l0 cos(beta/2)))
+    rather than evaluated: the libm asin would be most of a stage's latency."""
+    law, c0, c1, c2, _ = P
+    q = x * x + y * y
+    leg = np.sqrt(q)
+    if law == LINEAR:  # c0 = k / m, c1 = l0
+        return c0 * (c1 / leg - 1.0), 0.0
+    # KNEE: c0 = 2 c / (m l0), c1 = beta0, c2 = 1 / l0; r = 1 / (l cos(beta/2))
+    r = 1.0 / (np.sqrt(1.0 - q * (c2 * c2)) * leg)
+    return c0 * (c1 - beta) * r, 2.0 * c2 * (x * vx + y * vy) * r
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _f(P, z, mode):
+    """Stance field on z = (x, y, vx, vy, t, beta); mode 0: d/dt, mode 1: d/dl (Hénon)."""
     x, y, vx, vy = z[0], z[1], z[2], z[3]
-    l = np.sqrt(x * x + y * y)
-    a = leg_force(law, l, p0, p1, p2) / (m * l)
+    a, db = _accel(P, x, y, vx, vy, z[5])
+    g = P[4]
     if mode == 0:
-        out[0] = vx
-        out[1] = vy
-        out[2] = a * x
-        out[3] = a * y - g
-        out[4] = 1.0
-    else:
-        inv = l / (x * vx + y * vy)  # 1 / ldot
-        out[0] = vx * inv
-        out[1] = vy * inv
-        out[2] = a * x * inv
-        out[3] = (a * y - g) * inv
-        out[4] = inv
+        return (vx, vy, a * x, a * y - g, 1.0, db)
+    inv = np.sqrt(x * x + y * y) / (x * vx + y * vy)  # 1 / ldot
+    return (vx * inv, vy * inv, a * x * inv, (a * y - g) * inv, inv, db * inv)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _comb(ks, cs):
+    """sum_i cs[i] ks[i] on 6-tuples."""
+    k, c = ks[0], cs[0]
+    d = (c * k[0], c * k[1], c * k[2], c * k[3], c * k[4], c * k[5])
+    for i in range(1, len(ks)):
+        d = _axpy(d, cs[i], ks[i])
+    return d
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _axpy(z, c, k):
+    """z + c k on 6-tuples."""
+    return (z[0] + c * k[0], z[1] + c * k[1], z[2] + c * k[2], z[3] + c * k[3], z[4] + c * k[4],
+            z[5] + c * k[5])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _at(z, h, ks, cs, k_new):
+    """z + h (sum_i cs[i] ks[i] + cs[-1] k_new): the state a stage is evaluated at.
+
+    k_new, the stage just computed, is added last and alone: the rest is summed meanwhile."""
+    return _axpy(_axpy(z, h, _comb(ks, cs)), h * cs[len(ks)], k_new)
 
 
 @njit(cache=True, nogil=True)
-def _rk_step(law, p0, p1, p2, m, g, z, h, mode, K, ztmp, znew):
-    """One DOP853 step of size h from z into znew; K[0] must hold f(z), K[1:] is filled."""
-    for s in range(1, _NS):
-        for j in range(5):
-            acc = 0.0
-            for r in range(s):
-                acc += _A[s, r] * K[r, j]
-            ztmp[j] = z[j] + h * acc
-        _rhs(law, p0, p1, p2, m, g, ztmp, mode, K[s])
-    for j in range(5):
-        acc = 0.0
-        for r in range(_NS):
-            acc += _B[r] * K[r, j]
-        znew[j] = z[j] + h * acc
+def _rk_step(P, z, k0, h, mode):
+    """One DOP853 step of size h from z with k0 = f(z): (z_new, 5th- and 3rd-order error sums)."""
+    k1 = _f(P, _axpy(z, h * _AN[1][0], k0), mode)
+    k2 = _f(P, _at(z, h, (k0,), _AN[2], k1), mode)
+    k3 = _f(P, _at(z, h, (k0,), _AN[3], k2), mode)
+    k4 = _f(P, _at(z, h, (k0, k2), _AN[4], k3), mode)
+    k5 = _f(P, _at(z, h, (k0, k3), _AN[5], k4), mode)
+    k6 = _f(P, _at(z, h, (k0, k3, k4), _AN[6], k5), mode)
+    k7 = _f(P, _at(z, h, (k0, k3, k4, k5), _AN[7], k6), mode)
+    k8 = _f(P, _at(z, h, (k0, k3, k4, k5, k6), _AN[8], k7), mode)
+    k9 = _f(P, _at(z, h, (k0, k3, k4, k5, k6, k7), _AN[9], k8), mode)
+    k10 = _f(P, _at(z, h, (k0, k3, k4, k5, k6, k7, k8), _AN[10], k9), mode)
+    k11 = _f(P, _at(z, h, (k0, k3, k4, k5, k6, k7, k8, k9), _AN[11], k10), mode)
+    ks = (k0, k5, k6, k7, k8, k9, k10, k11)
+    return _axpy(z, h, _comb(ks, _BN)), _comb(ks, _E5N), _comb(ks, _E3N)
 
 
 @njit(cache=True, nogil=True)
-def _error_norm(z, znew, K, h, rtol, atol):
-    """Hairer's DOP853 error norm on the 4 physical components (time is exact)."""
+def _error_norm(z, znew, d5, d3, h, rtol, atol):
+    """Hairer's DOP853 error norm on (x, y, vx, vy) and the knee angle (time is exact).
+
+    The knee angle (0 for LINEAR) adds to the sum of the 4 physical components' squares."""
     e5 = 0.0
     e3 = 0.0
-    for j in range(4):
-        sc = atol + rtol * max(abs(z[j]), abs(znew[j]))
-        a5 = 0.0
-        a3 = 0.0
-        for r in range(_NS):
-            a5 += _E5[r] * K[r, j]
-            a3 += _E3[r] * K[r, j]
-        e5 += (a5 / sc) ** 2
-        e3 += (a3 / sc) ** 2
+    for j in (0, 1, 2, 3, 5):
+        w = 1.0 / (atol + rtol * max(abs(z[j]), abs(znew[j])))
+        e5 += (d5[j] * w) ** 2
+        e3 += (d3[j] * w) ** 2
     if e5 == 0.0 and e3 == 0.0:
         return 0.0
     return abs(h) * e5 / np.sqrt((e5 + 0.01 * e3) * 4.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _root8(x):
+    """x^(1/8) by three square roots (a fraction of the cost of pow)."""
+    return np.sqrt(np.sqrt(np.sqrt(x)))
+
+
+@njit(cache=True, nogil=True)
+def _next_h(h, err, h_prev, err_prev):
+    """Step after an accepted one (error err; the previous accepted: h_prev, err_prev or 0).
+
+    Standard control h (0.9 / err)^(1/8), capped by Gustafsson's predictive controller
+    h (h / h_prev) (0.9^8 err_prev / err^2)^(1/8), which follows a step size that keeps shrinking
+    (a knee leg nearing liftoff) instead of being rejected every other step."""
+    if err == 0.0:
+        return h * _MAX_FACTOR
+    fac = _SAFETY / _root8(err)
+    if h_prev > 0.0:
+        fac = min(fac, _SAFETY * (h / h_prev) * _root8(max(err_prev, 1e-2) / (err * err)))
+    return h * min(_MAX_FACTOR, max(_MIN_FACTOR, fac))
 
 
 @njit(cache=True, nogil=True)
@@ -135,80 +210,94 @@ def _hermite_root(a0, d0, a1, d1, h):
 
 
 @njit(cache=True, nogil=True)
-def _failure(z, znew, K, h):
+def _failure(z, znew, k0, k1, h):
     """Outcome of a step that ends with y <= 0 or vx < 0: whichever crossing came first."""
     ty = 2.0
     tv = 2.0
     if znew[1] <= 0.0:
-        ty = _hermite_root(z[1], K[0, 1], znew[1], K[_NS, 1], h)
+        ty = _hermite_root(z[1], k0[1], znew[1], k1[1], h)
     if znew[2] < 0.0:
-        tv = _hermite_root(z[2], K[0, 2], znew[2], K[_NS, 2], h)
+        tv = _hermite_root(z[2], k0[2], znew[2], k1[2], h)
     return FALL if ty <= tv else REVERSAL
 
 
 @njit(cache=True, nogil=True)
-def _stance(law, p0, p1, p2, m, g, l_td, z, t_max, rtol, atol, K, ztmp, znew):
-    """Integrate stance from touchdown state z (in place) to liftoff; returns outcome code.
+def _first_step(law, p0, p2, m, l_td, ldot):
+    """First stance step at tol 1e-10: a fraction of the law's time scale at touchdown.
 
-    z = (x, y, vx, vy, t) relative to the foot; on OK, z holds the liftoff state. Steps are
-    in time (mode 0) until liftoff is within reach of the next step while the leg extends;
-    then in leg length (mode 1, Hénon), the last step clipped to end exactly at l = l_td.
+    LINEAR: sqrt(m / k). KNEE: sqrt(m / k_eff), k_eff = 4 c / (l0^2 - l_td^2) the stiffness at
+    rest, or the time the leg would take to reach the singular full extension l0, if shorter.
+    The fractions are those that minimized the step attempts on random points."""
+    if law == LINEAR:
+        return 0.3 * np.sqrt(m / p0)
+    return min(0.3 * np.sqrt(m * (p2 * p2 - l_td * l_td) / (4.0 * p0)),
+               0.5 * (p2 - l_td) / abs(ldot))
+
+
+@njit(cache=True, nogil=True)
+def _stance(P, l_td, z, h, t_max, rtol, atol):
+    """Integrate stance from touchdown state z to liftoff: (outcome code, liftoff state).
+
+    z = (x, y, vx, vy, t, beta) relative to the foot, h the first step. Steps are in time (mode 0)
+    until liftoff is within reach of the next step while the leg extends; then in leg length
+    (mode 1, Hénon), the last step clipped to end exactly at l = l_td.
     """
     mode = 0
-    h = _H0
-    _rhs(law, p0, p1, p2, m, g, z, mode, K[0])
+    h_prev = 0.0  # previous accepted step in the current mode (0: none), and its error
+    err_prev = 0.0
+    k0 = _f(P, z, mode)
     while True:
         if z[4] > t_max:
-            return FALL
-        l = np.sqrt(z[0] * z[0] + z[1] * z[1])
-        ldot = (z[0] * z[2] + z[1] * z[3]) / l
+            return FALL, z
+        leg = np.sqrt(z[0] * z[0] + z[1] * z[1])
+        ldot = (z[0] * z[2] + z[1] * z[3]) / leg
         if mode == 0 and ldot > 0.0:
-            # leg length after h, predicted with the leg acceleration from f(z) = K[0]
-            lddot = (z[2] * z[2] + z[3] * z[3] + z[0] * K[0, 2] + z[1] * K[0, 3] - ldot * ldot) / l
-            if l + h * ldot + 0.5 * h * h * max(lddot, 0.0) >= l_td:
+            # leg length after h, predicted with the leg acceleration from f(z) = k0
+            lddot = (z[2] * z[2] + z[3] * z[3] + z[0] * k0[2] + z[1] * k0[3] - ldot * ldot) / leg
+            if leg + h * ldot + 0.5 * h * h * max(lddot, 0.0) >= l_td:
                 mode = 1
                 h = h * ldot
-                _rhs(law, p0, p1, p2, m, g, z, mode, K[0])
+                h_prev = 0.0
+                k0 = _f(P, z, mode)
         elif mode == 1 and not ldot > 0.0:  # the leg stopped extending short of liftoff
             mode = 0
             h = _H0
-            _rhs(law, p0, p1, p2, m, g, z, mode, K[0])
+            h_prev = 0.0
+            k0 = _f(P, z, mode)
         last = False
-        if mode == 1 and h >= l_td - l:
-            h = l_td - l
+        if mode == 1 and h >= l_td - leg:
+            h = l_td - leg
             last = True
-        _rk_step(law, p0, p1, p2, m, g, z, h, mode, K, ztmp, znew)
-        if mode == 0 and not (np.sqrt(znew[0] * znew[0] + znew[1] * znew[1]) < l_td):
+        znew, d5, d3 = _rk_step(P, z, k0, h, mode)
+        if mode == 0 and not (znew[0] * znew[0] + znew[1] * znew[1] < l_td * l_td):
             # overshot liftoff (or left the law's domain: NaN): retry shorter, so that
             # liftoff is approached in leg length and the force never evaluated beyond it
             h *= 0.5
             if h < _H_MIN:
-                return FALL
+                return FALL, z
             continue
-        err = _error_norm(z, znew, K, h, rtol, atol)
+        err = _error_norm(z, znew, d5, d3, h, rtol, atol)
         if not (err <= 1.0):
-            h *= _MIN_FACTOR if err != err else max(_MIN_FACTOR, _SAFETY * err ** (-1.0 / 8.0))
+            h *= _MIN_FACTOR if np.isnan(err) else max(_MIN_FACTOR, _SAFETY / _root8(err))
             if abs(h) < _H_MIN:
-                return FALL
+                return FALL, z
             continue
-        _rhs(law, p0, p1, p2, m, g, znew, mode, K[_NS])
+        k1 = _f(P, znew, mode)
         if znew[1] <= 0.0 or znew[2] < 0.0:
-            return _failure(z, znew, K, h)
-        for j in range(5):
-            z[j] = znew[j]
-            K[0, j] = K[_NS, j]  # first stage of the next step
+            return _failure(z, znew, k0, k1, h), z
+        z = znew
+        k0 = k1  # first stage of the next step
         if last:
-            return OK
-        h *= _MAX_FACTOR if err == 0.0 else min(_MAX_FACTOR, max(_MIN_FACTOR, _SAFETY * err ** (-1.0 / 8.0)))
+            return OK, z
+        h, h_prev, err_prev = _next_h(h, err, h_prev, err_prev), h, err
 
 
 @njit(cache=True, nogil=True)
 def apex_map(law, p0, p1, p2, l_td, m, g, energy, s, alpha, rtol, atol, next_s, code):
     """P(s_i, alpha_i) for every i: next normalized apex height and outcome code (in place)."""
-    K = np.empty((_NS + 1, 5))  # stages, then f at the step's end
-    ztmp = np.empty(5)
-    znew = np.empty(5)
-    z = np.empty(5)
+    P = _law_constants(law, p0, p1, p2, m, g)
+    beta = 2.0 * np.arcsin(l_td / p2) if law == KNEE else 0.0  # knee angle at touchdown
+    h_scale = _root8(rtol * 1e10)  # the first step's error ~ h^8
     for i in range(s.size):
         next_s[i] = np.nan
         y0 = energy * s[i] / (m * g)
@@ -222,16 +311,13 @@ def apex_map(law, p0, p1, p2, l_td, m, g, energy, s, alpha, rtol, atol, next_s, 
             code[i] = INFEASIBLE
             continue
         t_td = np.sqrt(2.0 * drop / g)
-        z[0] = -l_td * np.sin(alpha[i])
-        z[1] = l_td * ca
-        z[2] = vx0
-        z[3] = -g * t_td
-        z[4] = t_td
+        z = (-l_td * np.sin(alpha[i]), l_td * ca, vx0, -g * t_td, t_td, beta)
         if z[0] * z[2] + z[1] * z[3] >= 0.0:
             # the leg does not compress at touchdown: it leaves the ground at once, descending
             code[i] = FALL
             continue
-        c = _stance(law, p0, p1, p2, m, g, l_td, z, MAX_STEP_TIME, rtol, atol, K, ztmp, znew)
+        h0 = _first_step(law, p0, p2, m, l_td, (z[0] * z[2] + z[1] * z[3]) / l_td) * h_scale
+        c, z = _stance(P, l_td, z, h0, MAX_STEP_TIME, rtol, atol)
         if c != OK:
             code[i] = c
             continue

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, is_dataclass
 from typing import Any
 
 import fsspec
+import numpy as np
 import zarr
 
 log = logging.getLogger(__name__)
@@ -34,14 +35,17 @@ def store_key(stage: str, version: str, content: dict[str, Any]) -> str:
 
 
 def _plain(value: Any) -> Any:
+    """JSON-ready: dataclasses to dicts, tuples to lists, numpy scalars to Python numbers.
+
+    json writes floats with repr, so the key is exact; the schemas coerce 1860 to 1860.0."""
     if is_dataclass(value) and not isinstance(value, type):
         return _plain(asdict(value))
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_plain(v) for v in value]
-    if isinstance(value, float):
-        return repr(value)  # exact, and 1860 == 1860.0 after the schema's float coercion
+    if isinstance(value, np.generic):
+        return value.item()
     return value
 
 
@@ -92,10 +96,14 @@ def remove(url: str) -> None:
         fs.rm(path, recursive=True)
 
 
-def create_group(ref: StoreRef, attrs: dict[str, Any]) -> zarr.Group:
-    """A new, empty store (any old one is removed) with its identity in the attributes."""
-    remove(ref.url)
-    group = open_group(ref.url, mode="w")
+def create_group(ref: StoreRef, attrs: dict[str, Any], replace: bool) -> zarr.Group:
+    """A new, empty store with its identity in the attributes.
+
+    ``replace`` removes a store already there; otherwise one that appeared meanwhile (another
+    run with the same key) makes this fail with ``FileExistsError`` / ``ContainsGroupError``."""
+    if replace:
+        remove(ref.url)
+    group = open_group(ref.url, mode="w" if replace else "w-")
     group.attrs.update({"stage": ref.stage, "key": ref.key, "complete": False,
                         "versions": package_versions(), **_plain(attrs)})
     return group
@@ -120,9 +128,7 @@ def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str
                  arrays: dict[str, tuple[list[str], Any, dict[str, Any]]],
                  attrs: dict[str, Any]) -> None:
     """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it."""
-    import numpy as np
-
-    group = create_group(ref, attrs)
+    group = create_group(ref, attrs, replace=True)
     for name, (dims, values, meta) in {**coords, **arrays}.items():
         values = np.asarray(values)
         arr = group.create_array(name, shape=values.shape, dtype=values.dtype,

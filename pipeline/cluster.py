@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from dask.system import CPU_COUNT
 from distributed import Client, LocalCluster
 
-from pipeline.config import ClusterConfig
+from pipeline.config import ClusterConfig, ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -18,8 +18,25 @@ log = logging.getLogger(__name__)
 @contextmanager
 def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
     """Connect to ``cfg.address``, or start a LocalCluster sized to the machine."""
+    # The scheduler and client log every start and stop at INFO; keep the run's log to stages.
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.WARNING)
+    try:
+        with _client(cfg) as client:
+            yield client
+    finally:
+        quiet.setLevel(level)
+
+
+@contextmanager
+def _client(cfg: ClusterConfig) -> Iterator[Client]:
     if cfg.address:
-        client = Client(cfg.address)
+        try:
+            client = Client(cfg.address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"cluster.address: cannot connect to {cfg.address} "
+                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
         log.info("dask: connected to %s (%d workers)", cfg.address,
                  len(client.scheduler_info().get("workers", {})))
         try:
@@ -30,7 +47,7 @@ def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
     # A daemonic process (e.g. a Hydra launcher's worker) may not have children: use threads.
     # The kernels release the GIL, so threads compute in parallel too.
     processes = cfg.processes and not multiprocessing.current_process().daemon
-    n = cfg.n_workers or os.cpu_count() or 1
+    n = cfg.n_workers or CPU_COUNT
     cluster = LocalCluster(n_workers=n if processes else 1,
                            threads_per_worker=1 if processes else n, processes=processes,
                            dashboard_address=":0", silence_logs=logging.WARNING)

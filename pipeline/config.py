@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import os
 import pkgutil
 import typing
@@ -21,6 +22,7 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 import models
 from models.base import Axis
@@ -99,7 +101,7 @@ def model_schema(module: ModuleType) -> type:
     )
 
 
-def _axis_default(axis: Axis):
+def _axis_default(axis: Axis) -> typing.Callable[[], AxisConfig]:
     return lambda: AxisConfig(lo=axis.lo, hi=axis.hi, n=None)
 
 
@@ -136,22 +138,38 @@ class RunSpec:
 
 def resolve(cfg: DictConfig) -> RunSpec:
     """Check a composed config (SPEC §8) and freeze it; raises ConfigError on bad input."""
+    try:
+        return _resolve(cfg)
+    except OmegaConfBaseException as exc:  # e.g. a missing value: still one line
+        raise ConfigError(f"{getattr(exc, 'full_key', '') or 'config'}: {exc}".splitlines()[0]
+                          ) from None
+
+
+def _resolve(cfg: DictConfig) -> RunSpec:
     modules = model_modules()
     name = cfg.model.name
     if name not in modules:
         raise ConfigError(f"model: unknown model '{name}' (known: {', '.join(sorted(modules))})")
     module = modules[name]
-    if cfg.grid < 2:
-        raise ConfigError(f"grid: must be >= 2 (got {cfg.grid})")
+    schema = OmegaConf.get_type(cfg.model)
+    if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
+            f"{name}_model"):
+        raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
+                          f"choose the model with model={name}")
     axes = []
     for default in module.AXES:
         a = cfg.model.axes[default.name]
-        n = cfg.grid if a.n is None else a.n
         key = f"model.axes.{default.name}"
+        if a.n is None and cfg.grid < 2:
+            raise ConfigError(f"grid: must be >= 2 (got {cfg.grid})")
+        n = cfg.grid if a.n is None else a.n
         if n < 2:
             raise ConfigError(f"{key}.n: must be >= 2 (got {n})")
-        if not a.lo < a.hi:
-            raise ConfigError(f"{key}: lo must be < hi (got lo={a.lo}, hi={a.hi})")
+        if not (math.isfinite(a.lo) and math.isfinite(a.hi) and a.lo < a.hi):
+            raise ConfigError(f"{key}: lo must be < hi, both finite (got lo={a.lo}, hi={a.hi})")
+        if default.bounds and not default.bounds[0] <= a.lo < a.hi <= default.bounds[1]:
+            raise ConfigError(f"{key}: must lie in [{default.bounds[0]:g}, "
+                              f"{default.bounds[1]:g}] {default.unit} (got [{a.lo}, {a.hi}])")
         axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
     params = module.Params(**{f.name: cfg.model[f.name] for f in dataclasses.fields(module.Params)})
     problems = module.check(params)

@@ -14,9 +14,13 @@ from omegaconf import DictConfig, OmegaConf
 from models.base import OUTCOME_NAMES
 from pipeline.cluster import dask_client
 from pipeline.config import RunSpec, resolve
-from pipeline.grid import Grid
 from pipeline.stages import figures, report
-from pipeline.transition_store import ensure_transition_store, show_progress, transition_ref
+from pipeline.stages.grid import Grid
+from pipeline.transition_store import (
+    execute_transition_plan,
+    plan_transition_store,
+    show_progress,
+)
 from pipeline.viable_store import ensure_viable_store, load_transition
 
 log = logging.getLogger("pipeline")
@@ -48,27 +52,30 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     config = OmegaConf.to_container(cfg, resolve=True)
     stages: dict[str, dict[str, Any]] = {}
 
-    ref = transition_ref(spec)
-    from pipeline import cache
-
-    if cache.is_complete(ref.url) and not spec.force:
-        ref, stages["transition"] = ensure_transition_store(spec, None, config, False)
-    else:
+    t0 = time.perf_counter()
+    plan = plan_transition_store(spec, config)
+    if plan.todo:
         with dask_client(spec.cluster) as client:
-            ref, stages["transition"] = ensure_transition_store(
-                spec, client, config, show_progress(spec.progress))
+            execute_transition_plan(plan, client, show_progress(spec.progress))
+    stages["transition"] = {
+        "action": "computed" if plan.todo else "reused", "why": plan.why,
+        "seconds": time.perf_counter() - t0, "chunks_computed": len(plan.todo),
+        "chunks_total": plan.total}
     _log_stage("transition", stages["transition"])
+    ref = plan.ref
+    outcome, next_state = load_transition(ref)
 
-    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, config)
+    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, outcome, next_state,
+                                                             config)
     _log_stage("viable", stages["viable"])
 
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
-    outcome, next_state = load_transition(ref)
     label = spec.module.TRANSITION_FIGURE
-    fig = figures.transition_map_figure(
-        grid, outcome, next_state,
-        f"{spec.model.upper()} transition map, E = {getattr(spec.params, 'energy', '?')} J")
+    title = f"{spec.model.upper()} transition map"
+    if hasattr(spec.params, "energy"):
+        title += f", E = {spec.params.energy:g} J"
+    fig = figures.transition_map_figure(grid, outcome, next_state, title)
     paths = figures.save(fig, str(out / label.replace(":", "_")), spec.figures.dpi,
                          spec.figures.pdf)
     stages["figures"] = {"action": "computed", "why": "figures are always drawn",
@@ -88,10 +95,10 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
         "outcomes": report.outcome_fractions(outcome, OUTCOME_NAMES),
         "viable_iterations": sets.iterations,
         "robust": [],
-        "threshold_deg": {},
+        "threshold_deg": {"invariant": None, "one_step": None},
         "stages": stages,
         "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
-                  "ours": {}},
+                  "ours": report.ours(spec.model, counts)},
     }
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy

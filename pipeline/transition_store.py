@@ -11,7 +11,6 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,12 +18,13 @@ import numpy as np
 from distributed import Client, as_completed
 from tqdm import tqdm
 from zarr.codecs import BloscCodec, BloscShuffle, ZstdCodec
+from zarr.errors import ContainsGroupError
 
 from models.base import OUTCOME_NAMES
 from pipeline import cache
 from pipeline.cache import StoreRef
 from pipeline.config import RunSpec
-from pipeline.grid import Grid, chunk_grid, chunk_indices, chunk_region
+from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.transition import simulate_chunk
 
 log = logging.getLogger(__name__)
@@ -49,8 +49,8 @@ class TransitionJob:
 
 
 def transition_content(spec: RunSpec) -> dict[str, Any]:
-    """Exactly what determines the transition map's content."""
-    return {"model": spec.model, "params": spec.params,
+    """Exactly what determines the transition map's content (the model's kernel version too)."""
+    return {"model": spec.model, "kernel_version": spec.module.VERSION, "params": spec.params,
             "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
                      for a in spec.axes],
             "tol": spec.transition.tol}
@@ -75,8 +75,10 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
     return index
 
 
-def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any]) -> None:
-    group = cache.create_group(ref, {**attrs, "chunk": list(chunk)})
+def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
+            replace: bool) -> None:
+    """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
+    group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
     names = list(grid.names)
     for axis in grid.axes:
         coord = group.create_array(axis.name, shape=(axis.n,), dtype="float64",
@@ -98,54 +100,67 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
     group.create_array("chunk_complete", shape=blocks, dtype="int8", chunks=(1,) * len(blocks),
                        fill_value=0, dimension_names=[f"chunk_{n}" for n in names],
                        compressors=INT8_CODEC)
+    group.attrs["template_complete"] = True  # a run killed before this starts over
 
 
-def ensure_transition_store(spec: RunSpec, client: Client | None, config: dict[str, Any],
-                            progress: bool) -> tuple[StoreRef, dict[str, Any]]:
-    """Reuse, resume or compute the transition store; returns it and what happened."""
+@dataclass(frozen=True)
+class TransitionPlan:
+    """The store to fill and the chunks still to compute (empty: reuse the store)."""
+
+    ref: StoreRef
+    job: TransitionJob
+    todo: tuple[tuple[int, ...], ...]
+    total: int
+    why: str
+
+
+def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPlan:
+    """Decide reuse / resume / start over, create the template if needed, list missing chunks."""
     ref = transition_ref(spec)
     grid = Grid(spec.axes)
     chunk = grid.chunk_shape(spec.transition.chunk_points)
-    t0 = time.perf_counter()
     attrs = cache.read_attrs(ref.url)
     if attrs.get("complete") and not spec.force:
-        return ref, _status("reused", "complete store with this key", t0, 0, 0)
+        chunk = tuple(attrs["chunk"])
+        job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
+        return TransitionPlan(ref, job, (), len(chunk_indices(grid.shape, chunk)),
+                              "complete store with this key")
     if spec.force:
         why = "force=true"
     elif not attrs:
         why = "no store with this key"
-    elif attrs.get("key") != ref.key or tuple(attrs.get("chunk", ())) != chunk:
+    elif not attrs.get("template_complete"):
+        why = "a run was killed while creating this store; starting over"
+    elif tuple(attrs.get("chunk", ())) != chunk:
         why = "incomplete store with other chunking; starting over"
     else:
         why = None
     if why is not None:
-        _create(ref, grid, chunk, {"model": spec.model,
-                                   "content": transition_content(spec), "config": config})
-    group = cache.open_group(ref.url)
-    done = group["chunk_complete"][...]
-    todo = [i for i in chunk_indices(grid.shape, chunk) if not done[i]]
-    total = int(done.size)
+        meta = {"model": spec.model, "content": transition_content(spec), "config": config}
+        try:
+            _create(ref, grid, chunk, meta, replace=bool(attrs) or spec.force)
+        except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
+            why = None
+    done = cache.open_group(ref.url)["chunk_complete"][...]
+    todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])
     if why is None:
-        why = f"resumed an incomplete store: {len(todo)} of {total} chunks missing"
-    if client is None:
-        raise RuntimeError("the transition store needs computing but no Dask client was given")
+        why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
     job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
-    futures = client.map(write_chunk, todo, job=job, pure=False)
-    bar = tqdm(total=total, initial=total - len(todo), unit="chunk", disable=not progress,
-               desc=f"{STAGE} {spec.model}", file=sys.stderr)
+    return TransitionPlan(ref, job, todo, int(done.size), why)
+
+
+def execute_transition_plan(plan: TransitionPlan, client: Client, progress: bool) -> None:
+    """Fan the missing chunks out on ``client``; mark the store complete when all are in."""
+    futures = client.map(write_chunk, list(plan.todo), job=plan.job, pure=False)
+    bar = tqdm(total=plan.total, initial=plan.total - len(plan.todo), unit="chunk",
+               disable=not progress, desc=f"{STAGE} {plan.job.model}", file=sys.stderr)
     for future in as_completed(futures):
         future.result()  # re-raise a worker's error here
         bar.update(1)
     bar.close()
-    if not cache.open_group(ref.url)["chunk_complete"][...].all():
-        raise RuntimeError(f"{ref.url}: chunks missing after the fan-out")
-    cache.mark_complete(ref.url)
-    return ref, _status("computed", why, t0, len(todo), total)
-
-
-def _status(action: str, why: str, t0: float, computed: int, total: int) -> dict[str, Any]:
-    return {"action": action, "why": why, "seconds": time.perf_counter() - t0,
-            "chunks_computed": computed, "chunks_total": total}
+    if not cache.open_group(plan.ref.url)["chunk_complete"][...].all():
+        raise RuntimeError(f"{plan.ref.url}: chunks missing after the fan-out")
+    cache.mark_complete(plan.ref.url)
 
 
 def show_progress(setting: bool | None) -> bool:

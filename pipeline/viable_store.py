@@ -10,7 +10,7 @@ import numpy as np
 from pipeline import cache
 from pipeline.cache import StoreRef
 from pipeline.config import RunSpec
-from pipeline.grid import Grid
+from pipeline.stages.grid import Grid
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.viable import ViableSets, viable_sets
 
@@ -24,14 +24,17 @@ def load_transition(ref: StoreRef) -> tuple[np.ndarray, np.ndarray]:
     return group["outcome"][...], group["next_state"][...]
 
 
-def coordinate_arrays(grid: Grid, axes=None) -> dict[str, tuple[list[str], Any, dict[str, Any]]]:
+def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, Any]]]:
+    """Coordinate arrays of a store on ``grid`` (SI values, with units)."""
     return {a.name: ([a.name], a.si_values(), {"units": a.si_unit, "role": a.role})
-            for a in (axes or grid.axes)}
+            for a in grid.axes}
 
 
-def ensure_viable_store(spec: RunSpec, upstream: StoreRef, config: dict[str, Any]
+def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
+                        next_state: np.ndarray, config: dict[str, Any]
                         ) -> tuple[StoreRef, ViableSets, dict[str, Any]]:
-    """Reuse or compute Q_V / S_V for the transition map in ``upstream``."""
+    """Reuse or compute Q_V / S_V for the transition map (``outcome``, ``next_state``) in
+    ``upstream``."""
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
     key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})
@@ -42,7 +45,6 @@ def ensure_viable_store(spec: RunSpec, upstream: StoreRef, config: dict[str, Any
                           s_v=g["S_V"][...], iterations=int(g.attrs["iterations"]))
         return ref, sets, _status("reused", "complete store with this key", t0)
     why = "force=true" if spec.force else "no complete store with this key"
-    outcome, next_state = load_transition(upstream)
     corners = successor_corners(next_state, [a.si_values() for a in grid.state_axes])
     sets = viable_sets(outcome, corners, grid.n_state)
     dims = list(grid.names)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from hydra.errors import ConfigCompositionException
 
@@ -12,8 +14,11 @@ BAD = [
     (["grid=1"], "grid: must be >= 2"),
     (["model.axes.s.lo=0.5", "model.axes.s.hi=0.5"], "model.axes.s: lo must be < hi"),
     (["model.axes.alpha.n=1"], "model.axes.alpha.n: must be >= 2"),
-    (["model=slip", "model.mass=-80"], "model.mass: must be > 0"),
-    (["model.energy=0"], "model.energy: must be > 0"),
+    (["model=slip", "model.mass=-80"], "model.mass: must be finite and > 0"),
+    (["model.energy=inf"], "model.energy: must be finite and > 0"),
+    (["model.axes.s.hi=1.5"], "model.axes.s: must lie in [0, 1]"),
+    (["model=slip", "model.name=nslip"], "model.name: .nslip. does not match"),
+    (["model.energy=0"], "model.energy: must be finite and > 0"),
     (["model.rest_angle_deg=180"], "model.rest_angle_deg: must be < 180"),
     (["transition.chunk_points=0"], "transition.chunk_points: must be >= 1"),
     (["transition.tol=0"], "transition.tol: must be in"),
@@ -24,7 +29,7 @@ BAD = [
 
 @pytest.mark.parametrize(("overrides", "message"), BAD)
 def test_resolve_rejects(make_cfg, overrides, message):
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+    with pytest.raises(ConfigError, match=re.escape(message).replace(r"\.", ".")):
         resolve(make_cfg(*overrides))
 
 

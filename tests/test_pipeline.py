@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -47,7 +48,9 @@ def test_report_contract(slip_run):
     assert c["Q"] == 1600 and c["S"] == 40
     assert c["Q"] >= c["Q_feas"] >= c["Q_N"] >= c["Q_V"] > 0 and c["S"] >= c["S_N"] >= c["S_V"] > 0
     assert rep["hypervolume"] == pytest.approx(c["Q_V"] / c["Q"])
-    assert rep["robust"] == [] and rep["threshold_deg"] == {}
+    assert rep["robust"] == []
+    assert rep["threshold_deg"] == {"invariant": None, "one_step": None}
+    assert rep["paper"]["ours"]["Q_V"] == c["Q_V"]
     assert rep["stages"]["transition"]["action"] == "computed"
     assert rep["paper"]["published"]["Q_R_empty_above_deg"] == 10.75
 
@@ -61,11 +64,19 @@ def test_store_layout_opens_with_xarray(slip_run):
     np.testing.assert_allclose(ds["alpha"].values, np.deg2rad(np.linspace(-10, 70, 40)))
     assert ds.attrs["complete"] is True and ds.attrs["key"] == transition_ref(resolve(cfg)).key
     assert ds.attrs["content"]["model"] == "slip" and "numba" in ds.attrs["versions"]
+    assert ds.attrs["content"]["params"]["energy"] == 1860.0  # numbers stay numbers
+    assert ds.attrs["template_complete"] is True
     assert ds.attrs["config"]["grid"] == 40
     ok = ds["outcome"].values == 0
     assert np.isfinite(ds["next_state"].values[ok]).all()
     assert np.isnan(ds["next_state"].values[~ok]).all()
     assert ds["chunk_complete"].values.all()
+    codecs = {n: json.loads((Path(rep["stores"]["transition"]) / n / "zarr.json").read_text())
+              ["codecs"] for n in ("next_state", "outcome")}
+    assert {"name": "zstd", "configuration": {"level": 3, "checksum": False}} in codecs[
+        "next_state"]
+    blosc = next(c for c in codecs["outcome"] if c["name"] == "blosc")["configuration"]
+    assert blosc["shuffle"] == "bitshuffle" and blosc["cname"] == "zstd"
     viable = xr.open_zarr(rep["stores"]["viable"])
     assert int(viable["Q_V"].sum()) == rep["counts"]["Q_V"]
     assert viable["S_V"].dims == ("s",)
@@ -99,6 +110,26 @@ def test_key_changes_with_content_only(make_cfg):
         assert transition_ref(resolve(make_cfg(*other))).key != base
 
 
+def test_kernel_version_is_part_of_the_key(make_cfg, monkeypatch):
+    from models import slip
+
+    spec = resolve(make_cfg("model=slip", "grid=40"))
+    before = transition_ref(spec).key
+    monkeypatch.setattr(slip, "VERSION", slip.VERSION + "-changed")
+    assert transition_ref(spec).key != before
+
+
+def test_store_killed_while_its_template_was_written_starts_over(make_cfg, tmp_path):
+    cfg = make_cfg("model=slip", "grid=20")
+    spec = resolve(cfg)
+    ref = transition_ref(spec)
+    # what a kill right after the group's attributes were written leaves behind
+    cache.create_group(ref, {"chunk": [20, 20]}, replace=False)
+    rep = run(cfg, out_dir=tmp_path / "run")
+    assert rep["stages"]["transition"]["why"].startswith("a run was killed while creating")
+    assert cache.is_complete(ref.url) and rep["counts"]["Q_V"] > 0
+
+
 def test_downstream_refuses_incomplete_store(make_cfg, tmp_path):
     from pipeline.viable_store import load_transition
 
@@ -128,6 +159,11 @@ def test_multirun_shares_one_cache(tmp_path):
     assert stores == ["nslip", "slip"]
     reports = sorted((tmp_path / "sweep").glob("*/report.json"))
     assert [json.loads(p.read_text())["model"] for p in reports] == ["slip", "nslip"]
+    log = first.stdout.splitlines()
+    assert sum("stage transition: computed" in ln for ln in log) == 2
+    assert sum("stage viable: computed" in ln for ln in log) == 2
+    assert sum("dashboard http://" in ln for ln in log) == 2
+    assert not [ln for ln in log if "[distributed." in ln], "Dask's INFO lines leak into the log"
     second = run_cli(*args, cwd=tmp_path)
     assert second.returncode == 0, second.stderr
     assert second.stdout.count("stage transition: reused") == 2, second.stdout

@@ -20,7 +20,9 @@ ARGS = ["model=nslip", "grid=200", "cluster.n_workers=1"]
 
 
 def _flags(store_root):
-    return list((store_root / "transition").glob("*.zarr/chunk_complete/c/*/*"))
+    """Completion flags written so far (not zarr's temporary files of writes in flight)."""
+    return [p for p in (store_root / "transition").glob("*.zarr/chunk_complete/c/*/*")
+            if p.name.isdigit()]
 
 
 @pytest.mark.slow
@@ -52,7 +54,7 @@ def test_sigkill_mid_stage_then_resume_is_bit_identical(tmp_path):
     line = next(ln for ln in resumed.stdout.splitlines() if "stage transition" in ln)
     assert "resumed an incomplete store" in line, line
     missing = int(line.split("store: ")[1].split(" of ")[0])
-    assert missing == total - done_at_kill or missing == total - done_at_kill + 1  # +1: in flight
+    assert missing == total - done_at_kill
     computed = int(line.rsplit(", ", 1)[1].split("/")[0])
     assert computed == missing < total
 

@@ -54,7 +54,7 @@ def test_between_nodes_needs_both_neighbours():
 @pytest.mark.parametrize("model", ["slip", "nslip"])
 def test_fixed_point_properties_on_real_map(model):
     from models import nslip, slip
-    from pipeline.grid import Grid
+    from pipeline.stages.grid import Grid
 
     module = {"slip": slip, "nslip": nslip}[model]
     axes = tuple(a.__class__(**{**a.__dict__, "n": 60}) for a in module.AXES)

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from models.base import INFEASIBLE, OK  # noqa: E402
-from pipeline.grid import Grid  # noqa: E402
+from pipeline.stages.grid import Grid  # noqa: E402
 
 FAIL_GRAY = "0.62"
 
@@ -27,7 +27,8 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
     delta = np.where(outcome == OK, next_state[..., 0] - s[:, None], np.nan)
     lim = float(np.nanmax(np.abs(delta))) if np.isfinite(delta).any() else 1.0
     fig, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
-    extent = (alpha[0], alpha[-1], s[0], s[-1])
+    da, ds = a_axis.spacing / 2, s_axis.spacing / 2  # pixels centred on the grid nodes
+    extent = (alpha[0] - da, alpha[-1] + da, s[0] - ds, s[-1] + ds)
     status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
     ax.imshow(status, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
               cmap=ListedColormap([FAIL_GRAY, "black"]), vmin=0, vmax=1)

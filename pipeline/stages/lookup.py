@@ -32,10 +32,13 @@ def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) ->
     upper = np.empty((x.shape[0], d), dtype=np.int64)
     outside = np.zeros(x.shape[0], dtype=bool)
     for k, v in enumerate(state_values):
-        u = (x[:, k] - v[0]) / (v[1] - v[0])  # position in units of the spacing
+        spacing = v[1] - v[0]
+        u = (x[:, k] - v[0]) / spacing  # position in units of the spacing
         with np.errstate(invalid="ignore"):
             nearest = np.rint(u)
-            on_node = np.abs(u - nearest) <= SNAP * np.maximum(1.0, np.abs(nearest))
+            node = v[0] + nearest * spacing
+            # on a node: within 1e-12 of its value (of the spacing, for a node at 0)
+            on_node = np.abs(x[:, k] - node) <= SNAP * np.maximum(np.abs(node), spacing)
             lo = np.where(on_node, nearest, np.floor(u))
             hi = np.where(on_node, nearest, lo + 1)
             outside |= ~(lo >= 0) | ~(hi <= len(v) - 1)  # also catches NaN

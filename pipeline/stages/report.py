@@ -17,6 +17,14 @@ PAPER = {
 }
 
 
+def ours(model: str, counts: dict[str, int]) -> dict[str, Any]:
+    """This run's values that the published ones (PAPER) are compared with."""
+    return {"S_V": counts["S_V"], "S_V/S": counts["S_V"] / counts["S"], "Q_V": counts["Q_V"],
+            "Q_V/Q": counts["Q_V"] / counts["Q"], "Q_R_empty_above_deg": None,
+            "note": "Q_V ratio and S_V equality need both models (comparison stage); "
+                    "thresholds need the robust-sets stage"}
+
+
 def set_counts(outcome: np.ndarray, sets: ViableSets) -> dict[str, int]:
     """|Q|, |Q_feas|, |Q_N|, |Q_V|, |S|, |S_N|, |S_V| (grid points)."""
     return {"Q": int(outcome.size), "Q_feas": int(np.count_nonzero(outcome != 1)),

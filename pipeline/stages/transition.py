@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.grid import Grid
+from pipeline.stages.grid import Grid
 
 
 def simulate_chunk(model: ModuleType, params: Any, grid: Grid, region: tuple[slice, ...],
