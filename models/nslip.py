@@ -47,8 +47,19 @@ def touchdown_length(params: Params) -> float:
     return params.rest_length * np.sin(0.5 * params.rest_angle_deg * DEG)
 
 
+def leg_spec(params: Params) -> spring_mass.LegSpec:
+    """The spring-mass kernel's arguments for these parameters."""
+    return spring_mass.LegSpec(spring_mass.KNEE, params.stiffness, params.rest_angle_deg * DEG,
+                               params.rest_length, touchdown_length(params), params.mass,
+                               params.gravity, params.energy)
+
+
 def step(params: Params, points: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
     """(s, alpha [rad]) points (N, 2) -> next s (N, 1), outcome codes (N,)."""
-    return spring_mass.run_batch(
-        spring_mass.KNEE, (params.stiffness, params.rest_angle_deg * DEG, params.rest_length),
-        touchdown_length(params), params.mass, params.gravity, params.energy, points, tol)
+    return spring_mass.run_batch(leg_spec(params), points, tol)
+
+
+def liftoff(params: Params, points: np.ndarray, tol: float = 1e-10
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Liftoff states (N, 5) = (x, y, vx, vy, t) relative to the foot, and stance codes."""
+    return spring_mass.liftoff_batch(leg_spec(params), points, tol)

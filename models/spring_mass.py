@@ -29,6 +29,8 @@ All jitted functions live in this module and call only each other, so numba's on
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
@@ -60,17 +62,6 @@ _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
 _H0 = 1e-3  # time step [s] to restart with if the leg stops extending short of liftoff
 _H_MIN = 1e-12
-
-
-@njit(cache=True, nogil=True, inline="always")
-def leg_force(law: int, l: float, p0: float, p1: float, p2: float) -> float:  # noqa: E741
-    """Spring force along the leg (positive = pushing the body away from the foot)."""
-    if law == LINEAR:  # p0 = k, p1 = l0
-        return p0 * (p1 - l)
-    # KNEE: p0 = c, p1 = beta0 [rad], p2 = l0; beta = 2 asin(l / l0),
-    # cos(beta/2) = sqrt(1 - (l/l0)^2)
-    u = l / p2
-    return p0 * (p1 - 2.0 * np.arcsin(u)) / (0.5 * p2 * np.sqrt(1.0 - u * u))
 
 
 @njit(cache=True, nogil=True)
@@ -293,49 +284,75 @@ def _stance(P, l_td, z, h, t_max, rtol, atol):
 
 
 @njit(cache=True, nogil=True)
-def apex_map(law, p0, p1, p2, l_td, m, g, energy, s, alpha, rtol, atol, next_s, code):
-    """P(s_i, alpha_i) for every i: next normalized apex height and outcome code (in place)."""
+def _to_liftoff(law, p0, p2, P, beta, h_scale, l_td, m, g, energy, s, alpha, rtol, atol):
+    """Flight 1 (analytic) and stance from apex (s, alpha): (code, liftoff state z)."""
+    y0 = energy * s / (m * g)
+    vx0 = np.sqrt(max(2.0 * energy * (1.0 - s) / m, 0.0))
+    ca = np.cos(alpha)
+    z = (np.nan, np.nan, np.nan, np.nan, np.nan, np.nan)
+    if ca <= 0.0:  # the foot never reaches the ground before the body does
+        return FALL, z
+    drop = y0 - l_td * ca
+    if drop < 0.0:  # foot under the ground at apex
+        return INFEASIBLE, z
+    t_td = np.sqrt(2.0 * drop / g)
+    z = (-l_td * np.sin(alpha), l_td * ca, vx0, -g * t_td, t_td, beta)
+    if z[0] * z[2] + z[1] * z[3] >= 0.0:
+        # the leg does not compress at touchdown: it leaves the ground at once, descending
+        return FALL, z
+    h0 = _first_step(law, p0, p2, m, l_td, (z[0] * z[2] + z[1] * z[3]) / l_td) * h_scale
+    return _stance(P, l_td, z, h0, MAX_STEP_TIME, rtol, atol)
+
+
+@njit(cache=True, nogil=True)
+def _flight_to_apex(z, g):
+    """Outcome after liftoff state z, and the next apex height (NaN unless OK)."""
+    vx, vy = z[2], z[3]
+    if vy <= 0.0:  # no flight after liftoff
+        return FALL, np.nan
+    if vx < 0.0:
+        return REVERSAL, np.nan
+    if z[4] + vy / g > MAX_STEP_TIME:
+        return FALL, np.nan
+    if vx <= 0.0:  # xdot <= 0 at the next apex
+        return REVERSAL, np.nan
+    return OK, z[1] + vy * vy / (2.0 * g)
+
+
+@njit(cache=True, nogil=True)
+def _batch_constants(law, p0, p1, p2, l_td, m, g, rtol):
     P = _law_constants(law, p0, p1, p2, m, g)
     beta = 2.0 * np.arcsin(l_td / p2) if law == KNEE else 0.0  # knee angle at touchdown
     h_scale = _root8(rtol * 1e10)  # the first step's error ~ h^8
+    return P, beta, h_scale
+
+
+@njit(cache=True, nogil=True)
+def apex_map(law, p0, p1, p2, l_td, m, g, energy, s, alpha, rtol, atol, next_s, code):
+    """P(s_i, alpha_i) for every i: next normalized apex height and outcome code (in place)."""
+    P, beta, h_scale = _batch_constants(law, p0, p1, p2, l_td, m, g, rtol)
     for i in range(s.size):
-        next_s[i] = np.nan
-        y0 = energy * s[i] / (m * g)
-        vx0 = np.sqrt(max(2.0 * energy * (1.0 - s[i]) / m, 0.0))
-        ca = np.cos(alpha[i])
-        if ca <= 0.0:  # the foot never reaches the ground before the body does
-            code[i] = FALL
-            continue
-        drop = y0 - l_td * ca
-        if drop < 0.0:  # foot under the ground at apex
-            code[i] = INFEASIBLE
-            continue
-        t_td = np.sqrt(2.0 * drop / g)
-        z = (-l_td * np.sin(alpha[i]), l_td * ca, vx0, -g * t_td, t_td, beta)
-        if z[0] * z[2] + z[1] * z[3] >= 0.0:
-            # the leg does not compress at touchdown: it leaves the ground at once, descending
-            code[i] = FALL
-            continue
-        h0 = _first_step(law, p0, p2, m, l_td, (z[0] * z[2] + z[1] * z[3]) / l_td) * h_scale
-        c, z = _stance(P, l_td, z, h0, MAX_STEP_TIME, rtol, atol)
-        if c != OK:
-            code[i] = c
-            continue
-        vx, vy = z[2], z[3]
-        if vy <= 0.0:  # no flight after liftoff
-            code[i] = FALL
-            continue
-        if vx < 0.0:
-            code[i] = REVERSAL
-            continue
-        if z[4] + vy / g > MAX_STEP_TIME:
-            code[i] = FALL
-            continue
-        if vx <= 0.0:  # xdot <= 0 at the next apex
-            code[i] = REVERSAL
-            continue
-        code[i] = OK
-        next_s[i] = m * g * (z[1] + vy * vy / (2.0 * g)) / energy
+        c, z = _to_liftoff(law, p0, p2, P, beta, h_scale, l_td, m, g, energy, s[i], alpha[i],
+                           rtol, atol)
+        y_apex = np.nan
+        if c == OK:
+            c, y_apex = _flight_to_apex(z, g)
+        code[i] = c
+        next_s[i] = m * g * y_apex / energy
+
+
+@njit(cache=True, nogil=True)
+def liftoff_map(law, p0, p1, p2, l_td, m, g, energy, s, alpha, rtol, atol, state, code):
+    """Liftoff state (x, y, vx, vy, t) relative to the foot, and the stance outcome (in place).
+
+    The same path as :func:`apex_map` up to liftoff; for tests of the stance physics."""
+    P, beta, h_scale = _batch_constants(law, p0, p1, p2, l_td, m, g, rtol)
+    for i in range(s.size):
+        c, z = _to_liftoff(law, p0, p2, P, beta, h_scale, l_td, m, g, energy, s[i], alpha[i],
+                           rtol, atol)
+        code[i] = c
+        for j in range(5):
+            state[i, j] = z[j] if c == OK else np.nan
 
 
 def apex_height(energy: float, mass: float, gravity: float, s: np.ndarray) -> np.ndarray:
@@ -353,23 +370,37 @@ def normalized_height(energy: float, mass: float, gravity: float, y: np.ndarray)
     return mass * gravity * np.asarray(y) / energy
 
 
-def run_batch(
-    law: int,
-    force_params: tuple[float, float, float],
-    touchdown_length: float,
-    mass: float,
-    gravity: float,
-    energy: float,
-    points: np.ndarray,
-    tol: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Lift :func:`apex_map` to an (N, 2) array of (s, alpha [rad]) points."""
+def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    s = np.ascontiguousarray(pts[:, 0])
-    alpha = np.ascontiguousarray(pts[:, 1])
+    return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+
+
+def run_batch(leg: LegSpec, points: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lift :func:`apex_map` to (N, 2) points (s, alpha [rad]): next s (N, 1), codes (N,)."""
+    s, alpha = _columns(points)
     next_s = np.empty(s.size)
     code = np.empty(s.size, dtype=np.int8)
-    p0, p1, p2 = (float(v) for v in force_params)
-    apex_map(law, p0, p1, p2, float(touchdown_length), float(mass), float(gravity),
-             float(energy), s, alpha, float(tol), float(tol), next_s, code)
+    apex_map(*leg, s, alpha, float(tol), float(tol), next_s, code)
     return next_s[:, None], code
+
+
+def liftoff_batch(leg: LegSpec, points: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lift :func:`liftoff_map`: liftoff states (N, 5) = (x, y, vx, vy, t), stance codes (N,)."""
+    s, alpha = _columns(points)
+    state = np.empty((s.size, 5))
+    code = np.empty(s.size, dtype=np.int8)
+    liftoff_map(*leg, s, alpha, float(tol), float(tol), state, code)
+    return state, code
+
+
+class LegSpec(NamedTuple):
+    """The kernel's model arguments: leg law, its three parameters, l_td, m, g, E."""
+
+    law: int
+    p0: float
+    p1: float
+    p2: float
+    touchdown_length: float
+    mass: float
+    gravity: float
+    energy: float

@@ -12,7 +12,6 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
-from pipeline.cluster import dask_client
 from pipeline.config import RunSpec, resolve
 from pipeline.stages import figures, report
 from pipeline.stages.grid import Grid
@@ -55,6 +54,8 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     plan = plan_transition_store(spec, config)
     if plan.todo:
+        from pipeline.cluster import dask_client  # Dask only when there is work for it
+
         with dask_client(spec.cluster) as client:
             execute_transition_plan(plan, client, show_progress(spec.progress))
     stages["transition"] = {

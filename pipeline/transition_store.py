@@ -12,10 +12,9 @@ import logging
 import os
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from distributed import Client, as_completed
 from tqdm import tqdm
 from zarr.codecs import BloscCodec, BloscShuffle, ZstdCodec
 from zarr.errors import ContainsGroupError
@@ -26,6 +25,9 @@ from pipeline.cache import StoreRef
 from pipeline.config import RunSpec
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.transition import simulate_chunk
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +153,8 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
 
 def execute_transition_plan(plan: TransitionPlan, client: Client, progress: bool) -> None:
     """Fan the missing chunks out on ``client``; mark the store complete when all are in."""
+    from distributed import as_completed
+
     futures = client.map(write_chunk, list(plan.todo), job=plan.job, pure=False)
     bar = tqdm(total=plan.total, initial=plan.total - len(plan.todo), unit="chunk",
                disable=not progress, desc=f"{STAGE} {plan.job.model}", file=sys.stderr)

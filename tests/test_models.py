@@ -321,11 +321,20 @@ def test_scaling_invariances(model):
 # --- 6. leg laws -------------------------------------------------------------------------
 
 
+def kernel_force(law, l, p0, p1, p2, mass):
+    """The force the stance kernel itself uses (its acceleration F / (m l) times m l), for a
+    hip at height l above the foot and the knee angle consistent with l."""
+    P = spring_mass._law_constants(law, p0, p1, p2, mass, 9.81)
+    beta = 2.0 * np.arcsin(l / p2) if law == spring_mass.KNEE else 0.0
+    accel, _ = spring_mass._accel(P, 0.0, l, 0.0, 0.0, beta)
+    return accel * mass * l
+
+
 def test_slip_leg():
     p = slip.Params()
     assert slip.touchdown_length(p) == p.rest_length
     for l in (0.3, 0.7, 0.95, 1.0):
-        f = spring_mass.leg_force(spring_mass.LINEAR, l, p.stiffness, p.rest_length, 0.0)
+        f = kernel_force(spring_mass.LINEAR, l, p.stiffness, p.rest_length, 0.0, p.mass)
         assert f == pytest.approx(p.stiffness * (p.rest_length - l), rel=1e-14, abs=1e-12)
 
 
@@ -340,17 +349,82 @@ def test_nslip_leg_force():
     c, beta0, l0 = p.stiffness, p.rest_angle_deg * DEG, p.rest_length
     l_r = nslip.touchdown_length(p)
 
-    def kernel_force(l):
-        return spring_mass.leg_force(spring_mass.KNEE, l, c, beta0, l0)
+    def knee_force(l):
+        return kernel_force(spring_mass.KNEE, l, c, beta0, l0, p.mass)
 
-    assert abs(kernel_force(l_r)) <= 1e-9  # at rest at l_r
+    assert abs(knee_force(l_r)) <= 1e-9  # at rest at l_r
     below = l_r - np.array([0.5, 0.2, 0.05, 1e-3, 1e-6, 1e-9])
-    assert all(kernel_force(l) > 0.0 for l in below)  # pushes when compressed
+    assert all(knee_force(l) > 0.0 for l in below)  # pushes when compressed
     above = l_r + (l0 - l_r) * np.array([1e-3, 0.1, 0.5, 0.9, 0.999])
-    assert all(kernel_force(l) < 0.0 for l in above)  # and changes sign past l_r
+    assert all(knee_force(l) < 0.0 for l in above)  # and changes sign past l_r
     spec = leg(p).force  # 4 l c (beta0 - beta) / (l0^2 sin beta), beta = arccos(1 - 2 l^2/l0^2)
     for l in (0.2, 0.5, 0.8, 0.95, 0.99):
         beta = np.arccos(1.0 - 2.0 * l * l / l0**2)
         half_form = c * (beta0 - beta) / (0.5 * l0 * np.cos(0.5 * beta))
-        assert kernel_force(l) == pytest.approx(spec(l), rel=1e-12)
-        assert kernel_force(l) == pytest.approx(half_form, rel=1e-12)
+        assert knee_force(l) == pytest.approx(spec(l), rel=1e-12)
+        assert knee_force(l) == pytest.approx(half_form, rel=1e-12)
+
+
+def test_nslip_knee_angle_rate_is_the_derivative_of_the_knee_angle():
+    """The kernel carries beta = 2 asin(l / l0) along as a state: its rate must be d/dt of it."""
+    p = nslip.Params()
+    P = spring_mass._law_constants(spring_mass.KNEE, p.stiffness, p.rest_angle_deg * DEG,
+                                   p.rest_length, p.mass, p.gravity)
+    x, y, vx, vy, dt = -0.3, 0.85, 1.7, -2.1, 1e-6
+
+    def beta(t):
+        return 2.0 * np.arcsin(np.hypot(x + vx * t, y + vy * t) / p.rest_length)
+
+    _, rate = spring_mass._accel(P, x, y, vx, vy, beta(0.0))
+    assert rate == pytest.approx((beta(dt) - beta(-dt)) / (2 * dt), rel=1e-8)
+
+
+# --- 7. the kernel's own stance: liftoff states -----------------------------------------
+
+
+@pytest.mark.parametrize("model", MODELS, ids=_ids)
+def test_kernel_conserves_energy_through_stance(model):
+    """At liftoff the spring is at rest: m g y + m |v|^2 / 2 must equal E (<= 1e-8 relative)."""
+    params = model.Params()
+    pts = np.array([[s, a * DEG] for s in np.linspace(0.3, 0.99, 12)
+                    for a in np.linspace(-5, 65, 12)])
+    state, code = model.liftoff(params, pts)
+    ok = code == OK
+    assert ok.sum() > 20
+    x, y, vx, vy = state[ok, :4].T
+    energy = params.mass * (params.gravity * y + 0.5 * (vx**2 + vy**2))
+    assert np.max(np.abs(energy / params.energy - 1.0)) <= 1e-8
+    l_lo = np.hypot(x, y)  # and liftoff is exactly at the touchdown length
+    assert np.max(np.abs(l_lo - model.touchdown_length(params))) <= 1e-12
+
+
+@pytest.mark.parametrize("model", MODELS, ids=_ids)
+def test_kernel_liftoff_state_matches_reference(model):
+    params = model.Params()
+    rng = np.random.default_rng(7)
+    pts = np.c_[rng.uniform(0.45, 0.95, 40), rng.uniform(0, 50, 40) * DEG]
+    state, code = model.liftoff(params, pts)
+    checked = 0
+    for (s, a), z, c in zip(pts, state, code, strict=True):
+        st = stance(params, s, a)
+        assert c == st.outcome
+        if c == OK:
+            np.testing.assert_allclose(z[:4], st.liftoff, rtol=0, atol=1e-8)
+            assert z[4] == pytest.approx(st.t[-1], abs=1e-8)
+            checked += 1
+    assert checked >= 10
+
+
+@pytest.mark.parametrize("model", MODELS, ids=_ids)
+def test_kernel_vertical_bounce_lifts_off_straight_up(model):
+    """s = 1, alpha = 0: the kernel's liftoff is straight above the foot, with the touchdown
+    speed mirrored upward."""
+    params = model.Params()
+    state, code = model.liftoff(params, np.array([[1.0, 0.0]]))
+    assert code[0] == OK
+    x, y, vx, vy, _ = state[0]
+    l_td = model.touchdown_length(params)
+    y0 = params.energy / (params.mass * params.gravity)
+    assert x == 0.0 and vx == 0.0
+    assert y == pytest.approx(l_td, abs=1e-12)
+    assert vy == pytest.approx(np.sqrt(2 * params.gravity * (y0 - l_td)), rel=1e-9)
