@@ -4,6 +4,7 @@ defaults:
   - model: nslip
   - cluster: local
   - transition: default
+  - robust: default
   - figures: default
   - store: local
   - _self_

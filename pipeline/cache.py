@@ -10,6 +10,7 @@ consolidated metadata, so a store killed at any moment is never taken for comple
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -62,7 +63,9 @@ def store_ref(root: str, stage: str, model: str, key: str) -> StoreRef:
     return StoreRef(stage, key, f"{root.rstrip('/')}/{stage}/{model}-{key}.zarr")
 
 
+@functools.cache
 def package_versions() -> dict[str, str]:
+    """Versions of the packages that shape a store's content (recorded in its attributes)."""
     out = {}
     for name in PACKAGES:
         try:
@@ -105,7 +108,7 @@ def create_group(ref: StoreRef, attrs: dict[str, Any], replace: bool) -> zarr.Gr
         remove(ref.url)
     group = open_group(ref.url, mode="w" if replace else "w-")
     group.attrs.update({"stage": ref.stage, "key": ref.key, "complete": False,
-                        "versions": package_versions(), **_plain(attrs)})
+                        "versions": dict(package_versions()), **_plain(attrs)})
     return group
 
 

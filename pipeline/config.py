@@ -58,6 +58,15 @@ class TransitionConfig:
 
 
 @dataclass
+class RobustConfig:
+    # noise levels eta (half-width of the box, in the action axis' unit: degrees for alpha)
+    eta_deg: list[float] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5,
+                                                          15.0, 17.5, 20.0])
+    modes: list[str] = field(default_factory=lambda: ["invariant", "one_step"])
+    threshold: bool = True  # bisect the noise threshold of every mode
+
+
+@dataclass
 class FiguresConfig:
     dpi: int = 200
     pdf: bool = False
@@ -72,6 +81,7 @@ class Config:
     store: StoreConfig = field(default_factory=StoreConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     transition: TransitionConfig = field(default_factory=TransitionConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 
@@ -111,6 +121,7 @@ def register() -> None:
     cs.store(name="config_schema", node=Config)
     cs.store(group="cluster", name="cluster_schema", node=ClusterConfig)
     cs.store(group="transition", name="transition_schema", node=TransitionConfig)
+    cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
     for name, module in model_modules().items():
@@ -126,6 +137,7 @@ class RunSpec:
     axes: tuple[Axis, ...]
     store_root: str
     transition: TransitionConfig
+    robust: RobustConfig
     figures: FiguresConfig
     cluster: ClusterConfig
     force: bool
@@ -185,12 +197,32 @@ def _resolve(cfg: DictConfig) -> RunSpec:
         raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
     if cluster.address is not None and "://" not in cluster.address:
         raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{cluster.address}')")
+    robust = _checked_robust(cfg, axes)
     figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
     if figures.dpi < 10:
         raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
     root = _checked_store_root(cfg.store.root)
-    return RunSpec(name, params, tuple(axes), root, transition, figures, cluster,
+    return RunSpec(name, params, tuple(axes), root, transition, robust, figures, cluster,
                    bool(cfg.force), cfg.progress)
+
+
+def _checked_robust(cfg: DictConfig, axes: list[Axis]) -> RobustConfig:
+    robust = RobustConfig(**OmegaConf.to_container(cfg.robust, resolve=True))
+    for mode in robust.modes:
+        if mode not in ("invariant", "one_step"):
+            raise ConfigError(f"robust.modes: unknown mode '{mode}' (invariant, one_step)")
+    actions = [a for a in axes if a.role == "action"]
+    if robust.eta_deg and len(actions) != 1:
+        raise ConfigError(f"robust.eta_deg: needs a model with one action axis "
+                          f"(this one has {len(actions)})")
+    for eta in robust.eta_deg:
+        if not math.isfinite(eta) or eta < 0:
+            raise ConfigError(f"robust.eta_deg: noise must be finite and >= 0 (got {eta})")
+        width = actions[0].hi - actions[0].lo
+        if 2 * eta > width:
+            raise ConfigError(f"robust.eta_deg: a noise box of +-{eta} is wider than the "
+                              f"action range [{actions[0].lo}, {actions[0].hi}]")
+    return robust
 
 
 def _checked_store_root(root: str) -> str:

@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
 from pipeline.config import RunSpec, resolve
+from pipeline.robust_store import robust_stage
 from pipeline.stages import figures, report
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import (
@@ -20,7 +21,7 @@ from pipeline.transition_store import (
     plan_transition_store,
     show_progress,
 )
-from pipeline.viable_store import ensure_viable_store, load_transition
+from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition
 
 log = logging.getLogger("pipeline")
 
@@ -66,12 +67,16 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     ref = plan.ref
     outcome, next_state = load_transition(ref)
 
-    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, outcome, next_state,
-                                                             config)
+    grid = Grid(spec.axes)
+    corners = grid_corners(grid, next_state)
+    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, outcome, corners, config)
     _log_stage("viable", stages["viable"])
 
+    robust_rows, thresholds, stages["robust"] = robust_stage(spec, viable_ref, sets, corners,
+                                                             config)
+    _log_stage("robust", stages["robust"])
+
     t0 = time.perf_counter()
-    grid = Grid(spec.axes)
     label = spec.module.TRANSITION_FIGURE
     title = f"{spec.model.upper()} transition map"
     if hasattr(spec.params, "energy"):
@@ -95,8 +100,8 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
         "hypervolume": counts["Q_V"] / counts["Q"],
         "outcomes": report.outcome_fractions(outcome, OUTCOME_NAMES),
         "viable_iterations": sets.iterations,
-        "robust": [],
-        "threshold_deg": {"invariant": None, "one_step": None},
+        "robust": robust_rows,
+        "threshold_deg": {m: thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": stages,
         "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
                   "ours": report.ours(spec.model, counts)},

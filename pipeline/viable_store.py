@@ -24,6 +24,11 @@ def load_transition(ref: StoreRef) -> tuple[np.ndarray, np.ndarray]:
     return group["outcome"][...], group["next_state"][...]
 
 
+def grid_corners(grid: Grid, next_state: np.ndarray) -> np.ndarray:
+    """Successor corners of a transition map on ``grid`` (for every set lookup downstream)."""
+    return successor_corners(next_state, [a.si_values() for a in grid.state_axes])
+
+
 def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, Any]]]:
     """Coordinate arrays of a store on ``grid`` (SI values, with units)."""
     return {a.name: ([a.name], a.si_values(), {"units": a.si_unit, "role": a.role})
@@ -31,10 +36,10 @@ def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, A
 
 
 def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
-                        next_state: np.ndarray, config: dict[str, Any]
+                        corners: np.ndarray, config: dict[str, Any]
                         ) -> tuple[StoreRef, ViableSets, dict[str, Any]]:
-    """Reuse or compute Q_V / S_V for the transition map (``outcome``, ``next_state``) in
-    ``upstream``."""
+    """Reuse or compute Q_V / S_V for the transition map in ``upstream`` (its outcome codes
+    and successor corners, see :func:`successor_corners`)."""
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
     key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})
@@ -45,7 +50,6 @@ def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
                           s_v=g["S_V"][...], iterations=int(g.attrs["iterations"]))
         return ref, sets, _status("reused", "complete store with this key", t0)
     why = "force=true" if spec.force else "no complete store with this key"
-    corners = successor_corners(next_state, [a.si_values() for a in grid.state_axes])
     sets = viable_sets(outcome, corners, grid.n_state)
     dims = list(grid.names)
     sdims = [a.name for a in grid.state_axes]

@@ -48,8 +48,21 @@ def test_report_contract(slip_run):
     assert c["Q"] == 1600 and c["S"] == 40
     assert c["Q"] >= c["Q_feas"] >= c["Q_N"] >= c["Q_V"] > 0 and c["S"] >= c["S_N"] >= c["S_V"] > 0
     assert rep["hypervolume"] == pytest.approx(c["Q_V"] / c["Q"])
-    assert rep["robust"] == []
-    assert rep["threshold_deg"] == {"invariant": None, "one_step": None}
+    rows = {(r["mode"], r["eta_deg"]): r for r in rep["robust"]}
+    assert len(rows) == 18 and {m for m, _ in rows} == {"invariant", "one_step"}
+    assert rows[("one_step", 0.0)]["Q_R"] == c["Q_V"]  # Q_R(0) = Q_V in one_step mode
+    for mode in ("invariant", "one_step"):
+        sizes = [rows[(mode, e)]["Q_R"] for e in (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)]
+        assert sizes == sorted(sizes, reverse=True)
+        th = rep["threshold_deg"][mode]
+        spacing = 80 / 39
+        assert th["first_empty"] == pytest.approx(th["last_nonempty"] + spacing)
+        # the threshold separates the configured levels: non-empty up to it, empty beyond
+        for (m, _), r in rows.items():
+            if m == mode:
+                assert (r["Q_R"] > 0) == (r["half_width"] * spacing <= th["last_nonempty"] + 1e-9)
+    assert rep["threshold_deg"]["invariant"]["last_nonempty"] <= rep["threshold_deg"][
+        "one_step"]["last_nonempty"]
     assert rep["paper"]["ours"]["Q_V"] == c["Q_V"]
     assert rep["stages"]["transition"]["action"] == "computed"
     assert rep["paper"]["published"]["Q_R_empty_above_deg"] == 10.75
@@ -87,6 +100,8 @@ def test_rerun_reuses_and_force_recomputes(slip_run):
     again = run(cfg, out_dir=tmp / "run2")
     assert again["stages"]["transition"]["action"] == "reused"
     assert again["stages"]["viable"]["action"] == "reused"
+    assert again["stages"]["robust"]["action"] == "reused"
+    assert again["robust"] == rep["robust"] and again["threshold_deg"] == rep["threshold_deg"]
     assert again["counts"] == rep["counts"]
     cfg.force = True
     forced = run(cfg, out_dir=tmp / "run3")

@@ -55,4 +55,7 @@ def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) ->
 def in_set(corners: np.ndarray, state_set: np.ndarray) -> np.ndarray:
     """Conservative membership: True where every corner is in ``state_set`` (bool, state grid)."""
     padded = np.append(state_set.ravel(), False)
-    return padded[corners].all(axis=-1)
+    out = padded[corners[..., 0]]
+    for c in range(1, corners.shape[-1]):  # 2^d gathers beat one gather and a reduction
+        out &= padded[corners[..., c]]
+    return out

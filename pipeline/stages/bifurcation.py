@@ -1,0 +1,349 @@
+"""Bifurcation diagram of a 1-D apex map over its action (SPEC §4, paper Fig. bifurcation).
+
+Fixed points (period 1). For each action column alpha, d(s) = P(s, alpha) - s on the grid
+brackets the fixed points s* (P(s*, alpha) = s*): a sign change of d between consecutive
+grid states that are both ok, or a node where |d| <= tol. Each bracket is refined by Brent's
+method on the model itself (not the grid), so |P(s*) - s*| < 1e-9 however coarse the grid;
+a bracket in which the model fails, or whose root is a jump of P rather than a zero of d,
+is dropped. The slope P'(s*) is a Richardson-extrapolated central difference on the model,
+    D(h) = (P(s* + h) - P(s* - h)) / (2 h),   P' = (4 D(h) - D(2 h)) / 3 + O(h^4),
+(one-sided, second order, where one side fails); s* is stable iff |P'(s*)| < 1.
+
+Basins. At a fixed alpha, a state s_0 is in the basin of the stable fixed point s* if its
+iterates s_{k+1} = P(s_k) converge to s*. The map is the cached column interpolated
+linearly in s: a point in the cell [s_i, s_{i+1}] maps to the weighted mean of P(s_i) and
+P(s_{i+1}) if both corners are ok (a point on a node, within 1e-12, needs that node only);
+otherwise, or when it leaves [s_lo, s_hi], it fails. All grid states of all columns are
+iterated together until each has come within tol of a stable fixed point of its column
+(converged), failed, or used up n_iter. Basins are therefore on the grid's resolution (the
+interpolated map's fixed points differ from the exact s* by O(spacing^2)), while the fixed
+points themselves are exact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from scipy.optimize import brentq  # noqa: E402
+
+from models.base import INFEASIBLE, OK  # noqa: E402
+from pipeline.stages.lookup import SNAP  # noqa: E402
+
+Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+MAX_RESIDUAL = 1e-9  #: a refined root must satisfy |P(s*) - s*| below this (SPEC §4)
+SLOPE_STEP = 1e-5  #: h of the slope's difference quotients (in s)
+INFEASIBLE_GRAY = "0.15"
+FAIL_GRAY = "0.82"
+BASIN_COLORS = ("#bcd7ee", "#c9e7c3", "#f2dcb3", "#dccbe8")
+
+
+@dataclass(frozen=True)
+class FixedPoints:
+    """Period-1 fixed points, one entry per (alpha column, root), sorted by column then s."""
+
+    column: np.ndarray  #: index of the alpha column, int
+    alpha: np.ndarray  #: angle of attack [rad]
+    s: np.ndarray  #: the fixed point s*
+    slope: np.ndarray  #: dP/ds at s* (NaN if the model fails on both sides)
+    stable: np.ndarray  #: |slope| < 1, bool
+    residual: np.ndarray  #: |P(s*) - s*| evaluated on the model
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+
+class _ModelFailed(Exception):
+    """The model did not reach a next apex inside a bracket."""
+
+
+def _evaluate(step: Step, s: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """P(s, alpha) on the model, NaN where the outcome is not ok."""
+    pts = np.stack(np.broadcast_arrays(np.asarray(s, float), np.asarray(alpha, float)), axis=1)
+    nxt, out = step(pts)
+    return np.where(np.asarray(out) == OK, np.asarray(nxt, float)[:, 0], np.nan)
+
+
+def _refine(step: Step, lo: float, hi: float, alpha: float, xtol: float) -> float | None:
+    """Brent's root of P(s, alpha) - s in [lo, hi], or None if the model fails in there."""
+
+    def d(s: float) -> float:
+        p = _evaluate(step, np.array([s]), np.array([alpha]))[0]
+        if not np.isfinite(p):
+            raise _ModelFailed
+        return p - s
+
+    try:
+        return float(brentq(d, lo, hi, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=200))
+    except (_ModelFailed, ValueError, RuntimeError):
+        return None
+
+
+def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """P'(s*) (Richardson central differences, one-sided near failures) and |P(s*) - s*|."""
+    offsets = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) * h
+    p = _evaluate(step, (s[:, None] + offsets).ravel(), np.repeat(alpha, 5)).reshape(-1, 5)
+    m2, m1, p0, p1, p2 = p.T
+    central = (8 * (p1 - m1) - (p2 - m2)) / (12 * h)  # = (4 D(h) - D(2h)) / 3
+    forward = (-3 * p0 + 4 * p1 - p2) / (2 * h)
+    backward = (3 * p0 - 4 * m1 + m2) / (2 * h)
+    slope = np.where(np.isfinite(central), central,
+                     np.where(np.isfinite(forward), forward, backward))
+    return slope, np.abs(p0 - s)
+
+
+def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
+                 outcome: np.ndarray, next_state: np.ndarray, tol: float = 1e-12
+                 ) -> FixedPoints:
+    """Period-1 fixed points of every alpha column, bracketed on the grid, refined on ``step``.
+
+    ``step(points (N, 2) = (s, alpha [rad])) -> (next_state (N, 1), outcome (N,))``; the map
+    arrays are (n_s, n_alpha) and (n_s, n_alpha, 1) on ``s_values`` x ``alpha_values`` [rad].
+    A node with |P(s) - s| <= tol is a fixed point itself; brackets are refined to tol / 10.
+    """
+    s_values = np.asarray(s_values, float)
+    alpha_values = np.asarray(alpha_values, float)
+    ok = outcome == OK
+    d = np.where(ok, next_state[..., 0] - s_values[:, None], np.nan)
+    sign = np.where(ok, np.where(np.abs(d) <= tol, 0, np.sign(d)), np.nan)
+    with np.errstate(invalid="ignore"):
+        bracket = sign[:-1] * sign[1:] < 0  # (n_s - 1, n_alpha): both ok, strict sign change
+    on_node = sign == 0
+    cols, roots = [], []
+    i_node, j_node = np.nonzero(on_node)
+    cols.append(j_node)
+    roots.append(s_values[i_node])
+    i_br, j_br = np.nonzero(bracket)
+    refined = [_refine(step, s_values[i], s_values[i + 1], alpha_values[j], tol / 10)
+               for i, j in zip(i_br, j_br, strict=True)]
+    keep = np.array([r is not None for r in refined], dtype=bool)
+    cols.append(j_br[keep])
+    roots.append(np.array([r for r in refined if r is not None], dtype=float))
+    column = np.concatenate(cols).astype(np.int64)
+    s_star = np.concatenate(roots)
+    order = np.lexsort((s_star, column))
+    column, s_star = column[order], s_star[order]
+    alpha = alpha_values[column]
+    if len(s_star):
+        slope, residual = _slopes(step, s_star, alpha, SLOPE_STEP)
+    else:
+        slope = residual = np.empty(0)
+    real = residual < MAX_RESIDUAL  # drops jumps of P that brentq took for roots (and NaN)
+    slope, residual = slope[real], residual[real]
+    column, alpha, s_star = column[real], alpha[real], s_star[real]
+    with np.errstate(invalid="ignore"):
+        stable = np.abs(slope) < 1
+    return FixedPoints(column=column, alpha=alpha, s=s_star, slope=slope, stable=stable,
+                       residual=residual)
+
+
+def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
+           fp: FixedPoints, n_iter: int = 2000, tol: float | None = None) -> np.ndarray:
+    """Index into ``fp`` of the stable fixed point each grid state converges to, or -1.
+
+    Iterates the linearly interpolated cached map of each alpha column (all states at once);
+    ``tol`` (default: one s spacing) is the distance to s* that counts as converged.
+    """
+    s_values = np.asarray(s_values, float)
+    n_s, n_alpha = outcome.shape
+    s0, spacing = s_values[0], s_values[1] - s_values[0]
+    tol = spacing if tol is None else tol
+    ok = (outcome == OK).ravel()
+    nxt = np.where(outcome == OK, next_state[..., 0], np.nan).ravel()  # flat i * n_alpha + j
+    # the stable fixed points of each column, padded with NaN: (n_alpha, k_max)
+    stable = np.flatnonzero(fp.stable)
+    result = np.full(n_s * n_alpha, -1, dtype=np.int64)
+    if not len(stable):
+        return result.reshape(n_s, n_alpha)
+    cols = fp.column[stable]
+    rank = np.zeros(len(stable), dtype=np.int64)
+    order = np.argsort(cols, kind="stable")
+    starts = np.searchsorted(cols[order], cols[order])
+    rank[order] = np.arange(len(stable)) - starts
+    table_s = np.full((n_alpha, int(rank.max()) + 1), np.nan)
+    table_i = np.full(table_s.shape, -1, dtype=np.int64)
+    table_s[cols, rank] = fp.s[stable]
+    table_i[cols, rank] = stable
+    has_stable = np.isfinite(table_s).any(axis=1)
+
+    # active states: flat start index, current s, column; only columns with a stable point
+    start = np.flatnonzero(ok & np.tile(has_stable, n_s))
+    x = s_values[start // n_alpha]
+    col = start % n_alpha
+    for _ in range(n_iter + 1):
+        dist = np.abs(x[:, None] - table_s[col])
+        nearest = np.argmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
+        done = np.take_along_axis(dist, nearest[:, None], axis=1)[:, 0] <= tol
+        result[start[done]] = table_i[col[done], nearest[done]]
+        start, x, col = start[~done], x[~done], col[~done]
+        if not len(start):
+            break
+        # one step of the interpolated map; NaN marks a failure
+        u = (x - s0) / spacing
+        lo = np.clip(np.floor(u), 0, n_s - 2).astype(np.int64)
+        t = u - lo
+        snap = SNAP * np.maximum(np.abs(x), spacing) / spacing
+        t = np.where(np.abs(t) <= snap, 0.0, np.where(np.abs(t - 1) <= snap, 1.0, t))
+        inside = (t >= 0) & (t <= 1)
+        a, b = nxt[lo * n_alpha + col], nxt[(lo + 1) * n_alpha + col]
+        a = np.where(t == 1.0, 0.0, a)  # on a node: the other corner does not matter
+        b = np.where(t == 0.0, 0.0, b)
+        with np.errstate(invalid="ignore"):
+            x = np.where(inside, (1 - t) * a + t * b, np.nan)
+        alive = np.isfinite(x)
+        start, x, col = start[alive], x[alive], col[alive]
+    return result.reshape(n_s, n_alpha)
+
+
+def stable_alpha_range(fp: FixedPoints) -> tuple[float, float] | None:
+    """(min, max) alpha [deg] with a stable fixed point, or None if there is none."""
+    a = fp.alpha[fp.stable]
+    if not len(a):
+        return None
+    return float(np.rad2deg(a.min())), float(np.rad2deg(a.max()))
+
+
+def branches(fp: FixedPoints, max_jump: float, max_gap: int = 2) -> np.ndarray:
+    """Branch label per fixed point: roots of nearby columns with s* within max_jump joined."""
+    label = np.full(len(fp), -1, dtype=np.int64)
+    ends: list[tuple[int, float]] = []  # per branch label: (last column, last s*)
+    for c in np.unique(fp.column):
+        here = np.flatnonzero(fp.column == c)
+        open_ = [b for b, (last, _) in enumerate(ends) if 0 < c - last <= max_gap]
+        pairs = sorted((abs(fp.s[i] - ends[b][1]), i, b) for i in here for b in open_)
+        taken: set[int] = set()
+        for dist, i, b in pairs:  # greedy matching, nearest first
+            if dist <= max_jump and label[i] < 0 and b not in taken:
+                label[i] = b
+                taken.add(b)
+        for i in here:
+            if label[i] < 0:
+                label[i] = len(ends)
+                ends.append((c, fp.s[i]))
+            else:
+                ends[label[i]] = (c, fp.s[i])
+    return label
+
+
+def _runs(stable: np.ndarray) -> list[tuple[int, int, bool]]:
+    """Maximal runs [start, stop) of equal stability, each extended by one point to join."""
+    cut = np.flatnonzero(np.diff(stable.astype(np.int8))) + 1
+    bounds = np.r_[0, cut, len(stable)]
+    return [(int(a), int(min(b + 1, len(stable))), bool(stable[a]))
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def _folds(fp: FixedPoints, label: np.ndarray, max_jump: float) -> list[tuple[int, int]]:
+    """Pairs of branch ends in the same column within max_jump: the two sides of a fold."""
+    ends = []
+    for b in np.unique(label):
+        idx = np.flatnonzero(label == b)
+        ends += [idx[np.argmin(fp.column[idx])], idx[np.argmax(fp.column[idx])]]
+    pairs, used = [], set()
+    for k, i in enumerate(ends):
+        for j in ends[k + 1:]:
+            if (label[i] != label[j] and fp.column[i] == fp.column[j] and i not in used
+                    and j not in used and abs(fp.s[i] - fp.s[j]) <= max_jump):
+                pairs.append((int(i), int(j)))
+                used |= {i, j}
+    return pairs
+
+
+def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
+          folds: list[tuple[int, int]]) -> None:
+    """One panel: infeasible and failing pixels, basins, fixed-point branches."""
+    for image, cmap, vmax in ((status, ListedColormap([FAIL_GRAY, INFEASIBLE_GRAY]), 1),
+                              (shade, ListedColormap(BASIN_COLORS), len(BASIN_COLORS) - 1)):
+        ax.imshow(image, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
+                  cmap=cmap, vmin=0, vmax=vmax)
+    a_fp = np.rad2deg(fp.alpha)
+    for b in np.unique(label):
+        idx = np.flatnonzero(label == b)
+        idx = idx[np.argsort(fp.column[idx], kind="stable")]
+        for lo, hi, stable in _runs(fp.stable[idx]):
+            seg = idx[lo:hi]
+            if len(seg) == 1:
+                ax.plot(a_fp[seg], fp.s[seg], ".", color="red", ms=4)
+            else:
+                ax.plot(a_fp[seg], fp.s[seg], "-" if stable else "--", color="red",
+                        lw=2.0 if stable else 1.4)
+    for i, j in folds:
+        ax.plot(a_fp[[i, j]], fp.s[[i, j]], ":", color="red", lw=1.4)
+
+
+def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float, float]:
+    """[min - pad, max + pad] of values, clipped to [lo, hi]."""
+    return max(float(values.min()) - pad, lo), min(float(values.max()) + pad, hi)
+
+
+def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
+                       fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram"
+                       ) -> Figure:
+    """fig:bifurcation: fixed points over alpha (stable solid, unstable dashed), basins shaded.
+
+    Left: every fixed point; right (if there are stable ones): the stable range enlarged.
+    """
+    s_values = np.asarray(s_values, float)
+    alpha_deg = np.rad2deg(np.asarray(alpha_values, float))
+    ds = (s_values[-1] - s_values[0]) / (len(s_values) - 1)
+    da = (alpha_deg[-1] - alpha_deg[0]) / (len(alpha_deg) - 1)
+    extent = (alpha_deg[0] - da / 2, alpha_deg[-1] + da / 2,
+              s_values[0] - ds / 2, s_values[-1] + ds / 2)
+    max_jump = 0.05 * (s_values[-1] - s_values[0])
+    label = branches(fp, max_jump)
+    folds = _folds(fp, label, max_jump)
+    # basins coloured by the branch of their fixed point
+    colour_of = {int(b): k % len(BASIN_COLORS) for k, b in enumerate(np.unique(label[fp.stable]))}
+    shade = np.full(basin.shape, np.nan)
+    inside = basin >= 0
+    shade[inside] = [colour_of[int(b)] for b in label[basin[inside]]]
+    status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
+
+    zoom = bool(fp.stable.any())
+    fig, axes = plt.subplots(1, 2 if zoom else 1, figsize=(10.5 if zoom else 7.0, 4.6),
+                             constrained_layout=True, squeeze=False,
+                             gridspec_kw={"width_ratios": [1.7, 1] if zoom else [1]})
+    main = axes[0, 0]
+    _draw(main, extent, status, shade, fp, label, folds)
+    a_fp = np.rad2deg(fp.alpha)
+    if len(fp):
+        main.set_xlim(*_window(a_fp, max(0.1 * np.ptp(a_fp), 5 * da, 1.0), *extent[:2]))
+    else:
+        main.set_xlim(*extent[:2])
+    main.set_ylim(*extent[2:])
+    main.set_title(title)
+    if zoom:
+        detail = axes[0, 1]
+        _draw(detail, extent, status, shade, fp, label, folds)
+        a_st = a_fp[fp.stable]
+        x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *extent[:2])
+        cols = (alpha_deg >= x_lo) & (alpha_deg <= x_hi)
+        near = (a_fp >= x_lo) & (a_fp <= x_hi)
+        s_in = np.r_[fp.s[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
+        y_lo, y_hi = _window(s_in, max(0.15 * np.ptp(s_in), 5 * ds), *extent[2:])
+        detail.set_xlim(x_lo, x_hi)
+        detail.set_ylim(y_lo, y_hi)
+        detail.set_title("stable range, enlarged")
+        main.indicate_inset((x_lo, y_lo, x_hi - x_lo, y_hi - y_lo), detail, edgecolor="0.3")
+    for ax in axes[0]:
+        ax.set_xlabel(r"angle of attack $\alpha$ [deg from vertical]")
+    main.set_ylabel(r"normalized apex height $s$ [1]")
+    handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
+               Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
+               Patch(color=BASIN_COLORS[0], label="basin of attraction"),
+               Patch(color=FAIL_GRAY, label="fails in one step"),
+               Patch(color=INFEASIBLE_GRAY, label="infeasible (foot under ground)")]
+    main.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
+    return fig
