@@ -5,6 +5,7 @@ defaults:
   - cluster: local
   - transition: default
   - robust: default
+  - sweep: default
   - figures: default
   - store: local
   - _self_

@@ -67,6 +67,24 @@ class RobustConfig:
 
 
 @dataclass
+class SweepConfig:
+    """Energy sweep (paper Fig. stepdown): S_R of the run's model at each total energy."""
+
+    enabled: bool = False
+    energies_J: list[float] = field(default_factory=lambda: [1860.0, *range(1000, 7201, 200)])
+    eta_deg: float = 7.5
+    mode: str = "one_step"
+    speeds_mps: list[float] = field(default_factory=lambda: [3.2, 5.8, 10.8])  # isolines
+
+
+@dataclass
+class CompareConfig:
+    """Models to compute side by side (each a full model config: /model@compare.models.X)."""
+
+    models: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
 class FiguresConfig:
     dpi: int = 200
     pdf: bool = False
@@ -82,6 +100,8 @@ class Config:
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     transition: TransitionConfig = field(default_factory=TransitionConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
+    sweep: SweepConfig = field(default_factory=SweepConfig)
+    compare: CompareConfig = field(default_factory=CompareConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 
@@ -122,6 +142,7 @@ def register() -> None:
     cs.store(group="cluster", name="cluster_schema", node=ClusterConfig)
     cs.store(group="transition", name="transition_schema", node=TransitionConfig)
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
+    cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
     for name, module in model_modules().items():
@@ -206,21 +227,67 @@ def _resolve(cfg: DictConfig) -> RunSpec:
                    bool(cfg.force), cfg.progress)
 
 
-def _checked_robust(cfg: DictConfig, axes: list[Axis]) -> RobustConfig:
+@dataclass(frozen=True)
+class Plan:
+    """All runs one invocation makes: the main model(s), and the energy sweep's variants."""
+
+    main: tuple[RunSpec, ...]  # one model, or the models of ``compare``
+    sweep: tuple[RunSpec, ...]  # the sweep model at each energy (empty: no sweep)
+    sweep_config: SweepConfig
+
+    @property
+    def all(self) -> tuple[RunSpec, ...]:
+        return self.main + self.sweep
+
+
+def resolve_plan(cfg: DictConfig) -> Plan:
+    """Check everything an invocation will compute before anything runs (SPEC §8)."""
+    compare = cfg.compare.models
+    if compare:
+        main = []
+        for name in compare:
+            sub = cfg.copy()
+            sub.model = compare[name]
+            main.append(resolve(sub))
+    else:
+        main = [resolve(cfg)]
+    sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
+    variants: list[RunSpec] = []
+    if sweep.enabled:
+        base = resolve(cfg)
+        if not hasattr(base.params, "energy"):
+            raise ConfigError(f"sweep.energies_J: model '{base.model}' has no energy parameter")
+        if not sweep.energies_J:
+            raise ConfigError("sweep.energies_J: empty; give at least one energy")
+        if sweep.mode not in ("invariant", "one_step"):
+            raise ConfigError(f"sweep.mode: unknown mode '{sweep.mode}' (invariant, one_step)")
+        _checked_robust(cfg, list(base.axes), [sweep.eta_deg], "sweep.eta_deg")
+        for energy in sweep.energies_J:
+            params = dataclasses.replace(base.params, energy=float(energy))
+            problems = base.module.check(params)
+            if problems:
+                raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
+            variants.append(dataclasses.replace(base, params=params))
+    return Plan(tuple(main), tuple(variants), sweep)
+
+
+def _checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None = None,
+                    key: str = "robust.eta_deg") -> RobustConfig:
     robust = RobustConfig(**OmegaConf.to_container(cfg.robust, resolve=True))
     for mode in robust.modes:
         if mode not in ("invariant", "one_step"):
             raise ConfigError(f"robust.modes: unknown mode '{mode}' (invariant, one_step)")
+    levels = robust.eta_deg if levels is None else levels
     actions = [a for a in axes if a.role == "action"]
-    if robust.eta_deg and len(actions) != 1:
-        raise ConfigError(f"robust.eta_deg: needs a model with one action axis "
+    if levels and len(actions) != 1:
+        raise ConfigError(f"{key}: needs a model with one action axis "
                           f"(this one has {len(actions)})")
-    for eta in robust.eta_deg:
+    for eta in levels:
         if not math.isfinite(eta) or eta < 0:
-            raise ConfigError(f"robust.eta_deg: noise must be finite and >= 0 (got {eta})")
+            raise ConfigError(f"{key}: noise must be finite and >= 0 (got {eta})")
         width = actions[0].hi - actions[0].lo
         if 2 * eta > width:
-            raise ConfigError(f"robust.eta_deg: a noise box of +-{eta} is wider than the "
+            raise ConfigError(f"{key}: a noise box of +-{eta} is wider than the "
                               f"action range [{actions[0].lo}, {actions[0].hi}]")
     return robust
 

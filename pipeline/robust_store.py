@@ -9,6 +9,7 @@ the threshold.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -72,13 +73,20 @@ def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners:
     return result, False
 
 
+@dataclass
+class RobustResults:
+    rows: list[dict[str, Any]]  #: one per (mode, eta): sizes and the store
+    thresholds: dict[str, dict[str, Any]]  #: per mode
+    sets: dict[tuple[str, float], RobustSets]  #: per (mode, eta)
+    status: dict[str, Any]
+
+
 def robust_stage(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.ndarray,
-                 config: dict[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Any],
-                                                  dict[str, Any]]:
-    """All configured noise levels and modes, and the thresholds: (rows, thresholds, status)."""
+                 config: dict[str, Any]) -> RobustResults:
+    """All configured noise levels and modes, and the thresholds."""
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
-    rows, reused, total = [], 0, 0
+    rows, reused, total, by_level = [], 0, 0, {}
     n_q, n_s = sets.q_v.size, sets.s_v.size
     for mode in spec.robust.modes:
         for eta in spec.robust.eta_deg:
@@ -86,6 +94,7 @@ def robust_stage(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.
                                                      config)
             reused += was_reused
             total += 1
+            by_level[(mode, eta)] = r
             q, s = int(r.q_r.sum()), int(r.s_r.sum())
             rows.append({"mode": mode, "eta_deg": eta,
                          "eta_grid_deg": r.half_widths[0] * grid.action_axes[0].spacing,
@@ -99,4 +108,5 @@ def robust_stage(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.
             total += 1
     action = "reused" if total and reused == total else "computed"
     why = (f"{reused} of {total} stores reused" if total else "no noise levels configured")
-    return rows, thresholds, {"action": action, "why": why, "seconds": time.perf_counter() - t0}
+    return RobustResults(rows, thresholds, by_level,
+                         {"action": action, "why": why, "seconds": time.perf_counter() - t0})

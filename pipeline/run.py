@@ -1,4 +1,8 @@
-"""One run: transition map -> viable sets -> figure -> report (``run(cfg)`` is what tests call)."""
+"""One invocation: transition maps (all in one Dask graph) -> per model: viable sets, robust
+sets and thresholds, fixed points, figures, report -> energy sweep -> comparison.
+
+``run(cfg)`` is what ``python -m pipeline`` calls and what tests call directly.
+"""
 
 from __future__ import annotations
 
@@ -6,18 +10,22 @@ import json
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
-from pipeline.config import RunSpec, resolve
-from pipeline.robust_store import robust_stage
-from pipeline.stages import figures, report
+from pipeline.config import Plan, RunSpec, resolve_plan
+from pipeline.robust_store import RobustResults, ensure_robust_store, robust_stage
+from pipeline.stages import comparison, figures, report
 from pipeline.stages.grid import Grid
+from pipeline.stages.viable import ViableSets
 from pipeline.transition_store import (
-    execute_transition_plan,
+    TransitionPlan,
+    compute_transition_stores,
     plan_transition_store,
     show_progress,
 )
@@ -35,46 +43,112 @@ def output_dir() -> Path:
     return Path.cwd()
 
 
-def _log_stage(stage: str, status: dict[str, Any]) -> None:
+def _log_stage(stage: str, status: dict[str, Any], model: str = "") -> None:
     extra = ""
     if status.get("chunks_total"):
         extra = f", {status['chunks_computed']}/{status['chunks_total']} chunks"
-    log.info("stage %s: %s in %.2f s (%s%s)", stage, status["action"], status["seconds"],
-             status["why"], extra)
+    where = f" [{model}]" if model else ""
+    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status["action"],
+             status["seconds"], status["why"], extra)
+
+
+@dataclass
+class ModelResult:
+    """What later stages (sweep, comparison) need of one model's run."""
+
+    spec: RunSpec
+    grid: Grid
+    outcome: np.ndarray
+    next_state: np.ndarray
+    sets: ViableSets
+    robust: RobustResults
+    report: dict[str, Any]
 
 
 def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     """Run the pipeline for one composed config; returns the report (also written to disk)."""
     t_start = time.perf_counter()
-    spec: RunSpec = resolve(cfg)  # raises ConfigError before anything is computed
+    plan: Plan = resolve_plan(cfg)  # raises ConfigError before anything is computed
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     config = OmegaConf.to_container(cfg, resolve=True)
-    stages: dict[str, dict[str, Any]] = {}
 
     t0 = time.perf_counter()
-    plan = plan_transition_store(spec, config)
-    if plan.todo:
-        from pipeline.cluster import dask_client  # Dask only when there is work for it
+    plans = [plan_transition_store(spec, config) for spec in plan.all]
+    unique = list({p.ref.url: p for p in plans}.values())
+    compute_transition_stores(unique, plan.main[0].cluster, show_progress(plan.main[0].progress))
+    seconds = time.perf_counter() - t0
+    statuses = [_transition_status(p, seconds) for p in plans]
 
-        with dask_client(spec.cluster) as client:
-            execute_transition_plan(plan, client, show_progress(spec.progress))
-    stages["transition"] = {
-        "action": "computed" if plan.todo else "reused", "why": plan.why,
-        "seconds": time.perf_counter() - t0, "chunks_computed": len(plan.todo),
-        "chunks_total": plan.total}
-    _log_stage("transition", stages["transition"])
-    ref = plan.ref
+    compare = len(plan.main) > 1
+    results = []
+    for spec, tplan, status in zip(plan.main, plans, statuses, strict=False):
+        model_out = out / spec.model if compare else out
+        results.append(analyse_model(spec, tplan, status, config, model_out, t_start))
+    if not compare:
+        rep = results[0].report
+        if plan.sweep:
+            rep["sweep"] = sweep_stage(plan, plans[len(plan.main):], config, out)
+            _write_report(rep, out, t_start)
+        return rep
+    rep = {"experiment": "compare", "models": [r.spec.model for r in results],
+           "reports": {r.spec.model: r.report for r in results}}
+    rep["comparison"] = comparison_stage(results, out)
+    rep["paper"] = {"published": comparison.PUBLISHED, "ours": rep["comparison"]}
+    if plan.sweep:
+        rep["sweep"] = sweep_stage(plan, plans[len(plan.main):], config, out)
+    _write_report(rep, out, t_start, markdown=False)
+    (out / "report.md").write_text(comparison_markdown(rep))
+    return rep
+
+
+def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
+    """Side-by-side numbers of the models (needs equal grids for set equality)."""
+    t0 = time.perf_counter()
+    if len({r.grid.shape for r in results}) != 1 or len(results) != 2:
+        raise ValueError("the comparison needs exactly two models on the same grid")
+    ours = comparison.compare_models(
+        {r.spec.model: r.sets.s_v for r in results},
+        {r.spec.model: int(r.sets.q_v.sum()) for r in results},
+        {r.spec.model: r.robust.thresholds for r in results},
+        {r.spec.model: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
+    _log_stage("comparison", {"action": "computed", "why": "from the models' stores",
+                              "seconds": time.perf_counter() - t0})
+    return ours
+
+
+def comparison_markdown(rep: dict[str, Any]) -> str:
+    """The comparison report: the table beside the paper, then each model's summary."""
+    models = rep["models"]
+    grids = {m: rep["reports"][m]["grid"] for m in models}
+    lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {grids}", "",
+             "## Beside the published values (SPEC §7)", "",
+             comparison.markdown_table(rep["comparison"], models)]
+    for m in models:
+        lines += [f"## {m}", "", f"See `{m}/report.md`.", ""]
+    return "\n".join(lines)
+
+
+def _transition_status(plan: TransitionPlan, seconds: float) -> dict[str, Any]:
+    return {"action": "computed" if plan.todo else "reused", "why": plan.why,
+            "seconds": seconds, "chunks_computed": len(plan.todo), "chunks_total": plan.total}
+
+
+def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
+                  config: dict[str, Any], out: Path, t_start: float) -> ModelResult:
+    """Everything downstream of one model's transition store; writes its figure and report."""
+    out.mkdir(parents=True, exist_ok=True)
+    stages: dict[str, dict[str, Any]] = {"transition": status}
+    _log_stage("transition", status, spec.model)
+    ref = tplan.ref
     outcome, next_state = load_transition(ref)
-
     grid = Grid(spec.axes)
     corners = grid_corners(grid, next_state)
     viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, outcome, corners, config)
-    _log_stage("viable", stages["viable"])
-
-    robust_rows, thresholds, stages["robust"] = robust_stage(spec, viable_ref, sets, corners,
-                                                             config)
-    _log_stage("robust", stages["robust"])
+    _log_stage("viable", stages["viable"], spec.model)
+    robust = robust_stage(spec, viable_ref, sets, corners, config)
+    stages["robust"] = robust.status
+    _log_stage("robust", stages["robust"], spec.model)
 
     t0 = time.perf_counter()
     label = spec.module.TRANSITION_FIGURE
@@ -86,32 +160,62 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
                          spec.figures.pdf)
     stages["figures"] = {"action": "computed", "why": "figures are always drawn",
                          "seconds": time.perf_counter() - t0, "files": paths}
-    _log_stage("figures", stages["figures"])
+    _log_stage("figures", stages["figures"], spec.model)
 
     counts = report.set_counts(outcome, sets)
     rep: dict[str, Any] = {
         "model": spec.model,
         "grid": {a.name: a.n for a in spec.axes},
         "axes": {a.name: {"lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit} for a in spec.axes},
-        "params": {k: v for k, v in vars(spec.params).items()},
+        "params": dict(vars(spec.params)),
         "stores": {"transition": ref.url, "viable": viable_ref.url},
         "counts": counts,
         "fractions": report.fractions(counts),
         "hypervolume": counts["Q_V"] / counts["Q"],
         "outcomes": report.outcome_fractions(outcome, OUTCOME_NAMES),
         "viable_iterations": sets.iterations,
-        "robust": robust_rows,
-        "threshold_deg": {m: thresholds.get(m) for m in ("invariant", "one_step")},
+        "robust": robust.rows,
+        "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": stages,
         "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
-                  "ours": report.ours(spec.model, counts)},
+                  "ours": report.ours(spec.model, counts, robust.thresholds)},
     }
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
-    rep["timings_s"] = {k: v["seconds"] for k, v in stages.items()}
+    _write_report(rep, out, t_start)
+    return ModelResult(spec, grid, outcome, next_state, sets, robust, rep)
+
+
+def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
+                out: Path) -> dict[str, Any]:
+    """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
+    t0 = time.perf_counter()
+    sw = plan.sweep_config
+    rows, reused = [], 0
+    for spec, tplan in zip(plan.sweep, plans, strict=True):
+        outcome, next_state = load_transition(tplan.ref)
+        grid = Grid(spec.axes)
+        corners = grid_corners(grid, next_state)
+        vref, sets, vstatus = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
+        _, r, was_reused = ensure_robust_store(spec, vref, sets, corners, sw.mode, (sw.eta_deg,),
+                                               config)
+        reused += (vstatus["action"] == "reused") and was_reused and not tplan.todo
+        rows.append({"energy_J": spec.params.energy, "S_V": sets.s_v.tolist(),
+                     "S_R": r.s_r.tolist(), "S_V_count": int(sets.s_v.sum()),
+                     "S_R_count": int(r.s_r.sum()), "store": tplan.ref.url})
+    status = {"action": "reused" if reused == len(rows) else "computed",
+              "why": f"{len(rows)} energies, {reused} fully cached",
+              "seconds": time.perf_counter() - t0}
+    _log_stage("sweep", status, plan.sweep[0].model)
+    return {"model": plan.sweep[0].model, "eta_deg": sw.eta_deg, "mode": sw.mode,
+            "speeds_mps": sw.speeds_mps, "levels": sorted(rows, key=lambda r: r["energy_J"]),
+            "status": status}
+
+
+def _write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool = True) -> None:
+    rep["timings_s"] = {k: v["seconds"] for k, v in rep.get("stages", {}).items()}
     rep["timings_s"]["total"] = time.perf_counter() - t_start
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
-    (out / "report.md").write_text(report.markdown(rep))
-    log.info("report: %s (total %.2f s)", os.fspath(out / "report.json"),
-             rep["timings_s"]["total"])
-    return rep
+    if markdown:
+        (out / "report.md").write_text(report.markdown(rep))
+    log.info("report: %s (%.2f s)", os.fspath(out / "report.json"), rep["timings_s"]["total"])

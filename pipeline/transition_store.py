@@ -22,7 +22,7 @@ from zarr.errors import ContainsGroupError
 from models.base import OUTCOME_NAMES
 from pipeline import cache
 from pipeline.cache import StoreRef
-from pipeline.config import RunSpec
+from pipeline.config import ClusterConfig, RunSpec
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.transition import simulate_chunk
 
@@ -151,17 +151,47 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     return TransitionPlan(ref, job, todo, int(done.size), why)
 
 
-def execute_transition_plan(plan: TransitionPlan, client: Client, progress: bool) -> None:
-    """Fan the missing chunks out on ``client``; mark the store complete when all are in."""
+def execute_transition_plans(plans: list[TransitionPlan], client: Client,
+                             progress: bool) -> None:
+    """Fan the missing chunks of every plan out on ``client`` at once (one graph); mark each
+    store complete as soon as all its chunks are in."""
     from distributed import as_completed
 
-    futures = client.map(write_chunk, list(plan.todo), job=plan.job, pure=False)
-    bar = tqdm(total=plan.total, initial=plan.total - len(plan.todo), unit="chunk",
-               disable=not progress, desc=f"{STAGE} {plan.job.model}", file=sys.stderr)
+    pending = {p.ref.url: len(p.todo) for p in plans}
+    by_url = {p.ref.url: p for p in plans}
+    futures, owner = [], {}
+    for plan in plans:
+        submitted = client.map(write_chunk, list(plan.todo), job=plan.job, pure=False)
+        futures += submitted
+        owner.update({f.key: plan.ref.url for f in submitted})
+    total = sum(p.total for p in plans)
+    bar = tqdm(total=total, initial=total - len(futures), unit="chunk", disable=not progress,
+               desc=f"{STAGE} ({len(plans)} stores)", file=sys.stderr)
     for future in as_completed(futures):
         future.result()  # re-raise a worker's error here
         bar.update(1)
+        url = owner[future.key]
+        pending[url] -= 1
+        if pending[url] == 0:
+            _finish(by_url[url])
     bar.close()
+
+
+def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfig,
+                              progress: bool) -> None:
+    """Compute what the plans lack, all in one Dask graph (no cluster if nothing is missing)."""
+    todo = [p for p in plans if p.todo]
+    for plan in plans:
+        if not plan.todo and not cache.is_complete(plan.ref.url):
+            _finish(plan)  # killed after its last chunk but before it was marked complete
+    if todo:
+        from pipeline.cluster import dask_client  # Dask only when there is work for it
+
+        with dask_client(cluster) as client:
+            execute_transition_plans(todo, client, progress)
+
+
+def _finish(plan: TransitionPlan) -> None:
     if not cache.open_group(plan.ref.url)["chunk_complete"][...].all():
         raise RuntimeError(f"{plan.ref.url}: chunks missing after the fan-out")
     cache.mark_complete(plan.ref.url)

@@ -175,13 +175,13 @@ def test_multirun_shares_one_cache(tmp_path):
     reports = sorted((tmp_path / "sweep").glob("*/report.json"))
     assert [json.loads(p.read_text())["model"] for p in reports] == ["slip", "nslip"]
     log = first.stdout.splitlines()
-    assert sum("stage transition: computed" in ln for ln in log) == 2
-    assert sum("stage viable: computed" in ln for ln in log) == 2
+    assert sum("stage transition [" in ln and "]: computed" in ln for ln in log) == 2
+    assert sum("stage viable [" in ln and "]: computed" in ln for ln in log) == 2
     assert sum("dashboard http://" in ln for ln in log) == 2
     assert not [ln for ln in log if "[distributed." in ln], "Dask's INFO lines leak into the log"
     second = run_cli(*args, cwd=tmp_path)
     assert second.returncode == 0, second.stderr
-    assert second.stdout.count("stage transition: reused") == 2, second.stdout
+    assert second.stdout.count("]: reused in") == 6, second.stdout  # transition, viable, robust
 
 
 def _run_in_daemon(cfg_yaml: str, out: str, queue) -> None:

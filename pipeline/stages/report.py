@@ -17,12 +17,15 @@ PAPER = {
 }
 
 
-def ours(model: str, counts: dict[str, int]) -> dict[str, Any]:
+def ours(model: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
     """This run's values that the published ones (PAPER) are compared with."""
+    one_step = thresholds.get("one_step") or {}
     return {"S_V": counts["S_V"], "S_V/S": counts["S_V"] / counts["S"], "Q_V": counts["Q_V"],
-            "Q_V/Q": counts["Q_V"] / counts["Q"], "Q_R_empty_above_deg": None,
-            "note": "Q_V ratio and S_V equality need both models (comparison stage); "
-                    "thresholds need the robust-sets stage"}
+            "Q_V/Q": counts["Q_V"] / counts["Q"],
+            "Q_R_empty_above_deg": one_step.get("last_nonempty"),
+            "Q_R_empty_from_deg": one_step.get("first_empty"),
+            "note": "thresholds in one_step mode (the one that reproduces the paper's); the "
+                    "Q_V ratio and S_V equality need both models (+experiment=paper)"}
 
 
 def set_counts(outcome: np.ndarray, sets: ViableSets) -> dict[str, int]:

@@ -1,0 +1,13 @@
+# @package _global_
+# python -m pipeline +experiment=paper : SLIP and NSLIP on the paper's 800 x 800 grid, side by
+# side (fig:rummelT with SLIP's Q_V, fig:robustNoiseLevels, fig:setsize), the NSLIP energy
+# sweep at eta = 7.5 deg (fig:stepdown), the SLIP bifurcation diagram, and a report beside the
+# published values (SPEC §7).
+defaults:
+  - /model@compare.models.slip: slip
+  - /model@compare.models.nslip: nslip
+  - override /model: nslip
+
+grid: 800
+sweep:
+  enabled: true

@@ -1,0 +1,80 @@
+"""Comparison of models on the same grid (paper Section IV-A, SPEC §7): our numbers beside the
+published ones.
+
+Compared: the viability kernels S_V (equal as sets?), |Q_V| of each model and the ratio
+|Q_V(b)| / |Q_V(a)|, the noise thresholds per mode, and the noise levels below which the
+robust state sets S_R of the two models are equal.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+PUBLISHED = {
+    "S_V_equal": True,
+    "Q_V_ratio_nslip_over_slip": 1.36,
+    "threshold_deg": {"slip": 10.75, "nslip": 20.00},
+    "S_R_equal_below_deg": 5.0,
+}
+
+
+def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
+                   thresholds: dict[str, dict[str, Any]],
+                   s_r: dict[str, dict[tuple[str, float], np.ndarray]]) -> dict[str, Any]:
+    """Side-by-side table of two models (dict order: reference model first, e.g. slip, nslip).
+
+    ``s_r[model][(mode, eta_deg)]`` are the robust state sets at the configured noise levels."""
+    a, b = list(s_v)
+    ours: dict[str, Any] = {
+        "S_V_equal": bool(np.array_equal(s_v[a], s_v[b])),
+        "S_V": {m: int(v.sum()) for m, v in s_v.items()},
+        "S_V_differing_states": int(np.count_nonzero(s_v[a] != s_v[b])),
+        "Q_V": dict(q_v_count),
+        f"Q_V_ratio_{b}_over_{a}": q_v_count[b] / q_v_count[a] if q_v_count[a] else None,
+        "threshold_deg": {mode: {m: (thresholds[m].get(mode) or {}).get("last_nonempty")
+                                 for m in thresholds} for mode in ("one_step", "invariant")},
+        "S_R_equal_below_deg": {},
+    }
+    for mode in ("one_step", "invariant"):
+        levels = sorted(eta for (md, eta) in s_r[a] if md == mode and (md, eta) in s_r[b])
+        equal = [eta for eta in levels if np.array_equal(s_r[a][(mode, eta)], s_r[b][(mode, eta)])]
+        # the largest configured level up to which every level has equal S_R
+        upto = None
+        for eta in levels:
+            if eta not in equal:
+                break
+            upto = eta
+        ours["S_R_equal_below_deg"][mode] = {"equal_at": equal, "equal_up_to": upto,
+                                             "levels": levels}
+    return ours
+
+
+def markdown_table(ours: dict[str, Any], models: list[str]) -> str:
+    """The comparison as a Markdown table, published values beside ours."""
+    a, b = models
+    ratio = ours.get(f"Q_V_ratio_{b}_over_{a}")
+    rows = [
+        ("S_V equal for both models", PUBLISHED["S_V_equal"],
+         f"{ours['S_V_equal']} ({ours['S_V'][a]} vs {ours['S_V'][b]} states, "
+         f"{ours['S_V_differing_states']} differ)"),
+        (f"Q_V size ratio {b} / {a}", PUBLISHED["Q_V_ratio_nslip_over_slip"],
+         "n/a" if ratio is None else f"{ratio:.3f}"),
+    ]
+    for m in models:
+        th = ours["threshold_deg"]
+        rows.append((f"Q_R empty above, {m} (one_step) [deg]",
+                     PUBLISHED["threshold_deg"].get(m, "n/a"), _deg(th["one_step"][m])))
+        rows.append((f"Q_R empty above, {m} (invariant) [deg]", "n/a",
+                     _deg(th["invariant"][m])))
+    sr = ours["S_R_equal_below_deg"]["one_step"]
+    rows.append(("S_R equal for both below [deg] (one_step)", PUBLISHED["S_R_equal_below_deg"],
+                 f"equal up to {sr['equal_up_to']} of levels {sr['levels']}"))
+    lines = ["| quantity | paper | ours |", "| --- | --- | --- |"]
+    lines += [f"| {q} | {p} | {o} |" for q, p, o in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _deg(value: float | None) -> str:
+    return "none (empty at 0)" if value is None else f"{value:.2f}"
