@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from models.base import OUTCOME_NAMES
 from pipeline.config import Plan, RunSpec, resolve_plan
 from pipeline.robust_store import RobustResults, ensure_robust_store, robust_stage
-from pipeline.stages import comparison, figures, report
+from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
 from pipeline.stages.grid import Grid
 from pipeline.stages.viable import ViableSets
 from pipeline.transition_store import (
@@ -62,6 +63,7 @@ class ModelResult:
     next_state: np.ndarray
     sets: ViableSets
     robust: RobustResults
+    fixed: bifurcation.FixedPoints | None
     report: dict[str, Any]
 
 
@@ -112,6 +114,18 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
         {r.spec.model: int(r.sets.q_v.sum()) for r in results},
         {r.spec.model: r.robust.thresholds for r in results},
         {r.spec.model: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
+    models = [r.spec.model for r in results]
+    spec = results[0].spec
+    ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
+    for r in results:
+        outline = None if r is ref else (ref.sets.q_v, f"{ref.spec.model.upper()} Q_V")
+        fig = figures.transition_map_figure(r.grid, r.outcome, r.next_state, _map_title(r.spec),
+                                            r.fixed, outline)
+        _save(fig, out, r.spec.module.TRANSITION_FIGURE, r.spec)
+    if (out / ref.spec.model / "fig_bifurcation.png").exists():
+        shutil.copy(out / ref.spec.model / "fig_bifurcation.png", out / "fig_bifurcation.png")
+    robust_figures(models, results[0].grid, {r.spec.model: r.sets for r in results},
+                   {r.spec.model: r.robust for r in results}, out, spec)
     _log_stage("comparison", {"action": "computed", "why": "from the models' stores",
                               "seconds": time.perf_counter() - t0})
     return ours
@@ -150,14 +164,22 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
     stages["robust"] = robust.status
     _log_stage("robust", stages["robust"], spec.model)
 
+    fixed, bif = None, None
+    if grid.n_state == 1 and len(grid.axes) == 2:
+        fixed, bif, stages["bifurcation"] = bifurcation_stage(spec, grid, outcome, next_state)
+        _log_stage("bifurcation", stages["bifurcation"], spec.model)
+
     t0 = time.perf_counter()
-    label = spec.module.TRANSITION_FIGURE
-    title = f"{spec.model.upper()} transition map"
-    if hasattr(spec.params, "energy"):
-        title += f", E = {spec.params.energy:g} J"
-    fig = figures.transition_map_figure(grid, outcome, next_state, title)
-    paths = figures.save(fig, str(out / label.replace(":", "_")), spec.figures.dpi,
-                         spec.figures.pdf)
+    fig = figures.transition_map_figure(grid, outcome, next_state, _map_title(spec), fixed)
+    paths = _save(fig, out, spec.module.TRANSITION_FIGURE, spec)
+    if fixed is not None:
+        paths += _save(bifurcation.bifurcation_figure(
+            grid.axes[0].si_values(), grid.axes[1].si_values(), outcome, fixed, bif["basin"],
+            title=f"{spec.model.upper()} bifurcation diagram" + _energy(spec)), out,
+            "fig:bifurcation", spec)
+    if robust.rows and len(grid.axes) == 2:
+        paths += robust_figures([spec.model], grid, {spec.model: sets},
+                                {spec.model: robust}, out, spec)
     stages["figures"] = {"action": "computed", "why": "figures are always drawn",
                          "seconds": time.perf_counter() - t0, "files": paths}
     _log_stage("figures", stages["figures"], spec.model)
@@ -180,10 +202,63 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
         "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
                   "ours": report.ours(spec.model, counts, robust.thresholds)},
     }
+    if fixed is not None:
+        rep["bifurcation"] = {k: v for k, v in bif.items() if k != "basin"}
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
     _write_report(rep, out, t_start)
-    return ModelResult(spec, grid, outcome, next_state, sets, robust, rep)
+    return ModelResult(spec, grid, outcome, next_state, sets, robust, fixed, rep)
+
+
+def _energy(spec: RunSpec) -> str:
+    return f", E = {spec.params.energy:g} J" if hasattr(spec.params, "energy") else ""
+
+
+def _map_title(spec: RunSpec) -> str:
+    return f"{spec.model.upper()} transition map" + _energy(spec)
+
+
+def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state: np.ndarray
+                      ) -> tuple[bifurcation.FixedPoints, dict[str, Any], dict[str, Any]]:
+    """Period-1 fixed points of the passive map per action column (root finding on the model
+    itself), their stability, and basins of attraction on the grid."""
+    t0 = time.perf_counter()
+    s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
+
+    def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return spec.module.step(spec.params, points, spec.transition.tol)
+
+    fp = bifurcation.fixed_points(step, s_si, a_si, outcome, next_state)
+    basin = bifurcation.basins(s_si, outcome, next_state, fp)
+    stable = bifurcation.stable_alpha_range(fp)
+    summary = {"stable_alpha_range_deg": list(stable) if stable else None,
+               "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
+               "max_residual": float(np.max(fp.residual)) if len(fp) else None,
+               "basin_points": int((basin >= 0).sum()), "basin": basin}
+    status = {"action": "computed", "why": "root finding on the model (cheap, not cached)",
+              "seconds": time.perf_counter() - t0}
+    return fp, summary, status
+
+
+def _save(fig, out: Path, label: str, spec: RunSpec) -> list[str]:
+    return figures.save(fig, str(out / label.replace(":", "_")), spec.figures.dpi,
+                        spec.figures.pdf)
+
+
+def robust_figures(models: list[str], grid: Grid, sets: dict[str, ViableSets],
+                   robust: dict[str, RobustResults], out: Path, spec: RunSpec) -> list[str]:
+    """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize."""
+    paths = []
+    s_values, alpha_deg = grid.axes[0].values(), grid.axes[1].values()
+    for mode in spec.robust.modes:
+        q_r = {m: [(eta, robust[m].sets[(mode, eta)].q_r) for eta in spec.robust.eta_deg]
+               for m in models}
+        fig = comparison_figures.robust_noise_levels_figure(
+            s_values, alpha_deg, {m: sets[m].q_v for m in models}, q_r, mode)
+        label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
+        paths += _save(fig, out, label, spec)
+    fig = comparison_figures.setsize_figure({m: robust[m].rows for m in models})
+    return paths + _save(fig, out, "fig:setsize", spec)
 
 
 def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
@@ -203,12 +278,19 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
         rows.append({"energy_J": spec.params.energy, "S_V": sets.s_v.tolist(),
                      "S_R": r.s_r.tolist(), "S_V_count": int(sets.s_v.sum()),
                      "S_R_count": int(r.s_r.sum()), "store": tplan.ref.url})
+    rows.sort(key=lambda r: r["energy_J"])
+    spec = plan.sweep[0]
+    fig = comparison_figures.stepdown_figure(
+        [r["energy_J"] for r in rows], spec.axes[0].values(),
+        np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
+        spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode)
+    _save(fig, out, "fig:stepdown", spec)
     status = {"action": "reused" if reused == len(rows) else "computed",
-              "why": f"{len(rows)} energies, {reused} fully cached",
+              "why": f"{len(rows)} energies, {reused} fully cached; figure drawn",
               "seconds": time.perf_counter() - t0}
     _log_stage("sweep", status, plan.sweep[0].model)
     return {"model": plan.sweep[0].model, "eta_deg": sw.eta_deg, "mode": sw.mode,
-            "speeds_mps": sw.speeds_mps, "levels": sorted(rows, key=lambda r: r["energy_J"]),
+            "speeds_mps": sw.speeds_mps, "levels": rows,
             "status": status}
 
 

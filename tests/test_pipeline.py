@@ -243,3 +243,36 @@ def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch, setting, tty, c
     else:
         monkeypatch.setenv("CI", ci)
     assert show_progress(setting) is expected
+
+
+@pytest.mark.slow
+def test_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
+    """+experiment=paper end to end: both models, comparison, sweep, every figure."""
+    cfg = make_cfg("+experiment=paper", "grid=40", "sweep.energies_J=[1860,2500,4000]")
+    rep = run(cfg, out_dir=tmp_path / "run")
+    out = tmp_path / "run"
+    for name in ("fig_slipT", "fig_rummelT", "fig_robustNoiseLevels",
+                 "fig_robustNoiseLevels_invariant", "fig_setsize", "fig_stepdown",
+                 "fig_bifurcation"):
+        assert (out / f"{name}.png").stat().st_size > 10_000, name
+    assert rep["models"] == ["slip", "nslip"]
+    slip, nslip = rep["reports"]["slip"], rep["reports"]["nslip"]
+    cmp_ = rep["comparison"]
+    assert cmp_["Q_V"] == {"slip": slip["counts"]["Q_V"], "nslip": nslip["counts"]["Q_V"]}
+    assert cmp_["Q_V_ratio_nslip_over_slip"] == pytest.approx(
+        nslip["counts"]["Q_V"] / slip["counts"]["Q_V"])
+    assert cmp_["threshold_deg"]["one_step"]["slip"] == slip["threshold_deg"]["one_step"][
+        "last_nonempty"]
+    assert rep["paper"]["published"]["threshold_deg"] == {"slip": 10.75, "nslip": 20.0}
+    assert "| quantity | paper | ours |" in (out / "report.md").read_text()
+    # the sweep: one level per energy, sorted, and the nominal energy is the main NSLIP store
+    levels = rep["sweep"]["levels"]
+    assert [lv["energy_J"] for lv in levels] == [1860.0, 2500.0, 4000.0]
+    assert levels[0]["store"] == nslip["stores"]["transition"]
+    assert levels[0]["S_V_count"] == nslip["counts"]["S_V"]
+    assert all(lv["S_R_count"] <= lv["S_V_count"] for lv in levels)
+    # the bifurcation: fixed points are roots of the model, inside the alpha range
+    bif = slip["bifurcation"]
+    assert bif["stable_fixed_points"] > 0 and bif["max_residual"] < 1e-9
+    lo, hi = bif["stable_alpha_range_deg"]
+    assert -10 <= lo <= hi <= 70

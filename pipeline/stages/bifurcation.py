@@ -7,7 +7,8 @@ method on the model itself (not the grid), so |P(s*) - s*| < 1e-9 however coarse
 a bracket in which the model fails, or whose root is a jump of P rather than a zero of d,
 is dropped. The slope P'(s*) is a Richardson-extrapolated central difference on the model,
     D(h) = (P(s* + h) - P(s* - h)) / (2 h),   P' = (4 D(h) - D(2 h)) / 3 + O(h^4),
-(one-sided, second order, where one side fails); s* is stable iff |P'(s*)| < 1.
+(a plain central or a one-sided second-order difference where a stencil point fails; NaN if
+both sides fail); s* is stable iff |P'(s*)| < 1.
 
 Basins. At a fixed alpha, a state s_0 is in the basin of the stable fixed point s* if its
 iterates s_{k+1} = P(s_k) converge to s*. The map is the cached column interpolated
@@ -96,11 +97,13 @@ def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
     offsets = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) * h
     p = _evaluate(step, (s[:, None] + offsets).ravel(), np.repeat(alpha, 5)).reshape(-1, 5)
     m2, m1, p0, p1, p2 = p.T
-    central = (8 * (p1 - m1) - (p2 - m2)) / (12 * h)  # = (4 D(h) - D(2h)) / 3
+    richardson = (8 * (p1 - m1) - (p2 - m2)) / (12 * h)  # = (4 D(h) - D(2h)) / 3
+    central = (p1 - m1) / (2 * h)
     forward = (-3 * p0 + 4 * p1 - p2) / (2 * h)
     backward = (3 * p0 - 4 * m1 + m2) / (2 * h)
-    slope = np.where(np.isfinite(central), central,
-                     np.where(np.isfinite(forward), forward, backward))
+    slope = backward
+    for better in (forward, central, richardson):  # the most accurate that is defined
+        slope = np.where(np.isfinite(better), better, slope)
     return slope, np.abs(p0 - s)
 
 
@@ -268,6 +271,19 @@ def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
                               (shade, ListedColormap(BASIN_COLORS), len(BASIN_COLORS) - 1)):
         ax.imshow(image, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
                   cmap=cmap, vmin=0, vmax=vmax)
+    draw_branches(ax, fp, label, folds)
+
+
+def limit_cycle_branches(fp: FixedPoints, s_values: np.ndarray, n_alpha: int
+                         ) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Branch labels and folds as the figures draw them (roots within 5% of the s range)."""
+    max_jump = 0.05 * (s_values[-1] - s_values[0])
+    label = branches(fp, max_jump, max_gap=max(2, n_alpha // 50))  # bridge lost roots
+    return label, _folds(fp, label, max_jump)
+
+
+def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[tuple[int, int]]) -> None:
+    """Fixed points as lines over alpha [deg]: stable solid red, unstable dashed red."""
     a_fp = np.rad2deg(fp.alpha)
     for b in np.unique(label):
         idx = np.flatnonzero(label == b)
@@ -301,9 +317,7 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     da = (alpha_deg[-1] - alpha_deg[0]) / (len(alpha_deg) - 1)
     extent = (alpha_deg[0] - da / 2, alpha_deg[-1] + da / 2,
               s_values[0] - ds / 2, s_values[-1] + ds / 2)
-    max_jump = 0.05 * (s_values[-1] - s_values[0])
-    label = branches(fp, max_jump)
-    folds = _folds(fp, label, max_jump)
+    label, folds = limit_cycle_branches(fp, s_values, len(alpha_deg))
     # basins coloured by the branch of their fixed point
     colour_of = {int(b): k % len(BASIN_COLORS) for k, b in enumerate(np.unique(label[fp.stable]))}
     shade = np.full(basin.shape, np.nan)
@@ -339,10 +353,12 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
         main.indicate_inset((x_lo, y_lo, x_hi - x_lo, y_hi - y_lo), detail, edgecolor="0.3")
     for ax in axes[0]:
         ax.set_xlabel(r"angle of attack $\alpha$ [deg from vertical]")
-    main.set_ylabel(r"normalized apex height $s$ [1]")
+    main.set_ylabel(r"normalized apex height $s = m g y / E$")
+    several = len(colour_of) > 1
     handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
-               Patch(color=BASIN_COLORS[0], label="basin of attraction"),
+               Patch(color=BASIN_COLORS[0], label="basins of attraction (colour per stable "
+                     "branch)" if several else "basin of attraction"),
                Patch(color=FAIL_GRAY, label="fails in one step"),
                Patch(color=INFEASIBLE_GRAY, label="infeasible (foot under ground)")]
     main.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)

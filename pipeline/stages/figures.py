@@ -10,17 +10,22 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap, TwoSlopeNorm  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from models.base import INFEASIBLE, OK  # noqa: E402
+from pipeline.stages.bifurcation import FixedPoints, draw_branches, limit_cycle_branches  # noqa: E402
 from pipeline.stages.grid import Grid  # noqa: E402
 
 FAIL_GRAY = "0.62"
 
 
 def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
-                          title: str) -> Figure:
-    """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black."""
+                          title: str, fixed: FixedPoints | None = None,
+                          outline: tuple[np.ndarray, str] | None = None) -> Figure:
+    """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black;
+    limit cycles (``fixed``: stable solid, unstable dashed) and the outline of another set
+    (``outline`` = (bool array on the grid, label), e.g. SLIP's Q_V on the NSLIP map)."""
     s_axis, a_axis = grid.axes
     s = s_axis.values()
     alpha = a_axis.values()
@@ -38,9 +43,18 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
     ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
     ax.set_ylabel(r"normalized apex height $s_k$")
     ax.set_title(title)
-    ax.legend(handles=[Patch(color=FAIL_GRAY, label="fails (Q_F)"),
-                       Patch(color="black", label="infeasible")],
-              loc="upper left", fontsize="small", framealpha=0.9)
+    handles = [Patch(color=FAIL_GRAY, label="fails (Q_F)"),
+               Patch(color="black", label="infeasible")]
+    if fixed is not None and len(fixed):
+        label, folds = limit_cycle_branches(fixed, s, len(alpha))
+        draw_branches(ax, fixed, label, folds)
+        handles += [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
+                    Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle")]
+    if outline is not None:
+        mask, name = outline
+        ax.contour(alpha, s, mask.astype(float), levels=[0.5], colors="0.25", linewidths=1.0)
+        handles.append(Line2D([], [], color="0.25", lw=1.0, label=name))
+    ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
     return fig
 
 
