@@ -28,15 +28,21 @@ THRESHOLD_STAGE = "threshold"
 THRESHOLD_VERSION = "1"
 
 
+def robust_ref(spec: RunSpec, viable: StoreRef, mode: Mode, eta: tuple[float, ...]) -> StoreRef:
+    """The robust store of one mode and noise box (keyed by the noise box's grid nodes)."""
+    widths = half_widths(eta, tuple(a.spacing for a in Grid(spec.axes).action_axes))
+    key = cache.store_key(STAGE, VERSION, {"viable": viable.key, "mode": mode,
+                                           "half_widths": list(widths)})
+    return cache.store_ref(spec.store_root, STAGE, spec.model, key)
+
+
 def ensure_robust_store(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.ndarray,
                         mode: Mode, eta: tuple[float, ...], config: dict[str, Any]
                         ) -> tuple[StoreRef, RobustSets, bool]:
     """Reuse or compute Q_R / S_R for one mode and noise box; returns (ref, sets, reused)."""
     grid = Grid(spec.axes)
     widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
-    key = cache.store_key(STAGE, VERSION, {"viable": viable.key, "mode": mode,
-                                           "half_widths": list(widths)})
-    ref = cache.store_ref(spec.store_root, STAGE, spec.model, key)
+    ref = robust_ref(spec, viable, mode, eta)
     if cache.is_complete(ref.url) and not spec.force:
         g = cache.open_group(ref.url)
         return ref, RobustSets(g["Q_R"][...], g["S_R"][...], widths,

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +18,9 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
+from pipeline import cache
 from pipeline.config import Plan, RunSpec, resolve_plan
-from pipeline.robust_store import RobustResults, ensure_robust_store, robust_stage
+from pipeline.robust_store import RobustResults, ensure_robust_store, robust_ref, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
 from pipeline.stages.grid import Grid
 from pipeline.stages.viable import ViableSets
@@ -30,7 +30,7 @@ from pipeline.transition_store import (
     plan_transition_store,
     show_progress,
 )
-from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition
+from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition, viable_ref
 
 log = logging.getLogger("pipeline")
 
@@ -64,6 +64,7 @@ class ModelResult:
     sets: ViableSets
     robust: RobustResults
     fixed: bifurcation.FixedPoints | None
+    basin: np.ndarray | None
     report: dict[str, Any]
 
 
@@ -86,7 +87,8 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     results = []
     for spec, tplan, status in zip(plan.main, plans, statuses, strict=False):
         model_out = out / spec.model if compare else out
-        results.append(analyse_model(spec, tplan, status, config, model_out, t_start))
+        results.append(analyse_model(spec, tplan, status, config, model_out, t_start,
+                                     figures_here=not compare))
     if not compare:
         rep = results[0].report
         if plan.sweep:
@@ -122,8 +124,8 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
         fig = figures.transition_map_figure(r.grid, r.outcome, r.next_state, _map_title(r.spec),
                                             r.fixed, outline)
         _save(fig, out, r.spec.module.TRANSITION_FIGURE, r.spec)
-    if (out / ref.spec.model / "fig_bifurcation.png").exists():
-        shutil.copy(out / ref.spec.model / "fig_bifurcation.png", out / "fig_bifurcation.png")
+    if ref.fixed is not None:
+        bifurcation_figure(ref.spec, ref.grid, ref.outcome, ref.fixed, ref.basin, out)
     robust_figures(models, results[0].grid, {r.spec.model: r.sets for r in results},
                    {r.spec.model: r.robust for r in results}, out, spec)
     _log_stage("comparison", {"action": "computed", "why": "from the models' stores",
@@ -149,8 +151,10 @@ def _transition_status(plan: TransitionPlan, seconds: float) -> dict[str, Any]:
 
 
 def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
-                  config: dict[str, Any], out: Path, t_start: float) -> ModelResult:
-    """Everything downstream of one model's transition store; writes its figure and report."""
+                  config: dict[str, Any], out: Path, t_start: float,
+                  figures_here: bool = True) -> ModelResult:
+    """Everything downstream of one model's transition store; writes its report and (unless
+    a comparison draws them side by side) its figures."""
     out.mkdir(parents=True, exist_ok=True)
     stages: dict[str, dict[str, Any]] = {"transition": status}
     _log_stage("transition", status, spec.model)
@@ -170,19 +174,18 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
         _log_stage("bifurcation", stages["bifurcation"], spec.model)
 
     t0 = time.perf_counter()
-    fig = figures.transition_map_figure(grid, outcome, next_state, _map_title(spec), fixed)
-    paths = _save(fig, out, spec.module.TRANSITION_FIGURE, spec)
-    if fixed is not None:
-        paths += _save(bifurcation.bifurcation_figure(
-            grid.axes[0].si_values(), grid.axes[1].si_values(), outcome, fixed, bif["basin"],
-            title=f"{spec.model.upper()} bifurcation diagram" + _energy(spec)), out,
-            "fig:bifurcation", spec)
-    if robust.rows and len(grid.axes) == 2:
-        paths += robust_figures([spec.model], grid, {spec.model: sets},
-                                {spec.model: robust}, out, spec)
-    stages["figures"] = {"action": "computed", "why": "figures are always drawn",
-                         "seconds": time.perf_counter() - t0, "files": paths}
-    _log_stage("figures", stages["figures"], spec.model)
+    paths: list[str] = []
+    if figures_here:
+        fig = figures.transition_map_figure(grid, outcome, next_state, _map_title(spec), fixed)
+        paths += _save(fig, out, spec.module.TRANSITION_FIGURE, spec)
+        if fixed is not None:
+            paths += bifurcation_figure(spec, grid, outcome, fixed, bif["basin"], out)
+        if robust.rows and len(grid.axes) == 2:
+            paths += robust_figures([spec.model], grid, {spec.model: sets},
+                                    {spec.model: robust}, out, spec)
+        stages["figures"] = {"action": "computed", "why": "figures are always drawn",
+                             "seconds": time.perf_counter() - t0, "files": paths}
+        _log_stage("figures", stages["figures"], spec.model)
 
     counts = report.set_counts(outcome, sets)
     rep: dict[str, Any] = {
@@ -204,10 +207,19 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
     }
     if fixed is not None:
         rep["bifurcation"] = {k: v for k, v in bif.items() if k != "basin"}
+    basin = bif["basin"] if fixed is not None else None
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
     _write_report(rep, out, t_start)
-    return ModelResult(spec, grid, outcome, next_state, sets, robust, fixed, rep)
+    return ModelResult(spec, grid, outcome, next_state, sets, robust, fixed, basin, rep)
+
+
+def bifurcation_figure(spec: RunSpec, grid: Grid, outcome: np.ndarray,
+                       fixed: bifurcation.FixedPoints, basin: np.ndarray, out: Path) -> list[str]:
+    fig = bifurcation.bifurcation_figure(
+        grid.axes[0].si_values(), grid.axes[1].si_values(), outcome, fixed, basin,
+        title=f"{spec.model.upper()} bifurcation diagram" + _energy(spec))
+    return _save(fig, out, "fig:bifurcation", spec)
 
 
 def _energy(spec: RunSpec) -> str:
@@ -268,16 +280,22 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
     sw = plan.sweep_config
     rows, reused = [], 0
     for spec, tplan in zip(plan.sweep, plans, strict=True):
-        outcome, next_state = load_transition(tplan.ref)
-        grid = Grid(spec.axes)
-        corners = grid_corners(grid, next_state)
-        vref, sets, vstatus = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
-        _, r, was_reused = ensure_robust_store(spec, vref, sets, corners, sw.mode, (sw.eta_deg,),
-                                               config)
-        reused += (vstatus["action"] == "reused") and was_reused and not tplan.todo
-        rows.append({"energy_J": spec.params.energy, "S_V": sets.s_v.tolist(),
-                     "S_R": r.s_r.tolist(), "S_V_count": int(sets.s_v.sum()),
-                     "S_R_count": int(r.s_r.sum()), "store": tplan.ref.url})
+        vref = viable_ref(spec, tplan.ref)
+        rref = robust_ref(spec, vref, sw.mode, (sw.eta_deg,))
+        if cache.is_complete(vref.url) and cache.is_complete(rref.url) and not spec.force:
+            s_v = cache.open_group(vref.url)["S_V"][...]  # no need to load the map
+            s_r = cache.open_group(rref.url)["S_R"][...]
+            reused += not tplan.todo
+        else:
+            outcome, next_state = load_transition(tplan.ref)
+            corners = grid_corners(Grid(spec.axes), next_state)
+            vref, sets, _ = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
+            _, r, _ = ensure_robust_store(spec, vref, sets, corners, sw.mode, (sw.eta_deg,),
+                                          config)
+            s_v, s_r = sets.s_v, r.s_r
+        rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
+                     "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
+                     "store": tplan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
     spec = plan.sweep[0]
     fig = comparison_figures.stepdown_figure(

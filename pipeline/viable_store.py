@@ -35,6 +35,12 @@ def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, A
             for a in grid.axes}
 
 
+def viable_ref(spec: RunSpec, upstream: StoreRef) -> StoreRef:
+    """The viable store of the transition map in ``upstream``."""
+    key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})
+    return cache.store_ref(spec.store_root, STAGE, spec.model, key)
+
+
 def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
                         corners: np.ndarray, config: dict[str, Any]
                         ) -> tuple[StoreRef, ViableSets, dict[str, Any]]:
@@ -42,8 +48,7 @@ def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
     and successor corners, see :func:`successor_corners`)."""
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
-    key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})
-    ref = cache.store_ref(spec.store_root, STAGE, spec.model, key)
+    ref = viable_ref(spec, upstream)
     if cache.is_complete(ref.url) and not spec.force:
         g = cache.open_group(ref.url)
         sets = ViableSets(q_n=g["Q_N"][...], q_v=g["Q_V"][...], s_n=g["S_N"][...],
