@@ -46,8 +46,12 @@ def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
             if eta not in equal:
                 break
             upto = eta
-        ours["S_R_equal_below_deg"][mode] = {"equal_at": equal, "equal_up_to": upto,
-                                             "levels": levels}
+        differ = {eta: int(np.count_nonzero(s_r[a][(mode, eta)] != s_r[b][(mode, eta)]))
+                  for eta in levels}
+        ours["S_R_equal_below_deg"][mode] = {
+            "equal_at": equal, "equal_up_to": upto, "levels": levels,
+            "differing_states": differ,
+            "differing_fraction": {eta: d / s_v[a].size for eta, d in differ.items()}}
     return ours
 
 
@@ -69,8 +73,9 @@ def markdown_table(ours: dict[str, Any], models: list[str]) -> str:
         rows.append((f"Q_R empty above, {m} (invariant) [deg]", "n/a",
                      _deg(th["invariant"][m])))
     sr = ours["S_R_equal_below_deg"]["one_step"]
+    diff = ", ".join(f"{eta:g}: {100 * f:.1f}%" for eta, f in sr["differing_fraction"].items())
     rows.append(("S_R equal for both below [deg] (one_step)", PUBLISHED["S_R_equal_below_deg"],
-                 f"equal up to {sr['equal_up_to']} of levels {sr['levels']}"))
+                 f"equal up to {sr['equal_up_to']}; states differing per eta: {diff}"))
     lines = ["| quantity | paper | ours |", "| --- | --- | --- |"]
     lines += [f"| {q} | {p} | {o} |" for q, p, o in rows]
     return "\n".join(lines) + "\n"
