@@ -18,7 +18,8 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
-from pipeline import cache
+from pipeline import cache, figure_cache
+from pipeline.cache import StoreRef
 from pipeline.config import Plan, RunSpec, resolve_plan
 from pipeline.robust_store import RobustResults, ensure_robust_store, robust_ref, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
@@ -116,18 +117,14 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
         {r.spec.model: int(r.sets.q_v.sum()) for r in results},
         {r.spec.model: r.robust.thresholds for r in results},
         {r.spec.model: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
-    models = [r.spec.model for r in results]
-    spec = results[0].spec
     ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
     for r in results:
         outline = None if r is ref else (ref.sets.q_v, f"{ref.spec.model.upper()} Q_V")
-        fig = figures.transition_map_figure(r.grid, r.outcome, r.next_state, _map_title(r.spec),
-                                            r.fixed, outline)
-        _save(fig, out, r.spec.module.TRANSITION_FIGURE, r.spec)
+        transition_figure(r, out, outline,
+                          None if r is ref else ref.report["stores"]["viable"])
     if ref.fixed is not None:
-        bifurcation_figure(ref.spec, ref.grid, ref.outcome, ref.fixed, ref.basin, out)
-    robust_figures(models, results[0].grid, {r.spec.model: r.sets for r in results},
-                   {r.spec.model: r.robust for r in results}, out, spec)
+        bifurcation_figure(ref, out)
+    robust_figures(results, out)
     _log_stage("comparison", {"action": "computed", "why": "from the models' stores",
                               "seconds": time.perf_counter() - t0})
     return ours
@@ -173,19 +170,32 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
         fixed, bif, stages["bifurcation"] = bifurcation_stage(spec, grid, outcome, next_state)
         _log_stage("bifurcation", stages["bifurcation"], spec.model)
 
-    t0 = time.perf_counter()
-    paths: list[str] = []
+    result = ModelResult(spec, grid, outcome, next_state, sets, robust, fixed,
+                         bif["basin"] if fixed is not None else None, {})
+    result.report = _model_report(result, ref, viable_ref, stages)
     if figures_here:
-        fig = figures.transition_map_figure(grid, outcome, next_state, _map_title(spec), fixed)
-        paths += _save(fig, out, spec.module.TRANSITION_FIGURE, spec)
+        t0 = time.perf_counter()
+        drawn = [transition_figure(result, out)]
         if fixed is not None:
-            paths += bifurcation_figure(spec, grid, outcome, fixed, bif["basin"], out)
+            drawn.append(bifurcation_figure(result, out))
         if robust.rows and len(grid.axes) == 2:
-            paths += robust_figures([spec.model], grid, {spec.model: sets},
-                                    {spec.model: robust}, out, spec)
-        stages["figures"] = {"action": "computed", "why": "figures are always drawn",
-                             "seconds": time.perf_counter() - t0, "files": paths}
+            drawn += robust_figures([result], out)
+        reused = sum(r for _, r in drawn)
+        stages["figures"] = {"action": "reused" if reused == len(drawn) else "computed",
+                             "why": f"{reused} of {len(drawn)} figures cached",
+                             "seconds": time.perf_counter() - t0,
+                             "files": [p for paths, _ in drawn for p in paths]}
         _log_stage("figures", stages["figures"], spec.model)
+    if fixed is not None:
+        result.report["bifurcation"] = {k: v for k, v in bif.items() if k != "basin"}
+    _write_report(result.report, out, t_start)
+    return result
+
+
+def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
+                  stages: dict[str, Any]) -> dict[str, Any]:
+    """report.json of one model (SPEC §5 keys)."""
+    spec, sets, robust, outcome = result.spec, result.sets, result.robust, result.outcome
 
     counts = report.set_counts(outcome, sets)
     rep: dict[str, Any] = {
@@ -205,21 +215,32 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
         "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
                   "ours": report.ours(spec.model, counts, robust.thresholds)},
     }
-    if fixed is not None:
-        rep["bifurcation"] = {k: v for k, v in bif.items() if k != "basin"}
-    basin = bif["basin"] if fixed is not None else None
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
-    _write_report(rep, out, t_start)
-    return ModelResult(spec, grid, outcome, next_state, sets, robust, fixed, basin, rep)
+    return rep
 
 
-def bifurcation_figure(spec: RunSpec, grid: Grid, outcome: np.ndarray,
-                       fixed: bifurcation.FixedPoints, basin: np.ndarray, out: Path) -> list[str]:
-    fig = bifurcation.bifurcation_figure(
-        grid.axes[0].si_values(), grid.axes[1].si_values(), outcome, fixed, basin,
-        title=f"{spec.model.upper()} bifurcation diagram" + _energy(spec))
-    return _save(fig, out, "fig:bifurcation", spec)
+def transition_figure(r: ModelResult, out: Path, outline: tuple[np.ndarray, str] | None = None,
+                      outline_store: str | None = None) -> tuple[list[str], bool]:
+    """fig:slipT / fig:rummelT with limit cycles (and another model's Q_V outlined)."""
+    def draw():
+        return figures.transition_map_figure(r.grid, r.outcome, r.next_state,
+                                             _map_title(r.spec), r.fixed, outline)
+
+    return figure_cache.cached_figure(
+        r.spec, out, r.spec.module.TRANSITION_FIGURE,
+        {"transition": r.report["stores"]["transition"], "outline": outline_store}, draw)
+
+
+def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
+    """fig:bifurcation of one model."""
+    def draw():
+        return bifurcation.bifurcation_figure(
+            r.grid.axes[0].si_values(), r.grid.axes[1].si_values(), r.outcome, r.fixed,
+            r.basin, title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec))
+
+    return figure_cache.cached_figure(r.spec, out, "fig:bifurcation",
+                                      {"transition": r.report["stores"]["transition"]}, draw)
 
 
 def _energy(spec: RunSpec) -> str:
@@ -252,25 +273,28 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state
     return fp, summary, status
 
 
-def _save(fig, out: Path, label: str, spec: RunSpec) -> list[str]:
-    return figures.save(fig, str(out / label.replace(":", "_")), spec.figures.dpi,
-                        spec.figures.pdf)
-
-
-def robust_figures(models: list[str], grid: Grid, sets: dict[str, ViableSets],
-                   robust: dict[str, RobustResults], out: Path, spec: RunSpec) -> list[str]:
+def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
     """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize."""
-    paths = []
+    spec, grid = results[0].spec, results[0].grid
+    models = [r.spec.model for r in results]
     s_values, alpha_deg = grid.axes[0].values(), grid.axes[1].values()
+    drawn = []
     for mode in spec.robust.modes:
-        q_r = {m: [(eta, robust[m].sets[(mode, eta)].q_r) for eta in spec.robust.eta_deg]
-               for m in models}
-        fig = comparison_figures.robust_noise_levels_figure(
-            s_values, alpha_deg, {m: sets[m].q_v for m in models}, q_r, mode)
+        def draw(mode=mode):
+            q_r = {r.spec.model: [(eta, r.robust.sets[(mode, eta)].q_r)
+                                  for eta in spec.robust.eta_deg] for r in results}
+            return comparison_figures.robust_noise_levels_figure(
+                s_values, alpha_deg, {r.spec.model: r.sets.q_v for r in results}, q_r, mode)
+
+        inputs = {r.spec.model: [row["store"] for row in r.robust.rows if row["mode"] == mode]
+                  for r in results}
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
-        paths += _save(fig, out, label, spec)
-    fig = comparison_figures.setsize_figure({m: robust[m].rows for m in models})
-    return paths + _save(fig, out, "fig:setsize", spec)
+        drawn.append(figure_cache.cached_figure(spec, out, label, inputs, draw))
+    rows = {r.spec.model: r.robust.rows for r in results}
+    drawn.append(figure_cache.cached_figure(
+        spec, out, "fig:setsize", {m: rows[m] for m in models},
+        lambda: comparison_figures.setsize_figure(rows)))
+    return drawn
 
 
 def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
@@ -298,11 +322,13 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
                      "store": tplan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
     spec = plan.sweep[0]
-    fig = comparison_figures.stepdown_figure(
-        [r["energy_J"] for r in rows], spec.axes[0].values(),
-        np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
-        spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode)
-    _save(fig, out, "fig:stepdown", spec)
+    figure_cache.cached_figure(
+        spec, out, "fig:stepdown",
+        {"levels": [(r["energy_J"], r["store"]) for r in rows], "sweep": vars(sw)},
+        lambda: comparison_figures.stepdown_figure(
+            [r["energy_J"] for r in rows], spec.axes[0].values(),
+            np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
+            spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode))
     status = {"action": "reused" if reused == len(rows) else "computed",
               "why": f"{len(rows)} energies, {reused} fully cached; figure drawn",
               "seconds": time.perf_counter() - t0}

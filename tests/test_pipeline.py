@@ -102,6 +102,9 @@ def test_rerun_reuses_and_force_recomputes(slip_run):
     assert again["stages"]["viable"]["action"] == "reused"
     assert again["stages"]["robust"]["action"] == "reused"
     assert again["robust"] == rep["robust"] and again["threshold_deg"] == rep["threshold_deg"]
+    assert again["stages"]["figures"]["action"] == "reused"  # figures are cached too
+    for name in ("fig_slipT.png", "fig_setsize.png", "fig_bifurcation.png"):
+        assert (tmp / "run2" / name).read_bytes() == (tmp / "run" / name).read_bytes()
     assert again["counts"] == rep["counts"]
     cfg.force = True
     forced = run(cfg, out_dir=tmp / "run3")
@@ -181,7 +184,8 @@ def test_multirun_shares_one_cache(tmp_path):
     assert not [ln for ln in log if "[distributed." in ln], "Dask's INFO lines leak into the log"
     second = run_cli(*args, cwd=tmp_path)
     assert second.returncode == 0, second.stderr
-    assert second.stdout.count("]: reused in") == 6, second.stdout  # transition, viable, robust
+    # transition, viable, robust and figures of both models
+    assert second.stdout.count("]: reused in") == 8, second.stdout
 
 
 def _run_in_daemon(cfg_yaml: str, out: str, queue) -> None:

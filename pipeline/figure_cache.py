@@ -1,0 +1,48 @@
+"""Figures cached like stores: a figure is a function of the stores it is drawn from, so it is
+keyed by their keys (and the figure's own settings) and copied into the run directory when
+drawn before. This keeps warm runs fast: drawing the paper's figures at 800 x 800 takes far
+longer than reading the cached arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import fsspec
+from matplotlib.figure import Figure
+
+from pipeline import cache
+from pipeline.config import RunSpec
+from pipeline.stages import figures
+
+STAGE = "figures"
+VERSION = "1"  # bump when any figure's drawing changes
+
+
+def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
+                  draw: Callable[[], Figure]) -> tuple[list[str], bool]:
+    """Write ``label`` (PNG, and PDF if asked) into ``out``; draw only if not cached.
+
+    ``inputs`` is whatever determines the figure (typically upstream store keys). Returns the
+    paths written and whether the cached copy was used."""
+    fmt = ["png", "pdf"] if spec.figures.pdf else ["png"]
+    key = cache.store_key(STAGE, VERSION, {"label": label, "inputs": inputs,
+                                           "dpi": spec.figures.dpi})
+    name = label.replace(":", "_")
+    cached = {ext: f"{spec.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
+    fs, _ = fsspec.core.url_to_fs(spec.store_root)
+    targets = {ext: out / f"{name}.{ext}" for ext in fmt}
+    if all(fs.exists(fsspec.core.url_to_fs(u)[1]) for u in cached.values()) and not spec.force:
+        for ext, url in cached.items():
+            with fsspec.open(url, "rb") as src:
+                targets[ext].write_bytes(src.read())
+        return [str(p) for p in targets.values()], True
+    paths = figures.save(draw(), str(out / name), spec.figures.dpi, spec.figures.pdf)
+    for ext, url in cached.items():
+        path = fsspec.core.url_to_fs(url)[1]
+        fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
+        fs.pipe_file(f"{path}.partial", targets[ext].read_bytes())
+        fs.mv(f"{path}.partial", path)  # a killed run leaves no cached figure half-written
+    return paths, False
