@@ -280,3 +280,19 @@ def test_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     assert bif["stable_fixed_points"] > 0 and bif["max_residual"] < 1e-9
     lo, hi = bif["stable_alpha_range_deg"]
     assert -10 <= lo <= hi <= 70
+
+
+def test_sweep_levels_share_stores_with_single_runs(make_cfg, tmp_path):
+    """A sweep level is the same cached store as a run (or multirun job) at that energy."""
+    swept = run(make_cfg("model=nslip", "grid=24", "sweep.enabled=true",
+                         "sweep.energies_J=[2000,2600]", "robust.eta_deg=[7.5]"),
+                out_dir=tmp_path / "sweep")
+    single = run(make_cfg("model=nslip", "grid=24", "model.energy=2600",
+                          "robust.eta_deg=[7.5]", "robust.modes=[one_step]"),
+                 out_dir=tmp_path / "single")
+    level = next(lv for lv in swept["sweep"]["levels"] if lv["energy_J"] == 2600.0)
+    assert level["store"] == single["stores"]["transition"]
+    assert single["stages"]["transition"]["action"] == "reused"
+    row = next(r for r in single["robust"] if r["mode"] == "one_step")
+    assert level["S_R_count"] == row["S_R"] and level["S_V_count"] == single["counts"]["S_V"]
+    assert (tmp_path / "sweep" / "fig_stepdown.png").stat().st_size > 10_000
