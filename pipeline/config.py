@@ -13,10 +13,10 @@ import dataclasses
 import importlib
 import math
 import os
-import pkgutil
 import typing
 import uuid
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -24,7 +24,6 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-import models
 from models.base import Axis
 
 
@@ -105,14 +104,13 @@ class Config:
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 
+MODEL_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "model"
+
+
 def model_modules() -> dict[str, ModuleType]:
-    """Every module of the ``models`` package that defines a model (has ``NAME``)."""
-    found = {}
-    for info in pkgutil.iter_modules(models.__path__):
-        module = importlib.import_module(f"models.{info.name}")
-        if hasattr(module, "NAME") and hasattr(module, "AXES"):
-            found[module.NAME] = module
-    return found
+    """The models: one ``conf/model/<name>.yaml`` and one module ``models.<name>`` each."""
+    names = sorted(p.stem for p in MODEL_CONFIGS.glob("*.yaml"))
+    return {name: importlib.import_module(f"models.{name}") for name in names}
 
 
 def model_schema(module: ModuleType) -> type:
