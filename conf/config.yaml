@@ -1,13 +1,13 @@
 # python -m pipeline [model=slip|nslip] [grid=N] [key=value ...]   (see README)
 defaults:
   - config_schema
-  - model: nslip
   - cluster: local
   - transition: default
   - robust: default
   - sweep: default
   - figures: default
   - store: local
+  - model: nslip     # after the stage groups: a model config may override their defaults
   - _self_
 
 grid: 800          # points per axis unless model.axes.<axis>.n is set

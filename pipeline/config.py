@@ -61,6 +61,10 @@ class RobustConfig:
     # noise levels eta (half-width of the box, in the action axis' unit: degrees for alpha)
     eta_deg: list[float] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5,
                                                           15.0, 17.5, 20.0])
+    # noise boxes for models with several action axes: one half-width per action axis each,
+    # in the axes' config units (e.g. [[5.0, 0.1]] for alpha in deg and lambda)
+    boxes: list[Any] = field(default_factory=list)  # list of lists (OmegaConf cannot coerce
+    # ints inside nested typed lists, so the numbers are checked and converted in resolve)
     modes: list[str] = field(default_factory=lambda: ["invariant", "one_step"])
     threshold: bool = True  # bisect the noise threshold of every mode
 
@@ -202,7 +206,9 @@ def _resolve(cfg: DictConfig) -> RunSpec:
             raise ConfigError(f"{key}: must lie in [{default.bounds[0]:g}, "
                               f"{default.bounds[1]:g}] {default.unit} (got [{a.lo}, {a.hi}])")
         axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
-    params = module.Params(**{f.name: cfg.model[f.name] for f in dataclasses.fields(module.Params)})
+    values = OmegaConf.to_container(cfg.model, resolve=True)
+    params = module.Params(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
+                              else values[f.name] for f in dataclasses.fields(module.Params)})
     problems = module.check(params)
     if problems:
         raise ConfigError(problems[0])
@@ -280,13 +286,24 @@ def _checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | Non
     if levels and len(actions) != 1:
         raise ConfigError(f"{key}: needs a model with one action axis "
                           f"(this one has {len(actions)})")
-    for eta in levels:
-        if not math.isfinite(eta) or eta < 0:
-            raise ConfigError(f"{key}: noise must be finite and >= 0 (got {eta})")
-        width = actions[0].hi - actions[0].lo
-        if 2 * eta > width:
-            raise ConfigError(f"{key}: a noise box of +-{eta} is wider than the "
-                              f"action range [{actions[0].lo}, {actions[0].hi}]")
+    try:
+        robust.boxes = [[float(v) for v in box] for box in robust.boxes]
+    except (TypeError, ValueError):
+        raise ConfigError(f"robust.boxes: expected a list of lists of numbers "
+                          f"(got {robust.boxes})") from None
+    checks = [(key, [eta]) for eta in levels]
+    if key == "robust.eta_deg":
+        checks += [("robust.boxes", box) for box in robust.boxes]
+    for where, box in checks:
+        if len(box) != len(actions):
+            raise ConfigError(f"{where}: {box} needs one half-width per action axis "
+                              f"({', '.join(a.name for a in actions)})")
+        for eta, axis in zip(box, actions, strict=True):
+            if not math.isfinite(eta) or eta < 0:
+                raise ConfigError(f"{where}: noise must be finite and >= 0 (got {eta})")
+            if 2 * eta > axis.hi - axis.lo:
+                raise ConfigError(f"{where}: a noise box of +-{eta} is wider than the "
+                                  f"{axis.name} range [{axis.lo}, {axis.hi}]")
     return robust
 
 

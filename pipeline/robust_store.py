@@ -73,7 +73,10 @@ def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners:
     result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
               "first_empty": t.first_empty * spacing, "last_nonempty_nodes": t.last_nonempty,
               "first_empty_nodes": t.first_empty, "spacing": spacing,
-              "unit": grid.action_axes[0].unit, "evaluations": t.evaluations}
+              "unit": grid.action_axes[0].unit, "evaluations": t.evaluations,
+              # several action axes: the same number of nodes on each, in each axis' unit
+              "last_nonempty_per_axis": None if t.last_nonempty is None else {
+                  a.name: t.last_nonempty * a.spacing for a in grid.action_axes}}
     cache.write_arrays(ref, {}, {}, {"model": spec.model, "mode": mode, "threshold": result,
                                      "upstream": {"viable": viable.url}})
     return result, False
@@ -94,18 +97,25 @@ def robust_stage(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.
     grid = Grid(spec.axes)
     rows, reused, total, by_level = [], 0, 0, {}
     n_q, n_s = sets.q_v.size, sets.s_v.size
+    levels = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
     for mode in spec.robust.modes:
-        for eta in spec.robust.eta_deg:
-            ref, r, was_reused = ensure_robust_store(spec, viable, sets, corners, mode, (eta,),
+        for box in levels:
+            ref, r, was_reused = ensure_robust_store(spec, viable, sets, corners, mode, box,
                                                      config)
             reused += was_reused
             total += 1
-            by_level[(mode, eta)] = r
             q, s = int(r.q_r.sum()), int(r.s_r.sum())
-            rows.append({"mode": mode, "eta_deg": eta,
-                         "eta_grid_deg": r.half_widths[0] * grid.action_axes[0].spacing,
-                         "half_width": r.half_widths[0], "Q_R": q, "S_R": s,
-                         "Q_R/Q": q / n_q, "S_R/S": s / n_s, "store": ref.url})
+            row = {"mode": mode, "Q_R": q, "S_R": s, "Q_R/Q": q / n_q, "S_R/S": s / n_s,
+                   "store": ref.url}
+            if len(box) == 1:  # a single (angle) action: levels in degrees, as in the paper
+                by_level[(mode, box[0])] = r
+                row.update({"eta_deg": box[0], "half_width": r.half_widths[0],
+                            "eta_grid_deg": r.half_widths[0] * grid.action_axes[0].spacing})
+            else:
+                by_level[(mode, box)] = r
+                row.update({"eta": list(box), "eta_units": [a.unit for a in grid.action_axes],
+                            "half_widths": list(r.half_widths)})
+            rows.append(row)
     thresholds = {}
     if spec.robust.threshold:
         for mode in spec.robust.modes:

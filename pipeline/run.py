@@ -175,13 +175,14 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
     result.report = _model_report(result, ref, viable_ref, stages)
     if figures_here:
         t0 = time.perf_counter()
-        drawn = [transition_figure(result, out)]
+        drawn = [transition_figure(result, out)] if len(grid.axes) == 2 else []
         if fixed is not None:
             drawn.append(bifurcation_figure(result, out))
         if robust.rows and len(grid.axes) == 2:
             drawn += robust_figures([result], out)
         reused = sum(r for _, r in drawn)
-        stages["figures"] = {"action": "reused" if reused == len(drawn) else "computed",
+        stages["figures"] = {"action": "reused" if drawn and reused == len(drawn) else
+                             "computed" if drawn else "none for this model",
                              "why": f"{reused} of {len(drawn)} figures cached",
                              "seconds": time.perf_counter() - t0,
                              "files": [p for paths, _ in drawn for p in paths]}
@@ -207,7 +208,8 @@ def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
         "counts": counts,
         "fractions": report.fractions(counts),
         "hypervolume": counts["Q_V"] / counts["Q"],
-        "outcomes": report.outcome_fractions(outcome, OUTCOME_NAMES),
+        "outcomes": report.outcome_fractions(
+            outcome, getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)),
         "viable_iterations": sets.iterations,
         "robust": robust.rows,
         "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},

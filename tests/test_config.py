@@ -25,7 +25,7 @@ BAD = [
     (["cluster.n_workers=0"], "cluster.n_workers: must be >= 1"),
     (["cluster.address=localhost:8786"], "cluster.address: expected tcp://HOST:PORT"),
     (["robust.eta_deg=[2.5,-1]"], "robust.eta_deg: noise must be finite and >= 0 (got -1.0)"),
-    (["robust.eta_deg=[41]"], "robust.eta_deg: a noise box of +-41.0 is wider than the action"),
+    (["robust.eta_deg=[41]"], "robust.eta_deg: a noise box of +-41.0 is wider than the alpha"),
     (["robust.modes=[invariant,worst]"], "robust.modes: unknown mode 'worst'"),
 ]
 
@@ -76,3 +76,10 @@ def test_help_and_cfg_compute_nothing(tmp_path, flag):
     assert r.returncode == 0, r.stderr
     assert "grid" in r.stdout
     assert not (tmp_path / "cache").exists() and not (tmp_path / "outputs").exists()
+
+
+def test_noise_boxes_need_one_half_width_per_action_axis(make_cfg):
+    with pytest.raises(ConfigError, match=r"robust.boxes: \[5.0, 0.1\] needs one half-width"):
+        resolve(make_cfg("model=slip", "robust.boxes=[[5,0.1]]"))
+    spec = resolve(make_cfg("model=slip", "robust.boxes=[[5]]", "robust.eta_deg=[]"))
+    assert spec.robust.boxes == [[5.0]]
