@@ -26,6 +26,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 from models.base import Axis
 
+MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
+
 
 class ConfigError(ValueError):
     """A configuration that cannot work; the message names the key and the reason."""
@@ -206,6 +208,11 @@ def _resolve(cfg: DictConfig) -> RunSpec:
             raise ConfigError(f"{key}: must lie in [{default.bounds[0]:g}, "
                               f"{default.bounds[1]:g}] {default.unit} (got [{a.lo}, {a.hi}])")
         axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
+    n_points = math.prod(a.n for a in axes)
+    if n_points > MAX_POINTS:
+        shape = " x ".join(str(a.n) for a in axes)
+        raise ConfigError(f"grid: {shape} = {n_points:.3g} points is more than {MAX_POINTS:.0e}; "
+                          f"set a smaller grid (e.g. grid=20 for a 4-D model)")
     values = OmegaConf.to_container(cfg.model, resolve=True)
     params = module.Params(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
                               else values[f.name] for f in dataclasses.fields(module.Params)})

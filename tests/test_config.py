@@ -83,3 +83,8 @@ def test_noise_boxes_need_one_half_width_per_action_axis(make_cfg):
         resolve(make_cfg("model=slip", "robust.boxes=[[5,0.1]]"))
     spec = resolve(make_cfg("model=slip", "robust.boxes=[[5]]", "robust.eta_deg=[]"))
     assert spec.robust.boxes == [[5.0]]
+
+
+def test_absurd_grid_is_refused(make_cfg):
+    with pytest.raises(ConfigError, match=r"grid: 70000 x 70000 = 4.9e\+09 points is more than"):
+        resolve(make_cfg("model=slip", "grid=70000"))
