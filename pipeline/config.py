@@ -121,22 +121,18 @@ def model_modules() -> dict[str, ModuleType]:
 
 def model_schema(module: ModuleType) -> type:
     """Schema of ``conf/model/<NAME>.yaml``: name, axes (lo, hi, n) and the physical params."""
-    axes = dataclasses.make_dataclass(
-        f"{module.NAME}_axes",
-        [(a.name, AxisConfig, field(default_factory=_axis_default(a))) for a in module.AXES],
-    )
+    # a dict node, not a dataclass: axis names may be Python keywords (the monoped's lambda);
+    # Hydra's struct mode still rejects an unknown axis name at compose time
+    defaults = {a.name: AxisConfig(lo=a.lo, hi=a.hi, n=None) for a in module.AXES}
     hints = typing.get_type_hints(module.Params)
     params = [(f.name, hints[f.name], field(default=f.default))
               for f in dataclasses.fields(module.Params)]
     return dataclasses.make_dataclass(
         f"{module.NAME}_model",
         [("name", str, field(default=module.NAME)),
-         ("axes", axes, field(default_factory=axes)), *params],
+         ("axes", dict[str, AxisConfig], field(default_factory=lambda: dict(defaults))),
+         *params],
     )
-
-
-def _axis_default(axis: Axis) -> typing.Callable[[], AxisConfig]:
-    return lambda: AxisConfig(lo=axis.lo, hi=axis.hi, n=None)
 
 
 def register() -> None:

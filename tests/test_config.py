@@ -59,7 +59,8 @@ def test_cli_bad_value_one_line_nonzero_and_nothing_computed(tmp_path):
 
 
 @pytest.mark.parametrize(("override", "message"), [
-    ("model=nosuch", "error: In 'config': Could not find 'model/nosuch' (available: nslip, slip)"),
+    ("model=nosuch",
+     "error: In 'config': Could not find 'model/nosuch' (available: monoped, nslip, slip)"),
     ("model.stifness=1", "error: Could not override 'model.stifness': Key 'stifness' not in"),
 ])
 def test_cli_composition_errors_are_one_line(tmp_path, override, message):

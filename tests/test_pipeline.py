@@ -296,3 +296,26 @@ def test_sweep_levels_share_stores_with_single_runs(make_cfg, tmp_path):
     row = next(r for r in single["robust"] if r["mode"] == "one_step")
     assert level["S_R_count"] == row["S_R"] and level["S_V_count"] == single["counts"]["S_V"]
     assert (tmp_path / "sweep" / "fig_stepdown.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
+    """The 4-D monoped: same fan-out and stores, 2-D conservative lookup, a noise box."""
+    rep = run(make_cfg("model=monoped", "grid=8", "robust.boxes=[[7,0.15]]"),
+              out_dir=tmp_path / "run")
+    assert rep["grid"] == {"y": 8, "xdot": 8, "alpha": 8, "lambda": 8}
+    c = rep["counts"]
+    assert c["Q"] == 8**4 and c["S"] == 64 and 0 < c["Q_V"] < c["Q_N"]
+    assert rep["hypervolume"] == pytest.approx(c["Q_V"] / c["Q"])
+    assert set(rep["outcomes"]) == {"ok", "infeasible", "fall", "reversal", "knee_flip"}
+    assert sum(rep["outcomes"].values()) == pytest.approx(1.0)
+    assert rep["outcomes"]["infeasible"] == pytest.approx(1 / 8)  # the y = l0 row
+    rows = {r["mode"]: r for r in rep["robust"]}
+    # spacings 45/7 = 6.43 deg and 1/7 = 0.143: one node to each side on both axes
+    assert rows["one_step"]["eta"] == [7.0, 0.15] and rows["one_step"]["half_widths"] == [1, 1]
+    assert rows["invariant"]["Q_R"] <= rows["one_step"]["Q_R"] <= c["Q_V"]
+    ds = xr.open_zarr(rep["stores"]["transition"])
+    assert ds["next_state"].dims == ("y", "xdot", "alpha", "lambda", "state_dim")
+    assert ds["lambda"].attrs["units"] == "1" and ds["alpha"].attrs["units"] == "rad"
+    ok = ds["outcome"].values == 0
+    assert np.isfinite(ds["next_state"].values[ok]).all()
