@@ -10,7 +10,10 @@ batch of Q-space points. A model module provides:
 * ``step(params, points, tol) -> (next_state, outcome)``: ``points`` is an (N, d) float64
   array in SI units, columns ordered as ``AXES``; ``next_state`` is (N, n_state) float64
   (NaN where there is no next apex) and ``outcome`` is (N,) int8 with the codes below,
-* ``check(params) -> list[str]``: reasons the parameters cannot work (empty if fine).
+* ``check(params) -> list[str]``: reasons the parameters cannot work (empty if fine),
+* optionally ``DIAGNOSTICS`` (name -> unit) and ``step_diagnostics(params, points, tol) ->
+  (next_state, outcome, {name: (N,) float64})``: per-point diagnostics of the same simulation,
+  kept in the transition store beside the map.
 
 Models are pure numerical kernels: no I/O, no configuration objects, no parallelism.
 """

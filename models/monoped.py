@@ -56,7 +56,9 @@ from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
 
 NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
-VERSION = "1"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "2"  # bump whenever results change: part of every monoped transition store's key
+#: per-point diagnostics the transition store keeps beside the map (name -> unit)
+DIAGNOSTICS = {"touchdown_angle_error": "rad", "max_friction_ratio": "1"}
 
 KNEE_FLIP = 4  #: the knee angle th_K changed sign in stance
 MONOPED_OUTCOME_NAMES = {**OUTCOME_NAMES, KNEE_FLIP: "knee_flip"}
@@ -763,6 +765,13 @@ def step(params: Params, points: np.ndarray, tol: float = 1e-10, dt: float | Non
     """(y, xdot, alpha [rad], lambda) points (N, 4) -> next (y, xdot) (N, 2), outcomes (N,)."""
     next_state, code, _, _ = _run(params, points, tol, dt)
     return next_state, code
+
+
+def step_diagnostics(params: Params, points: np.ndarray, tol: float = 1e-10
+                     ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """:func:`step` and the :data:`DIAGNOSTICS` of every point, from one simulation."""
+    next_state, code, td_err, ratio = _run(params, points, tol, None)
+    return next_state, code, {"touchdown_angle_error": td_err, "max_friction_ratio": ratio}
 
 
 def diagnostics(params: Params, points: np.ndarray, tol: float = 1e-10, dt: float | None = None

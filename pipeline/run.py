@@ -219,6 +219,11 @@ def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
     }
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
+    if hasattr(spec.module, "DIAGNOSTICS"):
+        group = cache.require_complete(ref)
+        rep["diagnostics"] = report.diagnostics_summary(
+            {name: group[f"diag_{name}"][...] for name in spec.module.DIAGNOSTICS},
+            spec.module.DIAGNOSTICS)
     return rep
 
 

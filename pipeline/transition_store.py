@@ -69,16 +69,18 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
 
     model = importlib.import_module(f"models.{job.model}")
     region = chunk_region(index, job.grid.shape, job.chunk)
-    next_state, outcome = simulate_chunk(model, job.params, job.grid, region, job.tol)
+    next_state, outcome, diags = simulate_chunk(model, job.params, job.grid, region, job.tol)
     group = cache.open_group(job.url, mode="r+")
     group["next_state"][region] = next_state
     group["outcome"][region] = outcome
+    for name, values in diags.items():
+        group[f"diag_{name}"][region] = values
     group["chunk_complete"][index] = 1  # after the data: a killed task leaves no flag
     return index
 
 
 def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
-            replace: bool) -> None:
+            replace: bool, diagnostics: dict[str, str]) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
     names = list(grid.names)
@@ -98,6 +100,11 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
     oc = group.create_array("outcome", shape=grid.shape, dtype="int8", chunks=chunk,
                             fill_value=-1, dimension_names=names, compressors=INT8_CODEC)
     oc.attrs["codes"] = {str(k): v for k, v in OUTCOME_NAMES.items()}
+    for name, unit in diagnostics.items():
+        d = group.create_array(f"diag_{name}", shape=grid.shape, dtype="float64", chunks=chunk,
+                               fill_value=np.nan, dimension_names=names,
+                               compressors=FLOAT_CODEC)
+        d.attrs.update({"units": unit, "description": f"per-point diagnostic: {name}"})
     blocks = chunk_grid(grid.shape, chunk)
     group.create_array("chunk_complete", shape=blocks, dtype="int8", chunks=(1,) * len(blocks),
                        fill_value=0, dimension_names=[f"chunk_{n}" for n in names],
@@ -140,7 +147,8 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     if why is not None:
         meta = {"model": spec.model, "content": transition_content(spec), "config": config}
         try:
-            _create(ref, grid, chunk, meta, replace=bool(attrs) or spec.force)
+            _create(ref, grid, chunk, meta, replace=bool(attrs) or spec.force,
+                    diagnostics=getattr(spec.module, "DIAGNOSTICS", {}))
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             why = None
     done = cache.open_group(ref.url)["chunk_complete"][...]

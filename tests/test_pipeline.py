@@ -316,6 +316,13 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
     assert rows["invariant"]["Q_R"] <= rows["one_step"]["Q_R"] <= c["Q_V"]
     ds = xr.open_zarr(rep["stores"]["transition"])
     assert ds["next_state"].dims == ("y", "xdot", "alpha", "lambda", "state_dim")
+    # diagnostics from the same simulation, stored beside the map and summarised
+    td = ds["diag_touchdown_angle_error"].values
+    assert np.isfinite(td[ds["outcome"].values == 0]).all()
+    d = rep["diagnostics"]
+    assert d["touchdown_angle_error"]["unit"] == "rad"
+    assert d["touchdown_angle_error"]["max_abs"] == pytest.approx(np.nanmax(np.abs(td)))
+    assert d["max_friction_ratio"]["points"] > 0 and d["max_friction_ratio"]["max_abs"] >= 0
     assert ds["lambda"].attrs["units"] == "1" and ds["alpha"].attrs["units"] == "rad"
     ok = ds["outcome"].values == 0
     assert np.isfinite(ds["next_state"].values[ok]).all()

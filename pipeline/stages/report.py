@@ -47,6 +47,19 @@ def fractions(counts: dict[str, int]) -> dict[str, float]:
     return out
 
 
+def diagnostics_summary(values: dict[str, np.ndarray], units: dict[str, str]
+                        ) -> dict[str, dict[str, Any]]:
+    """Largest, median and mean |value| of each per-point diagnostic (over finite points)."""
+    out = {}
+    for name, v in values.items():
+        a = np.abs(v[np.isfinite(v)])
+        out[name] = {"unit": units[name], "points": int(a.size),
+                     "max_abs": float(a.max()) if a.size else None,
+                     "median_abs": float(np.median(a)) if a.size else None,
+                     "mean_abs": float(a.mean()) if a.size else None}
+    return out
+
+
 def outcome_fractions(outcome: np.ndarray, names: dict[int, str]) -> dict[str, float]:
     return {name: float(np.mean(outcome == code)) for code, name in names.items()}
 

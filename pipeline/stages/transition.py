@@ -11,8 +11,13 @@ from pipeline.stages.grid import Grid
 
 
 def simulate_chunk(model: ModuleType, params: Any, grid: Grid, region: tuple[slice, ...],
-                   tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """next_state (region shape + (n_state,)) and outcome (region shape) of one chunk."""
+                   tol: float) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """next_state (region shape + (n_state,)), outcome (region shape) and the model's
+    per-point diagnostics (region shape each; none if the model declares none)."""
     shape = tuple(r.stop - r.start for r in region)
-    next_state, outcome = model.step(params, grid.points(region), tol)
-    return next_state.reshape(*shape, grid.n_state), outcome.reshape(shape)
+    if hasattr(model, "DIAGNOSTICS"):
+        next_state, outcome, diags = model.step_diagnostics(params, grid.points(region), tol)
+    else:
+        (next_state, outcome), diags = model.step(params, grid.points(region), tol), {}
+    return (next_state.reshape(*shape, grid.n_state), outcome.reshape(shape),
+            {k: v.reshape(shape) for k, v in diags.items()})
