@@ -49,9 +49,9 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
-from scipy.integrate._ivp import dop853_coefficients as _dop
 
 from models import _monoped_eom as eom
+from models import dop853
 from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
 
 NAME = "monoped"
@@ -172,16 +172,9 @@ _CKS, _CREST, _CMU, _CHIP = range(18, 22)
 FLIGHT1, STANCE1, STANCE2, FLIGHT2 = 0.0, 1.0, 2.0, 3.0
 
 # ---------------------------------------------------------------------------------------------
-# DOP853 tableau (as tabulated by scipy); fixed step, 8th-order solution only.
-_NS = 12
-_USES = tuple(tuple(int(r) for r in np.flatnonzero(_dop.A[s, :s])) for s in range(_NS))
-_OUT = tuple(int(r) for r in np.flatnonzero(_dop.B))
-_AN = tuple(tuple(float(_dop.A[s, r]) for r in _USES[s]) for s in range(_NS))
-_BN = tuple(float(_dop.B[r]) for r in _OUT)
-assert _USES[1:] == ((0,), (0, 1), (0, 2), (0, 2, 3), (0, 3, 4), (0, 3, 4, 5), (0, 3, 4, 5, 6),
-                     (0, 3, 4, 5, 6, 7), (0, 3, 4, 5, 6, 7, 8), (0, 3, 4, 5, 6, 7, 8, 9),
-                     (0, 3, 4, 5, 6, 7, 8, 9, 10))  # hard-wired in _rk
-assert _OUT == (0, 5, 6, 7, 8, 9, 10, 11)
+# DOP853 tableau (models.dop853); fixed step, 8th-order solution only.
+_NS, _USES, _OUT = dop853.N_STAGES, dop853.USES, dop853.OUT
+_AN, _BN = dop853.A, dop853.B
 
 
 @njit(cache=True, nogil=True)

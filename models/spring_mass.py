@@ -33,8 +33,8 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from scipy.integrate._ivp import dop853_coefficients as _dop
 
+from models import dop853
 from models.base import FALL, INFEASIBLE, MAX_STEP_TIME, OK, REVERSAL
 
 VERSION = "2"  # bump whenever results change: part of every SLIP/NSLIP transition store's key
@@ -42,20 +42,9 @@ VERSION = "2"  # bump whenever results change: part of every SLIP/NSLIP transiti
 LINEAR = 0
 KNEE = 1
 
-# DOP853 tableau (Hairer's coefficients, as tabulated by scipy): 12 stages, FSAL. Stage s uses
-# only the earlier stages in _USES[s] (the rest of A is zero); B, E3 and E5 use _OUT. The
-# nonzero coefficients are module-level tuples, so numba freezes them into the machine code.
-_NS = _dop.N_STAGES
-_USES = tuple(tuple(int(r) for r in np.flatnonzero(_dop.A[s, :s])) for s in range(_NS))
-_OUT = tuple(int(r) for r in np.flatnonzero(_dop.B))
-_AN = tuple(tuple(float(_dop.A[s, r]) for r in _USES[s]) for s in range(_NS))
-_BN = tuple(float(_dop.B[r]) for r in _OUT)
-_E3N = tuple(float(_dop.E3[r]) for r in _OUT)
-_E5N = tuple(float(_dop.E5[r]) for r in _OUT)
-assert _USES[1:] == ((0,), (0, 1), (0, 2), (0, 2, 3), (0, 3, 4), (0, 3, 4, 5), (0, 3, 4, 5, 6),
-                     (0, 3, 4, 5, 6, 7), (0, 3, 4, 5, 6, 7, 8), (0, 3, 4, 5, 6, 7, 8, 9),
-                     (0, 3, 4, 5, 6, 7, 8, 9, 10))  # hard-wired in _rk_step
-assert _OUT == (0, 5, 6, 7, 8, 9, 10, 11)
+# DOP853 tableau (models.dop853): module-level tuples, frozen into the machine code
+_NS, _USES, _OUT = dop853.N_STAGES, dop853.USES, dop853.OUT
+_AN, _BN, _E3N, _E5N = dop853.A, dop853.B, dop853.E3, dop853.E5
 
 _SAFETY = 0.9
 _MIN_FACTOR = 0.2
