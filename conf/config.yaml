@@ -6,6 +6,8 @@ defaults:
   - robust: default
   - sweep: default
   - figures: default
+  - operating_point: default
+  - resolution: default
   - store: local
   - model: nslip     # after the stage groups: a model config may override their defaults
   - _self_

@@ -56,7 +56,7 @@ from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
 
 NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
-VERSION = "2"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "3"  # bump whenever results change: part of every monoped transition store's key
 #: per-point diagnostics the transition store keeps beside the map (name -> unit)
 DIAGNOSTICS = {"touchdown_angle_error": "rad", "max_friction_ratio": "1"}
 
@@ -64,6 +64,11 @@ KNEE_FLIP = 4  #: the knee angle th_K changed sign in stance
 MONOPED_OUTCOME_NAMES = {**OUTCOME_NAMES, KNEE_FLIP: "knee_flip"}
 OUTCOME_NAMES = MONOPED_OUTCOME_NAMES  # the names the pipeline reports (codes 0-4)
 MAX_PHASE_TIME = 2.0  #: simulated seconds one phase may take before the step counts as a fall
+#: the friction diagnostic max |f_x / f_y| counts integration nodes of stance where f_y is at
+#: least this fraction of the robot's weight: at liftoff f_y -> 0 while the K term keeps f_x
+#: finite, so the unrestricted ratio diverges (it reached 7543 at 20^4 and did not converge
+#: with the step); the friction_mu switch still applies SPEC's rule |f_x| > mu f_y everywhere
+FRICTION_LOAD = 0.1
 DT = 0.02  #: default integration step [s] at tol = 1e-10 (step = DT (tol / 1e-10)^(1/8))
 
 _EOM_SHA256 = "8192e26343bdee3df9cdb25b3eb728104ac546954b95f95cd762bf1604d403ae"
@@ -560,6 +565,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h):
     z = (0.0, y0, p0, p1, xd0, 0.0, 0.0, 0.0)
     td_err = nan
     ratio = 0.0
+    loaded = FRICTION_LOAD * C[0] * (C[1] + C[2] + C[3])  # fraction of the robot's weight
     U = _enter(z, C, FLIGHT1, 1.0, r0, r1)
     k0, f, w = _deriv(z, C, U)
     G0 = _guards(z, f, w, C, U)
@@ -591,12 +597,15 @@ def _simulate(C, y0, xd0, alpha, lam_action, h):
             G1 = _guards(z1, f, w, C, U)
         # Other guards crossed inside the step and back (checked at 1/2, 1/4 and 3/4 of it;
         # the force-based ones at 1/2 only): the step is retaken to end there.
+        mid_ratio = 0.0  # friction ratio at the step's midpoint (its force is computed anyway)
         for j in range(3 if th_dip > 1.0 else 0):
             th = (0.5, 0.25, 0.75)[j]
             zm = _hermite(z, k0, z1, k1, h, th)
             if j == 0:
                 km, fm, wm = _deriv(zm, C, U)
                 Gm = _guards(zm, fm, wm, C, U)
+                if fm[1] > loaded:
+                    mid_ratio = abs(fm[0] / fm[1])
             else:
                 Gm = _state_guards(zm, C, U)
             double = False
@@ -604,6 +613,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h):
                 if _crossed(i, Gm[i]) and not _crossed(i, G1[i]) and not _crossed(i, G0[i]):
                     double = True
             if double:
+                mid_ratio = 0.0
                 hs = th * h
                 z1 = _rk(z, k0, hs, C, U)
                 k1, f, w = _deriv(z1, C, U)
@@ -626,8 +636,10 @@ def _simulate(C, y0, xd0, alpha, lam_action, h):
             return _FAIL_CODE[first], nan, nan, td_err, nan
         if t_phase > MAX_PHASE_TIME:
             return FALL, nan, nan, td_err, nan
-        if f[1] > 0.0:
+        if f[1] > loaded:  # the friction the loaded foot needs; see FRICTION_LOAD
             ratio = max(ratio, abs(f[0] / f[1]))
+        if s > 0.5 * h:  # the midpoint lies before any event of this step
+            ratio = max(ratio, mid_ratio)
         z, k0, G0 = z1, k1, G1
         if first < 0:
             continue

@@ -83,6 +83,25 @@ class SweepConfig:
 
 
 @dataclass
+class OperatingPointConfig:
+    """The fixed-point action at one state and noisy actions around it (fig:monokernel); used
+    by models with as many action axes as state axes, and more than one state axis."""
+
+    state: list[float] = field(default_factory=lambda: [1.0, 1.0])  # state axes' config units
+    eta: list[float] = field(default_factory=lambda: [5.0, 0.1])  # half-width per action axis
+    samples: int = 50  # actions within eta of the fixed-point action, as many between eta, 2 eta
+    seed: int = 0
+    inset_points: int = 61  # per action axis: the inset's action grid, simulated at the state
+
+
+@dataclass
+class ResolutionConfig:
+    """Resolution study: the hypervolume |Q_V| / |Q| of every main model at these grids."""
+
+    grids: list[int] = field(default_factory=list)  # empty: no study
+
+
+@dataclass
 class CompareConfig:
     """Models to compute side by side (each a full model config: /model@compare.models.X)."""
 
@@ -107,6 +126,8 @@ class Config:
     robust: RobustConfig = field(default_factory=RobustConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
+    operating_point: OperatingPointConfig = field(default_factory=OperatingPointConfig)
+    resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 
@@ -144,6 +165,8 @@ def register() -> None:
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
+    cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)
+    cs.store(group="resolution", name="resolution_schema", node=ResolutionConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
     for name, module in model_modules().items():
         cs.store(group="model", name=f"{name}_schema", node=model_schema(module))
@@ -163,6 +186,7 @@ class RunSpec:
     cluster: ClusterConfig
     force: bool
     progress: bool | None
+    operating_point: OperatingPointConfig | None = None  # None: not a model it applies to
 
     @property
     def module(self) -> ModuleType:
@@ -229,9 +253,38 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
     if figures.dpi < 10:
         raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
+    operating_point = _checked_operating_point(cfg, axes)
     root = _checked_store_root(cfg.store.root)
     return RunSpec(name, params, tuple(axes), root, transition, robust, figures, cluster,
-                   bool(cfg.force), cfg.progress)
+                   bool(cfg.force), cfg.progress, operating_point)
+
+
+def _checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPointConfig | None:
+    states = [a for a in axes if a.role == "state"]
+    actions = [a for a in axes if a.role == "action"]
+    if len(states) < 2 or len(actions) != len(states):
+        return None  # the spring-mass models: their fixed points are the bifurcation stage's
+    op = OperatingPointConfig(**OmegaConf.to_container(cfg.operating_point, resolve=True))
+    key = "operating_point"
+    if len(op.state) != len(states):
+        raise ConfigError(f"{key}.state: needs one value per state axis "
+                          f"({', '.join(a.name for a in states)}; got {op.state})")
+    for v, a in zip(op.state, states, strict=True):
+        if not (math.isfinite(v) and a.lo <= v <= a.hi):
+            raise ConfigError(f"{key}.state: {a.name} = {v} lies outside the grid "
+                              f"[{a.lo:g}, {a.hi:g}] {a.unit}")
+    if len(op.eta) != len(actions):
+        raise ConfigError(f"{key}.eta: needs one half-width per action axis "
+                          f"({', '.join(a.name for a in actions)}; got {op.eta})")
+    for eta, a in zip(op.eta, actions, strict=True):
+        if not (math.isfinite(eta) and eta >= 0) or 4 * eta > a.hi - a.lo:
+            raise ConfigError(f"{key}.eta: {a.name} half-width {eta} must be >= 0 and the "
+                              f"2 eta box no wider than the range [{a.lo:g}, {a.hi:g}]")
+    if op.samples < 0:
+        raise ConfigError(f"{key}.samples: must be >= 0 (got {op.samples})")
+    if op.inset_points < 2:
+        raise ConfigError(f"{key}.inset_points: must be >= 2 (got {op.inset_points})")
+    return op
 
 
 @dataclass(frozen=True)
@@ -239,25 +292,37 @@ class Plan:
     """All runs one invocation makes: the main model(s), and the energy sweep's variants."""
 
     main: tuple[RunSpec, ...]  # one model, or the models of ``compare``
+    labels: tuple[str, ...]  # the main runs' names: compare.models keys, or the model's name
     sweep: tuple[RunSpec, ...]  # the sweep model at each energy (empty: no sweep)
     sweep_config: SweepConfig
+    resolution: tuple[tuple[str, int, RunSpec], ...] = ()  # (label, grid, spec) of the study
 
     @property
     def all(self) -> tuple[RunSpec, ...]:
-        return self.main + self.sweep
+        return self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
 
 
 def resolve_plan(cfg: DictConfig) -> Plan:
     """Check everything an invocation will compute before anything runs (SPEC §8)."""
     compare = cfg.compare.models
     if compare:
-        main = []
+        main, labels = [], list(compare)
         for name in compare:
             sub = cfg.copy()
             sub.model = compare[name]
             main.append(resolve(sub))
     else:
-        main = [resolve(cfg)]
+        main, labels = [resolve(cfg)], [cfg.model.name]
+    resolution = []
+    for grid in cfg.resolution.grids:
+        if not isinstance(grid, int) or grid < 2:
+            raise ConfigError(f"resolution.grids: every grid must be an integer >= 2 (got {grid})")
+        for label, spec in zip(labels, main, strict=True):
+            axes = tuple(dataclasses.replace(a, n=grid) for a in spec.axes)
+            if math.prod(a.n for a in axes) > MAX_POINTS:
+                raise ConfigError(f"resolution.grids: grid {grid} has more than "
+                                  f"{MAX_POINTS:.0e} points")
+            resolution.append((label, grid, dataclasses.replace(spec, axes=axes)))
     sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
     variants: list[RunSpec] = []
     if sweep.enabled:
@@ -275,7 +340,7 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             if problems:
                 raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
             variants.append(dataclasses.replace(base, params=params))
-    return Plan(tuple(main), tuple(variants), sweep)
+    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution))
 
 
 def _checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None = None,

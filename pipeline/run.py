@@ -23,7 +23,10 @@ from pipeline.cache import StoreRef
 from pipeline.config import Plan, RunSpec, resolve_plan
 from pipeline.robust_store import RobustResults, ensure_robust_store, robust_ref, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
+from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages.grid import Grid
+from pipeline.stages.lookup import in_set, successor_corners
+from pipeline.stages.operating_point import OperatingPoint, operating_point
 from pipeline.stages.viable import ViableSets
 from pipeline.transition_store import (
     TransitionPlan,
@@ -58,6 +61,7 @@ def _log_stage(stage: str, status: dict[str, Any], model: str = "") -> None:
 class ModelResult:
     """What later stages (sweep, comparison) need of one model's run."""
 
+    label: str  # the model's name, or its compare.models key (two designs of one model)
     spec: RunSpec
     grid: Grid
     outcome: np.ndarray
@@ -66,6 +70,7 @@ class ModelResult:
     robust: RobustResults
     fixed: bifurcation.FixedPoints | None
     basin: np.ndarray | None
+    op: OperatingPoint | None
     report: dict[str, Any]
 
 
@@ -86,40 +91,53 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
 
     compare = len(plan.main) > 1
     results = []
-    for spec, tplan, status in zip(plan.main, plans, statuses, strict=False):
-        model_out = out / spec.model if compare else out
-        results.append(analyse_model(spec, tplan, status, config, model_out, t_start,
+    for label, spec, tplan, status in zip(plan.labels, plan.main, plans, statuses,
+                                          strict=False):
+        model_out = out / label if compare else out
+        results.append(analyse_model(label, spec, tplan, status, config, model_out, t_start,
                                      figures_here=not compare))
+    extra = len(plan.main) + len(plan.sweep)
+    study = resolution_stage(plan, results, plans[extra:], config) if plan.resolution else None
     if not compare:
         rep = results[0].report
         if plan.sweep:
-            rep["sweep"] = sweep_stage(plan, plans[len(plan.main):], config, out)
+            rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out)
+        if study is not None:
+            rep["resolution"] = study
+        if plan.sweep or study is not None:
             _write_report(rep, out, t_start)
         return rep
-    rep = {"experiment": "compare", "models": [r.spec.model for r in results],
-           "reports": {r.spec.model: r.report for r in results}}
-    rep["comparison"] = comparison_stage(results, out)
-    rep["paper"] = {"published": comparison.PUBLISHED, "ours": rep["comparison"]}
+    rep = {"experiment": "compare", "models": [r.label for r in results],
+           "reports": {r.label: r.report for r in results}}
+    if all(r.grid.n_state == 1 for r in results):
+        rep["comparison"] = comparison_stage(results, out)
+        rep["paper"] = {"published": comparison.PUBLISHED, "ours": rep["comparison"]}
+    else:
+        rep["comparison"] = kernel_comparison_stage(results, out)
+        rep["paper"] = {"published": {r.label: r.report["paper"]["published"] for r in results},
+                        "ours": {r.label: r.report["paper"]["ours"] for r in results}}
     if plan.sweep:
-        rep["sweep"] = sweep_stage(plan, plans[len(plan.main):], config, out)
+        rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out)
+    if study is not None:
+        rep["resolution"] = study
     _write_report(rep, out, t_start, markdown=False)
     (out / "report.md").write_text(comparison_markdown(rep))
     return rep
 
 
 def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
-    """Side-by-side numbers of the models (needs equal grids for set equality)."""
+    """Side-by-side numbers of two 1-D-state models (equal grids, for set equality)."""
     t0 = time.perf_counter()
     if len({r.grid.shape for r in results}) != 1 or len(results) != 2:
         raise ValueError("the comparison needs exactly two models on the same grid")
     ours = comparison.compare_models(
-        {r.spec.model: r.sets.s_v for r in results},
-        {r.spec.model: int(r.sets.q_v.sum()) for r in results},
-        {r.spec.model: r.robust.thresholds for r in results},
-        {r.spec.model: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
+        {r.label: r.sets.s_v for r in results},
+        {r.label: int(r.sets.q_v.sum()) for r in results},
+        {r.label: r.robust.thresholds for r in results},
+        {r.label: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
     ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
     for r in results:
-        outline = None if r is ref else (ref.sets.q_v, f"{ref.spec.model.upper()} Q_V")
+        outline = None if r is ref else (ref.sets.q_v, f"{ref.label.upper()} Q_V")
         transition_figure(r, out, outline,
                           None if r is ref else ref.report["stores"]["viable"])
     if ref.fixed is not None:
@@ -130,15 +148,66 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
     return ours
 
 
+def kernel_comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
+    """Designs of a 2-D-state model side by side: hypervolumes beside the published ones,
+    and fig:monokernel with one row per design."""
+    t0 = time.perf_counter()
+    ours = {r.label: {"hypervolume": r.report["hypervolume"],
+                      "published_hypervolume": r.report["paper"]["published"].get("hypervolume"),
+                      "grid_points": r.report["counts"]["Q"],
+                      "S_V/S": r.report["fractions"]["S_V/S"],
+                      "stiffness": list(getattr(r.spec.params, "stiffness", ())) or None,
+                      "operating_point": r.report.get("operating_point")} for r in results}
+    drawn = kernel_figure(results, out)
+    _log_stage("comparison", {"action": "reused" if drawn[1] else "computed",
+                              "why": "from the designs' stores", "seconds":
+                              time.perf_counter() - t0})
+    return ours
+
+
 def comparison_markdown(rep: dict[str, Any]) -> str:
     """The comparison report: the table beside the paper, then each model's summary."""
     models = rep["models"]
     grids = {m: rep["reports"][m]["grid"] for m in models}
     lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {grids}", "",
-             "## Beside the published values (SPEC §7)", "",
-             comparison.markdown_table(rep["comparison"], models)]
+             "## Beside the published values (SPEC §7)", ""]
+    if all(len(g) == 2 for g in grids.values()):
+        lines.append(comparison.markdown_table(rep["comparison"], models))
+    else:
+        lines.append(kernel_markdown_table(rep["comparison"]))
+    if "resolution" in rep:
+        lines += ["", resolution_markdown(rep["resolution"])]
     for m in models:
-        lines += [f"## {m}", "", f"See `{m}/report.md`.", ""]
+        lines += ["", f"## {m}", "", f"See `{m}/report.md`."]
+    return "\n".join(lines) + "\n"
+
+
+def kernel_markdown_table(rows: dict[str, Any]) -> str:
+    """Hypervolume per design, beside the published value."""
+    lines = ["| design | stiffness [k_v, k11, k22, kij] | hypervolume | paper | |S_V|/|S| | "
+             "fixed-point action at the operating point |",
+             "| --- | --- | ---: | ---: | ---: | --- |"]
+    for label, r in rows.items():
+        op = r.get("operating_point") or {}
+        pub = r["published_hypervolume"]
+        fixed = op.get("fixed_action")
+        action = ", ".join(f"{v:.4g} {u}" for v, u in zip(
+            fixed, op["fixed_action_units"], strict=True)) if fixed else "none found"
+        lines.append(f"| {label} | {r['stiffness']} | {r['hypervolume']:.4f} "
+                     f"({r['grid_points']} points) | {'-' if pub is None else pub} | "
+                     f"{r['S_V/S']:.3f} | {action} at {op.get('state')} |")
+    return "\n".join(lines)
+
+
+def resolution_markdown(study: dict[str, Any]) -> str:
+    """The resolution study as a table: hypervolume per grid (rows) and design (columns)."""
+    labels = list(study["hypervolume"])
+    grids = study["grids"]
+    lines = ["## Resolution study (hypervolume |Q_V| / |Q|)", "",
+             "| grid | " + " | ".join(labels) + " |", "| ---: |" + " ---: |" * len(labels)]
+    for i, g in enumerate(grids):
+        lines.append(f"| {g} | " + " | ".join(f"{study['hypervolume'][lab][i]:.4f}"
+                                               for lab in labels) + " |")
     return "\n".join(lines)
 
 
@@ -147,7 +216,7 @@ def _transition_status(plan: TransitionPlan, seconds: float) -> dict[str, Any]:
             "seconds": seconds, "chunks_computed": len(plan.todo), "chunks_total": plan.total}
 
 
-def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
+def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
                   config: dict[str, Any], out: Path, t_start: float,
                   figures_here: bool = True) -> ModelResult:
     """Everything downstream of one model's transition store; writes its report and (unless
@@ -170,12 +239,19 @@ def analyse_model(spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
         fixed, bif, stages["bifurcation"] = bifurcation_stage(spec, grid, outcome, next_state)
         _log_stage("bifurcation", stages["bifurcation"], spec.model)
 
-    result = ModelResult(spec, grid, outcome, next_state, sets, robust, fixed,
-                         bif["basin"] if fixed is not None else None, {})
+    op = None
+    if spec.operating_point is not None:
+        op, stages["operating_point"] = operating_point_stage(spec, grid, sets)
+        _log_stage("operating_point", stages["operating_point"], spec.model)
+
+    result = ModelResult(label, spec, grid, outcome, next_state, sets, robust, fixed,
+                         bif["basin"] if fixed is not None else None, op, {})
     result.report = _model_report(result, ref, viable_ref, stages)
     if figures_here:
         t0 = time.perf_counter()
         drawn = [transition_figure(result, out)] if len(grid.axes) == 2 else []
+        if op is not None:
+            drawn.append(kernel_figure([result], out))
         if fixed is not None:
             drawn.append(bifurcation_figure(result, out))
         if robust.rows and len(grid.axes) == 2:
@@ -214,11 +290,13 @@ def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
         "robust": robust.rows,
         "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": stages,
-        "paper": {"published": {**report.PAPER.get(spec.model, {}), **report.PAPER["both"]},
+        "paper": {"published": report.published(spec.model, spec.params),
                   "ours": report.ours(spec.model, counts, robust.thresholds)},
     }
     if hasattr(spec.params, "energy"):
         rep["energy_J"] = spec.params.energy
+    if result.op is not None:
+        rep["operating_point"] = operating_point_summary(result)
     if hasattr(spec.module, "DIAGNOSTICS"):
         group = cache.require_complete(ref)
         rep["diagnostics"] = report.diagnostics_summary(
@@ -258,6 +336,90 @@ def _map_title(spec: RunSpec) -> str:
     return f"{spec.model.upper()} transition map" + _energy(spec)
 
 
+def operating_point_stage(spec: RunSpec, grid: Grid, sets: ViableSets
+                          ) -> tuple[OperatingPoint, dict[str, Any]]:
+    """Fixed-point action at the configured state, the inset grid and the noisy actions (a
+    few thousand model steps: cheap, not cached)."""
+    t0 = time.perf_counter()
+    cfg = spec.operating_point
+    state = np.array([v * a.si_scale for v, a in zip(cfg.state, grid.state_axes, strict=True)])
+    eta = np.array([v * a.si_scale for v, a in zip(cfg.eta, grid.action_axes, strict=True)])
+
+    def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return spec.module.step(spec.params, points, spec.transition.tol)
+
+    op = operating_point(step, state, [a.si_values() for a in grid.action_axes], eta,
+                         cfg.samples, cfg.seed, cfg.inset_points)
+    return op, {"action": "computed", "why": "root finding and samples on the model (cheap, "
+                "not cached)", "seconds": time.perf_counter() - t0}
+
+
+def operating_point_summary(r: ModelResult) -> dict[str, Any]:
+    """The fixed-point action (config units) and where the noisy actions' successors go."""
+    op, grid = r.op, r.grid
+    to_cfg = np.array([a.si_scale for a in grid.action_axes])
+    corners = successor_corners(op.sample_next, [a.si_values() for a in grid.state_axes])
+    in_sv = in_set(corners, r.sets.s_v) & (op.sample_outcome == 0)
+    rows = {}
+    for name, pick in (("within_eta", ~op.ring), ("eta_to_2eta", op.ring)):
+        n = int(pick.sum())
+        rows[name] = {"samples": n, "ok": int((op.sample_outcome[pick] == 0).sum()),
+                      "successor_in_S_V": int(in_sv[pick].sum())}
+    found = bool(np.all(np.isfinite(op.fixed.action)))
+    return {"state": list(r.spec.operating_point.state), "eta": list(r.spec.operating_point.eta),
+            "fixed_action": [float(v) for v in op.fixed.action / to_cfg] if found else None,
+            "fixed_action_units": [a.unit for a in grid.action_axes],
+            "residual": op.fixed.residual, "grid_start": list(op.fixed.start / to_cfg),
+            "noise": rows}
+
+
+def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
+    """fig:monokernel: one row per design (2-D state models)."""
+    def title(r: ModelResult) -> str:
+        k = getattr(r.spec.params, "stiffness", None)
+        design = f" [{', '.join(f'{v / 1e3:g}' for v in k)}]e3" if k is not None else ""
+        shape = "x".join(str(a.n) for a in r.grid.axes)
+        return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
+
+    def draw():
+        return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
+            title(r), r.grid.state_axes, r.grid.action_axes, r.sets.q_v, r.sets.s_v, r.op,
+            np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
+                                                      r.grid.action_axes, strict=True)]))
+            for r in results])
+
+    inputs = [{"label": r.label, "viable": r.report["stores"]["viable"],
+               "operating_point": vars(r.spec.operating_point), "tol": r.spec.transition.tol}
+              for r in results]
+    return figure_cache.cached_figure(results[0].spec, out, "fig:monokernel", inputs, draw)
+
+
+def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionPlan],
+                     config: dict[str, Any]) -> dict[str, Any]:
+    """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (SPEC §9: the
+    conservative lookup converges from below as the grid is refined)."""
+    t0 = time.perf_counter()
+    grids = sorted({g for _, g, _ in plan.resolution})
+    table: dict[str, dict[int, float]] = {r.label: {} for r in results}
+    stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
+    for (label, g, spec), tplan in zip(plan.resolution, plans, strict=True):
+        vref = viable_ref(spec, tplan.ref)
+        if cache.is_complete(vref.url) and not spec.force:
+            q_v = cache.open_group(vref.url)["Q_V"][...]
+        else:
+            outcome, next_state = load_transition(tplan.ref)
+            corners = grid_corners(Grid(spec.axes), next_state)
+            vref, sets, _ = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
+            q_v = sets.q_v
+        table[label][g] = float(q_v.mean())
+        stores[label][g] = vref.url
+    status = {"action": "computed", "why": f"{len(plan.resolution)} maps (cached stores)",
+              "seconds": time.perf_counter() - t0}
+    _log_stage("resolution", status)
+    return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
+            "stores": {k: [v[g] for g in grids] for k, v in stores.items()}, "status": status}
+
+
 def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state: np.ndarray
                       ) -> tuple[bifurcation.FixedPoints, dict[str, Any], dict[str, Any]]:
     """Period-1 fixed points of the passive map per action column (root finding on the model
@@ -283,21 +445,21 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
     """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize."""
     spec, grid = results[0].spec, results[0].grid
-    models = [r.spec.model for r in results]
+    models = [r.label for r in results]
     s_values, alpha_deg = grid.axes[0].values(), grid.axes[1].values()
     drawn = []
     for mode in spec.robust.modes:
         def draw(mode=mode):
-            q_r = {r.spec.model: [(eta, r.robust.sets[(mode, eta)].q_r)
-                                  for eta in spec.robust.eta_deg] for r in results}
+            q_r = {r.label: [(eta, r.robust.sets[(mode, eta)].q_r)
+                             for eta in spec.robust.eta_deg] for r in results}
             return comparison_figures.robust_noise_levels_figure(
-                s_values, alpha_deg, {r.spec.model: r.sets.q_v for r in results}, q_r, mode)
+                s_values, alpha_deg, {r.label: r.sets.q_v for r in results}, q_r, mode)
 
-        inputs = {r.spec.model: [row["store"] for row in r.robust.rows if row["mode"] == mode]
+        inputs = {r.label: [row["store"] for row in r.robust.rows if row["mode"] == mode]
                   for r in results}
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec, out, label, inputs, draw))
-    rows = {r.spec.model: r.robust.rows for r in results}
+    rows = {r.label: r.robust.rows for r in results}
     drawn.append(figure_cache.cached_figure(
         spec, out, "fig:setsize", {m: rows[m] for m in models},
         lambda: comparison_figures.setsize_figure(rows)))

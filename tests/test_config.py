@@ -7,7 +7,7 @@ import re
 import pytest
 from hydra.errors import ConfigCompositionException
 
-from pipeline.config import ConfigError, resolve
+from pipeline.config import ConfigError, resolve, resolve_plan
 from tests.conftest import run_cli
 
 BAD = [
@@ -27,7 +27,26 @@ BAD = [
     (["robust.eta_deg=[2.5,-1]"], "robust.eta_deg: noise must be finite and >= 0 (got -1.0)"),
     (["robust.eta_deg=[41]"], "robust.eta_deg: a noise box of +-41.0 is wider than the alpha"),
     (["robust.modes=[invariant,worst]"], "robust.modes: unknown mode 'worst'"),
+    (["model=monoped", "grid=4", "operating_point.state=[2.0,1.0]"],
+     "operating_point.state: y = 2.0 lies outside the grid [0.85, 1.75] m"),
+    (["model=monoped", "grid=4", "operating_point.state=[1.0]"],
+     "operating_point.state: needs one value per state axis"),
+    (["model=monoped", "grid=4", "operating_point.eta=[5.0]"],
+     "operating_point.eta: needs one half-width per action axis"),
+    (["model=monoped", "grid=4", "operating_point.eta=[15.0,0.1]"],
+     "operating_point.eta: alpha half-width 15.0 must be >= 0 and the 2 eta box no wider"),
+    (["model=monoped", "grid=4", "operating_point.samples=-1"],
+     "operating_point.samples: must be >= 0"),
 ]
+
+
+@pytest.mark.parametrize(("grids", "message"), [
+    ("[8,1]", "resolution.grids: every grid must be an integer >= 2 (got 1)"),
+    ("[300]", "resolution.grids: grid 300 has more than"),
+])
+def test_resolve_plan_rejects_bad_resolution_grids(make_cfg, grids, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        resolve_plan(make_cfg("model=monoped", "grid=4", f"resolution.grids={grids}"))
 
 
 @pytest.mark.parametrize(("overrides", "message"), BAD)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.stages.operating_point import fixed_point_action
+from pipeline.stages.operating_point import fixed_point_action, noisy_actions, operating_point
 
 
 def test_affine_map_known_fixed_point_action():
@@ -40,3 +40,44 @@ def test_monoped_operating_point_is_a_root_of_the_model():
     lo = [v[0] for v in axes]
     hi = [v[-1] for v in axes]
     assert np.all(fp.action >= np.array(lo) - 0.2) and np.all(fp.action <= np.array(hi) + 0.2)
+
+
+def test_noisy_actions_fill_the_box_and_the_ring():
+    center, eta = np.array([0.3, 1.5]), np.array([0.1, 0.05])
+    acts, ring = noisy_actions(center, eta, 500, np.random.default_rng(1))
+    assert acts.shape == (1000, 2) and ring.sum() == 500 and not ring[:500].any()
+    d = np.abs(acts - center) / eta
+    assert np.all(d[~ring] <= 1.0)
+    assert np.all(d[ring] <= 2.0) and np.all(d[ring].max(axis=1) > 1.0)
+    # uniform: the box's samples spread over it, the ring's reach its corners
+    assert d[~ring].max(axis=0).min() > 0.95 and d[ring].max() > 1.9
+    again, _ = noisy_actions(center, eta, 500, np.random.default_rng(1))
+    np.testing.assert_array_equal(acts, again)
+
+
+def test_noisy_actions_with_a_zero_half_width():
+    acts, ring = noisy_actions(np.array([1.0, 2.0]), np.array([0.0, 0.1]), 20,
+                               np.random.default_rng(0))
+    assert np.all(acts[:, 0] == 1.0)
+    assert np.all(np.abs(acts[ring, 1] - 2.0) > 0.1)
+    still, _ = noisy_actions(np.array([1.0, 2.0]), np.array([0.0, 0.0]), 3,
+                             np.random.default_rng(0))
+    assert np.all(still == [1.0, 2.0])
+
+
+def test_operating_point_of_an_affine_map():
+    A = np.array([[0.5, 0.0], [0.0, 0.5]])
+
+    def step(points):
+        s, a = points[:, :2], points[:, 2:]
+        code = np.where(a[:, 0] > 1.5, 2, 0).astype(np.int8)  # a failure region
+        return np.where(code[:, None] == 0, s @ A.T + a, np.nan), code
+
+    s = np.array([1.0, 1.0])
+    op = operating_point(step, s, [np.linspace(-2, 2, 5), np.linspace(-2, 2, 5)],
+                         np.array([0.1, 0.2]), 10, 0, 9)
+    np.testing.assert_allclose(op.fixed.action, [0.5, 0.5], atol=1e-12)
+    assert op.inset_next.shape == (9, 9, 2) and op.inset_outcome.shape == (9, 9)
+    np.testing.assert_array_equal(op.inset_outcome[:, 0], [0] * 8 + [2])  # a > 1.5: only a = 2
+    np.testing.assert_allclose(op.sample_next, 0.5 * s + op.samples)
+    assert len(op.samples) == 20 and op.ring.sum() == 10

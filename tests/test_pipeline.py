@@ -326,3 +326,45 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
     assert ds["lambda"].attrs["units"] == "1" and ds["alpha"].attrs["units"] == "rad"
     ok = ds["outcome"].values == 0
     assert np.isfinite(ds["next_state"].values[ok]).all()
+
+
+@pytest.mark.slow
+def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
+    """+experiment=monoped_paper: two designs of one model, keyed by their labels."""
+    cfg = make_cfg("+experiment=monoped_paper", "grid=6", "resolution.grids=[4,6]",
+                   "operating_point.samples=5", "operating_point.inset_points=7")
+    rep = run(cfg, out_dir=tmp_path / "run")
+    out = tmp_path / "run"
+    assert rep["models"] == ["baseline", "optimum"]
+    base, opt = rep["reports"]["baseline"], rep["reports"]["optimum"]
+    assert list(base["params"]["stiffness"]) == [8000.0, 0.0, 0.0, 0.0]
+    assert list(opt["params"]["stiffness"]) == [8100.0, 5000.0, 900.0, -500.0]
+    assert base["stores"]["transition"] != opt["stores"]["transition"]  # no collision
+    for label, rep_ in (("baseline", base), ("optimum", opt)):
+        assert json.loads((out / label / "report.json").read_text())["stores"] == rep_["stores"]
+        assert rep["comparison"][label]["hypervolume"] == rep_["counts"]["Q_V"] / 6**4
+    assert rep["comparison"]["baseline"]["published_hypervolume"] == 0.08
+    assert rep["comparison"]["optimum"]["published_hypervolume"] == 0.23
+    # the operating point: a fixed-point action of the model, and the noisy samples counted
+    for rep_ in (base, opt):
+        op = rep_["operating_point"]
+        assert op["state"] == [1.0, 1.0] and op["residual"] < 1e-9
+        assert op["noise"]["within_eta"]["samples"] == 5
+        assert op["noise"]["eta_to_2eta"]["successor_in_S_V"] <= op["noise"]["eta_to_2eta"]["ok"]
+    # the resolution study: the same stores as the main runs at the main grid
+    res = rep["resolution"]
+    assert res["grids"] == [4, 6]
+    assert res["hypervolume"]["baseline"][1] == rep["comparison"]["baseline"]["hypervolume"]
+    assert res["stores"]["optimum"][1] == opt["stores"]["viable"]
+    assert (out / "fig_monokernel.png").stat().st_size > 20_000
+    text = (out / "report.md").read_text()
+    assert "| baseline |" in text and "Resolution study" in text
+
+
+@pytest.mark.slow
+def test_single_monoped_run_reports_its_operating_point(make_cfg, tmp_path):
+    rep = run(make_cfg("model=monoped", "grid=6", "operating_point.samples=3",
+                       "operating_point.inset_points=5"), out_dir=tmp_path / "run")
+    assert rep["paper"]["published"]["hypervolume"] == 0.08  # the paper's baseline design
+    assert rep["operating_point"]["fixed_action_units"] == ["deg", "1"]
+    assert (tmp_path / "run" / "fig_monokernel.png").exists()

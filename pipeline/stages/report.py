@@ -17,8 +17,32 @@ PAPER = {
 }
 
 
+# Monoped (SPEC §7): the normalized Q_V hypervolume of two designs [k_v, k11, k22, kij], on
+# the paper's 160,000-point (20^4) grid
+MONOPED_HYPERVOLUME = {(8000.0, 0.0, 0.0, 0.0): 0.08, (8100.0, 5000.0, 900.0, -500.0): 0.23}
+MONOPED_PSO = {"particles": 25, "fitness_variance": 1e-5, "iterations": 12, "wall_h": 3.5,
+               "cores": 28, "grid_points": 160000}
+
+
+def published(model: str, params: Any) -> dict[str, Any]:
+    """The published values (SPEC §7) a run of ``model`` with ``params`` can be compared with."""
+    if model in ("slip", "nslip"):
+        return {**PAPER[model], **PAPER["both"]}
+    if model == "monoped":
+        design = tuple(float(v) for v in params.stiffness)
+        if design in MONOPED_HYPERVOLUME:
+            return {"hypervolume": MONOPED_HYPERVOLUME[design], "grid_points": 160000,
+                    "stiffness": list(design)}
+        return {"hypervolume": None, "note": "the paper gives the hypervolume of "
+                f"{[list(d) for d in MONOPED_HYPERVOLUME]} only"}
+    return {}
+
+
 def ours(model: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
     """This run's values that the published ones (PAPER) are compared with."""
+    if model == "monoped":
+        return {"hypervolume": counts["Q_V"] / counts["Q"], "grid_points": counts["Q"],
+                "S_V/S": counts["S_V"] / counts["S"]}
     one_step = thresholds.get("one_step") or {}
     return {"S_V": counts["S_V"], "S_V/S": counts["S_V"] / counts["S"], "Q_V": counts["Q_V"],
             "Q_V/Q": counts["Q_V"] / counts["Q"],
