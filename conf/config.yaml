@@ -8,6 +8,7 @@ defaults:
   - figures: default
   - operating_point: default
   - resolution: default
+  - pso: default
   - store: local
   - model: nslip     # after the stage groups: a model config may override their defaults
   - _self_

@@ -854,3 +854,23 @@ def foot_position(params: Params, z) -> np.ndarray:
     """Foot (x, y) of state (or q) z."""
     return np.array(eom.foot(float(z[0]), float(z[1]), float(z[2]), float(z[3]),
                              mechanics(params)))
+
+
+def stiffness_positive_definite(params: Params) -> bool:
+    """K = [[k11, kij], [kij, k22]] positive definite (SPEC §9: the PSO never simulates others)."""
+    _, k11, k22, kij = (float(v) for v in params.stiffness)
+    return k11 > 0.0 and k11 * k22 - kij * kij > 0.0
+
+
+def radial_stiffness(params: Params, alpha: float = 0.0) -> float:
+    """Small-deflection radial stiffness of the virtual leg about l0: k_eq = k_v + g^T K g,
+    g = d(th_H, th_K)/dl = J_l^-1 e_r (the joint motion of a radial deflection at fixed leg
+    angle; J_l the joint columns of the foot Jacobian, e_r hip -> foot). Independent of alpha:
+    rotating the leg rotates J_l and e_r alike."""
+    kv, k11, k22, kij = (float(v) for v in params.stiffness)
+    th_h, th_k = inverse_kinematics(params, params.rest_length, alpha)
+    J = foot_jacobian(params, th_h, th_k)[:, 2:]
+    foot = foot_position(params, (0.0, 0.0, th_h, th_k))
+    g = np.linalg.solve(J, foot / np.linalg.norm(foot))
+    K = np.array([[k11, kij], [kij, k22]])
+    return kv + float(g @ K @ g)

@@ -102,6 +102,31 @@ class ResolutionConfig:
 
 
 @dataclass
+class PSOConfig:
+    """Particle swarm over a vector parameter of the model (SPEC §9: the monoped's virtual leg
+    compliance [k_v, k11, k22, kij]); fitness = the Q_V hypervolume on a grid^d grid."""
+
+    enabled: bool = False
+    parameter: str = "stiffness"  # the model parameter (a vector) to optimize
+    # [lo, hi] per component, in the parameter's config units, in the parameter's order
+    box: dict[str, list[float]] = field(default_factory=lambda: {
+        "k_v": [2000.0, 16000.0], "k11": [0.0, 10000.0], "k22": [0.0, 10000.0],
+        "kij": [-2000.0, 2000.0]})
+    particles: int = 25
+    seed: int = 0
+    grid: int = 20  # points per axis of the fitness grid (20: the paper's 160,000 points)
+    tol: float = 1e-5  # stop when the variance of the particles' current fitness is below
+    max_iter: int = 30
+    # designs to put beside the optimum (same grid): label -> parameter value
+    designs: dict[str, list[float]] = field(default_factory=lambda: {
+        "baseline": [8000.0, 0.0, 0.0, 0.0], "paper_optimum": [8100.0, 5000.0, 900.0, -500.0]})
+    # control experiment: purely linear virtual springs [k_v, 0, 0, 0] at these k_v (N/m),
+    # beside the linear spring of the optimum's small-deflection radial stiffness
+    linear_kv: list[float] = field(default_factory=lambda: [
+        2000.0, 4000.0, 8000.0, 16000.0, 24000.0, 32000.0, 48000.0, 64000.0])
+
+
+@dataclass
 class CompareConfig:
     """Models to compute side by side (each a full model config: /model@compare.models.X)."""
 
@@ -128,6 +153,7 @@ class Config:
     compare: CompareConfig = field(default_factory=CompareConfig)
     operating_point: OperatingPointConfig = field(default_factory=OperatingPointConfig)
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
+    pso: PSOConfig = field(default_factory=PSOConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 
@@ -167,6 +193,7 @@ def register() -> None:
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
     cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)
     cs.store(group="resolution", name="resolution_schema", node=ResolutionConfig)
+    cs.store(group="pso", name="pso_schema", node=PSOConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
     for name, module in model_modules().items():
         cs.store(group="model", name=f"{name}_schema", node=model_schema(module))
@@ -296,6 +323,7 @@ class Plan:
     sweep: tuple[RunSpec, ...]  # the sweep model at each energy (empty: no sweep)
     sweep_config: SweepConfig
     resolution: tuple[tuple[str, int, RunSpec], ...] = ()  # (label, grid, spec) of the study
+    pso: PSOConfig | None = None  # an optimization run (checked; None: no optimization)
 
     @property
     def all(self) -> tuple[RunSpec, ...]:
@@ -313,16 +341,7 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             main.append(resolve(sub))
     else:
         main, labels = [resolve(cfg)], [cfg.model.name]
-    resolution = []
-    for grid in cfg.resolution.grids:
-        if not isinstance(grid, int) or grid < 2:
-            raise ConfigError(f"resolution.grids: every grid must be an integer >= 2 (got {grid})")
-        for label, spec in zip(labels, main, strict=True):
-            axes = tuple(dataclasses.replace(a, n=grid) for a in spec.axes)
-            if math.prod(a.n for a in axes) > MAX_POINTS:
-                raise ConfigError(f"resolution.grids: grid {grid} has more than "
-                                  f"{MAX_POINTS:.0e} points")
-            resolution.append((label, grid, dataclasses.replace(spec, axes=axes)))
+    resolution = resolution_specs(list(cfg.resolution.grids), labels, main)
     sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
     variants: list[RunSpec] = []
     if sweep.enabled:
@@ -340,7 +359,64 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             if problems:
                 raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
             variants.append(dataclasses.replace(base, params=params))
-    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution))
+    pso = _checked_pso(cfg, main[0]) if cfg.pso.enabled else None
+    if pso is not None and (compare or sweep.enabled):
+        raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
+    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso)
+
+
+def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
+                     ) -> list[tuple[str, int, RunSpec]]:
+    """(label, grid, spec) of the resolution study: every main run at every grid."""
+    out = []
+    for grid in grids:
+        if not isinstance(grid, int) or grid < 2:
+            raise ConfigError(f"resolution.grids: every grid must be an integer >= 2 (got {grid})")
+        for label, spec in zip(labels, main, strict=True):
+            axes = tuple(dataclasses.replace(a, n=grid) for a in spec.axes)
+            if math.prod(a.n for a in axes) > MAX_POINTS:
+                raise ConfigError(f"resolution.grids: grid {grid} has more than "
+                                  f"{MAX_POINTS:.0e} points")
+            out.append((label, grid, dataclasses.replace(spec, axes=axes)))
+    return out
+
+
+def _checked_pso(cfg: DictConfig, spec: RunSpec) -> PSOConfig:
+    pso = PSOConfig(**OmegaConf.to_container(cfg.pso, resolve=True))
+    current = getattr(spec.params, pso.parameter, None)
+    if not isinstance(current, tuple | list):
+        raise ConfigError(f"pso.parameter: model '{spec.model}' has no vector parameter "
+                          f"'{pso.parameter}' to optimize")
+    if len(pso.box) != len(current):
+        raise ConfigError(f"pso.box: needs one [lo, hi] per component of model.{pso.parameter} "
+                          f"({len(current)}; got {len(pso.box)})")
+    for name, bounds in pso.box.items():
+        if len(bounds) != 2 or not all(math.isfinite(v) for v in bounds) or not (
+                bounds[0] < bounds[1]):
+            raise ConfigError(f"pso.box.{name}: expected [lo, hi] with lo < hi, both finite "
+                              f"(got {bounds})")
+    for key, v, least in (("particles", pso.particles, 1), ("grid", pso.grid, 2),
+                          ("max_iter", pso.max_iter, 1)):
+        if v < least:
+            raise ConfigError(f"pso.{key}: must be >= {least} (got {v})")
+    if pso.seed < 0:
+        raise ConfigError(f"pso.seed: must be >= 0 (got {pso.seed})")
+    if not (math.isfinite(pso.tol) and pso.tol >= 0):
+        raise ConfigError(f"pso.tol: must be finite and >= 0 (got {pso.tol})")
+    if pso.grid ** len(spec.axes) > MAX_POINTS:
+        raise ConfigError(f"pso.grid: {pso.grid}^{len(spec.axes)} points is more than "
+                          f"{MAX_POINTS:.0e}")
+    for label, value in pso.designs.items():
+        if len(value) != len(current):
+            raise ConfigError(f"pso.designs.{label}: needs {len(current)} values (got {value})")
+        problems = spec.module.check(dataclasses.replace(
+            spec.params, **{pso.parameter: tuple(float(v) for v in value)}))
+        if problems:
+            raise ConfigError(f"pso.designs.{label}: {problems[0]}")
+    for kv in pso.linear_kv:
+        if not (math.isfinite(kv) and kv > 0):
+            raise ConfigError(f"pso.linear_kv: every stiffness must be finite and > 0 (got {kv})")
+    return pso
 
 
 def _checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None = None,

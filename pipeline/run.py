@@ -6,6 +6,7 @@ sets and thresholds, fixed points, figures, report -> energy sweep -> comparison
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -18,12 +19,13 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import OUTCOME_NAMES
-from pipeline import cache, figure_cache
+from pipeline import cache, figure_cache, optimize
 from pipeline.cache import StoreRef
-from pipeline.config import Plan, RunSpec, resolve_plan
+from pipeline.config import Plan, RunSpec, resolution_specs, resolve_plan
 from pipeline.robust_store import RobustResults, ensure_robust_store, robust_ref, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
 from pipeline.stages import kernel_figure as kernel_figures
+from pipeline.stages import pso_figure as pso_figures
 from pipeline.stages.grid import Grid
 from pipeline.stages.lookup import in_set, successor_corners
 from pipeline.stages.operating_point import OperatingPoint, operating_point
@@ -81,6 +83,10 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     config = OmegaConf.to_container(cfg, resolve=True)
+    optimization = None
+    if plan.pso is not None:  # the designs to analyse are known once the swarm has finished
+        optimization = optimize.optimize(plan.main[0], plan.pso, config)
+        plan = design_plan(plan, optimization["designs"])
 
     t0 = time.perf_counter()
     plans = [plan_transition_store(spec, config) for spec in plan.all]
@@ -120,9 +126,34 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
         rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out)
     if study is not None:
         rep["resolution"] = study
+    if optimization is not None:
+        rep["experiment"] = "optimize"
+        rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
+        rep["pso"]["figure"] = pso_figure(plan, optimization, out)
     _write_report(rep, out, t_start, markdown=False)
     (out / "report.md").write_text(comparison_markdown(rep))
     return rep
+
+
+def design_plan(plan: Plan, designs: dict[str, list[float]]) -> Plan:
+    """The plan of an optimization's second part: its designs side by side (and in the
+    resolution study), each the run's model with the optimized parameter set."""
+    base = plan.main[0]
+    main = [optimize.with_parameter(base, plan.pso.parameter, v) for v in designs.values()]
+    grids = sorted({g for _, g, _ in plan.resolution})
+    return dataclasses.replace(plan, main=tuple(main), labels=tuple(designs),
+                               resolution=tuple(resolution_specs(grids, list(designs), main)))
+
+
+def pso_figure(plan: Plan, optimization: dict[str, Any], out: Path) -> list[str]:
+    """fig:pso (cheap line plots: drawn every time)."""
+    p, control = optimization["pso"], optimization["control"]
+    refs = {k: v["hypervolume"] for k, v in control["designs"].items() if k != "pso_optimum"}
+    shape = "x".join(str(n) for n in p["grid"].values())
+    fig = pso_figures.pso_figure(p["history"], p["best_per_iteration"], p["box"], refs,
+                                 p["tol"], f"PSO, {p['particles']} particles, {shape} grid")
+    return figures.save(fig, str(out / "fig_pso"), plan.main[0].figures.dpi,
+                        plan.main[0].figures.pdf)
 
 
 def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
@@ -175,6 +206,8 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
         lines.append(comparison.markdown_table(rep["comparison"], models))
     else:
         lines.append(kernel_markdown_table(rep["comparison"]))
+    if "pso" in rep:
+        lines += ["", pso_markdown(rep["pso"], rep["control"])]
     if "resolution" in rep:
         lines += ["", resolution_markdown(rep["resolution"])]
     for m in models:
@@ -196,6 +229,38 @@ def kernel_markdown_table(rows: dict[str, Any]) -> str:
         lines.append(f"| {label} | {r['stiffness']} | {r['hypervolume']:.4f} "
                      f"({r['grid_points']} points) | {'-' if pub is None else pub} | "
                      f"{r['S_V/S']:.3f} | {action} at {op.get('state')} |")
+    return "\n".join(lines)
+
+
+def pso_markdown(p: dict[str, Any], control: dict[str, Any]) -> str:
+    """The optimization: result, course, and the linear-spring control experiment."""
+    shape = " x ".join(str(n) for n in p["grid"].values())
+    bound = [k for k, v in p["on_bound"].items() if v]
+    best = ", ".join(f"{k} = {v:.1f}" for k, v in zip(p["box"], p["best_params"], strict=True))
+    lines: list[str] = ["## Optimization (PSO, SPEC §9)", "",
+             f"{p['particles']} particles, seed {p['seed']}, fitness grid {shape}; "
+             f"{p['iterations']} iterations, "
+             + ("converged (variance of the current fitness < "
+                f"{p['tol']:g})" if p["converged"] else f"stopped at max_iter = {p['max_iter']}")
+             + f"; wall {p['wall_s'] / 60:.1f} min, {p['evaluations']} evaluations "
+             f"({p['simulated']} maps simulated, {p['reused']} reused, "
+             f"{p['skipped_not_positive_definite']} not positive definite)", "",
+             f"Best parameters {best}, fitness {p['best_fitness']:.4f}; on a bound of the box: "
+             f"{', '.join(bound) if bound else 'none'}.", "",
+             "| iteration | best | mean | variance |", "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r['iteration']} | {r['best']:.4f} | {r['mean']:.4f} | {r['variance']:.2e} |"
+              for r in p["history"]]
+    lines += ["", "### Control: nonlinear compliance or a stiffer leg?", "",
+              "| design | parameters | hypervolume | k_eq [N/m] | linear [k_eq, 0, 0, 0] |",
+              "| --- | --- | ---: | ---: | ---: |"]
+    for label, d in control["designs"].items():
+        k_eq = "-" if d["k_eq"] is None else f"{d['k_eq']:.0f}"
+        lin = d["linear_equivalent_hypervolume"]
+        lines.append(f"| {label} | {[round(v, 1) for v in d['params']]} | "
+                     f"{d['hypervolume']:.4f} | {k_eq} | {'-' if lin is None else f'{lin:.4f}'} |")
+    lines += ["", "Linear springs: " + ", ".join(
+        f"k_v = {r['k_v']:.0f}: {r['hypervolume']:.4f}" for r in control["linear_sweep"]),
+              "", control["finding"]]
     return "\n".join(lines)
 
 

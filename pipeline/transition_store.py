@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -186,17 +187,23 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
 
 
 def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfig,
-                              progress: bool) -> None:
-    """Compute what the plans lack, all in one Dask graph (no cluster if nothing is missing)."""
+                              progress: bool, client: Callable[[], Client] | None = None
+                              ) -> None:
+    """Compute what the plans lack, all in one Dask graph (no cluster if nothing is missing).
+
+    ``client``: a function returning an open client to reuse (e.g. across the iterations of
+    an optimization); by default a client for ``cluster`` is opened for this call only."""
     todo = [p for p in plans if p.todo]
     for plan in plans:
         if not plan.todo and not cache.is_complete(plan.ref.url):
             _finish(plan)  # killed after its last chunk but before it was marked complete
-    if todo:
+    if todo and client is not None:
+        execute_transition_plans(todo, client(), progress)
+    elif todo:
         from pipeline.cluster import dask_client  # Dask only when there is work for it
 
-        with dask_client(cluster) as client:
-            execute_transition_plans(todo, client, progress)
+        with dask_client(cluster) as opened:
+            execute_transition_plans(todo, opened, progress)
 
 
 def _finish(plan: TransitionPlan) -> None:

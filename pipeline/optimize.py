@@ -1,0 +1,244 @@
+"""Design optimization for robustness (SPEC §9 PSO; paper Section V-C/D), orchestrated.
+
+Maximize the fitness h(k) = |Q_V(k)| / |Q| (the Q_V hypervolume on the ``pso.grid`` grid)
+over the box of a vector model parameter k (the monoped's [k_v, k11, k22, kij]) with the
+particle swarm of :mod:`pipeline.stages.pso`. Each iteration evaluates all particles as one
+Dask graph: every particle's transition map is an ordinary cached transition store keyed by
+its parameters (fanned out in chunks like any other), so a re-evaluated point costs nothing.
+A K that is not positive definite gets fitness 0 without simulation. The swarm (positions,
+velocities, bests, generator state, iteration) is checkpointed after every iteration, so a
+killed optimization resumes where it stopped and ends exactly where an uninterrupted one
+would.
+
+Then the control experiment: the optimum's small-deflection radial stiffness k_eq (k_v plus
+the K term mapped through the leg Jacobian) and the fitness of the purely linear spring
+[k_eq, 0, 0, 0], beside a sweep of linear k_v: is the gain nonlinear compliance or just a
+stiffer leg?
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import logging
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import fsspec
+import numpy as np
+
+from pipeline import cache
+from pipeline.config import PSOConfig, RunSpec
+from pipeline.stages import pso as swarm
+from pipeline.stages.grid import Grid
+from pipeline.transition_store import compute_transition_stores, plan_transition_store
+from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition, viable_ref
+
+log = logging.getLogger("pipeline")
+
+STAGE = "pso"
+VERSION = "1"  # bump when the optimization's semantics change (part of the checkpoint key)
+
+
+def with_parameter(spec: RunSpec, name: str, value: Any, grid: int | None = None) -> RunSpec:
+    """``spec`` with model parameter ``name`` set to ``value`` (a tuple), optionally on grid^d."""
+    params = dataclasses.replace(spec.params, **{name: tuple(float(v) for v in value)})
+    axes = spec.axes if grid is None else tuple(dataclasses.replace(a, n=grid)
+                                                for a in spec.axes)
+    return dataclasses.replace(spec, params=params, axes=axes)
+
+
+def simulable(spec: RunSpec) -> bool:
+    """Whether the PSO simulates this design (SPEC §9: a non-positive-definite K is not)."""
+    if spec.module.check(spec.params):
+        return False
+    feasible = getattr(spec.module, "stiffness_positive_definite", None)
+    return feasible is None or bool(feasible(spec.params))
+
+
+def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
+                 client: Callable[[], Any] | None = None) -> tuple[list[float], dict[str, int]]:
+    """|Q_V| / |Q| of every spec: their transition maps in one Dask graph (complete stores
+    reused), then Q_V from the (cached) viable store."""
+    if not specs:
+        return [], {"stores": 0, "reused": 0}
+    plans = [plan_transition_store(s, config) for s in specs]
+    unique = list({p.ref.url: p for p in plans}.values())
+    reused = sum(not p.todo for p in unique)
+    compute_transition_stores(unique, specs[0].cluster, False, client)
+    out = []
+    for spec, plan in zip(specs, plans, strict=True):
+        vref = viable_ref(spec, plan.ref)
+        if cache.is_complete(vref.url) and not spec.force:
+            q_v = cache.open_group(vref.url)["Q_V"][...]
+        else:
+            outcome, next_state = load_transition(plan.ref)
+            corners = grid_corners(Grid(spec.axes), next_state)
+            q_v = ensure_viable_store(spec, plan.ref, outcome, corners, config)[1].q_v
+        out.append(float(q_v.mean()))
+    return out, {"stores": len(unique), "reused": reused}
+
+
+def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
+    """Where the swarm of this optimization is checkpointed: keyed by everything that decides
+    its trajectory (model, other parameters, fitness grid, tolerance, swarm settings), but not
+    by max_iter (a larger max_iter continues the same swarm)."""
+    params = {k: v for k, v in vars(spec.params).items() if k != pso.parameter}
+    content = {"model": spec.model, "model_version": spec.module.VERSION, "params": params,
+               "axes": [dataclasses.asdict(a) for a in spec.axes], "tol": spec.transition.tol,
+               "pso": {k: v for k, v in vars(pso).items()
+                       if k in ("parameter", "box", "particles", "seed", "tol")}}
+    key = cache.store_key(STAGE, VERSION, content)
+    return f"{spec.store_root.rstrip('/')}/{STAGE}/{spec.model}-{key}.json"
+
+
+def load_checkpoint(url: str) -> dict[str, Any] | None:
+    fs, path = fsspec.core.url_to_fs(url)
+    if not fs.exists(path):
+        return None
+    with fs.open(path, "r") as f:
+        return json.load(f)
+
+
+def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
+    """Write then rename: a run killed while writing leaves the previous checkpoint intact."""
+    fs, path = fsspec.core.url_to_fs(url)
+    fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
+    fs.pipe_file(f"{path}.partial", json.dumps(payload, allow_nan=False).encode())
+    fs.mv(f"{path}.partial", path)
+
+
+@contextlib.contextmanager
+def lazy_client(spec: RunSpec) -> Iterator[Callable[[], Any]]:
+    """A function returning one Dask client, opened on first use and closed at the end (a
+    fully cached optimization starts no cluster)."""
+    from pipeline.cluster import dask_client
+
+    with contextlib.ExitStack() as stack:
+        opened: list[Any] = []
+
+        def get() -> Any:
+            if not opened:
+                opened.append(stack.enter_context(dask_client(spec.cluster)))
+            return opened[0]
+
+        yield get
+
+
+def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any]) -> dict[str, Any]:
+    """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
+    (SPEC §5 keys) and ``control`` entries, and the designs to analyse side by side."""
+    t0 = time.perf_counter()
+    fit = dataclasses.replace(spec, axes=tuple(dataclasses.replace(a, n=pso.grid)
+                                                for a in spec.axes))
+    lo = np.array([b[0] for b in pso.box.values()])
+    hi = np.array([b[1] for b in pso.box.values()])
+    url = checkpoint_url(fit, pso)
+    saved = None if spec.force else load_checkpoint(url)
+    state = swarm.SwarmState.from_dict(saved["swarm"]) if saved else None
+    book = saved["book"] if saved else {"wall_s": 0.0, "simulated": 0, "reused": 0,
+                                        "skipped": 0, "best_per_iteration": []}
+    wall_before = book["wall_s"]
+    resumed_at = state.iteration if state is not None else 0
+
+    with lazy_client(spec) as client:
+        def objective(positions: np.ndarray) -> np.ndarray:
+            designs = [with_parameter(fit, pso.parameter, x) for x in positions]
+            ok = [simulable(d) for d in designs]
+            values, counts = hypervolumes([d for d, k in zip(designs, ok, strict=True) if k],
+                                          config, client)
+            book["simulated"] += counts["stores"] - counts["reused"]
+            book["reused"] += counts["reused"]
+            book["skipped"] += len(designs) - sum(ok)
+            out = np.zeros(len(designs))
+            out[np.flatnonzero(ok)] = values
+            return out
+
+        def on_iteration(s: swarm.SwarmState) -> None:
+            book["best_per_iteration"].append([float(v) for v in s.global_position])
+            book["wall_s"] = wall_before + time.perf_counter() - t0
+            save_checkpoint(url, {"swarm": s.to_dict(), "book": book})
+            row = s.history[-1]
+            log.info("pso iteration %d: best %.4f, mean %.4f, variance %.2e (tol %.0e), "
+                     "%.0f s", row["iteration"], row["best"], row["mean"], row["variance"],
+                     pso.tol, book["wall_s"])
+
+        state = swarm.run(objective, lo, hi, pso.particles, pso.seed, pso.tol, pso.max_iter,
+                          state=state, on_iteration=on_iteration)
+        best = [float(v) for v in state.global_position]
+        control = control_experiment(fit, pso, best, config, client)
+
+    wall = book["wall_s"]
+    evaluations = state.iteration * pso.particles
+    status = {"action": "reused" if resumed_at == state.iteration and saved else
+              "resumed" if saved else "computed",
+              "why": f"checkpoint {url}" + (f" at iteration {resumed_at}" if saved else ""),
+              "seconds": time.perf_counter() - t0}
+    log.info("stage pso: %s in %.2f s (%d iterations, best %.4f)", status["action"],
+             status["seconds"], state.iteration, state.global_fitness)
+    report = {
+        "best_params": best, "best_fitness": float(state.global_fitness),
+        "iterations": state.iteration, "converged": bool(state.converged),
+        "on_bound": dict(zip(pso.box, swarm.on_bound(best, lo, hi), strict=True)),
+        "history": [dict(r) for r in state.history], "wall_s": wall,
+        "best_per_iteration": book["best_per_iteration"],
+        "evaluations": evaluations, "simulated": book["simulated"], "reused": book["reused"],
+        "skipped_not_positive_definite": book["skipped"],
+        "evaluations_per_minute": evaluations / (wall / 60.0) if wall > 0 else None,
+        "grid": {a.name: a.n for a in fit.axes}, "box": dict(pso.box),
+        "particles": pso.particles, "seed": pso.seed, "tol": pso.tol, "max_iter": pso.max_iter,
+        "checkpoint": url, "status": status,
+    }
+    return {"pso": report, "control": control,
+            "designs": {**{k: list(v) for k, v in pso.designs.items()}, "pso_optimum": best}}
+
+
+def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float], config: dict[str, Any],
+                       client: Callable[[], Any]) -> dict[str, Any]:
+    """Fitness of the optimum, the given designs, the linear springs [k_eq, 0, 0, 0] of the
+    optimum's (and each design's) small-deflection radial stiffness, and the linear sweep."""
+    radial = getattr(fit.module, "radial_stiffness", None)
+    zeros = [0.0] * (len(best) - 1)
+    named = {"pso_optimum": best, **{k: list(v) for k, v in pso.designs.items()}}
+    k_eq = {k: radial(with_parameter(fit, pso.parameter, v).params) if radial else None
+            for k, v in named.items()}
+    linear = sorted({*pso.linear_kv, *(v for v in k_eq.values() if v is not None)})
+    specs = [with_parameter(fit, pso.parameter, v) for v in named.values()]
+    specs += [with_parameter(fit, pso.parameter, [kv, *zeros]) for kv in linear]
+    values, _ = hypervolumes(specs, config, client)
+    fitness = dict(zip(named, values[:len(named)], strict=True))
+    sweep = [{"k_v": kv, "hypervolume": h} for kv, h in zip(linear, values[len(named):],
+                                                             strict=True)]
+    by_kv = {row["k_v"]: row["hypervolume"] for row in sweep}
+    designs = {k: {"params": named[k], "hypervolume": fitness[k], "k_eq": k_eq[k],
+                   "linear_equivalent_hypervolume": by_kv.get(k_eq[k])} for k in named}
+    best_linear = max(sweep, key=lambda r: r["hypervolume"])
+    return {"designs": designs, "linear_sweep": sweep, "best_linear": best_linear,
+            "grid": {a.name: a.n for a in fit.axes},
+            "finding": control_finding(designs, best_linear)}
+
+
+def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float]) -> str:
+    """What the numbers say, in one paragraph (computed from them, not written in advance)."""
+    opt = designs["pso_optimum"]
+    lin = opt["linear_equivalent_hypervolume"]
+    base = designs.get("baseline", {}).get("hypervolume")
+    text = (f"The PSO optimum reaches a hypervolume of {opt['hypervolume']:.4f}. Its "
+            f"small-deflection radial stiffness is k_eq = {opt['k_eq']:.0f} N/m; a purely "
+            f"linear virtual spring of that stiffness reaches {lin:.4f}, and the best linear "
+            f"spring of the sweep reaches {best_linear['hypervolume']:.4f} "
+            f"(k_v = {best_linear['k_v']:.0f} N/m).")
+    if base is not None and opt["hypervolume"] > base:
+        share = (best_linear["hypervolume"] - base) / (opt["hypervolume"] - base)
+        text += (f" Against the baseline ({base:.4f}), the best linear spring recovers "
+                 f"{100 * share:.0f}% of the optimum's gain")
+        if share >= 0.9:
+            text += ": the gain is mostly stiffness, not the nonlinear compliance."
+        elif share <= 0.5:
+            text += ("; the rest needs the joint-space term K, which a stiffer linear leg "
+                     "does not provide: the gain is mostly not stiffness.")
+        else:
+            text += ": stiffness explains part of the gain, the joint-space term K the rest."
+    return text
