@@ -3,6 +3,10 @@
 Configuration errors, whether Hydra finds them while composing (unknown model, misspelled
 key, wrong type) or :func:`pipeline.config.resolve` does (bad values), end the program with
 one line on stderr and exit status 2, before anything is computed.
+
+``python -m pipeline verify [store.root=URL]`` reads every chunk of every store under the root
+and checks its checksum (see :mod:`pipeline.cache`); it prints one line per store and exits
+1 if any store is corrupt (the next run recomputes what is damaged), 0 otherwise.
 """
 
 from __future__ import annotations
@@ -44,7 +48,52 @@ def one_line(exc: BaseException) -> str:
     return text
 
 
+def verify(args: list[str]) -> int:
+    """Check every store under ``store.root`` (default ``outputs/cache``); 1 if any is corrupt."""
+    import fsspec
+
+    from pipeline import cache
+    from pipeline.transition_store import ALL, corrupt_chunks
+
+    root = "outputs/cache"
+    for arg in args:
+        if not arg.startswith("store.root="):
+            print(f"error: verify: unknown argument '{arg}' (usage: python -m pipeline verify "
+                  "[store.root=URL])", file=sys.stderr)
+            return 2
+        root = arg.split("=", 1)[1]
+    fs, path = fsspec.core.url_to_fs(root if "://" in root else os.path.abspath(root))
+    if not fs.exists(path):
+        print(f"error: store.root: '{root}' does not exist", file=sys.stderr)
+        return 2
+    counts = {"ok": 0, "corrupt": 0, "incomplete": 0}
+    for store in sorted(fs.glob(f"{path.rstrip('/')}/*/*.zarr")):
+        url = fs.unstrip_protocol(store) if "://" in root else store
+        if not cache.is_complete(url):
+            counts["incomplete"] += 1
+            print(f"incomplete  {url} (killed or still running: the next run resumes it)")
+            continue
+        if url.rstrip("/").split("/")[-2] == "transition":
+            damaged = corrupt_chunks(url)
+            bad = ["the template (coordinates, flags or metadata)"] if damaged is ALL else [
+                f"chunk {list(i)}" for i in sorted(damaged)]
+        else:
+            bad = [f"{name} chunk {list(i)}: {why}" for name, i, why in cache.verify_group(url)]
+        if bad:
+            counts["corrupt"] += 1
+            print(f"CORRUPT     {url}: {len(bad)} damaged ({'; '.join(bad[:3])}"
+                  f"{'; ...' if len(bad) > 3 else ''}); the next run recomputes it")
+        else:
+            counts["ok"] += 1
+            print(f"ok          {url}")
+    print(f"{sum(counts.values())} stores: {counts['ok']} ok, {counts['corrupt']} corrupt, "
+          f"{counts['incomplete']} incomplete")
+    return 1 if counts["corrupt"] else 0
+
+
 def cli() -> None:
+    if sys.argv[1:2] == ["verify"]:
+        sys.exit(verify(sys.argv[2:]))
     # Let composition errors reach us as exceptions instead of Hydra's multi-line report.
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     try:

@@ -6,6 +6,11 @@ the stage's own parameters, and the keys of its upstream stores. The store lives
 ``<root>/<stage>/<model>-<key>.zarr`` and records the key, the resolved config and package
 versions in its attributes. ``complete: true`` is written last, after the data and the
 consolidated metadata, so a store killed at any moment is never taken for complete.
+
+Every chunk of every array carries a crc32c checksum (the last codec of its chain), so a
+truncated or bit-flipped chunk fails to decode instead of being read as data;
+:func:`verify_group` reads every chunk of a store and lists the ones that fail, and a store
+that fails is never reused (:func:`is_usable`).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.metadata
+import itertools
 import json
 import logging
 import warnings
@@ -22,8 +28,12 @@ from typing import Any
 import fsspec
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 log = logging.getLogger(__name__)
+
+CHECKSUM = Crc32cCodec()  #: last codec of every array: a corrupt chunk cannot decode
+DERIVED_CODECS = (ZstdCodec(level=3), CHECKSUM)  #: compressors of the small derived stores
 
 PACKAGES = ("viability-sweeps", "numpy", "scipy", "numba", "zarr", "dask", "distributed")
 
@@ -93,6 +103,35 @@ def is_complete(url: str) -> bool:
     return bool(read_attrs(url).get("complete", False))
 
 
+def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
+    """(array, chunk index, reason) of every chunk of the store at ``url`` that cannot be
+    read: a checksum mismatch (bit flip), a truncated file, or undecodable metadata."""
+    try:
+        group = open_group(url)
+        arrays = list(group.arrays())
+    except Exception as exc:  # the metadata itself is damaged
+        return [("<metadata>", (), f"{type(exc).__name__}: {exc}".splitlines()[0])]
+    bad = []
+    for name, arr in arrays:
+        for index in itertools.product(*(range(n) for n in arr.cdata_shape)):
+            try:
+                arr.blocks[index]
+            except Exception as exc:  # whatever the codec raises, the chunk is unusable
+                bad.append((name, index, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+    return bad
+
+
+def is_usable(url: str) -> bool:
+    """Complete, and every chunk reads back (checksums verified); logs what is corrupt."""
+    if not is_complete(url):
+        return False
+    bad = verify_group(url)
+    for name, index, reason in bad[:5]:
+        log.warning("corrupt chunk %s%s in %s (%s): recomputing", name, list(index), url,
+                    reason)
+    return not bad
+
+
 def remove(url: str) -> None:
     fs, path = fsspec.core.url_to_fs(url)
     if fs.exists(path):
@@ -135,7 +174,8 @@ def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str
     for name, (dims, values, meta) in {**coords, **arrays}.items():
         values = np.asarray(values)
         arr = group.create_array(name, shape=values.shape, dtype=values.dtype,
-                                 chunks=values.shape or None, dimension_names=dims)
+                                 chunks=values.shape or None, dimension_names=dims,
+                                 compressors=DERIVED_CODECS)
         arr[...] = values
         arr.attrs.update(meta)
     mark_complete(ref.url)

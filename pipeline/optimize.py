@@ -71,7 +71,7 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     out = []
     for spec, plan in zip(specs, plans, strict=True):
         vref = viable_ref(spec, plan.ref)
-        if cache.is_complete(vref.url) and not spec.force:
+        if cache.is_usable(vref.url) and not spec.force:
             q_v = cache.open_group(vref.url)["Q_V"][...]
         else:
             outcome, next_state = load_transition(plan.ref)

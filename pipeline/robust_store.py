@@ -23,7 +23,7 @@ from pipeline.stages.viable import ViableSets
 from pipeline.viable_store import coordinate_arrays
 
 STAGE = "robust"
-VERSION = "1"
+VERSION = "2"  # 2: crc32c checksums on every chunk
 THRESHOLD_STAGE = "threshold"
 THRESHOLD_VERSION = "1"
 
@@ -43,7 +43,7 @@ def ensure_robust_store(spec: RunSpec, viable: StoreRef, sets: ViableSets, corne
     grid = Grid(spec.axes)
     widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
     ref = robust_ref(spec, viable, mode, eta)
-    if cache.is_complete(ref.url) and not spec.force:
+    if cache.is_usable(ref.url) and not spec.force:
         g = cache.open_group(ref.url)
         return ref, RobustSets(g["Q_R"][...], g["S_R"][...], widths,
                                int(g.attrs["iterations"])), True
@@ -66,7 +66,7 @@ def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners:
     key = cache.store_key(THRESHOLD_STAGE, THRESHOLD_VERSION, {"viable": viable.key,
                                                                "mode": mode})
     ref = cache.store_ref(spec.store_root, THRESHOLD_STAGE, spec.model, key)
-    if cache.is_complete(ref.url) and not spec.force:
+    if cache.is_usable(ref.url) and not spec.force:
         return dict(cache.open_group(ref.url).attrs["threshold"]), True
     t = noise_threshold(sets.q_n, sets.q_v, corners, grid.n_state, mode)
     spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing

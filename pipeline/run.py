@@ -469,7 +469,7 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for (label, g, spec), tplan in zip(plan.resolution, plans, strict=True):
         vref = viable_ref(spec, tplan.ref)
-        if cache.is_complete(vref.url) and not spec.force:
+        if cache.is_usable(vref.url) and not spec.force:
             q_v = cache.open_group(vref.url)["Q_V"][...]
         else:
             outcome, next_state = load_transition(tplan.ref)
@@ -540,7 +540,7 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
     for spec, tplan in zip(plan.sweep, plans, strict=True):
         vref = viable_ref(spec, tplan.ref)
         rref = robust_ref(spec, vref, sw.mode, (sw.eta_deg,))
-        if cache.is_complete(vref.url) and cache.is_complete(rref.url) and not spec.force:
+        if cache.is_usable(vref.url) and cache.is_usable(rref.url) and not spec.force:
             s_v = cache.open_group(vref.url)["S_V"][...]  # no need to load the map
             s_r = cache.open_group(rref.url)["S_R"][...]
             reused += not tplan.todo

@@ -8,6 +8,7 @@ region, then its flag. The store is marked complete when every flag is set.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 import sys
@@ -33,10 +34,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STAGE = "transition"
-VERSION = "1"  # bump when the meaning of the stored map changes
+VERSION = "2"  # bump when the meaning or format of the stored map changes (2: checksums)
 
-FLOAT_CODEC = ZstdCodec(level=3)
-INT8_CODEC = BloscCodec(cname="zstd", clevel=5, shuffle=BloscShuffle.bitshuffle, typesize=1)
+# each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
+FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
+INT8_CODEC = (BloscCodec(cname="zstd", clevel=5, shuffle=BloscShuffle.bitshuffle, typesize=1),
+              cache.CHECKSUM)
 
 
 @dataclass(frozen=True)
@@ -130,15 +133,31 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     grid = Grid(spec.axes)
     chunk = grid.chunk_shape(spec.transition.chunk_points)
     attrs = cache.read_attrs(ref.url)
+    damaged = False
     if attrs.get("complete") and not spec.force:
         chunk = tuple(attrs["chunk"])
         job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
-        return TransitionPlan(ref, job, (), len(chunk_indices(grid.shape, chunk)),
-                              "complete store with this key")
+        corrupt = corrupt_chunks(ref.url)
+        if not corrupt:
+            return TransitionPlan(ref, job, (), len(chunk_indices(grid.shape, chunk)),
+                                  "complete store with this key")
+        if corrupt is not ALL:  # recompute exactly the damaged chunks
+            group = cache.open_group(ref.url, mode="r+")
+            group.attrs["complete"] = False  # first: a kill from here on leaves it incomplete
+            for index in corrupt:
+                group["chunk_complete"][index] = 0
+            log.warning("transition store %s: %d corrupt chunks (checksums); recomputing them",
+                        ref.url, len(corrupt))
+            return TransitionPlan(ref, job, tuple(sorted(corrupt)),
+                                  len(chunk_indices(grid.shape, chunk)),
+                                  f"recomputing {len(corrupt)} corrupt chunks (checksums)")
+        damaged = True  # coordinates, flags or metadata: start over
     if spec.force:
         why = "force=true"
     elif not attrs:
         why = "no store with this key"
+    elif damaged:
+        why = "the store's template is corrupt (checksums); starting over"
     elif not attrs.get("template_complete"):
         why = "a run was killed while creating this store; starting over"
     elif tuple(attrs.get("chunk", ())) != chunk:
@@ -158,6 +177,25 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
     job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
     return TransitionPlan(ref, job, todo, int(done.size), why)
+
+
+ALL: Any = object()  # sentinel: the whole store is unusable
+
+
+def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
+    """Chunk indices (of the chunk_complete grid) whose data fail their checksum or were lost
+    (an outcome chunk still holding the fill value -1), or ``ALL`` if coordinates, flags or
+    metadata are damaged."""
+    bad = cache.verify_group(url)
+    if any(name in ("<metadata>", "chunk_complete") or not (
+            name in ("next_state", "outcome") or name.startswith("diag_")) for name, _, _ in bad):
+        return ALL
+    out = {index[:-1] if name == "next_state" else index for name, index, _ in bad}
+    outcome = cache.open_group(url)["outcome"]
+    for index in itertools.product(*(range(n) for n in outcome.cdata_shape)):
+        if index not in out and np.any(outcome.blocks[index] == -1):  # a deleted chunk file
+            out.add(index)
+    return out
 
 
 def execute_transition_plans(plans: list[TransitionPlan], client: Client,

@@ -15,7 +15,7 @@ from pipeline.stages.lookup import successor_corners
 from pipeline.stages.viable import ViableSets, viable_sets
 
 STAGE = "viable"
-VERSION = "1"
+VERSION = "2"  # 2: crc32c checksums on every chunk
 
 
 def load_transition(ref: StoreRef) -> tuple[np.ndarray, np.ndarray]:
@@ -49,7 +49,7 @@ def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
     ref = viable_ref(spec, upstream)
-    if cache.is_complete(ref.url) and not spec.force:
+    if cache.is_usable(ref.url) and not spec.force:
         g = cache.open_group(ref.url)
         sets = ViableSets(q_n=g["Q_N"][...], q_v=g["Q_V"][...], s_n=g["S_N"][...],
                           s_v=g["S_V"][...], iterations=int(g.attrs["iterations"]))
