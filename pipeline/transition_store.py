@@ -214,10 +214,14 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
     total = sum(p.total for p in plans)
     bar = tqdm(total=total, initial=total - len(futures), unit="chunk", disable=not progress,
                desc=f"{STAGE} ({len(plans)} stores)", file=sys.stderr)
-    for future in as_completed(futures):
+    completed = as_completed(futures)
+    futures.clear()  # hold no finished future: a lost worker's finished chunks must not be
+    # recomputed (the scheduler reruns lost results that a client still references)
+    for future in completed:
         future.result()  # re-raise a worker's error here
-        bar.update(1)
         url = owner[future.key]
+        future.release()
+        bar.update(1)
         pending[url] -= 1
         if pending[url] == 0:
             _finish(by_url[url])

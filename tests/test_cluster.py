@@ -1,0 +1,256 @@
+"""The pipeline on an existing Dask cluster (``cluster.address``): a real ``dask scheduler`` and
+``dask worker`` processes, the same stores bit for bit as the embedded LocalCluster, and a run
+that survives a worker SIGKILLed mid-stage.
+
+What a cluster needs for ``python -m pipeline ... cluster.address=tcp://HOST:PORT``:
+
+* the project importable by every worker, because the tasks call ``pipeline.transition_store.
+  write_chunk``, which imports ``models.<name>``: install it into the workers' environment
+  (``pip install -e .`` from a checkout, or ``pip install .``), or put the repository root on
+  the workers' ``PYTHONPATH`` (what these tests do);
+* the same versions of the packages as the driver, numba, numpy, zarr, dask and distributed
+  above all: the tasks and their arguments are pickled across, the numba kernels must give
+  the same bits, and the store is written by both sides (the driver creates the template and
+  marks the store complete, the workers write the chunks);
+* a ``store.root`` that the driver and every worker can read and write under the same path or
+  URL: a shared file system (a relative root is made absolute on the driver, so the workers
+  need that same absolute path), or an fsspec URL (``s3://...``) with its fsspec backend and
+  credentials installed on all of them. The workers write the chunks straight into the store;
+  nothing but chunk indices goes back to the driver.
+
+Every test starts its own scheduler and workers on free ports, each in its own session, and
+kills their process groups at the end (the ``dask worker`` CLI is a nanny with a worker child).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from tests.conftest import ROOT
+
+DASK = Path(sys.executable).with_name("dask")
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
+TIMEOUT = 180  # seconds for one pipeline run on a loaded 2-core machine
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not DASK.exists(), reason=f"no dask CLI beside {sys.executable}"),
+]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the process group of ``proc`` (started with ``start_new_session=True``)."""
+    with suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    with suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=30)
+
+
+def _spawn(args: list[str], cwd: Path, log: Path) -> subprocess.Popen:
+    with log.open("w") as out:
+        return subprocess.Popen(args, cwd=cwd, env=ENV, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+@contextmanager
+def dask_cluster(tmp_path: Path, n_workers: int = 2) -> Iterator[tuple[str, list, object]]:
+    """A ``dask scheduler`` and ``n_workers`` ``dask worker`` processes (one thread each);
+    yields the address, the workers' Popen objects and a Client connected to the scheduler."""
+    from distributed import Client
+
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs: list[subprocess.Popen] = []
+    client = None
+    try:
+        # --no-dashboard still serves /health and /metrics, by default on :8787: a free port
+        procs.append(_spawn([str(DASK), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                             "--no-dashboard", "--dashboard-address", "127.0.0.1:0"],
+                            tmp_path, tmp_path / "scheduler.log"))
+        deadline = time.monotonic() + 60
+        while True:  # the port accepts connections once the scheduler is up
+            assert procs[0].poll() is None, (tmp_path / "scheduler.log").read_text()
+            assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
+            with socket.socket() as s:
+                s.settimeout(1)
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        workers = [_spawn([str(DASK), "worker", addr, "--nworkers", "1", "--nthreads", "1",
+                           "--name", f"w{i}", "--no-dashboard", "--death-timeout", "60",
+                           "--local-directory", str(tmp_path / f"dask-w{i}")],
+                          tmp_path, tmp_path / f"worker{i}.log")
+                   for i in range(n_workers)]
+        procs += workers
+        client = Client(addr, timeout="30s")
+        client.wait_for_workers(n_workers, timeout=60)
+        yield addr, workers, client
+    finally:
+        if client is not None:
+            client.close()
+        for proc in reversed(procs):  # workers first, then the scheduler
+            _kill_group(proc)
+
+
+def _pipeline(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline", *args]
+
+
+def _run(args: list[str], cwd: Path, timeout: float = TIMEOUT) -> tuple[int, str]:
+    """Run a command in its own session; kill its whole group on a timeout (and after it, in
+    case it left children). Returns the exit status and the combined stdout + stderr."""
+    proc = subprocess.Popen(args, cwd=cwd, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        _kill_group(proc)
+        pytest.fail(f"{' '.join(args)} did not finish within {timeout} s")
+    finally:
+        _kill_group(proc)
+    return proc.returncode, out
+
+
+def _flags(store_root: Path) -> list[Path]:
+    """Completion flags written so far (not zarr's temporary files of writes in flight)."""
+    return [p for p in (store_root / "transition").glob("*.zarr/chunk_complete/c/*/*")
+            if p.name.isdigit()]
+
+
+def _stores(root: Path) -> dict[str, Path]:
+    return {p.relative_to(root).as_posix(): p for p in sorted(root.glob("*/*.zarr"))}
+
+
+def _arrays(group: zarr.Group) -> dict[str, zarr.Array]:
+    return {name: obj for name, obj in group.members(max_depth=None)
+            if isinstance(obj, zarr.Array)}
+
+
+def assert_stores_identical(a_root: Path, b_root: Path) -> None:
+    """Every store under both roots, matched by relative path (the names are content keys),
+    holds the same arrays with the same dtype, shape and bits."""
+    a_stores, b_stores = _stores(a_root), _stores(b_root)
+    assert a_stores.keys() == b_stores.keys()
+    stages = {rel.split("/")[0] for rel in a_stores}
+    assert {"transition", "viable", "robust", "threshold"} <= stages, stages
+    for rel, a_path in a_stores.items():
+        a_group = zarr.open_group(a_path, mode="r")
+        b_group = zarr.open_group(b_stores[rel], mode="r")
+        assert a_group.attrs.get("complete") is True, rel
+        assert b_group.attrs.get("complete") is True, rel
+        a_arrays, b_arrays = _arrays(a_group), _arrays(b_group)
+        assert a_arrays.keys() == b_arrays.keys(), rel
+        expected = {"transition": {"next_state", "outcome", "chunk_complete"},
+                    "viable": {"Q_N", "Q_V", "S_N", "S_V"}}.get(rel.split("/")[0], set())
+        assert expected <= a_arrays.keys(), (rel, sorted(a_arrays))
+        for name in a_arrays:
+            a, b = a_arrays[name][...], b_arrays[name][...]
+            where = f"{rel}/{name}"
+            assert a.dtype == b.dtype, where
+            assert a.shape == b.shape, where
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), where
+            assert a.tobytes() == b.tobytes(), where  # bit for bit (NaN payloads, signed zeros)
+        if rel.startswith("transition/"):
+            assert a_arrays["chunk_complete"][...].all(), rel
+
+
+def _stage_line(log: str, stage: str) -> str:
+    return next(ln for ln in log.splitlines() if f"stage {stage} " in ln)
+
+
+def _write_chunks_per_worker(client) -> dict[str, int]:
+    """How many write_chunk tasks each worker finished (its transition log)."""
+    return client.run(lambda dask_worker: sum(
+        1 for entry in dask_worker.state.log
+        if str(entry[0]).startswith("write_chunk-") and entry[2] == "memory"))
+
+
+SLIP = ["model=slip", "grid=120", "transition.chunk_points=2000"]  # 8 chunks
+
+
+def test_existing_cluster_gives_the_same_stores_as_the_embedded_one(tmp_path):
+    with dask_cluster(tmp_path) as (addr, _, client):
+        rc, log = _run(_pipeline(*SLIP, f"cluster.address={addr}",
+                                 f"store.root={tmp_path / 'cluster'}",
+                                 f"hydra.run.dir={tmp_path / 'run1'}"), cwd=tmp_path)
+        assert rc == 0, log
+        assert f"dask: connected to {addr} (2 workers)" in log, log
+        assert "embedded LocalCluster" not in log, log
+        assert "8/8 chunks" in _stage_line(log, "transition"), log
+        prefixes = client.run_on_scheduler(
+            lambda dask_scheduler: list(dask_scheduler.task_prefixes))
+        assert "write_chunk" in prefixes, prefixes
+        per_worker = _write_chunks_per_worker(client)
+        assert sum(per_worker.values()) >= 8, per_worker
+        assert len(per_worker) == 2 and all(per_worker.values()), per_worker  # both computed
+
+    rc, log = _run(_pipeline(*SLIP, f"store.root={tmp_path / 'local'}",
+                             f"hydra.run.dir={tmp_path / 'run2'}"), cwd=tmp_path)
+    assert rc == 0, log
+    assert "embedded LocalCluster" in log, log
+    assert_stores_identical(tmp_path / "cluster", tmp_path / "local")
+
+
+NSLIP = ["model=nslip", "grid=600", "transition.chunk_points=2000"]  # 256 chunks, ~10 s
+
+
+def test_a_worker_killed_mid_stage_is_replaced_and_the_result_is_identical(tmp_path):
+    root = tmp_path / "cluster"
+    with dask_cluster(tmp_path) as (addr, workers, client):
+        args = _pipeline(*NSLIP, f"cluster.address={addr}", f"store.root={root}",
+                         f"hydra.run.dir={tmp_path / 'run1'}")
+        log_path = tmp_path / "driver.log"
+        driver = _spawn(args, tmp_path, log_path)
+        try:
+            deadline = time.monotonic() + TIMEOUT
+            while len(_flags(root)) < 10:
+                assert driver.poll() is None, log_path.read_text()
+                assert time.monotonic() < deadline, "no chunk completed in time"
+                time.sleep(0.02)
+            victim = workers[0]
+            os.killpg(victim.pid, signal.SIGKILL)  # the nanny and its worker process
+            done_at_kill = len(_flags(root))
+            victim.wait(timeout=30)
+            rc = driver.wait(timeout=TIMEOUT)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the run did not finish within {TIMEOUT} s:\n{log_path.read_text()}")
+        finally:
+            _kill_group(driver)
+        log = log_path.read_text()
+        assert rc == 0, log
+        assert f"dask: connected to {addr} (2 workers)" in log, log
+        assert "embedded LocalCluster" not in log, log
+        assert "256/256 chunks" in _stage_line(log, "transition"), log
+        assert done_at_kill < 256, "the transition stage ended before the kill"
+        deadline = time.monotonic() + 30
+        while len(client.scheduler_info()["workers"]) != 1:  # the lost worker is gone
+            assert time.monotonic() < deadline, client.scheduler_info()["workers"]
+            time.sleep(0.1)
+        (survivor,) = _write_chunks_per_worker(client).values()
+        assert survivor > 0
+
+    rc, log = _run(_pipeline(*NSLIP, f"store.root={tmp_path / 'local'}",
+                             f"hydra.run.dir={tmp_path / 'run2'}"), cwd=tmp_path)
+    assert rc == 0, log
+    # A task killed mid-write leaves at most zarr's temporary ``*.partial`` file (chunks are
+    # written to a temporary file and renamed); the rescheduled task rewrites the whole chunk.
+    assert_stores_identical(root, tmp_path / "local")
