@@ -28,7 +28,8 @@ def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
     ``inputs`` is whatever determines the figure (typically upstream store keys). Returns the
     paths written and whether the cached copy was used."""
     fmt = ["png", "pdf"] if spec.figures.pdf else ["png"]
-    key = cache.store_key(STAGE, VERSION, {"label": label, "inputs": inputs,
+    key = cache.store_key(STAGE, VERSION, {"label": label,
+                                           "inputs": _relative(inputs, spec.store_root),
                                            "dpi": spec.figures.dpi})
     name = label.replace(":", "_")
     cached = {ext: f"{spec.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
@@ -46,3 +47,16 @@ def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
         fs.pipe_file(f"{path}.partial", targets[ext].read_bytes())
         fs.mv(f"{path}.partial", path)  # a killed run leaves no cached figure half-written
     return paths, False
+
+
+def _relative(value: Any, root: str) -> Any:
+    """``value`` with store URLs made relative to the store root: a figure's key must not
+    change when the same cache is moved or its root is spelled differently."""
+    prefix = root.rstrip("/") + "/"
+    if isinstance(value, str):
+        return value[len(prefix):] if value.startswith(prefix) else value
+    if isinstance(value, dict):
+        return {k: _relative(v, root) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_relative(v, root) for v in value]
+    return value

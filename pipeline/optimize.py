@@ -29,7 +29,7 @@ from typing import Any
 import fsspec
 import numpy as np
 
-from pipeline import cache
+from pipeline import cache, transition_store, viable_store
 from pipeline.config import PSOConfig, RunSpec
 from pipeline.stages import pso as swarm
 from pipeline.stages.grid import Grid
@@ -86,7 +86,9 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
     its trajectory (model, other parameters, fitness grid, tolerance, swarm settings), but not
     by max_iter (a larger max_iter continues the same swarm)."""
     params = {k: v for k, v in vars(spec.params).items() if k != pso.parameter}
-    content = {"model": spec.model, "model_version": spec.module.VERSION, "params": params,
+    content = {"model": spec.model, "model_version": spec.module.VERSION,
+               "fitness_versions": [transition_store.VERSION, viable_store.VERSION],
+               "params": params,
                "axes": [dataclasses.asdict(a) for a in spec.axes], "tol": spec.transition.tol,
                "pso": {k: v for k, v in vars(pso).items()
                        if k in ("parameter", "box", "particles", "seed", "tol")}}

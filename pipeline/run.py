@@ -520,8 +520,9 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
             return comparison_figures.robust_noise_levels_figure(
                 s_values, alpha_deg, {r.label: r.sets.q_v for r in results}, q_r, mode)
 
-        inputs = {r.label: [row["store"] for row in r.robust.rows if row["mode"] == mode]
-                  for r in results}
+        inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
+                                       if row["mode"] == mode] for r in results},
+                  "eta_deg": list(spec.robust.eta_deg)}  # the panel titles show eta itself
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}
