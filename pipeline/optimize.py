@@ -243,4 +243,13 @@ def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, f
                      "does not provide: the gain is mostly not stiffness.")
         else:
             text += ": stiffness explains part of the gain, the joint-space term K the rest."
+    for label, d in designs.items():  # the same question for every other design given
+        lin = d.get("linear_equivalent_hypervolume")
+        if label in ("pso_optimum", "baseline") or lin is None or base is None or not (
+                d["hypervolume"] > base):
+            continue
+        share = (lin - base) / (d["hypervolume"] - base)
+        text += (f" For {label} ({d['hypervolume']:.4f}, k_eq = {d['k_eq']:.0f} N/m) the "
+                 f"linear spring of the same stiffness reaches {lin:.4f}, {100 * share:.0f}% "
+                 "of its gain.")
     return text

@@ -60,6 +60,11 @@ def test_control_finding_says_what_the_numbers_say():
     assert "recovers 13%" in nonlinear and "mostly not stiffness" in nonlinear
     assert "part of the gain" in optimize.control_finding(
         designs(0.25, 0.2), {"k_v": 40000.0, "hypervolume": 0.2})
+    other = {**designs(0.25, 0.2), "paper": {"hypervolume": 0.2, "k_eq": 30000.0,
+                                             "linear_equivalent_hypervolume": 0.19}}
+    assert "For paper (0.2000, k_eq = 30000 N/m)" in optimize.control_finding(
+        other, {"k_v": 40000.0, "hypervolume": 0.2}) and "reaches 0.1900, 90% of its gain" in (
+        optimize.control_finding(other, {"k_v": 40000.0, "hypervolume": 0.2}))
 
 
 @pytest.mark.parametrize(("override", "message"), [
