@@ -15,11 +15,11 @@ import os
 import sys
 
 import hydra
-from hydra.errors import HydraException
+from hydra.errors import HydraException, OverrideParseException
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.config import ConfigError, register
+from pipeline.config import ConfigError, check_scheduler, register
 
 register()
 
@@ -29,6 +29,7 @@ def main(cfg: DictConfig) -> None:
     from pipeline.run import run
 
     try:
+        check_scheduler(cfg.cluster.address)  # before the run creates any store
         run(cfg)
     except ConfigError as exc:  # inside the job, so that Hydra adds no report of its own
         print(f"error: {exc}", file=sys.stderr)
@@ -38,6 +39,11 @@ def main(cfg: DictConfig) -> None:
 def one_line(exc: BaseException) -> str:
     """Hydra's multi-line composition messages, condensed to one line."""
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    if isinstance(exc, OverrideParseException):  # 'KEY=VALUE' that is not valid syntax
+        key = exc.override.split("=", 1)[0].strip().lstrip("+~") or exc.override
+        why = [ln for ln in lines if not ln.startswith(("Error parsing", "See https"))]
+        reason = why[0].split(" expecting ")[0] if why else "invalid syntax"
+        return f"{key}: cannot parse the override '{exc.override}' ({reason}; expected KEY=VALUE)"
     text = lines[0] if lines else type(exc).__name__
     if "Available options" in str(exc):
         opts = [ln for ln in lines[2:] if not ln.startswith(("Config search", "provider="))]

@@ -13,12 +13,15 @@ import dataclasses
 import importlib
 import math
 import os
+import socket
+import threading
 import typing
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
+from urllib.parse import urlsplit
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -27,6 +30,8 @@ from omegaconf.errors import OmegaConfBaseException
 from models.base import Axis
 
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
+STORE_PROBE_TIMEOUT_S = 5.0  # a store root that does not answer the write probe in this time
+# is unreachable (s3fs and botocore retry a refused connection for about half a minute)
 
 
 class ConfigError(ValueError):
@@ -451,19 +456,56 @@ def _checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | Non
     return robust
 
 
+def check_scheduler(address: str | None, timeout: float = 5.0) -> None:
+    """Prove a TCP scheduler address accepts connections, before a run creates any store (a
+    refused port would otherwise surface only when the run connects, after its templates)."""
+    if not address or "://" not in address:
+        return  # null: the embedded cluster; no scheme: resolve's message
+    scheme = address.split("://", 1)[0]
+    if scheme not in ("tcp", "tls"):
+        return  # not a plain TCP transport (inproc, ucx, ...): left to Dask
+    try:
+        url = urlsplit(address)
+        host, port = url.hostname, url.port or 8786
+    except ValueError:
+        host = None
+    if not host:
+        raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{address}')")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise ConfigError(f"cluster.address: cannot connect to {address} within {timeout:g} s "
+                          f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+
+
 def _checked_store_root(root: str) -> str:
     """Absolute local path (or the URL as given), after proving it is writable."""
     if "://" not in root:
         root = os.path.abspath(root)
-    try:
-        import fsspec
+    failure: list[Exception | None] = []
 
-        fs, path = fsspec.core.url_to_fs(root)
-        fs.makedirs(path, exist_ok=True)
-        probe = f"{path.rstrip('/')}/.write-probe-{uuid.uuid4().hex}"
-        fs.pipe_file(probe, b"")
-        fs.rm_file(probe)
-    except Exception as exc:  # any failure to write is the same answer for the user
+    def probe() -> None:
+        try:
+            import fsspec
+
+            fs, path = fsspec.core.url_to_fs(root)
+            fs.makedirs(path, exist_ok=True)
+            marker = f"{path.rstrip('/')}/.write-probe-{uuid.uuid4().hex}"
+            fs.pipe_file(marker, b"")
+            fs.rm_file(marker)
+            failure.append(None)
+        except Exception as exc:  # any failure to write is the same answer for the user
+            failure.append(exc)
+
+    # in a daemon thread: an endpoint that never answers holds neither the run nor its exit
+    worker = threading.Thread(target=probe, name="store-root-probe", daemon=True)
+    worker.start()
+    worker.join(STORE_PROBE_TIMEOUT_S)
+    if not failure:
+        raise ConfigError(f"store.root: cannot write to '{root}' (no answer within "
+                          f"{STORE_PROBE_TIMEOUT_S:g} s: is the endpoint reachable?)")
+    if failure[0] is not None:
+        exc = failure[0]
         raise ConfigError(
             f"store.root: cannot write to '{root}' ({type(exc).__name__}: {exc})") from None
     return root

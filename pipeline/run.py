@@ -10,6 +10,7 @@ import dataclasses
 import json
 import logging
 import os
+import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -226,6 +227,8 @@ def kernel_markdown_table(rows: dict[str, Any]) -> str:
         fixed = op.get("fixed_action")
         action = ", ".join(f"{v:.4g} {u}" for v, u in zip(
             fixed, op["fixed_action_units"], strict=True)) if fixed else "none found"
+        if fixed and not op.get("fixed_point_in_action_range", True):
+            action = f"none in the action range (closest: {action}, residual {op['residual']:.2g})"
         lines.append(f"| {label} | {r['stiffness']} | {r['hypervolume']:.4f} "
                      f"({r['grid_points']} points) | {'-' if pub is None else pub} | "
                      f"{r['S_V/S']:.3f} | {action} at {op.get('state')} |")
@@ -435,6 +438,7 @@ def operating_point_summary(r: ModelResult) -> dict[str, Any]:
             "fixed_action": [float(v) for v in op.fixed.action / to_cfg] if found else None,
             "fixed_action_units": [a.unit for a in grid.action_axes],
             "residual": op.fixed.residual, "grid_start": list(op.fixed.start / to_cfg),
+            "fixed_point_in_action_range": op.fixed.in_range,
             "noise": rows}
 
 
@@ -576,6 +580,8 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
 def _write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool = True) -> None:
     rep["timings_s"] = {k: v["seconds"] for k, v in rep.get("stages", {}).items()}
     rep["timings_s"]["total"] = time.perf_counter() - t_start
+    # the driver's own peak memory (Linux reports ru_maxrss in KiB); workers are separate
+    rep["driver_peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:
         (out / "report.md").write_text(report.markdown(rep))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pipeline.stages.operating_point import fixed_point_action, noisy_actions, operating_point
 
@@ -81,3 +82,15 @@ def test_operating_point_of_an_affine_map():
     np.testing.assert_array_equal(op.inset_outcome[:, 0], [0] * 8 + [2])  # a > 1.5: only a = 2
     np.testing.assert_allclose(op.sample_next, 0.5 * s + op.samples)
     assert len(op.samples) == 20 and op.ring.sum() == 10
+
+
+def test_a_root_outside_the_action_range_is_not_taken():
+    # P(s, a) = 0.5 s + a: the fixed point a* = 0.5 s lies outside [-0.2, 0.2]^2 for s = 1
+    def step(points):
+        return 0.5 * points[:, :2] + points[:, 2:], np.zeros(len(points), np.int8)
+
+    grid = [np.linspace(-0.2, 0.2, 5), np.linspace(-0.2, 0.2, 5)]
+    fp = fixed_point_action(step, np.array([1.0, 1.0]), grid)
+    assert not fp.in_range
+    np.testing.assert_allclose(fp.action, [0.2, 0.2], atol=1e-8)  # the closest admissible
+    assert fp.residual == pytest.approx(0.3, abs=1e-8)

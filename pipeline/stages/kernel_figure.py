@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.figure import Figure
 from matplotlib import patheffects
+from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from models.base import Axis
@@ -118,8 +118,10 @@ def monokernel_figure(panels: list[KernelPanel]) -> Figure:
                 a = op.samples[op.ring == ring] / scale
                 inset.scatter(a[:, 0], a[:, 1], s=10, c=color, marker=marker,
                               edgecolors="none")
+            what = ("fixed-point action" if op.fixed.in_range else
+                    f"closest to a fixed point (none in range; residual {op.fixed.residual:.2g})")
             inset.plot(*star, marker="X", ms=10, color="crimson", mec="w", ls="none",
-                       label=f"fixed-point action ({star[0]:.2f} {aa.unit}, {star[1]:.3f})")
+                       label=f"{what} ({star[0]:.2f} {aa.unit}, {star[1]:.3f})")
         inset.set(xlabel=f"{aa.name} [{aa.unit}]", ylabel=f"{la.name} [{la.unit}]",
                   xlim=(aa.lo, aa.hi), ylim=(la.lo, la.hi),
                   title="action space at the operating point")

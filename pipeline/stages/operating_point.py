@@ -5,7 +5,9 @@ With as many action axes as state axes (the monoped: (alpha, lambda) for (y, xdo
 fixed point is a root of F(a) = P(s, a) - s. The action grid only supplies the start: the
 action whose successor is closest to s; the root is then found on the model itself
 (scipy.optimize.root, Powell's hybrid method) and re-checked, so the answer is exact to the
-solver's tolerance rather than to the grid spacing.
+solver's tolerance rather than to the grid spacing. A root outside the action range is not
+an admissible action: then the action in the range closest to a fixed point (least squares
+with bounds) is returned, flagged ``in_range = False``, with its residual.
 
 Noise around a*: n actions uniform in the box |a - a*| <= eta (per axis) and n uniform in the
 ring eta < |a - a*| <= 2 eta (in the 2 eta box, outside the eta box); their successors P(s, a)
@@ -18,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import root
+from scipy.optimize import least_squares, root
 
 Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]  # points -> (next, outcome)
 
@@ -28,6 +30,7 @@ class FixedPointAction:
     action: np.ndarray  #: a* (SI units, one per action axis); NaN if none was found
     residual: float  #: max |P(s, a*) - s| re-evaluated on the model
     start: np.ndarray  #: the grid action the search started from
+    in_range: bool = True  #: a* is a root inside the action range (else: the closest action)
 
 
 def fixed_point_action(step: Step, state: np.ndarray, action_values: list[np.ndarray],
@@ -48,9 +51,16 @@ def fixed_point_action(step: Step, state: np.ndarray, action_values: list[np.nda
         n, c = step(np.concatenate([state, a])[None, :])
         return n[0] - state if c[0] == 0 else np.full(state.size, 1e3)  # push off failures
 
+    lo = np.array([v.min() for v in action_values])
+    hi = np.array([v.max() for v in action_values])
     sol = root(residual, start, method="hybr", options={"xtol": tol})
     r = float(np.max(np.abs(residual(sol.x))))
-    return FixedPointAction(sol.x if r < 1e-6 else np.full(start.size, np.nan), r, start)
+    if r < 1e-6 and np.all(sol.x >= lo) and np.all(sol.x <= hi):
+        return FixedPointAction(sol.x, r, start)
+    # no admissible root: the action in range whose successor is closest to the state
+    near = least_squares(residual, np.clip(start, lo, hi), bounds=(lo, hi), xtol=tol)
+    r = float(np.max(np.abs(residual(near.x))))
+    return FixedPointAction(near.x, r, start, in_range=False)
 
 
 @dataclass(frozen=True)

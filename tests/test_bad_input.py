@@ -1,0 +1,148 @@
+"""Bad input on the command line (SPEC §8 and what a user could mistype), case by case through
+``python -m pipeline``: each exits non-zero within 10 s with exactly one line on stderr,
+``error: ...`` naming the key and the reason, prints no traceback, and creates no store."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import time
+
+import pytest
+
+from tests.conftest import run_cli
+
+pytestmark = pytest.mark.slow
+
+LIMIT_S = 10.0
+OPTIMIZE = ["+experiment=optimize", "grid=4"]
+MONOPED = ["model=monoped", "grid=4"]
+
+# (id, arguments, key the line must name, reason fragment it must contain). In the arguments,
+# {tmp} is the test's directory and {port} a local TCP port nothing listens on; every case also
+# gets store.root=<tmp>/cache (unless it sets store.root) and hydra.run.dir=<tmp>/run.
+CASES = [
+    # composition: names, keys and types (Hydra / OmegaConf)
+    ("unknown model", ["model=nosuch"], "model/nosuch", "Could not find"),
+    ("unknown experiment", ["+experiment=nosuch"], "experiment/nosuch", "Could not find"),
+    ("unknown top-level key", ["nosuchkey=1"], "nosuchkey", "not in 'Config'"),
+    ("unknown model key (typo)", ["model.stifness=1"], "model.stifness",
+     "not in 'nslip_model'"),
+    ("unknown axis", ["model.axes.beta.n=3"], "model.axes.beta", "Key 'beta' is not in struct"),
+    ("unknown stage key", ["transition.chunks=3"], "transition.chunks",
+     "not in 'TransitionConfig'"),
+    ("string for the grid", ["grid=abc"], "grid", "could not be converted to Integer"),
+    ("float for the grid", ["grid=2.5"], "grid", "could not be converted to Integer"),
+    ("string for the energy", ["model.energy=lots"], "model.energy",
+     "could not be converted to Float"),
+    ("string for a bool", ["force=maybe"], "force", "is not a valid bool"),
+    ("override with ==", ["grid==3"], "grid: cannot parse the override", "extraneous input '='"),
+    ("override without a value", ["model.axes.s.lo"], "model.axes.s.lo: cannot parse",
+     "missing EQUAL"),
+    ("unclosed list", ["robust.eta_deg=[1,2"], "robust.eta_deg: cannot parse",
+     "no viable alternative"),
+    # values: grid and axes
+    ("grid 0", ["grid=0"], "grid", "must be >= 2 (got 0)"),
+    ("grid 1", ["grid=1"], "grid", "must be >= 2 (got 1)"),
+    ("grid negative", ["grid=-5"], "grid", "must be >= 2 (got -5)"),
+    ("grid absurdly large", ["model=slip", "grid=70000"], "grid", "points is more than"),
+    ("axis n 1", ["model.axes.alpha.n=1"], "model.axes.alpha.n", "must be >= 2 (got 1)"),
+    ("lo == hi", ["model.axes.s.lo=0.5", "model.axes.s.hi=0.5"], "model.axes.s",
+     "lo must be < hi"),
+    ("lo > hi", ["model.axes.alpha.lo=50", "model.axes.alpha.hi=10"], "model.axes.alpha",
+     "lo must be < hi"),
+    ("axis lo nan", ["model.axes.s.lo=nan"], "model.axes.s", "both finite"),
+    ("axis outside its bounds", ["model.axes.s.hi=1.5"], "model.axes.s", "must lie in [0, 1]"),
+    # values: physical parameters
+    ("energy nan", ["model.energy=nan"], "model.energy", "must be finite and > 0 (got nan)"),
+    ("energy inf", ["model.energy=inf"], "model.energy", "must be finite and > 0 (got inf)"),
+    ("energy negative", ["model.energy=-100"], "model.energy", "must be finite and > 0"),
+    ("mass negative", ["model=slip", "model.mass=-80"], "model.mass", "must be finite and > 0"),
+    ("stiffness zero", ["model=slip", "model.stiffness=0"], "model.stiffness",
+     "must be finite and > 0"),
+    ("rest angle 180", ["model.rest_angle_deg=180"], "model.rest_angle_deg", "must be < 180"),
+    ("monoped stiffness not PSD", [*MONOPED, "model.stiffness=[8000,1,1,5]"],
+     "model.stiffness", "positive semi-definite"),
+    ("monoped stiffness too short", [*MONOPED, "model.stiffness=[8000,1]"], "model.stiffness",
+     "must be 4 finite numbers"),
+    ("monoped knee misspelled", [*MONOPED, "model.knee=fowrard"], "model.knee",
+     "must be one of"),
+    # values: stages
+    ("noise negative", ["robust.eta_deg=[2.5,-1]"], "robust.eta_deg",
+     "noise must be finite and >= 0"),
+    ("noise nan", ["robust.eta_deg=[nan]"], "robust.eta_deg", "noise must be finite"),
+    ("noise wider than the action range", ["robust.eta_deg=[45]"], "robust.eta_deg",
+     "wider than the alpha range"),
+    ("monoped noise box too wide", [*MONOPED, "robust.boxes=[[5,2]]"], "robust.boxes",
+     "wider than the lambda range"),
+    ("robust mode unknown", ["robust.modes=[worst]"], "robust.modes", "unknown mode 'worst'"),
+    ("transition tol 0", ["transition.tol=0"], "transition.tol", "must be in (0, 1e-3)"),
+    ("chunk points 0", ["transition.chunk_points=0"], "transition.chunk_points", "must be >= 1"),
+    ("sweep energy negative", ["sweep.enabled=true", "sweep.energies_J=[1500,-5]"],
+     "sweep.energies_J", "must be finite and > 0"),
+    ("figure dpi 0", ["figures.dpi=0"], "figures.dpi", "must be >= 10"),
+    ("resolution grid 1", [*MONOPED, "resolution.grids=[8,1]"], "resolution.grids",
+     "integer >= 2"),
+    ("pso particles 0", [*OPTIMIZE, "pso.particles=0"], "pso.particles", "must be >= 1"),
+    ("pso box lo > hi", [*OPTIMIZE, "pso.box.kij=[1,-1]"], "pso.box.kij", "lo < hi"),
+    ("pso on a scalar parameter", ["model=slip", "pso.enabled=true"], "pso.parameter",
+     "no vector parameter"),
+    # where it runs
+    ("store root under a file", ["store.root={tmp}/file/cache"], "store.root", "cannot write"),
+    ("store root read-only", ["store.root={tmp}/readonly/cache"], "store.root", "cannot write"),
+    ("cluster address without scheme", ["cluster.address=localhost:8786"], "cluster.address",
+     "expected tcp://HOST:PORT"),
+    ("cluster address unreachable", ["cluster.address=tcp://127.0.0.1:{port}"],
+     "cluster.address", "cannot connect"),
+    ("cluster address bad port", ["cluster.address=tcp://127.0.0.1:abc"], "cluster.address",
+     "expected tcp://HOST:PORT"),
+    ("cluster workers 0", ["cluster.n_workers=0"], "cluster.n_workers", "must be >= 1"),
+]
+
+
+def free_port() -> int:
+    """A local TCP port that nothing listens on (bound once by the OS, then released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize(("args", "key", "reason"),
+                         [pytest.param(a, k, r, id=i) for i, a, k, r in CASES])
+def test_bad_input_fails_fast_with_one_line(tmp_path, args, key, reason):
+    if any("{tmp}/readonly" in a for a in args):
+        if os.geteuid() == 0:
+            pytest.skip("root ignores directory permissions (the case under a file covers root)")
+        (tmp_path / "readonly").mkdir(mode=0o500)
+    (tmp_path / "file").write_text("a regular file, not a directory")
+    args = [a.format(tmp=tmp_path, port=free_port() if "{port}" in a else 0) for a in args]
+    if not any(a.startswith("store.root=") for a in args):
+        args.append(f"store.root={tmp_path / 'cache'}")
+    args.append(f"hydra.run.dir={tmp_path / 'run'}")
+
+    t0 = time.perf_counter()
+    try:
+        r = run_cli(*args, cwd=tmp_path, timeout=3 * LIMIT_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{args}: still running after {3 * LIMIT_S:.0f} s (it started computing)")
+    finally:
+        if (tmp_path / "readonly").exists():
+            (tmp_path / "readonly").chmod(0o700)  # let pytest clean up
+    wall = time.perf_counter() - t0
+
+    everything = r.stdout + r.stderr
+    assert "Traceback" not in everything, everything
+    assert r.returncode != 0, everything
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, f"expected one line on stderr, got:\n{r.stderr}"
+    line = lines[0]
+    assert line.startswith("error: "), line
+    assert key in line, f"the line does not name {key!r}: {line}"
+    assert reason in line, f"the line does not say {reason!r}: {line}"
+    assert wall < LIMIT_S, f"{wall:.1f} s: {line}"
+    stores = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*.zarr"))
+    assert not stores, f"stores created: {stores}"
+    cache = tmp_path / "cache"
+    left = sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
+    assert not left, f"the store root is not empty: {left}"  # the write probe removes itself
