@@ -15,20 +15,29 @@ that fails is never reused (:func:`is_usable`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.metadata
 import itertools
 import json
 import logging
+import os
 import warnings
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, is_dataclass
 from typing import Any
 
 import fsspec
 import numpy as np
 import zarr
+from fsspec.implementations.local import LocalFileSystem
 from zarr.codecs import Crc32cCodec, ZstdCodec
+
+try:
+    import fcntl
+except ImportError:  # Windows: no store locks (see store_lock)
+    fcntl = None
 
 log = logging.getLogger(__name__)
 
@@ -134,8 +143,50 @@ def is_usable(url: str) -> bool:
 
 def remove(url: str) -> None:
     fs, path = fsspec.core.url_to_fs(url)
+    if fs.exists(f"{path}/zarr.json"):
+        # the root metadata first: a removal killed midway leaves no store at all (exists() is
+        # False), never a complete: true over a half-deleted tree whose missing chunks read
+        # back as fill values (force=true replacing a complete store)
+        fs.rm(f"{path}/zarr.json")
     if fs.exists(path):
         fs.rm(path, recursive=True)
+
+
+def occupied(url: str) -> bool:
+    """Anything at ``url``: a store, or the debris of a run killed while creating or removing
+    one (no root ``zarr.json``, so ``exists`` is False, but zarr's exclusive create refuses)."""
+    fs, path = fsspec.core.url_to_fs(url)
+    return fs.exists(path)
+
+
+@contextlib.contextmanager
+def store_lock(url: str) -> Iterator[bool]:
+    """Hold an exclusive lock on the store at ``url`` against other processes on this machine;
+    yields whether another process held it when asked (it was just working on this store).
+
+    An ``flock`` on ``<root>/.locks/<stage>-<name>.lock`` (outside the store: removing or
+    replacing the store keeps the lock; the kernel releases it when its holder dies, so a
+    killed run never leaves a stale lock). Only stores on the local file system are locked;
+    on other fsspec file systems this is a no-op (no cross-process lock there)."""
+    fs, path = fsspec.core.url_to_fs(url)
+    if fcntl is None or not isinstance(fs, LocalFileSystem):
+        yield False
+        return
+    stage_dir, name = os.path.split(os.path.normpath(path))
+    root, stage = os.path.split(stage_dir)
+    lock_dir = os.path.join(root, ".locks")
+    os.makedirs(lock_dir, exist_ok=True)
+    fd = os.open(os.path.join(lock_dir, f"{stage}-{name}.lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            contended = False
+        except BlockingIOError:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            contended = True
+        yield contended
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def create_group(ref: StoreRef, attrs: dict[str, Any], replace: bool) -> zarr.Group:
@@ -152,7 +203,19 @@ def create_group(ref: StoreRef, attrs: dict[str, Any], replace: bool) -> zarr.Gr
 
 
 def mark_complete(url: str) -> None:
-    """Consolidate the metadata, then flag the store complete (the very last write)."""
+    """Consolidate the metadata, then flag the store complete (the very last write); a store
+    already complete is left alone.
+
+    Locked, because two runs of one config finish one transition store at about the same
+    time: unlocked, B's consolidate_metadata could read zarr.json (complete: false) before A
+    flagged it and write it back after, so the store looked incomplete again until B's own
+    flag (A, loading it next via require_complete, could fail; B killed then left it so)."""
+    with store_lock(url):
+        if not is_complete(url):
+            _consolidate_and_flag(url)
+
+
+def _consolidate_and_flag(url: str) -> None:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
         zarr.consolidate_metadata(url, zarr_format=3)
@@ -169,13 +232,22 @@ def require_complete(ref: StoreRef) -> zarr.Group:
 def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str, Any]]],
                  arrays: dict[str, tuple[list[str], Any, dict[str, Any]]],
                  attrs: dict[str, Any]) -> None:
-    """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it."""
-    group = create_group(ref, attrs, replace=True)
-    for name, (dims, values, meta) in {**coords, **arrays}.items():
-        values = np.asarray(values)
-        arr = group.create_array(name, shape=values.shape, dtype=values.dtype,
-                                 chunks=values.shape or None, dimension_names=dims,
-                                 compressors=DERIVED_CODECS)
-        arr[...] = values
-        arr.attrs.update(meta)
-    mark_complete(ref.url)
+    """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it.
+
+    Locked: unlocked, two runs writing one store interleaved -- B's replace removed A's arrays
+    mid-write, and A could flag B's half-written store complete (missing chunks read back as
+    fill values and pass verify_group). A writer that had to wait keeps the store the other
+    run has just completed (same key, same content) rather than removing it from under that
+    run, which may be reading it; uncontended, it replaces it as before (force=true)."""
+    with store_lock(ref.url) as contended:
+        if contended and is_usable(ref.url):
+            return
+        group = create_group(ref, attrs, replace=True)
+        for name, (dims, values, meta) in {**coords, **arrays}.items():
+            values = np.asarray(values)
+            arr = group.create_array(name, shape=values.shape, dtype=values.dtype,
+                                     chunks=values.shape or None, dimension_names=dims,
+                                     compressors=DERIVED_CODECS)
+            arr[...] = values
+            arr.attrs.update(meta)
+        _consolidate_and_flag(ref.url)  # we hold the lock (mark_complete would wait for it)

@@ -6,6 +6,7 @@ longer than reading the cached arrays.
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -44,8 +45,9 @@ def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
     for ext, url in cached.items():
         path = fsspec.core.url_to_fs(url)[1]
         fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
-        fs.pipe_file(f"{path}.partial", targets[ext].read_bytes())
-        fs.mv(f"{path}.partial", path)  # a killed run leaves no cached figure half-written
+        partial = f"{path}.{uuid.uuid4().hex}.partial"  # unique: concurrent runs may draw it
+        fs.pipe_file(partial, targets[ext].read_bytes())
+        fs.mv(partial, path)  # a killed run leaves no cached figure half-written
     return paths, False
 
 

@@ -128,8 +128,19 @@ class TransitionPlan:
 
 
 def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPlan:
-    """Decide reuse / resume / start over, create the template if needed, list missing chunks."""
+    """Decide reuse / resume / start over, create the template if needed, list missing chunks.
+
+    Locked (:func:`cache.store_lock`): unlocked, a second run of the same config took the
+    first one's half-built template (no ``template_complete``) for a killed run's and removed
+    it ("starting over") under it. Now it plans once the template is complete and resumes it:
+    both compute the missing chunks (identical bytes, each file replaced atomically), and the
+    first to finish marks the store complete (a complete store is left alone)."""
     ref = transition_ref(spec)
+    with cache.store_lock(ref.url):
+        return _plan(spec, config, ref)
+
+
+def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
     grid = Grid(spec.axes)
     chunk = grid.chunk_shape(spec.transition.chunk_points)
     attrs = cache.read_attrs(ref.url)
@@ -167,9 +178,13 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     if why is not None:
         meta = {"model": spec.model, "content": transition_content(spec), "config": config}
         try:
-            _create(ref, grid, chunk, meta, replace=bool(attrs) or spec.force,
+            # replace debris without a root zarr.json too (a run killed while creating or
+            # removing the store): zarr's exclusive create refused it (FileExistsError, taken
+            # below for another run's store), and every later run failed to open it
+            _create(ref, grid, chunk, meta, replace=spec.force or cache.occupied(ref.url),
                     diagnostics=getattr(spec.module, "DIAGNOSTICS", {}))
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
+            # (only where store_lock cannot lock: not on the local file system)
             why = None
     done = cache.open_group(ref.url)["chunk_complete"][...]
     todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])

@@ -213,6 +213,7 @@ def test_existing_cluster_gives_the_same_stores_as_the_embedded_one(tmp_path):
 NSLIP = ["model=nslip", "grid=600", "transition.chunk_points=2000"]  # 256 chunks, ~10 s
 
 
+@pytest.mark.soak  # fault injection, about a minute: pytest -m soak (not in CI)
 def test_a_worker_killed_mid_stage_is_replaced_and_the_result_is_identical(tmp_path):
     root = tmp_path / "cluster"
     with dask_cluster(tmp_path) as (addr, workers, client):

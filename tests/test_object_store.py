@@ -209,6 +209,7 @@ RESUME = ["model=nslip", "grid=200", "cluster.n_workers=1"]
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # fault injection, minutes: pytest -m soak (not in CI)
 def test_s3_sigkill_mid_stage_then_resume_is_bit_identical(s3, tmp_path):
     root = s3.url("resume")
 
