@@ -32,9 +32,8 @@ import numpy as np
 from pipeline import cache, transition_store, viable_store
 from pipeline.config import PSOConfig, RunSpec
 from pipeline.stages import pso as swarm
-from pipeline.stages.grid import Grid
 from pipeline.transition_store import compute_transition_stores, plan_transition_store
-from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition, viable_ref
+from pipeline.viable_store import viable_q_v
 
 log = logging.getLogger("pipeline")
 
@@ -68,16 +67,8 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     unique = list({p.ref.url: p for p in plans}.values())
     reused = sum(not p.todo for p in unique)
     compute_transition_stores(unique, specs[0].cluster, False, client)
-    out = []
-    for spec, plan in zip(specs, plans, strict=True):
-        vref = viable_ref(spec, plan.ref)
-        if cache.is_usable(vref.url) and not spec.force:
-            q_v = cache.open_group(vref.url)["Q_V"][...]
-        else:
-            outcome, next_state = load_transition(plan.ref)
-            corners = grid_corners(Grid(spec.axes), next_state)
-            q_v = ensure_viable_store(spec, plan.ref, outcome, corners, config)[1].q_v
-        out.append(float(q_v.mean()))
+    out = [float(viable_q_v(spec, plan.ref, config)[1].mean())
+           for spec, plan in zip(specs, plans, strict=True)]
     return out, {"stores": len(unique), "reused": reused}
 
 

@@ -37,7 +37,13 @@ from pipeline.transition_store import (
     plan_transition_store,
     show_progress,
 )
-from pipeline.viable_store import ensure_viable_store, grid_corners, load_transition, viable_ref
+from pipeline.viable_store import (
+    ensure_viable_store,
+    grid_corners,
+    load_transition,
+    viable_q_v,
+    viable_ref,
+)
 
 log = logging.getLogger("pipeline")
 
@@ -472,14 +478,7 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
     table: dict[str, dict[int, float]] = {r.label: {} for r in results}
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for (label, g, spec), tplan in zip(plan.resolution, plans, strict=True):
-        vref = viable_ref(spec, tplan.ref)
-        if cache.is_usable(vref.url) and not spec.force:
-            q_v = cache.open_group(vref.url)["Q_V"][...]
-        else:
-            outcome, next_state = load_transition(tplan.ref)
-            corners = grid_corners(Grid(spec.axes), next_state)
-            vref, sets, _ = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
-            q_v = sets.q_v
+        vref, q_v = viable_q_v(spec, tplan.ref, config)
         table[label][g] = float(q_v.mean())
         stores[label][g] = vref.url
     status = {"action": "computed", "why": f"{len(plan.resolution)} maps (cached stores)",

@@ -69,5 +69,18 @@ def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
     return ref, sets, _status("computed", why, t0)
 
 
+def viable_q_v(spec: RunSpec, upstream: StoreRef, config: dict[str, Any]
+               ) -> tuple[StoreRef, np.ndarray]:
+    """Q_V of the (complete) transition map in ``upstream``: read from a usable viable store
+    without loading the map, else computed (and stored) from it."""
+    ref = viable_ref(spec, upstream)
+    if cache.is_usable(ref.url) and not spec.force:
+        return ref, cache.open_group(ref.url)["Q_V"][...]
+    outcome, next_state = load_transition(upstream)
+    corners = grid_corners(Grid(spec.axes), next_state)
+    ref, sets, _ = ensure_viable_store(spec, upstream, outcome, corners, config)
+    return ref, sets.q_v
+
+
 def _status(action: str, why: str, t0: float) -> dict[str, Any]:
     return {"action": action, "why": why, "seconds": time.perf_counter() - t0}

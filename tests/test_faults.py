@@ -41,6 +41,7 @@ killed run leaves no stale lock). Every write of a store's root ``zarr.json`` is
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -87,10 +88,8 @@ def _finish(proc: subprocess.Popen, log: Path) -> str:
 def _kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL the whole process group, then wait until none of it is left (no straggling
     worker may write into the store while it is inspected)."""
-    try:
+    with contextlib.suppress(ProcessLookupError):  # already gone
         os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
     proc.wait()
     deadline = time.monotonic() + 30
     while True:

@@ -237,24 +237,22 @@ def _box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _positive_int(n, name: str) -> int:
+def _int_at_least(n, name: str, least: int) -> int:
     try:
         n = operator.index(n)  # ints and numpy ints, not 25.0 or True-ish floats
     except TypeError:
         raise ValueError(f"{name} must be an integer, got {n!r}") from None
-    if n < 1:
-        raise ValueError(f"{name} must be >= 1, got {n}")
+    if n < least:
+        raise ValueError(f"{name} must be >= {least}, got {n}")
     return n
 
 
+def _positive_int(n, name: str) -> int:
+    return _int_at_least(n, name, 1)
+
+
 def _seed(seed) -> int:
-    try:
-        seed = operator.index(seed)
-    except TypeError:
-        raise ValueError(f"seed must be an integer, got {seed!r}") from None
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    return seed
+    return _int_at_least(seed, "seed", 0)
 
 
 def _tol(tol) -> float:
