@@ -6,6 +6,7 @@ defaults:
   - robust: default
   - sweep: default
   - figures: default
+  - blocks: default
   - operating_point: default
   - resolution: default
   - pso: default

@@ -229,25 +229,53 @@ def require_complete(ref: StoreRef) -> zarr.Group:
     return open_group(ref.url)
 
 
-def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str, Any]]],
-                 arrays: dict[str, tuple[list[str], Any, dict[str, Any]]],
-                 attrs: dict[str, Any]) -> None:
-    """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it.
+@dataclass(frozen=True)
+class ArraySpec:
+    """An array of a derived store: its dimensions, shape, dtype, chunks and attributes."""
+
+    dims: list[str]
+    shape: tuple[int, ...]
+    dtype: Any
+    chunks: tuple[int, ...] | None = None  # None: one chunk
+    attrs: dict[str, Any] | None = None
+
+
+@contextlib.contextmanager
+def derived_store(ref: StoreRef, arrays: dict[str, ArraySpec], attrs: dict[str, Any]
+                  ) -> Iterator[zarr.Group | None]:
+    """Create a derived store's empty arrays and yield its group for the caller (or its
+    tasks) to fill; on a clean exit consolidate and flag it complete. Yields None when another
+    run has just completed this store (same key, same content): nothing to write.
 
     Locked: unlocked, two runs writing one store interleaved -- B's replace removed A's arrays
     mid-write, and A could flag B's half-written store complete (missing chunks read back as
     fill values and pass verify_group). A writer that had to wait keeps the store the other
-    run has just completed (same key, same content) rather than removing it from under that
-    run, which may be reading it; uncontended, it replaces it as before (force=true)."""
+    run has just completed rather than removing it from under that run, which may be reading
+    it; uncontended, it replaces it as before (force=true). An exception (or a kill) inside
+    leaves the store incomplete."""
     with store_lock(ref.url) as contended:
         if contended and is_usable(ref.url):
+            yield None
             return
         group = create_group(ref, attrs, replace=True)
-        for name, (dims, values, meta) in {**coords, **arrays}.items():
-            values = np.asarray(values)
-            arr = group.create_array(name, shape=values.shape, dtype=values.dtype,
-                                     chunks=values.shape or None, dimension_names=dims,
+        for name, a in arrays.items():
+            arr = group.create_array(name, shape=a.shape, dtype=a.dtype,
+                                     chunks=a.chunks or a.shape or None, dimension_names=a.dims,
                                      compressors=DERIVED_CODECS)
-            arr[...] = values
-            arr.attrs.update(meta)
+            arr.attrs.update(a.attrs or {})
+        yield group
         _consolidate_and_flag(ref.url)  # we hold the lock (mark_complete would wait for it)
+
+
+def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str, Any]]],
+                 arrays: dict[str, tuple[list[str], Any, dict[str, Any]]],
+                 attrs: dict[str, Any]) -> None:
+    """Write a small derived store in one go (name -> (dims, values, attrs)), then complete it."""
+    items = {name: (dims, np.asarray(values), meta)
+             for name, (dims, values, meta) in {**coords, **arrays}.items()}
+    specs = {name: ArraySpec(dims, v.shape, v.dtype, attrs=meta)
+             for name, (dims, v, meta) in items.items()}
+    with derived_store(ref, specs, attrs) as group:
+        if group is not None:
+            for name, (_, values, _) in items.items():
+                group[name][...] = values

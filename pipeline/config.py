@@ -142,6 +142,12 @@ class CompareConfig:
 class FiguresConfig:
     dpi: int = 200
     pdf: bool = False
+    max_pixels: int = 1000  # maps with more nodes per axis are drawn from every k-th node
+
+
+@dataclass
+class BlocksConfig:
+    points: int = 1_000_000  # grid points per block of the set computations (one task each)
 
 
 @dataclass
@@ -160,6 +166,7 @@ class Config:
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
     pso: PSOConfig = field(default_factory=PSOConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
+    blocks: BlocksConfig = field(default_factory=BlocksConfig)
 
 
 MODEL_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "model"
@@ -196,6 +203,7 @@ def register() -> None:
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
+    cs.store(group="blocks", name="blocks_schema", node=BlocksConfig)
     cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)
     cs.store(group="resolution", name="resolution_schema", node=ResolutionConfig)
     cs.store(group="pso", name="pso_schema", node=PSOConfig)
@@ -219,6 +227,7 @@ class RunSpec:
     force: bool
     progress: bool | None
     operating_point: OperatingPointConfig | None = None  # None: not a model it applies to
+    blocks: BlocksConfig = field(default_factory=BlocksConfig)
 
     @property
     def module(self) -> ModuleType:
@@ -285,10 +294,15 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
     if figures.dpi < 10:
         raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
+    if figures.max_pixels < 2:
+        raise ConfigError(f"figures.max_pixels: must be >= 2 (got {figures.max_pixels})")
+    blocks = BlocksConfig(**OmegaConf.to_container(cfg.blocks, resolve=True))
+    if blocks.points < 1:
+        raise ConfigError(f"blocks.points: must be >= 1 (got {blocks.points})")
     operating_point = _checked_operating_point(cfg, axes)
     root = _checked_store_root(cfg.store.root)
     return RunSpec(name, params, tuple(axes), root, transition, robust, figures, cluster,
-                   bool(cfg.force), cfg.progress, operating_point)
+                   bool(cfg.force), cfg.progress, operating_point, blocks)
 
 
 def _checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPointConfig | None:

@@ -31,7 +31,8 @@ def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
     fmt = ["png", "pdf"] if spec.figures.pdf else ["png"]
     key = cache.store_key(STAGE, VERSION, {"label": label,
                                            "inputs": _relative(inputs, spec.store_root),
-                                           "dpi": spec.figures.dpi})
+                                           "dpi": spec.figures.dpi,
+                                           "max_pixels": spec.figures.max_pixels})
     name = label.replace(":", "_")
     cached = {ext: f"{spec.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
     fs, _ = fsspec.core.url_to_fs(spec.store_root)

@@ -31,9 +31,11 @@ import numpy as np
 
 from pipeline import cache, transition_store, viable_store
 from pipeline.config import PSOConfig, RunSpec
+from pipeline.map_blocks import MapBlocks
 from pipeline.stages import pso as swarm
+from pipeline.stages.grid import Grid
 from pipeline.transition_store import compute_transition_stores, plan_transition_store
-from pipeline.viable_store import viable_q_v
+from pipeline.viable_store import ensure_viable_store
 
 log = logging.getLogger("pipeline")
 
@@ -66,9 +68,14 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     plans = [plan_transition_store(s, config) for s in specs]
     unique = list({p.ref.url: p for p in plans}.values())
     reused = sum(not p.todo for p in unique)
-    compute_transition_stores(unique, specs[0].cluster, False, client)
-    out = [float(viable_q_v(spec, plan.ref, config)[1].mean())
-           for spec, plan in zip(specs, plans, strict=True)]
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            client = stack.enter_context(lazy_client(specs[0]))
+        compute_transition_stores(unique, specs[0].cluster, False, client)
+        out = [ensure_viable_store(spec, MapBlocks(plan.ref, Grid(spec.axes),
+                                                   spec.blocks.points, client),
+                                   config)[0].hypervolume
+               for spec, plan in zip(specs, plans, strict=True)]
     return out, {"stores": len(unique), "reused": reused}
 
 
@@ -120,9 +127,12 @@ def lazy_client(spec: RunSpec) -> Iterator[Callable[[], Any]]:
         yield get
 
 
-def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any]) -> dict[str, Any]:
+def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any],
+             client: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
-    (SPEC §5 keys) and ``control`` entries, and the designs to analyse side by side."""
+    (SPEC §5 keys) and ``control`` entries, and the designs to analyse side by side.
+
+    ``client``: the run's lazily opened Dask client (by default one for this call)."""
     t0 = time.perf_counter()
     fit = dataclasses.replace(spec, axes=tuple(dataclasses.replace(a, n=pso.grid)
                                                 for a in spec.axes))
@@ -136,7 +146,10 @@ def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any]) -> dict[str,
     wall_before = book["wall_s"]
     resumed_at = state.iteration if state is not None else 0
 
-    with lazy_client(spec) as client:
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            client = stack.enter_context(lazy_client(spec))
+
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]
             ok = [simulable(d) for d in designs]

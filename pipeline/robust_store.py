@@ -3,27 +3,33 @@
 One store per (viable store, mode, noise box) holding Q_R and S_R; the noise box enters the
 key as the half-widths in grid nodes (what determines the content), so two noise levels that
 select the same nodes share a store. One attribute-only store per (viable store, mode) holds
-the threshold.
+the threshold. Computed block by block (:class:`pipeline.map_blocks.MapBlocks`): within a
+mode the boxes are taken from small to large, each starting from the Q_R of the largest box
+computed before it that it contains (Q_R shrinks as the box grows), and the bisection of a
+threshold starts each step from the set of the largest non-empty level so far.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pipeline import cache
-from pipeline.cache import StoreRef
+from pipeline.cache import ArraySpec, StoreRef
 from pipeline.config import RunSpec
+from pipeline.map_blocks import MapBlocks
+from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
-from pipeline.stages.robust import Mode, RobustSets, half_widths, noise_threshold, robust_sets
-from pipeline.stages.viable import ViableSets
-from pipeline.viable_store import coordinate_arrays
+from pipeline.stages.robust import Mode, half_widths, robust_blocks, threshold_blocks
+from pipeline.stages.viable import viable_from_kernel
+from pipeline.viable_store import ViableResult, coordinate_specs
 
 STAGE = "robust"
-VERSION = "2"  # 2: crc32c checksums on every chunk
+VERSION = "3"  # 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
 THRESHOLD_STAGE = "threshold"
 THRESHOLD_VERSION = "1"
 
@@ -36,39 +42,99 @@ def robust_ref(spec: RunSpec, viable: StoreRef, mode: Mode, eta: tuple[float, ..
     return cache.store_ref(spec.store_root, STAGE, spec.model, key)
 
 
-def ensure_robust_store(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.ndarray,
-                        mode: Mode, eta: tuple[float, ...], config: dict[str, Any]
-                        ) -> tuple[StoreRef, RobustSets, bool]:
-    """Reuse or compute Q_R / S_R for one mode and noise box; returns (ref, sets, reused)."""
-    grid = Grid(spec.axes)
-    widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
-    ref = robust_ref(spec, viable, mode, eta)
-    if cache.is_usable(ref.url) and not spec.force:
-        g = cache.open_group(ref.url)
-        return ref, RobustSets(g["Q_R"][...], g["S_R"][...], widths,
-                               int(g.attrs["iterations"])), True
-    r = robust_sets(sets.q_n, sets.q_v, corners, grid.n_state, widths, mode)
-    sdims = [a.name for a in grid.state_axes]
-    cache.write_arrays(
-        ref, coordinate_arrays(grid),
-        {"Q_R": (list(grid.names), r.q_r, {"description": f"Q_R ({mode}): robust pairs"}),
-         "S_R": (sdims, r.s_r, {"description": f"S_R = proj(Q_R) ({mode})"})},
-        {"model": spec.model, "mode": mode, "half_widths": list(widths),
-         "eta": list(eta), "eta_units": [a.unit for a in grid.action_axes],
-         "iterations": r.iterations, "upstream": {"viable": viable.url}, "config": config})
-    return ref, r, False
-
-
-def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.ndarray,
-                     mode: Mode) -> tuple[dict[str, Any], bool]:
-    """Noise threshold of ``mode`` in the action axis' unit: last non-empty and first empty."""
-    grid = Grid(spec.axes)
+def threshold_ref(spec: RunSpec, viable: StoreRef, mode: Mode) -> StoreRef:
+    """The (attribute-only) threshold store of one mode."""
     key = cache.store_key(THRESHOLD_STAGE, THRESHOLD_VERSION, {"viable": viable.key,
                                                                "mode": mode})
-    ref = cache.store_ref(spec.store_root, THRESHOLD_STAGE, spec.model, key)
+    return cache.store_ref(spec.store_root, THRESHOLD_STAGE, spec.model, key)
+
+
+@dataclass(frozen=True)
+class RobustLevel:
+    """One mode and noise box: its store and the state-sized results."""
+
+    ref: StoreRef
+    mode: Mode
+    eta: tuple[float, ...]
+    half_widths: tuple[int, ...]
+    s_r: np.ndarray  #: S_R = proj(Q_R), bool, state shape
+    q_r_count: int  #: |Q_R|
+    iterations: int  #: iterations of the fixed point, from its start (see the module doc)
+    reused: bool
+
+
+class SetSource:
+    """Q_V of one map as blocks, made from its corners and S_V on first use (Q_V =
+    lookup(S_V) exactly: a failing pair looks up nothing)."""
+
+    def __init__(self, blocks: MapBlocks, viable: ViableResult, q_v: list[Any] | None) -> None:
+        self.blocks, self.viable, self._q_v = blocks, viable, q_v
+
+    @property
+    def q_v(self) -> list[Any]:
+        if self._q_v is None:
+            self._q_v = self.blocks.ex.map(viable_from_kernel, self.blocks.corners,
+                                           s=self.viable.s_v)
+        return self._q_v
+
+
+def robust_level(spec: RunSpec, source: SetSource, mode: Mode, eta: tuple[float, ...],
+                 warm: list[Any] | None, config: dict[str, Any]
+                 ) -> tuple[RobustLevel, list[Any] | None]:
+    """Reuse or compute Q_R / S_R of one mode and noise box, from ``warm`` (a superset of its
+    Q_R within Q_V; None: Q_V); returns the level and its Q_R blocks when computed."""
+    grid = Grid(spec.axes)
+    widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
+    ref = robust_ref(spec, source.viable.ref, mode, eta)
+    if cache.is_usable(ref.url) and not spec.force:
+        g = cache.open_group(ref.url)
+        return RobustLevel(ref, mode, eta, widths, g["S_R"][...], int(g.attrs["Q_R"]),
+                           int(g.attrs["iterations"]), True), None
+    blocks = source.blocks
+    q_r, s_r, iterations = robust_blocks(blocks.ex, blocks.rows, blocks.corners, source.q_v,
+                                         source.q_v if warm is None else warm, widths,
+                                         grid.n_state, mode)
+    level = RobustLevel(ref, mode, eta, widths, s_r, total(blocks.ex, q_r), iterations, False)
+    sdims = [a.name for a in grid.state_axes]
+    coords = coordinate_specs(grid)
+    arrays = {name: a for name, (a, _) in coords.items()}
+    arrays["Q_R"] = ArraySpec(list(grid.names), grid.shape, "bool", blocks.chunks(),
+                              {"description": f"Q_R ({mode}): robust pairs"})
+    arrays["S_R"] = ArraySpec(sdims, s_r.shape, "bool",
+                              attrs={"description": f"S_R = proj(Q_R) ({mode})"})
+    attrs = {"model": spec.model, "mode": mode, "half_widths": list(widths), "eta": list(eta),
+             "eta_units": [a.unit for a in grid.action_axes], "iterations": iterations,
+             "Q_R": level.q_r_count, "upstream": {"viable": source.viable.ref.url},
+             "config": config}
+    with cache.derived_store(ref, arrays, attrs) as group:
+        if group is not None:
+            for name, (_, values) in coords.items():
+                group[name][...] = values
+            group["S_R"][...] = s_r
+            blocks.write(q_r, ref.url, "Q_R")
+    return level, q_r
+
+
+def ensure_threshold(spec: RunSpec, source: SetSource, mode: Mode,
+                     levels: Sequence[RobustLevel] = ()) -> tuple[dict[str, Any], bool]:
+    """Noise threshold of ``mode`` in the action axis' unit: last non-empty and first empty.
+
+    ``levels`` (of this mode, already computed) bracket it where their box has the same
+    number of nodes m on every axis; the bisection starts from the largest non-empty one."""
+    grid = Grid(spec.axes)
+    ref = threshold_ref(spec, source.viable.ref, mode)
     if cache.is_usable(ref.url) and not spec.force:
         return dict(cache.open_group(ref.url).attrs["threshold"]), True
-    t = noise_threshold(sets.q_n, sets.q_v, corners, grid.n_state, mode)
+    blocks = source.blocks
+    even = [lv for lv in levels if lv.mode == mode and len(set(lv.half_widths)) == 1]
+    full = [lv for lv in even if lv.s_r.any()]
+    known = None
+    if full:
+        lo = max(full, key=lambda lv: lv.half_widths[0])
+        empty = [lv.half_widths[0] for lv in even if not lv.s_r.any()]
+        known = (lo.half_widths[0], blocks.read(lo.ref.url, "Q_R"), min(empty, default=None))
+    t = threshold_blocks(blocks.ex, blocks.rows, blocks.corners, source.q_v, source.viable.s_v,
+                         grid.shape[grid.n_state:], mode, known)
     spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing
     result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
               "first_empty": t.first_empty * spacing, "last_nonempty_nodes": t.last_nonempty,
@@ -78,7 +144,7 @@ def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners:
               "last_nonempty_per_axis": None if t.last_nonempty is None else {
                   a.name: t.last_nonempty * a.spacing for a in grid.action_axes}}
     cache.write_arrays(ref, {}, {}, {"model": spec.model, "mode": mode, "threshold": result,
-                                     "upstream": {"viable": viable.url}})
+                                     "upstream": {"viable": source.viable.ref.url}})
     return result, False
 
 
@@ -86,43 +152,59 @@ def ensure_threshold(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners:
 class RobustResults:
     rows: list[dict[str, Any]]  #: one per (mode, eta): sizes and the store
     thresholds: dict[str, dict[str, Any]]  #: per mode
-    sets: dict[tuple[str, float], RobustSets]  #: per (mode, eta)
+    sets: dict[tuple[str, Any], RobustLevel]  #: per (mode, eta) (eta: a float, or a box)
     status: dict[str, Any]
 
 
-def robust_stage(spec: RunSpec, viable: StoreRef, sets: ViableSets, corners: np.ndarray,
-                 config: dict[str, Any]) -> RobustResults:
+def robust_levels(spec: RunSpec, source: SetSource, mode: Mode,
+                  boxes: list[tuple[float, ...]], config: dict[str, Any]) -> list[RobustLevel]:
+    """The levels of one mode (in the order given), computed from small to large boxes."""
+    spacing = tuple(a.spacing for a in Grid(spec.axes).action_axes)
+    order = sorted(range(len(boxes)), key=lambda i: half_widths(boxes[i], spacing))
+    done: list[tuple[tuple[int, ...], list[Any]]] = []  # computed Q_R blocks by half-widths
+    out: dict[int, RobustLevel] = {}
+    for i in order:
+        widths = half_widths(boxes[i], spacing)
+        inside = [(w, q) for w, q in done if all(a <= b for a, b in zip(w, widths, strict=True))]
+        warm = max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None
+        out[i], q_r = robust_level(spec, source, mode, boxes[i], warm, config)
+        if q_r is not None:
+            done = [(w, q) for w, q in done if not all(  # keep only what may still warm
+                a <= b for a, b in zip(w, widths, strict=True))] + [(widths, q_r)]
+    return [out[i] for i in range(len(boxes))]
+
+
+def robust_stage(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
     """All configured noise levels and modes, and the thresholds."""
     t0 = time.perf_counter()
     grid = Grid(spec.axes)
-    rows, reused, total, by_level = [], 0, 0, {}
-    n_q, n_s = sets.q_v.size, sets.s_v.size
-    levels = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
-    for mode in spec.robust.modes:
-        for box in levels:
-            ref, r, was_reused = ensure_robust_store(spec, viable, sets, corners, mode, box,
-                                                     config)
-            reused += was_reused
-            total += 1
-            q, s = int(r.q_r.sum()), int(r.s_r.sum())
-            row = {"mode": mode, "Q_R": q, "S_R": s, "Q_R/Q": q / n_q, "S_R/S": s / n_s,
-                   "store": ref.url}
-            if len(box) == 1:  # a single (angle) action: levels in degrees, as in the paper
-                by_level[(mode, box[0])] = r
-                row.update({"eta_deg": box[0], "half_width": r.half_widths[0],
-                            "eta_grid_deg": r.half_widths[0] * grid.action_axes[0].spacing})
-            else:
-                by_level[(mode, box)] = r
-                row.update({"eta": list(box), "eta_units": [a.unit for a in grid.action_axes],
-                            "half_widths": list(r.half_widths)})
-            rows.append(row)
+    rows, by_level = [], {}
+    n_q, n_s = source.viable.counts["Q"], source.viable.counts["S"]
+    boxes = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
+    levels = [lv for mode in spec.robust.modes
+              for lv in robust_levels(spec, source, mode, boxes, config)]
+    for lv in levels:
+        q, s = lv.q_r_count, int(lv.s_r.sum())
+        row = {"mode": lv.mode, "Q_R": q, "S_R": s, "Q_R/Q": q / n_q, "S_R/S": s / n_s,
+               "store": lv.ref.url}
+        if len(lv.eta) == 1:  # a single (angle) action: levels in degrees, as in the paper
+            by_level[(lv.mode, lv.eta[0])] = lv
+            row.update({"eta_deg": lv.eta[0], "half_width": lv.half_widths[0],
+                        "eta_grid_deg": lv.half_widths[0] * grid.action_axes[0].spacing})
+        else:
+            by_level[(lv.mode, lv.eta)] = lv
+            row.update({"eta": list(lv.eta), "eta_units": [a.unit for a in grid.action_axes],
+                        "half_widths": list(lv.half_widths)})
+        rows.append(row)
+    reused, total_stores = sum(lv.reused for lv in levels), len(levels)
     thresholds = {}
     if spec.robust.threshold:
         for mode in spec.robust.modes:
-            thresholds[mode], was_reused = ensure_threshold(spec, viable, sets, corners, mode)
+            thresholds[mode], was_reused = ensure_threshold(spec, source, mode, levels)
             reused += was_reused
-            total += 1
-    action = "reused" if total and reused == total else "computed"
-    why = (f"{reused} of {total} stores reused" if total else "no noise levels configured")
+            total_stores += 1
+    action = "reused" if total_stores and reused == total_stores else "computed"
+    why = (f"{reused} of {total_stores} stores reused" if total_stores
+           else "no noise levels configured")
     return RobustResults(rows, thresholds, by_level,
                          {"action": action, "why": why, "seconds": time.perf_counter() - t0})

@@ -12,6 +12,7 @@ import logging
 import os
 import resource
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,27 +24,21 @@ from models.base import OUTCOME_NAMES
 from pipeline import cache, figure_cache, optimize
 from pipeline.cache import StoreRef
 from pipeline.config import Plan, RunSpec, resolution_specs, resolve_plan
-from pipeline.robust_store import RobustResults, ensure_robust_store, robust_ref, robust_stage
+from pipeline.map_blocks import MapBlocks, read_decimated
+from pipeline.robust_store import RobustResults, SetSource, robust_level, robust_ref, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
-from pipeline.stages.grid import Grid
+from pipeline.stages.grid import Grid, decimated, strides
 from pipeline.stages.lookup import in_set, successor_corners
 from pipeline.stages.operating_point import OperatingPoint, operating_point
-from pipeline.stages.viable import ViableSets
 from pipeline.transition_store import (
     TransitionPlan,
     compute_transition_stores,
     plan_transition_store,
     show_progress,
 )
-from pipeline.viable_store import (
-    ensure_viable_store,
-    grid_corners,
-    load_transition,
-    viable_q_v,
-    viable_ref,
-)
+from pipeline.viable_store import ViableResult, ensure_viable_store, read_viable, viable_ref
 
 log = logging.getLogger("pipeline")
 
@@ -68,19 +63,28 @@ def _log_stage(stage: str, status: dict[str, Any], model: str = "") -> None:
 
 @dataclass
 class ModelResult:
-    """What later stages (sweep, comparison) need of one model's run."""
+    """What later stages (sweep, comparison) need of one model's run: its stores and the
+    state-sized results; grid-sized arrays stay in the stores (figures read them decimated)."""
 
     label: str  # the model's name, or its compare.models key (two designs of one model)
     spec: RunSpec
     grid: Grid
-    outcome: np.ndarray
-    next_state: np.ndarray
-    sets: ViableSets
+    transition: StoreRef
+    viable: ViableResult
     robust: RobustResults
     fixed: bifurcation.FixedPoints | None
-    basin: np.ndarray | None
+    basin: np.ndarray | None  # on the figure grid (:func:`figure_grid`)
     op: OperatingPoint | None
     report: dict[str, Any]
+
+    @property
+    def steps(self) -> tuple[int, ...]:
+        """Every k-th node per axis: the map as the figures draw it."""
+        return strides(self.grid.shape, self.spec.figures.max_pixels)
+
+
+def figure_grid(r: ModelResult) -> Grid:
+    return decimated(r.grid, r.steps)
 
 
 def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
@@ -90,15 +94,24 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     config = OmegaConf.to_container(cfg, resolve=True)
+    # one Dask client for the whole run, opened when something first needs it (a fully
+    # cached run starts no cluster)
+    with optimize.lazy_client(plan.main[0]) as client:
+        return _run(plan, config, out, t_start, client)
+
+
+def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
+         client: Callable[[], Any]) -> dict[str, Any]:
     optimization = None
     if plan.pso is not None:  # the designs to analyse are known once the swarm has finished
-        optimization = optimize.optimize(plan.main[0], plan.pso, config)
+        optimization = optimize.optimize(plan.main[0], plan.pso, config, client)
         plan = design_plan(plan, optimization["designs"])
 
     t0 = time.perf_counter()
     plans = [plan_transition_store(spec, config) for spec in plan.all]
     unique = list({p.ref.url: p for p in plans}.values())
-    compute_transition_stores(unique, plan.main[0].cluster, show_progress(plan.main[0].progress))
+    compute_transition_stores(unique, plan.main[0].cluster, show_progress(plan.main[0].progress),
+                              client)
     seconds = time.perf_counter() - t0
     statuses = [_transition_status(p, seconds) for p in plans]
 
@@ -108,13 +121,14 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
                                           strict=False):
         model_out = out / label if compare else out
         results.append(analyse_model(label, spec, tplan, status, config, model_out, t_start,
-                                     figures_here=not compare))
+                                     client, figures_here=not compare))
     extra = len(plan.main) + len(plan.sweep)
-    study = resolution_stage(plan, results, plans[extra:], config) if plan.resolution else None
+    study = (resolution_stage(plan, results, plans[extra:], config, client)
+             if plan.resolution else None)
     if not compare:
         rep = results[0].report
         if plan.sweep:
-            rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out)
+            rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out, client)
         if study is not None:
             rep["resolution"] = study
         if plan.sweep or study is not None:
@@ -130,7 +144,7 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
         rep["paper"] = {"published": {r.label: r.report["paper"]["published"] for r in results},
                         "ours": {r.label: r.report["paper"]["ours"] for r in results}}
     if plan.sweep:
-        rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out)
+        rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out, client)
     if study is not None:
         rep["resolution"] = study
     if optimization is not None:
@@ -169,15 +183,14 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
     if len({r.grid.shape for r in results}) != 1 or len(results) != 2:
         raise ValueError("the comparison needs exactly two models on the same grid")
     ours = comparison.compare_models(
-        {r.label: r.sets.s_v for r in results},
-        {r.label: int(r.sets.q_v.sum()) for r in results},
+        {r.label: r.viable.s_v for r in results},
+        {r.label: r.viable.counts["Q_V"] for r in results},
         {r.label: r.robust.thresholds for r in results},
         {r.label: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
     ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
     for r in results:
-        outline = None if r is ref else (ref.sets.q_v, f"{ref.label.upper()} Q_V")
-        transition_figure(r, out, outline,
-                          None if r is ref else ref.report["stores"]["viable"])
+        transition_figure(r, out, None if r is ref else (ref.viable.ref.url,
+                                                          f"{ref.label.upper()} Q_V"))
     if ref.fixed is not None:
         bifurcation_figure(ref, out)
     robust_figures(results, out)
@@ -292,41 +305,42 @@ def _transition_status(plan: TransitionPlan, seconds: float) -> dict[str, Any]:
 
 def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
                   config: dict[str, Any], out: Path, t_start: float,
-                  figures_here: bool = True) -> ModelResult:
+                  client: Callable[[], Any], figures_here: bool = True) -> ModelResult:
     """Everything downstream of one model's transition store; writes its report and (unless
     a comparison draws them side by side) its figures."""
     out.mkdir(parents=True, exist_ok=True)
     stages: dict[str, dict[str, Any]] = {"transition": status}
     _log_stage("transition", status, spec.model)
     ref = tplan.ref
-    outcome, next_state = load_transition(ref)
     grid = Grid(spec.axes)
-    corners = grid_corners(grid, next_state)
-    viable_ref, sets, stages["viable"] = ensure_viable_store(spec, ref, outcome, corners, config)
+    # the map's blocks live (on the workers) until this function returns
+    blocks = MapBlocks(ref, grid, spec.blocks.points, client)
+    viable, q_v, stages["viable"] = ensure_viable_store(spec, blocks, config)
     _log_stage("viable", stages["viable"], spec.model)
-    robust = robust_stage(spec, viable_ref, sets, corners, config)
+    robust = robust_stage(spec, SetSource(blocks, viable, q_v), config)
     stages["robust"] = robust.status
     _log_stage("robust", stages["robust"], spec.model)
+    del blocks, q_v
 
-    fixed, bif = None, None
+    result = ModelResult(label, spec, grid, ref, viable, robust, None, None, None, {})
+    bif = None
     if grid.n_state == 1 and len(grid.axes) == 2:
-        fixed, bif, stages["bifurcation"] = bifurcation_stage(spec, grid, outcome, next_state)
+        result.fixed, bif, stages["bifurcation"] = bifurcation_stage(spec, grid, ref,
+                                                                     result.steps)
+        result.basin = bif.pop("basin")
         _log_stage("bifurcation", stages["bifurcation"], spec.model)
 
-    op = None
     if spec.operating_point is not None:
-        op, stages["operating_point"] = operating_point_stage(spec, grid, sets)
+        result.op, stages["operating_point"] = operating_point_stage(spec, grid, viable)
         _log_stage("operating_point", stages["operating_point"], spec.model)
 
-    result = ModelResult(label, spec, grid, outcome, next_state, sets, robust, fixed,
-                         bif["basin"] if fixed is not None else None, op, {})
-    result.report = _model_report(result, ref, viable_ref, stages)
+    result.report = _model_report(result, stages)
     if figures_here:
         t0 = time.perf_counter()
         drawn = [transition_figure(result, out)] if len(grid.axes) == 2 else []
-        if op is not None:
+        if result.op is not None:
             drawn.append(kernel_figure([result], out))
-        if fixed is not None:
+        if result.fixed is not None:
             drawn.append(bifurcation_figure(result, out))
         if robust.rows and len(grid.axes) == 2:
             drawn += robust_figures([result], out)
@@ -337,30 +351,29 @@ def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: dict
                              "seconds": time.perf_counter() - t0,
                              "files": [p for paths, _ in drawn for p in paths]}
         _log_stage("figures", stages["figures"], spec.model)
-    if fixed is not None:
-        result.report["bifurcation"] = {k: v for k, v in bif.items() if k != "basin"}
+    if bif is not None:
+        result.report["bifurcation"] = bif
     _write_report(result.report, out, t_start)
     return result
 
 
-def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
-                  stages: dict[str, Any]) -> dict[str, Any]:
+def _model_report(result: ModelResult, stages: dict[str, Any]) -> dict[str, Any]:
     """report.json of one model (SPEC §5 keys)."""
-    spec, sets, robust, outcome = result.spec, result.sets, result.robust, result.outcome
-
-    counts = report.set_counts(outcome, sets)
+    spec, viable, robust = result.spec, result.viable, result.robust
+    counts = viable.counts
+    names = getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)
     rep: dict[str, Any] = {
         "model": spec.model,
         "grid": {a.name: a.n for a in spec.axes},
         "axes": {a.name: {"lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit} for a in spec.axes},
         "params": dict(vars(spec.params)),
-        "stores": {"transition": ref.url, "viable": viable_ref.url},
+        "stores": {"transition": result.transition.url, "viable": viable.ref.url},
         "counts": counts,
         "fractions": report.fractions(counts),
-        "hypervolume": counts["Q_V"] / counts["Q"],
-        "outcomes": report.outcome_fractions(
-            outcome, getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)),
-        "viable_iterations": sets.iterations,
+        "hypervolume": viable.hypervolume,
+        "outcomes": {name: viable.outcome_counts.get(code, 0) / counts["Q"]
+                     for code, name in names.items()},
+        "viable_iterations": viable.iterations,
         "robust": robust.rows,
         "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": stages,
@@ -372,34 +385,44 @@ def _model_report(result: ModelResult, ref: StoreRef, viable_ref: StoreRef,
     if result.op is not None:
         rep["operating_point"] = operating_point_summary(result)
     if hasattr(spec.module, "DIAGNOSTICS"):
-        group = cache.require_complete(ref)
+        # whole arrays: only the monoped has diagnostics, on grids of ~10^5 points
+        group = cache.require_complete(result.transition)
         rep["diagnostics"] = report.diagnostics_summary(
             {name: group[f"diag_{name}"][...] for name in spec.module.DIAGNOSTICS},
             spec.module.DIAGNOSTICS)
     return rep
 
 
-def transition_figure(r: ModelResult, out: Path, outline: tuple[np.ndarray, str] | None = None,
-                      outline_store: str | None = None) -> tuple[list[str], bool]:
-    """fig:slipT / fig:rummelT with limit cycles (and another model's Q_V outlined)."""
+def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None = None
+                      ) -> tuple[list[str], bool]:
+    """fig:slipT / fig:rummelT with limit cycles (and the Q_V of another model's viable store
+    ``outline`` = (URL, label) outlined), from the map decimated to the figure's pixels."""
     def draw():
-        return figures.transition_map_figure(r.grid, r.outcome, r.next_state,
-                                             _map_title(r.spec), r.fixed, outline)
+        steps = r.steps
+        mask = None if outline is None else (read_decimated(outline[0], "Q_V", steps),
+                                             outline[1])
+        return figures.transition_map_figure(
+            figure_grid(r), read_decimated(r.transition.url, "outcome", steps),
+            read_decimated(r.transition.url, "next_state", steps), _map_title(r.spec),
+            r.fixed, mask, columns=r.grid.axes[1].n)
 
     return figure_cache.cached_figure(
         r.spec, out, r.spec.module.TRANSITION_FIGURE,
-        {"transition": r.report["stores"]["transition"], "outline": outline_store}, draw)
+        {"transition": r.transition.url, "outline": outline and outline[0]}, draw)
 
 
 def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
     """fig:bifurcation of one model."""
     def draw():
+        g = figure_grid(r)
         return bifurcation.bifurcation_figure(
-            r.grid.axes[0].si_values(), r.grid.axes[1].si_values(), r.outcome, r.fixed,
-            r.basin, title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec))
+            g.axes[0].si_values(), g.axes[1].si_values(),
+            read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
+            title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
+            columns=r.grid.axes[1].n)
 
     return figure_cache.cached_figure(r.spec, out, "fig:bifurcation",
-                                      {"transition": r.report["stores"]["transition"]}, draw)
+                                      {"transition": r.transition.url}, draw)
 
 
 def _energy(spec: RunSpec) -> str:
@@ -410,7 +433,7 @@ def _map_title(spec: RunSpec) -> str:
     return f"{spec.model.upper()} transition map" + _energy(spec)
 
 
-def operating_point_stage(spec: RunSpec, grid: Grid, sets: ViableSets
+def operating_point_stage(spec: RunSpec, grid: Grid, viable: ViableResult
                           ) -> tuple[OperatingPoint, dict[str, Any]]:
     """Fixed-point action at the configured state, the inset grid and the noisy actions (a
     few thousand model steps: cheap, not cached)."""
@@ -433,7 +456,7 @@ def operating_point_summary(r: ModelResult) -> dict[str, Any]:
     op, grid = r.op, r.grid
     to_cfg = np.array([a.si_scale for a in grid.action_axes])
     corners = successor_corners(op.sample_next, [a.si_values() for a in grid.state_axes])
-    in_sv = in_set(corners, r.sets.s_v) & (op.sample_outcome == 0)
+    in_sv = in_set(corners, r.viable.s_v) & (op.sample_outcome == 0)
     rows = {}
     for name, pick in (("within_eta", ~op.ring), ("eta_to_2eta", op.ring)):
         n = int(pick.sum())
@@ -458,7 +481,9 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
 
     def draw():
         return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
-            title(r), r.grid.state_axes, r.grid.action_axes, r.sets.q_v, r.sets.s_v, r.op,
+            title(r), r.grid.state_axes, r.grid.action_axes,
+            r.viable.viable_actions / np.prod([a.n for a in r.grid.action_axes]),
+            r.viable.s_v, r.op,
             np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
                                                       r.grid.action_axes, strict=True)]))
             for r in results])
@@ -470,7 +495,7 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
 
 
 def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionPlan],
-                     config: dict[str, Any]) -> dict[str, Any]:
+                     config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
     """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (SPEC §9: the
     conservative lookup converges from below as the grid is refined)."""
     t0 = time.perf_counter()
@@ -478,9 +503,10 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
     table: dict[str, dict[int, float]] = {r.label: {} for r in results}
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for (label, g, spec), tplan in zip(plan.resolution, plans, strict=True):
-        vref, q_v = viable_q_v(spec, tplan.ref, config)
-        table[label][g] = float(q_v.mean())
-        stores[label][g] = vref.url
+        viable, _, _ = ensure_viable_store(
+            spec, MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config)
+        table[label][g] = viable.hypervolume
+        stores[label][g] = viable.ref.url
     status = {"action": "computed", "why": f"{len(plan.resolution)} maps (cached stores)",
               "seconds": time.perf_counter() - t0}
     _log_stage("resolution", status)
@@ -488,23 +514,36 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
             "stores": {k: [v[g] for g in grids] for k, v in stores.items()}, "status": status}
 
 
-def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state: np.ndarray
+def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]
                       ) -> tuple[bifurcation.FixedPoints, dict[str, Any], dict[str, Any]]:
     """Period-1 fixed points of the passive map per action column (root finding on the model
-    itself), their stability, and basins of attraction on the grid."""
+    itself), their stability, and basins of attraction on the grid (``basin`` on the figure
+    grid of ``steps``). Columns are independent, so the map is read in blocks of columns."""
     t0 = time.perf_counter()
     s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
 
     def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return spec.module.step(spec.params, points, spec.transition.tol)
 
-    fp = bifurcation.fixed_points(step, s_si, a_si, outcome, next_state)
-    basin = bifurcation.basins(s_si, outcome, next_state, fp)
+    group = cache.require_complete(ref)
+    k_s, k_a = steps
+    width = max(1, spec.blocks.points // grid.shape[0]) // k_a * k_a or k_a  # whole strides
+    parts, basin, basin_points, found = [], [], 0, 0
+    for first in range(0, grid.shape[1], width):
+        cols = slice(first, min(first + width, grid.shape[1]))
+        outcome, next_state = group["outcome"][:, cols], group["next_state"][:, cols]
+        fp = bifurcation.fixed_points(step, s_si, a_si[cols], outcome, next_state)
+        local = bifurcation.basins(s_si, outcome, next_state, fp)
+        basin_points += int((local >= 0).sum())
+        basin.append(np.where(local >= 0, local + found, -1)[::k_s, ::k_a])
+        parts.append((first, fp))
+        found += len(fp)
+    fp = bifurcation.concatenate(parts)
     stable = bifurcation.stable_alpha_range(fp)
     summary = {"stable_alpha_range_deg": list(stable) if stable else None,
                "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
-               "basin_points": int((basin >= 0).sum()), "basin": basin}
+               "basin_points": basin_points, "basin": np.concatenate(basin, axis=1)}
     status = {"action": "computed", "why": "root finding on the model (cheap, not cached)",
               "seconds": time.perf_counter() - t0}
     return fp, summary, status
@@ -512,16 +551,19 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, outcome: np.ndarray, next_state
 
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
     """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize."""
-    spec, grid = results[0].spec, results[0].grid
+    spec = results[0].spec
+    g = figure_grid(results[0])
     models = [r.label for r in results]
-    s_values, alpha_deg = grid.axes[0].values(), grid.axes[1].values()
+    s_values, alpha_deg = g.axes[0].values(), g.axes[1].values()
     drawn = []
     for mode in spec.robust.modes:
         def draw(mode=mode):
-            q_r = {r.label: [(eta, r.robust.sets[(mode, eta)].q_r)
+            q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
+                                                  r.steps))
                              for eta in spec.robust.eta_deg] for r in results}
-            return comparison_figures.robust_noise_levels_figure(
-                s_values, alpha_deg, {r.label: r.sets.q_v for r in results}, q_r, mode)
+            q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", r.steps) for r in results}
+            return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
+                                                                 mode)
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
                                        if row["mode"] == mode] for r in results},
@@ -536,7 +578,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
 
 
 def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
-                out: Path) -> dict[str, Any]:
+                out: Path, client: Callable[[], Any]) -> dict[str, Any]:
     """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
     t0 = time.perf_counter()
     sw = plan.sweep_config
@@ -545,16 +587,15 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
         vref = viable_ref(spec, tplan.ref)
         rref = robust_ref(spec, vref, sw.mode, (sw.eta_deg,))
         if cache.is_usable(vref.url) and cache.is_usable(rref.url) and not spec.force:
-            s_v = cache.open_group(vref.url)["S_V"][...]  # no need to load the map
+            s_v = read_viable(vref).s_v  # no need to read the map
             s_r = cache.open_group(rref.url)["S_R"][...]
             reused += not tplan.todo
         else:
-            outcome, next_state = load_transition(tplan.ref)
-            corners = grid_corners(Grid(spec.axes), next_state)
-            vref, sets, _ = ensure_viable_store(spec, tplan.ref, outcome, corners, config)
-            _, r, _ = ensure_robust_store(spec, vref, sets, corners, sw.mode, (sw.eta_deg,),
-                                          config)
-            s_v, s_r = sets.s_v, r.s_r
+            blocks = MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client)
+            viable, q_v, _ = ensure_viable_store(spec, blocks, config)
+            level, _ = robust_level(spec, SetSource(blocks, viable, q_v), sw.mode,
+                                    (sw.eta_deg,), None, config)
+            s_v, s_r = viable.s_v, level.s_r
         rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
                      "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
                      "store": tplan.ref.url})

@@ -1,38 +1,60 @@
-"""The viable-sets store: Q_V, S_V (and Q_N, S_N) computed from a complete transition store."""
+"""The viable-sets store: Q_V, S_V (and Q_N, S_N) computed from a complete transition store.
+
+Computed block by block (:class:`pipeline.map_blocks.MapBlocks`): the grid-sized sets Q_N and
+Q_V are written by the blocks into their own rows; the state sets, the number of viable
+actions per state and the counts the report needs are small and kept in the driver, so a
+later run reads them without touching the grid-sized arrays.
+"""
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pipeline import cache
-from pipeline.cache import StoreRef
+from pipeline.cache import ArraySpec, StoreRef
 from pipeline.config import RunSpec
+from pipeline.map_blocks import MapBlocks
+from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.viable import ViableSets, viable_sets
+from pipeline.stages.viable import viable_blocks
 
 STAGE = "viable"
-VERSION = "2"  # 2: crc32c checksums on every chunk
+VERSION = "3"  # 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
 
 
-def load_transition(ref: StoreRef) -> tuple[np.ndarray, np.ndarray]:
-    """outcome and next_state of a complete transition store (refuses an incomplete one)."""
-    group = cache.require_complete(ref)
-    return group["outcome"][...], group["next_state"][...]
+@dataclass(frozen=True)
+class ViableResult:
+    """What the later stages need of a viable store (all state-sized or smaller)."""
+
+    ref: StoreRef
+    s_n: np.ndarray  #: S_N = proj(Q_N), bool, state shape
+    s_v: np.ndarray  #: S_V = proj(Q_V), the viability kernel, bool, state shape
+    viable_actions: np.ndarray  #: per state, the number of actions a with (s, a) in Q_V
+    counts: dict[str, int]  #: |Q|, |Q_feas|, |Q_N|, |Q_V|, |S|, |S_N|, |S_V|
+    outcome_counts: dict[int, int]  #: points per outcome code
+    iterations: int
+
+    @property
+    def hypervolume(self) -> float:
+        """|Q_V| / |Q|, the fitness of the PSO (SPEC §9)."""
+        return self.counts["Q_V"] / self.counts["Q"]
 
 
-def grid_corners(grid: Grid, next_state: np.ndarray) -> np.ndarray:
-    """Successor corners of a transition map on ``grid`` (for every set lookup downstream)."""
-    return successor_corners(next_state, [a.si_values() for a in grid.state_axes])
+def coordinate_specs(grid: Grid) -> dict[str, tuple[ArraySpec, np.ndarray]]:
+    """Coordinate arrays of a store on ``grid`` (SI values, with units)."""
+    return {a.name: (ArraySpec([a.name], (a.n,), "float64",
+                               attrs={"units": a.si_unit, "role": a.role}), a.si_values())
+            for a in grid.axes}
 
 
 def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, Any]]]:
-    """Coordinate arrays of a store on ``grid`` (SI values, with units)."""
-    return {a.name: ([a.name], a.si_values(), {"units": a.si_unit, "role": a.role})
-            for a in grid.axes}
+    """Coordinate arrays of a store on ``grid``, for :func:`cache.write_arrays`."""
+    return {name: (spec.dims, values, spec.attrs)
+            for name, (spec, values) in coordinate_specs(grid).items()}
 
 
 def viable_ref(spec: RunSpec, upstream: StoreRef) -> StoreRef:
@@ -41,45 +63,66 @@ def viable_ref(spec: RunSpec, upstream: StoreRef) -> StoreRef:
     return cache.store_ref(spec.store_root, STAGE, spec.model, key)
 
 
-def ensure_viable_store(spec: RunSpec, upstream: StoreRef, outcome: np.ndarray,
-                        corners: np.ndarray, config: dict[str, Any]
-                        ) -> tuple[StoreRef, ViableSets, dict[str, Any]]:
-    """Reuse or compute Q_V / S_V for the transition map in ``upstream`` (its outcome codes
-    and successor corners, see :func:`successor_corners`)."""
+def read_viable(ref: StoreRef) -> ViableResult:
+    """The state sets and counts of a complete viable store (no grid-sized array is read)."""
+    g = cache.open_group(ref.url)
+    a = g.attrs
+    return ViableResult(ref, g["S_N"][...], g["S_V"][...], g["viable_actions"][...],
+                        dict(a["counts"]), {int(k): v for k, v in a["outcome_counts"].items()},
+                        int(a["iterations"]))
+
+
+def ensure_viable_store(spec: RunSpec, blocks: MapBlocks, config: dict[str, Any]
+                        ) -> tuple[ViableResult, list[Any] | None, dict[str, Any]]:
+    """Reuse or compute Q_V / S_V of the transition map in ``blocks``; returns the result,
+    the Q_V blocks when they were computed (None when reused) and the stage status."""
     t0 = time.perf_counter()
-    grid = Grid(spec.axes)
-    ref = viable_ref(spec, upstream)
+    ref = viable_ref(spec, blocks.ref)
     if cache.is_usable(ref.url) and not spec.force:
-        g = cache.open_group(ref.url)
-        sets = ViableSets(q_n=g["Q_N"][...], q_v=g["Q_V"][...], s_n=g["S_N"][...],
-                          s_v=g["S_V"][...], iterations=int(g.attrs["iterations"]))
-        return ref, sets, _status("reused", "complete store with this key", t0)
+        return read_viable(ref), None, _status("reused", "complete store with this key", t0)
     why = "force=true" if spec.force else "no complete store with this key"
-    sets = viable_sets(outcome, corners, grid.n_state)
-    dims = list(grid.names)
-    sdims = [a.name for a in grid.state_axes]
-    cache.write_arrays(
-        ref, coordinate_arrays(grid),
-        {"Q_N": (dims, sets.q_n, {"description": "Q_N: non-failing state-action pairs"}),
-         "Q_V": (dims, sets.q_v, {"description": "Q_V: viable state-action pairs"}),
-         "S_N": (sdims, sets.s_n, {"description": "S_N = proj(Q_N)"}),
-         "S_V": (sdims, sets.s_v, {"description": "S_V = proj(Q_V): viability kernel"})},
-        {"model": spec.model, "upstream": {"transition": upstream.url}, "iterations":
-         sets.iterations, "config": config})
-    return ref, sets, _status("computed", why, t0)
+    grid, ex = Grid(spec.axes), blocks.ex
+    q_v, s_n, s_v, iterations = viable_blocks(ex, blocks.rows, blocks.corners, blocks.q_n,
+                                                grid.n_state)
+    outcomes = blocks.outcome_counts
+    counts = {"Q": int(np.prod(grid.shape)),
+              "Q_feas": int(sum(n for c, n in outcomes.items() if c != 1)),
+              "Q_N": total(ex, blocks.q_n), "Q_V": total(ex, q_v), "S": int(s_v.size),
+              "S_N": int(s_n.sum()), "S_V": int(s_v.sum())}
+    result = ViableResult(ref, s_n, s_v, blocks.action_counts(q_v), counts, outcomes,
+                          iterations)
+    write_viable(spec, blocks, result, q_v, config)
+    return result, q_v, _status("computed", why, t0)
 
 
-def viable_q_v(spec: RunSpec, upstream: StoreRef, config: dict[str, Any]
-               ) -> tuple[StoreRef, np.ndarray]:
-    """Q_V of the (complete) transition map in ``upstream``: read from a usable viable store
-    without loading the map, else computed (and stored) from it."""
-    ref = viable_ref(spec, upstream)
-    if cache.is_usable(ref.url) and not spec.force:
-        return ref, cache.open_group(ref.url)["Q_V"][...]
-    outcome, next_state = load_transition(upstream)
-    corners = grid_corners(Grid(spec.axes), next_state)
-    ref, sets, _ = ensure_viable_store(spec, upstream, outcome, corners, config)
-    return ref, sets.q_v
+def write_viable(spec: RunSpec, blocks: MapBlocks, r: ViableResult, q_v: list[Any],
+                 config: dict[str, Any]) -> None:
+    """The viable store: Q_N and Q_V written by their blocks, the state sets by the driver."""
+    grid = Grid(spec.axes)
+    dims, sdims = list(grid.names), [a.name for a in grid.state_axes]
+    coords = coordinate_specs(grid)
+    arrays = {name: a for name, (a, _) in coords.items()}
+    for name, description in (("Q_N", "Q_N: non-failing state-action pairs"),
+                              ("Q_V", "Q_V: viable state-action pairs")):
+        arrays[name] = ArraySpec(dims, grid.shape, "bool", blocks.chunks(),
+                                 {"description": description})
+    small = {"S_N": (r.s_n, "S_N = proj(Q_N)"), "S_V": (r.s_v, "S_V = proj(Q_V): viability kernel"),
+             "viable_actions": (r.viable_actions, "number of actions a with (s, a) in Q_V")}
+    for name, (values, description) in small.items():
+        arrays[name] = ArraySpec(sdims, values.shape, values.dtype,
+                                 attrs={"description": description})
+    attrs = {"model": spec.model, "upstream": {"transition": blocks.ref.url},
+             "iterations": r.iterations, "counts": r.counts,
+             "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()}, "config": config}
+    with cache.derived_store(r.ref, arrays, attrs) as group:
+        if group is None:
+            return
+        for name, (_, values) in coords.items():
+            group[name][...] = values
+        for name, (values, _) in small.items():
+            group[name][...] = values
+        blocks.write(blocks.q_n, r.ref.url, "Q_N")
+        blocks.write(q_v, r.ref.url, "Q_V")
 
 
 def _status(action: str, why: str, t0: float) -> dict[str, Any]:

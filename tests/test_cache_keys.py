@@ -33,7 +33,7 @@ from omegaconf import Container, DictConfig, OmegaConf
 from models import monoped, nslip, slip
 from pipeline import cache, figure_cache, optimize, robust_store, transition_store, viable_store
 from pipeline.config import register, resolve_plan
-from pipeline.robust_store import ensure_threshold, robust_ref
+from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
 
@@ -168,7 +168,7 @@ def keys(cfg: DictConfig) -> Keys:
     v = viable_ref(spec, t)
     levels = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
     robust = {(m, box): robust_ref(spec, v, m, box) for m in spec.robust.modes for box in levels}
-    threshold = ({m: first_key(ensure_threshold, spec, v, None, None, m)
+    threshold = ({m: threshold_ref(spec, v, m).key
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
     if spec.operating_point is None:
@@ -476,6 +476,8 @@ def noncontent_overrides(model: str, root: Path) -> st.SearchStrategy[dict[str, 
         "progress": st.sampled_from(["true", "false", "null"]),
         "force": st.booleans().map(lambda b: str(b).lower()),
         "transition.chunk_points": st.integers(1, 10**7).map(str),
+        "blocks.points": st.integers(1, 10**7).map(str),
+        "figures.max_pixels": st.integers(2, 5000).map(str),
         "store.root": st.sampled_from(roots).map(str),
     })
 
@@ -504,9 +506,11 @@ def test_noncontent_settings_change_no_store_key(model, data, root, base, base_k
     if new.checkpoint is not None:
         assert new.checkpoint == f"{new_root}/pso/{model}-{old.stores()['pso']}.json"
     # figure keys hold store paths relative to the root: the same across roots
+    assert spec.blocks.points == int(drawn.get("blocks.points", 1_000_000))
+    style = {"figures.dpi": "200", "figures.max_pixels": "1000"}  # the defaults
+    same_style = all(drawn.get(k, v) == v for k, v in style.items())
     for label, key in new.figures.items():
-        assert (key == old.figures[label]) is ("figures.dpi" not in drawn
-                                               or drawn["figures.dpi"] == "200"), label
+        assert (key == old.figures[label]) is same_style, label
 
 
 def test_hydra_run_dir_changes_no_key(root, base_keys):

@@ -149,7 +149,8 @@ def test_store_killed_while_its_template_was_written_starts_over(make_cfg, tmp_p
 
 
 def test_downstream_refuses_incomplete_store(make_cfg, tmp_path):
-    from pipeline.viable_store import load_transition
+    from pipeline.map_blocks import MapBlocks
+    from pipeline.stages.grid import Grid
 
     cfg = make_cfg("model=slip", "grid=20")
     spec = resolve(cfg)
@@ -157,7 +158,7 @@ def test_downstream_refuses_incomplete_store(make_cfg, tmp_path):
     run(cfg, out_dir=tmp_path / "run")
     cache.open_group(ref.url, mode="r+").attrs["complete"] = False
     with pytest.raises(RuntimeError, match="incomplete"):
-        load_transition(ref)
+        MapBlocks(ref, Grid(spec.axes), spec.blocks.points, lambda: None)
 
 
 def test_override_of_physical_parameter_changes_the_map(make_cfg, tmp_path):

@@ -210,6 +210,18 @@ def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
     return result.reshape(n_s, n_alpha)
 
 
+def concatenate(parts: list[tuple[int, FixedPoints]]) -> FixedPoints:
+    """The fixed points of consecutive column blocks (first column, the block's fixed points
+    with block-local columns) as those of the whole map."""
+    fields = ("column", "alpha", "s", "slope", "stable", "residual")
+    if not parts:
+        return FixedPoints(*(np.empty(0, dtype=np.int64 if f == "column" else
+                                      bool if f == "stable" else float) for f in fields))
+    joined = {f: np.concatenate([getattr(fp, f) for _, fp in parts]) for f in fields}
+    joined["column"] = np.concatenate([fp.column + first for first, fp in parts])
+    return FixedPoints(**joined)
+
+
 def stable_alpha_range(fp: FixedPoints) -> tuple[float, float] | None:
     """(min, max) alpha [deg] with a stable fixed point, or None if there is none."""
     a = fp.alpha[fp.stable]
@@ -305,11 +317,13 @@ def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float
 
 
 def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
-                       fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram"
-                       ) -> Figure:
+                       fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram",
+                       columns: int | None = None) -> Figure:
     """fig:bifurcation: fixed points over alpha (stable solid, unstable dashed), basins shaded.
 
     Left: every fixed point; right (if there are stable ones): the stable range enlarged.
+    ``outcome`` and ``basin`` may be decimated (with their ``s_values`` and ``alpha_values``):
+    ``columns`` is the number of action columns the fixed points were found on.
     """
     s_values = np.asarray(s_values, float)
     alpha_deg = np.rad2deg(np.asarray(alpha_values, float))
@@ -317,7 +331,7 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     da = (alpha_deg[-1] - alpha_deg[0]) / (len(alpha_deg) - 1)
     extent = (alpha_deg[0] - da / 2, alpha_deg[-1] + da / 2,
               s_values[0] - ds / 2, s_values[-1] + ds / 2)
-    label, folds = limit_cycle_branches(fp, s_values, len(alpha_deg))
+    label, folds = limit_cycle_branches(fp, s_values, columns or len(alpha_deg))
     # basins coloured by the branch of their fixed point
     colour_of = {int(b): k % len(BASIN_COLORS) for k, b in enumerate(np.unique(label[fp.stable]))}
     shade = np.full(basin.shape, np.nan)

@@ -22,10 +22,14 @@ FAIL_GRAY = "0.62"
 
 def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
                           title: str, fixed: FixedPoints | None = None,
-                          outline: tuple[np.ndarray, str] | None = None) -> Figure:
+                          outline: tuple[np.ndarray, str] | None = None,
+                          columns: int | None = None) -> Figure:
     """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black;
     limit cycles (``fixed``: stable solid, unstable dashed) and the outline of another set
-    (``outline`` = (bool array on the grid, label), e.g. SLIP's Q_V on the NSLIP map)."""
+    (``outline`` = (bool array on the grid, label), e.g. SLIP's Q_V on the NSLIP map).
+
+    The arrays may be a decimated map (``grid`` then is the decimated grid): ``columns`` is
+    the number of action columns the fixed points were found on (default: the grid's)."""
     s_axis, a_axis = grid.axes
     s = s_axis.values()
     alpha = a_axis.values()
@@ -46,7 +50,7 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
     handles = [Patch(color=FAIL_GRAY, label="fails (Q_F)"),
                Patch(color="black", label="infeasible")]
     if fixed is not None and len(fixed):
-        label, folds = limit_cycle_branches(fixed, s, len(alpha))
+        label, folds = limit_cycle_branches(fixed, s, columns or len(alpha))
         draw_branches(ax, fixed, label, folds)
         handles += [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                     Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle")]

@@ -6,6 +6,7 @@ indices; chunks tile the grid and align with the Zarr chunks of every store.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -73,3 +74,17 @@ def chunk_region(index: tuple[int, ...], shape: tuple[int, ...],
 def chunk_indices(shape: tuple[int, ...], chunk: tuple[int, ...]) -> list[tuple[int, ...]]:
     """All chunk indices, C order."""
     return list(itertools.product(*(range(k) for k in chunk_grid(shape, chunk))))
+
+
+def strides(shape: tuple[int, ...], max_points: int) -> tuple[int, ...]:
+    """k per axis so that every k-th node, ceil(n / k) <= max_points, fits a figure's pixels."""
+    return tuple(max(1, math.ceil(n / max_points)) for n in shape)
+
+
+def decimated(grid: Grid, steps: tuple[int, ...]) -> Grid:
+    """The grid of every ``steps[i]``-th node of axis i, from its first node."""
+    axes = []
+    for a, k in zip(grid.axes, steps, strict=True):
+        n = len(range(0, a.n, k))
+        axes.append(dataclasses.replace(a, hi=a.lo + (n - 1) * k * a.spacing, n=n))
+    return Grid(tuple(axes))

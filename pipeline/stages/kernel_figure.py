@@ -33,7 +33,7 @@ class KernelPanel:
     title: str
     state_axes: tuple[Axis, ...]
     action_axes: tuple[Axis, ...]
-    q_v: np.ndarray  #: Q_V, grid shape
+    viable_fraction: np.ndarray  #: per state, the fraction of its actions in Q_V
     s_v: np.ndarray  #: S_V, state shape
     op: OperatingPoint
     eta: np.ndarray  #: noise half-widths, SI
@@ -58,7 +58,7 @@ def monokernel_figure(panels: list[KernelPanel]) -> Figure:
     fig = Figure(figsize=(11, 5.0 * len(panels)), layout="constrained")
     grid = fig.add_gridspec(len(panels), 2, width_ratios=[1.3, 1.0])
     # one colour scale per column over all rows, so that the designs compare by eye
-    fracs = [viable_action_fraction(p.q_v, len(p.state_axes)) for p in panels]
+    fracs = [p.viable_fraction for p in panels]
     vmax = max(max(float(f.max()) for f in fracs), 1e-9)
     dists = [np.where(p.op.inset_outcome == 0,
                       successor_distance(p.op.inset_next, p.op.state, p.state_axes), np.nan)

@@ -59,3 +59,11 @@ def in_set(corners: np.ndarray, state_set: np.ndarray) -> np.ndarray:
     for c in range(1, corners.shape[-1]):  # 2^d gathers beat one gather and a reduction
         out &= padded[corners[..., c]]
     return out
+
+
+def in_set_where(corners: np.ndarray, state_set: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """``where & in_set(corners, state_set)``, gathering at the pairs of ``where`` only."""
+    out = np.zeros(where.shape, dtype=bool)
+    pick = np.flatnonzero(where)
+    out.ravel()[pick] = in_set(corners.reshape(-1, corners.shape[-1])[pick], state_set)
+    return out

@@ -10,24 +10,34 @@ of
     invariant:  Q_R = Q_V & erode(Q_N & lookup(S_R))   every noisy pair stays in S_R
     one_step:   Q_R = Q_V & erode(Q_V) & lookup(S_R)    noisy pairs viable, nominal in S_R
 
-with S_R = proj(Q_R). (Algorithm 2 read literally checks the noisy pair against the shrinking
-Q_R itself, which erodes every set to empty; neither mode does that.) ``invariant`` is a
-subset of ``one_step``, both shrink as eta grows, and one_step at eta = 0 is Q_V.
+with S_R = proj(Q_R), computed block by block (:mod:`pipeline.stages.blocks`). (Algorithm 2
+read literally checks the noisy pair against the shrinking Q_R itself, which erodes every set
+to empty; neither mode does that.) ``invariant`` is a subset of ``one_step``, both shrink as
+eta grows (so a larger box may start from a smaller one's Q_R), and one_step at eta = 0 is
+Q_V.
 
 The noise threshold of a mode is the largest multiple m of the action spacing (the same m on
-every action axis) for which Q_R is non-empty; Q_R shrinks with m, so bisection finds it.
+every action axis) for which Q_R is non-empty; Q_R shrinks with m, so bisection finds it,
+each step starting from the set of the largest m known non-empty.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from pipeline.stages.lookup import in_set
-from pipeline.stages.viable import project
+from pipeline.stages.blocks import (
+    Executor,
+    LocalExecutor,
+    greatest_fixed_point,
+    project,
+    state_set,
+)
+from pipeline.stages.lookup import in_set_where
 
 Mode = Literal["invariant", "one_step"]
 MODES: tuple[Mode, ...] = ("invariant", "one_step")
@@ -57,30 +67,54 @@ def erode(x: np.ndarray, widths: tuple[int, ...], n_state: int) -> np.ndarray:
     return out.astype(bool)
 
 
-def robust_sets(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: int,
-                widths: tuple[int, ...], mode: Mode) -> RobustSets:
-    """Q_R and S_R of ``mode`` for the noise box of ``widths`` (greatest fixed point from Q_V)."""
+def robust_start(q_v: np.ndarray, warm: np.ndarray, widths: tuple[int, ...], n_state: int,
+                 mode: Mode) -> np.ndarray:
+    """Q_0 on one block: a superset ``warm`` of Q_R within Q_V (Q_V itself, or Q_R of a
+    smaller box), cut to Q_V & erode(Q_V) in one_step mode."""
+    return warm & erode(q_v, widths, n_state) if mode == "one_step" else warm
+
+
+def robust_step(corners: np.ndarray, q_v: np.ndarray, q: np.ndarray, s: np.ndarray,
+                widths: tuple[int, ...], n_state: int, mode: Mode) -> np.ndarray:
+    """One iteration on one block: Q & erode(lookup(S)) (invariant) or Q & lookup(S).
+
+    In invariant mode Q_N & lookup(S_R) = Q_V & lookup(S_R), since S_R lies within S_V; only
+    the block's states in proj(Q) (a shrinking share of them) are looked at."""
+    if mode != "invariant":
+        return in_set_where(corners, s, q)
+    states = int(np.prod(q.shape[:n_state]))
+    flat = q.reshape(states, -1)
+    active = np.flatnonzero(flat.any(axis=1))
+    sub = (len(active), *q.shape[n_state:])  # the active states, their actions whole
+    lands = in_set_where(corners.reshape(states, -1, corners.shape[-1])[active].reshape(
+        *sub, corners.shape[-1]), s, q_v.reshape(states, -1)[active].reshape(sub))
+    out = np.zeros_like(flat)
+    if len(active):
+        out[active] = (flat[active].reshape(sub) & erode(lands, widths, 1)).reshape(
+            len(active), flat.shape[1])
+    return out.reshape(q.shape)
+
+
+def robust_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
+                  q_v: Sequence[Any], warm: Sequence[Any], widths: tuple[int, ...],
+                  n_state: int, mode: Mode) -> tuple[list[Any], np.ndarray, int]:
+    """(Q_R blocks, S_R, iterations) of ``mode`` for the noise box of ``widths``, from ``warm``
+    (Q_V, or Q_R of a box no larger on any axis: Q_R shrinks as the box grows)."""
     if mode not in MODES:
         raise ValueError(f"unknown robust mode {mode!r}")
-    base = q_v & erode(q_v, widths, n_state) if mode == "one_step" else q_v
-    # only pairs of Q_V can be in Q_R or (in invariant mode) make a box fail in its place
-    where = np.flatnonzero(q_v)
-    where_corners = corners.reshape(-1, corners.shape[-1])[where]
-    lands = np.zeros(q_v.shape, dtype=bool)
-    q_r = base
-    s_r = project(q_r, n_state)
-    iterations = 0
-    while True:
-        iterations += 1
-        lands.ravel()[where] = in_set(where_corners, s_r)
-        if mode == "invariant":  # Q_N & lookup(S_R) = lands here, since S_R is within S_V
-            q_r = base & erode(lands, widths, n_state)
-        else:
-            q_r = base & lands
-        s_next = project(q_r, n_state)
-        if np.array_equal(s_next, s_r):
-            return RobustSets(q_r, s_r, tuple(widths), iterations)
-        s_r = s_next
+    params = {"widths": tuple(widths), "n_state": n_state, "mode": mode}
+    q0 = ex.map(robust_start, q_v, warm, **params)
+    return greatest_fixed_point(ex, robust_step, rows, [corners, q_v], q0,
+                                state_set(ex, q0, n_state), n_state, params)
+
+
+def robust_sets(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: int,
+                widths: tuple[int, ...], mode: Mode) -> RobustSets:
+    """Q_R and S_R of ``mode`` for the noise box of ``widths`` (greatest fixed point from Q_V),
+    in memory. ``q_n`` is implied by the corners (a failing pair looks up nothing)."""
+    (q_r,), s_r, iterations = robust_blocks(LocalExecutor(), [slice(0, len(q_v))], [corners],
+                                            [q_v], [q_v], widths, n_state, mode)
+    return RobustSets(q_r, s_r, tuple(widths), iterations)
 
 
 @dataclass(frozen=True)
@@ -90,25 +124,38 @@ class Threshold:
     evaluations: int  #: robust-set computations the bisection took
 
 
-def noise_threshold(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: int,
-                    mode: Mode) -> Threshold:
-    """Bisection over m = 0, 1, ... (m action spacings of noise on every action axis)."""
-    n_actions = q_v.ndim - n_state
-    action_shape = q_v.shape[n_state:]
-    count = 0
+def threshold_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
+                     q_v: Sequence[Any], s_v: np.ndarray, action_shape: tuple[int, ...], mode: Mode,
+                     known: tuple[int, list[Any], int | None] | None = None) -> Threshold:
+    """Bisection over m = 0, 1, ... (m action spacings of noise on every action axis); each
+    evaluation starts from Q_R of the largest m known non-empty. Q_R(0) = Q_V in both modes.
 
-    def nonempty(m: int) -> bool:
-        nonlocal count
-        count += 1
-        return bool(robust_sets(q_n, q_v, corners, n_state, (m,) * n_actions, mode).q_r.any())
-
-    lo, hi = 0, (min(action_shape) - 1) // 2 + 1  # a box wider than an axis is always empty
-    if not nonempty(lo):
-        return Threshold(None, 0, count)
-    while hi - lo > 1:  # invariant: nonempty(lo), and hi is empty (or beyond the grid)
+    ``known`` = (lo, Q_R(lo) blocks, hi): a bracket from sets computed before, with Q_R(lo)
+    non-empty and Q_R(hi) empty (None: unknown), so the bisection starts inside it."""
+    n_state = s_v.ndim
+    top = (min(action_shape) - 1) // 2 + 1  # a box wider than an axis is always empty
+    if known is None or known[0] == 0:
+        evaluations = 1
+        if not s_v.any():
+            return Threshold(None, 0, evaluations)
+        lo, warm = 0, list(q_v)
+    else:
+        evaluations, (lo, warm) = 0, known[:2]
+    hi = top if known is None or known[2] is None else min(known[2], top)
+    while hi - lo > 1:  # invariant: Q_R(lo) non-empty (held in warm), and hi is empty
         mid = (lo + hi) // 2
-        if nonempty(mid):
-            lo = mid
+        q, s, _ = robust_blocks(ex, rows, corners, q_v, warm, (mid,) * len(action_shape),
+                                n_state, mode)
+        evaluations += 1
+        if s.any():
+            lo, warm = mid, q
         else:
             hi = mid
-    return Threshold(lo, lo + 1, count)
+    return Threshold(lo, lo + 1, evaluations)
+
+
+def noise_threshold(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: int,
+                    mode: Mode) -> Threshold:
+    """The noise threshold of ``mode``, in memory (see :func:`threshold_blocks`)."""
+    return threshold_blocks(LocalExecutor(), [slice(0, len(q_v))], [corners], [q_v],
+                            project(q_v, n_state), q_v.shape[n_state:], mode)

@@ -1,0 +1,135 @@
+"""A complete transition store as row blocks for the set computations, and where they run.
+
+The downstream stages never hold a grid-sized array in the driver: each block of rows
+(:func:`pipeline.stages.blocks.row_blocks`) is read from the Zarr store once, by a task
+that turns it into its successor corners and Q_N, and stays where that task ran; the fixed
+points move only state sets (one entry per grid state) between the driver and the blocks,
+and the tasks write the blocks' sets into their own regions of the derived stores. A map of
+one block is handled in the driver (no task overhead: CI grids, the PSO's 20^4 maps); a
+larger one on the run's Dask client, whose workers spill blocks to disk under memory
+pressure, so a grid larger than memory works.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pipeline import cache
+from pipeline.cache import StoreRef
+from pipeline.stages.blocks import Executor, LocalExecutor, row_blocks
+from pipeline.stages.grid import Grid
+from pipeline.stages.lookup import successor_corners
+
+if TYPE_CHECKING:
+    from distributed import Client
+
+
+@dataclass(frozen=True)
+class DaskExecutor:
+    """Blocks as Dask futures on the workers; only what is gathered reaches the driver."""
+
+    client: Client
+
+    def map(self, fn: Callable[..., Any], *blocks: Sequence[Any], **kwargs: Any) -> list[Any]:
+        return self.client.map(fn, *blocks, pure=False, **kwargs)
+
+    def gather(self, handles: Sequence[Any]) -> list[Any]:
+        return self.client.gather(list(handles))
+
+
+def read_corners(rows: slice, url: str, state_values: list[np.ndarray]) -> np.ndarray:
+    """Successor corners of the rows ``rows`` of a transition store (a failing pair gets the
+    "outside" index: it looks up nothing). int32 where the state grid allows."""
+    group = cache.open_group(url)
+    corners = successor_corners(group["next_state"][rows], state_values)
+    corners[group["outcome"][rows] != 0] = np.prod([len(v) for v in state_values])
+    return corners.astype(np.int32) if corners.max(initial=0) < 2**31 - 1 else corners
+
+
+def read_q_n(rows: slice, url: str) -> np.ndarray:
+    """Q_N (outcome ok) of the rows ``rows``."""
+    return cache.open_group(url)["outcome"][rows] == 0
+
+
+def read_outcome_counts(rows: slice, url: str) -> dict[int, int]:
+    """Points per outcome code in the rows ``rows``."""
+    codes, counts = np.unique(cache.open_group(url)["outcome"][rows], return_counts=True)
+    return {int(c): int(n) for c, n in zip(codes, counts, strict=True)}
+
+
+def read_rows(rows: slice, url: str, name: str) -> np.ndarray:
+    """The rows ``rows`` of array ``name`` of a (derived) store."""
+    return cache.open_group(url)[name][rows]
+
+
+def write_rows(values: np.ndarray, rows: slice, url: str, name: str) -> None:
+    """Write one block into its rows of array ``name`` (blocks align with the Zarr chunks)."""
+    cache.open_group(url, mode="r+")[name][rows] = values
+
+
+def count_actions(q: np.ndarray, n_state: int) -> np.ndarray:
+    """Per state of a block: the number of its actions in Q."""
+    return q.sum(axis=tuple(range(n_state, q.ndim)), dtype=np.int64)
+
+
+class MapBlocks:
+    """One complete transition store as row blocks: read (on the executor) on first use."""
+
+    def __init__(self, ref: StoreRef, grid: Grid, block_points: int,
+                 client: Callable[[], Client]) -> None:
+        cache.require_complete(ref)  # never read a map that a killed run left half-written
+        self.ref, self.grid = ref, grid
+        self.rows = row_blocks(grid.shape, block_points)
+        self._client = client
+
+    @functools.cached_property
+    def ex(self) -> Executor:
+        return LocalExecutor() if len(self.rows) == 1 else DaskExecutor(self._client())
+
+    @functools.cached_property
+    def corners(self) -> list[Any]:
+        """Successor corners of every block (failures: the outside index)."""
+        values = [a.si_values() for a in self.grid.state_axes]
+        return self.ex.map(read_corners, self.rows, url=self.ref.url, state_values=values)
+
+    @functools.cached_property
+    def q_n(self) -> list[Any]:
+        return self.ex.map(read_q_n, self.rows, url=self.ref.url)
+
+    @functools.cached_property
+    def outcome_counts(self) -> dict[int, int]:
+        """Points per outcome code over the whole map."""
+        out: dict[int, int] = {}
+        for part in self.ex.gather(self.ex.map(read_outcome_counts, self.rows,
+                                               url=self.ref.url)):
+            for code, n in part.items():
+                out[code] = out.get(code, 0) + n
+        return out
+
+    def read(self, url: str, name: str) -> list[Any]:
+        """Array ``name`` of a grid-sized store at ``url`` as this map's blocks."""
+        return self.ex.map(read_rows, self.rows, url=url, name=name)
+
+    def write(self, blocks: Sequence[Any], url: str, name: str) -> None:
+        """Each block into its rows of ``name`` in the store at ``url`` (waits for all)."""
+        self.ex.gather(self.ex.map(write_rows, blocks, self.rows, url=url, name=name))
+
+    def action_counts(self, q: Sequence[Any]) -> np.ndarray:
+        """Per grid state: the number of its actions in Q (state shape)."""
+        return np.concatenate(self.ex.gather(self.ex.map(count_actions, q,
+                                                         n_state=self.grid.n_state)), axis=0)
+
+    def chunks(self) -> tuple[int, ...]:
+        """Zarr chunks of a grid-shaped derived store: one block of rows each."""
+        return (self.rows[0].stop - self.rows[0].start, *self.grid.shape[1:])
+
+
+def read_decimated(url: str, name: str, steps: tuple[int, ...]) -> np.ndarray:
+    """Every ``steps[i]``-th node of array ``name`` along its first axes (trailing axes
+    whole), read chunk by chunk: a figure's worth of a grid-sized array."""
+    return cache.open_group(url)[name][tuple(slice(None, None, k) for k in steps)]
