@@ -79,25 +79,29 @@ def greatest_fixed_point(ex: Executor, step: Callable[..., np.ndarray], rows: Se
     S comes back unchanged. Every local step uses a superset of S*, so Q* stays below; the
     last round proves Q <= F(proj Q). ``iterations``: rounds, or with one block its sweeps."""
     rounds, sweeps = 0, 0
+    swept = q
     while True:
         rounds += 1
-        swept = ex.map(sweep_block, rows, *data, q, s=s, step=step, n_state=n_state,
+        # a block's handle between rounds is its (Q, projection, sweeps): one task per block
+        # and round, and one more to fetch the small part
+        swept = ex.map(sweep_block, rows, *data, swept, s=s, step=step, n_state=n_state,
                        params=params or {})
-        q = ex.map(_first, swept)
         parts = ex.gather(ex.map(_rest, swept))
         s_next = np.concatenate([p for p, _ in parts], axis=0)
         sweeps += max(n for _, n in parts)
         if len(rows) == 1 or np.array_equal(s_next, s) or not s_next.any():
             # one block: its own sweeps were the whole iteration; empty: a fixed point
-            return q, s_next, sweeps if len(rows) == 1 else rounds
+            return ex.map(_first, swept), s_next, sweeps if len(rows) == 1 else rounds
         s = s_next
 
 
 def sweep_block(rows: slice, *args: Any, s: np.ndarray, step: Callable[..., np.ndarray],
                 n_state: int, params: dict[str, Any]) -> tuple[Any, np.ndarray, int]:
     """Iterate ``step`` on one block against S with the block's own rows kept current, until
-    they stop changing: (Q, its projection, sweeps)."""
+    they stop changing: (Q, its projection, sweeps). The last argument is the block's Q, or
+    its previous (Q, projection, sweeps)."""
     *data, q = args
+    q = q[0] if isinstance(q, tuple) else q
     s = s.copy()
     sweeps = 0
     while True:

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numba
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
@@ -83,6 +84,12 @@ def robust_step(corners: np.ndarray, q_v: np.ndarray, q: np.ndarray, s: np.ndarr
     if mode != "invariant":
         return in_set_where(corners, s, q)
     states = int(np.prod(q.shape[:n_state]))
+    if q.ndim - n_state == 1:  # one action axis: the compiled row kernel
+        out = np.zeros((states, q.shape[-1]), dtype=bool)
+        _invariant_rows(corners.reshape(states, q.shape[-1], corners.shape[-1]),
+                        q_v.reshape(states, -1), q.reshape(states, -1),
+                        np.append(s.ravel(), False), widths[0], out)
+        return out.reshape(q.shape)
     flat = q.reshape(states, -1)
     active = np.flatnonzero(flat.any(axis=1))
     sub = (len(active), *q.shape[n_state:])  # the active states, their actions whole
@@ -93,6 +100,36 @@ def robust_step(corners: np.ndarray, q_v: np.ndarray, q: np.ndarray, s: np.ndarr
         out[active] = (flat[active].reshape(sub) & erode(lands, widths, 1)).reshape(
             len(active), flat.shape[1])
     return out.reshape(q.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _invariant_rows(corners: np.ndarray, q_v: np.ndarray, q: np.ndarray, s_pad: np.ndarray,
+                    k: int, out: np.ndarray) -> None:
+    """``out = q & erode(q_v & lookup(S), k)`` row by row (one action axis), skipping rows
+    with no pair in ``q``: the run of consecutive looked-up actions ending at j + k must
+    cover the whole box [j - k, j + k]."""
+    n_rows, n_a, n_c = corners.shape
+    run = np.empty(n_a, dtype=np.int64)
+    for i in range(n_rows):
+        active = False
+        for j in range(n_a):
+            if q[i, j]:
+                active = True
+                break
+        if not active:
+            continue
+        length = 0
+        for j in range(n_a):
+            ok = q_v[i, j]
+            if ok:
+                for c in range(n_c):
+                    if not s_pad[corners[i, j, c]]:
+                        ok = False
+                        break
+            length = length + 1 if ok else 0
+            run[j] = length
+        for j in range(k, n_a - k):
+            out[i, j] = q[i, j] and run[j + k] >= 2 * k + 1
 
 
 def robust_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
