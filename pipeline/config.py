@@ -147,7 +147,7 @@ class FiguresConfig:
 
 @dataclass
 class BlocksConfig:
-    points: int = 1_000_000  # grid points per block of the set computations (one task each)
+    points: int = 4_000_000  # grid points per block of the set computations (one task each)
 
 
 @dataclass

@@ -506,7 +506,7 @@ def test_noncontent_settings_change_no_store_key(model, data, root, base, base_k
     if new.checkpoint is not None:
         assert new.checkpoint == f"{new_root}/pso/{model}-{old.stores()['pso']}.json"
     # figure keys hold store paths relative to the root: the same across roots
-    assert spec.blocks.points == int(drawn.get("blocks.points", 1_000_000))
+    assert spec.blocks.points == int(drawn.get("blocks.points", 4_000_000))
     style = {"figures.dpi": "200", "figures.max_pixels": "1000"}  # the defaults
     same_style = all(drawn.get(k, v) == v for k, v in style.items())
     for label, key in new.figures.items():
