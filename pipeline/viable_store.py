@@ -51,12 +51,6 @@ def coordinate_specs(grid: Grid) -> dict[str, tuple[ArraySpec, np.ndarray]]:
             for a in grid.axes}
 
 
-def coordinate_arrays(grid: Grid) -> dict[str, tuple[list[str], Any, dict[str, Any]]]:
-    """Coordinate arrays of a store on ``grid``, for :func:`cache.write_arrays`."""
-    return {name: (spec.dims, values, spec.attrs)
-            for name, (spec, values) in coordinate_specs(grid).items()}
-
-
 def viable_ref(spec: RunSpec, upstream: StoreRef) -> StoreRef:
     """The viable store of the transition map in ``upstream``."""
     key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})

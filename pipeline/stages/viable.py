@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stages.blocks import Executor, LocalExecutor, greatest_fixed_point, project
+from pipeline.stages.blocks import (
+    Executor,
+    LocalExecutor,
+    greatest_fixed_point,
+    project,
+    state_set,
+)
 from pipeline.stages.lookup import in_set, in_set_where
 
 __all__ = ["ViableSets", "project", "viable_blocks", "viable_from_kernel", "viable_sets",
@@ -46,7 +52,7 @@ def viable_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
                   q_n: Sequence[Any], n_state: int
                   ) -> tuple[list[Any], np.ndarray, np.ndarray, int]:
     """(Q_V blocks, S_N, S_V, iterations) from the corners and Q_N of the blocks ``rows``."""
-    s_n = np.concatenate(ex.gather(ex.map(project, q_n, n_state=n_state)), axis=0)
+    s_n = state_set(ex, list(q_n), n_state)
     q_v, s_v, iterations = greatest_fixed_point(ex, viable_step, rows, [corners], list(q_n),
                                                 s_n, n_state)
     return q_v, s_n, s_v, iterations
