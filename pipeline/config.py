@@ -73,7 +73,7 @@ class RobustConfig:
     boxes: list[Any] = field(default_factory=list)  # list of lists (OmegaConf cannot coerce
     # ints inside nested typed lists, so the numbers are checked and converted in resolve)
     modes: list[str] = field(default_factory=lambda: ["invariant", "one_step"])
-    threshold: bool = True  # bisect the noise threshold of every mode
+    threshold: bool = True  # report the noise threshold of every mode
 
 
 @dataclass

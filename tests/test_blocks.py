@@ -17,11 +17,21 @@ from hypothesis import strategies as st
 
 from pipeline.stages.blocks import LocalExecutor, row_blocks, state_set
 from pipeline.stages.grid import Grid, decimated, strides
-from pipeline.stages.robust import noise_threshold, robust_blocks, robust_sets, threshold_blocks
+from pipeline.stages.margin import (
+    erosion_depth,
+    margin_blocks,
+    noise_threshold,
+    robust_from_margin,
+)
+from pipeline.stages.robust import robust_blocks, robust_sets
 from pipeline.stages.viable import viable_blocks, viable_sets
 
 EX = LocalExecutor()
 ONE12, ONE10 = [slice(0, 12)], [slice(0, 10)]  # one block of the random maps below
+
+
+def ONE_BLOCK(state_shape):  # noqa: N802
+    return [slice(0, state_shape[0])]
 
 
 def random_map(rng: np.random.Generator, state_shape: tuple[int, ...],
@@ -80,9 +90,15 @@ def test_blocked_sets_equal_the_one_block_sets(seed, n_state, n_action, rows_per
             q_r, s_r, _ = robust_blocks(EX, rows, c, q_v, q_v, widths, n_state, mode)
             assert np.array_equal(np.concatenate(q_r), one.q_r), (mode, k)
             assert np.array_equal(s_r, one.s_r)
-        t = noise_threshold(ref.q_n, ref.q_v, corners, n_state, mode)
-        tb = threshold_blocks(EX, rows, c, q_v, s_v, action_shape, mode)
-        assert (tb.last_nonempty, tb.first_empty) == (t.last_nonempty, t.first_empty)
+        one_margin, _ = margin_blocks(EX, ONE_BLOCK(state_shape), [corners], [ref.q_v],
+                                      ref.s_v, action_shape, mode)
+        margin, _ = margin_blocks(EX, rows, c, q_v, s_v, action_shape, mode)
+        assert np.array_equal(margin, one_margin), mode
+        # one action axis: groups of row blocks up to a few viable pairs each
+        per_state = ref.q_v.sum(axis=tuple(range(n_state, ref.q_v.ndim)))
+        grouped, _ = margin_blocks(EX, rows, c, q_v, s_v, action_shape, mode, per_state,
+                                   int(per_state.max(initial=0)) + 1)
+        assert np.array_equal(grouped, one_margin), mode
 
 
 @settings(max_examples=25, deadline=None)
@@ -104,14 +120,35 @@ def test_warm_start_from_a_smaller_box_gives_the_cold_fixed_point(seed, small, e
         assert np.array_equal(state_set(EX, [hot], 1), s_cold)
 
 
-def test_threshold_counts_its_evaluations():
+def test_threshold_of_a_whole_ok_row_is_the_widest_box():
     outcome = np.zeros((4, 21), np.int8)
     corners = np.repeat(np.arange(4)[:, None], 21, axis=1)[..., None]  # every pair: itself
     v = viable_sets(outcome, corners, 1)
-    t = noise_threshold(v.q_n, v.q_v, corners, 1, "invariant")
-    # the whole action row is ok: the widest box inside the 21 actions has k = 10
-    assert (t.last_nonempty, t.first_empty) == (10, 11)
-    assert t.evaluations == 1 + int(np.ceil(np.log2(11)))
+    for mode in ("invariant", "one_step"):
+        t = noise_threshold(v.q_n, v.q_v, corners, 1, mode)
+        # the whole action row is ok: the widest box inside the 21 actions has k = 10
+        assert (t.last_nonempty, t.first_empty) == (10, 11)
+
+
+def test_pair_groups_hold_at_most_the_budget():
+    from pipeline.stages.margin import pair_groups
+
+    rows = [slice(i, i + 2) for i in range(0, 10, 2)]
+    per_state = np.array([3, 3, 0, 1, 5, 5, 2, 2, 9, 0])  # 6, 1, 10, 4, 9 per block
+    assert pair_groups(rows, per_state, 10) == [[0, 1], [2], [3], [4]]
+    assert pair_groups(rows, per_state, 100) == [[0, 1, 2, 3, 4]]
+    assert pair_groups(rows, per_state, 1) == [[0], [1], [2], [3], [4]]
+
+
+def test_erosion_depth_by_hand():
+    q_v = np.array([[1, 1, 1, 1, 1, 0, 1, 1, 1]], bool)
+    assert erosion_depth(q_v, 1).tolist() == [[0, 1, 2, 1, 0, -1, 0, 1, 0]]
+    box = np.zeros((1, 7, 5), bool)
+    box[0, 1:6, 0:5] = True  # 5 x 5 inside a 7 x 5 action grid
+    box[0, 3, 4] = False
+    depth = erosion_depth(box, 1)
+    assert depth[0, 3, 2] == 1 and depth[0, 2, 2] == 1 and depth.max() == 1
+    assert depth[0, 0].tolist() == [-1] * 5 and depth[0, 1, 0] == 0 and depth[0, 3, 4] == -1
 
 
 def test_strides_and_decimated_grid():
@@ -139,8 +176,14 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
         cfg = make_cfg("model=slip", "grid=48", *extra, store=tmp_path / name)
         reports[name] = run(cfg, out_dir=tmp_path / f"run_{name}")
     one, many = reports["one"], reports["many"]
-    for key in ("counts", "threshold_deg", "hypervolume", "outcomes", "viable_iterations"):
+    for key in ("counts", "hypervolume", "outcomes", "viable_iterations"):
         assert one[key] == many[key], key
+
+    def threshold(rep):  # the margin's iterations count rounds or sweeps (blocks.py)
+        return {m: {k: v for k, v in t.items() if k != "margin_iterations"}
+                for m, t in rep["threshold_deg"].items()}
+
+    assert threshold(one) == threshold(many)
     assert [{k: v for k, v in r.items() if k != "store"} for r in one["robust"]] == [
         {k: v for k, v in r.items() if k != "store"} for r in many["robust"]]
     assert json.dumps(one["bifurcation"]) == json.dumps(many["bifurcation"])
@@ -160,21 +203,39 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
     assert compared > 40
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10**6), probes=st.lists(st.integers(0, 9), min_size=1, max_size=4))
-def test_threshold_bracketed_by_known_levels_is_the_same(seed, probes):
-    """Levels computed before (some non-empty, some empty) only narrow the bisection."""
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), n_state=st.sampled_from([1, 2]),
+       n_action=st.sampled_from([1, 2]), p_fail=st.sampled_from([0.0, 0.05, 0.2]))
+def test_margin_levels_are_the_fixed_points_of_every_box(seed, n_state, n_action, p_fail):
+    """S_R(m) = {K >= m} and Q_R(m) = F_m(S_R(m)) for every m, against each box's own
+    greatest fixed point from Q_V (1-D and 2-D states, 1 and 2 action axes)."""
     rng = np.random.default_rng(seed)
-    outcome, corners = random_map(rng, (10,), (19,), 0.1)
-    v = viable_sets(outcome, corners, 1)
+    state_shape = (7, 3) if n_state == 2 else (10,)
+    action_shape = (11, 9) if n_action == 2 else (19,)
+    outcome, corners = random_map(rng, state_shape, action_shape, p_fail)
+    v = viable_sets(outcome, corners, n_state)
+    one = ONE_BLOCK(state_shape)
     for mode in ("invariant", "one_step"):
-        plain = threshold_blocks(EX, ONE10, [corners], [v.q_v], v.s_v, (19,), mode)
-        sets = {m: robust_blocks(EX, ONE10, [corners], [v.q_v], [v.q_v], (m,), 1, mode)
-                for m in probes}
-        full = [m for m, (_, s, _) in sets.items() if s.any()]
-        empty = [m for m, (_, s, _) in sets.items() if not s.any()]
-        known = (max(full), sets[max(full)][0], min(empty, default=None)) if full else (
-            0, [v.q_v], min(empty, default=None))
-        t = threshold_blocks(EX, ONE10, [corners], [v.q_v], v.s_v, (19,), mode, known)
-        assert (t.last_nonempty, t.first_empty) == (plain.last_nonempty, plain.first_empty)
-        assert t.evaluations <= plain.evaluations + 1
+        margin, _ = margin_blocks(EX, one, [corners], [v.q_v], v.s_v, action_shape, mode)
+        assert margin.dtype == np.int32 and np.array_equal(margin >= 0, v.s_v)
+        for m in range((min(action_shape) - 1) // 2 + 2):
+            ref = robust_sets(v.q_n, v.q_v, corners, n_state, (m,) * n_action, mode)
+            assert np.array_equal(ref.s_r, margin >= m), (mode, m)
+            (q_r,), s_r = robust_from_margin(EX, [corners], [v.q_v], margin, (m,) * n_action,
+                                             mode)
+            assert np.array_equal(q_r, ref.q_r), (mode, m)
+        t = noise_threshold(v.q_n, v.q_v, corners, n_state, mode)
+        assert t.first_empty == int(margin.max(initial=-1)) + 1
+
+
+def test_margin_of_a_map_without_viable_states():
+    for action_shape in ((9,), (5, 7)):
+        outcome = np.full((6, *action_shape), 2, np.int8)
+        corners = np.full((*outcome.shape, 2), 6)
+        v = viable_sets(outcome, corners, 1)
+        for mode in ("invariant", "one_step"):
+            margin, _ = margin_blocks(EX, [slice(0, 6)], [corners], [v.q_v], v.s_v,
+                                      action_shape, mode)
+            assert margin.tolist() == [-1] * 6
+            t = noise_threshold(v.q_n, v.q_v, corners, 1, mode)
+            assert (t.last_nonempty, t.first_empty) == (None, 0)

@@ -9,9 +9,11 @@ import itertools
 import numpy as np
 import pytest
 
+from pipeline.stages.blocks import LocalExecutor
 from pipeline.stages.grid import Grid
 from pipeline.stages.lookup import successor_corners
-from pipeline.stages.robust import half_widths, noise_threshold, robust_sets
+from pipeline.stages.margin import margin_blocks, noise_threshold, robust_from_margin
+from pipeline.stages.robust import half_widths, robust_sets
 from pipeline.stages.viable import viable_sets
 
 
@@ -152,12 +154,21 @@ def test_properties_on_real_maps(real_map):
     assert sizes[0] > sizes[5] > 0  # noise really shrinks the set, and it is not trivial
 
 
-def test_threshold_bisection_equals_linear_scan(real_map):
+def test_threshold_and_margin_equal_a_linear_scan_of_fixed_points(real_map):
+    """S_R(m) = {K >= m} at every m, each S_R(m) its own greatest fixed point from Q_V; the
+    threshold is the last m with Q_R(m) non-empty."""
     v, corners = real_map
+    ex, one = LocalExecutor(), [slice(0, len(v.q_v))]
     for mode in ("invariant", "one_step"):
         t = noise_threshold(v.q_n, v.q_v, corners, 1, mode)
+        margin, _ = margin_blocks(ex, one, [corners], [v.q_v], v.s_v, v.q_v.shape[1:], mode)
         k = 0
-        while robust_sets(v.q_n, v.q_v, corners, 1, (k,), mode).q_r.any():
+        while True:
+            r = robust_sets(v.q_n, v.q_v, corners, 1, (k,), mode)
+            assert np.array_equal(r.s_r, margin >= k), (mode, k)
+            (q_r,), _ = robust_from_margin(ex, [corners], [v.q_v], margin, (k,), mode)
+            assert np.array_equal(q_r, r.q_r), (mode, k)
+            if not r.q_r.any():
+                break
             k += 1
-        assert (t.last_nonempty, t.first_empty) == (k - 1, k), mode
-        assert t.evaluations <= 10
+        assert k > 3 and (t.last_nonempty, t.first_empty) == (k - 1, k), mode

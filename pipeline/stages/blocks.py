@@ -69,15 +69,21 @@ def count(q: np.ndarray) -> int:
 
 def greatest_fixed_point(ex: Executor, step: Callable[..., np.ndarray], rows: Sequence[slice],
                          data: Sequence[Sequence[Any]], q: list[Any], s: np.ndarray,
-                         n_state: int, params: dict[str, Any] | None = None
-                         ) -> tuple[list[Any], np.ndarray, int]:
+                         n_state: int, params: dict[str, Any] | None = None,
+                         own: Callable[[Any, int], np.ndarray] = project, bottom: Any = False,
+                         settles: bool = False) -> tuple[list[Any], np.ndarray, int]:
     """(Q*, S*, iterations) from Q_0 = ``q`` (blocks of ``rows``) with S_0 = proj(Q_0) = ``s``,
     where ``step(*data, Q, s=S, **params)`` must return a subset of Q.
 
     Each round sends S to every block, which iterates on its own (:func:`sweep_block`, its
     rows of S replaced by its own projection) until its rows stop changing; rounds repeat until
     S comes back unchanged. Every local step uses a superset of S*, so Q* stays below; the
-    last round proves Q <= F(proj Q). ``iterations``: rounds, or with one block its sweeps."""
+    last round proves Q <= F(proj Q). ``iterations``: rounds, or with one block its sweeps.
+
+    The same holds on any finite lattice of state functions: ``own(Q, n_state)`` gives a
+    block's rows of S (default proj), and S = ``bottom`` everywhere ends the iteration.
+    ``settles``: one step already gives a block's greatest fixed point against the others'
+    rows of S, so it is taken once per round."""
     rounds, sweeps = 0, 0
     swept = q
     while True:
@@ -85,18 +91,20 @@ def greatest_fixed_point(ex: Executor, step: Callable[..., np.ndarray], rows: Se
         # a block's handle between rounds is its (Q, projection, sweeps): one task per block
         # and round, and one more to fetch the small part
         swept = ex.map(sweep_block, rows, *data, swept, s=s, step=step, n_state=n_state,
-                       params=params or {})
+                       params=params or {}, own=own, settles=settles)
         parts = ex.gather(ex.map(_rest, swept))
         s_next = np.concatenate([p for p, _ in parts], axis=0)
         sweeps += max(n for _, n in parts)
-        if len(rows) == 1 or np.array_equal(s_next, s) or not s_next.any():
+        if len(rows) == 1 or np.array_equal(s_next, s) or np.all(s_next == bottom):
             # one block: its own sweeps were the whole iteration; empty: a fixed point
             return ex.map(_first, swept), s_next, sweeps if len(rows) == 1 else rounds
         s = s_next
 
 
 def sweep_block(rows: slice, *args: Any, s: np.ndarray, step: Callable[..., np.ndarray],
-                n_state: int, params: dict[str, Any]) -> tuple[Any, np.ndarray, int]:
+                n_state: int, params: dict[str, Any],
+                own: Callable[[Any, int], np.ndarray] = project, settles: bool = False
+                ) -> tuple[Any, np.ndarray, int]:
     """Iterate ``step`` on one block against S with the block's own rows kept current, until
     they stop changing: (Q, its projection, sweeps). The last argument is the block's Q, or
     its previous (Q, projection, sweeps)."""
@@ -107,10 +115,10 @@ def sweep_block(rows: slice, *args: Any, s: np.ndarray, step: Callable[..., np.n
     while True:
         sweeps += 1
         q = step(*data, q, s=s, **params)
-        own = project(q, n_state)
-        if np.array_equal(own, s[rows]):
-            return q, own, sweeps
-        s[rows] = own
+        mine = own(q, n_state)
+        if settles or np.array_equal(mine, s[rows]):
+            return q, mine, sweeps
+        s[rows] = mine
 
 
 def _first(swept: tuple[Any, ...]) -> Any:

@@ -17,8 +17,8 @@ eta grows (so a larger box may start from a smaller one's Q_R), and one_step at 
 Q_V.
 
 The noise threshold of a mode is the largest multiple m of the action spacing (the same m on
-every action axis) for which Q_R is non-empty; Q_R shrinks with m, so bisection finds it,
-each step starting from the set of the largest m known non-empty.
+every action axis) for which Q_R is non-empty; it, and the robust sets of every such box,
+come from the robustness margin (:mod:`pipeline.stages.margin`).
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ from pipeline.stages.blocks import (
     Executor,
     LocalExecutor,
     greatest_fixed_point,
-    project,
     state_set,
 )
 from pipeline.stages.lookup import in_set_where
@@ -152,47 +151,3 @@ def robust_sets(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: 
     (q_r,), s_r, iterations = robust_blocks(LocalExecutor(), [slice(0, len(q_v))], [corners],
                                             [q_v], [q_v], widths, n_state, mode)
     return RobustSets(q_r, s_r, tuple(widths), iterations)
-
-
-@dataclass(frozen=True)
-class Threshold:
-    last_nonempty: int | None  #: largest multiple of the spacing with Q_R non-empty
-    first_empty: int  #: the next multiple (Q_R empty from here on)
-    evaluations: int  #: robust-set computations the bisection took
-
-
-def threshold_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
-                     q_v: Sequence[Any], s_v: np.ndarray, action_shape: tuple[int, ...], mode: Mode,
-                     known: tuple[int, list[Any], int | None] | None = None) -> Threshold:
-    """Bisection over m = 0, 1, ... (m action spacings of noise on every action axis); each
-    evaluation starts from Q_R of the largest m known non-empty. Q_R(0) = Q_V in both modes.
-
-    ``known`` = (lo, Q_R(lo) blocks, hi): a bracket from sets computed before, with Q_R(lo)
-    non-empty and Q_R(hi) empty (None: unknown), so the bisection starts inside it."""
-    n_state = s_v.ndim
-    top = (min(action_shape) - 1) // 2 + 1  # a box wider than an axis is always empty
-    if known is None or known[0] == 0:
-        evaluations = 1
-        if not s_v.any():
-            return Threshold(None, 0, evaluations)
-        lo, warm = 0, list(q_v)
-    else:
-        evaluations, (lo, warm) = 0, known[:2]
-    hi = top if known is None or known[2] is None else min(known[2], top)
-    while hi - lo > 1:  # invariant: Q_R(lo) non-empty (held in warm), and hi is empty
-        mid = (lo + hi) // 2
-        q, s, _ = robust_blocks(ex, rows, corners, q_v, warm, (mid,) * len(action_shape),
-                                n_state, mode)
-        evaluations += 1
-        if s.any():
-            lo, warm = mid, q
-        else:
-            hi = mid
-    return Threshold(lo, lo + 1, evaluations)
-
-
-def noise_threshold(q_n: np.ndarray, q_v: np.ndarray, corners: np.ndarray, n_state: int,
-                    mode: Mode) -> Threshold:
-    """The noise threshold of ``mode``, in memory (see :func:`threshold_blocks`)."""
-    return threshold_blocks(LocalExecutor(), [slice(0, len(q_v))], [corners], [q_v],
-                            project(q_v, n_state), q_v.shape[n_state:], mode)
