@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import os
 import resource
 import time
@@ -550,18 +551,24 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int
 
 
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
-    """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize."""
+    """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize.
+
+    A panel is a few hundred pixels wide: its sets are read at every k-th node for that
+    many pixels (nearest-neighbour drawing shows no more)."""
     spec = results[0].spec
-    g = figure_grid(results[0])
+    pixels = min(spec.figures.max_pixels,
+                 math.ceil(max(comparison_figures.PANEL_INCHES) * spec.figures.dpi))
+    steps = strides(results[0].grid.shape, pixels)
+    g = decimated(results[0].grid, steps)
     models = [r.label for r in results]
     s_values, alpha_deg = g.axes[0].values(), g.axes[1].values()
     drawn = []
     for mode in spec.robust.modes:
         def draw(mode=mode):
             q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
-                                                  r.steps))
+                                                  steps))
                              for eta in spec.robust.eta_deg] for r in results}
-            q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", r.steps) for r in results}
+            q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
             return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
                                                                  mode)
 

@@ -29,6 +29,7 @@ MODE_STYLES = {"one_step": "-", "invariant": "--"}
 MODE_NOTES = {"one_step": r"noisy actions in $Q_V$, nominal successor in $S_R$; "
                           "reproduces the paper",
               "invariant": r"every noisy successor stays in $S_R$; the strict guarantee"}
+PANEL_INCHES = (2.0, 2.1)  #: width and height of a noise-level panel
 STRIP = 0.06  #: width of the S_V / S_R strip at a panel's right edge, fraction of the axes
 GAP = 0.02  #: white gap between the data and the strip, fraction of the axes
 FALLBACK_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan")
@@ -143,7 +144,8 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
 
     n_rows, n_cols = len(models), len(etas)
     fig, axes = plt.subplots(n_rows, n_cols, sharex=True, sharey=True, squeeze=False,
-                             figsize=(1.2 + 2.0 * n_cols, 1.0 + 2.1 * n_rows),
+                             figsize=(1.2 + PANEL_INCHES[0] * n_cols,
+                                      1.0 + PANEL_INCHES[1] * n_rows),
                              constrained_layout=True)
     a_edges, s_edges = cell_edges(alpha), cell_edges(s)
     width = a_edges[-1] - a_edges[0]

@@ -119,7 +119,7 @@ def pair_block(rows: slice, corners: Sequence[np.ndarray], q_v: Sequence[np.ndar
     depth = (erosion_depth(q, 1)[q].astype(np.int32) if mode == "one_step"
              else np.empty(0, np.int32))
     row, action = np.nonzero(q)
-    pairs = c[row, action].astype(np.int32)
+    pairs = c[row, action]
     row_ptr = np.zeros(states + 1, dtype=np.int64)
     np.cumsum(np.bincount(row, minlength=states), out=row_ptr[1:])
     pred_ptr, pred = _predecessors(pairs, n_states)
@@ -135,7 +135,8 @@ def _predecessors(corners: np.ndarray, n_states: int) -> tuple[np.ndarray, np.nd
     n_p, n_c = corners.shape
     for p in range(n_p):
         for c in range(n_c):
-            ptr[corners[p, c] + 2] += 1
+            if corners[p, c] < n_states:
+                ptr[corners[p, c] + 2] += 1
     for t in range(2, n_states + 2):
         ptr[t] += ptr[t - 1]
     pred = np.empty(ptr[n_states + 1], dtype=np.int32)
