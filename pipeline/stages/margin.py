@@ -149,14 +149,30 @@ def _predecessors(corners: np.ndarray, n_states: int) -> tuple[np.ndarray, np.nd
     return ptr[:n_states + 1].copy(), pred
 
 
-def pair_step(block: PairBlock, k: np.ndarray, s: np.ndarray, n_state: int) -> np.ndarray:
-    """The block's rows of the greatest K at or below ``s`` with the other blocks' states held
-    at ``s``: level by level (:func:`_levels`)."""
+def pair_step(block: PairBlock, prev: np.ndarray | tuple[np.ndarray, np.ndarray],
+              s: np.ndarray, n_state: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the block's rows of the greatest K at or below ``s`` with the other blocks' states held
+    at ``s``, the K it was computed from), level by level (:func:`_levels`). ``prev``: the
+    block's rows of K_0, or the previous call's result: then only the levels from the lowest
+    at which another block's state now leaves are redone (below it nothing changed)."""
     k_pad = np.append(s.ravel(), np.int32(-1))
-    out = np.empty(k.size, dtype=np.int32)
+    if isinstance(prev, tuple):
+        rows, seen = prev
+        changed = k_pad[k_pad != seen]
+        if not len(changed):
+            return prev
+        start = int(changed.min()) + 1
+    else:
+        rows, start = prev, 0
+    out = np.empty(rows.size, dtype=np.int32)
     _levels(block.row_ptr, block.action, block.corners, block.depth, block.invariant,
-            block.pred_ptr, block.pred, block.pair_row, k_pad, block.first, out)
-    return out.reshape(k.shape)
+            block.pred_ptr, block.pred, block.pair_row, k_pad, block.first, start, out)
+    k_pad[block.first:block.first + out.size] = out
+    return out.reshape(rows.shape), k_pad
+
+
+def _pair_rows(handle: tuple[np.ndarray, np.ndarray], n_state: int) -> np.ndarray:
+    return handle[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -210,15 +226,16 @@ def _split(i, p, lo, hi, lo2, hi2, known) -> int:
 
 @numba.njit(cache=True, nogil=True)
 def _levels(row_ptr, action, corners, depth, invariant, pred_ptr, pred, pair_row, k_pad,
-            first, out) -> None:
-    """Own K by levels m = 0, 1, ...: S starts as the states with K >= 0; at level m, the
-    other blocks' states with K = m - 1 and the own rows whose best fell below m leave S, and
-    every departure turns the pairs that look the state up bad, re-evaluating a row only when
-    a bad pair falls inside its witness (each pair turns bad once). A row leaving at level m
-    has K = m - 1: S at the end of level m is S_R(m) given the other blocks' K."""
+            first, start, out) -> None:
+    """Own K by levels m = start, start + 1, ...: S starts as the states with K >= start - 1
+    (>= 0); at level m, the other blocks' states with K = m - 1 and the own rows whose best
+    fell below m leave S, and every departure turns the pairs that look the state up bad,
+    re-evaluating a row only when a bad pair falls inside its witness (each pair turns bad
+    once). A row leaving at level m has K = m - 1: S at the end of level m is S_R(m) given the
+    other blocks' K. Own rows already out at ``start`` keep their K from ``k_pad``."""
     n = len(k_pad) - 1
     rows = len(row_ptr) - 1
-    alive = k_pad >= 0
+    alive = k_pad >= max(start - 1, 0)
     good = np.ones(len(action), dtype=np.bool_)
     for p in range(len(action)):
         for c in range(corners.shape[1]):
@@ -231,7 +248,7 @@ def _levels(row_ptr, action, corners, depth, invariant, pred_ptr, pred, pair_row
     known = np.ones(rows, dtype=np.bool_)  # the runner-up run is the longest other run
     best = np.full(rows, -1, dtype=np.int64)
     for i in range(rows):
-        out[i] = -1
+        out[i] = k_pad[first + i]
         if alive[first + i]:
             best[i] = _best(row_ptr, action, depth, invariant, good, i, lo, hi, lo2, hi2)
     # the other blocks' states, by the level at which they leave (K + 1)
@@ -253,7 +270,7 @@ def _levels(row_ptr, action, corners, depth, invariant, pred_ptr, pred, pair_row
             fill[k_pad[t] + 1] += 1
     stack = np.empty(n, dtype=np.int64)
     left = rows - np.sum(~alive[first:first + rows])
-    m = 0
+    m = start
     while left > 0:
         size = 0
         if m <= top:
@@ -374,7 +391,7 @@ def margin_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
                                                                         strict=True)]
     _, margin, iterations = greatest_fixed_point(
         ex, pair_step, spans, [blocks], [k0[r] for r in spans], k0, n_state,
-        {"n_state": n_state}, own=_rows, bottom=-1, settles=True)
+        {"n_state": n_state}, own=_pair_rows, bottom=-1, settles=True)
     return margin, iterations
 
 
