@@ -188,7 +188,7 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
         {k: v for k, v in r.items() if k != "store"} for r in many["robust"]]
     assert json.dumps(one["bifurcation"]) == json.dumps(many["bifurcation"])
     compared = 0
-    for stage in ("viable", "robust"):
+    for stage in ("viable", "robust", "threshold"):  # threshold/: the margins
         stores = sorted(glob.glob(str(tmp_path / "one" / stage / "*.zarr")))
         assert stores
         for path in stores:
@@ -239,3 +239,26 @@ def test_margin_of_a_map_without_viable_states():
             assert margin.tolist() == [-1] * 6
             t = noise_threshold(v.q_n, v.q_v, corners, 1, mode)
             assert (t.last_nonempty, t.first_empty) == (None, 0)
+
+
+def test_margin_when_the_witness_run_breaks_twice():
+    """State 0 has all 39 actions ok; action 20 leads to state 1 (K = 3), action 10 to state 2
+    (K = 4), the rest to state 3 (K = 19). At level 4 the run breaks at 20 (longest piece
+    0..19, runner-up 21..38); at level 5 at 10 as well, leaving 21..38, half-width 8. A
+    margin that lost track of the runner-up after the first break would give 4."""
+    n_a = 39
+    outcome = np.full((4, n_a), 2, np.int8)
+    succ = np.full((4, n_a), 3)
+    outcome[0] = 0
+    succ[0, 20], succ[0, 10] = 1, 2
+    for t, k in ((1, 3), (2, 4), (3, 19)):  # self-loops on a centred band of 2k + 1 actions
+        outcome[t, 19 - k:20 + k] = 0
+        succ[t, 19 - k:20 + k] = t
+    corners = np.where(outcome == 0, succ, 4)[..., None]
+    v = viable_sets(outcome, corners, 1)
+    margin, _ = margin_blocks(EX, [slice(0, 4)], [corners], [v.q_v], v.s_v, (n_a,), "invariant")
+    assert margin.tolist() == [8, 3, 4, 19]
+    for m in range(21):
+        ref = robust_sets(v.q_n, v.q_v, corners, 1, (m,), "invariant")
+        assert np.array_equal(ref.s_r, margin >= m), m
+
