@@ -13,7 +13,7 @@ w(s, a) the largest m whose box around a lies in Q_V (:func:`erosion_depth`). Th
 S_R(m) = {K* >= m} exactly: {K* >= m} maps into itself under level m's operator, so it lies
 below S_R(m); and max{m : s in S_R(m)} is a post-fixed point of the K operator, so it lies
 below K*. Every update min(K, best(K)) keeps K above K* (best is monotone), in any order,
-which is what lets the iteration be a worklist. Each level is then one pass,
+which is what lets blocks update in place and between exchanges. Each level is then one pass,
 Q_R(m) = F_m(S_R(m)) (:func:`robust_from_margin`), and the noise threshold of a mode, the
 largest m with Q_R(m) non-empty, is max K* (the bisection SPEC §4 describes finds the same m
 with one fixed point per step).
@@ -90,7 +90,7 @@ def _depth_rows(q_v: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = min(out[i, j], run) - 1
 
 
-# ---- one action axis: Q_V pairs of a group of rows, and a worklist ----------------------
+# ---- one action axis: Q_V pairs of a group of rows, solved level by level ----------------
 
 
 @dataclass(frozen=True)
@@ -386,9 +386,8 @@ def margin_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
     groups = ([list(range(len(rows)))] if viable_actions is None or points is None
               else pair_groups(rows, viable_actions, points))
     spans = [slice(rows[g[0]].start, rows[g[-1]].stop) for g in groups]
-    blocks = [ex.map(pair_block, [span], [[corners[i] for i in g]], [[q_v[i] for i in g]],
-                     n_states=s_v.size, mode=mode)[0] for span, g in zip(spans, groups,
-                                                                        strict=True)]
+    blocks = ex.map(pair_block, spans, [[corners[i] for i in g] for g in groups],
+                    [[q_v[i] for i in g] for g in groups], n_states=s_v.size, mode=mode)
     _, margin, iterations = greatest_fixed_point(
         ex, pair_step, spans, [blocks], [k0[r] for r in spans], k0, n_state,
         {"n_state": n_state}, own=_pair_rows, bottom=-1, settles=True)
