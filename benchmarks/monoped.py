@@ -1,9 +1,15 @@
-"""Monoped kernel speed and a resolution study of the Q_V hypervolume (issue #4).
+"""Monoped kernel: speed, flight tracking, convergence, and a resolution study of the Q_V
+hypervolume.
 
-1. Microseconds per apex-to-apex step per core on the 20^4 grid (every grid point, and per
-   point that reaches a next apex), at the default step size (``monoped.DT``).
-2. Hypervolume |Q_V| / |Q| (SPEC §9 fitness) of the paper's baseline [8, 0, 0, 0]e3 and
-   optimum [8.1, 5.0, 0.9, -0.5]e3 on grids 8, 12, 16, 20 (24 with --grids).
+1. Microseconds per apex-to-apex step per core (the points of the 20^4 grid that reach a next
+   apex), the default model and the earlier reading (``contact=bilateral_until_bottom
+   flight_control=pd``) timed side by side in this run, best of 5 alternating repetitions.
+2. Touchdown-angle error over the 20^4 grid (every point that touches down) for both flight
+   controllers, by apex height and flight time; the leg's deviation from its rest pose at the
+   apex (the steps that reach one).
+3. Convergence: next states at DT and 2 DT against DT / 16 on a random sample of the grid.
+4. Hypervolume |Q_V| / |Q| of the paper's baseline [8, 0, 0, 0]e3 and optimum
+   [8.1, 5.0, 0.9, -0.5]e3 on grids 8, 12, 16, 20 (24 with --grids).
 
 Run: ``python benchmarks/monoped.py [--grids 8 12 16 20]``. numba's cache is pointed at a
 fresh directory first, so no stale kernel is timed.
@@ -25,49 +31,118 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from models import monoped  # noqa: E402
+from models.base import DEG  # noqa: E402
 from pipeline.stages.grid import Grid  # noqa: E402
 from pipeline.stages.lookup import successor_corners  # noqa: E402
 from pipeline.stages.viable import viable_sets  # noqa: E402
 
 DESIGNS = {"baseline [8, 0, 0, 0]e3": (8000.0, 0.0, 0.0, 0.0),
            "paper optimum [8.1, 5.0, 0.9, -0.5]e3": (8100.0, 5000.0, 900.0, -500.0)}
+EARLIER = {"contact": "bilateral_until_bottom", "flight_control": "pd"}
 
 
-def grid_map(params: monoped.Params, n: int):
+def grid_points(n: int) -> tuple[Grid, np.ndarray]:
     axes = tuple(dataclasses.replace(a, n=n) for a in monoped.AXES)
     grid = Grid(axes)
-    pts = grid.points(tuple(slice(None) for _ in axes))
-    t0 = time.perf_counter()
+    return grid, grid.points(tuple(slice(None) for _ in axes))
+
+
+def hypervolume(params: monoped.Params, n: int) -> float:
+    grid, pts = grid_points(n)
     ns, oc = monoped.step(params, pts)
-    seconds = time.perf_counter() - t0
-    ns, oc = ns.reshape(*grid.shape, 2), oc.reshape(grid.shape)
-    corners = successor_corners(ns, [a.si_values() for a in grid.state_axes])
-    return viable_sets(oc, corners, 2), oc, seconds
+    corners = successor_corners(ns.reshape(*grid.shape, 2),
+                                [a.si_values() for a in grid.state_axes])
+    return float(viable_sets(oc.reshape(grid.shape), corners, 2).q_v.mean())
+
+
+def speed(pts: np.ndarray) -> None:
+    readings = {"default": monoped.Params(),
+                "earlier reading": dataclasses.replace(monoped.Params(), **EARLIER)}
+    ok = {k: pts[monoped.step(p, pts)[1] == 0] for k, p in readings.items()}
+    best = dict.fromkeys(readings, np.inf)
+    for _ in range(5):
+        for k, p in readings.items():
+            t0 = time.perf_counter()
+            monoped.step(p, ok[k])
+            best[k] = min(best[k], (time.perf_counter() - t0) / len(ok[k]) * 1e6)
+    print(f"## Speed: 20^4 grid, one core, dt = {monoped.DT} s (best of 5)\n")
+    print("| reading | points reaching an apex | us per apex-to-apex step |")
+    print("| --- | ---: | ---: |")
+    for k in readings:
+        print(f"| {k} | {len(ok[k])} | {best[k]:.1f} |")
+    print(f"\nratio default / earlier reading: {best['default'] / best['earlier reading']:.2f}"
+          " (target: <= 120 us per step)\n")
+
+
+def tracking(grid: Grid, pts: np.ndarray) -> None:
+    print("## Flight tracking: touchdown-angle error [deg], every point that touches down\n")
+    print("| flight_control | points | median | 90 % | max | share > 1 deg | apex pose error "
+          "median / max [deg] (ok) | apex rate error median / max [rad/s] (ok) | "
+          "ok steps unsettled at the apex |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: |")
+    rows = {}
+    for fc in monoped.FLIGHT_CONTROLS:
+        d = monoped.diagnostics(dataclasses.replace(monoped.Params(), flight_control=fc), pts)
+        err = np.abs(d["touchdown_angle_error"]) / DEG
+        e = err[np.isfinite(err)]
+        ok = d["outcome"] == 0
+        pose, rate = d["apex_pose_error"][ok] / DEG, d["apex_rate_error"][ok]
+        print(f"| {fc} | {e.size} | {np.median(e):.3f} | {np.percentile(e, 90):.2f} | "
+              f"{e.max():.2f} | {np.mean(e > 1):.3f} | {np.median(pose):.2f} / "
+              f"{pose.max():.2f} | {np.median(rate):.3f} / {rate.max():.2f} | "
+              f"{np.mean(d['apex_unsettled'][ok]):.3f} |")
+        rows[fc] = (err.reshape(grid.shape), d["touchdown_time"].reshape(grid.shape))
+    print("\nBy apex height y (median error [deg], share > 1 deg, median flight time [s]):\n")
+    print("| y [m] | " + " | ".join(monoped.FLIGHT_CONTROLS) + " | flight time |")
+    print("| ---: |" + " --- |" * len(monoped.FLIGHT_CONTROLS) + " ---: |")
+    for i, y in enumerate(grid.axes[0].values()):
+        cells = []
+        for fc in monoped.FLIGHT_CONTROLS:
+            e = rows[fc][0][i][np.isfinite(rows[fc][0][i])]
+            cells.append(f"{np.median(e):.2f}, {np.mean(e > 1):.2f}" if e.size else "-")
+        t = rows["computed_torque"][1][i]
+        t = t[np.isfinite(t)]
+        print(f"| {y:.3f} | " + " | ".join(cells) + f" | {np.median(t) if t.size else 0:.3f} |")
+    e, t = rows["computed_torque"]
+    m = np.isfinite(e)
+    print(f"\ncomputed torque: share > 1 deg among points touching down within 0.2 s: "
+          f"{np.mean(e[m & (t < 0.2)] > 1):.3f}; after 0.3 s: {np.mean(e[m & (t > 0.3)] > 1):.3f}"
+          "\n")
+
+
+def convergence(pts: np.ndarray) -> None:
+    sample = pts[np.random.default_rng(5).choice(len(pts), 6000, replace=False)]
+    print("## Convergence: max |next state - reference at DT / 16| over the ok points\n")
+    print("| design | dt [s] | ok points | outcome changes | median | 99 % | max |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for label, k in DESIGNS.items():
+        p = dataclasses.replace(monoped.Params(), stiffness=k)
+        ref, c_ref = monoped.step(p, sample, dt=monoped.DT / 16)
+        for dt in (monoped.DT, 2 * monoped.DT):
+            ns, c = monoped.step(p, sample, dt=dt)
+            ok = (c == 0) & (c_ref == 0)
+            e = np.max(np.abs(ns[ok] - ref[ok]), axis=1)
+            print(f"| {label} | {dt:g} | {ok.sum()} | {(c != c_ref).sum()} | {np.median(e):.1e}"
+                  f" | {np.percentile(e, 99):.1e} | {e.max():.1e} |")
+    print()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grids", type=int, nargs="+", default=[8, 12, 16, 20])
     grids = ap.parse_args().grids
-    base = monoped.Params()
-    monoped.step(base, np.array([[1.0, 1.0, 0.2, 1.5]]))  # compile
-    _, oc, sec = grid_map(base, 20)
-    axes = tuple(dataclasses.replace(a, n=20) for a in monoped.AXES)
-    pts = Grid(axes).points(tuple(slice(None) for _ in axes))[oc.ravel() == 0]
-    t0 = time.perf_counter()
-    monoped.step(base, pts)  # only the points that reach a next apex: full apex-to-apex steps
-    sec_ok = time.perf_counter() - t0
-    print(f"# monoped kernel, 20^4 grid, one core, dt = {monoped.DT} s\n")
-    print("| points | s | us per point (all outcomes) | ok points | us per apex-to-apex step |")
-    print("| ---: | ---: | ---: | ---: | ---: |")
-    print(f"| {oc.size} | {sec:.1f} | {sec / oc.size * 1e6:.1f} | {len(pts)} | "
-          f"{sec_ok / len(pts) * 1e6:.1f} |\n")
+    monoped.step(monoped.Params(), np.array([[1.0, 1.0, 0.2, 1.5]]))  # compile
+    grid, pts = grid_points(20)
+    speed(pts)
+    tracking(grid, pts)
+    convergence(pts)
+    print("## Hypervolume by grid (default model)\n")
     print("| design | " + " | ".join(f"{n}^4" for n in grids) + " |")
     print("| --- |" + " ---: |" * len(grids))
     for label, k in DESIGNS.items():
-        params = dataclasses.replace(base, stiffness=k)
-        hv = [grid_map(params, n)[0].q_v.mean() for n in grids]
-        print(f"| {label} | " + " | ".join(f"{v:.4f}" for v in hv) + " |", flush=True)
+        params = dataclasses.replace(monoped.Params(), stiffness=k)
+        print(f"| {label} | " + " | ".join(f"{hypervolume(params, n):.4f}" for n in grids)
+              + " |", flush=True)
     print("| paper (20^4) | 0.08 (baseline), 0.23 (optimum) |")
 
 

@@ -9,12 +9,14 @@ defaults:
   - blocks: default
   - operating_point: default
   - resolution: default
+  - switches: none
+  - grid_split: none
   - pso: default
   - store: local
   - model: nslip     # after the stage groups: a model config may override their defaults
   - _self_
 
-grid: 800          # points per axis unless model.axes.<axis>.n is set
+grid: 800          # points per axis unless grid_split or model.axes.<axis>.n sets it
 force: false       # recompute every store, even complete ones
 progress: null     # progress bar: null = when stderr is a terminal and not under CI
 

@@ -132,6 +132,15 @@ class PSOConfig:
 
 
 @dataclass
+class SwitchesConfig:
+    """Switch study: every main model again with each variant's model settings (a study of
+    modelling readings, e.g. contact or friction), side by side in one table."""
+
+    # label -> {model: {param: value}, grid_split: {axis: n}} (both optional); empty: no study
+    variants: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
 class CompareConfig:
     """Models to compute side by side (each a full model config: /model@compare.models.X)."""
 
@@ -154,6 +163,9 @@ class BlocksConfig:
 class Config:
     model: Any = MISSING
     grid: int = 800
+    # points per axis by axis name, where model.axes.<axis>.n is null (before `grid`): e.g. the
+    # monoped's 160,000 points as 10 x 10 states x 40 x 40 actions (grid_split=states10_actions40)
+    grid_split: dict[str, int] = field(default_factory=dict)
     force: bool = False  # recompute every store, even complete ones
     progress: bool | None = None  # null: a bar when stderr is a terminal and not under CI
     store: StoreConfig = field(default_factory=StoreConfig)
@@ -164,6 +176,7 @@ class Config:
     compare: CompareConfig = field(default_factory=CompareConfig)
     operating_point: OperatingPointConfig = field(default_factory=OperatingPointConfig)
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
+    switches: SwitchesConfig = field(default_factory=SwitchesConfig)
     pso: PSOConfig = field(default_factory=PSOConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
@@ -206,6 +219,7 @@ def register() -> None:
     cs.store(group="blocks", name="blocks_schema", node=BlocksConfig)
     cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)
     cs.store(group="resolution", name="resolution_schema", node=ResolutionConfig)
+    cs.store(group="switches", name="switches_schema", node=SwitchesConfig)
     cs.store(group="pso", name="pso_schema", node=PSOConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
     for name, module in model_modules().items():
@@ -255,14 +269,22 @@ def _resolve(cfg: DictConfig) -> RunSpec:
         raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
                           f"choose the model with model={name}")
     axes = []
+    split = dict(cfg.grid_split)
+    unknown = sorted(set(split) - {a.name for a in module.AXES})
+    if unknown:
+        raise ConfigError(f"grid_split: model '{name}' has no axis {', '.join(unknown)} "
+                          f"(axes: {', '.join(a.name for a in module.AXES)})")
     for default in module.AXES:
         a = cfg.model.axes[default.name]
         key = f"model.axes.{default.name}"
-        if a.n is None and cfg.grid < 2:
-            raise ConfigError(f"grid: must be >= 2 (got {cfg.grid})")
-        n = cfg.grid if a.n is None else a.n
+        if a.n is not None:
+            n, where = a.n, f"{key}.n"
+        elif default.name in split:
+            n, where = split[default.name], f"grid_split.{default.name}"
+        else:
+            n, where = cfg.grid, "grid"
         if n < 2:
-            raise ConfigError(f"{key}.n: must be >= 2 (got {n})")
+            raise ConfigError(f"{where}: must be >= 2 (got {n})")
         if not (math.isfinite(a.lo) and math.isfinite(a.hi) and a.lo < a.hi):
             raise ConfigError(f"{key}: lo must be < hi, both finite (got lo={a.lo}, hi={a.hi})")
         if default.bounds and not default.bounds[0] <= a.lo < a.hi <= default.bounds[1]:
@@ -343,24 +365,27 @@ class Plan:
     sweep_config: SweepConfig
     resolution: tuple[tuple[str, int, RunSpec], ...] = ()  # (label, grid, spec) of the study
     pso: PSOConfig | None = None  # an optimization run (checked; None: no optimization)
+    switches: tuple[tuple[str, str, RunSpec], ...] = ()  # (label, variant, spec) of the study
 
     @property
     def all(self) -> tuple[RunSpec, ...]:
-        return self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
+        return (self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
+                + tuple(spec for _, _, spec in self.switches))
 
 
 def resolve_plan(cfg: DictConfig) -> Plan:
     """Check everything an invocation will compute before anything runs (SPEC §8)."""
     compare = cfg.compare.models
-    if compare:
-        main, labels = [], list(compare)
-        for name in compare:
-            sub = cfg.copy()
-            sub.model = compare[name]
-            main.append(resolve(sub))
-    else:
-        main, labels = [resolve(cfg)], [cfg.model.name]
+    models = {name: compare[name] for name in compare} if compare else {
+        cfg.model.name: cfg.model}
+    labels = list(models)
+    main = []
+    for name in labels:
+        sub = cfg.copy()
+        sub.model = models[name]
+        main.append(resolve(sub))
     resolution = resolution_specs(list(cfg.resolution.grids), labels, main)
+    switches = switch_specs(cfg, models)
     sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
     variants: list[RunSpec] = []
     if sweep.enabled:
@@ -381,7 +406,36 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     pso = _checked_pso(cfg, main[0]) if cfg.pso.enabled else None
     if pso is not None and (compare or sweep.enabled):
         raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
-    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso)
+    if pso is not None and switches:
+        raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
+    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
+                tuple(switches))
+
+
+def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:
+    """(label, variant, spec) of the switch study: every main model with each variant's model
+    settings and grid split merged into its own config (checked like any run)."""
+    out = []
+    for variant, change in cfg.switches.variants.items():
+        change = change or {}
+        extra = set(change) - {"model", "grid_split"}
+        if extra:
+            raise ConfigError(f"switches.variants.{variant}: unknown key {sorted(extra)[0]} "
+                              "(expected model, grid_split)")
+        for label, model in models.items():
+            sub = cfg.copy()
+            try:
+                sub.model = OmegaConf.merge(model, change.get("model") or {})
+                if "grid_split" in change:
+                    sub.grid_split = change["grid_split"]
+            except OmegaConfBaseException as exc:
+                raise ConfigError(f"switches.variants.{variant}: "
+                                  f"{str(exc).splitlines()[0]}") from None
+            try:
+                out.append((label, str(variant), resolve(sub)))
+            except ConfigError as exc:
+                raise ConfigError(f"switches.variants.{variant}: {exc}") from None
+    return out
 
 
 def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]

@@ -124,16 +124,24 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         results.append(analyse_model(label, spec, tplan, status, config, model_out, t_start,
                                      client, figures_here=not compare))
     extra = len(plan.main) + len(plan.sweep)
-    study = (resolution_stage(plan, results, plans[extra:], config, client)
+    n_res = len(plan.resolution)
+    study = (resolution_stage(plan, results, plans[extra:extra + n_res], config, client)
              if plan.resolution else None)
+    switch = (switch_stage(plan, results, plans[extra + n_res:], config, client)
+              if plan.switches else None)
     if not compare:
         rep = results[0].report
         if plan.sweep:
             rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out, client)
         if study is not None:
             rep["resolution"] = study
-        if plan.sweep or study is not None:
+        if switch is not None:
+            rep["switch_study"] = switch
+        if plan.sweep or study is not None or switch is not None:
             _write_report(rep, out, t_start)
+            if switch is not None:
+                with (out / "report.md").open("a") as f:
+                    f.write("\n" + switch_markdown(switch) + "\n")
         return rep
     rep = {"experiment": "compare", "models": [r.label for r in results],
            "reports": {r.label: r.report for r in results}}
@@ -148,6 +156,8 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         rep["sweep"] = sweep_stage(plan, plans[len(plan.main):extra], config, out, client)
     if study is not None:
         rep["resolution"] = study
+    if switch is not None:
+        rep["switch_study"] = switch
     if optimization is not None:
         rep["experiment"] = "optimize"
         rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
@@ -231,6 +241,8 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
         lines += ["", pso_markdown(rep["pso"], rep["control"])]
     if "resolution" in rep:
         lines += ["", resolution_markdown(rep["resolution"])]
+    if "switch_study" in rep:
+        lines += ["", switch_markdown(rep["switch_study"])]
     for m in models:
         lines += ["", f"## {m}", "", f"See `{m}/report.md`."]
     return "\n".join(lines) + "\n"
@@ -385,13 +397,27 @@ def _model_report(result: ModelResult, stages: dict[str, Any]) -> dict[str, Any]
         rep["energy_J"] = spec.params.energy
     if result.op is not None:
         rep["operating_point"] = operating_point_summary(result)
+    switches = getattr(spec.module, "SWITCHES", ())
+    if switches:
+        rep["switches"] = {k: getattr(spec.params, k) for k in switches}
     if hasattr(spec.module, "DIAGNOSTICS"):
-        # whole arrays: only the monoped has diagnostics, on grids of ~10^5 points
-        group = cache.require_complete(result.transition)
-        rep["diagnostics"] = report.diagnostics_summary(
-            {name: group[f"diag_{name}"][...] for name in spec.module.DIAGNOSTICS},
-            spec.module.DIAGNOSTICS)
+        rep["diagnostics"] = diagnostics_stage(result)
     return rep
+
+
+def diagnostics_stage(r: ModelResult) -> dict[str, Any]:
+    """The per-point diagnostics over all points, the ok ones and Q_V (whole arrays: only the
+    monoped has diagnostics, on grids of ~10^5 points)."""
+    module = r.spec.module
+    group = cache.require_complete(r.transition)
+    outcome = group["outcome"][...]
+    masks = {"all": np.ones(outcome.shape, bool), "ok": outcome == 0,
+             "Q_V": cache.open_group(r.viable.ref.url)["Q_V"][...]}
+    first = r.grid.axes[0]
+    return report.diagnostics_summary(
+        {name: group[f"diag_{name}"][...] for name in module.DIAGNOSTICS}, module.DIAGNOSTICS,
+        masks, getattr(module, "DIAGNOSTIC_CODES", {}),
+        getattr(module, "DIAGNOSTIC_TOLERANCES", {}), (first.name, first.values()))
 
 
 def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None = None
@@ -513,6 +539,81 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
     _log_stage("resolution", status)
     return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
             "stores": {k: [v[g] for g in grids] for k, v in stores.items()}, "status": status}
+
+
+def switch_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionPlan],
+                 config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+    """Every main model under each variant of the switch study: hypervolume, its ratio to the
+    first model's under the same variant, outcome fractions and failure causes (of all
+    points). The main runs are the row ``default``."""
+    t0 = time.perf_counter()
+    rows: dict[str, dict[str, dict[str, Any]]] = {"default": {}}
+    for r in results:
+        rows["default"][r.label] = _switch_row(r.spec, r.viable, r.transition)
+    for (label, variant, spec), tplan in zip(plan.switches, plans, strict=True):
+        viable, _, _ = ensure_viable_store(
+            spec, MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config)
+        rows.setdefault(variant, {})[label] = _switch_row(spec, viable, tplan.ref)
+    first = results[0].label
+    for by in rows.values():
+        base = by[first]["hypervolume"]
+        for row in by.values():
+            row["ratio"] = row["hypervolume"] / base if base else None
+    status = {"action": "computed", "why": f"{len(plan.switches)} maps (cached stores)",
+              "seconds": time.perf_counter() - t0}
+    _log_stage("switches", status)
+    changes = config["switches"]["variants"]
+    return {"ratio_to": first, "variants": {"default": {}, **changes}, "rows": rows,
+            "status": status}
+
+
+def _switch_row(spec: RunSpec, viable: ViableResult, transition: StoreRef) -> dict[str, Any]:
+    names = getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)
+    q = viable.counts["Q"]
+    row = {"hypervolume": viable.hypervolume, "grid": {a.name: a.n for a in spec.axes},
+           "outcomes": {name: viable.outcome_counts.get(code, 0) / q
+                        for code, name in names.items()},
+           "S_V/S": viable.counts["S_V"] / viable.counts["S"], "store": viable.ref.url}
+    codes = getattr(spec.module, "DIAGNOSTIC_CODES", {}).get("failure_cause")
+    if codes:  # whole array: the switch study is for small (monoped) grids
+        cause = cache.require_complete(transition)["diag_failure_cause"][...]
+        kinds, counts = np.unique(cause, return_counts=True)
+        row["failure_causes"] = {codes[int(k)]: int(c) / q
+                                 for k, c in zip(kinds, counts, strict=True) if k != 0}
+    return row
+
+
+def switch_markdown(study: dict[str, Any]) -> str:
+    """The switch study: per variant, each design's hypervolume, the ratio to the first and
+    the outcome fractions."""
+    labels = list(study["rows"]["default"])
+    outcomes = list(next(iter(study["rows"]["default"].values()))["outcomes"])
+    lines = ["## Switch study (every design under each modelling reading)", "",
+             "| variant | change | " + " | ".join(f"{lab} hypervolume" for lab in labels)
+             + f" | ratio to {study['ratio_to']} | " + " | ".join(
+                 f"{lab} {'/'.join(outcomes)}" for lab in labels) + " |",
+             "| --- | --- |" + " ---: |" * (2 * len(labels) + 1)]
+    for variant, by in study["rows"].items():
+        change = study["variants"].get(variant) or {}
+        text = "; ".join(f"{k}: {v}" for part in change.values() for k, v in part.items()) \
+            or "-"
+        ratio = [by[lab]["ratio"] for lab in labels[1:]]
+        lines.append(f"| {variant} | {text} | " + " | ".join(
+            f"{by[lab]['hypervolume']:.4f}" for lab in labels) + " | " + ", ".join(
+            "-" if r is None else f"{r:.2f}" for r in ratio) + " | " + " | ".join(
+            "/".join(f"{by[lab]['outcomes'][o]:.3f}" for o in outcomes) for lab in labels) + " |")
+    causes = sorted({c for by in study["rows"].values() for row in by.values()
+                     for c in row.get("failure_causes", {})})
+    if causes:
+        lines += ["", "Failure causes (share of all points):", "",
+                  "| variant | design | " + " | ".join(causes) + " |",
+                  "| --- | --- |" + " ---: |" * len(causes)]
+        for variant, by in study["rows"].items():
+            for lab, row in by.items():
+                fc = row.get("failure_causes", {})
+                lines.append(f"| {variant} | {lab} | " + " | ".join(
+                    f"{fc.get(c, 0.0):.3f}" for c in causes) + " |")
+    return "\n".join(lines)
 
 
 def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]

@@ -253,6 +253,9 @@ def param_overrides(model: str) -> st.SearchStrategy[tuple[str, str, Any]]:
             st.tuples(st.just("rest"), st.just("leg_length")),
             st.tuples(st.just("friction_mu"), scaled(1.0, 0.05, 2.0) | st.just(1.0)),
             st.tuples(st.just("hip_fail_height"), scaled(0.2, 0.0, 2.5)),
+            st.tuples(st.just("contact"), st.just("bilateral_until_bottom")),
+            st.tuples(st.just("flight_control"), st.just("pd")),
+            st.tuples(st.just("max_contacts"), st.integers(1, 9) | st.integers(11, 50)),
         ]
     return st.one_of(options).map(lambda nv: (nv[0], f"model.{nv[0]}={_fmt(nv[1])}", nv[1]))
 
@@ -386,7 +389,8 @@ def one_of_each(model: str) -> dict[str, str]:
         value = getattr(params, f.name)
         out[f.name] = _fmt(value * 1.01 if isinstance(value, float) else {
             "stiffness": [8100, 5000, 900, -500], "knee": "backward", "rest": "leg_length",
-            "friction_mu": 0.5}[f.name])
+            "friction_mu": 0.5, "contact": "bilateral_until_bottom", "max_contacts": 3,
+            "flight_control": "pd"}[f.name])
     out = {f"model.{k}": v for k, v in out.items()}
     for a in MODULES[model].AXES:
         step = (a.hi - a.lo) / 20

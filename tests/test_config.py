@@ -37,7 +37,49 @@ BAD = [
      "operating_point.eta: alpha half-width 15.0 must be >= 0 and the 2 eta box no wider"),
     (["model=monoped", "grid=4", "operating_point.samples=-1"],
      "operating_point.samples: must be >= 0"),
+    (["model=monoped", "grid=4", "model.contact=sticky"],
+     "model.contact: must be one of unilateral, bilateral_until_bottom"),
+    (["model=monoped", "grid=4", "model.flight_control=pid"],
+     "model.flight_control: must be one of pd, computed_torque"),
+    (["model=monoped", "grid=4", "model.max_contacts=0"], "model.max_contacts: must be an "),
+    (["model=monoped", "grid=4", "model.friction_load=-0.5"],
+     "model.friction_load: must be finite and >= 0"),
+    (["model=monoped", "grid=4", "+grid_split.s=5"], "grid_split: model 'monoped' has no axis s"),
+    (["model=monoped", "grid=4", "+grid_split.y=1"], "grid_split.y: must be >= 2 (got 1)"),
+    (["model=slip", "grid_split=states10_actions40"], "grid_split: model 'slip' has no axis"),
 ]
+
+
+def test_grid_split_sets_the_counts_the_axes_do_not(make_cfg):
+    """grid_split=states10_actions40 is the 160,000-point grid as 10 x 10 x 40 x 40; an axis'
+    own n wins, and the other axes take `grid`."""
+    spec = resolve(make_cfg("model=monoped", "grid=20", "grid_split=states10_actions40"))
+    assert [a.n for a in spec.axes] == [10, 10, 40, 40]
+    spec = resolve(make_cfg("model=monoped", "grid=7", "grid_split=states10_actions40",
+                            "model.axes.alpha.n=5", "~grid_split.lambda"))
+    assert [a.n for a in spec.axes] == [10, 10, 5, 7]
+
+
+@pytest.mark.parametrize(("variant", "message"), [
+    ("{model: {contact: sticky}}", "switches.variants.bad: model.contact: must be one of"),
+    ("{model: {frictoin_mu: 1.0}}", "switches.variants.bad: Key 'frictoin_mu' not in"),
+    ("{grid: 3}", "switches.variants.bad: unknown key grid (expected model, grid_split)"),
+])
+def test_switch_study_variants_are_checked(make_cfg, variant, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        resolve_plan(make_cfg("model=monoped", "grid=4", f"+switches.variants.bad={variant}"))
+
+
+def test_switch_study_plans_every_design_under_every_variant(make_cfg):
+    plan = resolve_plan(make_cfg("+experiment=monoped_paper", "grid=4"))
+    assert len(plan.switches) == 2 * 6
+    by = {(label, variant): spec for label, variant, spec in plan.switches}
+    assert by[("optimum", "friction_0.6")].params.friction_mu == 0.6
+    assert by[("optimum", "friction_0.6")].params.stiffness == (8100.0, 5000.0, 900.0, -500.0)
+    assert by[("baseline", "earlier_reading")].params.contact == "bilateral_until_bottom"
+    assert by[("baseline", "earlier_reading")].params.flight_control == "pd"
+    assert [a.n for a in by[("baseline", "split_10x10x40x40")].axes] == [10, 10, 40, 40]
+    assert [a.n for a in by[("baseline", "pd_flight_control")].axes] == [4, 4, 4, 4]
 
 
 @pytest.mark.parametrize(("grids", "message"), [

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from models import monoped
 from pipeline import cache
 from pipeline.config import resolve
 from pipeline.run import run
@@ -301,9 +302,10 @@ def test_sweep_levels_share_stores_with_single_runs(make_cfg, tmp_path):
 
 @pytest.mark.slow
 def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
-    """The 4-D monoped: same fan-out and stores, 2-D conservative lookup, a noise box."""
-    rep = run(make_cfg("model=monoped", "grid=8", "robust.boxes=[[7,0.15]]"),
-              out_dir=tmp_path / "run")
+    """The 4-D monoped: same fan-out and stores, 2-D conservative lookup, a noise box (the
+    paper's optimum: the baseline has no viable pair on a grid this coarse)."""
+    rep = run(make_cfg("model=monoped", "grid=8", "robust.boxes=[[7,0.15]]",
+                       "model.stiffness=[8100,5000,900,-500]"), out_dir=tmp_path / "run")
     assert rep["grid"] == {"y": 8, "xdot": 8, "alpha": 8, "lambda": 8}
     c = rep["counts"]
     assert c["Q"] == 8**4 and c["S"] == 64 and 0 < c["Q_V"] < c["Q_N"]
@@ -317,13 +319,32 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
     assert rows["invariant"]["Q_R"] <= rows["one_step"]["Q_R"] <= c["Q_V"]
     ds = xr.open_zarr(rep["stores"]["transition"])
     assert ds["next_state"].dims == ("y", "xdot", "alpha", "lambda", "state_dim")
+    assert ds["diag_failure_cause"].attrs["units"] == "code"
     # diagnostics from the same simulation, stored beside the map and summarised
     td = ds["diag_touchdown_angle_error"].values
     assert np.isfinite(td[ds["outcome"].values == 0]).all()
     d = rep["diagnostics"]
+    assert set(d) == set(monoped.DIAGNOSTICS)
     assert d["touchdown_angle_error"]["unit"] == "rad"
-    assert d["touchdown_angle_error"]["max_abs"] == pytest.approx(np.nanmax(np.abs(td)))
-    assert d["max_friction_ratio"]["points"] > 0 and d["max_friction_ratio"]["max_abs"] >= 0
+    assert d["touchdown_angle_error"]["all"]["max_abs"] == pytest.approx(np.nanmax(np.abs(td)))
+    assert d["touchdown_angle_error"]["tolerance"] == pytest.approx(np.radians(1.0))
+    by_y = d["touchdown_angle_error"]["by_y"]
+    assert [r["y"] for r in by_y] == pytest.approx(list(np.linspace(0.85, 1.75, 8)))
+    assert by_y[0]["points"] == 0  # the infeasible row never touches down
+    ok_ratio = ds["diag_max_friction_ratio"].values[ok := ds["outcome"].values == 0]
+    assert d["max_friction_ratio"]["ok"]["points"] == np.isfinite(ok_ratio).sum() > 0
+    q_v = xr.open_zarr(rep["stores"]["viable"])["Q_V"].values
+    assert d["contacts"]["Q_V"]["points"] == q_v.sum() == c["Q_V"]
+    causes = d["failure_cause"]["all"]
+    assert sum(causes.values()) == pytest.approx(1.0) and causes["none"] == pytest.approx(
+        rep["outcomes"]["ok"] + rep["outcomes"]["infeasible"])
+    assert d["apex_unsettled"]["ok"]["share"] == pytest.approx(
+        ds["diag_apex_unsettled"].values[ok].mean())
+    assert rep["switches"]["contact"] == "unilateral"
+    assert rep["switches"]["flight_control"] == "computed_torque"
+    text = (tmp_path / "run" / "report.md").read_text()
+    assert "## Model switches" in text and "contact = unilateral" in text
+    assert "| touchdown_angle_error | rad |" in text and "failure_cause (share" in text
     assert ds["lambda"].attrs["units"] == "1" and ds["alpha"].attrs["units"] == "rad"
     ok = ds["outcome"].values == 0
     assert np.isfinite(ds["next_state"].values[ok]).all()
@@ -332,8 +353,10 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
 @pytest.mark.slow
 def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     """+experiment=monoped_paper: two designs of one model, keyed by their labels."""
+    split = "switches.variants.split_10x10x40x40.grid_split"
     cfg = make_cfg("+experiment=monoped_paper", "grid=6", "resolution.grids=[4,6]",
-                   "operating_point.samples=5", "operating_point.inset_points=7")
+                   "operating_point.samples=5", "operating_point.inset_points=7",
+                   f"{split}.y=4", f"{split}.xdot=4", f"{split}.alpha=9", f"{split}.lambda=9")
     rep = run(cfg, out_dir=tmp_path / "run")
     out = tmp_path / "run"
     assert rep["models"] == ["baseline", "optimum"]
@@ -349,7 +372,12 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     # the operating point: a fixed-point action of the model, and the noisy samples counted
     for rep_ in (base, opt):
         op = rep_["operating_point"]
-        assert op["state"] == [1.0, 1.0] and op["residual"] < 1e-9
+        # (the baseline's 6^4 grid has no ok action at [1, 1] to start the root finding from)
+        assert op["state"] == [1.0, 1.0]
+        if rep_ is not opt and op["fixed_action"] is None:
+            assert op["noise"]["within_eta"]["samples"] == 0  # nothing to sample around
+            continue
+        assert op["residual"] < 1e-9
         assert op["noise"]["within_eta"]["samples"] == 5
         assert op["noise"]["eta_to_2eta"]["successor_in_S_V"] <= op["noise"]["eta_to_2eta"]["ok"]
     # the resolution study: the same stores as the main runs at the main grid
@@ -358,8 +386,33 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     assert res["hypervolume"]["baseline"][1] == rep["comparison"]["baseline"]["hypervolume"]
     assert res["stores"]["optimum"][1] == opt["stores"]["viable"]
     assert (out / "fig_monokernel.png").stat().st_size > 20_000
+    # the switch study: both designs under each reading, the default row the main runs
+    study = rep["switch_study"]
+    assert list(study["rows"]) == ["default", "bilateral_contact", "friction_1.0",
+                                   "friction_0.6", "pd_flight_control", "split_10x10x40x40",
+                                   "earlier_reading"]
+    rows = study["rows"]
+    for label in ("baseline", "optimum"):
+        assert rows["default"][label]["hypervolume"] == rep["comparison"][label]["hypervolume"]
+        assert rows["split_10x10x40x40"][label]["grid"] == {"y": 4, "xdot": 4, "alpha": 9,
+                                                             "lambda": 9}
+        for row in (r[label] for r in rows.values()):
+            assert sum(row["outcomes"].values()) == pytest.approx(1.0)
+            assert sum(row["failure_causes"].values()) <= 1.0
+        # a friction limit only removes: no pair is more viable with mu = 0.6 than with 1.0
+        assert (rows["friction_0.6"][label]["outcomes"]["ok"]
+                <= rows["friction_1.0"][label]["outcomes"]["ok"]
+                <= rows["default"][label]["outcomes"]["ok"])
+        assert rows["friction_1.0"][label]["failure_causes"]["slip"] > 0
+        assert "slip" not in rows["default"][label]["failure_causes"]
+    assert rows["bilateral_contact"]["baseline"]["store"] != rows["default"]["baseline"]["store"]
+    hv = rows["split_10x10x40x40"]
+    if hv["baseline"]["hypervolume"]:
+        assert hv["optimum"]["ratio"] == pytest.approx(
+            hv["optimum"]["hypervolume"] / hv["baseline"]["hypervolume"])
     text = (out / "report.md").read_text()
     assert "| baseline |" in text and "Resolution study" in text
+    assert "Switch study" in text and "| friction_0.6 | friction_mu: 0.6 |" in text
 
 
 @pytest.mark.slow

@@ -1,8 +1,10 @@
 # @package _global_
 # python -m pipeline +experiment=monoped_paper : the monoped's baseline [8, 0, 0, 0]e3 and the
 # paper's optimum [8.1, 5.0, 0.9, -0.5]e3 on the paper's 20^4 grid, side by side: hypervolumes
-# beside the published 0.08 and 0.23, fig:monokernel (one row per design) and the resolution
-# study at grids 8, 12, 16, 20, 24 (SPEC §9).
+# beside the published 0.08 and 0.23, fig:monokernel (one row per design), the resolution
+# study at grids 8, 12, 16, 20, 24, and the switch study: both designs under every modelling
+# reading the paper leaves open (contact, friction, flight control, grid split), one at a time
+# from the default model.
 defaults:
   - /model@compare.models.baseline: monoped
   - /model@compare.models.optimum: monoped
@@ -15,3 +17,11 @@ compare:
       stiffness: [8100.0, 5000.0, 900.0, -500.0]
 resolution:
   grids: [8, 12, 16, 20, 24]
+switches:
+  variants:
+    bilateral_contact: {model: {contact: bilateral_until_bottom}}
+    friction_1.0: {model: {friction_mu: 1.0}}
+    friction_0.6: {model: {friction_mu: 0.6}}
+    pd_flight_control: {model: {flight_control: pd}}
+    split_10x10x40x40: {grid_split: {y: 10, xdot: 10, alpha: 40, lambda: 40}}
+    earlier_reading: {model: {contact: bilateral_until_bottom, flight_control: pd}}

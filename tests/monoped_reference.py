@@ -1,0 +1,366 @@
+"""Independent reference for one apex-to-apex step of the planar monoped (tests only).
+
+Written from the model's rules (README "The monoped"), not from the kernel: each phase is
+integrated with ``scipy.integrate.solve_ivp`` (DOP853, rtol = atol = 1e-12) with terminal
+event functions, the equations of motion are solved with ``numpy.linalg`` from the
+generated mechanics (M, h, J, Jdot qd), the contact force from the KKT system
+
+    [[M, -J^T], [J, 0]] [qdd; f] = [B^T tau - h; -Jdot qd],
+
+and the impact from M (qd+ - qd-) = J^T p with J qd+ = 0. Torque saturation kinks are
+events too (integration restarts there). Slow (tens of milliseconds per step).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq, minimize_scalar
+
+from models import _monoped_eom as eom
+from models import monoped as mp
+from models.base import FALL, INFEASIBLE, OK, REVERSAL
+
+RTOL = ATOL = 1e-12
+FLIGHT1, STANCE1, STANCE2, FLIGHT2, AIR1, AIR2 = "flight1", "stance1", "stance2", "flight2", \
+    "air1", "air2"
+CONTACT = (STANCE1, STANCE2)
+STANCE_REGIME = (STANCE1, STANCE2, AIR1, AIR2)  # between the first touchdown and liftoff
+FAILURES = ("reversal", "body_ground", "knee_ground", "hip_low", "knee_flip", "slip")
+
+
+@dataclass
+class Result:
+    outcome: int
+    next_state: tuple[float, float] = (math.nan, math.nan)
+    cause: str = ""
+    events: list[tuple[str, float, np.ndarray]] = field(default_factory=list)  # (what, t, z)
+    impulses: list[np.ndarray] = field(default_factory=list)
+    touchdown_angle_error: float = math.nan
+    max_friction_ratio: float = 0.0  # loaded |f_x / f_y| of the pinned foot
+    max_impulse_ratio: float = 0.0  # |p_x / p_y| of the touchdown impulses
+    min_normal_force: float = math.inf  # of the pinned foot before the bottom
+    contacts: int = 0
+    apex_pose_error: float = math.nan
+    apex_rate_error: float = math.nan
+
+
+class Step:
+    """One step of ``params`` from apex (y, xdot) with action (alpha [rad], lambda)."""
+
+    def __init__(self, params: mp.Params):
+        self.p = params
+        self.P = mp.mechanics(params)
+        self.ks = -1.0 if params.knee == "forward" else 1.0
+        self.lim = params.torque_limit
+        self.weight = params.gravity * (params.base_mass + params.thigh_mass
+                                        + params.shank_mass)
+
+    # mechanics ------------------------------------------------------------------------------
+    def M(self, z):
+        return mp.mass_matrix(self.p, z[2], z[3])
+
+    def h(self, z):
+        return np.array(eom.bias(z[2], z[3], z[6], z[7], self.P))
+
+    def J(self, z):
+        return mp.foot_jacobian(self.p, z[2], z[3])
+
+    def foot(self, z):
+        return np.array(eom.foot(z[0], z[1], z[2], z[3], self.P))
+
+    def ik(self, L, alpha):
+        return mp.inverse_kinematics(self.p, L, alpha)
+
+    # controllers ----------------------------------------------------------------------------
+    def raw_torque(self, z, phase, lam, rest):
+        th = z[2:4]
+        thd = z[6:8]
+        p = self.p
+        kp = np.array([p.hip_kp, p.knee_kp])
+        kd = np.array([p.hip_kd, p.knee_kd])
+        if phase in (FLIGHT1, FLIGHT2):
+            u = kp * (np.asarray(rest) - th) - kd * thd
+            if p.flight_control == "pd":
+                return u
+            # computed torque: joint accelerations u with the base free (f = 0)
+            M, h = self.M(z), self.h(z)
+            b = -np.linalg.solve(M[:2, :2], h[:2] + M[:2, 2:] @ u)
+            return M[2:, :2] @ b + M[2:, 2:] @ u + h[2:]
+        kv, k11, k22, kij = p.stiffness
+        d = self.foot(z) - z[:2]
+        leg = math.hypot(*d)
+        fv = -kv * (leg - p.rest_length) * d / leg
+        r = rest if p.rest == "touchdown" else self.ik(p.rest_length, math.atan2(d[0], -d[1]))
+        dth = th - np.asarray(r)
+        K = np.array([[k11, kij], [kij, k22]])
+        return lam * (self.J(z)[:, 2:].T @ fv - K @ dth)
+
+    def torque(self, z, phase, lam, rest):
+        return np.clip(self.raw_torque(z, phase, lam, rest), -self.lim, self.lim)
+
+    def accel(self, z, phase, lam, rest):
+        """(qdd (4), f (2)) in this phase."""
+        M, h = self.M(z), self.h(z)
+        rhs = np.concatenate([[0.0, 0.0], self.torque(z, phase, lam, rest)]) - h
+        if phase not in CONTACT:
+            return np.linalg.solve(M, rhs), np.zeros(2)
+        J = self.J(z)
+        jd = np.array(eom.foot_jdot_qd(z[2], z[3], z[6], z[7], self.P))
+        A = np.zeros((6, 6))
+        A[:4, :4], A[:4, 4:], A[4:, :4] = M, -J.T, J
+        sol = np.linalg.solve(A, np.concatenate([rhs, -jd]))
+        return sol[:4], sol[4:]
+
+    def foot_accel(self, z, phase, lam, rest):
+        """Vertical acceleration of the (free) foot, (J qdd + Jdot qd)_y."""
+        qdd, _ = self.accel(z, phase, lam, rest)
+        jd = np.array(eom.foot_jdot_qd(z[2], z[3], z[6], z[7], self.P))
+        return (self.J(z) @ qdd + jd)[1]
+
+    def impact(self, z):
+        M, J = self.M(z), self.J(z)
+        W = J @ np.linalg.solve(M, J.T)
+        p = -np.linalg.solve(W, J @ z[4:])
+        zp = z.copy()
+        zp[4:] = z[4:] + np.linalg.solve(M, J.T @ p)
+        return zp, p
+
+    # one phase ------------------------------------------------------------------------------
+    def run_phase(self, z0, phase, lam, rest, events, t0):
+        """Integrate until the first terminal event: (name, t, z, sol). A failure guard
+        (direction -1, a name other than the phase's own events) already crossed at the start
+        ends the phase at once."""
+        for name, (fn, _direction) in events.items():
+            if name in FAILURES and fn(z0) < 0.0:
+                return name, t0, np.asarray(z0, float), None
+        def rhs(t, z):
+            return np.concatenate([z[4:], self.accel(z, phase, lam, rest)[0]])
+
+        named = list(events.items())
+        funcs = []
+        for _, (fn, direction) in named:
+            def ev(t, z, fn=fn):
+                return fn(z)
+            ev.terminal, ev.direction = True, direction
+            funcs.append(ev)
+        sol = solve_ivp(rhs, (t0, t0 + mp.MAX_PHASE_TIME), np.asarray(z0, float),
+                        method="DOP853", rtol=RTOL, atol=ATOL, events=funcs,
+                        dense_output=True)
+        if sol.status == -1:
+            raise RuntimeError(sol.message)
+        hit = [(te[0], i) for i, te in enumerate(sol.t_events) if len(te)]
+        t_end = min(hit)[0] if hit else sol.t[-1]
+        # solve_ivp sees a crossing only as a sign change between its own steps: a guard that
+        # dips below 0 and back within one (a knee grazing the ground, a slip at the load
+        # threshold, a nanometre bounce) is searched at the local minima of dense samples
+        for j, (_, (fn, direction)) in enumerate(named):
+            if direction != -1 or not fn(z0) > 0.0:
+                continue
+            te = self._dip(sol, fn, t0, t_end)
+            if te is not None and te < t_end:
+                hit, t_end = [(te, j)], te
+        if not hit:
+            return "timeout", sol.t[-1], sol.y[:, -1], sol
+        te, i = min(hit)
+        self.segments.append((phase, lam, rest, sol, t0, te))
+        return named[i][0], te, sol.sol(te) if te != sol.t[-1] else sol.y[:, -1], sol
+
+    @staticmethod
+    def _dip(sol, fn, ta, tb, n=400):
+        """The first time in (ta, tb) at which fn(sol(t)) < 0, from the local minima of n
+        samples refined by a bounded minimization, then a root bracket; None if none."""
+        ts = np.linspace(ta, tb, n)
+        g = np.array([fn(sol.sol(t)) for t in ts])
+        neg = np.flatnonzero(g[:-1] < 0.0)
+        if neg.size and neg[0] > 0:
+            k = neg[0]
+            return brentq(lambda t: fn(sol.sol(t)), ts[k - 1], ts[k], xtol=1e-15)
+        for k in range(1, n - 1):
+            if not (g[k] <= g[k - 1] and g[k] <= g[k + 1]):
+                continue
+            opt = minimize_scalar(lambda t: fn(sol.sol(t)), bounds=(ts[k - 1], ts[k + 1]),
+                                  method="bounded", options={"xatol": 1e-13})
+            if opt.fun < 0.0:
+                return brentq(lambda t: fn(sol.sol(t)), ts[k - 1], opt.x, xtol=1e-15)
+        return None
+
+    # the step -------------------------------------------------------------------------------
+    def __call__(self, y, xdot, alpha, lam_action) -> Result:
+        p = self.p
+        self.segments = []
+        if not y > p.rest_length:
+            return Result(INFEASIBLE)
+        pose0 = self.ik(p.rest_length, 0.0)
+        z = np.array([0.0, y, *pose0, xdot, 0.0, 0.0, 0.0])
+        res = Result(OK)
+        unilateral = p.contact == "unilateral"
+        mu = p.friction_mu
+        loaded = p.friction_load * self.weight
+
+        def fy(phase, lam, rest):
+            return lambda z: self.accel(z, phase, lam, rest)[1][1]
+
+        def fail(code, cause, t, z):
+            res.outcome, res.cause = code, cause
+            res.events.append((cause, t, z))
+            return res
+
+        def stance_events(phase, lam, rest, foot0):
+            ev = {"reversal": (lambda z: z[4], -1),
+                  "knee_ground": (lambda z: eom.knee(z[0], z[1], z[2], self.P)[1], -1),
+                  "hip_low": (lambda z: z[1] - p.hip_fail_height, -1),
+                  "knee_flip": (lambda z: self.ks * z[3], -1)}
+            if phase in CONTACT:
+                f = fy(phase, lam, rest)
+                if mu is not None:
+                    def slip(z):
+                        fx, fyv = self.accel(z, phase, lam, rest)[1]
+                        return max(loaded - fyv, mu * fyv - abs(fx))
+                    ev["slip"] = (slip, -1)
+                if phase == STANCE1:
+                    ev["bottom"] = (lambda z: z[5], 1)
+                    if unilateral:
+                        ev["detach"] = (f, -1)
+                else:
+                    ev["liftoff"] = (f, -1)
+            else:
+                ev["touchdown"] = (lambda z: self.foot(z)[1] - foot0, -1)
+                if phase == AIR1:
+                    ev["bottom"] = (lambda z: z[5], 1)
+            return ev
+
+        # flight 1
+        r = self.ik(p.rest_length, alpha)
+        t = 0.0
+        what, t, z, _ = self.run_phase(z, FLIGHT1, 1.0, r, {
+            "touchdown": (lambda z: self.foot(z)[1], -1), "reversal": (lambda z: z[4], -1),
+            "body_ground": (lambda z: z[1], -1)}, t)
+        if what == "timeout":
+            return fail(FALL, "timeout", t, z)
+        if what != "touchdown":
+            return fail(REVERSAL if what == "reversal" else FALL, what, t, z)
+        f = self.foot(z)
+        res.touchdown_angle_error = math.atan2(f[0] - z[0], z[1] - f[1]) - alpha
+        rest, lam, bottom = None, 1.0, False
+        while True:  # touchdown at z
+            res.contacts += 1
+            res.events.append(("touchdown", t, z))
+            if res.contacts > p.max_contacts:
+                return fail(FALL, "max_contacts", t, z)
+            z, imp = self.impact(z)
+            res.impulses.append(imp)
+            res.max_impulse_ratio = max(res.max_impulse_ratio,
+                                        abs(imp[0] / imp[1]) if imp[1] > 0.0 else math.inf)
+            if unilateral and imp[1] < 0.0:
+                return fail(FALL, "pulling_impulse", t, z)
+            if mu is not None and not abs(imp[0]) <= mu * imp[1]:
+                return fail(FALL, "slip", t, z)
+            if rest is None:
+                rest = (z[2], z[3])
+            if not bottom and not z[5] < 0.0:
+                bottom, lam = True, lam_action
+            phase = STANCE2 if bottom else STANCE1
+            from_bottom = False  # at the bottom event ydot = 0: not rising
+            while True:  # contact phases until detach / liftoff
+                f = self.accel(z, phase, lam, rest)[1]
+                if unilateral and f[1] < 0.0:  # cannot stay pinned
+                    lift = phase == STANCE2 and z[5] > 0.0 and not from_bottom
+                    break
+                if phase == STANCE2 and not unilateral and not f[1] > 0.0:
+                    lift = True  # the bilateral reading lifts off at the bottom
+                    break
+                what, t1, z1, sol = self.run_phase(
+                    z, phase, lam, rest, stance_events(phase, lam, rest, 0.0), t)
+                self._contact_diagnostics(res, phase, lam, rest, loaded)
+                t, z = t1, z1
+                if what == "timeout":
+                    return fail(FALL, "timeout", t, z)
+                if what in ("reversal", "knee_ground", "hip_low", "knee_flip", "slip"):
+                    code = {"reversal": REVERSAL, "knee_flip": mp.KNEE_FLIP}.get(what, FALL)
+                    return fail(code, what, t, z)
+                if what == "bottom":
+                    res.events.append(("bottom", t, z))
+                    phase, lam, bottom, from_bottom = STANCE2, lam_action, True, True
+                    continue
+                lift = what == "liftoff" and (z[5] > 0.0 or not unilateral)
+                break
+            if lift:
+                res.events.append(("liftoff", t, z))
+                if not z[5] > 0.0:
+                    return fail(FALL, "no_flight", t, z)
+                if not self.foot_accel(z, FLIGHT2, 1.0, pose0) > 0.0:
+                    return fail(FALL, "liftoff_blocked", t, z)
+                break  # to flight 2
+            # detached: the leg moves freely under the stance controller
+            res.events.append(("detach", t, z))
+            if not self.foot_accel(z, AIR2 if bottom else AIR1, lam, rest) > 0.0:
+                return fail(FALL, "contact_inconsistent", t, z)
+            foot0 = min(0.0, self.foot(z)[1]) - mp.FOOT_TOLERANCE
+            air = AIR2 if bottom else AIR1
+            while True:
+                what, t, z, _ = self.run_phase(z, air, lam, rest,
+                                               stance_events(air, lam, rest, foot0), t)
+                if what == "bottom":
+                    res.events.append(("bottom", t, z))
+                    air, lam, bottom = AIR2, lam_action, True
+                    continue
+                break
+            if what == "timeout":
+                return fail(FALL, "timeout", t, z)
+            if what != "touchdown":
+                code = {"reversal": REVERSAL, "knee_flip": mp.KNEE_FLIP}.get(what, FALL)
+                return fail(code, what, t, z)
+        # flight 2
+        ground = min(0.0, self.foot(z)[1]) - mp.FOOT_TOLERANCE
+        what, t, z, _ = self.run_phase(z, FLIGHT2, 1.0, pose0, {
+            "apex": (lambda z: z[5], -1), "reversal": (lambda z: z[4], -1),
+            "body_ground": (lambda z: z[1], -1),
+            "foot_ground": (lambda z: self.foot(z)[1] - ground, -1)}, t)
+        if what == "timeout":
+            return fail(FALL, "timeout", t, z)
+        if what != "apex":
+            return fail(REVERSAL if what == "reversal" else FALL, what, t, z)
+        res.events.append(("apex", t, z))
+        if not z[4] > 0.0:
+            return fail(REVERSAL, "reversal", t, z)
+        res.next_state = (z[1], z[4])
+        res.apex_pose_error = max(abs(z[2] - pose0[0]), abs(z[3] - pose0[1]))
+        res.apex_rate_error = max(abs(z[6]), abs(z[7]))
+        return res
+
+    def _contact_diagnostics(self, res, phase, lam, rest, loaded):
+        """Loaded |f_x / f_y| maximum and f_y minimum over the last contact segments."""
+        for ph, lm, rs, sol, ta, tb in self.segments:
+            if ph != phase or tb <= ta:
+                continue
+            ts = np.linspace(ta, tb, 200)
+            if ph == STANCE1:  # before the bottom, where a bilateral contact pulls
+                fs = np.array([self.accel(sol.sol(t), ph, lm, rs)[1] for t in ts])
+                res.min_normal_force = min(res.min_normal_force, fs[:, 1].min())
+
+            def neg_ratio(t, sol=sol, ph=ph, lm=lm, rs=rs):
+                fx, fyv = self.accel(sol.sol(t), ph, lm, rs)[1]
+                return -abs(fx / fyv) if fyv >= loaded else 0.0
+
+            vals = np.array([neg_ratio(t) for t in ts])
+            i = int(np.argmin(vals))
+            if vals[i] < 0.0:
+                lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
+                opt = minimize_scalar(neg_ratio, bounds=(lo, hi), method="bounded",
+                                      options={"xatol": 1e-12})
+                res.max_friction_ratio = max(res.max_friction_ratio, -vals[i], -opt.fun)
+            # where f_y crosses the load threshold the ratio may be largest (f_x stays finite)
+
+            def excess(t, sol=sol, ph=ph, lm=lm, rs=rs):
+                return self.accel(sol.sol(t), ph, lm, rs)[1][1] - loaded
+
+            ex = np.array([excess(t) for t in ts])
+            for k in np.flatnonzero((ex[:-1] >= 0.0) != (ex[1:] >= 0.0)):
+                te = brentq(excess, ts[k], ts[k + 1], xtol=1e-14)
+                for t in (te - 1e-12, te, te + 1e-12):
+                    res.max_friction_ratio = max(res.max_friction_ratio, -neg_ratio(t))
+        self.segments = []
