@@ -42,7 +42,8 @@ its first instant); more than ``max_contacts`` touchdowns in one step is
 a fall. :data:`FAILURE_CAUSES` names what ended a step.
 
 Integrator: fixed-step explicit Runge-Kutta of order 8 (the 12-stage 8th-order solution of
-Dormand & Prince's DOP853 tableau), step ``dt`` (default :data:`DT` = 0.02 s). Everything that
+Dormand & Prince's DOP853 tableau), step ``dt`` (default :data:`DT` = 0.0175 s: next states
+agree with dt / 16 to a median of 5e-9 on the 20^4 grid). Everything that
 switches the dynamics or ends the step is a *guard*, a function of the state that crosses 0
 (:func:`_guards`): the phase events, each joint's entry into / exit from torque saturation (so
 the saturation kink never falls inside a step), and the failures. A guard crossed at a step's
@@ -58,7 +59,9 @@ the step is then shortened to end there.
 Diagnostics (:data:`DIAGNOSTICS`, per point): the touchdown-angle error of the first
 touchdown, the largest loaded |f_x / f_y| (the maximum over the interpolant of every contact
 step, located by golden section where it lies inside a step), the largest |p_x / p_y| of the
-touchdown impulses, the smallest f_y of the pinned foot, the number of touchdowns, the leg's
+touchdown impulses, the smallest f_y of the pinned foot before the bottom of stance (negative:
+the pull a bilateral contact exerts, or under unilateral contact the pull that made the foot
+leave the ground at a touchdown), the number of touchdowns, the leg's
 deviation from the alpha = 0 pose at the apex (the next step starts from that pose, as the
 paper assumes: the deviation is what that assumption discards), the peak torque demand, the
 time spent in saturation and the failure cause. All cover the step up to its end (apex or
@@ -90,7 +93,7 @@ from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
 
 NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
-VERSION = "4"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "5"  # bump whenever results change: part of every monoped transition store's key
 #: per-point diagnostics the transition store keeps beside the map (name -> unit; "code":
 #: an integer code, named in FAILURE_CAUSES; "flag": 0 or 1)
 DIAGNOSTICS = {
@@ -98,7 +101,7 @@ DIAGNOSTICS = {
     "touchdown_time": "s",  # flight 1's duration (the time the controller had to track)
     "max_friction_ratio": "1",  # largest |f_x / f_y| of the loaded pinned foot
     "max_impulse_ratio": "1",  # largest |p_x / p_y| of the touchdown impulses (inf: p_y <= 0)
-    "min_normal_force": "N",  # smallest f_y of the pinned foot (< 0: the ground pulls)
+    "min_normal_force": "N",  # smallest pinned f_y before the bottom (< 0: a pull, see below)
     "contacts": "1",  # touchdowns in the step
     "apex_pose_error": "rad",  # max |joint angle - alpha = 0 pose| at the apex
     "apex_rate_error": "rad/s",  # max |joint rate| at the apex
@@ -1091,6 +1094,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                     r0, r1, touched = z[2], z[3], True
                 if not bottom and not z[5] < 0.0:  # already moving up: the bottom is now
                     bottom, lam = True, lam_action
+                    n_log = _log_event(log, n_log, 2.0, t, z, 0.0, 0.0)
                 phase, from_bottom = (STANCE2 if bottom else STANCE1), False
             if lift:
                 lift = False
@@ -1120,6 +1124,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             if phase == STANCE1 or phase == STANCE2:
                 if unilateral:
                     if not f[1] > 0.0:  # cannot stay pinned
+                        if phase == STANCE1:  # the pull the pinned foot would have needed
+                            fmin = f[1] if fmin != fmin else min(fmin, f[1])
                         if phase == STANCE2 and z[5] > 0.0 and not from_bottom:
                             lift = True
                         else:

@@ -418,6 +418,12 @@ def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str
     out = []
     for variant, change in cfg.switches.variants.items():
         change = change or {}
+        if str(variant) == "default":
+            raise ConfigError("switches.variants.default: the name of the main runs' row; "
+                              "choose another")
+        if not isinstance(change, DictConfig | dict):
+            raise ConfigError(f"switches.variants.{variant}: expected a mapping with model "
+                              f"and/or grid_split (got {change})")
         extra = set(change) - {"model", "grid_split"}
         if extra:
             raise ConfigError(f"switches.variants.{variant}: unknown key {sorted(extra)[0]} "
@@ -426,7 +432,7 @@ def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str
             sub = cfg.copy()
             try:
                 sub.model = OmegaConf.merge(model, change.get("model") or {})
-                if "grid_split" in change:
+                if change.get("grid_split") is not None:
                     sub.grid_split = change["grid_split"]
             except OmegaConfBaseException as exc:
                 raise ConfigError(f"switches.variants.{variant}: "

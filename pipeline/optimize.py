@@ -127,6 +127,13 @@ def lazy_client(spec: RunSpec) -> Iterator[Callable[[], Any]]:
         yield get
 
 
+def fitness_axes(spec: RunSpec, pso: PSOConfig, config: dict[str, Any]) -> tuple[int, ...]:
+    """Points per axis of the fitness grid: ``pso.grid``, unless ``grid_split`` sets the axis
+    (e.g. the monoped's 10 x 10 x 40 x 40)."""
+    split = config["grid_split"]
+    return tuple(int(split.get(a.name, pso.grid)) for a in spec.axes)
+
+
 def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any],
              client: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
@@ -134,8 +141,9 @@ def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
     ``client``: the run's lazily opened Dask client (by default one for this call)."""
     t0 = time.perf_counter()
-    fit = dataclasses.replace(spec, axes=tuple(dataclasses.replace(a, n=pso.grid)
-                                                for a in spec.axes))
+    fit = dataclasses.replace(spec, axes=tuple(
+        dataclasses.replace(a, n=n) for a, n in zip(spec.axes, fitness_axes(spec, pso, config),
+                                                     strict=True)))
     lo = np.array([b[0] for b in pso.box.values()])
     hi = np.array([b[1] for b in pso.box.values()])
     url = checkpoint_url(fit, pso)

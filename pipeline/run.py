@@ -243,6 +243,9 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
         lines += ["", resolution_markdown(rep["resolution"])]
     if "switch_study" in rep:
         lines += ["", switch_markdown(rep["switch_study"])]
+    demands = demands_markdown({m: rep["reports"][m] for m in models})
+    if demands:
+        lines += ["", demands]
     for m in models:
         lines += ["", f"## {m}", "", f"See `{m}/report.md`."]
     return "\n".join(lines) + "\n"
@@ -583,6 +586,30 @@ def _switch_row(spec: RunSpec, viable: ViableResult, transition: StoreRef) -> di
     return row
 
 
+DEMANDS = {"max_friction_ratio": "friction |f_x/f_y|", "max_impulse_ratio": "impulse |p_x/p_y|",
+           "peak_torque_demand": "peak torque demand [Nm]", "saturated_time": "saturated [s]"}
+
+
+def demands_markdown(reports: dict[str, dict[str, Any]]) -> str:
+    """What each design asks of the hardware over its viable pairs Q_V (the median and the
+    largest of the per-step diagnostics): the friction the foot needs and the torque."""
+    rows = {label: r["diagnostics"] for label, r in reports.items()
+            if all(k in r.get("diagnostics", {}) for k in DEMANDS)}
+    if not rows:
+        return ""
+    lines = ["## What the designs ask of the hardware (over Q_V: median / max)", "",
+             "| design | " + " | ".join(DEMANDS.values()) + " |",
+             "| --- |" + " ---: |" * len(DEMANDS)]
+    for label, d in rows.items():
+        cells = []
+        for key in DEMANDS:
+            q = d[key].get("Q_V", {})
+            med, top = q.get("median_abs"), q.get("max_abs")
+            cells.append("-" if med is None else f"{med:.3g} / {top:.3g}")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def switch_markdown(study: dict[str, Any]) -> str:
     """The switch study: per variant, each design's hypervolume, the ratio to the first and
     the outcome fractions."""
@@ -595,8 +622,8 @@ def switch_markdown(study: dict[str, Any]) -> str:
              "| --- | --- |" + " ---: |" * (2 * len(labels) + 1)]
     for variant, by in study["rows"].items():
         change = study["variants"].get(variant) or {}
-        text = "; ".join(f"{k}: {v}" for part in change.values() for k, v in part.items()) \
-            or "-"
+        text = "; ".join(f"{k}: {v}" for part in change.values() for k, v in (part or {}).items()
+                         ) or "-"
         ratio = [by[lab]["ratio"] for lab in labels[1:]]
         lines.append(f"| {variant} | {text} | " + " | ".join(
             f"{by[lab]['hypervolume']:.4f}" for lab in labels) + " | " + ", ".join(

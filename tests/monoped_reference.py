@@ -7,8 +7,8 @@ generated mechanics (M, h, J, Jdot qd), the contact force from the KKT system
 
     [[M, -J^T], [J, 0]] [qdd; f] = [B^T tau - h; -Jdot qd],
 
-and the impact from M (qd+ - qd-) = J^T p with J qd+ = 0. Torque saturation kinks are
-events too (integration restarts there). Slow (tens of milliseconds per step).
+and the impact from M (qd+ - qd-) = J^T p with J qd+ = 0. Torque saturation is a clip (the
+step-size control resolves its kinks). Slow (tens of milliseconds per step).
 """
 
 from __future__ import annotations
@@ -268,6 +268,8 @@ class Step:
             while True:  # contact phases until detach / liftoff
                 f = self.accel(z, phase, lam, rest)[1]
                 if unilateral and f[1] < 0.0:  # cannot stay pinned
+                    if phase == STANCE1:  # the pull that makes it leave
+                        res.min_normal_force = min(res.min_normal_force, f[1])
                     lift = phase == STANCE2 and z[5] > 0.0 and not from_bottom
                     break
                 if phase == STANCE2 and not unilateral and not f[1] > 0.0:

@@ -6,6 +6,7 @@ import re
 
 import pytest
 from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
 
 from pipeline.config import ConfigError, resolve, resolve_plan
 from tests.conftest import run_cli
@@ -64,10 +65,29 @@ def test_grid_split_sets_the_counts_the_axes_do_not(make_cfg):
     ("{model: {contact: sticky}}", "switches.variants.bad: model.contact: must be one of"),
     ("{model: {frictoin_mu: 1.0}}", "switches.variants.bad: Key 'frictoin_mu' not in"),
     ("{grid: 3}", "switches.variants.bad: unknown key grid (expected model, grid_split)"),
+    ("3", "switches.variants.bad: expected a mapping with model and/or grid_split (got 3)"),
+    ("{grid_split: {s: 4}}", "switches.variants.bad: grid_split: model 'monoped' has no axis s"),
 ])
 def test_switch_study_variants_are_checked(make_cfg, variant, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
         resolve_plan(make_cfg("model=monoped", "grid=4", f"+switches.variants.bad={variant}"))
+
+
+def test_switch_study_keeps_the_name_of_the_main_row(make_cfg):
+    with pytest.raises(ConfigError, match="switches.variants.default: the name of the main"):
+        resolve_plan(make_cfg("model=monoped", "grid=4",
+                              "+switches.variants.default={model: {contact: unilateral}}"))
+
+
+def test_the_optimization_fitness_grid_follows_the_grid_split(make_cfg):
+    from pipeline import optimize
+
+    cfg = make_cfg("+experiment=optimize", "grid_split=states10_actions40", "pso.grid=6")
+    plan = resolve_plan(cfg)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    plain = OmegaConf.to_container(make_cfg("+experiment=optimize", "pso.grid=6"), resolve=True)
+    assert optimize.fitness_axes(plan.main[0], plan.pso, config) == (10, 10, 40, 40)
+    assert optimize.fitness_axes(plan.main[0], plan.pso, plain) == (6, 6, 6, 6)
 
 
 def test_switch_study_plans_every_design_under_every_variant(make_cfg):

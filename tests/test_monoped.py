@@ -154,9 +154,14 @@ def test_convergence_table():
 ])
 def test_hand_picked_outcomes(point, outcome, reading):
     y, xd, alpha, lam = point
-    ns, c = mp.step(dataclasses.replace(P, **reading), np.array([[y, xd, alpha * DEG, lam]]))
+    params = dataclasses.replace(P, **reading)
+    ns, c = mp.step(params, np.array([[y, xd, alpha * DEG, lam]]))
     assert c[0] == outcome
     assert np.all(np.isnan(ns[0]))
+    cause = mp.trace(params, np.array([y, xd, alpha * DEG, lam]))["failure_cause"]
+    expected = {INFEASIBLE: "none", REVERSAL: "reversal", mp.KNEE_FLIP: "knee_flip"}.get(
+        outcome, "knee_ground" if xd > 2.0 else "contact_inconsistent")
+    assert mp.FAILURE_CAUSES[int(cause)] == expected
 
 
 DETACHING = np.array([0.89736842, 2.05263158, 0.53737769, 1.0])  # detaches at the impact
@@ -200,9 +205,9 @@ def test_a_step_that_detaches_at_the_impact_keeps_its_books():
     assert kinds == ["touchdown", "detach", "touchdown", "bottom", "liftoff", "apex"]
     td1, detach, td2, bottom, liftoff, _ = tr["events"]
     assert detach["t"] == td1["t"] < td2["t"]  # it detached at the impact itself
-    # the pinned solution right after the first impact pulls on the foot
+    # the pinned solution right after the first impact pulls on the foot: the diagnostic
     _, f = mp.integrate(P, td1["z"], mp.STANCE1, 1e-9, 1e-9, rest=tuple(td1["z"][2:4]))
-    assert f[0, 1] < -1.0
+    assert f[0, 1] < -1.0 and tr["min_normal_force"] == pytest.approx(f[0, 1], rel=1e-9)
     pre = []
     for ev in (td1, td2):
         z = ev["z"]
@@ -243,7 +248,7 @@ def test_bilateral_reading_reproduces_the_earlier_kernel():
         ok = (c == OK) | (old_c == OK)
         assert same.sum() > 250 and np.array_equal(ns[same], old_ns[same])
         changed = ~new_check & ((c != old_c) | (ok & ~same))
-        assert changed.mean() <= (0.0 if label == "baseline" else 0.002)
+        assert not changed.any()  # (the grazing-saturation points are not in this sample)
     assert new_check.sum() > 0  # (the optimum's foot dips in flight 2)
 
 
@@ -316,6 +321,21 @@ def test_flight_control_readings_track_as_measured():
     assert med["computed_torque"] < 1.0 < 3.0 < med["pd"]
 
 
+@pytest.mark.parametrize("phase", [mp.AIR1, mp.AIR2])
+def test_air_phases_move_the_free_leg_under_the_virtual_spring(phase):
+    """Foot off the ground, stance torques (lambda = 1, K = 0, unsaturated): the virtual
+    spring is a potential force, so E + V is conserved, and the centre of mass falls with g
+    (the torques are internal)."""
+    th, tk = mp.inverse_kinematics(P, 0.8, 0.2)
+    z0 = np.array([0.0, 1.2, th, tk, 1.0, -0.5, 1.0, -2.0])
+    zs, f = mp.integrate(P, z0, phase, 0.2, 1e-3, rest=(th, tk))
+    e = np.array([_virtual_energy(P, z) for z in zs])
+    assert np.max(np.abs(e - e[0])) <= 1e-9 * abs(e[0]) and np.all(f == 0.0)
+    assert np.ptp(_leg(zs)) > 0.01  # the spring really worked
+    t = np.linspace(0.0, 0.2, zs.shape[0])
+    assert abs(np.polyfit(t, _com(zs)[:, 1], 2)[0] + P.gravity / 2) < 1e-8
+
+
 def test_apex_diagnostics_measure_the_leg_at_the_apex():
     """A high apex leaves flight 2 time to settle the leg within the tolerance; the low,
     detaching step does not (its deviation is reported, not reset silently)."""
@@ -371,17 +391,21 @@ def test_kernel_against_an_independent_scipy_reference(reading):
     states within 1e-7, the diagnostics within their stated accuracy."""
     params = dataclasses.replace(P, **READINGS[reading])
     pool = _grid_sample(3000, 11)
-    ok_pool = mp.step(params, pool)[1] == OK  # half the sample reaches an apex, half fails
+    d_pool = mp.diagnostics(params, pool)
+    pool_cause, pool_ok = d_pool["failure_cause"], d_pool["outcome"] == OK
     rng = np.random.default_rng(3)
-    pts = np.concatenate([rng.choice(pool[ok_pool], min(12, ok_pool.sum()), replace=False),
-                          rng.choice(pool[~ok_pool], 12, replace=False)])
+    # 10 points that reach an apex, and 2 of every way to fail that the pool holds
+    picks = [rng.choice(np.flatnonzero(pool_ok), min(10, pool_ok.sum()), replace=False)]
+    picks += [rng.choice(np.flatnonzero(pool_cause == k), min(2, (pool_cause == k).sum()),
+                         replace=False) for k in np.unique(pool_cause) if k > 0]
+    pts = pool[np.concatenate(picks)]
     ns, c, d = mp.step_diagnostics(params, pts)
     ref = [Step(params)(*pt) for pt in pts]
     assert [r.outcome for r in ref] == list(c)
     assert [r.cause or "none" for r in ref] == [mp.FAILURE_CAUSES[int(x)]
                                                for x in d["failure_cause"]]
     ok = c == OK
-    assert ok.sum() >= 6
+    assert ok.sum() >= min(6, pool_ok.sum()) >= 1 and len(np.unique(d["failure_cause"])) >= 4
     assert [r.contacts for r in ref] == list(d["contacts"].astype(int))
     rns = np.array([r.next_state for r in ref])
     assert np.max(np.abs(ns[ok] - rns[ok])) < 1e-7

@@ -413,6 +413,10 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     text = (out / "report.md").read_text()
     assert "| baseline |" in text and "Resolution study" in text
     assert "Switch study" in text and "| friction_0.6 | friction_mu: 0.6 |" in text
+    # what the designs ask of the hardware, from their diagnostics over Q_V
+    assert "## What the designs ask of the hardware" in text
+    q_v = opt["diagnostics"]["max_friction_ratio"]["Q_V"]
+    assert f"| optimum | {q_v['median_abs']:.3g} / {q_v['max_abs']:.3g} |" in text
 
 
 @pytest.mark.slow

@@ -135,9 +135,9 @@ def diagnostics_markdown(diag: dict[str, dict[str, Any]], sets: tuple[str, ...] 
     for name, d in diag.items():
         if d["unit"] == "code":
             continue
-        if d["unit"] == "flag":
+        if d["unit"] == "flag":  # the share flagged, under each set's "median" column
             lines.append(f"| {name} | share flagged | " + " | ".join(
-                f"{_num(d.get(s, {}).get('share'))} | " for s in sets) + " - |")
+                f"{_num(d.get(s, {}).get('share'))} | -" for s in sets) + " | - |")
             continue
         cells = []
         for s in sets:
