@@ -365,6 +365,8 @@ class Plan:
     sweep_config: SweepConfig
     resolution: tuple[tuple[str, int, RunSpec], ...] = ()  # (label, grid, spec) of the study
     pso: PSOConfig | None = None  # an optimization run (checked; None: no optimization)
+    # the main model on the PSO's fitness grid (pso.grid per axis unless grid_split sets it)
+    fitness: RunSpec | None = None
     switches: tuple[tuple[str, str, RunSpec], ...] = ()  # (label, variant, spec) of the study
 
     @property
@@ -404,12 +406,25 @@ def resolve_plan(cfg: DictConfig) -> Plan:
                 raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
             variants.append(dataclasses.replace(base, params=params))
     pso = _checked_pso(cfg, main[0]) if cfg.pso.enabled else None
+    fitness = fitness_spec(main[0], pso, dict(cfg.grid_split)) if pso is not None else None
     if pso is not None and (compare or sweep.enabled):
         raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
     if pso is not None and switches:
         raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
-                tuple(switches))
+                fitness, tuple(switches))
+
+
+def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:
+    """``spec`` on the PSO's fitness grid: ``pso.grid`` points per axis, unless ``grid_split``
+    sets the axis (e.g. the monoped's 10 x 10 x 40 x 40)."""
+    axes = tuple(dataclasses.replace(a, n=int(split.get(a.name, pso.grid))) for a in spec.axes)
+    n_points = math.prod(a.n for a in axes)
+    if n_points > MAX_POINTS:
+        shape = " x ".join(str(a.n) for a in axes)
+        raise ConfigError(f"pso.grid: the fitness grid {shape} = {n_points:.3g} points is more "
+                          f"than {MAX_POINTS:.0e}")
+    return dataclasses.replace(spec, axes=axes)
 
 
 def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:
@@ -482,9 +497,6 @@ def _checked_pso(cfg: DictConfig, spec: RunSpec) -> PSOConfig:
         raise ConfigError(f"pso.seed: must be >= 0 (got {pso.seed})")
     if not (math.isfinite(pso.tol) and pso.tol >= 0):
         raise ConfigError(f"pso.tol: must be finite and >= 0 (got {pso.tol})")
-    if pso.grid ** len(spec.axes) > MAX_POINTS:
-        raise ConfigError(f"pso.grid: {pso.grid}^{len(spec.axes)} points is more than "
-                          f"{MAX_POINTS:.0e}")
     for label, value in pso.designs.items():
         if len(value) != len(current):
             raise ConfigError(f"pso.designs.{label}: needs {len(current)} values (got {value})")

@@ -127,27 +127,18 @@ def lazy_client(spec: RunSpec) -> Iterator[Callable[[], Any]]:
         yield get
 
 
-def fitness_axes(spec: RunSpec, pso: PSOConfig, config: dict[str, Any]) -> tuple[int, ...]:
-    """Points per axis of the fitness grid: ``pso.grid``, unless ``grid_split`` sets the axis
-    (e.g. the monoped's 10 x 10 x 40 x 40)."""
-    split = config["grid_split"]
-    return tuple(int(split.get(a.name, pso.grid)) for a in spec.axes)
-
-
-def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any],
+def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
              client: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
-    (SPEC §5 keys) and ``control`` entries, and the designs to analyse side by side.
+    and ``control`` entries, and the designs to analyse side by side.
 
-    ``client``: the run's lazily opened Dask client (by default one for this call)."""
+    ``fit``: the model on the fitness grid (``Plan.fitness``); ``client``: the run's lazily
+    opened Dask client (by default one for this call)."""
     t0 = time.perf_counter()
-    fit = dataclasses.replace(spec, axes=tuple(
-        dataclasses.replace(a, n=n) for a, n in zip(spec.axes, fitness_axes(spec, pso, config),
-                                                     strict=True)))
     lo = np.array([b[0] for b in pso.box.values()])
     hi = np.array([b[1] for b in pso.box.values()])
     url = checkpoint_url(fit, pso)
-    saved = None if spec.force else load_checkpoint(url)
+    saved = None if fit.force else load_checkpoint(url)
     state = swarm.SwarmState.from_dict(saved["swarm"]) if saved else None
     book = saved["book"] if saved else {"wall_s": 0.0, "simulated": 0, "reused": 0,
                                         "skipped": 0, "best_per_iteration": []}
@@ -156,7 +147,7 @@ def optimize(spec: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
     with contextlib.ExitStack() as stack:
         if client is None:
-            client = stack.enter_context(lazy_client(spec))
+            client = stack.enter_context(lazy_client(fit))
 
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]

@@ -105,7 +105,7 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
          client: Callable[[], Any]) -> dict[str, Any]:
     optimization = None
     if plan.pso is not None:  # the designs to analyse are known once the swarm has finished
-        optimization = optimize.optimize(plan.main[0], plan.pso, config, client)
+        optimization = optimize.optimize(plan.fitness, plan.pso, config, client)
         plan = design_plan(plan, optimization["designs"])
 
     t0 = time.perf_counter()

@@ -86,6 +86,8 @@ CASES = [
      "integer >= 2"),
     ("pso particles 0", [*OPTIMIZE, "pso.particles=0"], "pso.particles", "must be >= 1"),
     ("pso box lo > hi", [*OPTIMIZE, "pso.box.kij=[1,-1]"], "pso.box.kij", "lo < hi"),
+    ("pso fitness grid too big", [*OPTIMIZE, "pso.grid=400"], "pso.grid",
+     "400 x 400 x 400 x 400 = 2.56e+10 points is more than"),
     ("pso on a scalar parameter", ["model=slip", "pso.enabled=true"], "pso.parameter",
      "no vector parameter"),
     # where it runs

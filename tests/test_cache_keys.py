@@ -111,13 +111,13 @@ def first_key(fn, *args) -> str:
     return caught.value.args[0]
 
 
-def checkpoint(spec, pso) -> str:
+def checkpoint(fit, pso) -> str:
     """The checkpoint URL the optimization uses (``optimize`` stopped right after it)."""
     def stop(fit, p):
         raise _Key(_CHECKPOINT_URL(fit, p))
 
     with mock.patch.object(optimize, "checkpoint_url", stop), pytest.raises(_Key) as caught:
-        optimize.optimize(spec, pso, {})
+        optimize.optimize(fit, pso, {})
     return caught.value.args[0]
 
 
@@ -183,7 +183,7 @@ def keys(cfg: DictConfig) -> Keys:
                                     "operating_point": vars(spec.operating_point),
                                     "tol": spec.transition.tol}]}
     figures = {label: figure_key(spec, label, inputs) for label, inputs in figs.items()}
-    url = checkpoint(spec, plan.pso) if plan.pso is not None else None
+    url = checkpoint(plan.fitness, plan.pso) if plan.pso is not None else None
     return Keys(spec, t, v, robust, threshold, figures, url)
 
 

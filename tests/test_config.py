@@ -6,7 +6,6 @@ import re
 
 import pytest
 from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf
 
 from pipeline.config import ConfigError, resolve, resolve_plan
 from tests.conftest import run_cli
@@ -80,14 +79,13 @@ def test_switch_study_keeps_the_name_of_the_main_row(make_cfg):
 
 
 def test_the_optimization_fitness_grid_follows_the_grid_split(make_cfg):
-    from pipeline import optimize
-
-    cfg = make_cfg("+experiment=optimize", "grid_split=states10_actions40", "pso.grid=6")
-    plan = resolve_plan(cfg)
-    config = OmegaConf.to_container(cfg, resolve=True)
-    plain = OmegaConf.to_container(make_cfg("+experiment=optimize", "pso.grid=6"), resolve=True)
-    assert optimize.fitness_axes(plan.main[0], plan.pso, config) == (10, 10, 40, 40)
-    assert optimize.fitness_axes(plan.main[0], plan.pso, plain) == (6, 6, 6, 6)
+    split = resolve_plan(make_cfg("+experiment=optimize", "grid_split=states10_actions40",
+                                  "pso.grid=6"))
+    plain = resolve_plan(make_cfg("+experiment=optimize", "pso.grid=6"))
+    assert tuple(a.n for a in split.fitness.axes) == (10, 10, 40, 40)
+    assert tuple(a.n for a in plain.fitness.axes) == (6, 6, 6, 6)
+    assert split.fitness.params == split.main[0].params
+    assert resolve_plan(make_cfg("model=monoped", "grid=4")).fitness is None
 
 
 def test_switch_study_plans_every_design_under_every_variant(make_cfg):

@@ -102,7 +102,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     cfg = make_cfg(*TINY, "pso.box.kij=[-3000,3000]", "pso.box.k11=[0,3000]")
     plan = resolve_plan(cfg)
     config = dict(cfg)
-    first = optimize.optimize(plan.main[0], plan.pso, config)
+    first = optimize.optimize(plan.fitness, plan.pso, config)
     p = first["pso"]
     assert p["iterations"] == 5 and p["skipped_not_positive_definite"] > 0
     assert p["evaluations"] == 20 and len(p["best_per_iteration"]) == 5
@@ -116,7 +116,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     np.testing.assert_array_equal(state.fitness[~np.array(pd)], 0.0)
     assert state.iteration == 5 and saved["book"]["best_per_iteration"] == p["best_per_iteration"]
     n = len(evaluated)
-    again = optimize.optimize(plan.main[0], plan.pso, config)
+    again = optimize.optimize(plan.fitness, plan.pso, config)
     assert again["pso"]["status"]["action"] == "reused"
     assert again["pso"]["history"] == p["history"]
     assert len(evaluated) - n == n - n_swarm  # only the control was evaluated again

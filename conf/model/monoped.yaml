@@ -1,7 +1,9 @@
-# Planar monoped (SPEC §9): parameters and axes default to models/monoped.py (Params, AXES).
-# Run it on a small grid: python -m pipeline model=monoped grid=20 (20^4 = 160,000 points).
-# Stiffness [k_v, k11, k22, kij]: model.stiffness=[8100,5000,900,-500]; switches: model.knee,
-# model.rest, model.friction_mu, model.hip_fail_height.
+# Planar monoped (README "The monoped"): parameters and axes default to models/monoped.py
+# (Params, AXES). Run it: python -m pipeline model=monoped grid=20 (20^4 = 160,000 points), or
+# grid_split=states10_actions40 (10 x 10 x 40 x 40). Stiffness [k_v, k11, k22, kij]:
+# model.stiffness=[8100,5000,900,-500]; switches: model.contact, model.friction_mu,
+# model.friction_load, model.max_contacts, model.flight_control, model.knee, model.rest,
+# model.hip_fail_height.
 defaults:
   - monoped_schema
   - override /robust@_global_.robust: box
