@@ -93,7 +93,7 @@ from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
 
 NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
-VERSION = "5"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "6"  # bump whenever results change: part of every monoped transition store's key
 #: per-point diagnostics the transition store keeps beside the map (name -> unit; "code":
 #: an integer code, named in FAILURE_CAUSES; "flag": 0 or 1)
 DIAGNOSTICS = {
@@ -114,9 +114,9 @@ DIAGNOSTICS = {
 FAILURE_CAUSES = {0: "none", 1: "reversal", 2: "body_ground", 3: "knee_ground", 4: "hip_low",
                   5: "knee_flip", 6: "no_flight", 7: "timeout", 8: "slip",
                   9: "pulling_impulse", 10: "max_contacts", 11: "contact_inconsistent",
-                  12: "foot_ground", 13: "liftoff_blocked"}
+                  12: "foot_ground", 13: "liftoff_blocked", 14: "stalled"}
 (_NONE, _C_REVERSAL, _C_BODY, _C_KNEE, _C_HIP, _C_FLIP, _C_NOFLIGHT, _C_TIMEOUT, _C_SLIP,
- _C_PULL, _C_CONTACTS, _C_INCONSISTENT, _C_FOOT, _C_LIFTOFF) = range(14)
+ _C_PULL, _C_CONTACTS, _C_INCONSISTENT, _C_FOOT, _C_LIFTOFF, _C_STALLED) = range(15)
 #: the apex deviation beyond which the leg has not settled (the ``apex_unsettled`` flag):
 #: joint angle [rad], joint rate [rad/s]
 APEX_TOLERANCE = (1.0 * DEG, 0.5)
@@ -130,6 +130,14 @@ KNEE_FLIP = 4  #: the knee angle th_K changed sign in stance
 MONOPED_OUTCOME_NAMES = {**OUTCOME_NAMES, KNEE_FLIP: "knee_flip"}
 OUTCOME_NAMES = MONOPED_OUTCOME_NAMES  # the names the pipeline reports (codes 0-4)
 MAX_PHASE_TIME = 2.0  #: simulated seconds one phase may take before the step counts as a fall
+#: integration steps one apex-to-apex step may take (a normal one takes a few hundred): a
+#: safety net, a step that needs more counts as a fall ("stalled"; none on the paper's grids)
+MAX_STEPS = 50_000
+#: a joint's saturation switch found again after less than this [s] (the torque grazes its
+#: limit, and each mode's event lies at the other's start), this many times in a row, drops
+#: event location for that joint for the rest of the phase: its torque is then clipped
+#: (mode 2), the same law without a located kink
+GRAZE_TIME, GRAZE_REPEATS = 1e-12, 3
 #: the ground below a foot that left it: its height there, less this [m] (the pinned foot
 #: drifts by ~1e-12 m, and a foot that left the ground starts exactly on it)
 FOOT_TOLERANCE = 1e-9
@@ -902,7 +910,12 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
     G0 = _guards(z, f, w, C, U)
     fa = f  # the contact force at the step's start
     t_phase = 0.0
+    n_steps, grazes = 0, 0
     while code < 0:
+        n_steps += 1
+        if n_steps > MAX_STEPS:
+            code, cause = FALL, _C_STALLED
+            break
         hs = h
         z1 = _rk(z, k0, hs, C, U)
         k1, f, w = _deriv(z1, C, U)
@@ -1014,7 +1027,9 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 lo = min(fa[1], f[1], fym)
                 fmin = lo if fmin != fmin else min(fmin, lo)
         torque = max(torque, abs(w[0]), abs(w[1]))
-        if U[4] != 0.0 or U[5] != 0.0:
+        lim = C[_CTAU]
+        if ((U[4] != 0.0 and (U[4] != 2.0 or abs(w[0]) >= lim))
+                or (U[5] != 0.0 and (U[5] != 2.0 or abs(w[1]) >= lim))):
             sat_t += s
         t_phase += s
         t += s
@@ -1026,13 +1041,17 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             break
         z, k0, G0, fa = z1, k1, G1, f
         if first < 0:
+            grazes = 0
             continue
         if first == G_SAT0 or first == G_SAT1:
+            grazes = grazes + 1 if s < GRAZE_TIME else 0
             s0, s1 = U[4], U[5]  # enter saturation on the raw torque's side, or leave it
             if first == G_SAT0:
-                s0 = (1.0 if w[0] > 0.0 else -1.0) if s0 == 0.0 else 0.0
+                s0 = 2.0 if grazes >= GRAZE_REPEATS else (
+                    (1.0 if w[0] > 0.0 else -1.0) if s0 == 0.0 else 0.0)
             else:
-                s1 = (1.0 if w[1] > 0.0 else -1.0) if s1 == 0.0 else 0.0
+                s1 = 2.0 if grazes >= GRAZE_REPEATS else (
+                    (1.0 if w[1] > 0.0 else -1.0) if s1 == 0.0 else 0.0)
             U = (U[0], U[1], U[2], U[3], s0, s1, U[6])
             k0, f, w = _deriv(z, C, U)
             G0 = _guards(z, f, w, C, U)
@@ -1040,7 +1059,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 G0 = _replace(G0, first, 1e-300)  # torque grazed the limit, may leave at once
             fa = f
             continue
-        t_phase = 0.0
+        t_phase, grazes = 0.0, 0
         ph = U[0]
         if ph == FLIGHT2:  # apex
             n_log = _log_event(log, n_log, 4.0, t, z, 0.0, 0.0)

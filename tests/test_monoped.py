@@ -358,6 +358,24 @@ def test_max_contacts_ends_a_step():
     assert [e["kind"] for e in tr["events"]] == ["touchdown", "detach", "failure"]
 
 
+def test_a_torque_grazing_its_limit_does_not_stall_the_step():
+    """A design of the PSO's wider box whose hip torque grazes 2000 Nm in stance 2: each
+    saturation mode's switch lay at the other's start, and the step toggled between them at
+    1e-17 s per switch for ever (it hung a PSO run). The joint is now clipped without event
+    location after GRAZE_REPEATS such switches; the step ends as the scipy reference's does."""
+    params = dataclasses.replace(P, stiffness=(7111.542355427599, 4219.811182809181,
+                                               25164.32606158837, 6834.47284908588))
+    point = (1.1342105263157896, 3.0, 0.0, 1.4736842105263157)  # a node of the 20^4 grid
+    tr = mp.trace(params, point)
+    ref = Step(params)(*point)
+    assert tr["outcome"] == ref.outcome == FALL
+    assert tr["events"][-1]["cause"] == ref.cause == "liftoff_blocked"
+    assert [e["kind"] for e in tr["events"]] == [
+        "touchdown", "detach", "touchdown", "bottom", "liftoff", "failure"]
+    assert tr["contacts"] == ref.contacts == 2
+    assert mp.MAX_STEPS >= 10_000 and mp.FAILURE_CAUSES[14] == "stalled"
+
+
 def test_flight2_foot_below_the_ground_is_a_fall():
     """The paper's optimum with the PD reading: the foot swings into the ground after liftoff
     (a crossing located in flight 2) or at the liftoff itself (the flight torques push it
