@@ -28,6 +28,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from models.base import Axis
+from pipeline.derived import StoreContext
 
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
 STORE_PROBE_TIMEOUT_S = 5.0  # a store root that does not answer the write probe in this time
@@ -246,6 +247,11 @@ class RunSpec:
     @property
     def module(self) -> ModuleType:
         return importlib.import_module(f"models.{self.model}")
+
+    @property
+    def stores(self) -> StoreContext:
+        """Where this run's stores live, and whether it may reuse them."""
+        return StoreContext(self.store_root, self.model, self.force)
 
 
 def resolve(cfg: DictConfig) -> RunSpec:

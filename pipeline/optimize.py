@@ -31,11 +31,12 @@ import numpy as np
 
 from pipeline import cache, transition_store, viable_store
 from pipeline.config import PSOConfig, RunSpec
+from pipeline.derived import Status, ensure
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages import pso as swarm
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import compute_transition_stores, plan_transition_store
-from pipeline.viable_store import ensure_viable_store
+from pipeline.viable_store import ViableStage
 
 log = logging.getLogger("pipeline")
 
@@ -72,9 +73,8 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
         if client is None:
             client = stack.enter_context(lazy_client(specs[0]))
         compute_transition_stores(unique, specs[0].cluster, False, client)
-        out = [ensure_viable_store(spec, MapBlocks(plan.ref, Grid(spec.axes),
-                                                   spec.blocks.points, client),
-                                   config)[0].hypervolume
+        out = [ensure(ViableStage(MapBlocks(plan.ref, Grid(spec.axes), spec.blocks.points,
+                                            client), config), spec.stores)[0].hypervolume
                for spec, plan in zip(specs, plans, strict=True)]
     return out, {"stores": len(unique), "reused": reused}
 
@@ -177,12 +177,11 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
     wall = book["wall_s"]
     evaluations = state.iteration * pso.particles
-    status = {"action": "reused" if resumed_at == state.iteration and saved else
-              "resumed" if saved else "computed",
-              "why": f"checkpoint {url}" + (f" at iteration {resumed_at}" if saved else ""),
-              "seconds": time.perf_counter() - t0}
-    log.info("stage pso: %s in %.2f s (%d iterations, best %.4f)", status["action"],
-             status["seconds"], state.iteration, state.global_fitness)
+    status = Status.since(t0, "reused" if resumed_at == state.iteration and saved else
+                          "resumed" if saved else "computed",
+                          f"checkpoint {url}" + (f" at iteration {resumed_at}" if saved else ""))
+    log.info("stage pso: %s in %.2f s (%d iterations, best %.4f)", status.action,
+             status.seconds, state.iteration, state.global_fitness)
     report = {
         "best_params": best, "best_fitness": float(state.global_fitness),
         "iterations": state.iteration, "converged": bool(state.converged),
@@ -194,7 +193,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
         "evaluations_per_minute": evaluations / (wall / 60.0) if wall > 0 else None,
         "grid": {a.name: a.n for a in fit.axes}, "box": dict(pso.box),
         "particles": pso.particles, "seed": pso.seed, "tol": pso.tol, "max_iter": pso.max_iter,
-        "checkpoint": url, "status": status,
+        "checkpoint": url, "status": status.as_dict(),
     }
     return {"pso": report, "control": control,
             "designs": {**{k: list(v) for k, v in pso.designs.items()}, "pso_optimum": best}}

@@ -13,14 +13,16 @@ box computed before it that it contains (Q_R shrinks as the box grows).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
+import zarr
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.config import RunSpec
+from pipeline.derived import Status, StoreContext, content_ref, ensure
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
@@ -35,19 +37,24 @@ THRESHOLD_STAGE = "threshold"
 THRESHOLD_VERSION = "2"  # 2: the margin K of every state beside the threshold
 
 
-def robust_ref(spec: RunSpec, viable: StoreRef, mode: Mode, eta: tuple[float, ...]) -> StoreRef:
+def _robust_content(viable: StoreRef, mode: Mode, widths: tuple[int, ...]) -> dict[str, Any]:
+    return {"viable": viable.key, "mode": mode, "half_widths": list(widths)}
+
+
+def _threshold_content(viable: StoreRef, mode: Mode) -> dict[str, Any]:
+    return {"viable": viable.key, "mode": mode}
+
+
+def robust_ref(at: StoreContext, grid: Grid, viable: StoreRef, mode: Mode,
+               eta: tuple[float, ...]) -> StoreRef:
     """The robust store of one mode and noise box (keyed by the noise box's grid nodes)."""
-    widths = half_widths(eta, tuple(a.spacing for a in Grid(spec.axes).action_axes))
-    key = cache.store_key(STAGE, VERSION, {"viable": viable.key, "mode": mode,
-                                           "half_widths": list(widths)})
-    return cache.store_ref(spec.store_root, STAGE, spec.model, key)
+    widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
+    return content_ref(STAGE, VERSION, _robust_content(viable, mode, widths), at)
 
 
-def threshold_ref(spec: RunSpec, viable: StoreRef, mode: Mode) -> StoreRef:
+def threshold_ref(at: StoreContext, viable: StoreRef, mode: Mode) -> StoreRef:
     """The margin and threshold store of one mode."""
-    key = cache.store_key(THRESHOLD_STAGE, THRESHOLD_VERSION, {"viable": viable.key,
-                                                               "mode": mode})
-    return cache.store_ref(spec.store_root, THRESHOLD_STAGE, spec.model, key)
+    return content_ref(THRESHOLD_STAGE, THRESHOLD_VERSION, _threshold_content(viable, mode), at)
 
 
 @dataclass(frozen=True)
@@ -61,15 +68,16 @@ class RobustLevel:
     s_r: np.ndarray  #: S_R = proj(Q_R), bool, state shape
     q_r_count: int  #: |Q_R|
     iterations: int  #: of its fixed point, from its start (0: one pass from the margin)
-    reused: bool
+    #: Q_R as the map's blocks when computed by this run (None when read back)
+    q_r: list[Any] | None = field(default=None, repr=False, compare=False)
 
 
 class SetSource:
     """Q_V of one map as blocks, made from its corners and S_V on first use (Q_V =
     lookup(S_V) exactly: a failing pair looks up nothing)."""
 
-    def __init__(self, blocks: MapBlocks, viable: ViableResult, q_v: list[Any] | None) -> None:
-        self.blocks, self.viable, self._q_v = blocks, viable, q_v
+    def __init__(self, blocks: MapBlocks, viable: ViableResult) -> None:
+        self.blocks, self.viable, self._q_v = blocks, viable, viable.q_v
 
     @property
     def q_v(self) -> list[Any]:
@@ -79,87 +87,135 @@ class SetSource:
         return self._q_v
 
 
-def robust_level(spec: RunSpec, source: SetSource, mode: Mode, eta: tuple[float, ...],
-                 warm: list[Any] | None, config: dict[str, Any],
-                 margin: np.ndarray | None = None) -> tuple[RobustLevel, list[Any] | None]:
-    """Reuse or compute Q_R / S_R of one mode and noise box: in one pass from the mode's
-    ``margin`` if the box has the same number of nodes on every axis, else as a fixed point
-    from ``warm`` (a superset of its Q_R within Q_V; None: Q_V). Returns the level and its Q_R
-    blocks when computed."""
-    grid = Grid(spec.axes)
-    widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
-    ref = robust_ref(spec, source.viable.ref, mode, eta)
-    if cache.is_usable(ref.url) and not spec.force:
+@dataclass(frozen=True, eq=False)
+class RobustLevelStage:
+    """Q_R of one mode and noise box: in one pass from the mode's ``margin`` (S_R = {K >= m})
+    if the box has the same number of nodes m on every axis, else the greatest fixed point
+    from ``warm`` (a superset of Q_R within Q_V; None: Q_V)."""
+
+    source: SetSource
+    mode: Mode
+    eta: tuple[float, ...]
+    config: dict[str, Any]  #: the run's resolved config (recorded in the store)
+    warm: list[Any] | None = None
+    margin: np.ndarray | None = None
+
+    name: ClassVar[str] = STAGE
+    version: ClassVar[str] = VERSION
+
+    @property
+    def grid(self) -> Grid:
+        return self.source.blocks.grid
+
+    @property
+    def widths(self) -> tuple[int, ...]:
+        return half_widths(self.eta, tuple(a.spacing for a in self.grid.action_axes))
+
+    def content(self) -> dict[str, Any]:
+        return _robust_content(self.source.viable.ref, self.mode, self.widths)
+
+    def compute(self, ref: StoreRef) -> RobustLevel:
+        source, blocks, widths = self.source, self.source.blocks, self.widths
+        if self.margin is not None and len(set(widths)) == 1:
+            q_r, s_r = robust_from_margin(blocks.ex, blocks.corners, source.q_v, self.margin,
+                                          widths, self.mode)
+            iterations = 0
+        else:
+            q_r, s_r, iterations = robust_blocks(
+                blocks.ex, blocks.rows, blocks.corners, source.q_v,
+                source.q_v if self.warm is None else self.warm, widths, self.grid.n_state,
+                self.mode)
+        return RobustLevel(ref, self.mode, self.eta, widths, s_r, total(blocks.ex, q_r),
+                           iterations, q_r)
+
+    def layout(self, r: RobustLevel) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
+        grid = self.grid
+        arrays = {name: a for name, (a, _) in coordinate_specs(grid).items()}
+        arrays["Q_R"] = ArraySpec(list(grid.names), grid.shape, "bool",
+                                  self.source.blocks.chunks(),
+                                  {"description": f"Q_R ({r.mode}): robust pairs"})
+        arrays["S_R"] = ArraySpec([a.name for a in grid.state_axes], r.s_r.shape, "bool",
+                                  attrs={"description": f"S_R = proj(Q_R) ({r.mode})"})
+        attrs = {"mode": r.mode, "half_widths": list(r.half_widths), "eta": list(r.eta),
+                 "eta_units": [a.unit for a in grid.action_axes],
+                 "iterations": r.iterations, "Q_R": r.q_r_count,
+                 "upstream": {"viable": self.source.viable.ref.url}, "config": self.config}
+        return arrays, attrs
+
+    def write(self, group: zarr.Group, ref: StoreRef, r: RobustLevel) -> None:
+        for name, (_, values) in coordinate_specs(self.grid).items():
+            group[name][...] = values
+        group["S_R"][...] = r.s_r
+        self.source.blocks.write(r.q_r, ref.url, "Q_R")
+
+    def read(self, ref: StoreRef) -> RobustLevel:
         g = cache.open_group(ref.url)
-        return RobustLevel(ref, mode, eta, widths, g["S_R"][...], int(g.attrs["Q_R"]),
-                           int(g.attrs["iterations"]), True), None
-    blocks = source.blocks
-    if margin is not None and len(set(widths)) == 1:
-        q_r, s_r = robust_from_margin(blocks.ex, blocks.corners, source.q_v, margin, widths,
-                                      mode)
-        iterations = 0
-    else:
-        q_r, s_r, iterations = robust_blocks(blocks.ex, blocks.rows, blocks.corners,
-                                             source.q_v, source.q_v if warm is None else warm,
-                                             widths, grid.n_state, mode)
-    level = RobustLevel(ref, mode, eta, widths, s_r, total(blocks.ex, q_r), iterations, False)
-    sdims = [a.name for a in grid.state_axes]
-    coords = coordinate_specs(grid)
-    arrays = {name: a for name, (a, _) in coords.items()}
-    arrays["Q_R"] = ArraySpec(list(grid.names), grid.shape, "bool", blocks.chunks(),
-                              {"description": f"Q_R ({mode}): robust pairs"})
-    arrays["S_R"] = ArraySpec(sdims, s_r.shape, "bool",
-                              attrs={"description": f"S_R = proj(Q_R) ({mode})"})
-    attrs = {"model": spec.model, "mode": mode, "half_widths": list(widths), "eta": list(eta),
-             "eta_units": [a.unit for a in grid.action_axes], "iterations": iterations,
-             "Q_R": level.q_r_count, "upstream": {"viable": source.viable.ref.url},
-             "config": config}
-    with cache.derived_store(ref, arrays, attrs) as group:
-        if group is not None:
-            for name, (_, values) in coords.items():
-                group[name][...] = values
-            group["S_R"][...] = s_r
-            blocks.write(q_r, ref.url, "Q_R")
-    return level, q_r
+        return RobustLevel(ref, self.mode, self.eta, self.widths, g["S_R"][...],
+                           int(g.attrs["Q_R"]), int(g.attrs["iterations"]))
 
 
-def ensure_margin(spec: RunSpec, source: SetSource, mode: Mode
-                  ) -> tuple[np.ndarray, dict[str, Any], bool]:
-    """Reuse or compute the robustness margin K of ``mode`` (per state: the largest number of
-    action nodes per side of the noise box under which it is in S_R; -1 off S_V) and the noise
-    threshold, its maximum, in the action axis' unit: (K, threshold, reused)."""
-    grid = Grid(spec.axes)
-    ref = threshold_ref(spec, source.viable.ref, mode)
-    if cache.is_usable(ref.url) and not spec.force:
+@dataclass(frozen=True)
+class Margin:
+    """The robustness margin K of one mode and its noise threshold."""
+
+    margin: np.ndarray  #: per state: the largest m with the state in S_R(m nodes); -1 off S_V
+    threshold: dict[str, Any]  #: the threshold max K, in nodes and in the action axes' units
+
+
+@dataclass(frozen=True, eq=False)
+class MarginStage:
+    """K(s) = max {m : s in S_R(m nodes per side on every action axis)}, and the noise
+    threshold max_s K(s) (in the action axis' unit)."""
+
+    source: SetSource
+    mode: Mode
+    block_points: int
+
+    name: ClassVar[str] = THRESHOLD_STAGE
+    version: ClassVar[str] = THRESHOLD_VERSION
+
+    def content(self) -> dict[str, Any]:
+        return _threshold_content(self.source.viable.ref, self.mode)
+
+    def compute(self, ref: StoreRef) -> Margin:
+        source, blocks = self.source, self.source.blocks
+        grid = blocks.grid
+        margin, iterations = margin_blocks(blocks.ex, blocks.rows, blocks.corners, source.q_v,
+                                           source.viable.s_v, grid.shape[grid.n_state:],
+                                           self.mode, source.viable.viable_actions,
+                                           self.block_points)
+        t = threshold_from_margin(margin, iterations)
+        spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing
+        result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
+                  "first_empty": t.first_empty * spacing, "last_nonempty_nodes": t.last_nonempty,
+                  "first_empty_nodes": t.first_empty, "spacing": spacing,
+                  "unit": grid.action_axes[0].unit, "margin_iterations": t.iterations,
+                  # several action axes: the same number of nodes on each, in each axis' unit
+                  "last_nonempty_per_axis": None if t.last_nonempty is None else {
+                      a.name: t.last_nonempty * a.spacing for a in grid.action_axes}}
+        return Margin(margin, result)
+
+    def layout(self, r: Margin) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
+        grid = self.source.blocks.grid
+        coords = coordinate_specs(grid)
+        arrays = {a.name: coords[a.name][0] for a in grid.state_axes}
+        arrays["margin"] = ArraySpec([a.name for a in grid.state_axes], r.margin.shape, "int32",
+                                     attrs={"description": f"robustness margin K ({self.mode}): "
+                                            "the largest m with the state in S_R(m nodes per "
+                                            "side on every action axis); -1 off S_V"})
+        attrs = {"mode": self.mode, "threshold": r.threshold,
+                 "upstream": {"viable": self.source.viable.ref.url}}
+        return arrays, attrs
+
+    def write(self, group: zarr.Group, ref: StoreRef, r: Margin) -> None:
+        coords = coordinate_specs(self.source.blocks.grid)
+        for a in self.source.blocks.grid.state_axes:
+            group[a.name][...] = coords[a.name][1]
+        group["margin"][...] = r.margin
+
+    def read(self, ref: StoreRef) -> Margin:
         g = cache.open_group(ref.url)
-        return g["margin"][...], dict(g.attrs["threshold"]), True
-    blocks = source.blocks
-    margin, iterations = margin_blocks(blocks.ex, blocks.rows, blocks.corners, source.q_v,
-                                       source.viable.s_v, grid.shape[grid.n_state:], mode,
-                                       source.viable.viable_actions, spec.blocks.points)
-    t = threshold_from_margin(margin, iterations)
-    spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing
-    result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
-              "first_empty": t.first_empty * spacing, "last_nonempty_nodes": t.last_nonempty,
-              "first_empty_nodes": t.first_empty, "spacing": spacing,
-              "unit": grid.action_axes[0].unit, "margin_iterations": t.iterations,
-              # several action axes: the same number of nodes on each, in each axis' unit
-              "last_nonempty_per_axis": None if t.last_nonempty is None else {
-                  a.name: t.last_nonempty * a.spacing for a in grid.action_axes}}
-    coords = coordinate_specs(grid)
-    arrays = {a.name: coords[a.name][0] for a in grid.state_axes}
-    arrays["margin"] = ArraySpec([a.name for a in grid.state_axes], margin.shape, "int32",
-                                 attrs={"description": f"robustness margin K ({mode}): the "
-                                        "largest m with the state in S_R(m nodes per side "
-                                        "on every action axis); -1 off S_V"})
-    attrs = {"model": spec.model, "mode": mode, "threshold": result,
-             "upstream": {"viable": source.viable.ref.url}}
-    with cache.derived_store(ref, arrays, attrs) as group:
-        if group is not None:
-            for a in grid.state_axes:
-                group[a.name][...] = coords[a.name][1]
-            group["margin"][...] = margin
-    return margin, result, False
+        return Margin(g["margin"][...], dict(g.attrs["threshold"]))
 
 
 @dataclass
@@ -167,46 +223,51 @@ class RobustResults:
     rows: list[dict[str, Any]]  #: one per (mode, eta): sizes and the store
     thresholds: dict[str, dict[str, Any]]  #: per mode
     sets: dict[tuple[str, Any], RobustLevel]  #: per (mode, eta) (eta: a float, or a box)
-    status: dict[str, Any]
+    status: Status
 
 
-def robust_levels(spec: RunSpec, source: SetSource, mode: Mode,
+def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
                   boxes: list[tuple[float, ...]], config: dict[str, Any],
-                  margin: np.ndarray | None = None) -> list[RobustLevel]:
+                  margin: np.ndarray | None = None) -> list[tuple[RobustLevel, Status]]:
     """The levels of one mode (in the order given): from the margin where it covers the box,
-    the others from small to large boxes."""
-    spacing = tuple(a.spacing for a in Grid(spec.axes).action_axes)
+    the others from small to large boxes, each warm-started from the Q_R of the largest box
+    computed before it that it contains (Q_R shrinks as the box grows)."""
+    spacing = tuple(a.spacing for a in source.blocks.grid.action_axes)
     order = sorted(range(len(boxes)), key=lambda i: half_widths(boxes[i], spacing))
     done: list[tuple[tuple[int, ...], list[Any]]] = []  # computed Q_R blocks by half-widths
-    out: dict[int, RobustLevel] = {}
+    out: dict[int, tuple[RobustLevel, Status]] = {}
     for i in order:
         widths = half_widths(boxes[i], spacing)
         inside = [(w, q) for w, q in done if all(a <= b for a, b in zip(w, widths, strict=True))]
         warm = max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None
-        out[i], q_r = robust_level(spec, source, mode, boxes[i], warm, config, margin)
-        if q_r is not None:
+        level, status = ensure(RobustLevelStage(source, mode, boxes[i], config, warm, margin),
+                               at)
+        out[i] = level, status
+        if level.q_r is not None:
             done = [(w, q) for w, q in done if not all(  # keep only what may still warm
-                a <= b for a, b in zip(w, widths, strict=True))] + [(widths, q_r)]
+                a <= b for a, b in zip(w, widths, strict=True))] + [(widths, level.q_r)]
     return [out[i] for i in range(len(boxes))]
 
 
 def robust_stage(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
     """All configured noise levels and modes, and the thresholds."""
     t0 = time.perf_counter()
-    grid = Grid(spec.axes)
+    grid = source.blocks.grid
     rows, by_level = [], {}
     n_q, n_s = source.viable.counts["Q"], source.viable.counts["S"]
     boxes = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
     spacing = tuple(a.spacing for a in grid.action_axes)
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
-    levels, thresholds, reused, total_stores = [], {}, 0, 0
+    levels, thresholds, statuses = [], {}, []
     for mode in spec.robust.modes:
         margin = None
         if spec.robust.threshold or even:  # the margin: every even box in one pass each
-            margin, thresholds[mode], was_reused = ensure_margin(spec, source, mode)
-            reused += was_reused
-            total_stores += 1
-        levels += robust_levels(spec, source, mode, boxes, config, margin)
+            m, status = ensure(MarginStage(source, mode, spec.blocks.points), spec.stores)
+            margin, thresholds[mode] = m.margin, m.threshold
+            statuses.append(status)
+        done = robust_levels(spec.stores, source, mode, boxes, config, margin)
+        levels += [lv for lv, _ in done]
+        statuses += [st for _, st in done]
     if not spec.robust.threshold:
         thresholds = {}
     for lv in levels:
@@ -222,10 +283,8 @@ def robust_stage(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Ro
             row.update({"eta": list(lv.eta), "eta_units": [a.unit for a in grid.action_axes],
                         "half_widths": list(lv.half_widths)})
         rows.append(row)
-    reused += sum(lv.reused for lv in levels)
-    total_stores += len(levels)
-    action = "reused" if total_stores and reused == total_stores else "computed"
-    why = (f"{reused} of {total_stores} stores reused" if total_stores
+    reused = sum(st.action == "reused" for st in statuses)
+    action = "reused" if statuses and reused == len(statuses) else "computed"
+    why = (f"{reused} of {len(statuses)} stores reused" if statuses
            else "no noise levels configured")
-    return RobustResults(rows, thresholds, by_level,
-                         {"action": action, "why": why, "seconds": time.perf_counter() - t0})
+    return RobustResults(rows, thresholds, by_level, Status.since(t0, action, why))

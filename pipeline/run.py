@@ -25,8 +25,9 @@ from models.base import OUTCOME_NAMES
 from pipeline import cache, figure_cache, optimize
 from pipeline.cache import StoreRef
 from pipeline.config import Plan, RunSpec, resolution_specs, resolve_plan
+from pipeline.derived import Status, ensure
 from pipeline.map_blocks import MapBlocks, read_decimated
-from pipeline.robust_store import RobustResults, SetSource, robust_level, robust_ref, robust_stage
+from pipeline.robust_store import RobustLevelStage, RobustResults, SetSource, robust_stage
 from pipeline.stages import bifurcation, comparison, comparison_figures, figures, report
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
@@ -39,7 +40,7 @@ from pipeline.transition_store import (
     plan_transition_store,
     show_progress,
 )
-from pipeline.viable_store import ViableResult, ensure_viable_store, read_viable, viable_ref
+from pipeline.viable_store import ViableResult, ViableStage
 
 log = logging.getLogger("pipeline")
 
@@ -53,13 +54,13 @@ def output_dir() -> Path:
     return Path.cwd()
 
 
-def _log_stage(stage: str, status: dict[str, Any], model: str = "") -> None:
+def _log_stage(stage: str, status: Status, model: str = "") -> None:
     extra = ""
-    if status.get("chunks_total"):
-        extra = f", {status['chunks_computed']}/{status['chunks_total']} chunks"
+    if status.chunks_total:
+        extra = f", {status.chunks_computed}/{status.chunks_total} chunks"
     where = f" [{model}]" if model else ""
-    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status["action"],
-             status["seconds"], status["why"], extra)
+    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status.action, status.seconds,
+             status.why, extra)
 
 
 @dataclass
@@ -205,8 +206,7 @@ def comparison_stage(results: list[ModelResult], out: Path) -> dict[str, Any]:
     if ref.fixed is not None:
         bifurcation_figure(ref, out)
     robust_figures(results, out)
-    _log_stage("comparison", {"action": "computed", "why": "from the models' stores",
-                              "seconds": time.perf_counter() - t0})
+    _log_stage("comparison", Status.since(t0, "computed", "from the models' stores"))
     return ours
 
 
@@ -221,9 +221,8 @@ def kernel_comparison_stage(results: list[ModelResult], out: Path) -> dict[str, 
                       "stiffness": list(getattr(r.spec.params, "stiffness", ())) or None,
                       "operating_point": r.report.get("operating_point")} for r in results}
     drawn = kernel_figure(results, out)
-    _log_stage("comparison", {"action": "reused" if drawn[1] else "computed",
-                              "why": "from the designs' stores", "seconds":
-                              time.perf_counter() - t0})
+    _log_stage("comparison", Status.since(t0, "reused" if drawn[1] else "computed",
+                                          "from the designs' stores"))
     return ours
 
 
@@ -314,29 +313,30 @@ def resolution_markdown(study: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _transition_status(plan: TransitionPlan, seconds: float) -> dict[str, Any]:
-    return {"action": "computed" if plan.todo else "reused", "why": plan.why,
-            "seconds": seconds, "chunks_computed": len(plan.todo), "chunks_total": plan.total}
+def _transition_status(plan: TransitionPlan, seconds: float) -> Status:
+    return Status("computed" if plan.todo else "reused", plan.why, seconds,
+                  chunks_computed=len(plan.todo), chunks_total=plan.total)
 
 
-def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: dict[str, Any],
+def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: Status,
                   config: dict[str, Any], out: Path, t_start: float,
                   client: Callable[[], Any], figures_here: bool = True) -> ModelResult:
     """Everything downstream of one model's transition store; writes its report and (unless
     a comparison draws them side by side) its figures."""
     out.mkdir(parents=True, exist_ok=True)
-    stages: dict[str, dict[str, Any]] = {"transition": status}
+    stages: dict[str, Status] = {"transition": status}
     _log_stage("transition", status, spec.model)
     ref = tplan.ref
     grid = Grid(spec.axes)
     # the map's blocks live (on the workers) until this function returns
     blocks = MapBlocks(ref, grid, spec.blocks.points, client)
-    viable, q_v, stages["viable"] = ensure_viable_store(spec, blocks, config)
+    viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
     _log_stage("viable", stages["viable"], spec.model)
-    robust = robust_stage(spec, SetSource(blocks, viable, q_v), config)
+    robust = robust_stage(spec, SetSource(blocks, viable), config)
     stages["robust"] = robust.status
     _log_stage("robust", stages["robust"], spec.model)
-    del blocks, q_v
+    viable = dataclasses.replace(viable, q_v=None)  # the map's blocks are released here
+    del blocks
 
     result = ModelResult(label, spec, grid, ref, viable, robust, None, None, None, {})
     bif = None
@@ -361,19 +361,19 @@ def analyse_model(label: str, spec: RunSpec, tplan: TransitionPlan, status: dict
         if robust.rows and len(grid.axes) == 2:
             drawn += robust_figures([result], out)
         reused = sum(r for _, r in drawn)
-        stages["figures"] = {"action": "reused" if drawn and reused == len(drawn) else
-                             "computed" if drawn else "none for this model",
-                             "why": f"{reused} of {len(drawn)} figures cached",
-                             "seconds": time.perf_counter() - t0,
-                             "files": [p for paths, _ in drawn for p in paths]}
-        _log_stage("figures", stages["figures"], spec.model)
+        status = Status.since(t0, "reused" if drawn and reused == len(drawn) else
+                              "computed" if drawn else "none for this model",
+                              f"{reused} of {len(drawn)} figures cached",
+                              files=tuple(p for paths, _ in drawn for p in paths))
+        result.report["stages"]["figures"] = status.as_dict()
+        _log_stage("figures", status, spec.model)
     if bif is not None:
         result.report["bifurcation"] = bif
     _write_report(result.report, out, t_start)
     return result
 
 
-def _model_report(result: ModelResult, stages: dict[str, Any]) -> dict[str, Any]:
+def _model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, Any]:
     """report.json of one model (SPEC §5 keys)."""
     spec, viable, robust = result.spec, result.viable, result.robust
     counts = viable.counts
@@ -392,7 +392,7 @@ def _model_report(result: ModelResult, stages: dict[str, Any]) -> dict[str, Any]
         "viable_iterations": viable.iterations,
         "robust": robust.rows,
         "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
-        "stages": stages,
+        "stages": {name: status.as_dict() for name, status in stages.items()},
         "paper": {"published": report.published(spec.model, spec.params),
                   "ours": report.ours(spec.model, counts, robust.thresholds)},
     }
@@ -464,7 +464,7 @@ def _map_title(spec: RunSpec) -> str:
 
 
 def operating_point_stage(spec: RunSpec, grid: Grid, viable: ViableResult
-                          ) -> tuple[OperatingPoint, dict[str, Any]]:
+                          ) -> tuple[OperatingPoint, Status]:
     """Fixed-point action at the configured state, the inset grid and the noisy actions (a
     few thousand model steps: cheap, not cached)."""
     t0 = time.perf_counter()
@@ -477,8 +477,8 @@ def operating_point_stage(spec: RunSpec, grid: Grid, viable: ViableResult
 
     op = operating_point(step, state, [a.si_values() for a in grid.action_axes], eta,
                          cfg.samples, cfg.seed, cfg.inset_points)
-    return op, {"action": "computed", "why": "root finding and samples on the model (cheap, "
-                "not cached)", "seconds": time.perf_counter() - t0}
+    return op, Status.since(t0, "computed",
+                            "root finding and samples on the model (cheap, not cached)")
 
 
 def operating_point_summary(r: ModelResult) -> dict[str, Any]:
@@ -533,15 +533,16 @@ def resolution_stage(plan: Plan, results: list[ModelResult], plans: list[Transit
     table: dict[str, dict[int, float]] = {r.label: {} for r in results}
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for (label, g, spec), tplan in zip(plan.resolution, plans, strict=True):
-        viable, _, _ = ensure_viable_store(
-            spec, MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config)
+        viable, _ = ensure(ViableStage(
+            MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config),
+            spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url
-    status = {"action": "computed", "why": f"{len(plan.resolution)} maps (cached stores)",
-              "seconds": time.perf_counter() - t0}
+    status = Status.since(t0, "computed", f"{len(plan.resolution)} maps (cached stores)")
     _log_stage("resolution", status)
     return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
-            "stores": {k: [v[g] for g in grids] for k, v in stores.items()}, "status": status}
+            "stores": {k: [v[g] for g in grids] for k, v in stores.items()},
+            "status": status.as_dict()}
 
 
 def switch_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionPlan],
@@ -554,20 +555,20 @@ def switch_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionP
     for r in results:
         rows["default"][r.label] = _switch_row(r.spec, r.viable, r.transition)
     for (label, variant, spec), tplan in zip(plan.switches, plans, strict=True):
-        viable, _, _ = ensure_viable_store(
-            spec, MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config)
+        viable, _ = ensure(ViableStage(
+            MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config),
+            spec.stores)
         rows.setdefault(variant, {})[label] = _switch_row(spec, viable, tplan.ref)
     first = results[0].label
     for by in rows.values():
         base = by[first]["hypervolume"]
         for row in by.values():
             row["ratio"] = row["hypervolume"] / base if base else None
-    status = {"action": "computed", "why": f"{len(plan.switches)} maps (cached stores)",
-              "seconds": time.perf_counter() - t0}
+    status = Status.since(t0, "computed", f"{len(plan.switches)} maps (cached stores)")
     _log_stage("switches", status)
     changes = config["switches"]["variants"]
     return {"ratio_to": first, "variants": {"default": {}, **changes}, "rows": rows,
-            "status": status}
+            "status": status.as_dict()}
 
 
 def _switch_row(spec: RunSpec, viable: ViableResult, transition: StoreRef) -> dict[str, Any]:
@@ -644,7 +645,7 @@ def switch_markdown(study: dict[str, Any]) -> str:
 
 
 def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]
-                      ) -> tuple[bifurcation.FixedPoints, dict[str, Any], dict[str, Any]]:
+                      ) -> tuple[bifurcation.FixedPoints, dict[str, Any], Status]:
     """Period-1 fixed points of the passive map per action column (root finding on the model
     itself), their stability, and basins of attraction on the grid (``basin`` on the figure
     grid of ``steps``). Columns are independent, so the map is read in blocks of columns."""
@@ -673,9 +674,8 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int
                "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
                "basin_points": basin_points, "basin": np.concatenate(basin, axis=1)}
-    status = {"action": "computed", "why": "root finding on the model (cheap, not cached)",
-              "seconds": time.perf_counter() - t0}
-    return fp, summary, status
+    return fp, summary, Status.since(t0, "computed",
+                                     "root finding on the model (cheap, not cached)")
 
 
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
@@ -719,18 +719,13 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
     sw = plan.sweep_config
     rows, reused = [], 0
     for spec, tplan in zip(plan.sweep, plans, strict=True):
-        vref = viable_ref(spec, tplan.ref)
-        rref = robust_ref(spec, vref, sw.mode, (sw.eta_deg,))
-        if cache.is_usable(vref.url) and cache.is_usable(rref.url) and not spec.force:
-            s_v = read_viable(vref).s_v  # no need to read the map
-            s_r = cache.open_group(rref.url)["S_R"][...]
-            reused += not tplan.todo
-        else:
-            blocks = MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client)
-            viable, q_v, _ = ensure_viable_store(spec, blocks, config)
-            level, _ = robust_level(spec, SetSource(blocks, viable, q_v), sw.mode,
-                                    (sw.eta_deg,), None, config)
-            s_v, s_r = viable.s_v, level.s_r
+        # the map's blocks are read only if a set has to be computed
+        blocks = MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client)
+        viable, v_status = ensure(ViableStage(blocks, config), spec.stores)
+        level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sw.mode,
+                                                  (sw.eta_deg,), config), spec.stores)
+        s_v, s_r = viable.s_v, level.s_r
+        reused += not tplan.todo and v_status.action == r_status.action == "reused"
         rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
                      "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
                      "store": tplan.ref.url})
@@ -743,13 +738,12 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
             [r["energy_J"] for r in rows], spec.axes[0].values(),
             np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
             spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode))
-    status = {"action": "reused" if reused == len(rows) else "computed",
-              "why": f"{len(rows)} energies, {reused} fully cached; figure drawn",
-              "seconds": time.perf_counter() - t0}
+    status = Status.since(t0, "reused" if reused == len(rows) else "computed",
+                          f"{len(rows)} energies, {reused} fully cached; figure drawn")
     _log_stage("sweep", status, plan.sweep[0].model)
     return {"model": plan.sweep[0].model, "eta_deg": sw.eta_deg, "mode": sw.mode,
             "speeds_mps": sw.speeds_mps, "levels": rows,
-            "status": status}
+            "status": status.as_dict()}
 
 
 def _write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool = True) -> None:

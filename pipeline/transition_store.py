@@ -34,7 +34,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STAGE = "transition"
-VERSION = "2"  # bump when the meaning or format of the stored map changes (2: checksums)
+VERSION = "3"  # bump when the meaning or format of the stored map changes (2: checksums;
+# 3: the outcome array's ``codes`` are the model's own outcome names)
 
 # each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
 FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
@@ -84,7 +85,7 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
 
 
 def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
-            replace: bool, diagnostics: dict[str, str]) -> None:
+            replace: bool, outcome_names: dict[int, str], diagnostics: dict[str, str]) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
     names = list(grid.names)
@@ -103,7 +104,7 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
                      "units": [a.si_unit for a in grid.state_axes]})
     oc = group.create_array("outcome", shape=grid.shape, dtype="int8", chunks=chunk,
                             fill_value=-1, dimension_names=names, compressors=INT8_CODEC)
-    oc.attrs["codes"] = {str(k): v for k, v in OUTCOME_NAMES.items()}
+    oc.attrs["codes"] = {str(k): v for k, v in outcome_names.items()}
     for name, unit in diagnostics.items():
         d = group.create_array(f"diag_{name}", shape=grid.shape, dtype="float64", chunks=chunk,
                                fill_value=np.nan, dimension_names=names,
@@ -182,6 +183,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
             # removing the store): zarr's exclusive create refused it (FileExistsError, taken
             # below for another run's store), and every later run failed to open it
             _create(ref, grid, chunk, meta, replace=spec.force or cache.occupied(ref.url),
+                    outcome_names=getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES),
                     diagnostics=getattr(spec.module, "DIAGNOSTICS", {}))
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)

@@ -8,15 +8,15 @@ later run reads them without touching the grid-sized arrays.
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
+import zarr
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.config import RunSpec
+from pipeline.derived import StoreContext, content_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
@@ -37,10 +37,12 @@ class ViableResult:
     counts: dict[str, int]  #: |Q|, |Q_feas|, |Q_N|, |Q_V|, |S|, |S_N|, |S_V|
     outcome_counts: dict[int, int]  #: points per outcome code
     iterations: int
+    #: Q_V as the map's blocks when computed by this run (None when read back)
+    q_v: list[Any] | None = field(default=None, repr=False, compare=False)
 
     @property
     def hypervolume(self) -> float:
-        """|Q_V| / |Q|, the fitness of the PSO (SPEC §9)."""
+        """|Q_V| / |Q|, the fitness of the PSO (paper Sec. V-C)."""
         return self.counts["Q_V"] / self.counts["Q"]
 
 
@@ -51,10 +53,73 @@ def coordinate_specs(grid: Grid) -> dict[str, tuple[ArraySpec, np.ndarray]]:
             for a in grid.axes}
 
 
-def viable_ref(spec: RunSpec, upstream: StoreRef) -> StoreRef:
-    """The viable store of the transition map in ``upstream``."""
-    key = cache.store_key(STAGE, VERSION, {"transition": upstream.key})
-    return cache.store_ref(spec.store_root, STAGE, spec.model, key)
+def _content(transition: StoreRef) -> dict[str, Any]:
+    return {"transition": transition.key}
+
+
+def viable_ref(at: StoreContext, transition: StoreRef) -> StoreRef:
+    """The viable store of the transition map in ``transition``."""
+    return content_ref(STAGE, VERSION, _content(transition), at)
+
+
+@dataclass(frozen=True, eq=False)
+class ViableStage:
+    """Q_V = the greatest fixed point of Q_V = {(s, a) in Q_N : s' in S_V}, S_V = proj(Q_V)."""
+
+    blocks: MapBlocks  #: the complete transition map, as row blocks
+    config: dict[str, Any]  #: the run's resolved config (recorded in the store)
+
+    name: ClassVar[str] = STAGE
+    version: ClassVar[str] = VERSION
+
+    def content(self) -> dict[str, Any]:
+        return _content(self.blocks.ref)
+
+    def compute(self, ref: StoreRef) -> ViableResult:
+        b, grid = self.blocks, self.blocks.grid
+        q_v, s_n, s_v, iterations = viable_blocks(b.ex, b.rows, b.corners, b.q_n, grid.n_state)
+        outcomes = b.outcome_counts
+        counts = {"Q": int(np.prod(grid.shape)),
+                  "Q_feas": int(sum(n for c, n in outcomes.items() if c != 1)),
+                  "Q_N": total(b.ex, b.q_n), "Q_V": total(b.ex, q_v), "S": int(s_v.size),
+                  "S_N": int(s_n.sum()), "S_V": int(s_v.sum())}
+        return ViableResult(ref, s_n, s_v, b.action_counts(q_v), counts, outcomes, iterations,
+                            q_v)
+
+    def layout(self, r: ViableResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
+        grid = self.blocks.grid
+        dims, sdims = list(grid.names), [a.name for a in grid.state_axes]
+        arrays = {name: a for name, (a, _) in coordinate_specs(grid).items()}
+        for name, description in (("Q_N", "Q_N: non-failing state-action pairs"),
+                                  ("Q_V", "Q_V: viable state-action pairs")):
+            arrays[name] = ArraySpec(dims, grid.shape, "bool", self.blocks.chunks(),
+                                     {"description": description})
+        for name, (values, description) in _small(r).items():
+            arrays[name] = ArraySpec(sdims, values.shape, values.dtype,
+                                     attrs={"description": description})
+        attrs = {"upstream": {"transition": self.blocks.ref.url}, "iterations": r.iterations,
+                 "counts": r.counts,
+                 "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()},
+                 "config": self.config}
+        return arrays, attrs
+
+    def write(self, group: zarr.Group, ref: StoreRef, r: ViableResult) -> None:
+        for name, (_, values) in coordinate_specs(self.blocks.grid).items():
+            group[name][...] = values
+        for name, (values, _) in _small(r).items():
+            group[name][...] = values
+        self.blocks.write(self.blocks.q_n, ref.url, "Q_N")
+        self.blocks.write(r.q_v, ref.url, "Q_V")
+
+    def read(self, ref: StoreRef) -> ViableResult:
+        return read_viable(ref)
+
+
+def _small(r: ViableResult) -> dict[str, tuple[np.ndarray, str]]:
+    """The state-sized arrays of the store: values and description."""
+    return {"S_N": (r.s_n, "S_N = proj(Q_N)"),
+            "S_V": (r.s_v, "S_V = proj(Q_V): viability kernel"),
+            "viable_actions": (r.viable_actions, "number of actions a with (s, a) in Q_V")}
 
 
 def read_viable(ref: StoreRef) -> ViableResult:
@@ -64,60 +129,3 @@ def read_viable(ref: StoreRef) -> ViableResult:
     return ViableResult(ref, g["S_N"][...], g["S_V"][...], g["viable_actions"][...],
                         dict(a["counts"]), {int(k): v for k, v in a["outcome_counts"].items()},
                         int(a["iterations"]))
-
-
-def ensure_viable_store(spec: RunSpec, blocks: MapBlocks, config: dict[str, Any]
-                        ) -> tuple[ViableResult, list[Any] | None, dict[str, Any]]:
-    """Reuse or compute Q_V / S_V of the transition map in ``blocks``; returns the result,
-    the Q_V blocks when they were computed (None when reused) and the stage status."""
-    t0 = time.perf_counter()
-    ref = viable_ref(spec, blocks.ref)
-    if cache.is_usable(ref.url) and not spec.force:
-        return read_viable(ref), None, _status("reused", "complete store with this key", t0)
-    why = "force=true" if spec.force else "no complete store with this key"
-    grid, ex = Grid(spec.axes), blocks.ex
-    q_v, s_n, s_v, iterations = viable_blocks(ex, blocks.rows, blocks.corners, blocks.q_n,
-                                                grid.n_state)
-    outcomes = blocks.outcome_counts
-    counts = {"Q": int(np.prod(grid.shape)),
-              "Q_feas": int(sum(n for c, n in outcomes.items() if c != 1)),
-              "Q_N": total(ex, blocks.q_n), "Q_V": total(ex, q_v), "S": int(s_v.size),
-              "S_N": int(s_n.sum()), "S_V": int(s_v.sum())}
-    result = ViableResult(ref, s_n, s_v, blocks.action_counts(q_v), counts, outcomes,
-                          iterations)
-    write_viable(spec, blocks, result, q_v, config)
-    return result, q_v, _status("computed", why, t0)
-
-
-def write_viable(spec: RunSpec, blocks: MapBlocks, r: ViableResult, q_v: list[Any],
-                 config: dict[str, Any]) -> None:
-    """The viable store: Q_N and Q_V written by their blocks, the state sets by the driver."""
-    grid = Grid(spec.axes)
-    dims, sdims = list(grid.names), [a.name for a in grid.state_axes]
-    coords = coordinate_specs(grid)
-    arrays = {name: a for name, (a, _) in coords.items()}
-    for name, description in (("Q_N", "Q_N: non-failing state-action pairs"),
-                              ("Q_V", "Q_V: viable state-action pairs")):
-        arrays[name] = ArraySpec(dims, grid.shape, "bool", blocks.chunks(),
-                                 {"description": description})
-    small = {"S_N": (r.s_n, "S_N = proj(Q_N)"), "S_V": (r.s_v, "S_V = proj(Q_V): viability kernel"),
-             "viable_actions": (r.viable_actions, "number of actions a with (s, a) in Q_V")}
-    for name, (values, description) in small.items():
-        arrays[name] = ArraySpec(sdims, values.shape, values.dtype,
-                                 attrs={"description": description})
-    attrs = {"model": spec.model, "upstream": {"transition": blocks.ref.url},
-             "iterations": r.iterations, "counts": r.counts,
-             "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()}, "config": config}
-    with cache.derived_store(r.ref, arrays, attrs) as group:
-        if group is None:
-            return
-        for name, (_, values) in coords.items():
-            group[name][...] = values
-        for name, (values, _) in small.items():
-            group[name][...] = values
-        blocks.write(blocks.q_n, r.ref.url, "Q_N")
-        blocks.write(q_v, r.ref.url, "Q_V")
-
-
-def _status(action: str, why: str, t0: float) -> dict[str, Any]:
-    return {"action": action, "why": why, "seconds": time.perf_counter() - t0}

@@ -34,6 +34,7 @@ from models import monoped, nslip, slip
 from pipeline import cache, figure_cache, optimize, robust_store, transition_store, viable_store
 from pipeline.config import register, resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
+from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
 
@@ -165,10 +166,12 @@ def keys(cfg: DictConfig) -> Keys:
     plan = resolve_plan(cfg)
     spec = plan.main[0]
     t = transition_ref(spec)
-    v = viable_ref(spec, t)
+    v = viable_ref(spec.stores, t)
     levels = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
-    robust = {(m, box): robust_ref(spec, v, m, box) for m in spec.robust.modes for box in levels}
-    threshold = ({m: threshold_ref(spec, v, m).key
+    grid = Grid(spec.axes)
+    robust = {(m, box): robust_ref(spec.stores, grid, v, m, box)
+              for m in spec.robust.modes for box in levels}
+    threshold = ({m: threshold_ref(spec.stores, v, m).key
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
     if spec.operating_point is None:
@@ -621,7 +624,7 @@ def test_derived_runs_share_the_direct_runs_stores(base):
     fit = optimize.with_parameter(mono.spec, "stiffness", [8100, 5000, 900, -500], grid=6)
     direct = keys_with(base["monoped"], "grid=6", "model.stiffness=[8100,5000,900,-500]")
     assert transition_ref(fit) == direct.transition
-    assert viable_ref(fit, transition_ref(fit)) == direct.viable
+    assert viable_ref(fit.stores, transition_ref(fit)) == direct.viable
 
 
 # ---------------------------------------------------------------------------------------------

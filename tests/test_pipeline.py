@@ -320,6 +320,9 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
     ds = xr.open_zarr(rep["stores"]["transition"])
     assert ds["next_state"].dims == ("y", "xdot", "alpha", "lambda", "state_dim")
     assert ds["diag_failure_cause"].attrs["units"] == "code"
+    # the store names the model's own outcome codes (the monoped's code 4 too)
+    assert ds["outcome"].attrs["codes"] == {"0": "ok", "1": "infeasible", "2": "fall",
+                                            "3": "reversal", "4": "knee_flip"}
     # diagnostics from the same simulation, stored beside the map and summarised
     td = ds["diag_touchdown_angle_error"].values
     assert np.isfinite(td[ds["outcome"].values == 0]).all()
