@@ -1,27 +1,34 @@
-"""The interface every model module shares.
+"""The contract every model shares: a :class:`Model`, declared as data by each model module.
 
 A model is a Poincaré map between flight apexes, s_{k+1} = P(s_k, a_k), evaluated on a
-batch of Q-space points. A model module provides:
+batch of Q-space points. A model module ``models.<name>`` defines ``MODEL = Model(...)``:
 
-* ``NAME`` (str), ``TRANSITION_FIGURE`` (the paper label of its transition-map figure),
-  ``VERSION`` (str, bumped whenever the kernel's results change: it is part of the cache key),
-* ``Params``: a dataclass of physical parameters (config units, defaults = the paper's),
-* ``AXES``: the Q-space axes, state axes first, then action axes,
+* ``name``, ``version`` (bumped whenever the kernel's results change: part of the cache key),
+  ``transition_figure`` (the paper label of its transition-map figure),
+* ``params``: a dataclass of physical parameters (config units, defaults = the paper's),
+* ``axes``: the Q-space axes, state axes first, then action axes,
 * ``step(params, points, tol) -> (next_state, outcome)``: ``points`` is an (N, d) float64
-  array in SI units, columns ordered as ``AXES``; ``next_state`` is (N, n_state) float64
-  (NaN where there is no next apex) and ``outcome`` is (N,) int8 with the codes below,
+  array in SI units, columns ordered as ``axes``; ``next_state`` is (N, n_state) float64
+  (NaN where there is no next apex) and ``outcome`` is (N,) int8 with the codes of
+  ``outcome_names`` (the shared codes below, plus the model's own),
 * ``check(params) -> list[str]``: reasons the parameters cannot work (empty if fine),
-* optionally ``DIAGNOSTICS`` (name -> unit) and ``step_diagnostics(params, points, tol) ->
-  (next_state, outcome, {name: (N,) float64})``: per-point diagnostics of the same simulation,
-  kept in the transition store beside the map.
+* optional capabilities, as data: per-point ``diagnostics`` (name -> unit) with
+  ``step_diagnostics(params, points, tol) -> (next_state, outcome, {name: (N,) float64})``,
+  the ``energy`` parameter an energy sweep varies, the vector ``design`` parameter an
+  optimization varies, modelling ``switches``, and the paper's ``published`` values.
 
-Models are pure numerical kernels: no I/O, no configuration objects, no parallelism.
+:func:`check_model` verifies a declaration once, when the models are discovered; the pipeline
+reads nothing else of a model module. Models are pure numerical kernels: no I/O, no
+configuration objects, no parallelism.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+import dataclasses
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 
@@ -63,3 +70,103 @@ class Axis:
 
 
 DEG = np.pi / 180.0
+
+
+def _no_published(params: Any) -> dict[str, Any]:
+    return {}
+
+
+@dataclass(frozen=True)
+class Model:
+    """One model: its kernel, its Q-space and its capabilities (checked by :func:`check_model`)."""
+
+    name: str
+    version: str  #: part of every transition store's key: bump when results change
+    params: type  #: the parameters' dataclass (config units; defaults = the paper's)
+    axes: tuple[Axis, ...]  #: state axes first, then action axes
+    step: Callable[..., tuple[np.ndarray, np.ndarray]]  #: (params, points, tol) -> map, codes
+    check: Callable[[Any], list[str]]  #: params -> reasons they cannot work
+    transition_figure: str  #: the paper's label of the transition-map figure
+    outcome_names: Mapping[int, str] = field(default_factory=lambda: dict(OUTCOME_NAMES))
+    #: per-point diagnostics (name -> unit) of the same simulation, kept beside the map
+    diagnostics: Mapping[str, str] = field(default_factory=dict)
+    step_diagnostics: Callable[..., tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]
+                               ] | None = None
+    diagnostic_codes: Mapping[str, Mapping[int, str]] = field(default_factory=dict)
+    diagnostic_tolerances: Mapping[str, float] = field(default_factory=dict)
+    switches: tuple[str, ...] = ()  #: params that choose a modelling reading (reported)
+    energy: str | None = None  #: the float param an energy sweep varies (None: no sweep)
+    design: str | None = None  #: the vector param an optimization varies (None: none)
+    design_components: tuple[str, ...] = ()  #: the names of its components, in order
+    #: whether a design is simulated at all (False: fitness 0 without simulation)
+    design_feasible: Callable[[Any], bool] | None = None
+    #: a design's small-deflection radial stiffness [N/m] (the optimization's control)
+    radial_stiffness: Callable[[Any], float] | None = None
+    #: params -> the paper's published values for these params (empty: none)
+    published: Callable[[Any], dict[str, Any]] = _no_published
+    #: what the report measures beside them: the noise thresholds, or the Q_V hypervolume
+    paper_measure: Literal["thresholds", "hypervolume"] = "thresholds"
+    color: str | None = None  #: its sets' colour in comparison figures (None: a cycle's)
+
+    @property
+    def state_axes(self) -> tuple[Axis, ...]:
+        return tuple(a for a in self.axes if a.role == "state")
+
+    @property
+    def action_axes(self) -> tuple[Axis, ...]:
+        return tuple(a for a in self.axes if a.role == "action")
+
+
+class ModelContractError(TypeError):
+    """A model module whose declaration breaks the contract; the message says where."""
+
+
+def check_model(model: Any, where: str) -> Model:
+    """``model`` if it keeps the contract, else :class:`ModelContractError` naming ``where``."""
+    def fail(why: str) -> None:
+        raise ModelContractError(f"{where}: {why}")
+
+    if not isinstance(model, Model):
+        fail(f"MODEL must be a models.base.Model (got {type(model).__name__})")
+    if not (isinstance(model.name, str) and model.name.isidentifier()):
+        fail(f"name must be an identifier (got {model.name!r})")
+    if not (isinstance(model.version, str) and model.version):
+        fail("version must be a non-empty string")
+    if not (isinstance(model.params, type) and dataclasses.is_dataclass(model.params)):
+        fail("params must be a dataclass")
+    for name in ("step", "check"):
+        if not callable(getattr(model, name)):
+            fail(f"{name} must be callable")
+    roles = [a.role for a in model.axes]
+    if not model.axes or not all(isinstance(a, Axis) for a in model.axes):
+        fail("axes must be a non-empty tuple of models.base.Axis")
+    if "state" not in roles or "action" not in roles or roles != sorted(
+            roles, key=lambda r: r != "state"):
+        fail(f"axes: state axes first, then action axes, at least one of each (got {roles})")
+    if len({a.name for a in model.axes}) != len(model.axes):
+        fail("axes: names must be unique")
+    shared = {k: v for k, v in model.outcome_names.items() if k in OUTCOME_NAMES}
+    if shared != OUTCOME_NAMES or not all(0 <= k < 128 for k in model.outcome_names):
+        fail(f"outcome_names must keep the shared codes {OUTCOME_NAMES} (int8 codes)")
+    if bool(model.diagnostics) != (model.step_diagnostics is not None):
+        fail("diagnostics and step_diagnostics go together")
+    unknown = set(model.diagnostic_codes) | set(model.diagnostic_tolerances)
+    if unknown - set(model.diagnostics):
+        fail(f"diagnostic codes / tolerances of undeclared diagnostics: "
+             f"{sorted(unknown - set(model.diagnostics))}")
+    hints = typing.get_type_hints(model.params)
+    for param in model.switches:
+        if param not in hints:
+            fail(f"switches: {param!r} is not a field of {model.params.__name__}")
+    if model.energy is not None and hints.get(model.energy) is not float:
+        fail(f"energy: {model.energy!r} must be a float field of {model.params.__name__}")
+    if model.design is not None:
+        if typing.get_origin(hints.get(model.design)) is not tuple:
+            fail(f"design: {model.design!r} must be a tuple field of {model.params.__name__}")
+        default = getattr(model.params(), model.design)
+        if model.design_components and len(model.design_components) != len(default):
+            fail(f"design_components: {len(model.design_components)} names for "
+                 f"{len(default)} components of {model.design!r}")
+    if model.paper_measure not in ("thresholds", "hypervolume"):
+        fail(f"paper_measure: 'thresholds' or 'hypervolume' (got {model.paper_measure!r})")
+    return model

@@ -89,7 +89,7 @@ from numba import njit
 
 from models import _monoped_eom as eom
 from models import dop853
-from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis
+from models.base import DEG, FALL, INFEASIBLE, OK, OUTCOME_NAMES, REVERSAL, Axis, Model
 
 NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
@@ -1381,3 +1381,28 @@ def radial_stiffness(params: Params, alpha: float = 0.0) -> float:
     g = np.linalg.solve(J, foot / np.linalg.norm(foot))
     K = np.array([[k11, kij], [kij, k22]])
     return kv + float(g @ K @ g)
+
+
+#: the paper's normalized Q_V hypervolume of two designs [k_v, k11, k22, kij] on its
+#: 160,000-point (20^4) grid (Sec. V-D)
+PUBLISHED_HYPERVOLUME = {(8000.0, 0.0, 0.0, 0.0): 0.08, (8100.0, 5000.0, 900.0, -500.0): 0.23}
+
+
+def published(params: Params) -> dict:
+    """The paper's hypervolume of this design, where it gives one."""
+    design = tuple(float(v) for v in params.stiffness)
+    if design in PUBLISHED_HYPERVOLUME:
+        return {"hypervolume": PUBLISHED_HYPERVOLUME[design], "grid_points": 160000,
+                "stiffness": list(design)}
+    return {"hypervolume": None, "note": "the paper gives the hypervolume of "
+            f"{[list(d) for d in PUBLISHED_HYPERVOLUME]} only"}
+
+
+MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE,
+              outcome_names=OUTCOME_NAMES, diagnostics=DIAGNOSTICS,
+              step_diagnostics=step_diagnostics, diagnostic_codes=DIAGNOSTIC_CODES,
+              diagnostic_tolerances=DIAGNOSTIC_TOLERANCES, switches=SWITCHES,
+              design="stiffness", design_components=("k_v", "k11", "k22", "kij"),
+              design_feasible=stiffness_positive_definite,
+              radial_stiffness=radial_stiffness, published=published,
+              paper_measure="hypervolume")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models import spring_mass
-from models.base import DEG
+from models.base import DEG, Model
 from models.slip import AXES as AXES  # same Q-space as SLIP
 
 NAME = "nslip"
@@ -63,3 +63,13 @@ def liftoff(params: Params, points: np.ndarray, tol: float = 1e-10
             ) -> tuple[np.ndarray, np.ndarray]:
     """Liftoff states (N, 5) = (x, y, vx, vy, t) relative to the foot, and stance codes."""
     return spring_mass.liftoff_batch(leg_spec(params), points, tol)
+
+
+def published(params: Params) -> dict[str, float | bool]:
+    """The paper's values for NSLIP (Sec. IV-A): the noise above which Q_R is empty
+    (one-step robustness), and its comparison with SLIP."""
+    return {"Q_R_empty_above_deg": 20.00, **spring_mass.PUBLISHED_PAIR}
+
+
+MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE, energy="energy",
+              published=published, color="tab:red")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models import spring_mass
-from models.base import DEG, Axis
+from models.base import DEG, Axis, Model
 
 NAME = "slip"
 TRANSITION_FIGURE = "fig:slipT"
@@ -62,3 +62,13 @@ def liftoff(params: Params, points: np.ndarray, tol: float = 1e-10
             ) -> tuple[np.ndarray, np.ndarray]:
     """Liftoff states (N, 5) = (x, y, vx, vy, t) relative to the foot, and stance codes."""
     return spring_mass.liftoff_batch(leg_spec(params), points, tol)
+
+
+def published(params: Params) -> dict[str, float | bool]:
+    """The paper's values for SLIP (Sec. IV-A): the noise above which Q_R is empty
+    (one-step robustness), and its comparison with NSLIP."""
+    return {"Q_R_empty_above_deg": 10.75, **spring_mass.PUBLISHED_PAIR}
+
+
+MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE, energy="energy",
+              published=published, color="tab:blue")

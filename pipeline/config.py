@@ -10,7 +10,6 @@ its ``conf/model/<name>.yaml``). :func:`resolve` turns a composed config into a 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 import os
 import socket
@@ -18,8 +17,6 @@ import threading
 import typing
 import uuid
 from dataclasses import dataclass, field
-from pathlib import Path
-from types import ModuleType
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -27,7 +24,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from models.base import Axis
+from models.base import Axis, Model
+from pipeline import model_registry
 from pipeline.derived import StoreContext
 
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
@@ -183,26 +181,17 @@ class Config:
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
 
 
-MODEL_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "model"
-
-
-def model_modules() -> dict[str, ModuleType]:
-    """The models: one ``conf/model/<name>.yaml`` and one module ``models.<name>`` each."""
-    names = sorted(p.stem for p in MODEL_CONFIGS.glob("*.yaml"))
-    return {name: importlib.import_module(f"models.{name}") for name in names}
-
-
-def model_schema(module: ModuleType) -> type:
+def model_schema(model: Model) -> type:
     """Schema of ``conf/model/<NAME>.yaml``: name, axes (lo, hi, n) and the physical params."""
     # a dict node, not a dataclass: axis names may be Python keywords (the monoped's lambda);
     # Hydra's struct mode still rejects an unknown axis name at compose time
-    defaults = {a.name: AxisConfig(lo=a.lo, hi=a.hi, n=None) for a in module.AXES}
-    hints = typing.get_type_hints(module.Params)
+    defaults = {a.name: AxisConfig(lo=a.lo, hi=a.hi, n=None) for a in model.axes}
+    hints = typing.get_type_hints(model.params)
     params = [(f.name, hints[f.name], field(default=f.default))
-              for f in dataclasses.fields(module.Params)]
+              for f in dataclasses.fields(model.params)]
     return dataclasses.make_dataclass(
-        f"{module.NAME}_model",
-        [("name", str, field(default=module.NAME)),
+        f"{model.name}_model",
+        [("name", str, field(default=model.name)),
          ("axes", dict[str, AxisConfig], field(default_factory=lambda: dict(defaults))),
          *params],
     )
@@ -223,8 +212,8 @@ def register() -> None:
     cs.store(group="switches", name="switches_schema", node=SwitchesConfig)
     cs.store(group="pso", name="pso_schema", node=PSOConfig)
     cs.store(group="store", name="store_schema", node=StoreConfig)
-    for name, module in model_modules().items():
-        cs.store(group="model", name=f"{name}_schema", node=model_schema(module))
+    for name, model in model_registry.discover().items():
+        cs.store(group="model", name=f"{name}_schema", node=model_schema(model))
 
 
 @dataclass(frozen=True)
@@ -232,7 +221,7 @@ class RunSpec:
     """Everything a run needs, checked and frozen (picklable, sent to Dask workers)."""
 
     model: str
-    params: Any  # the model module's Params
+    params: Any  # the model's Params
     axes: tuple[Axis, ...]
     store_root: str
     transition: TransitionConfig
@@ -245,8 +234,9 @@ class RunSpec:
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
 
     @property
-    def module(self) -> ModuleType:
-        return importlib.import_module(f"models.{self.model}")
+    def dynamics(self) -> Model:
+        """The model: its kernel, Q-space and declared capabilities."""
+        return model_registry.load(self.model)
 
     @property
     def stores(self) -> StoreContext:
@@ -264,11 +254,11 @@ def resolve(cfg: DictConfig) -> RunSpec:
 
 
 def _resolve(cfg: DictConfig) -> RunSpec:
-    modules = model_modules()
+    models = model_registry.discover()
     name = cfg.model.name
-    if name not in modules:
-        raise ConfigError(f"model: unknown model '{name}' (known: {', '.join(sorted(modules))})")
-    module = modules[name]
+    if name not in models:
+        raise ConfigError(f"model: unknown model '{name}' (known: {', '.join(sorted(models))})")
+    model = models[name]
     schema = OmegaConf.get_type(cfg.model)
     if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
             f"{name}_model"):
@@ -276,11 +266,11 @@ def _resolve(cfg: DictConfig) -> RunSpec:
                           f"choose the model with model={name}")
     axes = []
     split = dict(cfg.grid_split)
-    unknown = sorted(set(split) - {a.name for a in module.AXES})
+    unknown = sorted(set(split) - {a.name for a in model.axes})
     if unknown:
         raise ConfigError(f"grid_split: model '{name}' has no axis {', '.join(unknown)} "
-                          f"(axes: {', '.join(a.name for a in module.AXES)})")
-    for default in module.AXES:
+                          f"(axes: {', '.join(a.name for a in model.axes)})")
+    for default in model.axes:
         a = cfg.model.axes[default.name]
         key = f"model.axes.{default.name}"
         if a.n is not None:
@@ -303,9 +293,9 @@ def _resolve(cfg: DictConfig) -> RunSpec:
         raise ConfigError(f"grid: {shape} = {n_points:.3g} points is more than {MAX_POINTS:.0e}; "
                           f"set a smaller grid (e.g. grid=20 for a 4-D model)")
     values = OmegaConf.to_container(cfg.model, resolve=True)
-    params = module.Params(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
-                              else values[f.name] for f in dataclasses.fields(module.Params)})
-    problems = module.check(params)
+    params = model.params(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
+                             else values[f.name] for f in dataclasses.fields(model.params)})
+    problems = model.check(params)
     if problems:
         raise ConfigError(problems[0])
     transition = TransitionConfig(**OmegaConf.to_container(cfg.transition, resolve=True))
@@ -398,16 +388,17 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     variants: list[RunSpec] = []
     if sweep.enabled:
         base = resolve(cfg)
-        if not hasattr(base.params, "energy"):
+        energy = base.dynamics.energy
+        if energy is None:
             raise ConfigError(f"sweep.energies_J: model '{base.model}' has no energy parameter")
         if not sweep.energies_J:
             raise ConfigError("sweep.energies_J: empty; give at least one energy")
         if sweep.mode not in ("invariant", "one_step"):
             raise ConfigError(f"sweep.mode: unknown mode '{sweep.mode}' (invariant, one_step)")
         _checked_robust(cfg, list(base.axes), [sweep.eta_deg], "sweep.eta_deg")
-        for energy in sweep.energies_J:
-            params = dataclasses.replace(base.params, energy=float(energy))
-            problems = base.module.check(params)
+        for value in sweep.energies_J:
+            params = dataclasses.replace(base.params, **{energy: float(value)})
+            problems = base.dynamics.check(params)
             if problems:
                 raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
             variants.append(dataclasses.replace(base, params=params))
@@ -483,8 +474,10 @@ def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
 
 def _checked_pso(cfg: DictConfig, spec: RunSpec) -> PSOConfig:
     pso = PSOConfig(**OmegaConf.to_container(cfg.pso, resolve=True))
-    current = getattr(spec.params, pso.parameter, None)
-    if not isinstance(current, tuple | list):
+    vectors = {f.name for f in dataclasses.fields(spec.params)
+               if isinstance(getattr(spec.params, f.name), tuple)}
+    current = getattr(spec.params, pso.parameter) if pso.parameter in vectors else None
+    if current is None:
         raise ConfigError(f"pso.parameter: model '{spec.model}' has no vector parameter "
                           f"'{pso.parameter}' to optimize")
     if len(pso.box) != len(current):
@@ -506,7 +499,7 @@ def _checked_pso(cfg: DictConfig, spec: RunSpec) -> PSOConfig:
     for label, value in pso.designs.items():
         if len(value) != len(current):
             raise ConfigError(f"pso.designs.{label}: needs {len(current)} values (got {value})")
-        problems = spec.module.check(dataclasses.replace(
+        problems = spec.dynamics.check(dataclasses.replace(
             spec.params, **{pso.parameter: tuple(float(v) for v in value)}))
         if problems:
             raise ConfigError(f"pso.designs.{label}: {problems[0]}")

@@ -53,11 +53,12 @@ def with_parameter(spec: RunSpec, name: str, value: Any, grid: int | None = None
 
 
 def simulable(spec: RunSpec) -> bool:
-    """Whether the PSO simulates this design (SPEC §9: a non-positive-definite K is not)."""
-    if spec.module.check(spec.params):
+    """Whether the PSO simulates this design (the model's ``design_feasible``: for the
+    monoped, a K that is not positive definite is not simulated)."""
+    model = spec.dynamics
+    if model.check(spec.params):
         return False
-    feasible = getattr(spec.module, "stiffness_positive_definite", None)
-    return feasible is None or bool(feasible(spec.params))
+    return model.design_feasible is None or bool(model.design_feasible(spec.params))
 
 
 def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
@@ -84,7 +85,7 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
     its trajectory (model, other parameters, fitness grid, tolerance, swarm settings), but not
     by max_iter (a larger max_iter continues the same swarm)."""
     params = {k: v for k, v in vars(spec.params).items() if k != pso.parameter}
-    content = {"model": spec.model, "model_version": spec.module.VERSION,
+    content = {"model": spec.model, "model_version": spec.dynamics.version,
                "fitness_versions": [transition_store.VERSION, viable_store.VERSION],
                "params": params,
                "axes": [dataclasses.asdict(a) for a in spec.axes], "tol": spec.transition.tol,
@@ -203,7 +204,7 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float], config: 
                        client: Callable[[], Any]) -> dict[str, Any]:
     """Fitness of the optimum, the given designs, the linear springs [k_eq, 0, 0, 0] of the
     optimum's (and each design's) small-deflection radial stiffness, and the linear sweep."""
-    radial = getattr(fit.module, "radial_stiffness", None)
+    radial = fit.dynamics.radial_stiffness
     zeros = [0.0] * (len(best) - 1)
     named = {"pso_optimum": best, **{k: list(v) for k, v in pso.designs.items()}}
     k_eq = {k: radial(with_parameter(fit, pso.parameter, v).params) if radial else None

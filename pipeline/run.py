@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from models.base import OUTCOME_NAMES
 from pipeline import cache, figure_cache, optimize
 from pipeline.cache import StoreRef
 from pipeline.config import Plan, RunSpec, resolution_specs, resolve_plan
@@ -148,7 +147,9 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
            "reports": {r.label: r.report for r in results}}
     if all(r.grid.n_state == 1 for r in results):
         rep["comparison"] = comparison_stage(results, out)
-        rep["paper"] = {"published": comparison.PUBLISHED, "ours": rep["comparison"]}
+        rep["paper"] = {"published": comparison.published_pair(
+            {r.label: r.report["paper"]["published"] for r in results}),
+            "ours": rep["comparison"]}
     else:
         rep["comparison"] = kernel_comparison_stage(results, out)
         rep["paper"] = {"published": {r.label: r.report["paper"]["published"] for r in results},
@@ -218,7 +219,7 @@ def kernel_comparison_stage(results: list[ModelResult], out: Path) -> dict[str, 
                       "published_hypervolume": r.report["paper"]["published"].get("hypervolume"),
                       "grid_points": r.report["counts"]["Q"],
                       "S_V/S": r.report["fractions"]["S_V/S"],
-                      "stiffness": list(getattr(r.spec.params, "stiffness", ())) or None,
+                      "design": _design(r.spec),
                       "operating_point": r.report.get("operating_point")} for r in results}
     drawn = kernel_figure(results, out)
     _log_stage("comparison", Status.since(t0, "reused" if drawn[1] else "computed",
@@ -233,7 +234,8 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
     lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {grids}", "",
              "## Beside the published values (SPEC §7)", ""]
     if all(len(g) == 2 for g in grids.values()):
-        lines.append(comparison.markdown_table(rep["comparison"], models))
+        lines.append(comparison.markdown_table(rep["comparison"], models,
+                                               rep["paper"]["published"]))
     else:
         lines.append(kernel_markdown_table(rep["comparison"]))
     if "pso" in rep:
@@ -250,9 +252,21 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _design(spec: RunSpec) -> dict[str, Any] | None:
+    """The model's design parameter (what an optimization varies) and its value."""
+    model = spec.dynamics
+    if model.design is None:
+        return None
+    return {"parameter": model.design, "components": list(model.design_components),
+            "value": list(getattr(spec.params, model.design))}
+
+
 def kernel_markdown_table(rows: dict[str, Any]) -> str:
     """Hypervolume per design, beside the published value."""
-    lines = ["| design | stiffness [k_v, k11, k22, kij] | hypervolume | paper | |S_V|/|S| | "
+    design = next((r["design"] for r in rows.values() if r["design"]), None)
+    column = "parameters" if design is None else (
+        f"{design['parameter']} [{', '.join(design['components'])}]")
+    lines = [f"| design | {column} | hypervolume | paper | |S_V|/|S| | "
              "fixed-point action at the operating point |",
              "| --- | --- | ---: | ---: | ---: | --- |"]
     for label, r in rows.items():
@@ -263,7 +277,8 @@ def kernel_markdown_table(rows: dict[str, Any]) -> str:
             fixed, op["fixed_action_units"], strict=True)) if fixed else "none found"
         if fixed and not op.get("fixed_point_in_action_range", True):
             action = f"none in the action range (closest: {action}, residual {op['residual']:.2g})"
-        lines.append(f"| {label} | {r['stiffness']} | {r['hypervolume']:.4f} "
+        value = r["design"]["value"] if r["design"] else "-"
+        lines.append(f"| {label} | {value} | {r['hypervolume']:.4f} "
                      f"({r['grid_points']} points) | {'-' if pub is None else pub} | "
                      f"{r['S_V/S']:.3f} | {action} at {op.get('state')} |")
     return "\n".join(lines)
@@ -377,7 +392,7 @@ def _model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, A
     """report.json of one model (SPEC §5 keys)."""
     spec, viable, robust = result.spec, result.viable, result.robust
     counts = viable.counts
-    names = getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)
+    model = spec.dynamics
     rep: dict[str, Any] = {
         "model": spec.model,
         "grid": {a.name: a.n for a in spec.axes},
@@ -388,22 +403,21 @@ def _model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, A
         "fractions": report.fractions(counts),
         "hypervolume": viable.hypervolume,
         "outcomes": {name: viable.outcome_counts.get(code, 0) / counts["Q"]
-                     for code, name in names.items()},
+                     for code, name in model.outcome_names.items()},
         "viable_iterations": viable.iterations,
         "robust": robust.rows,
         "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": {name: status.as_dict() for name, status in stages.items()},
-        "paper": {"published": report.published(spec.model, spec.params),
-                  "ours": report.ours(spec.model, counts, robust.thresholds)},
+        "paper": {"published": model.published(spec.params),
+                  "ours": report.ours(model.paper_measure, counts, robust.thresholds)},
     }
-    if hasattr(spec.params, "energy"):
-        rep["energy_J"] = spec.params.energy
+    if model.energy is not None:
+        rep["energy_J"] = getattr(spec.params, model.energy)
     if result.op is not None:
         rep["operating_point"] = operating_point_summary(result)
-    switches = getattr(spec.module, "SWITCHES", ())
-    if switches:
-        rep["switches"] = {k: getattr(spec.params, k) for k in switches}
-    if hasattr(spec.module, "DIAGNOSTICS"):
+    if model.switches:
+        rep["switches"] = {k: getattr(spec.params, k) for k in model.switches}
+    if model.diagnostics:
         rep["diagnostics"] = diagnostics_stage(result)
     return rep
 
@@ -411,16 +425,16 @@ def _model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, A
 def diagnostics_stage(r: ModelResult) -> dict[str, Any]:
     """The per-point diagnostics over all points, the ok ones and Q_V (whole arrays: only the
     monoped has diagnostics, on grids of ~10^5 points)."""
-    module = r.spec.module
+    model = r.spec.dynamics
     group = cache.require_complete(r.transition)
     outcome = group["outcome"][...]
     masks = {"all": np.ones(outcome.shape, bool), "ok": outcome == 0,
              "Q_V": cache.open_group(r.viable.ref.url)["Q_V"][...]}
     first = r.grid.axes[0]
     return report.diagnostics_summary(
-        {name: group[f"diag_{name}"][...] for name in module.DIAGNOSTICS}, module.DIAGNOSTICS,
-        masks, getattr(module, "DIAGNOSTIC_CODES", {}),
-        getattr(module, "DIAGNOSTIC_TOLERANCES", {}), (first.name, first.values()))
+        {name: group[f"diag_{name}"][...] for name in model.diagnostics}, model.diagnostics,
+        masks, model.diagnostic_codes, model.diagnostic_tolerances,
+        (first.name, first.values()))
 
 
 def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None = None
@@ -437,7 +451,7 @@ def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None
             r.fixed, mask, columns=r.grid.axes[1].n)
 
     return figure_cache.cached_figure(
-        r.spec, out, r.spec.module.TRANSITION_FIGURE,
+        r.spec, out, r.spec.dynamics.transition_figure,
         {"transition": r.transition.url, "outline": outline and outline[0]}, draw)
 
 
@@ -456,7 +470,8 @@ def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
 
 
 def _energy(spec: RunSpec) -> str:
-    return f", E = {spec.params.energy:g} J" if hasattr(spec.params, "energy") else ""
+    energy = spec.dynamics.energy
+    return "" if energy is None else f", E = {getattr(spec.params, energy):g} J"
 
 
 def _map_title(spec: RunSpec) -> str:
@@ -473,7 +488,7 @@ def operating_point_stage(spec: RunSpec, grid: Grid, viable: ViableResult
     eta = np.array([v * a.si_scale for v, a in zip(cfg.eta, grid.action_axes, strict=True)])
 
     def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return spec.module.step(spec.params, points, spec.transition.tol)
+        return spec.dynamics.step(spec.params, points, spec.transition.tol)
 
     op = operating_point(step, state, [a.si_values() for a in grid.action_axes], eta,
                          cfg.samples, cfg.seed, cfg.inset_points)
@@ -504,8 +519,8 @@ def operating_point_summary(r: ModelResult) -> dict[str, Any]:
 def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
     """fig:monokernel: one row per design (2-D state models)."""
     def title(r: ModelResult) -> str:
-        k = getattr(r.spec.params, "stiffness", None)
-        design = f" [{', '.join(f'{v / 1e3:g}' for v in k)}]e3" if k is not None else ""
+        d = _design(r.spec)
+        design = f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]e3" if d else ""
         shape = "x".join(str(a.n) for a in r.grid.axes)
         return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
 
@@ -572,18 +587,20 @@ def switch_stage(plan: Plan, results: list[ModelResult], plans: list[TransitionP
 
 
 def _switch_row(spec: RunSpec, viable: ViableResult, transition: StoreRef) -> dict[str, Any]:
-    names = getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES)
+    model = spec.dynamics
     q = viable.counts["Q"]
     row = {"hypervolume": viable.hypervolume, "grid": {a.name: a.n for a in spec.axes},
            "outcomes": {name: viable.outcome_counts.get(code, 0) / q
-                        for code, name in names.items()},
+                        for code, name in model.outcome_names.items()},
            "S_V/S": viable.counts["S_V"] / viable.counts["S"], "store": viable.ref.url}
-    codes = getattr(spec.module, "DIAGNOSTIC_CODES", {}).get("failure_cause")
-    if codes:  # whole array: the switch study is for small (monoped) grids
-        cause = cache.require_complete(transition)["diag_failure_cause"][...]
-        kinds, counts = np.unique(cause, return_counts=True)
-        row["failure_causes"] = {codes[int(k)]: int(c) / q
-                                 for k, c in zip(kinds, counts, strict=True) if k != 0}
+    # per coded diagnostic (the monoped's failure causes), the share of every nonzero code;
+    # whole arrays: the switch study is for small grids
+    group = cache.require_complete(transition) if model.diagnostic_codes else None
+    row["codes"] = {}
+    for name, codes in model.diagnostic_codes.items():
+        kinds, counts = np.unique(group[f"diag_{name}"][...], return_counts=True)
+        row["codes"][name] = {codes[int(k)]: int(c) / q
+                              for k, c in zip(kinds, counts, strict=True) if k != 0}
     return row
 
 
@@ -630,17 +647,19 @@ def switch_markdown(study: dict[str, Any]) -> str:
             f"{by[lab]['hypervolume']:.4f}" for lab in labels) + " | " + ", ".join(
             "-" if r is None else f"{r:.2f}" for r in ratio) + " | " + " | ".join(
             "/".join(f"{by[lab]['outcomes'][o]:.3f}" for o in outcomes) for lab in labels) + " |")
-    causes = sorted({c for by in study["rows"].values() for row in by.values()
-                     for c in row.get("failure_causes", {})})
-    if causes:
-        lines += ["", "Failure causes (share of all points):", "",
-                  "| variant | design | " + " | ".join(causes) + " |",
-                  "| --- | --- |" + " ---: |" * len(causes)]
+    coded = sorted({name for by in study["rows"].values() for row in by.values()
+                    for name in row["codes"]})
+    for name in coded:  # e.g. the monoped's failure causes
+        kinds = sorted({c for by in study["rows"].values() for row in by.values()
+                        for c in row["codes"].get(name, {})})
+        lines += ["", f"{name} (share of all points):", "",
+                  "| variant | design | " + " | ".join(kinds) + " |",
+                  "| --- | --- |" + " ---: |" * len(kinds)]
         for variant, by in study["rows"].items():
             for lab, row in by.items():
-                fc = row.get("failure_causes", {})
+                shares = row["codes"].get(name, {})
                 lines.append(f"| {variant} | {lab} | " + " | ".join(
-                    f"{fc.get(c, 0.0):.3f}" for c in causes) + " |")
+                    f"{shares.get(c, 0.0):.3f}" for c in kinds) + " |")
     return "\n".join(lines)
 
 
@@ -653,7 +672,7 @@ def bifurcation_stage(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int
     s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
 
     def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return spec.module.step(spec.params, points, spec.transition.tol)
+        return spec.dynamics.step(spec.params, points, spec.transition.tol)
 
     group = cache.require_complete(ref)
     k_s, k_a = steps
@@ -689,6 +708,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     steps = strides(results[0].grid.shape, pixels)
     g = decimated(results[0].grid, steps)
     models = [r.label for r in results]
+    colors = {r.label: r.spec.dynamics.color for r in results}
     s_values, alpha_deg = g.axes[0].values(), g.axes[1].values()
     drawn = []
     for mode in spec.robust.modes:
@@ -698,7 +718,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
                              for eta in spec.robust.eta_deg] for r in results}
             q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
             return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
-                                                                 mode)
+                                                                 mode, colors)
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
                                        if row["mode"] == mode] for r in results},
@@ -708,7 +728,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     rows = {r.label: r.robust.rows for r in results}
     drawn.append(figure_cache.cached_figure(
         spec, out, "fig:setsize", {m: rows[m] for m in models},
-        lambda: comparison_figures.setsize_figure(rows)))
+        lambda: comparison_figures.setsize_figure(rows, colors)))
     return drawn
 
 
@@ -737,7 +757,8 @@ def sweep_stage(plan: Plan, plans: list[TransitionPlan], config: dict[str, Any],
         lambda: comparison_figures.stepdown_figure(
             [r["energy_J"] for r in rows], spec.axes[0].values(),
             np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
-            spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode))
+            spec.params.mass, sw.speeds_mps, sw.eta_deg, model=spec.model, mode=sw.mode,
+            color=spec.dynamics.color))
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
                           f"{len(rows)} energies, {reused} fully cached; figure drawn")
     _log_stage("sweep", status, plan.sweep[0].model)

@@ -12,7 +12,7 @@ import itertools
 import logging
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -21,8 +21,7 @@ from tqdm import tqdm
 from zarr.codecs import BloscCodec, BloscShuffle, ZstdCodec
 from zarr.errors import ContainsGroupError
 
-from models.base import OUTCOME_NAMES
-from pipeline import cache
+from pipeline import cache, model_registry
 from pipeline.cache import StoreRef
 from pipeline.config import ClusterConfig, RunSpec
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
@@ -57,7 +56,7 @@ class TransitionJob:
 
 def transition_content(spec: RunSpec) -> dict[str, Any]:
     """Exactly what determines the transition map's content (the model's kernel version too)."""
-    return {"model": spec.model, "kernel_version": spec.module.VERSION, "params": spec.params,
+    return {"model": spec.model, "kernel_version": spec.dynamics.version, "params": spec.params,
             "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
                      for a in spec.axes],
             "tol": spec.transition.tol}
@@ -70,9 +69,7 @@ def transition_ref(spec: RunSpec) -> StoreRef:
 
 def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
     """Simulate chunk ``index`` and write its region, then its completion flag (on a worker)."""
-    import importlib
-
-    model = importlib.import_module(f"models.{job.model}")
+    model = model_registry.load(job.model)
     region = chunk_region(index, job.grid.shape, job.chunk)
     next_state, outcome, diags = simulate_chunk(model, job.params, job.grid, region, job.tol)
     group = cache.open_group(job.url, mode="r+")
@@ -85,7 +82,8 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
 
 
 def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
-            replace: bool, outcome_names: dict[int, str], diagnostics: dict[str, str]) -> None:
+            replace: bool, outcome_names: Mapping[int, str], diagnostics: Mapping[str, str]
+            ) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
     names = list(grid.names)
@@ -183,8 +181,8 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
             # removing the store): zarr's exclusive create refused it (FileExistsError, taken
             # below for another run's store), and every later run failed to open it
             _create(ref, grid, chunk, meta, replace=spec.force or cache.occupied(ref.url),
-                    outcome_names=getattr(spec.module, "OUTCOME_NAMES", OUTCOME_NAMES),
-                    diagnostics=getattr(spec.module, "DIAGNOSTICS", {}))
+                    outcome_names=spec.dynamics.outcome_names,
+                    diagnostics=spec.dynamics.diagnostics)
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)
             why = None

@@ -175,7 +175,7 @@ def keys(cfg: DictConfig) -> Keys:
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
     if spec.operating_point is None:
-        figs = {spec.module.TRANSITION_FIGURE: {"transition": t.url, "outline": None},
+        figs = {spec.dynamics.transition_figure: {"transition": t.url, "outline": None},
                 "fig:bifurcation": {"transition": t.url}}
         for m in spec.robust.modes:
             label = "fig:robustNoiseLevels" + ("" if m == "one_step" else f"_{m}")

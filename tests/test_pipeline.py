@@ -401,13 +401,13 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
                                                              "lambda": 9}
         for row in (r[label] for r in rows.values()):
             assert sum(row["outcomes"].values()) == pytest.approx(1.0)
-            assert sum(row["failure_causes"].values()) <= 1.0
+            assert sum(row["codes"]["failure_cause"].values()) <= 1.0
         # a friction limit only removes: no pair is more viable with mu = 0.6 than with 1.0
         assert (rows["friction_0.6"][label]["outcomes"]["ok"]
                 <= rows["friction_1.0"][label]["outcomes"]["ok"]
                 <= rows["default"][label]["outcomes"]["ok"])
-        assert rows["friction_1.0"][label]["failure_causes"]["slip"] > 0
-        assert "slip" not in rows["default"][label]["failure_causes"]
+        assert rows["friction_1.0"][label]["codes"]["failure_cause"]["slip"] > 0
+        assert "slip" not in rows["default"][label]["codes"]["failure_cause"]
     assert rows["bilateral_contact"]["baseline"]["store"] != rows["default"]["baseline"]["store"]
     hv = rows["split_10x10x40x40"]
     if hv["baseline"]["hypervolume"]:

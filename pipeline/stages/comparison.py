@@ -12,12 +12,15 @@ from typing import Any
 
 import numpy as np
 
-PUBLISHED = {
-    "S_V_equal": True,
-    "Q_V_ratio_nslip_over_slip": 1.36,
-    "threshold_deg": {"slip": 10.75, "nslip": 20.00},
-    "S_R_equal_below_deg": 5.0,
-}
+
+def published_pair(published: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The paper's values for a pair of models, from each model's published values (by
+    label, reference model first): the pair's comparison and each one's threshold."""
+    first = next(iter(published.values()))
+    return {"S_V_equal": first.get("S_V_equal"),
+            "Q_V_ratio_nslip_over_slip": first.get("Q_V_ratio_nslip_over_slip"),
+            "threshold_deg": {m: p.get("Q_R_empty_above_deg") for m, p in published.items()},
+            "S_R_equal_below_deg": first.get("S_R_equal_below_deg")}
 
 
 def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
@@ -55,30 +58,36 @@ def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
     return ours
 
 
-def markdown_table(ours: dict[str, Any], models: list[str]) -> str:
-    """The comparison as a Markdown table, published values beside ours."""
+def markdown_table(ours: dict[str, Any], models: list[str], published: dict[str, Any]) -> str:
+    """The comparison as a Markdown table, the published values (:func:`published_pair`)
+    beside ours."""
     a, b = models
     ratio = ours.get(f"Q_V_ratio_{b}_over_{a}")
     rows = [
-        ("S_V equal for both models", PUBLISHED["S_V_equal"],
+        ("S_V equal for both models", _paper(published["S_V_equal"]),
          f"{ours['S_V_equal']} ({ours['S_V'][a]} vs {ours['S_V'][b]} states, "
          f"{ours['S_V_differing_states']} differ)"),
-        (f"Q_V size ratio {b} / {a}", PUBLISHED["Q_V_ratio_nslip_over_slip"],
+        (f"Q_V size ratio {b} / {a}", _paper(published["Q_V_ratio_nslip_over_slip"]),
          "n/a" if ratio is None else f"{ratio:.3f}"),
     ]
     for m in models:
         th = ours["threshold_deg"]
         rows.append((f"Q_R empty above, {m} (one_step) [deg]",
-                     PUBLISHED["threshold_deg"].get(m, "n/a"), _deg(th["one_step"][m])))
+                     _paper(published["threshold_deg"].get(m)), _deg(th["one_step"][m])))
         rows.append((f"Q_R empty above, {m} (invariant) [deg]", "n/a",
                      _deg(th["invariant"][m])))
     sr = ours["S_R_equal_below_deg"]["one_step"]
     diff = ", ".join(f"{eta:g}: {100 * f:.1f}%" for eta, f in sr["differing_fraction"].items())
-    rows.append(("S_R equal for both below [deg] (one_step)", PUBLISHED["S_R_equal_below_deg"],
+    rows.append(("S_R equal for both below [deg] (one_step)",
+                 _paper(published["S_R_equal_below_deg"]),
                  f"equal up to {sr['equal_up_to']}; states differing per eta: {diff}"))
     lines = ["| quantity | paper | ours |", "| --- | --- | --- |"]
     lines += [f"| {q} | {p} | {o} |" for q, p, o in rows]
     return "\n".join(lines) + "\n"
+
+
+def _paper(value: Any) -> Any:
+    return "n/a" if value is None else value
 
 
 def _deg(value: float | None) -> str:

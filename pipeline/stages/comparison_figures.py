@@ -7,7 +7,7 @@ with cell edges halfway between nodes, so unequally spaced levels (energies) dra
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import matplotlib
 
@@ -23,8 +23,6 @@ from matplotlib.patches import Patch, Rectangle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 VIABLE_GRAY = "0.80"  #: Q_V / S_V behind the robust sets
-MODEL_COLORS = {"slip": "tab:blue", "nslip": "tab:red"}
-MODEL_NAMES = {"slip": "SLIP", "nslip": "NSLIP"}
 MODE_STYLES = {"one_step": "-", "invariant": "--"}
 MODE_NOTES = {"one_step": r"noisy actions in $Q_V$, nominal successor in $S_R$; "
                           "reproduces the paper",
@@ -35,14 +33,16 @@ GAP = 0.02  #: white gap between the data and the strip, fraction of the axes
 FALLBACK_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan")
 
 
-def model_color(model: str, index: int = 0) -> str:
-    """The figure colour of a model (SLIP blue, NSLIP red, others from a fallback cycle)."""
-    return MODEL_COLORS.get(model, FALLBACK_COLORS[index % len(FALLBACK_COLORS)])
+def model_color(model: str, index: int = 0, colors: Mapping[str, str | None] | None = None
+                ) -> str:
+    """The figure colour of a model: its own (``colors``, e.g. SLIP blue, NSLIP red), else the
+    ``index``-th of a fallback cycle."""
+    return (colors or {}).get(model) or FALLBACK_COLORS[index % len(FALLBACK_COLORS)]
 
 
 def model_name(model: str) -> str:
     """Display name of a model ("slip" -> "SLIP")."""
-    return MODEL_NAMES.get(model, model.upper())
+    return model.upper()
 
 
 def noise_title(eta_deg: float) -> str:
@@ -121,7 +121,8 @@ def _state_strip(ax: Axes, s_edges: np.ndarray, s_v: np.ndarray, s_r: np.ndarray
 def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                                q_v: dict[str, np.ndarray],
                                q_r: dict[str, list[tuple[float, np.ndarray]]],
-                               mode: str) -> Figure:
+                               mode: str, colors: Mapping[str, str | None] | None = None
+                               ) -> Figure:
     """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns)."""
     s = np.asarray(s_values, dtype=float)
     alpha = np.asarray(alpha_deg, dtype=float)
@@ -153,7 +154,7 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
     ticks = MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]).tick_values(alpha[0], alpha[-1])
     ticks = ticks[(ticks >= a_edges[0]) & (ticks <= a_edges[-1])]
     for row, m in enumerate(models):
-        color = model_color(m, row)
+        color = model_color(m, row, colors)
         cmap = ListedColormap([VIABLE_GRAY, color])
         viable = np.asarray(q_v[m], dtype=bool)
         s_v = viable.any(axis=1)
@@ -179,7 +180,7 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                 bold = model_name(m).replace("_", r"\_")
                 ax.set_ylabel(rf"$\mathbf{{{bold}}}$" + "\n" + r"apex height $s$ [1]")
     handles = [Patch(color=VIABLE_GRAY, label=r"$Q_V$ (viable)")]
-    handles += [Patch(color=model_color(m, i), label=rf"$Q_R$ (robust), {model_name(m)}")
+    handles += [Patch(color=model_color(m, i, colors), label=rf"$Q_R$ (robust), {model_name(m)}")
                 for i, m in enumerate(models)]
     handles.append(Patch(facecolor="white", edgecolor="0.4",
                          label=r"right strip: $S_V$ (gray), $S_R$ (colour)"))
@@ -191,12 +192,13 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
     return fig
 
 
-def setsize_figure(rows: dict[str, list[dict]]) -> Figure:
+def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None] | None = None
+                   ) -> Figure:
     """fig:setsize: |S_R|/|S| and |Q_R|/|Q| against eta; colour = model, line style = mode."""
     fig, (ax_s, ax_q) = plt.subplots(1, 2, figsize=(9.0, 3.9), sharex=True,
                                      constrained_layout=True)
     for i, (model, model_rows) in enumerate(rows.items()):
-        color = model_color(model, i)
+        color = model_color(model, i, colors)
         modes = list(dict.fromkeys(r["mode"] for r in model_rows))
         for mode in modes:
             sel = sorted((r for r in model_rows if r["mode"] == mode),
@@ -227,7 +229,8 @@ def setsize_figure(rows: dict[str, list[dict]]) -> Figure:
 def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarray,
                     s_r: np.ndarray, s_v: np.ndarray, mass: float, speeds_mps: Sequence[float],
                     eta_deg: float, nominal_energy_J: float | None = 1860.0,
-                    model: str = "nslip", mode: str | None = None) -> Figure:
+                    model: str = "model", mode: str | None = None, color: str | None = None
+                    ) -> Figure:
     """fig:stepdown: S_R (over S_V) against total energy, with forward-velocity isolines."""
     energies = np.asarray(energies_J, dtype=float)
     s = np.asarray(s_values, dtype=float)
@@ -239,7 +242,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     order = np.argsort(energies, kind="stable")
     energies, s_r, s_v = energies[order], s_r[order], s_v[order]
     e_edges, s_edges = cell_edges(energies), cell_edges(s)
-    color = model_color(model)
+    color = color or model_color(model)
 
     fig, ax = plt.subplots(figsize=(7.0, 4.8), constrained_layout=True)
     status = np.where(s_r, 1.0, np.where(s_v, 0.0, np.nan)).T  # (n_s, n_E): s vertical

@@ -6,41 +6,11 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.stages.viable import ViableSets
 
-# Published values (SPEC §7), per model; a comparison needs both models' runs.
-PAPER = {
-    "slip": {"Q_R_empty_above_deg": 10.75},
-    "nslip": {"Q_R_empty_above_deg": 20.00},
-    "both": {"S_V_equal": True, "Q_V_ratio_nslip_over_slip": 1.36,
-             "S_R_equal_below_deg": 5.0},
-}
-
-
-# Monoped (SPEC §7): the normalized Q_V hypervolume of two designs [k_v, k11, k22, kij], on
-# the paper's 160,000-point (20^4) grid
-MONOPED_HYPERVOLUME = {(8000.0, 0.0, 0.0, 0.0): 0.08, (8100.0, 5000.0, 900.0, -500.0): 0.23}
-MONOPED_PSO = {"particles": 25, "fitness_variance": 1e-5, "iterations": 12, "wall_h": 3.5,
-               "cores": 28, "grid_points": 160000}
-
-
-def published(model: str, params: Any) -> dict[str, Any]:
-    """The published values (SPEC §7) a run of ``model`` with ``params`` can be compared with."""
-    if model in ("slip", "nslip"):
-        return {**PAPER[model], **PAPER["both"]}
-    if model == "monoped":
-        design = tuple(float(v) for v in params.stiffness)
-        if design in MONOPED_HYPERVOLUME:
-            return {"hypervolume": MONOPED_HYPERVOLUME[design], "grid_points": 160000,
-                    "stiffness": list(design)}
-        return {"hypervolume": None, "note": "the paper gives the hypervolume of "
-                f"{[list(d) for d in MONOPED_HYPERVOLUME]} only"}
-    return {}
-
-
-def ours(model: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
-    """This run's values that the published ones (PAPER) are compared with."""
-    if model == "monoped":
+def ours(measure: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
+    """This run's values that the model's published ones are compared with: the Q_V
+    hypervolume (``measure = "hypervolume"``) or the noise thresholds and set sizes."""
+    if measure == "hypervolume":
         return {"hypervolume": counts["Q_V"] / counts["Q"], "grid_points": counts["Q"],
                 "S_V/S": counts["S_V"] / counts["S"]}
     one_step = thresholds.get("one_step") or {}
@@ -50,13 +20,6 @@ def ours(model: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict
             "Q_R_empty_from_deg": one_step.get("first_empty"),
             "note": "thresholds in one_step mode (the one that reproduces the paper's); the "
                     "Q_V ratio and S_V equality need both models (+experiment=paper)"}
-
-
-def set_counts(outcome: np.ndarray, sets: ViableSets) -> dict[str, int]:
-    """|Q|, |Q_feas|, |Q_N|, |Q_V|, |S|, |S_N|, |S_V| (grid points)."""
-    return {"Q": int(outcome.size), "Q_feas": int(np.count_nonzero(outcome != 1)),
-            "Q_N": int(sets.q_n.sum()), "Q_V": int(sets.q_v.sum()),
-            "S": int(sets.s_v.size), "S_N": int(sets.s_n.sum()), "S_V": int(sets.s_v.sum())}
 
 
 def fractions(counts: dict[str, int]) -> dict[str, float]:
@@ -162,10 +125,6 @@ def diagnostics_markdown(diag: dict[str, dict[str, Any]], sets: tuple[str, ...] 
 
 def _num(v: float | None) -> str:
     return "-" if v is None else f"{v:.3g}"
-
-
-def outcome_fractions(outcome: np.ndarray, names: dict[int, str]) -> dict[str, float]:
-    return {name: float(np.mean(outcome == code)) for code, name in names.items()}
 
 
 def markdown(report: dict[str, Any]) -> str:

@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
+from models.base import Model
 from pipeline.stages.grid import Grid
 
 
-def simulate_chunk(model: ModuleType, params: Any, grid: Grid, region: tuple[slice, ...],
+def simulate_chunk(model: Model, params: Any, grid: Grid, region: tuple[slice, ...],
                    tol: float) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """next_state (region shape + (n_state,)), outcome (region shape) and the model's
     per-point diagnostics (region shape each; none if the model declares none)."""
     shape = tuple(r.stop - r.start for r in region)
-    if hasattr(model, "DIAGNOSTICS"):
+    if model.step_diagnostics is not None:
         next_state, outcome, diags = model.step_diagnostics(params, grid.points(region), tol)
     else:
         (next_state, outcome), diags = model.step(params, grid.points(region), tol), {}
