@@ -24,7 +24,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from models.base import Axis, Model
+from models.base import Axis, Model, ModelContractError
 from pipeline import model_registry
 from pipeline.derived import StoreContext
 
@@ -192,6 +192,8 @@ def model_schema(model: Model) -> type:
     return dataclasses.make_dataclass(
         f"{model.name}_model",
         [("name", str, field(default=model.name)),
+         # the model's module, for a model of one's own (null: the built-in models.<name>)
+         ("module", str | None, field(default=None)),
          ("axes", dict[str, AxisConfig], field(default_factory=lambda: dict(defaults))),
          *params],
     )
@@ -232,11 +234,12 @@ class RunSpec:
     progress: bool | None
     operating_point: OperatingPointConfig | None = None  # None: not a model it applies to
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
+    model_module: str | None = None  # the model's module (None: the built-in models.<name>)
 
     @property
     def dynamics(self) -> Model:
         """The model: its kernel, Q-space and declared capabilities."""
-        return model_registry.load(self.model)
+        return model_registry.load(self.model, self.model_module)
 
     @property
     def stores(self) -> StoreContext:
@@ -254,12 +257,13 @@ def resolve(cfg: DictConfig) -> RunSpec:
 
 
 def _resolve(cfg: DictConfig) -> RunSpec:
-    models = model_registry.discover()
-    name = cfg.model.name
-    if name not in models:
-        raise ConfigError(f"model: unknown model '{name}' (known: {', '.join(sorted(models))})")
-    model = models[name]
+    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
+    model = _checked_model(name, module)
     schema = OmegaConf.get_type(cfg.model)
+    if schema is None or schema is dict:  # a model config of one's own: typed here
+        cfg = cfg.copy()
+        cfg.model = OmegaConf.merge(OmegaConf.structured(model_schema(model)), cfg.model)
+        schema = OmegaConf.get_type(cfg.model)
     if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
             f"{name}_model"):
         raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
@@ -320,7 +324,21 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     operating_point = _checked_operating_point(cfg, axes)
     root = _checked_store_root(cfg.store.root)
     return RunSpec(name, params, tuple(axes), root, transition, robust, figures, cluster,
-                   bool(cfg.force), cfg.progress, operating_point, blocks)
+                   bool(cfg.force), cfg.progress, operating_point, blocks, module)
+
+
+def _checked_model(name: str, module: str | None) -> Model:
+    """The model a config names, checked against the model contract."""
+    if module is None and name not in model_registry.discover():
+        raise ConfigError(f"model: unknown model '{name}' (built in: "
+                          f"{', '.join(sorted(model_registry.discover()))}; a model of your own "
+                          "names its module with model.module)")
+    try:
+        return model_registry.load(name, module)
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"model.module: cannot import '{module}' ({exc})") from None
+    except ModelContractError as exc:
+        raise ConfigError(f"model: {exc}") from None
 
 
 def _checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPointConfig | None:

@@ -1,8 +1,11 @@
-"""The models this installation knows: one ``conf/model/<name>.yaml`` and one module
-``models.<name>`` each, whose ``MODEL`` (a :class:`models.base.Model`) is checked once, here.
+"""Where models come from: a module whose ``MODEL`` (a :class:`models.base.Model`) is checked
+once, here, when it is first loaded.
 
-The rest of the pipeline reads a model only through its :class:`~models.base.Model`: its
-kernel, Q-space and declared capabilities; never the module itself.
+The built-in models have one ``conf/model/<name>.yaml`` and one module ``models.<name>`` each.
+A model of one's own is a module anywhere on the Python path and a YAML on Hydra's search path
+(``hydra.searchpath=[file://DIR]`` finds ``DIR/model/<name>.yaml``) that names it with
+``module: <import path>``. The rest of the pipeline reads a model only through its
+:class:`~models.base.Model`: its kernel, Q-space and declared capabilities.
 """
 
 from __future__ import annotations
@@ -17,12 +20,13 @@ MODEL_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "model"
 
 
 @functools.cache
-def load(name: str) -> Model:
-    """The checked model ``name`` (its module ``models.<name>``)."""
-    module = importlib.import_module(f"models.{name}")
-    model = check_model(getattr(module, "MODEL", None), f"models.{name}.MODEL")
+def load(name: str, module: str | None = None) -> Model:
+    """The checked model ``name`` of module ``module`` (default: the built-in ``models.<name>``)."""
+    path = module or f"models.{name}"
+    found = importlib.import_module(path)
+    model = check_model(getattr(found, "MODEL", None), f"{path}.MODEL")
     if model.name != name:
-        raise ModelContractError(f"models.{name}.MODEL: name is {model.name!r}, not {name!r}")
+        raise ModelContractError(f"{path}.MODEL: name is {model.name!r}, not {name!r}")
     return model
 
 

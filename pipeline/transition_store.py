@@ -47,6 +47,7 @@ class TransitionJob:
     """What a worker needs to fill one chunk (frozen, pickled to the workers)."""
 
     model: str
+    module: str | None  # the model's module (None: the built-in models.<model>)
     params: Any
     grid: Grid
     tol: float
@@ -69,7 +70,7 @@ def transition_ref(spec: RunSpec) -> StoreRef:
 
 def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
     """Simulate chunk ``index`` and write its region, then its completion flag (on a worker)."""
-    model = model_registry.load(job.model)
+    model = model_registry.load(job.model, job.module)
     region = chunk_region(index, job.grid.shape, job.chunk)
     next_state, outcome, diags = simulate_chunk(model, job.params, job.grid, region, job.tol)
     group = cache.open_group(job.url, mode="r+")
@@ -146,7 +147,8 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
     damaged = False
     if attrs.get("complete") and not spec.force:
         chunk = tuple(attrs["chunk"])
-        job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
+        job = TransitionJob(spec.model, spec.model_module, spec.params, grid,
+                            spec.transition.tol, ref.url, chunk)
         corrupt = corrupt_chunks(ref.url)
         if not corrupt:
             return TransitionPlan(ref, job, (), len(chunk_indices(grid.shape, chunk)),
@@ -190,7 +192,8 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
     todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])
     if why is None:
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
-    job = TransitionJob(spec.model, spec.params, grid, spec.transition.tol, ref.url, chunk)
+    job = TransitionJob(spec.model, spec.model_module, spec.params, grid, spec.transition.tol,
+                        ref.url, chunk)
     return TransitionPlan(ref, job, todo, int(done.size), why)
 
 

@@ -31,8 +31,11 @@ def make_cfg(tmp_path):
     return make
 
 
-def run_cli(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
-    """``python -m pipeline ARGS`` in a subprocess (as a user would run it)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
+def run_cli(*args: str, cwd: Path, timeout: float = 300, extra_path: Path | None = None
+            ) -> subprocess.CompletedProcess:
+    """``python -m pipeline ARGS`` in a subprocess (as a user would run it); ``extra_path``
+    goes on its Python path too."""
+    path = str(ROOT) if extra_path is None else os.pathsep.join([str(ROOT), str(extra_path)])
+    env = {**os.environ, "PYTHONPATH": path, "CI": "true"}
     return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
