@@ -1,16 +1,20 @@
-"""The Dask client a run computes on: an embedded LocalCluster, or an existing scheduler."""
+"""The Dask client a run computes on: an embedded LocalCluster, or an existing scheduler
+(opened lazily: a run whose stores are all cached starts none)."""
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from typing import TYPE_CHECKING, Any
 
 from dask.system import CPU_COUNT
-from distributed import Client, LocalCluster
 
 from pipeline.config import ClusterConfig, ConfigError
+
+if TYPE_CHECKING:  # distributed is imported when a run first needs a client
+    from distributed import Client
 
 log = logging.getLogger(__name__)
 
@@ -18,6 +22,8 @@ log = logging.getLogger(__name__)
 @contextmanager
 def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
     """Connect to ``cfg.address``, or start a LocalCluster sized to the machine."""
+    import distributed  # noqa: F401  (its import configures its loggers: first, then quiet them)
+
     # The scheduler and client log every start and stop at INFO; keep the run's log to stages.
     quiet = logging.getLogger("distributed")
     level = quiet.level
@@ -31,6 +37,8 @@ def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
 
 @contextmanager
 def _client(cfg: ClusterConfig) -> Iterator[Client]:
+    from distributed import Client, LocalCluster
+
     if cfg.address:
         try:
             client = Client(cfg.address, timeout="10s")
@@ -59,3 +67,18 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     finally:
         client.close()
         cluster.close()
+
+
+@contextmanager
+def lazy_client(cfg: ClusterConfig) -> Iterator[Callable[[], Client]]:
+    """A function returning one Dask client for ``cfg``, opened on first use and closed at
+    the end: a run whose stores are all cached starts no cluster."""
+    with ExitStack() as stack:
+        opened: list[Any] = []
+
+        def get() -> Client:
+            if not opened:
+                opened.append(stack.enter_context(dask_client(cfg)))
+            return opened[0]
+
+        yield get

@@ -10,6 +10,7 @@ its ``conf/model/<name>.yaml``). :func:`resolve` turns a composed config into a 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import os
 import socket
@@ -179,6 +180,9 @@ class Config:
     pso: PSOConfig = field(default_factory=PSOConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
+    # stages a run adds after the robust sets, per model: label -> {target: "module:Class",
+    # and the class's own parameters} (see pipeline.analysis.StageInputs); empty: none
+    stages: dict[str, Any] = field(default_factory=dict)
 
 
 def model_schema(model: Model) -> type:
@@ -240,6 +244,15 @@ class RunSpec:
     def dynamics(self) -> Model:
         """The model: its kernel, Q-space and declared capabilities."""
         return model_registry.load(self.model, self.model_module)
+
+    @property
+    def design(self) -> dict[str, Any] | None:
+        """The model's design parameter (what an optimization varies) and its value here."""
+        model = self.dynamics
+        if model.design is None:
+            return None
+        return {"parameter": model.design, "components": list(model.design_components),
+                "value": list(getattr(self.params, model.design))}
 
     @property
     def stores(self) -> StoreContext:
@@ -382,6 +395,7 @@ class Plan:
     # the main model on the PSO's fitness grid (pso.grid per axis unless grid_split sets it)
     fitness: RunSpec | None = None
     switches: tuple[tuple[str, str, RunSpec], ...] = ()  # (label, variant, spec) of the study
+    stages: tuple[ExtraStage, ...] = ()  # the stages the run adds, per model
 
     @property
     def all(self) -> tuple[RunSpec, ...]:
@@ -427,7 +441,45 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     if pso is not None and switches:
         raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
-                fitness, tuple(switches))
+                fitness, tuple(switches), extra_stages(cfg))
+
+
+@dataclass(frozen=True)
+class ExtraStage:
+    """A stage a run adds (``stages.<label>``): its class and parameters."""
+
+    label: str
+    target: type
+    params: dict[str, Any]
+
+
+STAGE_MEMBERS = ("name", "version", "content", "compute", "layout", "write", "read", "summary")
+
+
+def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:
+    """The configured ``stages``, imported and checked against the stage contract."""
+    out = []
+    for label, entry in OmegaConf.to_container(cfg.stages, resolve=True).items():
+        key = f"stages.{label}"
+        if not isinstance(entry, dict) or not isinstance(entry.get("target"), str):
+            raise ConfigError(f"{key}: expected a mapping with target: 'module:Class' "
+                              f"and the stage's parameters (got {entry})")
+        params = {k: v for k, v in entry.items() if k != "target"}
+        module, _, name = entry["target"].partition(":")
+        try:
+            target = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError, ValueError) as exc:
+            raise ConfigError(f"{key}.target: cannot import '{entry['target']}' "
+                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+        missing = [m for m in STAGE_MEMBERS if m not in dir(target)]
+        if not isinstance(target, type) or missing:
+            raise ConfigError(f"{key}.target: '{entry['target']}' does not keep the stage "
+                              f"contract (missing: {', '.join(missing) or 'a class'})")
+        if label in ("transition", "viable", "robust", "bifurcation", "operating_point",
+                     "figures"):
+            raise ConfigError(f"{key}: '{label}' is a built-in stage's name; choose another")
+        out.append(ExtraStage(str(label), target, params))
+    return tuple(out)
 
 
 def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:

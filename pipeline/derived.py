@@ -11,6 +11,7 @@ its own driver (:mod:`pipeline.transition_store`) and reports the same :class:`S
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Protocol, TypeVar
@@ -21,6 +22,8 @@ from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
 
 R = TypeVar("R")
+
+log = logging.getLogger("pipeline")
 
 
 @dataclass(frozen=True)
@@ -102,3 +105,13 @@ def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
         if group is not None:  # None: another run has just completed this very store
             stage.write(group, ref, result)
     return result, Status.since(t0, "computed", why)
+
+
+def log_status(stage: str, status: Status, model: str = "") -> None:
+    """One line in the run's log: what a stage did, why, and how long it took."""
+    extra = ""
+    if status.chunks_total:
+        extra = f", {status.chunks_computed}/{status.chunks_total} chunks"
+    where = f" [{model}]" if model else ""
+    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status.action, status.seconds,
+             status.why, extra)

@@ -31,11 +31,6 @@ from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
 from pipeline.viable_store import ViableResult, coordinate_specs
 
-STAGE = "robust"
-VERSION = "3"  # 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
-THRESHOLD_STAGE = "threshold"
-THRESHOLD_VERSION = "2"  # 2: the margin K of every state beside the threshold
-
 
 def _robust_content(viable: StoreRef, mode: Mode, widths: tuple[int, ...]) -> dict[str, Any]:
     return {"viable": viable.key, "mode": mode, "half_widths": list(widths)}
@@ -49,12 +44,14 @@ def robust_ref(at: StoreContext, grid: Grid, viable: StoreRef, mode: Mode,
                eta: tuple[float, ...]) -> StoreRef:
     """The robust store of one mode and noise box (keyed by the noise box's grid nodes)."""
     widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
-    return content_ref(STAGE, VERSION, _robust_content(viable, mode, widths), at)
+    return content_ref(RobustLevelStage.name, RobustLevelStage.version,
+                       _robust_content(viable, mode, widths), at)
 
 
 def threshold_ref(at: StoreContext, viable: StoreRef, mode: Mode) -> StoreRef:
     """The margin and threshold store of one mode."""
-    return content_ref(THRESHOLD_STAGE, THRESHOLD_VERSION, _threshold_content(viable, mode), at)
+    return content_ref(MarginStage.name, MarginStage.version, _threshold_content(viable, mode),
+                       at)
 
 
 @dataclass(frozen=True)
@@ -100,8 +97,9 @@ class RobustLevelStage:
     warm: list[Any] | None = None
     margin: np.ndarray | None = None
 
-    name: ClassVar[str] = STAGE
-    version: ClassVar[str] = VERSION
+    name: ClassVar[str] = "robust"
+    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
+    version: ClassVar[str] = "3"
 
     @property
     def grid(self) -> Grid:
@@ -171,8 +169,8 @@ class MarginStage:
     mode: Mode
     block_points: int
 
-    name: ClassVar[str] = THRESHOLD_STAGE
-    version: ClassVar[str] = THRESHOLD_VERSION
+    name: ClassVar[str] = "threshold"
+    version: ClassVar[str] = "2"  #: 2: the margin K of every state beside the threshold
 
     def content(self) -> dict[str, Any]:
         return _threshold_content(self.source.viable.ref, self.mode)

@@ -12,7 +12,7 @@ import itertools
 import logging
 import os
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -24,6 +24,7 @@ from zarr.errors import ContainsGroupError
 from pipeline import cache, model_registry
 from pipeline.cache import StoreRef
 from pipeline.config import ClusterConfig, RunSpec
+from pipeline.derived import Status
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.transition import simulate_chunk
 
@@ -125,6 +126,30 @@ class TransitionPlan:
     todo: tuple[tuple[int, ...], ...]
     total: int
     why: str
+
+    def status(self, seconds: float) -> Status:
+        """What this run did to the store: computed (the chunks it lacked) or reused."""
+        return Status("computed" if self.todo else "reused", self.why, seconds,
+                      chunks_computed=len(self.todo), chunks_total=self.total)
+
+
+class TransitionPlans(dict[str, TransitionPlan]):
+    """The plans of a run's transition stores, one per store (keyed by its URL)."""
+
+    def of(self, spec: RunSpec) -> TransitionPlan:
+        """The plan of the store that holds ``spec``'s transition map."""
+        return self[transition_ref(spec).url]
+
+
+def plan_transition_stores(specs: Sequence[RunSpec], config: dict[str, Any]) -> TransitionPlans:
+    """One plan per distinct transition store of ``specs`` (specs with equal content share
+    one store)."""
+    plans = TransitionPlans()
+    for spec in specs:
+        url = transition_ref(spec).url
+        if url not in plans:
+            plans[url] = plan_transition_store(spec, config)
+    return plans
 
 
 def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPlan:

@@ -22,9 +22,6 @@ from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
 from pipeline.stages.viable import viable_blocks
 
-STAGE = "viable"
-VERSION = "3"  # 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
-
 
 @dataclass(frozen=True)
 class ViableResult:
@@ -59,7 +56,7 @@ def _content(transition: StoreRef) -> dict[str, Any]:
 
 def viable_ref(at: StoreContext, transition: StoreRef) -> StoreRef:
     """The viable store of the transition map in ``transition``."""
-    return content_ref(STAGE, VERSION, _content(transition), at)
+    return content_ref(ViableStage.name, ViableStage.version, _content(transition), at)
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,8 +66,9 @@ class ViableStage:
     blocks: MapBlocks  #: the complete transition map, as row blocks
     config: dict[str, Any]  #: the run's resolved config (recorded in the store)
 
-    name: ClassVar[str] = STAGE
-    version: ClassVar[str] = VERSION
+    name: ClassVar[str] = "viable"
+    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
+    version: ClassVar[str] = "3"
 
     def content(self) -> dict[str, Any]:
         return _content(self.blocks.ref)

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 from hydra import compose, initialize_config_dir
 
+from pipeline import model_registry
 from pipeline.config import register
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,3 +44,16 @@ def run_cli(*args: str, cwd: Path, timeout: float = 300, extra_path: Path | None
     env = {**os.environ, "PYTHONPATH": path, "CI": "true"}
     return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
+
+
+@contextlib.contextmanager
+def model_version(module: ModuleType, version: str) -> Iterator[None]:
+    """The model of ``module`` declared with another kernel version, for the block's length."""
+    saved = module.MODEL
+    model_registry.load.cache_clear()
+    module.MODEL = dataclasses.replace(saved, version=version)
+    try:
+        yield
+    finally:
+        module.MODEL = saved
+        model_registry.load.cache_clear()

@@ -31,12 +31,14 @@ from hypothesis import strategies as st
 from omegaconf import Container, DictConfig, OmegaConf
 
 from models import monoped, nslip, slip
-from pipeline import cache, figure_cache, optimize, robust_store, transition_store, viable_store
+from pipeline import cache, figure_cache, robust_store, transition_store, viable_store
 from pipeline.config import register, resolve_plan
+from pipeline.experiments import optimize
 from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
+from tests.conftest import model_version
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 MODULES = {"slip": slip, "nslip": nslip, "monoped": monoped}
@@ -352,10 +354,10 @@ def _of_kind(name: str, kind: str) -> bool:
 DOWNSTREAM = {  # (module, attribute) -> what depends on it (figures hash their inputs' URLs)
     (transition_store, "VERSION"): ("transition", "viable", "robust", "threshold", "fig",
                                     "pso"),
-    (viable_store, "VERSION"): ("viable", "robust", "threshold", "fig:robustNoiseLevels",
-                                "fig:monokernel", "pso"),
-    (robust_store, "VERSION"): ("robust", "fig:robustNoiseLevels"),
-    (robust_store, "THRESHOLD_VERSION"): ("threshold",),
+    (viable_store.ViableStage, "version"): ("viable", "robust", "threshold",
+                                            "fig:robustNoiseLevels", "fig:monokernel", "pso"),
+    (robust_store.RobustLevelStage, "version"): ("robust", "fig:robustNoiseLevels"),
+    (robust_store.MarginStage, "version"): ("threshold",),
     (figure_cache, "VERSION"): ("fig",),
     (optimize, "VERSION"): ("pso",),
     ("model", "VERSION"): ("transition", "viable", "robust", "threshold", "fig", "pso"),
@@ -368,7 +370,9 @@ DOWNSTREAM = {  # (module, attribute) -> what depends on it (figures hash their 
 def test_version_bump_changes_the_stage_and_downstream_only(model, module, attr, base,
                                                             base_keys):
     old = base_keys[model]
-    with mock.patch.object(MODULES[model] if module == "model" else module, attr, "bumped"):
+    bump = (model_version(MODULES[model], "bumped") if module == "model"
+            else mock.patch.object(module, attr, "bumped"))
+    with bump:
         new = keys(base[model])
     changed = {n for n, k in every_key(new).items() if k != every_key(old)[n]}
     expected = {n for n in every_key(old)
@@ -377,9 +381,10 @@ def test_version_bump_changes_the_stage_and_downstream_only(model, module, attr,
     assert every_key(new).keys() == every_key(old).keys()
 
 
-@pytest.mark.parametrize("module", [transition_store, viable_store], ids=lambda m: m.__name__)
-def test_pso_checkpoint_follows_the_fitness_stages(module, base, base_keys):
-    with mock.patch.object(module, "VERSION", "bumped"):
+@pytest.mark.parametrize(("module", "attr"), [(transition_store, "VERSION"),
+                                              (viable_store.ViableStage, "version")])
+def test_pso_checkpoint_follows_the_fitness_stages(module, attr, base, base_keys):
+    with mock.patch.object(module, attr, "bumped"):
         new = keys(base["monoped"])
     assert new.stores()["pso"] != base_keys["monoped"].stores()["pso"]
 

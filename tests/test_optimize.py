@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from models import monoped
-from pipeline import optimize
 from pipeline.config import ConfigError, resolve_plan
+from pipeline.experiments import optimize
 from pipeline.stages import pso as swarm
 from tests.conftest import ROOT, run_cli
 

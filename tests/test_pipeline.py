@@ -14,7 +14,7 @@ from pipeline import cache
 from pipeline.config import resolve
 from pipeline.run import run
 from pipeline.transition_store import transition_ref
-from tests.conftest import run_cli
+from tests.conftest import model_version, run_cli
 
 REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "threshold_deg",
                "hypervolume", "timings_s", "paper"}
@@ -129,13 +129,14 @@ def test_key_changes_with_content_only(make_cfg):
         assert transition_ref(resolve(make_cfg(*other))).key != base
 
 
-def test_kernel_version_is_part_of_the_key(make_cfg, monkeypatch):
+def test_kernel_version_is_part_of_the_key(make_cfg):
     from models import slip
 
     spec = resolve(make_cfg("model=slip", "grid=40"))
     before = transition_ref(spec).key
-    monkeypatch.setattr(slip, "VERSION", slip.VERSION + "-changed")
-    assert transition_ref(spec).key != before
+    with model_version(slip, slip.MODEL.version + "-changed"):
+        assert transition_ref(spec).key != before
+    assert transition_ref(spec).key == before
 
 
 def test_store_killed_while_its_template_was_written_starts_over(make_cfg, tmp_path):

@@ -14,6 +14,7 @@ import zarr
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import Status, StoreContext, ensure, stage_ref
+from pipeline.run import run
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,3 +114,82 @@ def test_status_reports_only_what_is_set():
     t = Status("reused", "cached", 0.1, chunks_computed=0, chunks_total=4, files=("a.png",))
     assert t.as_dict() == {"action": "reused", "why": "cached", "seconds": 0.1,
                            "chunks_computed": 0, "chunks_total": 4, "files": ["a.png"]}
+
+
+#: a stage of one's own: per model, how many states have how many viable actions
+STAGE_MODULE = '''
+from typing import Any, ClassVar
+
+import numpy as np
+
+from pipeline import cache
+from pipeline.cache import ArraySpec
+
+
+class ViableActionHistogram:
+    name: ClassVar[str] = "viable_action_histogram"
+    version: ClassVar[str] = "1"
+
+    def __init__(self, inputs, bins: int) -> None:
+        self.inputs, self.bins = inputs, bins
+
+    def content(self) -> dict[str, Any]:
+        return {"viable": self.inputs.viable.ref.key, "bins": self.bins}
+
+    def compute(self, ref) -> np.ndarray:
+        n_actions = int(np.prod([a.n for a in self.inputs.grid.action_axes]))
+        counts, _ = np.histogram(self.inputs.viable.viable_actions, self.bins, (0, n_actions))
+        return counts
+
+    def layout(self, counts):
+        return {"counts": ArraySpec(["bin"], counts.shape, counts.dtype)}, {"bins": self.bins}
+
+    def write(self, group, ref, counts) -> None:
+        group["counts"][...] = counts
+
+    def read(self, ref) -> np.ndarray:
+        return cache.open_group(ref.url)["counts"][...]
+
+    def summary(self, counts) -> dict[str, Any]:
+        return {"states_per_bin": counts.tolist()}
+'''
+
+STAGE_YAML = """# @package stages.hist
+target: toy_stage_module:ViableActionHistogram
+bins: 4
+"""
+
+
+def test_a_stage_of_ones_own_runs_per_model_and_is_cached(make_cfg, tmp_path, monkeypatch):
+    """One module and one YAML (config group ``stages``) outside the repository: the stage
+    runs for the model, reports its section and status, and is reused by the next run."""
+    home = tmp_path / "mine"
+    (home / "conf" / "stages").mkdir(parents=True)
+    (home / "toy_stage_module.py").write_text(STAGE_MODULE)
+    (home / "conf" / "stages" / "hist.yaml").write_text(STAGE_YAML)
+    monkeypatch.syspath_prepend(str(home))
+    cfg = make_cfg("model=slip", "grid=21", "robust.eta_deg=[0.0]", "+stages=hist",
+                   f"hydra.searchpath=[file://{home / 'conf'}]")
+    rep = run(cfg, out_dir=tmp_path / "run")
+    assert rep["stages"]["hist"]["action"] == "computed"
+    bins = rep["stage_results"]["hist"]["states_per_bin"]
+    assert sum(bins) == rep["counts"]["S"] == 21
+    viable_actions = zarr.open_group(rep["stores"]["viable"], mode="r")["viable_actions"][...]
+    assert bins == np.histogram(viable_actions, 4, (0, 21))[0].tolist()
+    assert bins[0] >= rep["counts"]["S"] - rep["counts"]["S_V"]  # no viable action: bin 0
+    stored = list((tmp_path / "cache" / "viable_action_histogram").glob("slip-*.zarr"))
+    assert len(stored) == 1 and cache.is_complete(str(stored[0]))
+    again = run(cfg, out_dir=tmp_path / "again")
+    assert again["stages"]["hist"]["action"] == "reused"
+    assert again["stage_results"] == rep["stage_results"]
+
+
+def test_a_stage_that_breaks_the_contract_is_refused_before_running(make_cfg):
+    from pipeline.config import ConfigError, resolve_plan
+
+    with pytest.raises(ConfigError, match="stages.bad.target: 'pipeline.cache:StoreRef' does "
+                                          "not keep the stage contract"):
+        resolve_plan(make_cfg("model=slip", "grid=5",
+                              "+stages.bad={target: 'pipeline.cache:StoreRef'}"))
+    with pytest.raises(ConfigError, match="stages.gone.target: cannot import"):
+        resolve_plan(make_cfg("model=slip", "grid=5", "+stages.gone={target: 'nope:Nope'}"))

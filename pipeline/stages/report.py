@@ -6,6 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.stages import comparison
+
 
 def ours(measure: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
     """This run's values that the model's published ones are compared with: the Q_V
@@ -153,3 +155,154 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", "## Published values (SPEC §7)", ""] + [
         f"* {k}: {v}" for k, v in report["paper"]["published"].items()]
     return "\n".join(lines) + "\n"
+
+
+def comparison_markdown(rep: dict[str, Any]) -> str:
+    """The comparison report: the table beside the paper, then each model's summary."""
+    models = rep["models"]
+    grids = {m: rep["reports"][m]["grid"] for m in models}
+    lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {grids}", "",
+             "## Beside the published values", ""]
+    if all(len(g) == 2 for g in grids.values()):
+        lines.append(comparison.markdown_table(rep["comparison"], models,
+                                               rep["paper"]["published"]))
+    else:
+        lines.append(kernel_markdown_table(rep["comparison"]))
+    if "pso" in rep:
+        lines += ["", pso_markdown(rep["pso"], rep["control"])]
+    if "resolution" in rep:
+        lines += ["", resolution_markdown(rep["resolution"])]
+    if "switch_study" in rep:
+        lines += ["", switch_markdown(rep["switch_study"])]
+    demands = demands_markdown({m: rep["reports"][m] for m in models})
+    if demands:
+        lines += ["", demands]
+    for m in models:
+        lines += ["", f"## {m}", "", f"See `{m}/report.md`."]
+    return "\n".join(lines) + "\n"
+
+
+def kernel_markdown_table(rows: dict[str, Any]) -> str:
+    """Hypervolume per design, beside the published value."""
+    design = next((r["design"] for r in rows.values() if r["design"]), None)
+    column = "parameters" if design is None else (
+        f"{design['parameter']} [{', '.join(design['components'])}]")
+    lines = [f"| design | {column} | hypervolume | paper | |S_V|/|S| | "
+             "fixed-point action at the operating point |",
+             "| --- | --- | ---: | ---: | ---: | --- |"]
+    for label, r in rows.items():
+        op = r.get("operating_point") or {}
+        pub = r["published_hypervolume"]
+        fixed = op.get("fixed_action")
+        action = ", ".join(f"{v:.4g} {u}" for v, u in zip(
+            fixed, op["fixed_action_units"], strict=True)) if fixed else "none found"
+        if fixed and not op.get("fixed_point_in_action_range", True):
+            action = f"none in the action range (closest: {action}, residual {op['residual']:.2g})"
+        value = r["design"]["value"] if r["design"] else "-"
+        lines.append(f"| {label} | {value} | {r['hypervolume']:.4f} "
+                     f"({r['grid_points']} points) | {'-' if pub is None else pub} | "
+                     f"{r['S_V/S']:.3f} | {action} at {op.get('state')} |")
+    return "\n".join(lines)
+
+
+def pso_markdown(p: dict[str, Any], control: dict[str, Any]) -> str:
+    """The optimization: result, course, and the linear-spring control experiment."""
+    shape = " x ".join(str(n) for n in p["grid"].values())
+    bound = [k for k, v in p["on_bound"].items() if v]
+    best = ", ".join(f"{k} = {v:.1f}" for k, v in zip(p["box"], p["best_params"], strict=True))
+    lines: list[str] = ["## Optimization (PSO, paper Sec. V-C)", "",
+             f"{p['particles']} particles, seed {p['seed']}, fitness grid {shape}; "
+             f"{p['iterations']} iterations, "
+             + ("converged (variance of the current fitness < "
+                f"{p['tol']:g})" if p["converged"] else f"stopped at max_iter = {p['max_iter']}")
+             + f"; wall {p['wall_s'] / 60:.1f} min, {p['evaluations']} evaluations "
+             f"({p['simulated']} maps simulated, {p['reused']} reused, "
+             f"{p['skipped_not_positive_definite']} not positive definite)", "",
+             f"Best parameters {best}, fitness {p['best_fitness']:.4f}; on a bound of the box: "
+             f"{', '.join(bound) if bound else 'none'}.", "",
+             "| iteration | best | mean | variance |", "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r['iteration']} | {r['best']:.4f} | {r['mean']:.4f} | {r['variance']:.2e} |"
+              for r in p["history"]]
+    lines += ["", "### Control: nonlinear compliance or a stiffer leg?", "",
+              "| design | parameters | hypervolume | k_eq [N/m] | linear [k_eq, 0, 0, 0] |",
+              "| --- | --- | ---: | ---: | ---: |"]
+    for label, d in control["designs"].items():
+        k_eq = "-" if d["k_eq"] is None else f"{d['k_eq']:.0f}"
+        lin = d["linear_equivalent_hypervolume"]
+        lines.append(f"| {label} | {[round(v, 1) for v in d['params']]} | "
+                     f"{d['hypervolume']:.4f} | {k_eq} | {'-' if lin is None else f'{lin:.4f}'} |")
+    lines += ["", "Linear springs: " + ", ".join(
+        f"k_v = {r['k_v']:.0f}: {r['hypervolume']:.4f}" for r in control["linear_sweep"]),
+              "", control["finding"]]
+    return "\n".join(lines)
+
+
+def resolution_markdown(study: dict[str, Any]) -> str:
+    """The resolution study as a table: hypervolume per grid (rows) and design (columns)."""
+    labels = list(study["hypervolume"])
+    grids = study["grids"]
+    lines = ["## Resolution study (hypervolume |Q_V| / |Q|)", "",
+             "| grid | " + " | ".join(labels) + " |", "| ---: |" + " ---: |" * len(labels)]
+    for i, g in enumerate(grids):
+        lines.append(f"| {g} | " + " | ".join(f"{study['hypervolume'][lab][i]:.4f}"
+                                               for lab in labels) + " |")
+    return "\n".join(lines)
+
+
+DEMANDS = {"max_friction_ratio": "friction |f_x/f_y|", "max_impulse_ratio": "impulse |p_x/p_y|",
+           "peak_torque_demand": "peak torque demand [Nm]", "saturated_time": "saturated [s]"}
+
+
+def demands_markdown(reports: dict[str, dict[str, Any]]) -> str:
+    """What each design asks of the hardware over its viable pairs Q_V (the median and the
+    largest of the per-step diagnostics): the friction the foot needs and the torque."""
+    rows = {label: r["diagnostics"] for label, r in reports.items()
+            if all(k in r.get("diagnostics", {}) for k in DEMANDS)}
+    if not rows:
+        return ""
+    lines = ["## What the designs ask of the hardware (over Q_V: median / max)", "",
+             "| design | " + " | ".join(DEMANDS.values()) + " |",
+             "| --- |" + " ---: |" * len(DEMANDS)]
+    for label, d in rows.items():
+        cells = []
+        for key in DEMANDS:
+            q = d[key].get("Q_V", {})
+            med, top = q.get("median_abs"), q.get("max_abs")
+            cells.append("-" if med is None else f"{med:.3g} / {top:.3g}")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def switch_markdown(study: dict[str, Any]) -> str:
+    """The switch study: per variant, each design's hypervolume, the ratio to the first and
+    the outcome fractions."""
+    labels = list(study["rows"]["default"])
+    outcomes = list(next(iter(study["rows"]["default"].values()))["outcomes"])
+    lines = ["## Switch study (every design under each modelling reading)", "",
+             "| variant | change | " + " | ".join(f"{lab} hypervolume" for lab in labels)
+             + f" | ratio to {study['ratio_to']} | " + " | ".join(
+                 f"{lab} {'/'.join(outcomes)}" for lab in labels) + " |",
+             "| --- | --- |" + " ---: |" * (2 * len(labels) + 1)]
+    for variant, by in study["rows"].items():
+        change = study["variants"].get(variant) or {}
+        text = "; ".join(f"{k}: {v}" for part in change.values() for k, v in (part or {}).items()
+                         ) or "-"
+        ratio = [by[lab]["ratio"] for lab in labels[1:]]
+        lines.append(f"| {variant} | {text} | " + " | ".join(
+            f"{by[lab]['hypervolume']:.4f}" for lab in labels) + " | " + ", ".join(
+            "-" if r is None else f"{r:.2f}" for r in ratio) + " | " + " | ".join(
+            "/".join(f"{by[lab]['outcomes'][o]:.3f}" for o in outcomes) for lab in labels) + " |")
+    coded = sorted({name for by in study["rows"].values() for row in by.values()
+                    for name in row["codes"]})
+    for name in coded:  # e.g. the monoped's failure causes
+        kinds = sorted({c for by in study["rows"].values() for row in by.values()
+                        for c in row["codes"].get(name, {})})
+        lines += ["", f"{name} (share of all points):", "",
+                  "| variant | design | " + " | ".join(kinds) + " |",
+                  "| --- | --- |" + " ---: |" * len(kinds)]
+        for variant, by in study["rows"].items():
+            for lab, row in by.items():
+                shares = row["codes"].get(name, {})
+                lines.append(f"| {variant} | {lab} | " + " | ".join(
+                    f"{shares.get(c, 0.0):.3f}" for c in kinds) + " |")
+    return "\n".join(lines)

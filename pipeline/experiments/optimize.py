@@ -23,14 +23,15 @@ import dataclasses
 import json
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import fsspec
 import numpy as np
 
-from pipeline import cache, transition_store, viable_store
-from pipeline.config import PSOConfig, RunSpec
+from pipeline import cache, transition_store
+from pipeline.cluster import lazy_client
+from pipeline.config import Plan, PSOConfig, RunSpec, resolution_specs
 from pipeline.derived import Status, ensure
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages import pso as swarm
@@ -72,7 +73,7 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     reused = sum(not p.todo for p in unique)
     with contextlib.ExitStack() as stack:
         if client is None:
-            client = stack.enter_context(lazy_client(specs[0]))
+            client = stack.enter_context(lazy_client(specs[0].cluster))
         compute_transition_stores(unique, specs[0].cluster, False, client)
         out = [ensure(ViableStage(MapBlocks(plan.ref, Grid(spec.axes), spec.blocks.points,
                                             client), config), spec.stores)[0].hypervolume
@@ -86,7 +87,7 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
     by max_iter (a larger max_iter continues the same swarm)."""
     params = {k: v for k, v in vars(spec.params).items() if k != pso.parameter}
     content = {"model": spec.model, "model_version": spec.dynamics.version,
-               "fitness_versions": [transition_store.VERSION, viable_store.VERSION],
+               "fitness_versions": [transition_store.VERSION, ViableStage.version],
                "params": params,
                "axes": [dataclasses.asdict(a) for a in spec.axes], "tol": spec.transition.tol,
                "pso": {k: v for k, v in vars(pso).items()
@@ -111,23 +112,6 @@ def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
     fs.mv(f"{path}.partial", path)
 
 
-@contextlib.contextmanager
-def lazy_client(spec: RunSpec) -> Iterator[Callable[[], Any]]:
-    """A function returning one Dask client, opened on first use and closed at the end (a
-    fully cached optimization starts no cluster)."""
-    from pipeline.cluster import dask_client
-
-    with contextlib.ExitStack() as stack:
-        opened: list[Any] = []
-
-        def get() -> Any:
-            if not opened:
-                opened.append(stack.enter_context(dask_client(spec.cluster)))
-            return opened[0]
-
-        yield get
-
-
 def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
              client: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
@@ -148,7 +132,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
     with contextlib.ExitStack() as stack:
         if client is None:
-            client = stack.enter_context(lazy_client(fit))
+            client = stack.enter_context(lazy_client(fit.cluster))
 
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]
@@ -256,3 +240,13 @@ def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, f
                  f"linear spring of the same stiffness reaches {lin:.4f}, {100 * share:.0f}% "
                  "of its gain.")
     return text
+
+
+def design_plan(plan: Plan, designs: dict[str, list[float]]) -> Plan:
+    """The plan of an optimization's second part: its designs side by side (and in the
+    resolution study), each the run's model with the optimized parameter set."""
+    base = plan.main[0]
+    main = [with_parameter(base, plan.pso.parameter, v) for v in designs.values()]
+    grids = sorted({g for _, g, _ in plan.resolution})
+    return dataclasses.replace(plan, main=tuple(main), labels=tuple(designs),
+                               resolution=tuple(resolution_specs(grids, list(designs), main)))

@@ -1,0 +1,234 @@
+"""One model's analysis, downstream of its complete transition store: viable sets, robust sets
+and thresholds (cached stages), the stages a run adds (``stages.<label>``), fixed points or
+the operating point (cheap, computed every time), diagnostics, and the model's report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline import cache
+from pipeline.cache import StoreRef
+from pipeline.config import ExtraStage, RunSpec
+from pipeline.derived import Status, ensure, log_status
+from pipeline.map_blocks import MapBlocks
+from pipeline.robust_store import RobustResults, SetSource, robust_stage
+from pipeline.stages import bifurcation, report
+from pipeline.stages.grid import Grid, decimated, strides
+from pipeline.stages.lookup import in_set, successor_corners
+from pipeline.stages.operating_point import OperatingPoint, operating_point
+from pipeline.viable_store import ViableResult, ViableStage
+
+
+@dataclass
+class ModelResult:
+    """What the experiments (sweep, comparison) and the figures need of one model's run: its
+    stores and the state-sized results; grid-sized arrays stay in the stores (figures read
+    them decimated)."""
+
+    label: str  # the model's name, or its compare.models key (two designs of one model)
+    spec: RunSpec
+    grid: Grid
+    transition: StoreRef
+    viable: ViableResult
+    robust: RobustResults
+    fixed: bifurcation.FixedPoints | None
+    basin: np.ndarray | None  # on the figure grid (:func:`figure_grid`)
+    op: OperatingPoint | None
+    report: dict[str, Any]
+
+    @property
+    def steps(self) -> tuple[int, ...]:
+        """Every k-th node per axis: the map as the figures draw it."""
+        return strides(self.grid.shape, self.spec.figures.max_pixels)
+
+
+def figure_grid(r: ModelResult) -> Grid:
+    return decimated(r.grid, r.steps)
+
+
+@dataclass(frozen=True)
+class StageInputs:
+    """What a stage a run adds (``stages.<label>.target``) is built from: one model's run and
+    its complete upstream stores. Its class is called as ``Class(inputs, **params)`` and must
+    keep the stage contract (:class:`pipeline.derived.Stage`) plus ``summary(result) -> dict``
+    (its JSON-ready section of the report, under ``stage_results.<label>``)."""
+
+    spec: RunSpec
+    grid: Grid
+    transition: StoreRef
+    blocks: MapBlocks  #: the transition map as row blocks (read on first use)
+    viable: ViableResult
+    robust: RobustResults
+    config: dict[str, Any]  #: the run's resolved config
+
+
+def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
+                  config: dict[str, Any], client: Callable[[], Any],
+                  extra: tuple[ExtraStage, ...] = ()) -> ModelResult:
+    """Everything downstream of one model's transition store, and the model's report."""
+    stages: dict[str, Status] = {"transition": status}
+    log_status("transition", status, spec.model)
+    grid = Grid(spec.axes)
+    # the map's blocks live (on the workers) until this function returns
+    blocks = MapBlocks(transition, grid, spec.blocks.points, client)
+    viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
+    log_status("viable", stages["viable"], spec.model)
+    robust = robust_stage(spec, SetSource(blocks, viable), config)
+    stages["robust"] = robust.status
+    log_status("robust", stages["robust"], spec.model)
+    sections = {}
+    inputs = StageInputs(spec, grid, transition, blocks, viable, robust, config)
+    for added in extra:
+        stage = added.target(inputs, **added.params)
+        value, stages[added.label] = ensure(stage, spec.stores)
+        sections[added.label] = stage.summary(value)
+        log_status(added.label, stages[added.label], spec.model)
+    viable = dataclasses.replace(viable, q_v=None)  # the map's blocks are released here
+    del blocks, inputs
+
+    result = ModelResult(label, spec, grid, transition, viable, robust, None, None, None, {})
+    bif = None
+    if grid.n_state == 1 and len(grid.axes) == 2:
+        result.fixed, bif, stages["bifurcation"] = bifurcation_analysis(spec, grid, transition,
+                                                                        result.steps)
+        result.basin = bif.pop("basin")
+        log_status("bifurcation", stages["bifurcation"], spec.model)
+
+    if spec.operating_point is not None:
+        result.op, stages["operating_point"] = operating_point_analysis(spec, grid, viable)
+        log_status("operating_point", stages["operating_point"], spec.model)
+
+    result.report = model_report(result, stages)
+    if sections:
+        result.report["stage_results"] = sections
+    if bif is not None:
+        result.report["bifurcation"] = bif
+    return result
+
+
+def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, Any]:
+    """report.json of one model (the keys the README's "Report" section lists)."""
+    spec, viable, robust = result.spec, result.viable, result.robust
+    counts = viable.counts
+    model = spec.dynamics
+    rep: dict[str, Any] = {
+        "model": spec.model,
+        "grid": {a.name: a.n for a in spec.axes},
+        "axes": {a.name: {"lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit} for a in spec.axes},
+        "params": dict(vars(spec.params)),
+        "stores": {"transition": result.transition.url, "viable": viable.ref.url},
+        "counts": counts,
+        "fractions": report.fractions(counts),
+        "hypervolume": viable.hypervolume,
+        "outcomes": {name: viable.outcome_counts.get(code, 0) / counts["Q"]
+                     for code, name in model.outcome_names.items()},
+        "viable_iterations": viable.iterations,
+        "robust": robust.rows,
+        "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
+        "stages": {name: status.as_dict() for name, status in stages.items()},
+        "paper": {"published": model.published(spec.params),
+                  "ours": report.ours(model.paper_measure, counts, robust.thresholds)},
+    }
+    if model.energy is not None:
+        rep["energy_J"] = getattr(spec.params, model.energy)
+    if result.op is not None:
+        rep["operating_point"] = operating_point_summary(result)
+    if model.switches:
+        rep["switches"] = {k: getattr(spec.params, k) for k in model.switches}
+    if model.diagnostics:
+        rep["diagnostics"] = diagnostics_section(result)
+    return rep
+
+
+def diagnostics_section(r: ModelResult) -> dict[str, Any]:
+    """The per-point diagnostics over all points, the ok ones and Q_V (whole arrays: only the
+    monoped has diagnostics, on grids of ~10^5 points)."""
+    model = r.spec.dynamics
+    group = cache.require_complete(r.transition)
+    outcome = group["outcome"][...]
+    masks = {"all": np.ones(outcome.shape, bool), "ok": outcome == 0,
+             "Q_V": cache.open_group(r.viable.ref.url)["Q_V"][...]}
+    first = r.grid.axes[0]
+    return report.diagnostics_summary(
+        {name: group[f"diag_{name}"][...] for name in model.diagnostics}, model.diagnostics,
+        masks, model.diagnostic_codes, model.diagnostic_tolerances,
+        (first.name, first.values()))
+
+
+def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]
+                      ) -> tuple[bifurcation.FixedPoints, dict[str, Any], Status]:
+    """Period-1 fixed points of the passive map per action column (root finding on the model
+    itself), their stability, and basins of attraction on the grid (``basin`` on the figure
+    grid of ``steps``). Columns are independent, so the map is read in blocks of columns."""
+    t0 = time.perf_counter()
+    s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
+
+    def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return spec.dynamics.step(spec.params, points, spec.transition.tol)
+
+    group = cache.require_complete(ref)
+    k_s, k_a = steps
+    width = max(1, spec.blocks.points // grid.shape[0]) // k_a * k_a or k_a  # whole strides
+    parts, basin, basin_points, found = [], [], 0, 0
+    for first in range(0, grid.shape[1], width):
+        cols = slice(first, min(first + width, grid.shape[1]))
+        outcome, next_state = group["outcome"][:, cols], group["next_state"][:, cols]
+        fp = bifurcation.fixed_points(step, s_si, a_si[cols], outcome, next_state)
+        local = bifurcation.basins(s_si, outcome, next_state, fp)
+        basin_points += int((local >= 0).sum())
+        basin.append(np.where(local >= 0, local + found, -1)[::k_s, ::k_a])
+        parts.append((first, fp))
+        found += len(fp)
+    fp = bifurcation.concatenate(parts)
+    stable = bifurcation.stable_alpha_range(fp)
+    summary = {"stable_alpha_range_deg": list(stable) if stable else None,
+               "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
+               "max_residual": float(np.max(fp.residual)) if len(fp) else None,
+               "basin_points": basin_points, "basin": np.concatenate(basin, axis=1)}
+    return fp, summary, Status.since(t0, "computed",
+                                     "root finding on the model (cheap, not cached)")
+
+
+def operating_point_analysis(spec: RunSpec, grid: Grid, viable: ViableResult
+                          ) -> tuple[OperatingPoint, Status]:
+    """Fixed-point action at the configured state, the inset grid and the noisy actions (a
+    few thousand model steps: cheap, not cached)."""
+    t0 = time.perf_counter()
+    cfg = spec.operating_point
+    state = np.array([v * a.si_scale for v, a in zip(cfg.state, grid.state_axes, strict=True)])
+    eta = np.array([v * a.si_scale for v, a in zip(cfg.eta, grid.action_axes, strict=True)])
+
+    def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return spec.dynamics.step(spec.params, points, spec.transition.tol)
+
+    op = operating_point(step, state, [a.si_values() for a in grid.action_axes], eta,
+                         cfg.samples, cfg.seed, cfg.inset_points)
+    return op, Status.since(t0, "computed",
+                            "root finding and samples on the model (cheap, not cached)")
+
+
+def operating_point_summary(r: ModelResult) -> dict[str, Any]:
+    """The fixed-point action (config units) and where the noisy actions' successors go."""
+    op, grid = r.op, r.grid
+    to_cfg = np.array([a.si_scale for a in grid.action_axes])
+    corners = successor_corners(op.sample_next, [a.si_values() for a in grid.state_axes])
+    in_sv = in_set(corners, r.viable.s_v) & (op.sample_outcome == 0)
+    rows = {}
+    for name, pick in (("within_eta", ~op.ring), ("eta_to_2eta", op.ring)):
+        n = int(pick.sum())
+        rows[name] = {"samples": n, "ok": int((op.sample_outcome[pick] == 0).sum()),
+                      "successor_in_S_V": int(in_sv[pick].sum())}
+    found = bool(np.all(np.isfinite(op.fixed.action)))
+    return {"state": list(r.spec.operating_point.state), "eta": list(r.spec.operating_point.eta),
+            "fixed_action": [float(v) for v in op.fixed.action / to_cfg] if found else None,
+            "fixed_action_units": [a.unit for a in grid.action_axes],
+            "residual": op.fixed.residual, "grid_start": list(op.fixed.start / to_cfg),
+            "fixed_point_in_action_range": op.fixed.in_range,
+            "noise": rows}

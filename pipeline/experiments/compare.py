@@ -1,0 +1,68 @@
+"""Models side by side (paper Sec. IV-A, V-D): two 1-D-state models on one grid compared set
+by set, or designs of a 2-D-state model by their Q_V hypervolume; each beside the paper's
+values, with the figures drawn side by side.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from pipeline.analysis import ModelResult
+from pipeline.derived import Status, log_status
+from pipeline.run_figures import (
+    bifurcation_figure,
+    kernel_figure,
+    robust_figures,
+    transition_figure,
+)
+from pipeline.stages import comparison
+
+
+def comparison_section(results: list[ModelResult], out: Path) -> tuple[dict[str, Any],
+                                                                        dict[str, Any]]:
+    """The report's ``comparison`` and ``paper`` entries for the main models."""
+    published = {r.label: r.report["paper"]["published"] for r in results}
+    if all(r.grid.n_state == 1 for r in results):
+        ours = compare_pair(results, out)
+        return ours, {"published": comparison.published_pair(published), "ours": ours}
+    return compare_designs(results, out), {
+        "published": published, "ours": {r.label: r.report["paper"]["ours"] for r in results}}
+
+
+def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
+    """Side-by-side numbers of two 1-D-state models (equal grids, for set equality)."""
+    t0 = time.perf_counter()
+    if len({r.grid.shape for r in results}) != 1 or len(results) != 2:
+        raise ValueError("the comparison needs exactly two models on the same grid")
+    ours = comparison.compare_models(
+        {r.label: r.viable.s_v for r in results},
+        {r.label: r.viable.counts["Q_V"] for r in results},
+        {r.label: r.robust.thresholds for r in results},
+        {r.label: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
+    ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
+    for r in results:
+        transition_figure(r, out, None if r is ref else (ref.viable.ref.url,
+                                                          f"{ref.label.upper()} Q_V"))
+    if ref.fixed is not None:
+        bifurcation_figure(ref, out)
+    robust_figures(results, out)
+    log_status("comparison", Status.since(t0, "computed", "from the models' stores"))
+    return ours
+
+
+def compare_designs(results: list[ModelResult], out: Path) -> dict[str, Any]:
+    """Designs of a 2-D-state model side by side: hypervolumes beside the published ones,
+    and fig:monokernel with one row per design."""
+    t0 = time.perf_counter()
+    ours = {r.label: {"hypervolume": r.report["hypervolume"],
+                      "published_hypervolume": r.report["paper"]["published"].get("hypervolume"),
+                      "grid_points": r.report["counts"]["Q"],
+                      "S_V/S": r.report["fractions"]["S_V/S"],
+                      "design": r.spec.design,
+                      "operating_point": r.report.get("operating_point")} for r in results}
+    drawn = kernel_figure(results, out)
+    log_status("comparison", Status.since(t0, "reused" if drawn[1] else "computed",
+                                          "from the designs' stores"))
+    return ours

@@ -1,0 +1,38 @@
+"""The resolution study: the hypervolume |Q_V| / |Q| of every main model at each grid of
+``resolution.grids`` (the conservative lookup converges from below as the grid is refined).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pipeline.analysis import ModelResult
+from pipeline.config import Plan
+from pipeline.derived import Status, ensure, log_status
+from pipeline.map_blocks import MapBlocks
+from pipeline.stages.grid import Grid
+from pipeline.transition_store import TransitionPlans
+from pipeline.viable_store import ViableStage
+
+
+def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
+                     config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+    """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (SPEC §9: the
+    conservative lookup converges from below as the grid is refined)."""
+    t0 = time.perf_counter()
+    grids = sorted({g for _, g, _ in plan.resolution})
+    table: dict[str, dict[int, float]] = {r.label: {} for r in results}
+    stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
+    for label, g, spec in plan.resolution:
+        viable, _ = ensure(ViableStage(
+            MapBlocks(plans.of(spec).ref, Grid(spec.axes), spec.blocks.points, client), config),
+            spec.stores)
+        table[label][g] = viable.hypervolume
+        stores[label][g] = viable.ref.url
+    status = Status.since(t0, "computed", f"{len(plan.resolution)} maps (cached stores)")
+    log_status("resolution", status)
+    return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
+            "stores": {k: [v[g] for g in grids] for k, v in stores.items()},
+            "status": status.as_dict()}

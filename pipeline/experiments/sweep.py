@@ -1,0 +1,48 @@
+"""The energy sweep (paper Fig. stepdown): S_V and S_R of the run's model at every total energy
+(``sweep.energies_J``), at one noise level and mode; every energy is an ordinary run's
+stores.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pipeline.config import Plan
+from pipeline.derived import Status, ensure, log_status
+from pipeline.map_blocks import MapBlocks
+from pipeline.robust_store import RobustLevelStage, SetSource
+from pipeline.run_figures import stepdown_figure
+from pipeline.stages.grid import Grid
+from pipeline.transition_store import TransitionPlans
+from pipeline.viable_store import ViableStage
+
+
+def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out: Path,
+                 client: Callable[[], Any]) -> dict[str, Any]:
+    """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
+    t0 = time.perf_counter()
+    sw = plan.sweep_config
+    rows, reused = [], 0
+    for spec in plan.sweep:
+        tplan = plans.of(spec)
+        # the map's blocks are read only if a set has to be computed
+        blocks = MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client)
+        viable, v_status = ensure(ViableStage(blocks, config), spec.stores)
+        level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sw.mode,
+                                                  (sw.eta_deg,), config), spec.stores)
+        s_v, s_r = viable.s_v, level.s_r
+        reused += not tplan.todo and v_status.action == r_status.action == "reused"
+        rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
+                     "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
+                     "store": tplan.ref.url})
+    rows.sort(key=lambda r: r["energy_J"])
+    stepdown_figure(list(plan.sweep), rows, sw, out)
+    status = Status.since(t0, "reused" if reused == len(rows) else "computed",
+                          f"{len(rows)} energies, {reused} fully cached; figure drawn")
+    log_status("sweep", status, plan.sweep[0].model)
+    return {"model": plan.sweep[0].model, "eta_deg": sw.eta_deg, "mode": sw.mode,
+            "speeds_mps": sw.speeds_mps, "levels": rows,
+            "status": status.as_dict()}

@@ -1,0 +1,164 @@
+"""The figures of a run, drawn from its stores and cached by their keys
+(:mod:`pipeline.figure_cache`): each adapter reads what its figure shows (decimated to the
+figure's pixels) and hands arrays to the drawing functions of :mod:`pipeline.stages`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline import figure_cache
+from pipeline.analysis import ModelResult, figure_grid
+from pipeline.config import RunSpec, SweepConfig
+from pipeline.derived import Status
+from pipeline.map_blocks import read_decimated
+from pipeline.stages import bifurcation, comparison_figures, figures
+from pipeline.stages import kernel_figure as kernel_figures
+from pipeline.stages import pso_figure as pso_figures
+from pipeline.stages.grid import decimated, strides
+
+
+def model_figures(result: ModelResult, out: Path) -> Status:
+    """Every figure of one model's run (those its axes allow), drawn or copied from the cache."""
+    t0 = time.perf_counter()
+    two_d = len(result.grid.axes) == 2
+    drawn = [transition_figure(result, out)] if two_d else []
+    if result.op is not None:
+        drawn.append(kernel_figure([result], out))
+    if result.fixed is not None:
+        drawn.append(bifurcation_figure(result, out))
+    if result.robust.rows and two_d:
+        drawn += robust_figures([result], out)
+    reused = sum(r for _, r in drawn)
+    return Status.since(t0, "reused" if drawn and reused == len(drawn) else
+                        "computed" if drawn else "none for this model",
+                        f"{reused} of {len(drawn)} figures cached",
+                        files=tuple(p for paths, _ in drawn for p in paths))
+
+
+def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None = None
+                      ) -> tuple[list[str], bool]:
+    """fig:slipT / fig:rummelT with limit cycles (and the Q_V of another model's viable store
+    ``outline`` = (URL, label) outlined), from the map decimated to the figure's pixels."""
+    def draw():
+        steps = r.steps
+        mask = None if outline is None else (read_decimated(outline[0], "Q_V", steps),
+                                             outline[1])
+        return figures.transition_map_figure(
+            figure_grid(r), read_decimated(r.transition.url, "outcome", steps),
+            read_decimated(r.transition.url, "next_state", steps), _map_title(r.spec),
+            r.fixed, mask, columns=r.grid.axes[1].n)
+
+    return figure_cache.cached_figure(
+        r.spec, out, r.spec.dynamics.transition_figure,
+        {"transition": r.transition.url, "outline": outline and outline[0]}, draw)
+
+
+def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
+    """fig:bifurcation of one model."""
+    def draw():
+        g = figure_grid(r)
+        return bifurcation.bifurcation_figure(
+            g.axes[0].si_values(), g.axes[1].si_values(),
+            read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
+            title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
+            columns=r.grid.axes[1].n)
+
+    return figure_cache.cached_figure(r.spec, out, "fig:bifurcation",
+                                      {"transition": r.transition.url}, draw)
+
+
+def _energy(spec: RunSpec) -> str:
+    energy = spec.dynamics.energy
+    return "" if energy is None else f", E = {getattr(spec.params, energy):g} J"
+
+
+def _map_title(spec: RunSpec) -> str:
+    return f"{spec.model.upper()} transition map" + _energy(spec)
+
+
+def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
+    """fig:monokernel: one row per design (2-D state models)."""
+    def title(r: ModelResult) -> str:
+        d = r.spec.design
+        design = f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]e3" if d else ""
+        shape = "x".join(str(a.n) for a in r.grid.axes)
+        return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
+
+    def draw():
+        return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
+            title(r), r.grid.state_axes, r.grid.action_axes,
+            r.viable.viable_actions / np.prod([a.n for a in r.grid.action_axes]),
+            r.viable.s_v, r.op,
+            np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
+                                                      r.grid.action_axes, strict=True)]))
+            for r in results])
+
+    inputs = [{"label": r.label, "viable": r.report["stores"]["viable"],
+               "operating_point": vars(r.spec.operating_point), "tol": r.spec.transition.tol}
+              for r in results]
+    return figure_cache.cached_figure(results[0].spec, out, "fig:monokernel", inputs, draw)
+
+
+def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
+    """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize.
+
+    A panel is a few hundred pixels wide: its sets are read at every k-th node for that
+    many pixels (nearest-neighbour drawing shows no more)."""
+    spec = results[0].spec
+    pixels = min(spec.figures.max_pixels,
+                 math.ceil(max(comparison_figures.PANEL_INCHES) * spec.figures.dpi))
+    steps = strides(results[0].grid.shape, pixels)
+    g = decimated(results[0].grid, steps)
+    models = [r.label for r in results]
+    colors = {r.label: r.spec.dynamics.color for r in results}
+    s_values, alpha_deg = g.axes[0].values(), g.axes[1].values()
+    drawn = []
+    for mode in spec.robust.modes:
+        def draw(mode=mode):
+            q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
+                                                  steps))
+                             for eta in spec.robust.eta_deg] for r in results}
+            q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
+            return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
+                                                                 mode, colors)
+
+        inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
+                                       if row["mode"] == mode] for r in results},
+                  "eta_deg": list(spec.robust.eta_deg)}  # the panel titles show eta itself
+        label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
+        drawn.append(figure_cache.cached_figure(spec, out, label, inputs, draw))
+    rows = {r.label: r.robust.rows for r in results}
+    drawn.append(figure_cache.cached_figure(
+        spec, out, "fig:setsize", {m: rows[m] for m in models},
+        lambda: comparison_figures.setsize_figure(rows, colors)))
+    return drawn
+
+
+def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: SweepConfig,
+                    out: Path) -> tuple[list[str], bool]:
+    """fig:stepdown: S_R over S_V of the sweep model at every energy (``rows``, sorted)."""
+    spec = specs[0]
+    return figure_cache.cached_figure(
+        spec, out, "fig:stepdown",
+        {"levels": [(r["energy_J"], r["store"]) for r in rows], "sweep": vars(sweep)},
+        lambda: comparison_figures.stepdown_figure(
+            [r["energy_J"] for r in rows], spec.axes[0].values(),
+            np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
+            spec.params.mass, sweep.speeds_mps, sweep.eta_deg, model=spec.model,
+            mode=sweep.mode, color=spec.dynamics.color))
+
+
+def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[str]:
+    """fig:pso (cheap line plots: drawn every time)."""
+    p, control = optimization["pso"], optimization["control"]
+    refs = {k: v["hypervolume"] for k, v in control["designs"].items() if k != "pso_optimum"}
+    shape = "x".join(str(n) for n in p["grid"].values())
+    fig = pso_figures.pso_figure(p["history"], p["best_per_iteration"], p["box"], refs,
+                                 p["tol"], f"PSO, {p['particles']} particles, {shape} grid")
+    return figures.save(fig, str(out / "fig_pso"), spec.figures.dpi, spec.figures.pdf)
