@@ -1,7 +1,7 @@
 """``python -m pipeline``: the Hydra entry point, a thin shell around :func:`pipeline.run.run`.
 
 Configuration errors, whether Hydra finds them while composing (unknown model, misspelled
-key, wrong type) or :func:`pipeline.config.resolve` does (bad values), end the program with
+key, wrong type) or :func:`pipeline.plan.resolve` does (bad values), end the program with
 one line on stderr and exit status 2, before anything is computed.
 
 ``python -m pipeline verify [store.root=URL]`` reads every chunk of every store under the root
@@ -19,7 +19,10 @@ from hydra.errors import HydraException, OverrideParseException
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.config import ConfigError, check_scheduler, register
+from pipeline.cache import probe_writable
+from pipeline.checks import store_root
+from pipeline.cluster import check_scheduler
+from pipeline.schema import ConfigError, StoreConfig, register
 
 register()
 
@@ -28,8 +31,12 @@ register()
 def main(cfg: DictConfig) -> None:
     from pipeline.run import run
 
-    try:
-        check_scheduler(cfg.cluster.address)  # before the run creates any store
+    try:  # the probes, before the run creates any store
+        check_scheduler(cfg.cluster.address)
+        root = store_root(cfg.store.root)
+        why = probe_writable(root)
+        if why is not None:
+            raise ConfigError(f"store.root: cannot write to '{root}' ({why})")
         run(cfg)
     except ConfigError as exc:  # inside the job, so that Hydra adds no report of its own
         print(f"error: {exc}", file=sys.stderr)
@@ -61,7 +68,7 @@ def verify(args: list[str]) -> int:
     from pipeline import cache
     from pipeline.transition_store import ALL, corrupt_chunks
 
-    root = "outputs/cache"
+    root = StoreConfig().root
     for arg in args:
         if not arg.startswith("store.root="):
             print(f"error: verify: unknown argument '{arg}' (usage: python -m pipeline verify "

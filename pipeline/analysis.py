@@ -15,9 +15,10 @@ import numpy as np
 
 from pipeline import cache
 from pipeline.cache import StoreRef
-from pipeline.config import ExtraStage, RunSpec
+from pipeline.checks import ExtraStage
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import RunSpec
 from pipeline.robust_store import RobustResults, SetSource, robust_stage
 from pipeline.stages import bifurcation, report
 from pipeline.stages.grid import Grid, decimated, strides
@@ -46,7 +47,7 @@ class ModelResult:
     @property
     def steps(self) -> tuple[int, ...]:
         """Every k-th node per axis: the map as the figures draw it."""
-        return strides(self.grid.shape, self.spec.figures.max_pixels)
+        return strides(self.grid.shape, self.spec.context.figures.max_pixels)
 
 
 def figure_grid(r: ModelResult) -> Grid:

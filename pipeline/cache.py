@@ -23,6 +23,8 @@ import itertools
 import json
 import logging
 import os
+import threading
+import uuid
 import warnings
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, is_dataclass
@@ -279,3 +281,34 @@ def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str
         if group is not None:
             for name, (_, values, _) in items.items():
                 group[name][...] = values
+
+
+STORE_PROBE_TIMEOUT_S = 5.0  # a store root that does not answer the write probe in this time
+
+
+def probe_writable(root: str, timeout: float = STORE_PROBE_TIMEOUT_S) -> str | None:
+    """Why ``root`` (a local path or fsspec URL) cannot hold stores, or None if a marker file
+    can be written and removed there within ``timeout`` seconds."""
+    failure: list[Exception | None] = []
+
+    def probe() -> None:
+        try:
+            import fsspec
+
+            fs, path = fsspec.core.url_to_fs(root)
+            fs.makedirs(path, exist_ok=True)
+            marker = f"{path.rstrip('/')}/.write-probe-{uuid.uuid4().hex}"
+            fs.pipe_file(marker, b"")
+            fs.rm_file(marker)
+            failure.append(None)
+        except Exception as exc:  # any failure to write is the same answer for the user
+            failure.append(exc)
+
+    # in a daemon thread: an endpoint that never answers holds neither the run nor its exit
+    worker = threading.Thread(target=probe, name="store-root-probe", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if not failure:
+        return f"no answer within {timeout:g} s: is the endpoint reachable?"
+    exc = failure[0]
+    return None if exc is None else f"{type(exc).__name__}: {exc}"

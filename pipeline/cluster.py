@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import socket
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from typing import TYPE_CHECKING, Any
+from urllib.parse import urlsplit
 
 from dask.system import CPU_COUNT
 
-from pipeline.config import ClusterConfig, ConfigError
+from pipeline.schema import ClusterConfig, ConfigError
 
 if TYPE_CHECKING:  # distributed is imported when a run first needs a client
     from distributed import Client
@@ -82,3 +84,25 @@ def lazy_client(cfg: ClusterConfig) -> Iterator[Callable[[], Client]]:
             return opened[0]
 
         yield get
+
+
+def check_scheduler(address: str | None, timeout: float = 5.0) -> None:
+    """Prove a TCP scheduler address accepts connections, before a run creates any store (a
+    refused port would otherwise surface only when the run connects, after its templates)."""
+    if not address or "://" not in address:
+        return  # null: the embedded cluster; no scheme: resolve's message
+    scheme = address.split("://", 1)[0]
+    if scheme not in ("tcp", "tls"):
+        return  # not a plain TCP transport (inproc, ucx, ...): left to Dask
+    try:
+        url = urlsplit(address)
+        host, port = url.hostname, url.port or 8786
+    except ValueError:
+        host = None
+    if not host:
+        raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{address}')")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise ConfigError(f"cluster.address: cannot connect to {address} within {timeout:g} s "
+                          f"({type(exc).__name__}: {exc})".splitlines()[0]) from None

@@ -15,34 +15,34 @@ import fsspec
 from matplotlib.figure import Figure
 
 from pipeline import cache
-from pipeline.config import RunSpec
+from pipeline.plan import RunContext
 from pipeline.stages import figures
 
 STAGE = "figures"
 VERSION = "1"  # bump when any figure's drawing changes
 
 
-def cached_figure(spec: RunSpec, out: Path, label: str, inputs: Any,
+def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
                   draw: Callable[[], Figure]) -> tuple[list[str], bool]:
     """Write ``label`` (PNG, and PDF if asked) into ``out``; draw only if not cached.
 
     ``inputs`` is whatever determines the figure (typically upstream store keys). Returns the
     paths written and whether the cached copy was used."""
-    fmt = ["png", "pdf"] if spec.figures.pdf else ["png"]
+    fmt = ["png", "pdf"] if context.figures.pdf else ["png"]
     key = cache.store_key(STAGE, VERSION, {"label": label,
-                                           "inputs": _relative(inputs, spec.store_root),
-                                           "dpi": spec.figures.dpi,
-                                           "max_pixels": spec.figures.max_pixels})
+                                           "inputs": _relative(inputs, context.store_root),
+                                           "dpi": context.figures.dpi,
+                                           "max_pixels": context.figures.max_pixels})
     name = label.replace(":", "_")
-    cached = {ext: f"{spec.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
-    fs, _ = fsspec.core.url_to_fs(spec.store_root)
+    cached = {ext: f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
+    fs, _ = fsspec.core.url_to_fs(context.store_root)
     targets = {ext: out / f"{name}.{ext}" for ext in fmt}
-    if all(fs.exists(fsspec.core.url_to_fs(u)[1]) for u in cached.values()) and not spec.force:
+    if all(fs.exists(fsspec.core.url_to_fs(u)[1]) for u in cached.values()) and not context.force:
         for ext, url in cached.items():
             with fsspec.open(url, "rb") as src:
                 targets[ext].write_bytes(src.read())
         return [str(p) for p in targets.values()], True
-    paths = figures.save(draw(), str(out / name), spec.figures.dpi, spec.figures.pdf)
+    paths = figures.save(draw(), str(out / name), context.figures.dpi, context.figures.pdf)
     for ext, url in cached.items():
         path = fsspec.core.url_to_fs(url)[1]
         fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)

@@ -21,9 +21,9 @@ import zarr
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.config import RunSpec
 from pipeline.derived import Status, StoreContext, content_ref, ensure
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import RunSpec
 from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
 from pipeline.stages.margin import margin_blocks, robust_from_margin, threshold_from_margin

@@ -20,13 +20,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline.analysis import ModelResult, analyse_model
 from pipeline.cluster import lazy_client
-from pipeline.config import Plan, resolve_plan
 from pipeline.derived import log_status
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
 from pipeline.experiments.resolution import resolution_study
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
+from pipeline.plan import Plan, resolve_plan
 from pipeline.run_figures import model_figures, pso_figure
 from pipeline.stages import report
 from pipeline.transition_store import (
@@ -57,7 +57,7 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     config = OmegaConf.to_container(cfg, resolve=True)
     # one Dask client for the whole run, opened when something first needs it (a fully
     # cached run starts no cluster)
-    with lazy_client(plan.main[0].cluster) as client:
+    with lazy_client(plan.context.cluster) as client:
         return _run(plan, config, out, t_start, client)
 
 
@@ -71,8 +71,8 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
     t0 = time.perf_counter()
     plans = plan_transition_stores(plan.all, config)
     first = plan.main[0]
-    compute_transition_stores(list(plans.values()), first.cluster,
-                              show_progress(first.progress), client)
+    compute_transition_stores(list(plans.values()), plan.context.cluster,
+                              show_progress(plan.context.progress), client)
     seconds = time.perf_counter() - t0
 
     compare = len(plan.main) > 1

@@ -14,9 +14,10 @@ import numpy as np
 
 from pipeline import figure_cache
 from pipeline.analysis import ModelResult, figure_grid
-from pipeline.config import RunSpec, SweepConfig
 from pipeline.derived import Status
 from pipeline.map_blocks import read_decimated
+from pipeline.plan import RunSpec
+from pipeline.schema import SweepConfig
 from pipeline.stages import bifurcation, comparison_figures, figures
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
@@ -55,7 +56,7 @@ def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None
             r.fixed, mask, columns=r.grid.axes[1].n)
 
     return figure_cache.cached_figure(
-        r.spec, out, r.spec.dynamics.transition_figure,
+        r.spec.context, out, r.spec.dynamics.transition_figure,
         {"transition": r.transition.url, "outline": outline and outline[0]}, draw)
 
 
@@ -69,7 +70,7 @@ def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
             title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
             columns=r.grid.axes[1].n)
 
-    return figure_cache.cached_figure(r.spec, out, "fig:bifurcation",
+    return figure_cache.cached_figure(r.spec.context, out, "fig:bifurcation",
                                       {"transition": r.transition.url}, draw)
 
 
@@ -102,7 +103,8 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
     inputs = [{"label": r.label, "viable": r.report["stores"]["viable"],
                "operating_point": vars(r.spec.operating_point), "tol": r.spec.transition.tol}
               for r in results]
-    return figure_cache.cached_figure(results[0].spec, out, "fig:monokernel", inputs, draw)
+    return figure_cache.cached_figure(results[0].spec.context, out, "fig:monokernel", inputs,
+                                      draw)
 
 
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
@@ -111,8 +113,8 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     A panel is a few hundred pixels wide: its sets are read at every k-th node for that
     many pixels (nearest-neighbour drawing shows no more)."""
     spec = results[0].spec
-    pixels = min(spec.figures.max_pixels,
-                 math.ceil(max(comparison_figures.PANEL_INCHES) * spec.figures.dpi))
+    pixels = min(spec.context.figures.max_pixels,
+                 math.ceil(max(comparison_figures.PANEL_INCHES) * spec.context.figures.dpi))
     steps = strides(results[0].grid.shape, pixels)
     g = decimated(results[0].grid, steps)
     models = [r.label for r in results]
@@ -132,10 +134,10 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
                                        if row["mode"] == mode] for r in results},
                   "eta_deg": list(spec.robust.eta_deg)}  # the panel titles show eta itself
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
-        drawn.append(figure_cache.cached_figure(spec, out, label, inputs, draw))
+        drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}
     drawn.append(figure_cache.cached_figure(
-        spec, out, "fig:setsize", {m: rows[m] for m in models},
+        spec.context, out, "fig:setsize", {m: rows[m] for m in models},
         lambda: comparison_figures.setsize_figure(rows, colors)))
     return drawn
 
@@ -145,7 +147,7 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
     """fig:stepdown: S_R over S_V of the sweep model at every energy (``rows``, sorted)."""
     spec = specs[0]
     return figure_cache.cached_figure(
-        spec, out, "fig:stepdown",
+        spec.context, out, "fig:stepdown",
         {"levels": [(r["energy_J"], r["store"]) for r in rows], "sweep": vars(sweep)},
         lambda: comparison_figures.stepdown_figure(
             [r["energy_J"] for r in rows], spec.axes[0].values(),
@@ -161,4 +163,5 @@ def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[s
     shape = "x".join(str(n) for n in p["grid"].values())
     fig = pso_figures.pso_figure(p["history"], p["best_per_iteration"], p["box"], refs,
                                  p["tol"], f"PSO, {p['particles']} particles, {shape} grid")
-    return figures.save(fig, str(out / "fig_pso"), spec.figures.dpi, spec.figures.pdf)
+    settings = spec.context.figures
+    return figures.save(fig, str(out / "fig_pso"), settings.dpi, settings.pdf)

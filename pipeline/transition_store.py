@@ -23,8 +23,9 @@ from zarr.errors import ContainsGroupError
 
 from pipeline import cache, model_registry
 from pipeline.cache import StoreRef
-from pipeline.config import ClusterConfig, RunSpec
 from pipeline.derived import Status
+from pipeline.plan import RunSpec
+from pipeline.schema import ClusterConfig
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.transition import simulate_chunk
 
@@ -66,7 +67,7 @@ def transition_content(spec: RunSpec) -> dict[str, Any]:
 
 def transition_ref(spec: RunSpec) -> StoreRef:
     key = cache.store_key(STAGE, VERSION, transition_content(spec))
-    return cache.store_ref(spec.store_root, STAGE, spec.model, key)
+    return cache.store_ref(spec.context.store_root, STAGE, spec.model, key)
 
 
 def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
@@ -170,7 +171,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
     chunk = grid.chunk_shape(spec.transition.chunk_points)
     attrs = cache.read_attrs(ref.url)
     damaged = False
-    if attrs.get("complete") and not spec.force:
+    if attrs.get("complete") and not spec.context.force:
         chunk = tuple(attrs["chunk"])
         job = TransitionJob(spec.model, spec.model_module, spec.params, grid,
                             spec.transition.tol, ref.url, chunk)
@@ -189,7 +190,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
                                   len(chunk_indices(grid.shape, chunk)),
                                   f"recomputing {len(corrupt)} corrupt chunks (checksums)")
         damaged = True  # coordinates, flags or metadata: start over
-    if spec.force:
+    if spec.context.force:
         why = "force=true"
     elif not attrs:
         why = "no store with this key"
@@ -207,7 +208,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
             # replace debris without a root zarr.json too (a run killed while creating or
             # removing the store): zarr's exclusive create refused it (FileExistsError, taken
             # below for another run's store), and every later run failed to open it
-            _create(ref, grid, chunk, meta, replace=spec.force or cache.occupied(ref.url),
+            _create(ref, grid, chunk, meta, replace=spec.context.force or cache.occupied(ref.url),
                     outcome_names=spec.dynamics.outcome_names,
                     diagnostics=spec.dynamics.diagnostics)
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile

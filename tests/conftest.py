@@ -15,7 +15,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from pipeline import model_registry
-from pipeline.config import register
+from pipeline.schema import register
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"

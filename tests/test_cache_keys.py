@@ -32,9 +32,10 @@ from omegaconf import Container, DictConfig, OmegaConf
 
 from models import monoped, nslip, slip
 from pipeline import cache, figure_cache, robust_store, transition_store, viable_store
-from pipeline.config import register, resolve_plan
 from pipeline.experiments import optimize
+from pipeline.plan import resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
+from pipeline.schema import register
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
@@ -129,8 +130,8 @@ def _never_drawn():
 
 
 def figure_key(spec, label: str, inputs: Any) -> str:
-    return first_key(figure_cache.cached_figure, spec, Path("/nonexistent"), label, inputs,
-                     _never_drawn)
+    return first_key(figure_cache.cached_figure, spec.context, Path("/nonexistent"), label,
+                     inputs, _never_drawn)
 
 
 @dataclasses.dataclass
@@ -508,11 +509,12 @@ def test_noncontent_settings_change_no_store_key(model, data, root, base, base_k
     old = base_keys[model]
     assert new.stores() == old.stores()
     spec = new.spec
-    assert spec.figures.dpi == int(drawn.get("figures.dpi", 200))  # the overrides took effect
+    # the overrides took effect
+    assert spec.context.figures.dpi == int(drawn.get("figures.dpi", 200))
     assert spec.transition.chunk_points == int(drawn.get("transition.chunk_points", 16384))
-    assert spec.cluster.address == drawn.get("cluster.address")
+    assert spec.context.cluster.address == drawn.get("cluster.address")
     new_root = str(Path(drawn.get("store.root", root)))
-    assert spec.store_root == new_root
+    assert spec.context.store_root == new_root
     for ref in (new.transition, new.viable, *new.robust.values()):
         assert ref.url == f"{new_root}/{ref.stage}/{model}-{ref.key}.zarr"
     if new.checkpoint is not None:

@@ -7,7 +7,9 @@ import re
 import pytest
 from hydra.errors import ConfigCompositionException
 
-from pipeline.config import ConfigError, resolve, resolve_plan
+from pipeline import cache
+from pipeline.plan import resolve, resolve_plan
+from pipeline.schema import ConfigError
 from tests.conftest import run_cli
 
 BAD = [
@@ -115,11 +117,14 @@ def test_resolve_rejects(make_cfg, overrides, message):
         resolve(make_cfg(*overrides))
 
 
-def test_unwritable_store_root(make_cfg, tmp_path):
+def test_unwritable_store_root_is_found_by_the_probe(tmp_path):
+    """The command line probes the store root before it runs (test_bad_input: the message)."""
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    with pytest.raises(ConfigError, match="store.root: cannot write"):
-        resolve(make_cfg(store=blocker / "cache"))
+    why = cache.probe_writable(str(blocker / "cache"))
+    assert why is not None and why.startswith(("NotADirectoryError", "FileExistsError"))
+    assert cache.probe_writable(str(tmp_path / "fine" / "cache")) is None
+    assert list((tmp_path / "fine" / "cache").iterdir()) == []  # the marker is removed
 
 
 @pytest.mark.parametrize("override", ["model.stifness=1", "grid=abc", "transition.chunks=3",

@@ -427,7 +427,7 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     (its missing chunks read back as fill values and pass every check)."""
     from fsspec.implementations.local import LocalFileSystem
 
-    from pipeline.config import resolve
+    from pipeline.plan import resolve
     from pipeline.run import run
     from pipeline.transition_store import transition_ref
 

@@ -134,14 +134,13 @@ def test_zarr_reaches_the_endpoint_through_fsspec_config(s3, monkeypatch):
     import fsspec
 
     from pipeline import cache
-    from pipeline.config import _checked_store_root
 
     for name, value in _s3_env(s3.endpoint).items():
         if name.startswith("AWS_"):
             monkeypatch.setenv(name, value)
     monkeypatch.setitem(fsspec.config.conf, "s3", {"endpoint_url": s3.endpoint})
     root = s3.url("unit")
-    assert _checked_store_root(root) == root  # a URL is kept as given
+    assert cache.probe_writable(root) is None  # writable: no reason against it
     ref = cache.store_ref(root, "viable", "slip", "0123456789abcdef0123")
     cache.write_arrays(ref, {"s": (["s"], np.linspace(0, 1, 5), {})},
                        {"Q_V": (["s"], np.array([0, 1, 1, 0, 1], bool), {})}, {"model": "slip"})

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from models import monoped
-from pipeline.config import ConfigError, resolve_plan
 from pipeline.experiments import optimize
+from pipeline.plan import resolve_plan
+from pipeline.schema import ConfigError
 from pipeline.stages import pso as swarm
 from tests.conftest import ROOT, run_cli
 

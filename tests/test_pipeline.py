@@ -11,7 +11,7 @@ import xarray as xr
 
 from models import monoped
 from pipeline import cache
-from pipeline.config import resolve
+from pipeline.plan import resolve
 from pipeline.run import run
 from pipeline.transition_store import transition_ref
 from tests.conftest import model_version, run_cli

@@ -185,7 +185,8 @@ def test_a_stage_of_ones_own_runs_per_model_and_is_cached(make_cfg, tmp_path, mo
 
 
 def test_a_stage_that_breaks_the_contract_is_refused_before_running(make_cfg):
-    from pipeline.config import ConfigError, resolve_plan
+    from pipeline.plan import resolve_plan
+    from pipeline.schema import ConfigError
 
     with pytest.raises(ConfigError, match="stages.bad.target: 'pipeline.cache:StoreRef' does "
                                           "not keep the stage contract"):

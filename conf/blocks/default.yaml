@@ -1,6 +1,5 @@
+# Set computations in blocks: points (4,000,000 grid points per block, one task each).
+# Defaults: pipeline/schema.py (BlocksConfig)
 defaults:
   - blocks_schema
   - _self_
-# the set computations (viable, robust, thresholds) work on row blocks of the grid of at most
-# this many points, each a Dask task on the workers; a map of one block is done in the driver
-points: 4000000

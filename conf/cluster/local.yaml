@@ -1,7 +1,5 @@
-# embedded LocalCluster sized to the machine; set address to use an existing scheduler
+# The embedded LocalCluster (one worker process per core), unless cluster.address names an
+# existing scheduler (tcp://HOST:PORT); n_workers, processes. Defaults: pipeline/schema.py
 defaults:
   - cluster_schema
   - _self_
-address: null
-n_workers: null
-processes: true

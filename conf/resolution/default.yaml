@@ -1,5 +1,5 @@
-# resolution study: the hypervolume |Q_V| / |Q| of every main model at each of these grids
+# Resolution study: grids (e.g. [8, 12, 16, 20]; empty: no study; the monoped experiments set
+# it). Defaults: pipeline/schema.py (ResolutionConfig)
 defaults:
   - resolution_schema
   - _self_
-grids: []   # e.g. [8, 12, 16, 20] (the monoped experiments set it)

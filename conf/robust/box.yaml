@@ -1,8 +1,7 @@
-# robust sets for models with several action axes: noise boxes, one half-width per axis
+# The monoped's noise: one box over both action axes, alpha +-5 deg and lambda +-0.1 (no
+# single-angle levels); modes and threshold as in pipeline/schema.py (RobustConfig)
 defaults:
   - robust_schema
   - _self_
 eta_deg: []
-boxes: [[5.0, 0.1]]   # the monoped: alpha +-5 deg, lambda +-0.1
-modes: [invariant, one_step]
-threshold: true
+boxes: [[5.0, 0.1]]

@@ -1,4 +1,5 @@
+# Where the stores live: store.root, a local path or fsspec URL (e.g. s3://bucket/cache);
+# default outputs/cache (pipeline/schema.py, StoreConfig)
 defaults:
   - store_schema
   - _self_
-root: outputs/cache   # local path or fsspec URL (e.g. s3://bucket/cache)

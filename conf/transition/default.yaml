@@ -1,5 +1,5 @@
+# The transition map: chunk_points (points per chunk = per Dask task, 16384) and tol (the
+# integrator's rtol = atol, 1e-10). Defaults: pipeline/schema.py (TransitionConfig)
 defaults:
   - transition_schema
   - _self_
-chunk_points: 16384   # points per chunk = per Dask task
-tol: 1.0e-10          # integrator rtol = atol

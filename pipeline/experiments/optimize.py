@@ -31,9 +31,10 @@ import numpy as np
 
 from pipeline import cache, transition_store
 from pipeline.cluster import lazy_client
-from pipeline.config import Plan, PSOConfig, RunSpec, resolution_specs
 from pipeline.derived import Status, ensure
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import Plan, RunSpec, resolution_specs
+from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import compute_transition_stores, plan_transition_store
@@ -73,8 +74,8 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     reused = sum(not p.todo for p in unique)
     with contextlib.ExitStack() as stack:
         if client is None:
-            client = stack.enter_context(lazy_client(specs[0].cluster))
-        compute_transition_stores(unique, specs[0].cluster, False, client)
+            client = stack.enter_context(lazy_client(specs[0].context.cluster))
+        compute_transition_stores(unique, specs[0].context.cluster, False, client)
         out = [ensure(ViableStage(MapBlocks(plan.ref, Grid(spec.axes), spec.blocks.points,
                                             client), config), spec.stores)[0].hypervolume
                for spec, plan in zip(specs, plans, strict=True)]
@@ -93,7 +94,7 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
                "pso": {k: v for k, v in vars(pso).items()
                        if k in ("parameter", "box", "particles", "seed", "tol")}}
     key = cache.store_key(STAGE, VERSION, content)
-    return f"{spec.store_root.rstrip('/')}/{STAGE}/{spec.model}-{key}.json"
+    return f"{spec.context.store_root.rstrip('/')}/{STAGE}/{spec.model}-{key}.json"
 
 
 def load_checkpoint(url: str) -> dict[str, Any] | None:
@@ -123,7 +124,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
     lo = np.array([b[0] for b in pso.box.values()])
     hi = np.array([b[1] for b in pso.box.values()])
     url = checkpoint_url(fit, pso)
-    saved = None if fit.force else load_checkpoint(url)
+    saved = None if fit.context.force else load_checkpoint(url)
     state = swarm.SwarmState.from_dict(saved["swarm"]) if saved else None
     book = saved["book"] if saved else {"wall_s": 0.0, "simulated": 0, "reused": 0,
                                         "skipped": 0, "best_per_iteration": []}
@@ -132,7 +133,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
     with contextlib.ExitStack() as stack:
         if client is None:
-            client = stack.enter_context(lazy_client(fit.cluster))
+            client = stack.enter_context(lazy_client(fit.context.cluster))
 
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]

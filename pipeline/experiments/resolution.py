@@ -9,9 +9,9 @@ from collections.abc import Callable
 from typing import Any
 
 from pipeline.analysis import ModelResult
-from pipeline.config import Plan
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import Plan
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableStage

@@ -10,9 +10,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline.config import Plan
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import Plan
 from pipeline.robust_store import RobustLevelStage, SetSource
 from pipeline.run_figures import stepdown_figure
 from pipeline.stages.grid import Grid

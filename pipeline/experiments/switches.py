@@ -14,9 +14,9 @@ import numpy as np
 from pipeline import cache
 from pipeline.analysis import ModelResult
 from pipeline.cache import StoreRef
-from pipeline.config import Plan, RunSpec
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
+from pipeline.plan import Plan, RunSpec
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableResult, ViableStage

@@ -1,0 +1,286 @@
+"""The checks of a composed config: every value a run depends on, before anything runs.
+
+Each function reads one part of the config, checks it and returns it typed (or raises
+:class:`~pipeline.schema.ConfigError` with one line naming the key and the reason). No I/O:
+probing the store root and the scheduler is :mod:`pipeline.__main__`'s, with
+:func:`pipeline.cache.probe_writable` and :func:`pipeline.cluster.check_scheduler`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from models.base import Axis, Model, ModelContractError
+from pipeline import model_registry
+from pipeline.schema import (
+    BlocksConfig,
+    ClusterConfig,
+    ConfigError,
+    FiguresConfig,
+    OperatingPointConfig,
+    PSOConfig,
+    RobustConfig,
+    TransitionConfig,
+    model_schema,
+)
+
+MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
+
+
+def checked_model(name: str, module: str | None) -> Model:
+    """The model a config names, checked against the model contract."""
+    if module is None and name not in model_registry.discover():
+        raise ConfigError(f"model: unknown model '{name}' (built in: "
+                          f"{', '.join(sorted(model_registry.discover()))}; a model of your own "
+                          "names its module with model.module)")
+    try:
+        return model_registry.load(name, module)
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"model.module: cannot import '{module}' ({exc})") from None
+    except ModelContractError as exc:
+        raise ConfigError(f"model: {exc}") from None
+
+
+def typed_model(cfg: DictConfig, model: Model) -> DictConfig:
+    """``cfg`` with its model config typed by the model's schema: a model config of one's own
+    names no schema, so it is merged into it here (unknown keys and wrong types fail)."""
+    name = model.name
+    schema = OmegaConf.get_type(cfg.model)
+    if schema is None or schema is dict:  # a model config of one's own: typed here
+        cfg = cfg.copy()
+        cfg.model = OmegaConf.merge(OmegaConf.structured(model_schema(model)), cfg.model)
+        schema = OmegaConf.get_type(cfg.model)
+    if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
+            f"{name}_model"):
+        raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
+                          f"choose the model with model={name}")
+    return cfg
+
+
+def checked_axes(cfg: DictConfig, model: Model) -> tuple[Axis, ...]:
+    """The model's axes with the config's bounds and node counts (``model.axes.<axis>.n``,
+    else ``grid_split.<axis>``, else ``grid``)."""
+    name = model.name
+    axes = []
+    split = dict(cfg.grid_split)
+    unknown = sorted(set(split) - {a.name for a in model.axes})
+    if unknown:
+        raise ConfigError(f"grid_split: model '{name}' has no axis {', '.join(unknown)} "
+                          f"(axes: {', '.join(a.name for a in model.axes)})")
+    for default in model.axes:
+        a = cfg.model.axes[default.name]
+        key = f"model.axes.{default.name}"
+        if a.n is not None:
+            n, where = a.n, f"{key}.n"
+        elif default.name in split:
+            n, where = split[default.name], f"grid_split.{default.name}"
+        else:
+            n, where = cfg.grid, "grid"
+        if n < 2:
+            raise ConfigError(f"{where}: must be >= 2 (got {n})")
+        if not (math.isfinite(a.lo) and math.isfinite(a.hi) and a.lo < a.hi):
+            raise ConfigError(f"{key}: lo must be < hi, both finite (got lo={a.lo}, hi={a.hi})")
+        if default.bounds and not default.bounds[0] <= a.lo < a.hi <= default.bounds[1]:
+            raise ConfigError(f"{key}: must lie in [{default.bounds[0]:g}, "
+                              f"{default.bounds[1]:g}] {default.unit} (got [{a.lo}, {a.hi}])")
+        axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
+    n_points = math.prod(a.n for a in axes)
+    if n_points > MAX_POINTS:
+        shape = " x ".join(str(a.n) for a in axes)
+        raise ConfigError(f"grid: {shape} = {n_points:.3g} points is more than {MAX_POINTS:.0e}; "
+                          f"set a smaller grid (e.g. grid=20 for a 4-D model)")
+    return tuple(axes)
+
+
+def checked_params(cfg: DictConfig, model: Model) -> Any:
+    """The model's parameters from its config, checked by the model."""
+    values = OmegaConf.to_container(cfg.model, resolve=True)
+    params = model.params(**{f.name: tuple(values[f.name]) if isinstance(values[f.name], list)
+                             else values[f.name] for f in dataclasses.fields(model.params)})
+    problems = model.check(params)
+    if problems:
+        raise ConfigError(problems[0])
+    return params
+
+
+def checked_transition(cfg: DictConfig) -> TransitionConfig:
+    transition = TransitionConfig(**OmegaConf.to_container(cfg.transition, resolve=True))
+    if transition.chunk_points < 1:
+        raise ConfigError(f"transition.chunk_points: must be >= 1 (got {transition.chunk_points})")
+    if not 0 < transition.tol < 1e-3:
+        raise ConfigError(f"transition.tol: must be in (0, 1e-3) (got {transition.tol})")
+    return transition
+
+
+def checked_cluster(cfg: DictConfig) -> ClusterConfig:
+    cluster = ClusterConfig(**OmegaConf.to_container(cfg.cluster, resolve=True))
+    if cluster.n_workers is not None and cluster.n_workers < 1:
+        raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
+    if cluster.address is not None and "://" not in cluster.address:
+        raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{cluster.address}')")
+    return cluster
+
+
+def checked_figures(cfg: DictConfig) -> FiguresConfig:
+    figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
+    if figures.dpi < 10:
+        raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
+    if figures.max_pixels < 2:
+        raise ConfigError(f"figures.max_pixels: must be >= 2 (got {figures.max_pixels})")
+    return figures
+
+
+def checked_blocks(cfg: DictConfig) -> BlocksConfig:
+    blocks = BlocksConfig(**OmegaConf.to_container(cfg.blocks, resolve=True))
+    if blocks.points < 1:
+        raise ConfigError(f"blocks.points: must be >= 1 (got {blocks.points})")
+    return blocks
+
+
+def store_root(root: str) -> str:
+    """An absolute local path, or the URL as given (whether it is writable is probed by the
+    command line, :func:`pipeline.cache.probe_writable`)."""
+    return root if "://" in root else os.path.abspath(root)
+
+
+def checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPointConfig | None:
+    states = [a for a in axes if a.role == "state"]
+    actions = [a for a in axes if a.role == "action"]
+    if len(states) < 2 or len(actions) != len(states):
+        return None  # the spring-mass models: their fixed points are the bifurcation stage's
+    op = OperatingPointConfig(**OmegaConf.to_container(cfg.operating_point, resolve=True))
+    key = "operating_point"
+    if len(op.state) != len(states):
+        raise ConfigError(f"{key}.state: needs one value per state axis "
+                          f"({', '.join(a.name for a in states)}; got {op.state})")
+    for v, a in zip(op.state, states, strict=True):
+        if not (math.isfinite(v) and a.lo <= v <= a.hi):
+            raise ConfigError(f"{key}.state: {a.name} = {v} lies outside the grid "
+                              f"[{a.lo:g}, {a.hi:g}] {a.unit}")
+    if len(op.eta) != len(actions):
+        raise ConfigError(f"{key}.eta: needs one half-width per action axis "
+                          f"({', '.join(a.name for a in actions)}; got {op.eta})")
+    for eta, a in zip(op.eta, actions, strict=True):
+        if not (math.isfinite(eta) and eta >= 0) or 4 * eta > a.hi - a.lo:
+            raise ConfigError(f"{key}.eta: {a.name} half-width {eta} must be >= 0 and the "
+                              f"2 eta box no wider than the range [{a.lo:g}, {a.hi:g}]")
+    if op.samples < 0:
+        raise ConfigError(f"{key}.samples: must be >= 0 (got {op.samples})")
+    if op.inset_points < 2:
+        raise ConfigError(f"{key}.inset_points: must be >= 2 (got {op.inset_points})")
+    return op
+
+
+def checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None = None,
+                    key: str = "robust.eta_deg") -> RobustConfig:
+    robust = RobustConfig(**OmegaConf.to_container(cfg.robust, resolve=True))
+    for mode in robust.modes:
+        if mode not in ("invariant", "one_step"):
+            raise ConfigError(f"robust.modes: unknown mode '{mode}' (invariant, one_step)")
+    levels = robust.eta_deg if levels is None else levels
+    actions = [a for a in axes if a.role == "action"]
+    if levels and len(actions) != 1:
+        raise ConfigError(f"{key}: needs a model with one action axis "
+                          f"(this one has {len(actions)})")
+    try:
+        robust.boxes = [[float(v) for v in box] for box in robust.boxes]
+    except (TypeError, ValueError):
+        raise ConfigError(f"robust.boxes: expected a list of lists of numbers "
+                          f"(got {robust.boxes})") from None
+    checks = [(key, [eta]) for eta in levels]
+    if key == "robust.eta_deg":
+        checks += [("robust.boxes", box) for box in robust.boxes]
+    for where, box in checks:
+        if len(box) != len(actions):
+            raise ConfigError(f"{where}: {box} needs one half-width per action axis "
+                              f"({', '.join(a.name for a in actions)})")
+        for eta, axis in zip(box, actions, strict=True):
+            if not math.isfinite(eta) or eta < 0:
+                raise ConfigError(f"{where}: noise must be finite and >= 0 (got {eta})")
+            if 2 * eta > axis.hi - axis.lo:
+                raise ConfigError(f"{where}: a noise box of +-{eta} is wider than the "
+                                  f"{axis.name} range [{axis.lo}, {axis.hi}]")
+    return robust
+
+
+def checked_pso(cfg: DictConfig, spec: Any) -> PSOConfig:
+    """The optimization's settings, checked against the model of ``spec`` (a RunSpec)."""
+    pso = PSOConfig(**OmegaConf.to_container(cfg.pso, resolve=True))
+    vectors = {f.name for f in dataclasses.fields(spec.params)
+               if isinstance(getattr(spec.params, f.name), tuple)}
+    current = getattr(spec.params, pso.parameter) if pso.parameter in vectors else None
+    if current is None:
+        raise ConfigError(f"pso.parameter: model '{spec.model}' has no vector parameter "
+                          f"'{pso.parameter}' to optimize")
+    if len(pso.box) != len(current):
+        raise ConfigError(f"pso.box: needs one [lo, hi] per component of model.{pso.parameter} "
+                          f"({len(current)}; got {len(pso.box)})")
+    for name, bounds in pso.box.items():
+        if len(bounds) != 2 or not all(math.isfinite(v) for v in bounds) or not (
+                bounds[0] < bounds[1]):
+            raise ConfigError(f"pso.box.{name}: expected [lo, hi] with lo < hi, both finite "
+                              f"(got {bounds})")
+    for key, v, least in (("particles", pso.particles, 1), ("grid", pso.grid, 2),
+                          ("max_iter", pso.max_iter, 1)):
+        if v < least:
+            raise ConfigError(f"pso.{key}: must be >= {least} (got {v})")
+    if pso.seed < 0:
+        raise ConfigError(f"pso.seed: must be >= 0 (got {pso.seed})")
+    if not (math.isfinite(pso.tol) and pso.tol >= 0):
+        raise ConfigError(f"pso.tol: must be finite and >= 0 (got {pso.tol})")
+    for label, value in pso.designs.items():
+        if len(value) != len(current):
+            raise ConfigError(f"pso.designs.{label}: needs {len(current)} values (got {value})")
+        problems = spec.dynamics.check(dataclasses.replace(
+            spec.params, **{pso.parameter: tuple(float(v) for v in value)}))
+        if problems:
+            raise ConfigError(f"pso.designs.{label}: {problems[0]}")
+    for kv in pso.linear_kv:
+        if not (math.isfinite(kv) and kv > 0):
+            raise ConfigError(f"pso.linear_kv: every stiffness must be finite and > 0 (got {kv})")
+    return pso
+
+
+@dataclass(frozen=True)
+class ExtraStage:
+    """A stage a run adds (``stages.<label>``): its class and parameters."""
+
+    label: str
+    target: type
+    params: dict[str, Any]
+
+
+STAGE_MEMBERS = ("name", "version", "content", "compute", "layout", "write", "read", "summary")
+
+
+def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:
+    """The configured ``stages``, imported and checked against the stage contract."""
+    out = []
+    for label, entry in OmegaConf.to_container(cfg.stages, resolve=True).items():
+        key = f"stages.{label}"
+        if not isinstance(entry, dict) or not isinstance(entry.get("target"), str):
+            raise ConfigError(f"{key}: expected a mapping with target: 'module:Class' "
+                              f"and the stage's parameters (got {entry})")
+        params = {k: v for k, v in entry.items() if k != "target"}
+        module, _, name = entry["target"].partition(":")
+        try:
+            target = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError, ValueError) as exc:
+            raise ConfigError(f"{key}.target: cannot import '{entry['target']}' "
+                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+        missing = [m for m in STAGE_MEMBERS if m not in dir(target)]
+        if not isinstance(target, type) or missing:
+            raise ConfigError(f"{key}.target: '{entry['target']}' does not keep the stage "
+                              f"contract (missing: {', '.join(missing) or 'a class'})")
+        if label in ("transition", "viable", "robust", "bifurcation", "operating_point",
+                     "figures"):
+            raise ConfigError(f"{key}: '{label}' is a built-in stage's name; choose another")
+        out.append(ExtraStage(str(label), target, params))
+    return tuple(out)

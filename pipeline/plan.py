@@ -1,0 +1,225 @@
+"""The plan of an invocation: every model run it makes (:class:`RunSpec`), checked and
+frozen before anything is computed: the main model(s), the energy sweep's energies, the
+resolution study's grids, the switch study's variants and the optimization's fitness grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from models.base import Axis, Model
+from pipeline import checks, model_registry
+from pipeline.checks import MAX_POINTS, ExtraStage
+from pipeline.derived import StoreContext
+from pipeline.schema import (
+    BlocksConfig,
+    ClusterConfig,
+    ConfigError,
+    FiguresConfig,
+    OperatingPointConfig,
+    PSOConfig,
+    RobustConfig,
+    SweepConfig,
+    TransitionConfig,
+)
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """Where and how an invocation runs; no store's content depends on it."""
+
+    store_root: str  # absolute local path or fsspec URL
+    cluster: ClusterConfig
+    figures: FiguresConfig
+    force: bool  # recompute every store, even complete ones
+    progress: bool | None  # a progress bar (None: when stderr is a terminal and not under CI)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One model run: what it computes (model, parameters, grid, the stages' settings) and the
+    context it runs in; checked and frozen (picklable, sent to Dask workers)."""
+
+    model: str
+    params: Any  # the model's Params
+    axes: tuple[Axis, ...]
+    transition: TransitionConfig
+    robust: RobustConfig
+    operating_point: OperatingPointConfig | None  # None: not a model it applies to
+    blocks: BlocksConfig
+    model_module: str | None  # the model's module (None: the built-in models.<name>)
+    context: RunContext  # where and how it runs: shared by every spec of a plan
+
+    @property
+    def dynamics(self) -> Model:
+        """The model: its kernel, Q-space and declared capabilities."""
+        return model_registry.load(self.model, self.model_module)
+
+    @property
+    def design(self) -> dict[str, Any] | None:
+        """The model's design parameter (what an optimization varies) and its value here."""
+        model = self.dynamics
+        if model.design is None:
+            return None
+        return {"parameter": model.design, "components": list(model.design_components),
+                "value": list(getattr(self.params, model.design))}
+
+    @property
+    def stores(self) -> StoreContext:
+        """Where this run's stores live, and whether it may reuse them."""
+        return StoreContext(self.context.store_root, self.model, self.context.force)
+
+
+def resolve(cfg: DictConfig) -> RunSpec:
+    """Check a composed config and freeze it; raises ConfigError on bad input."""
+    try:
+        return _resolve(cfg)
+    except OmegaConfBaseException as exc:  # e.g. a missing value: still one line
+        raise ConfigError(f"{getattr(exc, 'full_key', '') or 'config'}: {exc}".splitlines()[0]
+                          ) from None
+
+
+def _resolve(cfg: DictConfig) -> RunSpec:
+    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
+    model = checks.checked_model(name, module)
+    cfg = checks.typed_model(cfg, model)
+    axes = checks.checked_axes(cfg, model)
+    context = RunContext(checks.store_root(cfg.store.root), checks.checked_cluster(cfg),
+                         checks.checked_figures(cfg), bool(cfg.force), cfg.progress)
+    return RunSpec(name, checks.checked_params(cfg, model), axes,
+                   checks.checked_transition(cfg), checks.checked_robust(cfg, list(axes)),
+                   checks.checked_operating_point(cfg, list(axes)), checks.checked_blocks(cfg),
+                   module, context)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """All runs one invocation makes: the main model(s), and the energy sweep's variants."""
+
+    main: tuple[RunSpec, ...]  # one model, or the models of ``compare``
+    labels: tuple[str, ...]  # the main runs' names: compare.models keys, or the model's name
+    sweep: tuple[RunSpec, ...]  # the sweep model at each energy (empty: no sweep)
+    sweep_config: SweepConfig
+    resolution: tuple[tuple[str, int, RunSpec], ...] = ()  # (label, grid, spec) of the study
+    pso: PSOConfig | None = None  # an optimization run (checked; None: no optimization)
+    # the main model on the PSO's fitness grid (pso.grid per axis unless grid_split sets it)
+    fitness: RunSpec | None = None
+    switches: tuple[tuple[str, str, RunSpec], ...] = ()  # (label, variant, spec) of the study
+    stages: tuple[ExtraStage, ...] = ()  # the stages the run adds, per model
+
+    @property
+    def context(self) -> RunContext:
+        """Where and how the invocation runs (every spec of the plan shares it)."""
+        return self.main[0].context
+
+    @property
+    def all(self) -> tuple[RunSpec, ...]:
+        return (self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
+                + tuple(spec for _, _, spec in self.switches))
+
+
+def resolve_plan(cfg: DictConfig) -> Plan:
+    """Check everything an invocation will compute before anything runs."""
+    compare = cfg.compare.models
+    models = {name: compare[name] for name in compare} if compare else {
+        cfg.model.name: cfg.model}
+    labels = list(models)
+    main = []
+    for name in labels:
+        sub = cfg.copy()
+        sub.model = models[name]
+        main.append(resolve(sub))
+    resolution = resolution_specs(list(cfg.resolution.grids), labels, main)
+    switches = switch_specs(cfg, models)
+    sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
+    variants: list[RunSpec] = []
+    if sweep.enabled:
+        base = resolve(cfg)
+        energy = base.dynamics.energy
+        if energy is None:
+            raise ConfigError(f"sweep.energies_J: model '{base.model}' has no energy parameter")
+        if not sweep.energies_J:
+            raise ConfigError("sweep.energies_J: empty; give at least one energy")
+        if sweep.mode not in ("invariant", "one_step"):
+            raise ConfigError(f"sweep.mode: unknown mode '{sweep.mode}' (invariant, one_step)")
+        checks.checked_robust(cfg, list(base.axes), [sweep.eta_deg], "sweep.eta_deg")
+        for value in sweep.energies_J:
+            params = dataclasses.replace(base.params, **{energy: float(value)})
+            problems = base.dynamics.check(params)
+            if problems:
+                raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
+            variants.append(dataclasses.replace(base, params=params))
+    pso = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else None
+    fitness = fitness_spec(main[0], pso, dict(cfg.grid_split)) if pso is not None else None
+    if pso is not None and (compare or sweep.enabled):
+        raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
+    if pso is not None and switches:
+        raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
+    return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
+                fitness, tuple(switches), checks.extra_stages(cfg))
+
+
+def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:
+    """``spec`` on the PSO's fitness grid: ``pso.grid`` points per axis, unless ``grid_split``
+    sets the axis (e.g. the monoped's 10 x 10 x 40 x 40)."""
+    axes = tuple(dataclasses.replace(a, n=int(split.get(a.name, pso.grid))) for a in spec.axes)
+    n_points = math.prod(a.n for a in axes)
+    if n_points > MAX_POINTS:
+        shape = " x ".join(str(a.n) for a in axes)
+        raise ConfigError(f"pso.grid: the fitness grid {shape} = {n_points:.3g} points is more "
+                          f"than {MAX_POINTS:.0e}")
+    return dataclasses.replace(spec, axes=axes)
+
+
+def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:
+    """(label, variant, spec) of the switch study: every main model with each variant's model
+    settings and grid split merged into its own config (checked like any run)."""
+    out = []
+    for variant, change in cfg.switches.variants.items():
+        change = change or {}
+        if str(variant) == "default":
+            raise ConfigError("switches.variants.default: the name of the main runs' row; "
+                              "choose another")
+        if not isinstance(change, DictConfig | dict):
+            raise ConfigError(f"switches.variants.{variant}: expected a mapping with model "
+                              f"and/or grid_split (got {change})")
+        extra = set(change) - {"model", "grid_split"}
+        if extra:
+            raise ConfigError(f"switches.variants.{variant}: unknown key {sorted(extra)[0]} "
+                              "(expected model, grid_split)")
+        for label, model in models.items():
+            sub = cfg.copy()
+            try:
+                sub.model = OmegaConf.merge(model, change.get("model") or {})
+                if change.get("grid_split") is not None:
+                    sub.grid_split = change["grid_split"]
+            except OmegaConfBaseException as exc:
+                raise ConfigError(f"switches.variants.{variant}: "
+                                  f"{str(exc).splitlines()[0]}") from None
+            try:
+                out.append((label, str(variant), resolve(sub)))
+            except ConfigError as exc:
+                raise ConfigError(f"switches.variants.{variant}: {exc}") from None
+    return out
+
+
+def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
+                     ) -> list[tuple[str, int, RunSpec]]:
+    """(label, grid, spec) of the resolution study: every main run at every grid."""
+    out = []
+    for grid in grids:
+        if not isinstance(grid, int) or grid < 2:
+            raise ConfigError(f"resolution.grids: every grid must be an integer >= 2 (got {grid})")
+        for label, spec in zip(labels, main, strict=True):
+            axes = tuple(dataclasses.replace(a, n=grid) for a in spec.axes)
+            if math.prod(a.n for a in axes) > MAX_POINTS:
+                raise ConfigError(f"resolution.grids: grid {grid} has more than "
+                                  f"{MAX_POINTS:.0e} points")
+            out.append((label, grid, dataclasses.replace(spec, axes=axes)))
+    return out
