@@ -15,6 +15,7 @@ import os
 import sys
 
 import hydra
+import matplotlib
 from hydra.errors import HydraException, OverrideParseException
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
@@ -25,6 +26,7 @@ from pipeline.cluster import check_scheduler
 from pipeline.schema import ConfigError, StoreConfig, register
 
 register()
+matplotlib.use("Agg")  # the command line writes figures to files, never to a screen
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")

@@ -76,9 +76,9 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     """Everything downstream of one model's transition store, and the model's report."""
     stages: dict[str, Status] = {"transition": status}
     log_status("transition", status, spec.model)
-    grid = Grid(spec.axes)
+    grid = spec.grid
     # the map's blocks live (on the workers) until this function returns
-    blocks = MapBlocks(transition, grid, spec.blocks.points, client)
+    blocks = MapBlocks.of(spec, transition, client)
     viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
     log_status("viable", stages["viable"], spec.model)
     robust = robust_stage(spec, SetSource(blocks, viable), config)

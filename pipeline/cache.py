@@ -208,10 +208,9 @@ def mark_complete(url: str) -> None:
     """Consolidate the metadata, then flag the store complete (the very last write); a store
     already complete is left alone.
 
-    Locked, because two runs of one config finish one transition store at about the same
-    time: unlocked, B's consolidate_metadata could read zarr.json (complete: false) before A
-    flagged it and write it back after, so the store looked incomplete again until B's own
-    flag (A, loading it next via require_complete, could fail; B killed then left it so)."""
+    Locked: consolidating reads and rewrites the root metadata, so the read-consolidate-flag
+    sequence of one run must not interleave with another's (two runs of one config finish
+    one transition store at about the same time); a flag once set is never cleared."""
     with store_lock(url):
         if not is_complete(url):
             _consolidate_and_flag(url)
@@ -249,12 +248,10 @@ def derived_store(ref: StoreRef, arrays: dict[str, ArraySpec], attrs: dict[str, 
     tasks) to fill; on a clean exit consolidate and flag it complete. Yields None when another
     run has just completed this store (same key, same content): nothing to write.
 
-    Locked: unlocked, two runs writing one store interleaved -- B's replace removed A's arrays
-    mid-write, and A could flag B's half-written store complete (missing chunks read back as
-    fill values and pass verify_group). A writer that had to wait keeps the store the other
-    run has just completed rather than removing it from under that run, which may be reading
-    it; uncontended, it replaces it as before (force=true). An exception (or a kill) inside
-    leaves the store incomplete."""
+    Locked: one writer per store at a time, so a store is only ever flagged complete by the
+    run that wrote every array of it. A writer that had to wait keeps the store the other
+    run has just completed (that run may be reading it); uncontended, it replaces whatever
+    is there (force=true). An exception (or a kill) inside leaves the store incomplete."""
     with store_lock(ref.url) as contended:
         if contended and is_usable(ref.url):
             yield None

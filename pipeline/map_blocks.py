@@ -28,6 +28,8 @@ from pipeline.stages.lookup import successor_corners
 if TYPE_CHECKING:
     from distributed import Client
 
+    from pipeline.plan import RunSpec
+
 
 @dataclass(frozen=True)
 class DaskExecutor:
@@ -62,11 +64,6 @@ def read_outcome_counts(rows: slice, url: str) -> dict[int, int]:
     return {int(c): int(n) for c, n in zip(codes, counts, strict=True)}
 
 
-def read_rows(rows: slice, url: str, name: str) -> np.ndarray:
-    """The rows ``rows`` of array ``name`` of a (derived) store."""
-    return cache.open_group(url)[name][rows]
-
-
 def write_rows(values: np.ndarray, rows: slice, url: str, name: str) -> None:
     """Write one block into its rows of array ``name`` (blocks align with the Zarr chunks)."""
     cache.open_group(url, mode="r+")[name][rows] = values
@@ -86,6 +83,11 @@ class MapBlocks:
         self.ref, self.grid = ref, grid
         self.rows = row_blocks(grid.shape, block_points)
         self._client = client
+
+    @classmethod
+    def of(cls, spec: RunSpec, ref: StoreRef, client: Callable[[], Client]) -> MapBlocks:
+        """The map of ``spec`` in the complete store ``ref``, in ``spec``'s blocks."""
+        return cls(ref, spec.grid, spec.blocks.points, client)
 
     @functools.cached_property
     def ex(self) -> Executor:
@@ -110,10 +112,6 @@ class MapBlocks:
             for code, n in part.items():
                 out[code] = out.get(code, 0) + n
         return out
-
-    def read(self, url: str, name: str) -> list[Any]:
-        """Array ``name`` of a grid-sized store at ``url`` as this map's blocks."""
-        return self.ex.map(read_rows, self.rows, url=url, name=name)
 
     def write(self, blocks: Sequence[Any], url: str, name: str) -> None:
         """Each block into its rows of ``name`` in the store at ``url`` (waits for all)."""

@@ -28,6 +28,7 @@ from pipeline.schema import (
     SweepConfig,
     TransitionConfig,
 )
+from pipeline.stages.grid import Grid
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,11 @@ class RunSpec:
     blocks: BlocksConfig
     model_module: str | None  # the model's module (None: the built-in models.<name>)
     context: RunContext  # where and how it runs: shared by every spec of a plan
+
+    @property
+    def grid(self) -> Grid:
+        """The Q-space grid of this run."""
+        return Grid(self.axes)
 
     @property
     def dynamics(self) -> Model:

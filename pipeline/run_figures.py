@@ -18,7 +18,8 @@ from pipeline.derived import Status
 from pipeline.map_blocks import read_decimated
 from pipeline.plan import RunSpec
 from pipeline.schema import SweepConfig
-from pipeline.stages import bifurcation, comparison_figures, figures
+from pipeline.stages import bifurcation_figure as bifurcation_figures
+from pipeline.stages import comparison_figures, figures
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
 from pipeline.stages.grid import decimated, strides
@@ -64,7 +65,7 @@ def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
     """fig:bifurcation of one model."""
     def draw():
         g = figure_grid(r)
-        return bifurcation.bifurcation_figure(
+        return bifurcation_figures.bifurcation_figure(
             g.axes[0].si_values(), g.axes[1].si_values(),
             read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
             title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),

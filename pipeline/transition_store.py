@@ -156,18 +156,18 @@ def plan_transition_stores(specs: Sequence[RunSpec], config: dict[str, Any]) -> 
 def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPlan:
     """Decide reuse / resume / start over, create the template if needed, list missing chunks.
 
-    Locked (:func:`cache.store_lock`): unlocked, a second run of the same config took the
-    first one's half-built template (no ``template_complete``) for a killed run's and removed
-    it ("starting over") under it. Now it plans once the template is complete and resumes it:
-    both compute the missing chunks (identical bytes, each file replaced atomically), and the
-    first to finish marks the store complete (a complete store is left alone)."""
+    Locked (:func:`cache.store_lock`): a template without ``template_complete`` is a killed
+    run's only while no other run holds the lock, so planning never removes a template that
+    another run is still creating. Two runs of one config both compute the missing chunks
+    (identical bytes, each file replaced atomically); the first to finish marks the store
+    complete, and a complete store is left alone."""
     ref = transition_ref(spec)
     with cache.store_lock(ref.url):
         return _plan(spec, config, ref)
 
 
 def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
-    grid = Grid(spec.axes)
+    grid = spec.grid
     chunk = grid.chunk_shape(spec.transition.chunk_points)
     attrs = cache.read_attrs(ref.url)
     damaged = False

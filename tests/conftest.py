@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
+import matplotlib
 import pytest
 from hydra import compose, initialize_config_dir
 
@@ -21,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
 register()
+matplotlib.use("Agg")  # figures are drawn to files, never to a screen
 
 
 @pytest.fixture

@@ -11,10 +11,10 @@ from matplotlib.figure import Figure
 from pipeline.stages.bifurcation import (
     FixedPoints,
     basins,
-    bifurcation_figure,
     fixed_points,
     stable_alpha_range,
 )
+from pipeline.stages.bifurcation_figure import bifurcation_figure
 
 S = np.linspace(0.0, 1.0, 101)  # spacing 0.01
 A = np.linspace(0.0, 1.0, 11)  # the toy's "angles" a = j / 10 [rad]

@@ -36,7 +36,6 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec, resolution_specs
 from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
-from pipeline.stages.grid import Grid
 from pipeline.transition_store import compute_transition_stores, plan_transition_store
 from pipeline.viable_store import ViableStage
 
@@ -76,8 +75,8 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
         compute_transition_stores(unique, specs[0].context.cluster, False, client)
-        out = [ensure(ViableStage(MapBlocks(plan.ref, Grid(spec.axes), spec.blocks.points,
-                                            client), config), spec.stores)[0].hypervolume
+        out = [ensure(ViableStage(MapBlocks.of(spec, plan.ref, client), config),
+                      spec.stores)[0].hypervolume
                for spec, plan in zip(specs, plans, strict=True)]
     return out, {"stores": len(unique), "reused": reused}
 

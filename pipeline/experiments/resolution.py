@@ -12,7 +12,6 @@ from pipeline.analysis import ModelResult
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan
-from pipeline.stages.grid import Grid
 from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableStage
 
@@ -27,7 +26,7 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for label, g, spec in plan.resolution:
         viable, _ = ensure(ViableStage(
-            MapBlocks(plans.of(spec).ref, Grid(spec.axes), spec.blocks.points, client), config),
+            MapBlocks.of(spec, plans.of(spec).ref, client), config),
             spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url

@@ -15,7 +15,6 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan
 from pipeline.robust_store import RobustLevelStage, SetSource
 from pipeline.run_figures import stepdown_figure
-from pipeline.stages.grid import Grid
 from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableStage
 
@@ -29,7 +28,7 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
     for spec in plan.sweep:
         tplan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
-        blocks = MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client)
+        blocks = MapBlocks.of(spec, tplan.ref, client)
         viable, v_status = ensure(ViableStage(blocks, config), spec.stores)
         level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sw.mode,
                                                   (sw.eta_deg,), config), spec.stores)

@@ -17,7 +17,6 @@ from pipeline.cache import StoreRef
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec
-from pipeline.stages.grid import Grid
 from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableResult, ViableStage
 
@@ -34,7 +33,7 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
     for label, variant, spec in plan.switches:
         tplan = plans.of(spec)
         viable, _ = ensure(ViableStage(
-            MapBlocks(tplan.ref, Grid(spec.axes), spec.blocks.points, client), config),
+            MapBlocks.of(spec, tplan.ref, client), config),
             spec.stores)
         rows.setdefault(variant, {})[label] = _switch_row(spec, viable, tplan.ref)
     first = results[0].label

@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import ListedColormap, TwoSlopeNorm
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap, TwoSlopeNorm  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-
-from models.base import INFEASIBLE, OK  # noqa: E402
-from pipeline.stages.bifurcation import FixedPoints, draw_branches, limit_cycle_branches  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
+from models.base import INFEASIBLE, OK
+from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches
+from pipeline.stages.bifurcation_figure import draw_branches
+from pipeline.stages.grid import Grid
 
 FAIL_GRAY = "0.62"
 

@@ -39,11 +39,6 @@ class KernelPanel:
     eta: np.ndarray  #: noise half-widths, SI
 
 
-def viable_action_fraction(q_v: np.ndarray, n_state: int) -> np.ndarray:
-    """Fraction of viable actions per state: mean of Q_V over the action axes."""
-    return q_v.mean(axis=tuple(range(n_state, q_v.ndim)))
-
-
 def successor_distance(next_state: np.ndarray, state: np.ndarray,
                        state_axes: tuple[Axis, ...]) -> np.ndarray:
     """|P(s, a) - s| with each coordinate in units of its grid range (NaN without a successor)."""

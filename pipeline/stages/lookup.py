@@ -13,7 +13,7 @@ import itertools
 
 import numpy as np
 
-SNAP = 1e-12  # relative tolerance for "exactly on a grid node"
+NODE_TOLERANCE = 1e-12  #: relative tolerance for "exactly on a grid node"
 
 
 def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) -> np.ndarray:
@@ -38,7 +38,7 @@ def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) ->
             nearest = np.rint(u)
             node = v[0] + nearest * spacing
             # on a node: within 1e-12 of its value (of the spacing, for a node at 0)
-            on_node = np.abs(x[:, k] - node) <= SNAP * np.maximum(np.abs(node), spacing)
+            on_node = np.abs(x[:, k] - node) <= NODE_TOLERANCE * np.maximum(np.abs(node), spacing)
             lo = np.where(on_node, nearest, np.floor(u))
             hi = np.where(on_node, nearest, lo + 1)
             outside |= ~(lo >= 0) | ~(hi <= len(v) - 1)  # also catches NaN

@@ -41,7 +41,7 @@ from pipeline.stages.lookup import in_set_where
 
 Mode = Literal["invariant", "one_step"]
 MODES: tuple[Mode, ...] = ("invariant", "one_step")
-SNAP = 1e-9  # fraction of a spacing by which an action may lie outside the box and still count
+BOX_TOLERANCE = 1e-9  #: fraction of a spacing by which an action may lie outside the box and count
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class RobustSets:
 
 def half_widths(eta: tuple[float, ...], spacing: tuple[float, ...]) -> tuple[int, ...]:
     """k_j = floor(eta_j / da_j + 1e-9): the action nodes within the noise box, per side."""
-    return tuple(int(np.floor(e / d + SNAP)) for e, d in zip(eta, spacing, strict=True))
+    return tuple(int(np.floor(e / d + BOX_TOLERANCE)) for e, d in zip(eta, spacing, strict=True))
 
 
 def erode(x: np.ndarray, widths: tuple[int, ...], n_state: int) -> np.ndarray:

@@ -1,0 +1,119 @@
+"""The bifurcation diagram (paper Fig. bifurcation): fixed points of a 1-D apex map over its
+action, stable solid and unstable dashed, over the failing and infeasible pixels and the
+basins of attraction of :mod:`pipeline.stages.bifurcation`.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from models.base import INFEASIBLE, OK
+from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches, stability_runs
+
+INFEASIBLE_GRAY = "0.15"
+
+
+FAIL_GRAY = "0.82"
+
+
+BASIN_COLORS = ("#bcd7ee", "#c9e7c3", "#f2dcb3", "#dccbe8")
+
+
+def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
+          folds: list[tuple[int, int]]) -> None:
+    """One panel: infeasible and failing pixels, basins, fixed-point branches."""
+    for image, cmap, vmax in ((status, ListedColormap([FAIL_GRAY, INFEASIBLE_GRAY]), 1),
+                              (shade, ListedColormap(BASIN_COLORS), len(BASIN_COLORS) - 1)):
+        ax.imshow(image, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
+                  cmap=cmap, vmin=0, vmax=vmax)
+    draw_branches(ax, fp, label, folds)
+
+
+def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[tuple[int, int]]) -> None:
+    """Fixed points as lines over alpha [deg]: stable solid red, unstable dashed red."""
+    a_fp = np.rad2deg(fp.alpha)
+    for b in np.unique(label):
+        idx = np.flatnonzero(label == b)
+        idx = idx[np.argsort(fp.column[idx], kind="stable")]
+        for lo, hi, stable in stability_runs(fp.stable[idx]):
+            seg = idx[lo:hi]
+            if len(seg) == 1:
+                ax.plot(a_fp[seg], fp.s[seg], ".", color="red", ms=4)
+            else:
+                ax.plot(a_fp[seg], fp.s[seg], "-" if stable else "--", color="red",
+                        lw=2.0 if stable else 1.4)
+    for i, j in folds:
+        ax.plot(a_fp[[i, j]], fp.s[[i, j]], ":", color="red", lw=1.4)
+
+
+def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float, float]:
+    """[min - pad, max + pad] of values, clipped to [lo, hi]."""
+    return max(float(values.min()) - pad, lo), min(float(values.max()) + pad, hi)
+
+
+def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
+                       fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram",
+                       columns: int | None = None) -> Figure:
+    """fig:bifurcation: fixed points over alpha (stable solid, unstable dashed), basins shaded.
+
+    Left: every fixed point; right (if there are stable ones): the stable range enlarged.
+    ``outcome`` and ``basin`` may be decimated (with their ``s_values`` and ``alpha_values``):
+    ``columns`` is the number of action columns the fixed points were found on.
+    """
+    s_values = np.asarray(s_values, float)
+    alpha_deg = np.rad2deg(np.asarray(alpha_values, float))
+    ds = (s_values[-1] - s_values[0]) / (len(s_values) - 1)
+    da = (alpha_deg[-1] - alpha_deg[0]) / (len(alpha_deg) - 1)
+    extent = (alpha_deg[0] - da / 2, alpha_deg[-1] + da / 2,
+              s_values[0] - ds / 2, s_values[-1] + ds / 2)
+    label, folds = limit_cycle_branches(fp, s_values, columns or len(alpha_deg))
+    # basins coloured by the branch of their fixed point
+    colour_of = {int(b): k % len(BASIN_COLORS) for k, b in enumerate(np.unique(label[fp.stable]))}
+    shade = np.full(basin.shape, np.nan)
+    inside = basin >= 0
+    shade[inside] = [colour_of[int(b)] for b in label[basin[inside]]]
+    status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
+
+    zoom = bool(fp.stable.any())
+    fig, axes = plt.subplots(1, 2 if zoom else 1, figsize=(10.5 if zoom else 7.0, 4.6),
+                             constrained_layout=True, squeeze=False,
+                             gridspec_kw={"width_ratios": [1.7, 1] if zoom else [1]})
+    main = axes[0, 0]
+    _draw(main, extent, status, shade, fp, label, folds)
+    a_fp = np.rad2deg(fp.alpha)
+    if len(fp):
+        main.set_xlim(*_window(a_fp, max(0.1 * np.ptp(a_fp), 5 * da, 1.0), *extent[:2]))
+    else:
+        main.set_xlim(*extent[:2])
+    main.set_ylim(*extent[2:])
+    main.set_title(title)
+    if zoom:
+        detail = axes[0, 1]
+        _draw(detail, extent, status, shade, fp, label, folds)
+        a_st = a_fp[fp.stable]
+        x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *extent[:2])
+        cols = (alpha_deg >= x_lo) & (alpha_deg <= x_hi)
+        near = (a_fp >= x_lo) & (a_fp <= x_hi)
+        s_in = np.r_[fp.s[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
+        y_lo, y_hi = _window(s_in, max(0.15 * np.ptp(s_in), 5 * ds), *extent[2:])
+        detail.set_xlim(x_lo, x_hi)
+        detail.set_ylim(y_lo, y_hi)
+        detail.set_title("stable range, enlarged")
+        main.indicate_inset((x_lo, y_lo, x_hi - x_lo, y_hi - y_lo), detail, edgecolor="0.3")
+    for ax in axes[0]:
+        ax.set_xlabel(r"angle of attack $\alpha$ [deg from vertical]")
+    main.set_ylabel(r"normalized apex height $s = m g y / E$")
+    several = len(colour_of) > 1
+    handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
+               Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
+               Patch(color=BASIN_COLORS[0], label="basins of attraction (colour per stable "
+                     "branch)" if several else "basin of attraction"),
+               Patch(color=FAIL_GRAY, label="fails in one step"),
+               Patch(color=INFEASIBLE_GRAY, label="infeasible (foot under ground)")]
+    main.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
+    return fig
