@@ -20,9 +20,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 
-from models import _monoped_eom as eom
 from models import monoped as mp
 from models.base import FALL, INFEASIBLE, OK, REVERSAL
+from models.monoped import eom
 
 RTOL = ATOL = 1e-12
 FLIGHT1, STANCE1, STANCE2, FLIGHT2, AIR1, AIR2 = "flight1", "stance1", "stance2", "flight2", \
