@@ -19,7 +19,7 @@ from pipeline.checks import ExtraStage
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
-from pipeline.robust_store import RobustResults, SetSource, robust_stage
+from pipeline.robust_store import RobustResults, SetSource, robust_sets
 from pipeline.stages import bifurcation, report
 from pipeline.stages.grid import Grid, decimated, strides
 from pipeline.stages.lookup import in_set, successor_corners
@@ -81,7 +81,7 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     blocks = MapBlocks.of(spec, transition, client)
     viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
     log_status("viable", stages["viable"], spec.model)
-    robust = robust_stage(spec, SetSource(blocks, viable), config)
+    robust = robust_sets(spec, SetSource(blocks, viable), config)
     stages["robust"] = robust.status
     log_status("robust", stages["robust"], spec.model)
     sections = {}

@@ -57,6 +57,13 @@ class RunSpec:
     model_module: str | None  # the model's module (None: the built-in models.<name>)
     context: RunContext  # where and how it runs: shared by every spec of a plan
 
+    def on_grid(self, n: int | dict[str, int]) -> RunSpec:
+        """This run on another grid: ``n`` points on every axis, or per axis name (axes not
+        named keep theirs)."""
+        counts = n if isinstance(n, dict) else {a.name: n for a in self.axes}
+        return dataclasses.replace(self, axes=tuple(
+            dataclasses.replace(a, n=int(counts.get(a.name, a.n))) for a in self.axes))
+
     @property
     def grid(self) -> Grid:
         """The Q-space grid of this run."""
@@ -174,13 +181,13 @@ def resolve_plan(cfg: DictConfig) -> Plan:
 def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:
     """``spec`` on the PSO's fitness grid: ``pso.grid`` points per axis, unless ``grid_split``
     sets the axis (e.g. the monoped's 10 x 10 x 40 x 40)."""
-    axes = tuple(dataclasses.replace(a, n=int(split.get(a.name, pso.grid))) for a in spec.axes)
-    n_points = math.prod(a.n for a in axes)
+    fit = spec.on_grid({a.name: split.get(a.name, pso.grid) for a in spec.axes})
+    n_points = math.prod(a.n for a in fit.axes)
     if n_points > MAX_POINTS:
-        shape = " x ".join(str(a.n) for a in axes)
+        shape = " x ".join(str(a.n) for a in fit.axes)
         raise ConfigError(f"pso.grid: the fitness grid {shape} = {n_points:.3g} points is more "
                           f"than {MAX_POINTS:.0e}")
-    return dataclasses.replace(spec, axes=axes)
+    return fit
 
 
 def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:
@@ -223,9 +230,9 @@ def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
         if not isinstance(grid, int) or grid < 2:
             raise ConfigError(f"resolution.grids: every grid must be an integer >= 2 (got {grid})")
         for label, spec in zip(labels, main, strict=True):
-            axes = tuple(dataclasses.replace(a, n=grid) for a in spec.axes)
-            if math.prod(a.n for a in axes) > MAX_POINTS:
+            regridded = spec.on_grid(grid)
+            if math.prod(a.n for a in regridded.axes) > MAX_POINTS:
                 raise ConfigError(f"resolution.grids: grid {grid} has more than "
                                   f"{MAX_POINTS:.0e} points")
-            out.append((label, grid, dataclasses.replace(spec, axes=axes)))
+            out.append((label, grid, regridded))
     return out

@@ -247,7 +247,7 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
     return [out[i] for i in range(len(boxes))]
 
 
-def robust_stage(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
+def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
     """All configured noise levels and modes, and the thresholds."""
     t0 = time.perf_counter()
     grid = source.blocks.grid

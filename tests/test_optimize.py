@@ -115,7 +115,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     pd = [monoped.stiffness_positive_definite(monoped.Params(stiffness=tuple(x)))
           for x in state.positions]
     np.testing.assert_array_equal(state.fitness[~np.array(pd)], 0.0)
-    assert state.iteration == 5 and saved["book"]["best_per_iteration"] == p["best_per_iteration"]
+    assert state.iteration == 5 and saved["tally"]["best_per_iteration"] == p["best_per_iteration"]
     n = len(evaluated)
     again = optimize.optimize(plan.fitness, plan.pso, config)
     assert again["pso"]["status"]["action"] == "reused"

@@ -42,15 +42,14 @@ from pipeline.viable_store import ViableStage
 log = logging.getLogger("pipeline")
 
 STAGE = "pso"
-VERSION = "1"  # bump when the optimization's semantics change (part of the checkpoint key)
+VERSION = "2"  # bump when the optimization's semantics or checkpoint change (2: "tally")
 
 
 def with_parameter(spec: RunSpec, name: str, value: Any, grid: int | None = None) -> RunSpec:
     """``spec`` with model parameter ``name`` set to ``value`` (a tuple), optionally on grid^d."""
     params = dataclasses.replace(spec.params, **{name: tuple(float(v) for v in value)})
-    axes = spec.axes if grid is None else tuple(dataclasses.replace(a, n=grid)
-                                                for a in spec.axes)
-    return dataclasses.replace(spec, params=params, axes=axes)
+    out = dataclasses.replace(spec, params=params)
+    return out if grid is None else out.on_grid(grid)
 
 
 def simulable(spec: RunSpec) -> bool:
@@ -125,9 +124,9 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
     url = checkpoint_url(fit, pso)
     saved = None if fit.context.force else load_checkpoint(url)
     state = swarm.SwarmState.from_dict(saved["swarm"]) if saved else None
-    book = saved["book"] if saved else {"wall_s": 0.0, "simulated": 0, "reused": 0,
+    tally = saved["tally"] if saved else {"wall_s": 0.0, "simulated": 0, "reused": 0,
                                         "skipped": 0, "best_per_iteration": []}
-    wall_before = book["wall_s"]
+    wall_before = tally["wall_s"]
     resumed_at = state.iteration if state is not None else 0
 
     with contextlib.ExitStack() as stack:
@@ -139,28 +138,28 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
             ok = [simulable(d) for d in designs]
             values, counts = hypervolumes([d for d, k in zip(designs, ok, strict=True) if k],
                                           config, client)
-            book["simulated"] += counts["stores"] - counts["reused"]
-            book["reused"] += counts["reused"]
-            book["skipped"] += len(designs) - sum(ok)
+            tally["simulated"] += counts["stores"] - counts["reused"]
+            tally["reused"] += counts["reused"]
+            tally["skipped"] += len(designs) - sum(ok)
             out = np.zeros(len(designs))
             out[np.flatnonzero(ok)] = values
             return out
 
         def on_iteration(s: swarm.SwarmState) -> None:
-            book["best_per_iteration"].append([float(v) for v in s.global_position])
-            book["wall_s"] = wall_before + time.perf_counter() - t0
-            save_checkpoint(url, {"swarm": s.to_dict(), "book": book})
+            tally["best_per_iteration"].append([float(v) for v in s.global_position])
+            tally["wall_s"] = wall_before + time.perf_counter() - t0
+            save_checkpoint(url, {"swarm": s.to_dict(), "tally": tally})
             row = s.history[-1]
             log.info("pso iteration %d: best %.4f, mean %.4f, variance %.2e (tol %.0e), "
                      "%.0f s", row["iteration"], row["best"], row["mean"], row["variance"],
-                     pso.tol, book["wall_s"])
+                     pso.tol, tally["wall_s"])
 
         state = swarm.run(objective, lo, hi, pso.particles, pso.seed, pso.tol, pso.max_iter,
                           state=state, on_iteration=on_iteration)
         best = [float(v) for v in state.global_position]
         control = control_experiment(fit, pso, best, config, client)
 
-    wall = book["wall_s"]
+    wall = tally["wall_s"]
     evaluations = state.iteration * pso.particles
     status = Status.since(t0, "reused" if resumed_at == state.iteration and saved else
                           "resumed" if saved else "computed",
@@ -172,9 +171,9 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
         "iterations": state.iteration, "converged": bool(state.converged),
         "on_bound": dict(zip(pso.box, swarm.on_bound(best, lo, hi), strict=True)),
         "history": [dict(r) for r in state.history], "wall_s": wall,
-        "best_per_iteration": book["best_per_iteration"],
-        "evaluations": evaluations, "simulated": book["simulated"], "reused": book["reused"],
-        "skipped_not_positive_definite": book["skipped"],
+        "best_per_iteration": tally["best_per_iteration"],
+        "evaluations": evaluations, "simulated": tally["simulated"], "reused": tally["reused"],
+        "skipped_not_positive_definite": tally["skipped"],
         "evaluations_per_minute": evaluations / (wall / 60.0) if wall > 0 else None,
         "grid": {a.name: a.n for a in fit.axes}, "box": dict(pso.box),
         "particles": pso.particles, "seed": pso.seed, "tol": pso.tol, "max_iter": pso.max_iter,

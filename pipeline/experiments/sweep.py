@@ -23,25 +23,25 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
                  client: Callable[[], Any]) -> dict[str, Any]:
     """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
     t0 = time.perf_counter()
-    sw = plan.sweep_config
+    sweep = plan.sweep_config
     rows, reused = [], 0
     for spec in plan.sweep:
-        tplan = plans.of(spec)
+        transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
-        blocks = MapBlocks.of(spec, tplan.ref, client)
+        blocks = MapBlocks.of(spec, transition_plan.ref, client)
         viable, v_status = ensure(ViableStage(blocks, config), spec.stores)
-        level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sw.mode,
-                                                  (sw.eta_deg,), config), spec.stores)
+        level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sweep.mode,
+                                                  (sweep.eta_deg,), config), spec.stores)
         s_v, s_r = viable.s_v, level.s_r
-        reused += not tplan.todo and v_status.action == r_status.action == "reused"
+        reused += not transition_plan.todo and v_status.action == r_status.action == "reused"
         rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
                      "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
-                     "store": tplan.ref.url})
+                     "store": transition_plan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
-    stepdown_figure(list(plan.sweep), rows, sw, out)
+    stepdown_figure(list(plan.sweep), rows, sweep, out)
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
                           f"{len(rows)} energies, {reused} fully cached; figure drawn")
     log_status("sweep", status, plan.sweep[0].model)
-    return {"model": plan.sweep[0].model, "eta_deg": sw.eta_deg, "mode": sw.mode,
-            "speeds_mps": sw.speeds_mps, "levels": rows,
+    return {"model": plan.sweep[0].model, "eta_deg": sweep.eta_deg, "mode": sweep.mode,
+            "speeds_mps": sweep.speeds_mps, "levels": rows,
             "status": status.as_dict()}

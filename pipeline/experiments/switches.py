@@ -31,11 +31,11 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
     for r in results:
         rows["default"][r.label] = _switch_row(r.spec, r.viable, r.transition)
     for label, variant, spec in plan.switches:
-        tplan = plans.of(spec)
+        transition_plan = plans.of(spec)
         viable, _ = ensure(ViableStage(
-            MapBlocks.of(spec, tplan.ref, client), config),
+            MapBlocks.of(spec, transition_plan.ref, client), config),
             spec.stores)
-        rows.setdefault(variant, {})[label] = _switch_row(spec, viable, tplan.ref)
+        rows.setdefault(variant, {})[label] = _switch_row(spec, viable, transition_plan.ref)
     first = results[0].label
     for by in rows.values():
         base = by[first]["hypervolume"]
