@@ -84,6 +84,11 @@ def verify(args: list[str]) -> int:
     counts = {"ok": 0, "corrupt": 0, "incomplete": 0}
     for store in sorted(fs.glob(f"{path.rstrip('/')}/*/*.zarr")):
         url = fs.unstrip_protocol(store) if "://" in root else store
+        damage = cache.metadata_damage(url) if cache.exists(url) else None
+        if damage is not None:
+            counts["corrupt"] += 1
+            print(f"CORRUPT     {url}: unreadable metadata ({damage}); the next run replaces it")
+            continue
         if not cache.is_complete(url):
             counts["incomplete"] += 1
             print(f"incomplete  {url} (killed or still running: the next run resumes it)")

@@ -7,10 +7,12 @@ the stage's own parameters, and the keys of its upstream stores. The store lives
 versions in its attributes. ``complete: true`` is written last, after the data and the
 consolidated metadata, so a store killed at any moment is never taken for complete.
 
-Every chunk of every array carries a crc32c checksum (the last codec of its chain), so a
-truncated or bit-flipped chunk fails to decode instead of being read as data;
-:func:`verify_group` reads every chunk of a store and lists the ones that fail, and a store
-that fails is never reused (:func:`is_usable`).
+Every chunk of every array is written, even one that holds only the fill value (zarr would
+skip it: then a deleted chunk file reads back as the fill value, silently), and carries a
+crc32c checksum (the last codec of its chain), so a missing, truncated or bit-flipped chunk
+is damage, never data. A store lists the arrays it must hold (``arrays`` in its
+attributes). :func:`verify_group` checks every array and every chunk of a store and lists
+what is damaged, and a store with damage is never reused (:func:`is_usable`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ except ImportError:  # Windows: no store locks (see store_lock)
     fcntl = None
 
 log = logging.getLogger(__name__)
+
+# every process that writes a store imports this module (the driver and every Dask worker)
+zarr.config.set({"array.write_empty_chunks": True})
 
 CHECKSUM = Crc32cCodec()  #: last codec of every array: a corrupt chunk cannot decode
 DERIVED_CODECS = (ZstdCodec(level=3), CHECKSUM)  #: compressors of the small derived stores
@@ -106,7 +111,25 @@ def open_group(url: str, mode: str = "r") -> zarr.Group:
 
 
 def read_attrs(url: str) -> dict[str, Any]:
-    return dict(open_group(url).attrs) if exists(url) else {}
+    """The store's attributes; empty if there is no store, or if its root metadata cannot be
+    read (a damaged store is a missing one: the next run replaces it)."""
+    if not exists(url):
+        return {}
+    try:
+        return dict(open_group(url).attrs)
+    except Exception as exc:  # truncated or undecodable zarr.json
+        log.warning("store %s: unreadable metadata (%s); treated as missing", url,
+                    f"{type(exc).__name__}: {exc}".splitlines()[0])
+        return {}
+
+
+def metadata_damage(url: str) -> str | None:
+    """Why the root metadata of the store at ``url`` cannot be read (None: it can)."""
+    try:
+        open_group(url).attrs.asdict()
+    except Exception as exc:
+        return f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return None
 
 
 def is_complete(url: str) -> bool:
@@ -115,21 +138,34 @@ def is_complete(url: str) -> bool:
 
 
 def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
-    """(array, chunk index, reason) of every chunk of the store at ``url`` that cannot be
-    read: a checksum mismatch (bit flip), a truncated file, or undecodable metadata."""
+    """(array, chunk index, reason) of everything damaged in the store at ``url``: undecodable
+    metadata, an array it lists but lacks (index ``()``), a missing chunk file, a checksum
+    mismatch (bit flip) or a truncated chunk."""
     try:
         group = open_group(url)
         arrays = list(group.arrays())
+        expected = list(group.attrs.get("arrays", ()))
     except Exception as exc:  # the metadata itself is damaged
         return [("<metadata>", (), f"{type(exc).__name__}: {exc}".splitlines()[0])]
-    bad = []
+    bad = [(name, (), "missing array") for name in expected
+           if name not in {n for n, _ in arrays}]
+    fs, path = fsspec.core.url_to_fs(url)
     for name, arr in arrays:
+        stored = _stored_keys(fs, f"{path.rstrip('/')}/{name}")
         for index in itertools.product(*(range(n) for n in arr.cdata_shape)):
+            if arr.metadata.encode_chunk_key(index) not in stored:
+                bad.append((name, index, "missing chunk file"))
+                continue
             try:
                 arr.blocks[index]
             except Exception as exc:  # whatever the codec raises, the chunk is unusable
                 bad.append((name, index, f"{type(exc).__name__}: {exc}".splitlines()[0]))
     return bad
+
+
+def _stored_keys(fs: Any, prefix: str) -> set[str]:
+    """The keys below ``prefix`` (e.g. ``c/0/1``), listed once."""
+    return {p[len(prefix) + 1:] for p in fs.find(prefix)}
 
 
 def is_usable(url: str) -> bool:
@@ -256,7 +292,7 @@ def derived_store(ref: StoreRef, arrays: dict[str, ArraySpec], attrs: dict[str, 
         if contended and is_usable(ref.url):
             yield None
             return
-        group = create_group(ref, attrs, replace=True)
+        group = create_group(ref, {**attrs, "arrays": sorted(arrays)}, replace=True)
         for name, a in arrays.items():
             arr = group.create_array(name, shape=a.shape, dtype=a.dtype,
                                      chunks=a.chunks or a.shape or None, dimension_names=a.dims,

@@ -115,6 +115,7 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
     group.create_array("chunk_complete", shape=blocks, dtype="int8", chunks=(1,) * len(blocks),
                        fill_value=0, dimension_names=[f"chunk_{n}" for n in names],
                        compressors=INT8_CODEC)
+    group.attrs["arrays"] = sorted(name for name, _ in group.arrays())
     group.attrs["template_complete"] = True  # a run killed before this starts over
 
 
@@ -228,11 +229,12 @@ ALL: Any = object()  # sentinel: the whole store is unusable
 
 def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
     """Chunk indices (of the chunk_complete grid) whose data fail their checksum or were lost
-    (an outcome chunk still holding the fill value -1), or ``ALL`` if coordinates, flags or
-    metadata are damaged."""
+    (a missing chunk file, or an outcome chunk still holding the fill value -1), or ``ALL`` if
+    coordinates, flags, metadata or a whole array are damaged."""
     bad = cache.verify_group(url)
-    if any(name in ("<metadata>", "chunk_complete") or not (
-            name in ("next_state", "outcome") or name.startswith("diag_")) for name, _, _ in bad):
+    if any(index == () or name in ("<metadata>", "chunk_complete") or not (
+            name in ("next_state", "outcome") or name.startswith("diag_"))
+           for name, index, _ in bad):
         return ALL
     out = {index[:-1] if name == "next_state" else index for name, index, _ in bad}
     outcome = cache.open_group(url)["outcome"]

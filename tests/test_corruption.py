@@ -3,6 +3,8 @@ the next run, which recomputes exactly what is damaged; it is never silently use
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import zarr
@@ -92,3 +94,91 @@ def test_verify_reports_incomplete_and_rejects_bad_arguments(tmp_path):
     assert run_cli("verify", "grid=3", cwd=tmp_path).returncode == 2
     missing = run_cli("verify", f"store.root={tmp_path / 'nothing'}", cwd=tmp_path)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+def test_every_chunk_of_every_store_is_written(computed):
+    """Chunks holding only the fill value (all-NaN successors, all-False sets) are written
+    too, so a chunk file that is missing is damage, never data."""
+    _, stores, _ = computed
+    for kind, store in stores.items():
+        g = zarr.open_group(str(store), mode="r")
+        assert sorted(g.attrs["arrays"]) == sorted(name for name, _ in g.arrays()), kind
+        for name, a in g.arrays():
+            assert a.nchunks_initialized == a.nchunks, (kind, name)
+
+
+def _all_nan_chunk(store):
+    """A chunk file of next_state holding no successor at all (every pair failed)."""
+    ns = zarr.open_group(str(store), mode="r")["next_state"]
+    for index in np.ndindex(*ns.cdata_shape):
+        if np.isnan(ns.blocks[index]).all():
+            return store / "next_state" / ns.metadata.encode_chunk_key(index), index
+    raise AssertionError("no all-NaN chunk on this grid")
+
+
+def test_a_deleted_chunk_holding_only_the_fill_value_is_recomputed(make_cfg, tmp_path):
+    """zarr skips writing such chunks by default, and a deleted one read back as NaN: as if
+    every pair of the chunk failed (the reviewer's nslip case lost 77 fixed points)."""
+    args = ("model=slip", "grid=40", "transition.chunk_points=16", "robust.eta_deg=[]")
+    rep = run(make_cfg(*args), out_dir=tmp_path / "run0")
+    store = tmp_path / "cache" / rep["stores"]["transition"].split("/cache/")[1]
+    before = _arrays(store)
+    victim, _ = _all_nan_chunk(store)
+    victim.unlink()
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1 and "1 damaged" in check.stdout, check.stdout
+    again = run(make_cfg(*args), out_dir=tmp_path / "run1")
+    st = again["stages"]["transition"]
+    assert st["chunks_computed"] == 1 and "1 corrupt" in st["why"]
+    assert victim.exists()
+    for name, values in before.items():
+        np.testing.assert_array_equal(_arrays(store)[name], values, err_msg=name)
+    assert again["counts"] == rep["counts"]
+
+
+@pytest.mark.parametrize(("kind", "array"), [("viable", "S_V"), ("viable", "Q_V"),
+                                             ("viable", "s"), ("transition", "alpha")])
+def test_a_deleted_derived_or_coordinate_chunk_is_never_read_as_data(computed, make_cfg,
+                                                                     tmp_path, kind, array):
+    rep, stores, before = computed
+    _chunk_files(stores[kind], array)[0].unlink()
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1 and kind in next(
+        ln for ln in check.stdout.splitlines() if "CORRUPT" in ln), check.stdout
+    again = _rerun(make_cfg, tmp_path, "run1")
+    assert again["stages"][kind]["action"] == "computed"
+    for name, values in before[kind].items():
+        np.testing.assert_array_equal(_arrays(stores[kind])[name], values, err_msg=name)
+    assert again["counts"] == rep["counts"]
+
+
+def test_a_store_marked_complete_without_an_array_is_not_reused(make_cfg, tmp_path):
+    """A forged or stale ``complete: true`` over a store that lacks one of its arrays."""
+    args = ("model=slip", "grid=30", "robust.eta_deg=[2.5]", "robust.modes=[one_step]")
+    rep = run(make_cfg(*args), out_dir=tmp_path / "run0")
+    (threshold,) = (tmp_path / "cache" / "threshold").glob("*.zarr")
+    margin = zarr.open_group(str(threshold), mode="r")["margin"][...]
+    shutil.rmtree(threshold / "margin")
+    with pytest.warns(UserWarning, match="Consolidated metadata"):
+        zarr.consolidate_metadata(str(threshold), zarr_format=3)  # the array leaves the index
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1 and "margin" in check.stdout, check.stdout
+    again = run(make_cfg(*args), out_dir=tmp_path / "run1")
+    assert again["threshold_deg"] == rep["threshold_deg"]
+    np.testing.assert_array_equal(zarr.open_group(str(threshold), mode="r")["margin"][...],
+                                  margin)
+
+
+def test_a_truncated_root_metadata_is_named_and_the_store_replaced(computed, make_cfg,
+                                                                   tmp_path):
+    rep, stores, before = computed
+    meta = stores["viable"] / "zarr.json"
+    meta.write_bytes(meta.read_bytes()[:40])
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1, check.stdout + check.stderr
+    line = next(ln for ln in check.stdout.splitlines() if "CORRUPT" in ln)
+    assert str(stores["viable"]) in line and "unreadable metadata" in line
+    again = _rerun(make_cfg, tmp_path, "run1")
+    assert again["stages"]["viable"]["action"] == "computed"
+    np.testing.assert_array_equal(_arrays(stores["viable"])["Q_V"], before["viable"]["Q_V"])
+    assert again["counts"] == rep["counts"]
