@@ -108,7 +108,29 @@ def verify(args: list[str]) -> int:
             print(f"ok          {url}")
     print(f"{sum(counts.values())} stores: {counts['ok']} ok, {counts['corrupt']} corrupt, "
           f"{counts['incomplete']} incomplete")
-    return 1 if counts["corrupt"] else 0
+    files = _verify_files(fs, path, root)
+    print(f"{files['ok'] + files['corrupt']} files (figures, checkpoints): {files['ok']} ok, "
+          f"{files['corrupt']} corrupt")
+    return 1 if counts["corrupt"] or files["corrupt"] else 0
+
+
+def _verify_files(fs: object, path: str, root: str) -> dict[str, int]:
+    """Check the cached figures (against their digests) and the PSO checkpoints."""
+    from pipeline import cache
+    from pipeline.experiments.optimize import checkpoint_damage
+
+    counts = {"ok": 0, "corrupt": 0}
+    base = path.rstrip("/")
+    found = [(f, cache.file_damage) for f in sorted(fs.glob(f"{base}/figures/*"))
+             if not f.endswith((".sha256", ".partial"))]
+    found += [(f, checkpoint_damage) for f in sorted(fs.glob(f"{base}/pso/*.json"))]
+    for file, damage in found:
+        url = fs.unstrip_protocol(file) if "://" in root else file
+        why = damage(url)
+        counts["corrupt" if why else "ok"] += 1
+        if why:
+            print(f"CORRUPT     {url}: {why}; the next run recomputes it")
+    return counts
 
 
 def cli() -> None:

@@ -345,3 +345,42 @@ def probe_writable(root: str, timeout: float = STORE_PROBE_TIMEOUT_S) -> str | N
         return f"no answer within {timeout:g} s: is the endpoint reachable?"
     exc = failure[0]
     return None if exc is None else f"{type(exc).__name__}: {exc}"
+
+
+def write_checked(url: str, data: bytes) -> None:
+    """Write a file of the cache whole, with its SHA-256 beside it (``<url>.sha256``): each is
+    written to a unique partial name and renamed, the digest last, so a file without a
+    matching digest is never taken for a finished one."""
+    fs, path = fsspec.core.url_to_fs(url)
+    fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
+    for target, blob in ((path, data), (f"{path}.sha256",
+                                        hashlib.sha256(data).hexdigest().encode())):
+        partial = f"{target}.{uuid.uuid4().hex}.partial"  # unique: concurrent runs may write it
+        fs.pipe_file(partial, blob)
+        fs.mv(partial, target)
+
+
+def read_checked(url: str) -> bytes | None:
+    """The file at ``url`` if it is there whole (its SHA-256 matches the digest beside it),
+    else None: missing, killed while written, truncated or altered."""
+    why = file_damage(url)
+    if why is not None:
+        if why != "missing":
+            log.warning("cached file %s: %s; recomputing it", url, why)
+        return None
+    with fsspec.open(url, "rb") as f:
+        return f.read()
+
+
+def file_damage(url: str) -> str | None:
+    """Why the checked file at ``url`` cannot be used ("missing", a damaged or absent
+    digest), or None if it is whole."""
+    fs, path = fsspec.core.url_to_fs(url)
+    if not fs.exists(path):
+        return "missing"
+    if not fs.exists(f"{path}.sha256"):
+        return "no digest beside it (killed while written, or written by an older version)"
+    data = fs.cat_file(path)
+    if hashlib.sha256(data).hexdigest().encode() != fs.cat_file(f"{path}.sha256").strip():
+        return f"its SHA-256 does not match its digest ({len(data)} bytes: truncated or altered)"
+    return None

@@ -6,12 +6,10 @@ longer than reading the cached arrays.
 
 from __future__ import annotations
 
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import fsspec
 from matplotlib.figure import Figure
 
 from pipeline import cache
@@ -35,20 +33,15 @@ def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
                                            "max_pixels": context.figures.max_pixels})
     name = label.replace(":", "_")
     cached = {ext: f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
-    fs, _ = fsspec.core.url_to_fs(context.store_root)
     targets = {ext: out / f"{name}.{ext}" for ext in fmt}
-    if all(fs.exists(fsspec.core.url_to_fs(u)[1]) for u in cached.values()) and not context.force:
-        for ext, url in cached.items():
-            with fsspec.open(url, "rb") as src:
-                targets[ext].write_bytes(src.read())
+    found = {} if context.force else {ext: cache.read_checked(url) for ext, url in cached.items()}
+    if found and all(data is not None for data in found.values()):
+        for ext, data in found.items():
+            targets[ext].write_bytes(data)
         return [str(p) for p in targets.values()], True
     paths = figures.save(draw(), str(out / name), context.figures.dpi, context.figures.pdf)
-    for ext, url in cached.items():
-        path = fsspec.core.url_to_fs(url)[1]
-        fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
-        partial = f"{path}.{uuid.uuid4().hex}.partial"  # unique: concurrent runs may draw it
-        fs.pipe_file(partial, targets[ext].read_bytes())
-        fs.mv(partial, path)  # a killed run leaves no cached figure half-written
+    for ext, url in cached.items():  # whole or not at all: a damaged copy is never reused
+        cache.write_checked(url, targets[ext].read_bytes())
     return paths, False
 
 

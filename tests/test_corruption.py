@@ -182,3 +182,29 @@ def test_a_truncated_root_metadata_is_named_and_the_store_replaced(computed, mak
     assert again["stages"]["viable"]["action"] == "computed"
     np.testing.assert_array_equal(_arrays(stores["viable"])["Q_V"], before["viable"]["Q_V"])
     assert again["counts"] == rep["counts"]
+
+
+def test_a_truncated_cached_figure_is_redrawn_not_copied(computed, make_cfg, tmp_path):
+    figs = sorted(p for p in (tmp_path / "cache" / "figures").glob("*.png"))
+    first = (tmp_path / "run0" / figs[0].name.rsplit("-", 1)[0]).with_suffix(".png")
+    good = figs[0].read_bytes()
+    figs[0].write_bytes(good[:100])
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1 and figs[0].name in check.stdout, check.stdout
+    again = _rerun(make_cfg, tmp_path, "run1")
+    assert again["stages"]["figures"]["action"] == "computed"
+    assert figs[0].read_bytes() == good == first.read_bytes()
+    assert (tmp_path / "run1" / first.name).read_bytes() == good
+
+
+def test_a_truncated_checkpoint_is_not_resumed_from(tmp_path):
+    from pipeline.experiments.optimize import checkpoint_damage, load_checkpoint, save_checkpoint
+
+    url = str(tmp_path / "pso" / "monoped-0123.json")
+    save_checkpoint(url, {"swarm": {"iteration": 3}, "tally": {"wall_s": 1.5}})
+    assert load_checkpoint(url) == {"swarm": {"iteration": 3}, "tally": {"wall_s": 1.5}}
+    data = (tmp_path / "pso" / "monoped-0123.json").read_bytes()
+    (tmp_path / "pso" / "monoped-0123.json").write_bytes(data[:-7])
+    assert checkpoint_damage(url) is not None and load_checkpoint(url) is None
+    check = run_cli("verify", f"store.root={tmp_path}", cwd=tmp_path)
+    assert check.returncode == 1 and "monoped-0123.json" in check.stdout, check.stdout

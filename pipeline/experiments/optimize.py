@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import logging
 import time
@@ -96,18 +97,34 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
 
 
 def load_checkpoint(url: str) -> dict[str, Any] | None:
+    """The saved swarm, or None if there is none or it is damaged (truncated or altered: its
+    first line, the SHA-256 of the rest, does not match); the optimization then starts over
+    rather than resume from a damaged swarm."""
     fs, path = fsspec.core.url_to_fs(url)
     if not fs.exists(path):
         return None
-    with fs.open(path, "r") as f:
-        return json.load(f)
+    if checkpoint_damage(url) is not None:
+        log.warning("PSO checkpoint %s is damaged (truncated or altered); starting over", url)
+        return None
+    return json.loads(fs.cat_file(path).partition(b"\n")[2])
+
+
+def checkpoint_damage(url: str) -> str | None:
+    """Why the checkpoint at ``url`` cannot be resumed from (None: it is whole)."""
+    fs, path = fsspec.core.url_to_fs(url)
+    digest, _, body = fs.cat_file(path).partition(b"\n")
+    if hashlib.sha256(body).hexdigest().encode() != digest:
+        return f"its SHA-256 does not match ({len(body)} bytes: truncated or altered)"
+    return None
 
 
 def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
-    """Write then rename: a run killed while writing leaves the previous checkpoint intact."""
+    """The SHA-256 of the body on the first line, then the body (JSON); written then renamed:
+    a run killed while writing leaves the previous checkpoint intact."""
     fs, path = fsspec.core.url_to_fs(url)
     fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
-    fs.pipe_file(f"{path}.partial", json.dumps(payload, allow_nan=False).encode())
+    body = json.dumps(payload, allow_nan=False).encode()
+    fs.pipe_file(f"{path}.partial", hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
     fs.mv(f"{path}.partial", path)
 
 
