@@ -31,6 +31,10 @@ from pipeline.schema import (
     model_schema,
 )
 
+#: the smallest integrator tolerance: from 1e-14 down the SLIP / NSLIP maps agree with each
+#: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
+#: every step fail (measured on a 12 x 12 grid)
+MIN_TOL = 1e-14
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
 
 
@@ -114,8 +118,10 @@ def checked_transition(cfg: DictConfig) -> TransitionConfig:
     transition = TransitionConfig(**OmegaConf.to_container(cfg.transition, resolve=True))
     if transition.chunk_points < 1:
         raise ConfigError(f"transition.chunk_points: must be >= 1 (got {transition.chunk_points})")
-    if not 0 < transition.tol < 1e-3:
-        raise ConfigError(f"transition.tol: must be in (0, 1e-3) (got {transition.tol})")
+    if not MIN_TOL <= transition.tol < 1e-3:
+        raise ConfigError(f"transition.tol: must be in [{MIN_TOL:g}, 1e-3) (got "
+                          f"{transition.tol}; below {MIN_TOL:g} double precision gains nothing "
+                          "and the adaptive integrator slows by orders of magnitude, then fails)")
     return transition
 
 
@@ -184,6 +190,12 @@ def checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None
     for mode in robust.modes:
         if mode not in ("invariant", "one_step"):
             raise ConfigError(f"robust.modes: unknown mode '{mode}' (invariant, one_step)")
+    for name, values in (("robust.modes", robust.modes), ("robust.eta_deg", robust.eta_deg),
+                         ("robust.boxes", [tuple(b) for b in robust.boxes])):
+        repeated = sorted({str(v) for v in values if values.count(v) > 1})
+        if repeated:
+            raise ConfigError(f"{name}: {', '.join(repeated)} given twice (each once: a set "
+                              "is computed and reported once)")
     levels = robust.eta_deg if levels is None else levels
     actions = [a for a in axes if a.role == "action"]
     if levels and len(actions) != 1:
