@@ -39,7 +39,7 @@ hydra:
         python -m pipeline -m model=slip,nslip grid=200
         python -m pipeline model=slip model.energy=2000 cluster.address=tcp://HOST:8786
       Keys: grid, force, progress, model.*, model.axes.<axis>.{lo,hi,n}, store.root,
-      cluster.{address,n_workers,processes}, transition.{chunk_points,tol}, figures.{dpi,pdf}.
+      cluster.{address,n_workers,processes,dashboard_address}, transition.{chunk_points,tol}, figures.{dpi,pdf}.
       Print the composed config without running: --cfg job
     template: |-
       ${hydra.help.header}

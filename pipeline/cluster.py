@@ -60,7 +60,8 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     n = cfg.n_workers or CPU_COUNT
     cluster = LocalCluster(n_workers=n if processes else 1,
                            threads_per_worker=1 if processes else n, processes=processes,
-                           dashboard_address=":0", silence_logs=logging.WARNING)
+                           dashboard_address=cfg.dashboard_address,
+                           silence_logs=logging.WARNING)
     client = Client(cluster)
     log.info("dask: embedded LocalCluster, %d %s; dashboard %s", n,
              "worker processes" if processes else "threads", client.dashboard_link)

@@ -40,6 +40,9 @@ class ClusterConfig:
     address: str | None = None  # tcp://HOST:PORT of an existing scheduler; null: embedded
     n_workers: int | None = None  # embedded cluster: null = one per core
     processes: bool = True  # embedded cluster: worker processes (threads if false)
+    # embedded cluster: where its dashboard listens; 127.0.0.1:0 = this machine only, any free
+    # port (":0" would serve it on every interface)
+    dashboard_address: str = "127.0.0.1:0"
 
 
 @dataclass

@@ -255,3 +255,19 @@ def test_a_worker_killed_mid_stage_is_replaced_and_the_result_is_identical(tmp_p
     # A task killed mid-write leaves at most zarr's temporary ``*.partial`` file (chunks are
     # written to a temporary file and renamed); the rescheduled task rewrites the whole chunk.
     assert_stores_identical(root, tmp_path / "local")
+
+
+def test_the_embedded_dashboard_listens_on_this_machine_only():
+    """``dashboard_address=":0"`` (distributed's usual) serves every interface; the default
+    keeps it on the loopback, and the key can open it."""
+    from pipeline.cluster import dask_client
+    from pipeline.schema import ClusterConfig
+
+    def bound(cfg: ClusterConfig) -> set[str]:
+        with dask_client(cfg) as client:
+            server = client.cluster.scheduler.http_server
+            return {sock.getsockname()[0] for sock in server._sockets.values()}
+
+    assert bound(ClusterConfig(n_workers=1, processes=False)) == {"127.0.0.1"}
+    assert bound(ClusterConfig(n_workers=1, processes=False, dashboard_address=":0")) == {
+        "0.0.0.0"}
