@@ -12,6 +12,7 @@ and checks its checksum (see :mod:`pipeline.cache`); it prints one line per stor
 from __future__ import annotations
 
 import os
+import re
 import sys
 
 import hydra
@@ -133,7 +134,29 @@ def _verify_files(fs: object, path: str, root: str) -> dict[str, int]:
     return counts
 
 
+#: a URL's user:password@ part (group 2): the secret must reach neither Hydra's files nor logs
+CREDENTIALS = re.compile(r"([A-Za-z][A-Za-z0-9+.-]*://)([^/@\s]*:[^/@\s]*)@")
+
+
+def refuse_credentials(args: list[str]) -> str | None:
+    """The one-line error for an argument carrying credentials in a URL (redacted), or None.
+
+    Checked before Hydra starts, because Hydra writes every override into the run's
+    ``.hydra/`` files before the run sees its config."""
+    for arg in args:
+        if CREDENTIALS.search(arg):
+            key = arg.split("=", 1)[0].lstrip("+~") if "=" in arg else "argument"
+            shown = CREDENTIALS.sub(r"\1***@", arg.split("=", 1)[-1])
+            return (f"{key}: credentials in a URL are refused ({shown}); give them in the "
+                    "environment (e.g. AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
+    return None
+
+
 def cli() -> None:
+    refused = refuse_credentials(sys.argv[1:])
+    if refused is not None:
+        print(f"error: {refused}", file=sys.stderr)
+        sys.exit(2)
     if sys.argv[1:2] == ["verify"]:
         sys.exit(verify(sys.argv[2:]))
     # Let composition errors reach us as exceptions instead of Hydra's multi-line report.

@@ -152,3 +152,16 @@ def test_bad_input_fails_fast_with_one_line(tmp_path, args, key, reason):
     cache = tmp_path / "cache"
     left = sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
     assert not left, f"the store root is not empty: {left}"  # the write probe removes itself
+
+
+@pytest.mark.parametrize("arg", ["store.root=s3://AKIAEXAMPLE:SECRETVALUE@bucket/prefix",
+                                 "+store.root=gcs://u:SECRETVALUE@b/p"])
+def test_credentials_in_a_url_are_refused_before_hydra_writes_anything(tmp_path, arg):
+    run_dir = tmp_path / "run"
+    r = run_cli("model=slip", "grid=5", arg, f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: store.root: credentials in a URL are refused"), r.stderr
+    assert "SECRETVALUE" not in r.stdout + r.stderr and "***@" in r.stderr
+    assert not run_dir.exists()  # no .hydra/ files holding the override
+    v = run_cli("verify", arg.lstrip("+"), cwd=tmp_path)
+    assert v.returncode == 2 and "SECRETVALUE" not in v.stdout + v.stderr
