@@ -35,6 +35,9 @@ from pipeline.schema import (
 #: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
 #: every step fail (measured on a 12 x 12 grid)
 MIN_TOL = 1e-14
+MAX_DPI = 1200  #: a figure at more dots per inch is a typo (100000 allocates tens of GiB)
+MAX_INSET_POINTS = 1001  #: per action axis: the inset simulates up to 10^6 points
+MAX_SAMPLES = 100_000  #: noisy actions at the operating point
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
 
 
@@ -94,6 +97,10 @@ def checked_axes(cfg: DictConfig, model: Model) -> tuple[Axis, ...]:
         if default.bounds and not default.bounds[0] <= a.lo < a.hi <= default.bounds[1]:
             raise ConfigError(f"{key}: must lie in [{default.bounds[0]:g}, "
                               f"{default.bounds[1]:g}] {default.unit} (got [{a.lo}, {a.hi}])")
+        # nodes closer than this cannot be told apart (a one-ulp range, a huge n)
+        if (a.hi - a.lo) / (n - 1) <= 1e-9 * max(abs(a.lo), abs(a.hi), 1.0):
+            raise ConfigError(f"{key}: {n} nodes on [{a.lo}, {a.hi}] are closer than 1e-9 of "
+                              "the range's magnitude; widen the range or use fewer nodes")
         axes.append(dataclasses.replace(default, lo=float(a.lo), hi=float(a.hi), n=int(n)))
     n_points = math.prod(a.n for a in axes)
     if n_points > MAX_POINTS:
@@ -131,13 +138,16 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
         raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
     if cluster.address is not None and "://" not in cluster.address:
         raise ConfigError(f"cluster.address: expected tcp://HOST:PORT (got '{cluster.address}')")
+    if cluster.address is not None and cluster.address.split("://", 1)[0] not in ("tcp", "tls"):
+        raise ConfigError(f"cluster.address: a scheduler is reached over tcp:// or tls:// (got "
+                          f"'{cluster.address}')")
     return cluster
 
 
 def checked_figures(cfg: DictConfig) -> FiguresConfig:
     figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
-    if figures.dpi < 10:
-        raise ConfigError(f"figures.dpi: must be >= 10 (got {figures.dpi})")
+    if not 10 <= figures.dpi <= MAX_DPI:
+        raise ConfigError(f"figures.dpi: must be in [10, {MAX_DPI}] (got {figures.dpi})")
     if figures.max_pixels < 2:
         raise ConfigError(f"figures.max_pixels: must be >= 2 (got {figures.max_pixels})")
     return figures
@@ -151,8 +161,15 @@ def checked_blocks(cfg: DictConfig) -> BlocksConfig:
 
 
 def store_root(root: str) -> str:
-    """An absolute local path, or the URL as given (whether it is writable is probed by the
-    command line, :func:`pipeline.cache.probe_writable`)."""
+    """An absolute local path (``file://`` URLs too), or the URL as given; whether it is
+    writable is probed by the command line (:func:`pipeline.cache.probe_writable`)."""
+    if not root.strip():
+        raise ConfigError("store.root: empty; give a directory or a URL (default outputs/cache)")
+    if root.startswith("memory://"):
+        raise ConfigError("store.root: memory:// lives in one process only (the Dask workers "
+                          "would not see it, and it is gone at exit); give a directory or URL")
+    if root.startswith("file://"):
+        root = root[len("file://"):]
     return root if "://" in root else os.path.abspath(root)
 
 
@@ -177,10 +194,13 @@ def checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPoint
         if not (math.isfinite(eta) and eta >= 0) or 4 * eta > a.hi - a.lo:
             raise ConfigError(f"{key}.eta: {a.name} half-width {eta} must be >= 0 and the "
                               f"2 eta box no wider than the range [{a.lo:g}, {a.hi:g}]")
-    if op.samples < 0:
-        raise ConfigError(f"{key}.samples: must be >= 0 (got {op.samples})")
-    if op.inset_points < 2:
-        raise ConfigError(f"{key}.inset_points: must be >= 2 (got {op.inset_points})")
+    if not 0 <= op.samples <= MAX_SAMPLES:
+        raise ConfigError(f"{key}.samples: must be in [0, {MAX_SAMPLES}] (got {op.samples})")
+    if op.seed < 0:
+        raise ConfigError(f"{key}.seed: must be >= 0 (got {op.seed})")
+    if not 2 <= op.inset_points <= MAX_INSET_POINTS:
+        raise ConfigError(f"{key}.inset_points: must be in [2, {MAX_INSET_POINTS}] (got "
+                          f"{op.inset_points}; the inset simulates its square at the state)")
     return op
 
 

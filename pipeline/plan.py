@@ -159,6 +159,13 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             raise ConfigError(f"sweep.energies_J: model '{base.model}' has no energy parameter")
         if not sweep.energies_J:
             raise ConfigError("sweep.energies_J: empty; give at least one energy")
+        twice = sorted({e for e in sweep.energies_J if sweep.energies_J.count(e) > 1})
+        if twice:
+            raise ConfigError(f"sweep.energies_J: {', '.join(f'{e:g}' for e in twice)} given "
+                              "twice (each energy once)")
+        if not all(math.isfinite(v) and v > 0 for v in sweep.speeds_mps):
+            raise ConfigError(f"sweep.speeds_mps: every isoline speed must be finite and > 0 "
+                              f"(got {sweep.speeds_mps})")
         if sweep.mode not in ("invariant", "one_step"):
             raise ConfigError(f"sweep.mode: unknown mode '{sweep.mode}' (invariant, one_step)")
         checks.checked_robust(cfg, list(base.axes), [sweep.eta_deg], "sweep.eta_deg")
@@ -168,6 +175,11 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             if problems:
                 raise ConfigError(problems[0].replace("model.energy", "sweep.energies_J"))
             variants.append(dataclasses.replace(base, params=params))
+    one_state = [s for s in main if len(s.grid.state_axes) == 1]
+    if compare and len(one_state) == len(main) and len({s.grid.shape for s in main}) > 1:
+        grids = ", ".join(f"{lab} {s.grid.shape}" for lab, s in zip(labels, main, strict=True))
+        raise ConfigError("compare.models: the side-by-side comparison needs every model on "
+                          f"the same grid (got {grids})")
     pso = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else None
     fitness = fitness_spec(main[0], pso, dict(cfg.grid_split)) if pso is not None else None
     if pso is not None and (compare or sweep.enabled):

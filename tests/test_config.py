@@ -38,7 +38,7 @@ BAD = [
     (["model=monoped", "grid=4", "operating_point.eta=[15.0,0.1]"],
      "operating_point.eta: alpha half-width 15.0 must be >= 0 and the 2 eta box no wider"),
     (["model=monoped", "grid=4", "operating_point.samples=-1"],
-     "operating_point.samples: must be >= 0"),
+     "operating_point.samples: must be in [0, 100000]"),
     (["model=monoped", "grid=4", "model.contact=sticky"],
      "model.contact: must be one of unilateral, bilateral_until_bottom"),
     (["model=monoped", "grid=4", "model.flight_control=pid"],
