@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import sys
 
 import hydra
@@ -161,11 +162,25 @@ def cli() -> None:
         sys.exit(verify(sys.argv[2:]))
     # Let composition errors reach us as exceptions instead of Hydra's multi-line report.
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
+    signal.signal(signal.SIGTERM, _terminated)  # as Ctrl-C: unwind, close the cluster
     try:
         main()
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM via _terminated
+        code = 143 if isinstance(exc, Terminated) else 130
+        print("interrupted; rerun the same command to resume (complete chunks and stores are "
+              "kept)", file=sys.stderr)
+        sys.exit(code)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the driver is, so it unwinds like Ctrl-C."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated
 
 
 if __name__ == "__main__":

@@ -58,10 +58,13 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     # The kernels release the GIL, so threads compute in parallel too.
     processes = cfg.processes and not multiprocessing.current_process().daemon
     n = cfg.n_workers or CPU_COUNT
-    cluster = LocalCluster(n_workers=n if processes else 1,
-                           threads_per_worker=1 if processes else n, processes=processes,
-                           dashboard_address=cfg.dashboard_address,
-                           silence_logs=logging.WARNING)
+    with _children_ignore_interrupts():
+        cluster = LocalCluster(n_workers=n if processes else 1,
+                               threads_per_worker=1 if processes else n, processes=processes,
+                               dashboard_address=cfg.dashboard_address,
+                               # the workers' own log: errors only (a cancelled task's
+                               # warning at Ctrl-C is not news; task errors reach the driver)
+                               silence_logs=logging.ERROR)
     client = Client(cluster)
     log.info("dask: embedded LocalCluster, %d %s; dashboard %s", n,
              "worker processes" if processes else "threads", client.dashboard_link)
@@ -70,6 +73,25 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     finally:
         client.close()
         cluster.close()
+
+
+@contextmanager
+def _children_ignore_interrupts() -> Iterator[None]:
+    """Start worker processes with SIGINT and SIGTERM ignored (a disposition they inherit):
+    Ctrl-C reaches the whole process group, and only the driver should act on it, closing the
+    cluster itself instead of every worker printing its own traceback."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals can only be set from the main thread
+        return
+    saved = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 @contextmanager

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +30,8 @@ from pipeline.schema import (
     TransitionConfig,
 )
 from pipeline.stages.grid import Grid
+
+LABEL = re.compile(r"[A-Za-z0-9_.-]+")  #: what a model's label in compare.models may be
 
 
 @dataclass(frozen=True)
@@ -142,7 +145,11 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     compare = cfg.compare.models
     models = {name: compare[name] for name in compare} if compare else {
         cfg.model.name: cfg.model}
-    labels = list(models)
+    labels = [str(label) for label in models]
+    for label in labels:  # a label names the model's run directory: a plain name only
+        if not LABEL.fullmatch(label) or label in (".", ".."):
+            raise ConfigError(f"compare.models: '{label}' is not a plain name (letters, digits, "
+                              "'_', '-', '.'); it names the model's directory in the run's")
     main = []
     for name in labels:
         sub = cfg.copy()

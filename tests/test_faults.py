@@ -58,7 +58,7 @@ import zarr
 
 from pipeline import cache
 from pipeline.transition_store import corrupt_chunks
-from tests.conftest import ROOT
+from tests.conftest import ROOT, run_cli
 
 # ~10-20 s uninterrupted on 2 busy cores: startup, 64 chunks, 7 derived stores, 5 figures
 ARGS = ["model=nslip", "grid=80", "transition.chunk_points=100", "robust.eta_deg=[2.5,5]",
@@ -485,3 +485,28 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
         assert status["chunks_computed"] == status["chunks_total"], status
     assert cache.is_usable(url) and corrupt_chunks(url) == set()
     _assert_same_store(store, tmp_path / "cache", clean, tmp_path / "clean")
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code):
+    """Ctrl-C (SIGINT to the whole process group) or SIGTERM while the map is computed: one
+    line, exit 130 / 143, the workers shut down with the driver; the rerun resumes."""
+    args = [sys.executable, "-m", "pipeline", "model=nslip", "grid=400",
+            "transition.chunk_points=2000", f"store.root={tmp_path / 'cache'}",
+            f"hydra.run.dir={tmp_path / 'run'}", "robust.eta_deg=[]"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
+    proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "cache" / "transition").glob("*/chunk_complete/c/*/*")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)  # until the first chunks are in
+    os.killpg(proc.pid, sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["interrupted; rerun the same command to resume (complete chunks and "
+                     "stores are kept)"], err
+    again = run_cli(*args[3:], cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "resumed an incomplete store" in again.stdout
