@@ -433,11 +433,11 @@ def robust_overrides(model: str) -> st.SearchStrategy[list[str]]:
                      unique=True)
     if model == "monoped":  # two action axes: noise boxes; alpha 0-45 deg, lambda 1-2
         boxes = st.lists(st.tuples(st.integers(0, 90).map(lambda i: i / 4),
-                                   st.integers(0, 50).map(lambda i: i / 100)).map(list),
-                         max_size=3)
+                                   st.integers(0, 50).map(lambda i: i / 100)),
+                         max_size=3, unique=True).map(lambda bs: [list(b) for b in bs])
         levels = boxes.map(lambda b: f"robust.boxes={_fmt(b)}")
     else:  # alpha -10-70 deg: eta up to 40 deg
-        etas = st.lists(st.integers(0, 160).map(lambda i: i / 4), max_size=4)
+        etas = st.lists(st.integers(0, 160).map(lambda i: i / 4), max_size=4, unique=True)
         levels = etas.map(lambda e: f"robust.eta_deg={_fmt(e)}")
     return st.tuples(levels, modes.map(lambda m: f"robust.modes={_fmt(m)}"),
                      st.booleans().map(lambda b: f"robust.threshold={str(b).lower()}")).map(

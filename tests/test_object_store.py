@@ -186,7 +186,8 @@ def test_s3_run_reuse_verify_and_no_credentials_stored(s3, tmp_path):
     lines = verify.stdout.splitlines()
     ok = {ln.split()[1] for ln in lines if ln.startswith("ok ")}
     assert ok == {f"s3://{p}" for p in stores}, verify.stdout
-    assert lines[-1] == f"{len(stores)} stores: {len(stores)} ok, 0 corrupt, 0 incomplete"
+    assert f"{len(stores)} stores: {len(stores)} ok, 0 corrupt, 0 incomplete" in lines
+    assert lines[-1].endswith(" ok, 0 corrupt") and lines[-1].split()[1] == "files"
 
     # neither the credentials nor the endpoint are in any stored metadata or run file
     secrets = [SECRET_KEY, ACCESS_KEY, s3.endpoint, s3.endpoint.split("//")[1]]

@@ -110,7 +110,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     n_swarm = 20 - p["skipped_not_positive_definite"]  # then come the control's evaluations
     assert all(monoped.stiffness_positive_definite(monoped.Params(stiffness=k))
                for k in evaluated[:n_swarm])
-    saved = json.loads(open(p["checkpoint"]).read())
+    saved = optimize.load_checkpoint(p["checkpoint"])
     state = swarm.SwarmState.from_dict(saved["swarm"])
     pd = [monoped.stiffness_positive_definite(monoped.Params(stiffness=tuple(x)))
           for x in state.positions]
@@ -148,9 +148,10 @@ def test_killed_optimization_resumes_to_the_uninterrupted_result(tmp_path):
     def iteration() -> int:
         for path in (killed / "pso").glob("*.json"):
             try:
-                return json.loads(path.read_text())["swarm"]["iteration"]
+                saved = optimize.load_checkpoint(str(path))
             except (OSError, ValueError):
                 return 0
+            return 0 if saved is None else saved["swarm"]["iteration"]
         return 0
 
     while iteration() < 2:
