@@ -178,3 +178,27 @@ def test_killed_optimization_resumes_to_the_uninterrupted_result(tmp_path):
     assert a["iterations"] == 5
     assert (tmp_path / "run2" / "fig_pso.png").stat().st_size > 10_000
     assert (tmp_path / "run2" / "fig_monokernel.png").exists()
+
+
+def test_a_swarm_that_finds_nothing_viable_never_simulates_its_best(make_cfg, monkeypatch):
+    """Every K of this box is not positive definite: every particle scores 0 without being
+    simulated, and the swarm's best (one of them) is reported but neither simulated in the
+    control experiment nor analysed as a design."""
+    evaluated = []
+
+    def fake(specs, config, client=None):
+        evaluated.extend(s.params.stiffness for s in specs)
+        return [0.1] * len(specs), {"stores": len(specs), "reused": 0}
+
+    monkeypatch.setattr(optimize, "hypervolumes", fake)
+    cfg = make_cfg(*TINY, "pso.box.k11=[0,100]", "pso.box.k22=[0,100]",
+                   "pso.box.kij=[-5000,-4000]")
+    plan = resolve_plan(cfg)
+    out = optimize.optimize(plan.fitness, plan.pso, dict(cfg))
+    p = out["pso"]
+    assert p["best_fitness"] == 0.0 and p["best_simulable"] is False
+    assert p["skipped_not_positive_definite"] == p["evaluations"]
+    assert "pso_optimum" not in out["designs"] and "pso_optimum" not in out["control"]["designs"]
+    # only the given designs and the linear springs were simulated, no design of the box
+    assert evaluated and not any(-5000 <= k[3] <= -4000 for k in evaluated)
+    assert "found no design" in out["control"]["finding"]

@@ -174,7 +174,14 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
         state = swarm.run(objective, lo, hi, pso.particles, pso.seed, pso.tol, pso.max_iter,
                           state=state, on_iteration=on_iteration)
         best = [float(v) for v in state.global_position]
-        control = control_experiment(fit, pso, best, config, client)
+        # the swarm's best is an infeasible corner when no particle ever scored above 0: it is
+        # reported, never simulated
+        best_simulable = simulable(with_parameter(fit, pso.parameter, best))
+        if not best_simulable:
+            log.warning("pso: no particle scored above 0; its best %s is not a simulable "
+                        "design and is not analysed", best)
+        control = control_experiment(fit, pso, best if best_simulable else None, config,
+                                     client)
 
     wall = tally["wall_s"]
     evaluations = state.iteration * pso.particles
@@ -194,19 +201,22 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
         "evaluations_per_minute": evaluations / (wall / 60.0) if wall > 0 else None,
         "grid": {a.name: a.n for a in fit.axes}, "box": dict(pso.box),
         "particles": pso.particles, "seed": pso.seed, "tol": pso.tol, "max_iter": pso.max_iter,
-        "checkpoint": url, "status": status.as_dict(),
+        "checkpoint": url, "status": status.as_dict(), "best_simulable": best_simulable,
     }
+    optimum = {"pso_optimum": best} if best_simulable else {}
     return {"pso": report, "control": control,
-            "designs": {**{k: list(v) for k, v in pso.designs.items()}, "pso_optimum": best}}
+            "designs": {**{k: list(v) for k, v in pso.designs.items()}, **optimum}}
 
 
-def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float], config: dict[str, Any],
-                       client: Callable[[], Any]) -> dict[str, Any]:
-    """Fitness of the optimum, the given designs, the linear springs [k_eq, 0, 0, 0] of the
-    optimum's (and each design's) small-deflection radial stiffness, and the linear sweep."""
+def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
+                       config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+    """Fitness of the optimum (None: the swarm found no simulable design), the given designs,
+    the linear springs [k_eq, 0, 0, 0] of the optimum's (and each design's) small-deflection
+    radial stiffness, and the linear sweep."""
     radial = fit.dynamics.radial_stiffness
-    zeros = [0.0] * (len(best) - 1)
-    named = {"pso_optimum": best, **{k: list(v) for k, v in pso.designs.items()}}
+    zeros = [0.0] * (len(pso.box) - 1)
+    optimum = {} if best is None else {"pso_optimum": best}
+    named = {**optimum, **{k: list(v) for k, v in pso.designs.items()}}
     k_eq = {k: radial(with_parameter(fit, pso.parameter, v).params) if radial else None
             for k, v in named.items()}
     linear = sorted({*pso.linear_kv, *(v for v in k_eq.values() if v is not None)})
@@ -227,6 +237,11 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float], config: 
 
 def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float]) -> str:
     """What the numbers say, in one paragraph (computed from them, not written in advance)."""
+    if "pso_optimum" not in designs:
+        return ("The swarm found no design with a hypervolume above 0 (every particle scored "
+                "0), so there is no optimum to compare; the linear sweep and the given designs "
+                f"are above (best linear spring {best_linear['hypervolume']:.4f} at "
+                f"k_v = {best_linear['k_v']:.0f} N/m).")
     opt = designs["pso_optimum"]
     lin = opt["linear_equivalent_hypervolume"]
     base = designs.get("baseline", {}).get("hypervolume")
