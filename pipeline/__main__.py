@@ -153,8 +153,41 @@ def refuse_credentials(args: list[str]) -> str | None:
     return None
 
 
+def check_multirun(args: list[str]) -> str | None:
+    """The one-line error of the first job of a multirun whose config cannot work, or None.
+
+    Every job is composed and checked before any computes (Hydra's launcher would start each
+    only after the previous one finished)."""
+    import itertools
+
+    from hydra import compose, initialize_config_dir
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from pipeline.plan import resolve_plan
+
+    given = [a for a in args if not a.startswith("-")]
+    try:
+        parsed = OverridesParser.create().parse_overrides(given)
+        choices = [[f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+                   if o.is_sweep_override() else [o.input_line] for o in parsed]
+    except Exception:  # a sweep this cannot expand (glob, a sweeper's own syntax): Hydra's
+        return None
+    conf = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "conf")
+    for number, job in enumerate(itertools.product(*choices)):
+        try:
+            with initialize_config_dir(config_dir=os.path.abspath(conf), version_base="1.3"):
+                resolve_plan(compose(config_name="config", overrides=list(job)))
+        except ConfigError as exc:
+            return f"job {number} ({' '.join(job)}): {exc}"
+        except (HydraException, OmegaConfBaseException) as exc:
+            return f"job {number} ({' '.join(job)}): {one_line(exc)}"
+    return None
+
+
 def cli() -> None:
     refused = refuse_credentials(sys.argv[1:])
+    if refused is None and {"-m", "--multirun"} & set(sys.argv[1:]):
+        refused = check_multirun(sys.argv[1:])
     if refused is not None:
         print(f"error: {refused}", file=sys.stderr)
         sys.exit(2)

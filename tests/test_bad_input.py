@@ -185,3 +185,13 @@ def test_credentials_in_a_url_are_refused_before_hydra_writes_anything(tmp_path,
     assert not run_dir.exists()  # no .hydra/ files holding the override
     v = run_cli("verify", arg.lstrip("+"), cwd=tmp_path)
     assert v.returncode == 2 and "SECRETVALUE" not in v.stdout + v.stderr
+
+
+def test_every_job_of_a_multirun_is_checked_before_any_computes(tmp_path):
+    r = run_cli("-m", "model=slip", "grid=20,0", f"store.root={tmp_path / 'cache'}",
+                f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: job 1 (model=slip grid=0"), r.stderr
+    assert "grid: must be >= 2" in lines[0]
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "sweep").exists()
