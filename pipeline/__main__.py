@@ -11,6 +11,7 @@ and checks its checksum (see :mod:`pipeline.cache`); it prints one line per stor
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import signal
@@ -66,7 +67,17 @@ def one_line(exc: BaseException) -> str:
 
 
 def verify(args: list[str]) -> int:
-    """Check every store under ``store.root`` (default ``outputs/cache``); 1 if any is corrupt."""
+    """Check every store under ``store.root`` (default ``outputs/cache``); 1 if any is corrupt,
+    2 if the root cannot be read."""
+    try:
+        return _verify(args)
+    except Exception as exc:  # e.g. an object store without credentials: one line, not 60
+        print(f"error: store.root: cannot read it ({type(exc).__name__}: "
+              f"{str(exc).splitlines()[0] if str(exc) else ''})", file=sys.stderr)
+        return 2
+
+
+def _verify(args: list[str]) -> int:
     import fsspec
 
     from pipeline import cache
@@ -82,6 +93,10 @@ def verify(args: list[str]) -> int:
     fs, path = fsspec.core.url_to_fs(root if "://" in root else os.path.abspath(root))
     if not fs.exists(path):
         print(f"error: store.root: '{root}' does not exist", file=sys.stderr)
+        return 2
+    if fs.glob(f"{path.rstrip('/')}/*.zarr"):
+        print(f"error: store.root: '{root}' holds stores itself (a stage's folder); give the "
+              "store root above it", file=sys.stderr)
         return 2
     counts = {"ok": 0, "corrupt": 0, "incomplete": 0}
     for store in sorted(fs.glob(f"{path.rstrip('/')}/*/*.zarr")):
@@ -184,8 +199,20 @@ def check_multirun(args: list[str]) -> str | None:
     return None
 
 
+def refuse_null_groups(args: list[str]) -> str | None:
+    """The error for ``GROUP=null`` (Hydra raised a bare ValueError for it, as a traceback)."""
+    conf = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "conf")
+    for arg in args:
+        key, _, value = arg.lstrip("+~").partition("=")
+        if value == "null" and os.path.isdir(os.path.join(conf, key)):
+            options = sorted(f[:-5] for f in os.listdir(os.path.join(conf, key))
+                             if f.endswith(".yaml"))
+            return f"{key}: a config group needs one of its options ({', '.join(options)})"
+    return None
+
+
 def cli() -> None:
-    refused = refuse_credentials(sys.argv[1:])
+    refused = refuse_credentials(sys.argv[1:]) or refuse_null_groups(sys.argv[1:])
     if refused is None and {"-m", "--multirun"} & set(sys.argv[1:]):
         refused = check_multirun(sys.argv[1:])
     if refused is not None:
@@ -201,6 +228,13 @@ def cli() -> None:
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    except OSError as exc:  # the file system refused (an unwritable run directory, a full disk)
+        where = f" ({exc.filename})" if exc.filename else ""
+        what = "no space left on the device" if exc.errno == errno.ENOSPC else (
+            exc.strerror or str(exc).splitlines()[0])
+        print(f"error: {what}{where}; complete chunks and stores are kept, rerun to resume",
+              file=sys.stderr)
+        sys.exit(1)
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM via _terminated
         code = 143 if isinstance(exc, Terminated) else 130
         print("interrupted; rerun the same command to resume (complete chunks and stores are "

@@ -195,3 +195,22 @@ def test_every_job_of_a_multirun_is_checked_before_any_computes(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("error: job 1 (model=slip grid=0"), r.stderr
     assert "grid: must be >= 2" in lines[0]
     assert not (tmp_path / "cache").exists() and not (tmp_path / "sweep").exists()
+
+
+def test_hydra_level_mistakes_are_one_line_too(tmp_path):
+    """A config group set to null, and a run directory that cannot be created."""
+    common = ("model=slip", "grid=5", f"store.root={tmp_path / 'cache'}")
+    r = run_cli(*common, "transition=null", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "error: transition: a config group needs one of its options (default)"), r.stderr
+    (tmp_path / "file").write_text("not a directory")
+    r = run_cli(*common, f"hydra.run.dir={tmp_path / 'file' / 'run'}", cwd=tmp_path)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert str(tmp_path / "file") in lines[0]
+
+
+def test_verify_refuses_a_stage_folder(tmp_path):
+    (tmp_path / "cache" / "viable" / "slip-0123.zarr").mkdir(parents=True)
+    r = run_cli("verify", f"store.root={tmp_path / 'cache' / 'viable'}", cwd=tmp_path)
+    assert r.returncode == 2 and "holds stores itself" in r.stderr, r.stdout + r.stderr
