@@ -110,8 +110,9 @@ def lazy_client(cfg: ClusterConfig) -> Iterator[Callable[[], Client]]:
 
 
 def check_scheduler(address: str | None, timeout: float = 5.0) -> None:
-    """Prove a TCP scheduler address accepts connections, before a run creates any store (a
-    refused port would otherwise surface only when the run connects, after its templates)."""
+    """Prove a TCP scheduler address accepts connections and answers as a Dask scheduler,
+    before a run creates any store (a refused port would otherwise surface only when the run
+    connects, after its templates; another server on the port made the client wait for ever)."""
     if not address or "://" not in address:
         return  # null: the embedded cluster; no scheme: resolve's message
     scheme = address.split("://", 1)[0]
@@ -129,3 +130,24 @@ def check_scheduler(address: str | None, timeout: float = 5.0) -> None:
     except OSError as exc:
         raise ConfigError(f"cluster.address: cannot connect to {address} within {timeout:g} s "
                           f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    import asyncio
+
+    try:
+        kind = asyncio.run(asyncio.wait_for(_identity(address), 2 * timeout))
+    except Exception as exc:  # a timeout, or a reply that is not Dask's protocol
+        kind = type(exc).__name__
+    if kind != "Scheduler":
+        raise ConfigError(f"cluster.address: {address} accepts connections but does not answer "
+                          f"as a Dask scheduler within {2 * timeout:g} s ({kind})")
+
+
+async def _identity(address: str) -> str | None:
+    """What the server at ``address`` says it is (a Dask scheduler: "Scheduler")."""
+    from distributed.comm import connect
+
+    comm = await connect(address)
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        return (await comm.read()).get("type")
+    finally:
+        comm.abort()

@@ -214,3 +214,22 @@ def test_verify_refuses_a_stage_folder(tmp_path):
     (tmp_path / "cache" / "viable" / "slip-0123.zarr").mkdir(parents=True)
     r = run_cli("verify", f"store.root={tmp_path / 'cache' / 'viable'}", cwd=tmp_path)
     assert r.returncode == 2 and "holds stores itself" in r.stderr, r.stdout + r.stderr
+
+
+def test_a_scheduler_address_held_by_another_server_fails_in_seconds(tmp_path):
+    """A port that accepts TCP but speaks no Dask (here: HTTP) made the client wait for ever."""
+    import http.server
+    import threading
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        t0 = time.perf_counter()
+        r = run_cli("model=slip", "grid=5", f"cluster.address=tcp://127.0.0.1:{server.server_port}",
+                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
+                    cwd=tmp_path, timeout=60)
+        wall = time.perf_counter() - t0
+    finally:
+        server.shutdown()
+    assert r.returncode == 2 and "does not answer as a Dask scheduler" in r.stderr, r.stderr
+    assert wall < 30 and not (tmp_path / "cache" / "transition").exists()
