@@ -356,8 +356,13 @@ def write_checked(url: str, data: bytes) -> None:
     for target, blob in ((path, data), (f"{path}.sha256",
                                         hashlib.sha256(data).hexdigest().encode())):
         partial = f"{target}.{uuid.uuid4().hex}.partial"  # unique: concurrent runs may write it
-        fs.pipe_file(partial, blob)
-        fs.mv(partial, target)
+        try:
+            fs.pipe_file(partial, blob)
+            fs.mv(partial, target)
+        except BaseException:  # a full disk, a kill: leave no debris
+            with contextlib.suppress(Exception):
+                fs.rm_file(partial)
+            raise
 
 
 def read_checked(url: str) -> bytes | None:

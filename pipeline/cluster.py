@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import socket
@@ -70,9 +71,18 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
              "worker processes" if processes else "threads", client.dashboard_link)
     try:
         yield client
+        if processes:  # a closing cluster's last heartbeats to a closed scheduler are not news
+            with contextlib.suppress(Exception):
+                client.run(_quiet_logs)
+                client.run(_quiet_logs, nanny=True)
     finally:
         client.close()
         cluster.close()
+
+
+def _quiet_logs() -> None:
+    """On a worker or nanny about to be closed: log nothing but critical failures."""
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 
 @contextmanager

@@ -208,3 +208,27 @@ def test_a_truncated_checkpoint_is_not_resumed_from(tmp_path):
     assert checkpoint_damage(url) is not None and load_checkpoint(url) is None
     check = run_cli("verify", f"store.root={tmp_path}", cwd=tmp_path)
     assert check.returncode == 1 and "monoped-0123.json" in check.stdout, check.stdout
+
+
+def test_a_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
+    """A cached figure or checkpoint written when the disk fills: the error propagates (the
+    command line turns it into one line) and no ``*.partial`` debris stays behind."""
+    import errno
+
+    from fsspec.implementations.local import LocalFileSystem
+
+    from pipeline import cache
+    from pipeline.experiments.optimize import save_checkpoint
+
+    real = LocalFileSystem.pipe_file
+
+    def full(self, path, value, **kwargs):
+        real(self, path, value[: len(value) // 2], **kwargs)  # half written, then no space
+        raise OSError(errno.ENOSPC, "No space left on device", path)
+
+    monkeypatch.setattr(LocalFileSystem, "pipe_file", full)
+    with pytest.raises(OSError, match="No space"):
+        cache.write_checked(str(tmp_path / "figures" / "fig-0.png"), b"x" * 1000)
+    with pytest.raises(OSError, match="No space"):
+        save_checkpoint(str(tmp_path / "pso" / "m-0.json"), {"swarm": {}})
+    assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == []

@@ -124,8 +124,13 @@ def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
     fs, path = fsspec.core.url_to_fs(url)
     fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
     body = json.dumps(payload, allow_nan=False).encode()
-    fs.pipe_file(f"{path}.partial", hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
-    fs.mv(f"{path}.partial", path)
+    try:
+        fs.pipe_file(f"{path}.partial", hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+        fs.mv(f"{path}.partial", path)
+    except BaseException:  # a full disk, a kill: no debris, the previous checkpoint kept
+        with contextlib.suppress(Exception):
+            fs.rm_file(f"{path}.partial")
+        raise
 
 
 def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
