@@ -291,3 +291,42 @@ def test_unusable_s3_root_fails_fast_naming_store_root(s3, tmp_path, case):
     if case == "no server":
         assert "no answer within" in errors[0]
     assert not s3.fs.glob(f"{BUCKET}/unreachable/**")
+
+
+@pytest.mark.slow
+def test_s3_damage_is_named_by_verify_and_recomputed(s3, tmp_path):
+    """On an object store too: a deleted chunk (all-fill-value or not), a store that lacks an
+    array it lists, a truncated root zarr.json and a truncated cached figure are damage,
+    never data: verify names each (exit 1), the next run recomputes what is damaged."""
+    root = s3.url("damage")
+    args = ["model=slip", "grid=30", "transition.chunk_points=100", "robust.eta_deg=[2.5]",
+            "robust.modes=[one_step]", f"store.root={root}"]
+    first = _pipeline(s3, *args, f"hydra.run.dir={tmp_path / 'run1'}", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    report = json.loads((tmp_path / "run1" / "report.json").read_text())
+    base = f"{BUCKET}/damage"
+    transition = report["stores"]["transition"].split("://", 1)[1]
+    viable = report["stores"]["viable"].split("://", 1)[1]
+    before = {k: s3.fs.cat_file(f"{transition}/outcome/c/{k}") for k in ("0/0", "2/0")}
+    s3.fs.rm(f"{transition}/next_state/c/0/0/0")  # a chunk file
+    (threshold,) = s3.fs.glob(f"{base}/threshold/*.zarr")
+    s3.fs.rm(f"{threshold}/margin", recursive=True)  # an array the store lists
+    meta = s3.fs.cat_file(f"{viable}/zarr.json")
+    s3.fs.pipe_file(f"{viable}/zarr.json", meta[:40])  # truncated root metadata
+    (figure, *_) = [f for f in s3.fs.glob(f"{base}/figures/*.png")]
+    s3.fs.pipe_file(figure, s3.fs.cat_file(figure)[:100])
+    check = _pipeline(s3, "verify", f"store.root={root}", cwd=tmp_path)
+    assert check.returncode == 1, check.stdout + check.stderr
+    corrupt = [ln for ln in check.stdout.splitlines() if ln.startswith("CORRUPT")]
+    assert len(corrupt) == 4, check.stdout
+    for name in (transition, threshold, viable, figure):
+        assert any(name in ln for ln in corrupt), (name, check.stdout)
+    again = _pipeline(s3, *args, f"hydra.run.dir={tmp_path / 'run2'}", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    rerun = json.loads((tmp_path / "run2" / "report.json").read_text())
+    assert rerun["stages"]["transition"]["chunks_computed"] == 1
+    assert rerun["counts"] == report["counts"]
+    assert rerun["threshold_deg"] == report["threshold_deg"]
+    assert {k: s3.fs.cat_file(f"{transition}/outcome/c/{k}") for k in before} == before
+    ok = _pipeline(s3, "verify", f"store.root={root}", cwd=tmp_path)
+    assert ok.returncode == 0 and "0 corrupt" in ok.stdout, ok.stdout
