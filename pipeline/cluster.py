@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing
 import socket
@@ -63,26 +62,19 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
         cluster = LocalCluster(n_workers=n if processes else 1,
                                threads_per_worker=1 if processes else n, processes=processes,
                                dashboard_address=cfg.dashboard_address,
-                               # the workers' own log: errors only (a cancelled task's
-                               # warning at Ctrl-C is not news; task errors reach the driver)
-                               silence_logs=logging.ERROR)
+                               # the workers' and nannies' own logs: critical only. What
+                               # goes wrong in a task reaches the driver as its exception;
+                               # the rest (a cancelled task at Ctrl-C, heartbeats to a
+                               # scheduler that is closing) is not news to the user
+                               silence_logs=logging.CRITICAL)
     client = Client(cluster)
     log.info("dask: embedded LocalCluster, %d %s; dashboard %s", n,
              "worker processes" if processes else "threads", client.dashboard_link)
     try:
         yield client
-        if processes:  # a closing cluster's last heartbeats to a closed scheduler are not news
-            with contextlib.suppress(Exception):
-                client.run(_quiet_logs)
-                client.run(_quiet_logs, nanny=True)
     finally:
         client.close()
         cluster.close()
-
-
-def _quiet_logs() -> None:
-    """On a worker or nanny about to be closed: log nothing but critical failures."""
-    logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 
 @contextmanager

@@ -495,8 +495,11 @@ def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code):
             "transition.chunk_points=2000", f"store.root={tmp_path / 'cache'}",
             f"hydra.run.dir={tmp_path / 'run'}", "robust.eta_deg=[]"]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
+    # as a terminal's foreground job: SIGINT handled (a background shell, CI's perhaps, starts
+    # its children with SIGINT ignored, and Python then keeps ignoring it)
     proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not list((tmp_path / "cache" / "transition").glob("*/chunk_complete/c/*/*")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
