@@ -108,14 +108,6 @@ class Model:
     paper_measure: Literal["thresholds", "hypervolume"] = "thresholds"
     color: str | None = None  #: its sets' colour in comparison figures (None: a cycle's)
 
-    @property
-    def state_axes(self) -> tuple[Axis, ...]:
-        return tuple(a for a in self.axes if a.role == "state")
-
-    @property
-    def action_axes(self) -> tuple[Axis, ...]:
-        return tuple(a for a in self.axes if a.role == "action")
-
 
 class ModelContractError(TypeError):
     """A model module whose declaration breaks the contract; the message says where."""

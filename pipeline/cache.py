@@ -368,24 +368,27 @@ def write_checked(url: str, data: bytes) -> None:
 def read_checked(url: str) -> bytes | None:
     """The file at ``url`` if it is there whole (its SHA-256 matches the digest beside it),
     else None: missing, killed while written, truncated or altered."""
-    why = file_damage(url)
-    if why is not None:
-        if why != "missing":
-            log.warning("cached file %s: %s; recomputing it", url, why)
-        return None
-    with fsspec.open(url, "rb") as f:
-        return f.read()
+    data, why = _checked(url)
+    if why is not None and why != "missing":
+        log.warning("cached file %s: %s; recomputing it", url, why)
+    return data
 
 
 def file_damage(url: str) -> str | None:
     """Why the checked file at ``url`` cannot be used ("missing", a damaged or absent
     digest), or None if it is whole."""
+    return _checked(url)[1]
+
+
+def _checked(url: str) -> tuple[bytes | None, str | None]:
+    """The file's bytes if whole (read once), else None and why not."""
     fs, path = fsspec.core.url_to_fs(url)
     if not fs.exists(path):
-        return "missing"
+        return None, "missing"
     if not fs.exists(f"{path}.sha256"):
-        return "no digest beside it (killed while written, or written by an older version)"
+        return None, "no digest beside it (killed while written, or written by an older version)"
     data = fs.cat_file(path)
     if hashlib.sha256(data).hexdigest().encode() != fs.cat_file(f"{path}.sha256").strip():
-        return f"its SHA-256 does not match its digest ({len(data)} bytes: truncated or altered)"
-    return None
+        return None, (f"its SHA-256 does not match its digest ({len(data)} bytes: truncated or "
+                      "altered)")
+    return data, None

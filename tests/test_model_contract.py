@@ -30,7 +30,8 @@ def test_every_model_keeps_its_declared_contract(name):
     points = np.array([[rng.uniform(a.lo, a.hi) * a.si_scale for a in model.axes]
                        for _ in range(6)])
     next_state, outcome = model.step(params, points, 1e-8)
-    assert next_state.shape == (6, len(model.state_axes)) and outcome.shape == (6,)
+    n_state = sum(a.role == "state" for a in model.axes)
+    assert next_state.shape == (6, n_state) and outcome.shape == (6,)
     assert set(outcome.tolist()) <= set(model.outcome_names)
     assert np.isnan(next_state[outcome != 0]).all()
     if model.step_diagnostics is not None:

@@ -37,7 +37,7 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec, resolution_specs
 from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
-from pipeline.transition_store import compute_transition_stores, plan_transition_store
+from pipeline.transition_store import compute_transition_stores, plan_transition_stores
 from pipeline.viable_store import ViableStage
 
 log = logging.getLogger("pipeline")
@@ -68,8 +68,8 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
     reused), then Q_V from the (cached) viable store."""
     if not specs:
         return [], {"stores": 0, "reused": 0}
-    plans = [plan_transition_store(s, config) for s in specs]
-    unique = list({p.ref.url: p for p in plans}.values())
+    plans = plan_transition_stores(specs, config)
+    unique = list(plans.values())
     reused = sum(not p.todo for p in unique)
     with contextlib.ExitStack() as stack:
         if client is None:
@@ -77,7 +77,7 @@ def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
         compute_transition_stores(unique, specs[0].context.cluster, False, client)
         out = [ensure(ViableStage(MapBlocks.of(spec, plan.ref, client), config),
                       spec.stores)[0].hypervolume
-               for spec, plan in zip(specs, plans, strict=True)]
+               for spec, plan in ((s, plans.of(s)) for s in specs)]
     return out, {"stores": len(unique), "reused": reused}
 
 
