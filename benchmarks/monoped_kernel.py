@@ -15,5 +15,7 @@ p = mp.Params()
 mp.step(p, pts[:10])  # compile
 best = 1e9
 for _ in range(3):
-    t = time.perf_counter(); ns, oc = mp.step(p, pts); best = min(best, time.perf_counter() - t)
+    t = time.perf_counter()
+    ns, oc = mp.step(p, pts)
+    best = min(best, time.perf_counter() - t)
 print(f"{best:.3f} s for {len(pts)} points, {int((oc == 0).sum())} reach an apex")
