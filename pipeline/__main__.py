@@ -23,7 +23,7 @@ from hydra.errors import HydraException, OverrideParseException
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.cache import probe_writable
+from pipeline.cache import DiskFull, probe_writable
 from pipeline.checks import store_root
 from pipeline.cluster import check_scheduler
 from pipeline.schema import ConfigError, StoreConfig, register
@@ -228,6 +228,9 @@ def cli() -> None:
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    except DiskFull as exc:  # names the store root, its free space and what the run needs
+        print(f"error: {exc.strerror}", file=sys.stderr)
+        sys.exit(1)
     except OSError as exc:  # the file system refused (an unwritable run directory, a full disk)
         where = f" ({exc.filename})" if exc.filename else ""
         what = "no space left on the device" if exc.errno == errno.ENOSPC else (

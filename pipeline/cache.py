@@ -18,13 +18,17 @@ what is damaged, and a store with damage is never reused (:func:`is_usable`).
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import functools
+import glob
 import hashlib
 import importlib.metadata
 import itertools
 import json
 import logging
 import os
+import shutil
 import threading
 import uuid
 import warnings
@@ -197,6 +201,18 @@ def occupied(url: str) -> bool:
     return fs.exists(path)
 
 
+def _lock_file(url: str) -> str | None:
+    """The lock file of the store at ``url`` (None where stores are not locked)."""
+    fs, path = fsspec.core.url_to_fs(url)
+    if fcntl is None or not isinstance(fs, LocalFileSystem):
+        return None
+    stage_dir, name = os.path.split(os.path.normpath(path))
+    root, stage = os.path.split(stage_dir)
+    lock_dir = os.path.join(root, ".locks")
+    os.makedirs(lock_dir, exist_ok=True)
+    return os.path.join(lock_dir, f"{stage}-{name}.lock")
+
+
 @contextlib.contextmanager
 def store_lock(url: str) -> Iterator[bool]:
     """Hold an exclusive lock on the store at ``url`` against other processes on this machine;
@@ -206,15 +222,11 @@ def store_lock(url: str) -> Iterator[bool]:
     replacing the store keeps the lock; the kernel releases it when its holder dies, so a
     killed run never leaves a stale lock). Only stores on the local file system are locked;
     on other fsspec file systems this is a no-op (no cross-process lock there)."""
-    fs, path = fsspec.core.url_to_fs(url)
-    if fcntl is None or not isinstance(fs, LocalFileSystem):
+    lock = _lock_file(url)
+    if lock is None:
         yield False
         return
-    stage_dir, name = os.path.split(os.path.normpath(path))
-    root, stage = os.path.split(stage_dir)
-    lock_dir = os.path.join(root, ".locks")
-    os.makedirs(lock_dir, exist_ok=True)
-    fd = os.open(os.path.join(lock_dir, f"{stage}-{name}.lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -225,6 +237,136 @@ def store_lock(url: str) -> Iterator[bool]:
         yield contended
     finally:
         os.close(fd)  # releases the lock
+
+
+STAGING = ".staging-"  #: a replacement being written beside the store it replaces
+_staging_locks: dict[str, int] = {}  # staging URL -> the fd whose flock marks it as in use
+
+
+def staging_url(url: str) -> str:
+    """Where to write a replacement for the complete store at ``url`` (force=true, or a
+    damaged store) without touching it while other runs may be reading it: a fresh location
+    beside it, held by this process until :func:`swap_in`. ``url`` itself where stores cannot
+    be renamed atomically (object stores: rewritten in place, as documented)."""
+    lock = _lock_file(url)
+    if lock is None:
+        return url
+    remove_stale_staging(url)
+    staging = f"{url}{STAGING}{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    fd = os.open(_in_use_file(staging), os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # fresh file: never contended
+    _staging_locks[staging] = fd
+    return staging
+
+
+def remove_stale_staging(url: str) -> None:
+    """Remove the replacements of ``url`` that a killed run left (their lock is free)."""
+    if _lock_file(url) is None:
+        return
+    for staging in glob.glob(f"{glob.escape(url)}{STAGING}*"):
+        lock = _in_use_file(staging)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # its run is alive and still writing it
+            os.close(fd)
+            continue
+        remove(staging)
+        os.close(fd)
+        for stale in (lock, _lock_file(staging)):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(stale)
+
+
+def swap_in(staging: str, url: str) -> None:
+    """Put the complete store at ``staging`` at ``url`` in one atomic exchange, then remove
+    what was there: a run reading ``url`` meanwhile reads the old store or the new one,
+    whole, never a gap (the content is the same: the key is). Locked against other writers
+    of ``url``. No-op when ``staging`` is ``url`` (no staging on this file system)."""
+    if staging == url:
+        return
+    with store_lock(url):
+        if not _exchange(staging, url):  # nothing at url yet
+            os.rename(staging, url)
+    remove(staging)  # the old store, now at the staging path
+    fd = _staging_locks.pop(staging)
+    os.close(fd)
+    for lock in (_in_use_file(staging), _lock_file(staging)):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(lock)
+
+
+def _in_use_file(staging: str) -> str:
+    """The file whose flock marks a staging copy as being written (not its store lock,
+    which its own writer takes too, e.g. to mark it complete)."""
+    return f"{_lock_file(staging)}.in-use"
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+_AT_FDCWD = -100
+
+
+def _exchange(a: str, b: str) -> bool:
+    """Atomically exchange the directories ``a`` and ``b``; False if ``b`` does not exist.
+
+    ``renameat2(RENAME_EXCHANGE)`` (Linux >= 3.15); where it is missing, ``b`` is renamed
+    away and ``a`` renamed in its place (a gap of two renames)."""
+    if not os.path.exists(b):
+        return False
+    renameat2 = getattr(_libc(), "renameat2", None)
+    if renameat2 is not None:
+        if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b),
+                     _RENAME_EXCHANGE) == 0:
+            return True
+        err = ctypes.get_errno()
+        if err == errno.ENOENT:
+            return False
+        if err not in (errno.EINVAL, errno.ENOSYS):  # EINVAL: the file system cannot
+            raise OSError(err, os.strerror(err), b)
+    aside = f"{a}.old"
+    os.rename(b, aside)
+    os.rename(a, b)
+    os.rename(aside, a)
+    return True
+
+
+@functools.cache
+def _libc() -> Any:
+    return ctypes.CDLL(None, use_errno=True)
+
+
+def free_bytes(root: str) -> int | None:
+    """Free space on the file system of a local store root (None: not local, or unknown)."""
+    fs, path = fsspec.core.url_to_fs(root)
+    if not isinstance(fs, LocalFileSystem):
+        return None
+    path = os.path.abspath(path)
+    while not os.path.exists(path) and os.path.dirname(path) != path:
+        path = os.path.dirname(path)  # the root may not exist yet
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
+
+
+class DiskFull(OSError):
+    """No space left: says where, how much the store root has free and what the run needs."""
+
+    def __init__(self, exc: OSError, root: str, needed: int) -> None:
+        free = free_bytes(root)
+        have = f"{_size(free)} free" if free is not None else "free space unknown"
+        super().__init__(errno.ENOSPC, (
+            f"no space left on the device ({exc.filename or 'a worker'}): store.root={root} "
+            f"has {have}, this run's stores take up to {_size(needed)} uncompressed; free "
+            "space or point store.root elsewhere, then rerun to resume"))
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
 
 
 def create_group(ref: StoreRef, attrs: dict[str, Any], replace: bool) -> zarr.Group:
@@ -279,27 +421,34 @@ class ArraySpec:
 
 @contextlib.contextmanager
 def derived_store(ref: StoreRef, arrays: dict[str, ArraySpec], attrs: dict[str, Any]
-                  ) -> Iterator[zarr.Group | None]:
-    """Create a derived store's empty arrays and yield its group for the caller (or its
-    tasks) to fill; on a clean exit consolidate and flag it complete. Yields None when another
-    run has just completed this store (same key, same content): nothing to write.
+                  ) -> Iterator[tuple[zarr.Group, StoreRef] | None]:
+    """Create a derived store's empty arrays and yield its group and where it is, for the
+    caller (or its tasks) to fill (``ref``, or a staging copy beside it: write there, never
+    to ``ref.url``); on a clean exit consolidate and flag it complete. Yields None when
+    another run has just completed this store (same key, same content): nothing to write.
 
     Locked: one writer per store at a time, so a store is only ever flagged complete by the
     run that wrote every array of it. A writer that had to wait keeps the store the other
     run has just completed (that run may be reading it); uncontended, it replaces whatever
-    is there (force=true). An exception (or a kill) inside leaves the store incomplete."""
+    is there (force=true): a complete store is never removed in place but written beside
+    and swapped in (:func:`swap_in`), so runs reading it meanwhile are not disturbed. An
+    exception (or a kill) inside leaves the store incomplete (or the old one in place)."""
     with store_lock(ref.url) as contended:
         if contended and is_usable(ref.url):
             yield None
             return
-        group = create_group(ref, {**attrs, "arrays": sorted(arrays)}, replace=True)
+        remove_stale_staging(ref.url)
+        target = StoreRef(ref.stage, ref.key, staging_url(ref.url)) if is_complete(ref.url) \
+            else ref
+        group = create_group(target, {**attrs, "arrays": sorted(arrays)}, replace=True)
         for name, a in arrays.items():
             arr = group.create_array(name, shape=a.shape, dtype=a.dtype,
                                      chunks=a.chunks or a.shape or None, dimension_names=a.dims,
                                      compressors=DERIVED_CODECS)
             arr.attrs.update(a.attrs or {})
-        yield group
-        _consolidate_and_flag(ref.url)  # we hold the lock (mark_complete would wait for it)
+        yield group, target
+        _consolidate_and_flag(target.url)  # we hold the lock (mark_complete would wait)
+    swap_in(target.url, ref.url)  # takes the lock itself
 
 
 def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str, Any]]],
@@ -310,8 +459,9 @@ def write_arrays(ref: StoreRef, coords: dict[str, tuple[list[str], Any, dict[str
              for name, (dims, values, meta) in {**coords, **arrays}.items()}
     specs = {name: ArraySpec(dims, v.shape, v.dtype, attrs=meta)
              for name, (dims, v, meta) in items.items()}
-    with derived_store(ref, specs, attrs) as group:
-        if group is not None:
+    with derived_store(ref, specs, attrs) as created:
+        if created is not None:
+            group, _ = created
             for name, (_, values, _) in items.items():
                 group[name][...] = values
 

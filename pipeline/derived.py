@@ -75,7 +75,8 @@ class Stage(Protocol[R]):
         """The store's arrays and attributes for ``result``."""
 
     def write(self, group: zarr.Group, ref: StoreRef, result: R) -> None:
-        """Fill the created arrays of ``group`` (at ``ref``) with ``result``."""
+        """Fill the created arrays of ``group`` (at ``ref``: the store being written, maybe a
+        staging copy beside the final one) with ``result``."""
 
     def read(self, ref: StoreRef) -> R:
         """The result, from the complete store at ``ref``."""
@@ -101,9 +102,9 @@ def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
     why = "force=true" if at.force else "no complete store with this key"
     result = stage.compute(ref)
     arrays, attrs = stage.layout(result)
-    with cache.derived_store(ref, arrays, {"model": at.model, **attrs}) as group:
-        if group is not None:  # None: another run has just completed this very store
-            stage.write(group, ref, result)
+    with cache.derived_store(ref, arrays, {"model": at.model, **attrs}) as created:
+        if created is not None:  # None: another run has just completed this very store
+            stage.write(*created, result)  # the group and where it is (maybe beside ref)
     return result, Status.since(t0, "computed", why)
 
 

@@ -139,6 +139,19 @@ class Plan:
         return (self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
                 + tuple(spec for _, _, spec in self.switches))
 
+    def store_bytes(self) -> int:
+        """An upper bound of what this invocation's stores take, uncompressed: per distinct
+        grid, the transition map (next state, outcome, diagnostics: float64 / int8 per point)
+        and the grid-sized derived arrays (Q_V, each robust set, each mode's margin)."""
+        total = 0
+        for spec in {repr((s.model, s.axes, s.params)): s for s in self.all}.values():
+            points = math.prod(spec.grid.shape)
+            per_point = 8 * spec.grid.n_state + 1 + 8 * len(spec.dynamics.diagnostics)
+            n_levels = len(spec.robust.eta_deg) + len(spec.robust.boxes)
+            per_point += 1 + len(spec.robust.modes) * (n_levels + 8)
+            total += points * per_point
+        return total
+
 
 def resolve_plan(cfg: DictConfig) -> Plan:
     """Check everything an invocation will compute before anything runs."""

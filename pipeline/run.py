@@ -7,6 +7,7 @@ model: its analysis (:mod:`pipeline.analysis`) and figures -> the experiments th
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
@@ -18,6 +19,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline import cache
 from pipeline.analysis import ModelResult, analyse_model
 from pipeline.cluster import lazy_client
 from pipeline.derived import log_status
@@ -57,8 +59,13 @@ def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
     config = OmegaConf.to_container(cfg, resolve=True)
     # one Dask client for the whole run, opened when something first needs it (a fully
     # cached run starts no cluster)
-    with lazy_client(plan.context.cluster) as client:
-        return _run(plan, config, out, t_start, client)
+    try:
+        with lazy_client(plan.context.cluster) as client:
+            return _run(plan, config, out, t_start, client)
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise cache.DiskFull(exc, plan.context.store_root, plan.store_bytes()) from exc
+        raise
 
 
 def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,

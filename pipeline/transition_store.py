@@ -121,7 +121,8 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
 
 @dataclass(frozen=True)
 class TransitionPlan:
-    """The store to fill and the chunks still to compute (empty: reuse the store)."""
+    """The store to fill and the chunks still to compute (empty: reuse the store); the job
+    writes to ``job.url``, beside ``ref`` when it replaces a complete store."""
 
     ref: StoreRef
     job: TransitionJob
@@ -170,6 +171,7 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
 def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
     grid = spec.grid
     chunk = grid.chunk_shape(spec.transition.chunk_points)
+    cache.remove_stale_staging(ref.url)  # a killed force=true run's replacement
     attrs = cache.read_attrs(ref.url)
     damaged = False
     if attrs.get("complete") and not spec.context.force:
@@ -203,24 +205,30 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
         why = "incomplete store with other chunking; starting over"
     else:
         why = None
+    target = ref
     if why is not None:
         meta = {"model": spec.model, "content": transition_content(spec), "config": config}
+        if attrs.get("complete"):  # force=true (or damage): other runs may be reading it, so
+            # the new store is written beside it and swapped in when complete (_finish)
+            target = StoreRef(ref.stage, ref.key, cache.staging_url(ref.url))
         try:
             # replace debris without a root zarr.json too (a run killed while creating or
             # removing the store): zarr's exclusive create refused it (FileExistsError, taken
             # below for another run's store), and every later run failed to open it
-            _create(ref, grid, chunk, meta, replace=spec.context.force or cache.occupied(ref.url),
+            _create(target, grid, chunk, meta,
+                    replace=target.url != ref.url or spec.context.force
+                    or cache.occupied(ref.url),
                     outcome_names=spec.dynamics.outcome_names,
                     diagnostics=spec.dynamics.diagnostics)
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)
             why = None
-    done = cache.open_group(ref.url)["chunk_complete"][...]
+    done = cache.open_group(target.url)["chunk_complete"][...]
     todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])
     if why is None:
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
     job = TransitionJob(spec.model, spec.model_module, spec.params, grid, spec.transition.tol,
-                        ref.url, chunk)
+                        target.url, chunk)
     return TransitionPlan(ref, job, todo, int(done.size), why)
 
 
@@ -295,9 +303,11 @@ def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfi
 
 
 def _finish(plan: TransitionPlan) -> None:
-    if not cache.open_group(plan.ref.url)["chunk_complete"][...].all():
+    """Mark the filled store complete; a replacement written beside the store is swapped in."""
+    if not cache.open_group(plan.job.url)["chunk_complete"][...].all():
         raise RuntimeError(f"{plan.ref.url}: chunks missing after the fan-out")
-    cache.mark_complete(plan.ref.url)
+    cache.mark_complete(plan.job.url)
+    cache.swap_in(plan.job.url, plan.ref.url)
 
 
 def show_progress(setting: bool | None) -> bool:

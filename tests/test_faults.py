@@ -29,9 +29,13 @@ killed run leaves no stale lock). Every write of a store's root ``zarr.json`` is
   values and pass ``verify_group``: a wrong store taken for complete, for good had B been
   killed then. Locked, a writer that had to wait keeps the store the other run has just
   completed (same key, same content) instead of removing it from under that run, which may
-  be reading it. Left open (not reachable by two runs of one config): a third run that
-  decided to recompute a store before it was complete but writes it after the lock is free
-  again still replaces it under readers, and so does a concurrent ``force=true`` run.
+  be reading it.
+* A complete store is never removed in place (``force=true``, or damage found): the
+  replacement is written beside it (``<store>.staging-<pid>-<id>``, marked in use by an
+  ``flock`` of its own) and swapped in whole by one ``renameat2(RENAME_EXCHANGE)``, so a run
+  reading the store meanwhile reads the old copy or the new one, never a gap (the same
+  bytes: the key is the content). A killed run's staging copy (its lock free) is removed by
+  the next run of that store.
 * Roots not on the local file system (s3://, memory://) get no lock: the old behaviour.
 * Not covered by the lock: the figure cache (``figure_cache.cached_figure``) writes every
   run's copy to the same ``<figure>.partial`` and then moves it; two runs drawing one figure
@@ -120,11 +124,21 @@ def _normalized(value, root: Path) -> str:
     return json.dumps(plain, sort_keys=True, default=str).replace(str(root), "<root>")
 
 
+def _provenance_masked(attrs) -> dict:
+    """A store's attributes without ``config.force`` of the run that wrote it (provenance: a
+    force=true run's store records it, the content is the same)."""
+    out = dict(attrs)
+    if isinstance(out.get("config"), dict):
+        out["config"] = {k: v for k, v in out["config"].items() if k != "force"}
+    return out
+
+
 def _assert_same_store(got: Path, got_root: Path, want: Path, want_root: Path) -> None:
     """Same arrays (names, dtypes, shapes, every bit: NaN payloads and signed zeros too),
     same array and group attributes up to the store root."""
     a, b = zarr.open_group(str(got), mode="r"), zarr.open_group(str(want), mode="r")
-    assert _normalized(a.attrs, got_root) == _normalized(b.attrs, want_root), got
+    assert _normalized(_provenance_masked(a.attrs), got_root) == _normalized(
+        _provenance_masked(b.attrs), want_root), got
     names = sorted(n for n, _ in a.arrays())
     assert names == sorted(n for n, _ in b.arrays()), got
     for name in names:
@@ -409,6 +423,69 @@ def test_two_concurrent_runs_on_one_cache(tmp_path, reference):
     _assert_valid_root(tiny)
 
 
+def _normal_runs_during(proc: subprocess.Popen, root: Path, tmp_path: Path, tag: str,
+                        deadline: float) -> list[tuple[str, dict]]:
+    """Normal runs of the same config, one after the other, for as long as ``proc`` runs
+    (at least one); each must exit 0."""
+    done = []
+    while not done or proc.poll() is None:
+        assert time.monotonic() < deadline, "the force run hangs"
+        run_dir = tmp_path / f"{tag}{len(done)}"
+        text = _finish(*_start(root, run_dir))
+        done.append((text, json.loads((run_dir / "report.json").read_text())))
+    return done
+
+
+@pytest.mark.slow
+def test_force_run_beside_normal_runs_of_the_same_config(tmp_path, reference):
+    """A force=true run recomputes every store of a config while normal runs of that config
+    read them, one after another, all the time: every normal run exits 0 and reuses every
+    store (the complete stores stay in place; the force run writes its replacements beside
+    them and swaps each in whole), the force run computes every chunk, and the stores
+    afterwards equal the uninterrupted run's, with no staging debris left. (Before: the force
+    run removed the complete store at its start; a normal run then crashed reading it, or
+    found the force run's half-filled template and computed chunks itself.)"""
+    import shutil
+    import threading
+
+    ref_root, _, ref_report = reference
+    root = tmp_path / "cache"
+    shutil.copytree(ref_root, root)
+    force, force_log = _start(root, tmp_path / "force", "force=true")
+    deadline = time.monotonic() + TIMEOUT_S
+    results: dict[int, list] = {}
+    errors: list[BaseException] = []
+
+    def loop(i: int) -> None:
+        try:
+            results[i] = _normal_runs_during(force, root, tmp_path, f"normal{i}_", deadline)
+        except BaseException as exc:  # reported below, in the test's thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=loop, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    force_text = _finish(force, force_log)
+    assert not errors, errors[0]
+    force_rep = json.loads((tmp_path / "force" / "report.json").read_text())
+    status = force_rep["stages"]["transition"]
+    assert status["chunks_computed"] == status["chunks_total"] > 0, force_text[-3000:]
+    normal = [r for runs in results.values() for r in runs]
+    assert len(normal) >= 2
+    for text, rep in normal:
+        assert all(rep["stages"][name]["action"] == "reused"
+                   for name in ("transition", "viable", "robust")), (rep["stages"], text[-3000:])
+        _same_results(rep, root, ref_report, ref_root)
+    _same_results(force_rep, root, ref_report, ref_root)
+    _assert_valid_root(root)
+    assert not list(root.glob(f"*/*{cache.STAGING}*")), "staging debris left"
+    assert sorted(_stores(root)) == sorted(_stores(ref_root))
+    for rel, store in _stores(root).items():
+        _assert_same_store(store, root, _stores(ref_root)[rel], ref_root)
+
+
 class Killed(BaseException):
     """Stands for a SIGKILL at a chosen moment inside an in-process run."""
 
@@ -420,11 +497,14 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     milliseconds: (1) while zarr writes a new store's first file (zarr.json goes to a
     temporary file, then is renamed): a directory without zarr.json; (2) between the
     consolidation of the finished transition store and its complete flag; (3) while a
-    force=true run removes the complete store to replace it. The next run must neither fail
-    on the debris (zarr's exclusive create refuses a non-empty directory: it used to be taken
-    for another run's store, which then could not be opened, run after run), nor recompute
+    force=true run removes the old store it has swapped its replacement for. The next run
+    must neither fail on the debris (zarr's exclusive create refuses a non-empty directory:
+    it used to be taken for another run's store, which then could not be opened, run after
+    run), nor recompute
     a chunk of a store that only lacks its flag, nor take half a removed store for complete
-    (its missing chunks read back as fill values and pass every check)."""
+    (its missing chunks read back as fill values and pass every check); the half-removed old
+    store is staging debris beside the complete new one, which the next run reuses and
+    cleans up."""
     from fsspec.implementations.local import LocalFileSystem
 
     from pipeline.plan import resolve
@@ -472,12 +552,20 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
         with pytest.raises(Killed):
             run(make_cfg(*tiny, "force=true"), out_dir=tmp_path / "run2")
         monkeypatch.undo()
-        assert not cache.is_complete(url)
-    if moment != "finalization":
+        for fd in cache._staging_locks.values():  # what the kernel does when a run dies
+            os.close(fd)
+        cache._staging_locks.clear()
+        assert cache.is_usable(url)  # the replacement, swapped in before the removal
+        debris = list(store.parent.glob(f"{store.name}{cache.STAGING}*"))
+        assert len(debris) == 1 and not cache.exists(str(debris[0]))  # half removed
+    if moment == "first write":
         assert not cache.exists(url) and store.is_dir()  # debris: no zarr.json
     rep = run(cfg, out_dir=tmp_path / "run3")
     status = rep["stages"]["transition"]
-    if moment == "finalization":
+    if moment == "removal":
+        assert status["chunks_computed"] == 0, status
+        assert not list(store.parent.glob(f"*{cache.STAGING}*"))
+    elif moment == "finalization":
         assert status["chunks_computed"] == 0, status
         assert chunks == {p: (p.stat().st_mtime_ns, p.read_bytes())
                           for p in store.glob("*/c/**/*") if p.is_file()}
