@@ -46,6 +46,20 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as exc:  # inside the job, so that Hydra adds no report of its own
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
+    except OSError as exc:  # the file system refused (a full disk): the same, exit 1
+        print(f"error: {os_error_line(exc)}", file=sys.stderr)
+        sys.exit(1)
+
+
+def os_error_line(exc: OSError) -> str:
+    """What the file system refused, in one line (a full disk during a run: where, the free
+    space of store.root and what the run's stores take, :class:`pipeline.cache.DiskFull`)."""
+    if isinstance(exc, DiskFull):
+        return exc.strerror
+    where = f" ({exc.filename})" if exc.filename else ""
+    what = "no space left on the device" if exc.errno == errno.ENOSPC else (
+        exc.strerror or str(exc).splitlines()[0])
+    return f"{what}{where}; complete chunks and stores are kept, rerun to resume"
 
 
 def one_line(exc: BaseException) -> str:
@@ -228,15 +242,8 @@ def cli() -> None:
     except (HydraException, OmegaConfBaseException) as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)
-    except DiskFull as exc:  # names the store root, its free space and what the run needs
-        print(f"error: {exc.strerror}", file=sys.stderr)
-        sys.exit(1)
     except OSError as exc:  # the file system refused (an unwritable run directory, a full disk)
-        where = f" ({exc.filename})" if exc.filename else ""
-        what = "no space left on the device" if exc.errno == errno.ENOSPC else (
-            exc.strerror or str(exc).splitlines()[0])
-        print(f"error: {what}{where}; complete chunks and stores are kept, rerun to resume",
-              file=sys.stderr)
+        print(f"error: {os_error_line(exc)}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM via _terminated
         code = 143 if isinstance(exc, Terminated) else 130

@@ -232,3 +232,45 @@ def test_a_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         save_checkpoint(str(tmp_path / "pso" / "m-0.json"), {"swarm": {}})
     assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == []
+
+
+FULL_DISK = '''
+import errno, os
+if os.environ.get("FAKE_FULL_DISK"):  # every chunk write fails as on a full disk
+    import zarr.storage._local as local
+    real = local._put
+    def _put(path, value, exclusive=False):
+        if "/c/" in str(path):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, value, exclusive)
+    local._put = _put
+'''
+
+
+def test_a_full_disk_is_one_line_naming_the_store_root_and_the_space_needed(tmp_path):
+    """A chunk write that finds the disk full (in the driver or a worker) ends the run with
+    one line: the file, ``store.root``, its free space, and what this run's stores take."""
+    import shutil
+
+    from tests.conftest import run_cli
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(FULL_DISK)
+    root = tmp_path / "cache"
+    env = {"FAKE_FULL_DISK": "1"}
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in env.items():
+            mp.setenv(k, v)
+        done = run_cli("model=slip", "grid=10", f"store.root={root}", "cluster.n_workers=1",
+                       cwd=tmp_path, extra_path=site)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and len(lines) == 1, done.stderr[-3000:]
+    line = lines[0]
+    free = shutil.disk_usage(tmp_path).free
+    assert line.startswith("error: no space left on the device ("), line
+    assert f"store.root={root} has " in line and " free, " in line, line
+    # 100 points x (8 next state (s) + 1 outcome + 1 Q_V + 2 modes x (9 levels + 8)) bytes
+    assert "this run's stores take up to 4.3 KiB uncompressed" in line, line
+    assert "Traceback" not in done.stderr + done.stdout
+    assert free > 0

@@ -445,20 +445,33 @@ def test_force_run_beside_normal_runs_of_the_same_config(tmp_path, reference):
     afterwards equal the uninterrupted run's, with no staging debris left. (Before: the force
     run removed the complete store at its start; a normal run then crashed reading it, or
     found the force run's half-filled template and computed chunks itself.)"""
+    _force_beside_normal(tmp_path, reference, n_force=1)
+
+
+@pytest.mark.slow
+@pytest.mark.soak  # minutes: pytest -m soak (not in CI)
+def test_two_force_runs_beside_normal_runs_three_times(tmp_path, reference):
+    """The same, with two force=true runs of the config at once, three rounds in a row."""
+    for round_ in range(3):
+        _force_beside_normal(tmp_path / f"round{round_}", reference, n_force=2)
+
+
+def _force_beside_normal(tmp_path: Path, reference, n_force: int) -> None:
     import shutil
     import threading
 
     ref_root, _, ref_report = reference
     root = tmp_path / "cache"
     shutil.copytree(ref_root, root)
-    force, force_log = _start(root, tmp_path / "force", "force=true")
-    deadline = time.monotonic() + TIMEOUT_S
+    forces = [_start(root, tmp_path / f"force{i}", "force=true") for i in range(n_force)]
+    deadline = time.monotonic() + TIMEOUT_S * n_force
     results: dict[int, list] = {}
     errors: list[BaseException] = []
 
     def loop(i: int) -> None:
         try:
-            results[i] = _normal_runs_during(force, root, tmp_path, f"normal{i}_", deadline)
+            results[i] = _normal_runs_during(forces[-1][0], root, tmp_path, f"normal{i}_",
+                                             deadline)
         except BaseException as exc:  # reported below, in the test's thread
             errors.append(exc)
 
@@ -467,18 +480,20 @@ def test_force_run_beside_normal_runs_of_the_same_config(tmp_path, reference):
         t.start()
     for t in threads:
         t.join()
-    force_text = _finish(force, force_log)
+    force_texts = [_finish(proc, log) for proc, log in forces]
     assert not errors, errors[0]
-    force_rep = json.loads((tmp_path / "force" / "report.json").read_text())
-    status = force_rep["stages"]["transition"]
-    assert status["chunks_computed"] == status["chunks_total"] > 0, force_text[-3000:]
+    for i, text in enumerate(force_texts):
+        rep = json.loads((tmp_path / f"force{i}" / "report.json").read_text())
+        status = rep["stages"]["transition"]
+        # a force run that waited for another one's staging copy may reuse it (derived stores)
+        assert status["chunks_computed"] == status["chunks_total"] > 0, text[-3000:]
+        _same_results(rep, root, ref_report, ref_root)
     normal = [r for runs in results.values() for r in runs]
     assert len(normal) >= 2
     for text, rep in normal:
         assert all(rep["stages"][name]["action"] == "reused"
                    for name in ("transition", "viable", "robust")), (rep["stages"], text[-3000:])
         _same_results(rep, root, ref_report, ref_root)
-    _same_results(force_rep, root, ref_report, ref_root)
     _assert_valid_root(root)
     assert not list(root.glob(f"*/*{cache.STAGING}*")), "staging debris left"
     assert sorted(_stores(root)) == sorted(_stores(ref_root))
