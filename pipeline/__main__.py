@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import errno
 import os
-import re
 import signal
 import sys
 
@@ -24,15 +23,16 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from pipeline.cache import DiskFull, probe_writable
-from pipeline.checks import store_root
+from pipeline.checks import refuse_credentials, store_root
 from pipeline.cluster import check_scheduler
+from pipeline.config_dir import config_dir
 from pipeline.schema import ConfigError, StoreConfig, register
 
 register()
 matplotlib.use("Agg")  # the command line writes figures to files, never to a screen
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="config")
 def main(cfg: DictConfig) -> None:
     from pipeline.run import run
 
@@ -164,24 +164,6 @@ def _verify_files(fs: object, path: str, root: str) -> dict[str, int]:
     return counts
 
 
-#: a URL's user:password@ part (group 2): the secret must reach neither Hydra's files nor logs
-CREDENTIALS = re.compile(r"([A-Za-z][A-Za-z0-9+.-]*://)([^/@\s]*:[^/@\s]*)@")
-
-
-def refuse_credentials(args: list[str]) -> str | None:
-    """The one-line error for an argument carrying credentials in a URL (redacted), or None.
-
-    Checked before Hydra starts, because Hydra writes every override into the run's
-    ``.hydra/`` files before the run sees its config."""
-    for arg in args:
-        if CREDENTIALS.search(arg):
-            key = arg.split("=", 1)[0].lstrip("+~") if "=" in arg else "argument"
-            shown = CREDENTIALS.sub(r"\1***@", arg.split("=", 1)[-1])
-            return (f"{key}: credentials in a URL are refused ({shown}); give them in the "
-                    "environment (e.g. AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
-    return None
-
-
 def check_multirun(args: list[str]) -> str | None:
     """The one-line error of the first job of a multirun whose config cannot work, or None.
 
@@ -201,10 +183,9 @@ def check_multirun(args: list[str]) -> str | None:
                    if o.is_sweep_override() else [o.input_line] for o in parsed]
     except Exception:  # a sweep this cannot expand (glob, a sweeper's own syntax): Hydra's
         return None
-    conf = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "conf")
     for number, job in enumerate(itertools.product(*choices)):
         try:
-            with initialize_config_dir(config_dir=os.path.abspath(conf), version_base="1.3"):
+            with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
                 resolve_plan(compose(config_name="config", overrides=list(job)))
         except ConfigError as exc:
             return f"job {number} ({' '.join(job)}): {exc}"
@@ -215,7 +196,7 @@ def check_multirun(args: list[str]) -> str | None:
 
 def refuse_null_groups(args: list[str]) -> str | None:
     """The error for ``GROUP=null`` (Hydra raised a bare ValueError for it, as a traceback)."""
-    conf = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "conf")
+    conf = str(config_dir())
     for arg in args:
         key, _, value = arg.lstrip("+~").partition("=")
         if value == "null" and os.path.isdir(os.path.join(conf, key)):

@@ -12,6 +12,7 @@ import dataclasses
 import importlib
 import math
 import os
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -316,3 +317,21 @@ def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:
             raise ConfigError(f"{key}: '{label}' is a built-in stage's name; choose another")
         out.append(ExtraStage(str(label), target, params))
     return tuple(out)
+
+
+#: a URL's user:password@ part (group 2): the secret must reach neither Hydra's files nor logs
+CREDENTIALS = re.compile(r"([A-Za-z][A-Za-z0-9+.-]*://)([^/@\s]*:[^/@\s]*)@")
+
+
+def refuse_credentials(args: list[str]) -> str | None:
+    """The one-line error for an argument carrying credentials in a URL (redacted), or None.
+
+    Checked before Hydra starts, because Hydra writes every override into the run's
+    ``.hydra/`` files before the run sees its config."""
+    for arg in args:
+        if CREDENTIALS.search(arg):
+            key = arg.split("=", 1)[0].lstrip("+~") if "=" in arg else "argument"
+            shown = CREDENTIALS.sub(r"\1***@", arg.split("=", 1)[-1])
+            return (f"{key}: credentials in a URL are refused ({shown}); give them in the "
+                    "environment (e.g. AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
+    return None

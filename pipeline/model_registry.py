@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import functools
 import importlib
-from pathlib import Path
 
 from models.base import Model, ModelContractError, check_model
+from pipeline.config_dir import config_dir
 
-MODEL_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "model"
+MODEL_CONFIGS = config_dir() / "model"
 
 
 @functools.cache

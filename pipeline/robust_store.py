@@ -21,7 +21,7 @@ import zarr
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Status, StoreContext, content_ref, ensure
+from pipeline.derived import Status, StoreContext, content_ref, ensure, stage_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
 from pipeline.stages.blocks import total
@@ -260,8 +260,10 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     for mode in spec.robust.modes:
         margin = None
         if spec.robust.threshold or even:  # the margin: every even box in one pass each
-            m, status = ensure(MarginStage(source, mode, spec.blocks.points), spec.stores)
-            margin, thresholds[mode] = m.margin, m.threshold
+            stage = MarginStage(source, mode, spec.blocks.points)
+            m, status = ensure(stage, spec.stores)
+            margin = m.margin
+            thresholds[mode] = {**m.threshold, "store": stage_ref(stage, spec.stores).url}
             statuses.append(status)
         done = robust_levels(spec.stores, source, mode, boxes, config, margin)
         levels += [lv for lv, _ in done]

@@ -15,7 +15,7 @@ import resource
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -38,6 +38,9 @@ from pipeline.transition_store import (
     show_progress,
 )
 
+if TYPE_CHECKING:
+    from distributed import Client
+
 log = logging.getLogger("pipeline")
 
 
@@ -50,18 +53,22 @@ def output_dir() -> Path:
     return Path.cwd()
 
 
-def run(cfg: DictConfig, out_dir: Path | None = None) -> dict[str, Any]:
-    """Run the pipeline for one composed config; returns the report (also written to disk)."""
+def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = None
+        ) -> dict[str, Any]:
+    """Run the pipeline for one composed config; returns the report (also written to disk).
+
+    ``client``: an open Dask client to compute on (left open); by default the run opens one
+    for ``cfg.cluster`` when something first needs it (a fully cached run starts none)."""
     t_start = time.perf_counter()
     plan: Plan = resolve_plan(cfg)  # raises ConfigError before anything is computed
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
     config = OmegaConf.to_container(cfg, resolve=True)
-    # one Dask client for the whole run, opened when something first needs it (a fully
-    # cached run starts no cluster)
     try:
-        with lazy_client(plan.context.cluster) as client:
-            return _run(plan, config, out, t_start, client)
+        if client is not None:
+            return _run(plan, config, out, t_start, lambda: client)
+        with lazy_client(plan.context.cluster) as get:
+            return _run(plan, config, out, t_start, get)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
             raise cache.DiskFull(exc, plan.context.store_root, plan.store_bytes()) from exc

@@ -1,0 +1,237 @@
+"""The Python interface: run the pipeline from a script or a notebook, and open what a run
+computed as labelled, lazily loaded ``xarray`` objects.
+
+    >>> from pipeline.api import compute, open_results
+    >>> results = compute("nslip", grid=200)            # the stages of `python -m pipeline`
+    >>> results.viable.Q_V                              # Q_V over (state, action) nodes
+    >>> results.robust["one_step", 5.0].S_R             # S_R for eta = 5 deg, one-step mode
+    >>> results.margin["invariant"].margin              # K(s), the robustness margin
+    >>> results.thresholds["one_step"]["last_nonempty"] # the noise threshold, in deg
+    >>> again = open_results(results.run_dir)           # the same, from a finished run
+
+:func:`compute` composes the same Hydra config as the command line (``overrides`` are the
+command line's ``KEY=VALUE`` arguments), so a notebook and the command line share one cache:
+a store computed by one is reused by the other. It computes on
+
+* an existing Dask ``Client`` (``client=``; left open), or a scheduler address
+  (``client="tcp://host:8786"``, the same as ``cluster.address=``), or
+* by default, an embedded Dask cluster of **threads** (``cluster.processes=false``): the
+  numba kernels release the GIL, so threads use every core, and unlike worker processes
+  (which re-import the calling script) they need no ``if __name__ == "__main__":`` guard in
+  a plain script and work in a Jupyter kernel. ``overrides=["cluster.processes=true"]``
+  asks for processes (then a script needs the guard).
+
+Every store is opened only if it is complete (its completion flag is written last); opening
+reads metadata only, arrays load on first use (dask-backed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import xarray as xr
+
+from pipeline import cache
+from pipeline.config_dir import config_dir
+
+if TYPE_CHECKING:
+    from distributed import Client
+
+__all__ = ["Results", "compute", "open_results", "open_store"]
+
+INTERNAL = ("chunk_complete",)  #: bookkeeping arrays of a store, not data
+
+
+def open_store(url: str | os.PathLike[str]) -> xr.Dataset:
+    """One complete store as a lazily loaded Dataset (coordinates in SI units, radians for
+    angles); refuses an incomplete store (a run still writing it, or one killed midway)."""
+    url = os.fspath(url)
+    if not cache.is_complete(url):
+        raise FileNotFoundError(f"no complete store at {url} (still being written, or "
+                                "killed midway: rerun the command that makes it)")
+    ds = xr.open_zarr(url, consolidated=True, zarr_format=3)
+    return ds.drop_vars([v for v in INTERNAL if v in ds.variables])
+
+
+class _Stores(Mapping[Any, xr.Dataset]):
+    """Datasets by key, each opened on first access and kept."""
+
+    def __init__(self, urls: Mapping[Any, str]) -> None:
+        self._urls = dict(urls)
+        self._open: dict[Any, xr.Dataset] = {}
+
+    def __getitem__(self, key: Any) -> xr.Dataset:
+        if key not in self._open:
+            try:
+                url = self._urls[key]
+            except KeyError:
+                raise KeyError(f"{key!r}: not computed in this run (have: "
+                               f"{', '.join(map(repr, self._urls)) or 'none'})") from None
+            self._open[key] = open_store(url)
+        return self._open[key]
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter(self._urls)
+
+    def __len__(self) -> int:
+        return len(self._urls)
+
+    def urls(self) -> dict[Any, str]:
+        """Where each store is."""
+        return dict(self._urls)
+
+
+@dataclass
+class Results:
+    """What one model's run computed: the report and its stores, opened on first use.
+
+    ``robust`` is keyed ``(mode, eta)``: ``eta`` the noise level in degrees for one action
+    axis (as configured, e.g. ``("one_step", 5.0)``), a tuple of half-widths in the action
+    axes' config units for a noise box (e.g. ``("invariant", (5.0, 0.1))``)."""
+
+    report: dict[str, Any]  #: the model's report.json
+    run_dir: Path | None = None  #: where report.json, report.md and the figures are
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def model(self) -> str:
+        return self.report["model"]
+
+    @property
+    def transition(self) -> xr.Dataset:
+        """The transition map: ``next_state`` (NaN unless ok) and ``outcome`` per node."""
+        return self._store("transition")
+
+    @property
+    def viable(self) -> xr.Dataset:
+        """Q_N, Q_V over the grid; S_N, S_V over the state axes; actions per viable state."""
+        return self._store("viable")
+
+    @property
+    def robust(self) -> Mapping[Any, xr.Dataset]:
+        """Q_R and S_R per (mode, eta)."""
+        if "robust" not in self._cache:
+            self._cache["robust"] = _Stores({_level_key(row): row["store"]
+                                             for row in self.report.get("robust", [])})
+        return self._cache["robust"]
+
+    @property
+    def margin(self) -> Mapping[str, xr.Dataset]:
+        """The robustness margin K(s) per mode (-1 outside S_V), from its threshold store."""
+        if "margin" not in self._cache:
+            self._cache["margin"] = _Stores({mode: t["store"] for mode, t in
+                                             self.thresholds.items() if t and "store" in t})
+        return self._cache["margin"]
+
+    @property
+    def thresholds(self) -> dict[str, dict[str, Any]]:
+        """Per mode: the largest noise level with a non-empty S_R, and the first empty one."""
+        return {m: t for m, t in (self.report.get("threshold_deg") or {}).items() if t}
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """|Q|, |Q_V|, |S|, |S_V|, ... as in the report."""
+        return dict(self.report["counts"])
+
+    def robust_table(self) -> list[dict[str, Any]]:
+        """One row per (mode, eta): the sizes of Q_R and S_R and their fractions."""
+        return [{k: v for k, v in row.items() if k != "store"}
+                for row in self.report.get("robust", [])]
+
+    def _store(self, name: str) -> xr.Dataset:
+        if name not in self._cache:
+            self._cache[name] = open_store(self.report["stores"][name])
+        return self._cache[name]
+
+
+def _level_key(row: dict[str, Any]) -> tuple[str, Any]:
+    if "eta_deg" in row:
+        return row["mode"], float(row["eta_deg"])
+    return row["mode"], tuple(float(x) for x in row["eta"])
+
+
+class Comparison(dict[str, Results]):
+    """The models of a comparison (``+experiment=paper``, ``compare.models``), by label, and
+    the combined report."""
+
+    def __init__(self, report: dict[str, Any], run_dir: Path | None) -> None:
+        super().__init__({label: Results(rep, run_dir / label if run_dir else None)
+                          for label, rep in report["reports"].items()})
+        self.report = report
+        self.run_dir = run_dir
+
+
+def open_results(path: str | os.PathLike[str]) -> Results | Comparison:
+    """A finished run, from its directory or its ``report.json``: :class:`Results` for one
+    model, a :class:`Comparison` (label -> Results) for a run of several."""
+    path = Path(path)
+    report_file = path / "report.json" if path.is_dir() else path
+    if not report_file.is_file():
+        raise FileNotFoundError(f"no report.json at {path} (is this a finished run?)")
+    report = json.loads(report_file.read_text())
+    return _results(report, report_file.parent)
+
+
+def _results(report: dict[str, Any], run_dir: Path) -> Results | Comparison:
+    return Comparison(report, run_dir) if "reports" in report else Results(report, run_dir)
+
+
+def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), *,
+            store_root: str | os.PathLike[str] | None = None,
+            client: Client | str | None = None,
+            out_dir: str | os.PathLike[str] | None = None,
+            config_dirs: Sequence[str | os.PathLike[str]] = ()) -> Results | Comparison:
+    """Run the pipeline for ``model`` (the command line's ``model=``) and return its results.
+
+    ``grid``: nodes per axis (``grid=``); ``overrides``: further ``KEY=VALUE`` arguments, as
+    on the command line (``"robust.eta_deg=[2.5,5]"``, ``"+experiment=paper"``);
+    ``store_root``: the cache (default ``store.root`` of the config: ``outputs/cache``);
+    ``client``: a Dask ``Client`` or scheduler address (default: embedded threads, see the
+    module docstring); ``out_dir``: where report.json, report.md and the figures go (default
+    ``outputs/api/<model>/<time>``); ``config_dirs``: directories added to Hydra's search
+    path, holding ``model/<name>.yaml`` of your own models (or stage configs)."""
+    from hydra import compose, initialize_config_dir
+
+    from pipeline.cache import probe_writable
+    from pipeline.checks import refuse_credentials
+    from pipeline.checks import store_root as normalized_root
+    from pipeline.cluster import check_scheduler
+    from pipeline.run import run
+    from pipeline.schema import ConfigError, register
+
+    args = [f"model={model}"]
+    if grid is not None:
+        args.append(f"grid={grid}")
+    if store_root is not None:
+        args.append(f"store.root={os.fspath(store_root)}")
+    if config_dirs:
+        dirs = ",".join(f"file://{Path(d).resolve()}" for d in config_dirs)
+        args.append(f"hydra.searchpath=[{dirs}]")
+    if isinstance(client, str):
+        args.append(f"cluster.address={client}")
+        client = None
+    elif not any(o.lstrip("+~").startswith("cluster.processes=") for o in overrides):
+        args.append("cluster.processes=false")  # threads: no __main__ guard (module docstring)
+    args += list(overrides)
+    refused = refuse_credentials(args)
+    if refused is not None:
+        raise ConfigError(refused)
+    register()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=args)
+    if client is None:  # the command line's probes: fail in seconds, before any store
+        check_scheduler(cfg.cluster.address)
+    root = normalized_root(cfg.store.root)
+    why = probe_writable(root)
+    if why is not None:
+        raise ConfigError(f"store.root: cannot write to '{root}' ({why})")
+    out = Path(out_dir) if out_dir is not None else (
+        Path("outputs") / "api" / model / time.strftime("%Y-%m-%d_%H-%M-%S"))
+    report = run(cfg, out_dir=out, client=client)
+    return _results(report, out)
