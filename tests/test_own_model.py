@@ -123,3 +123,20 @@ def test_own_model_from_the_command_line_on_worker_processes(own, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert rep["model"] == "hop" and rep["counts"]["Q_V"] == 91
     assert np.isclose(rep["hypervolume"], 91 / 121)
+
+
+def test_own_model_from_the_python_api(own, tmp_path):
+    """compute() finds a model of one's own through ``config_dirs`` (Hydra's search path),
+    and its results open like a built-in model's: s' = s + a - 1/2 on the grid nodes."""
+    from pipeline.api import compute
+
+    res = compute("hop", grid=11, overrides=["robust.eta_deg=[0.0,0.1]", "figures.dpi=20"],
+                  store_root=tmp_path / "cache", out_dir=tmp_path / "api",
+                  config_dirs=[own / "conf"])
+    t = res.transition
+    s, a = np.meshgrid(t.s.values, t.a.values, indexing="ij")
+    want = s + a - 0.5
+    ok = (want >= -1e-12) & (want <= 1 + 1e-12)
+    assert np.array_equal(t.outcome.values == 0, ok)
+    assert np.allclose(t.next_state.values[..., 0][ok], want[ok])
+    assert res.counts["Q"] == 121 and int(res.viable.Q_V.sum()) == res.counts["Q_V"]
