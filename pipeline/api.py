@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import xarray as xr
 
 from pipeline import cache
@@ -56,7 +57,33 @@ def open_store(url: str | os.PathLike[str]) -> xr.Dataset:
         raise FileNotFoundError(f"no complete store at {url} (still being written, or "
                                 "killed midway: rerun the command that makes it)")
     ds = xr.open_zarr(url, consolidated=True, zarr_format=3)
-    return ds.drop_vars([v for v in INTERNAL if v in ds.variables])
+    return _labelled(ds.drop_vars([v for v in INTERNAL if v in ds.variables]))
+
+
+def _labelled(ds: xr.Dataset) -> xr.Dataset:
+    """For xarray's own plots and printing: ``long_name`` on every variable, ``units`` a
+    string, a ``state_dim`` coordinate naming the state components, and each angle axis in
+    degrees beside its radians (``alpha_deg`` beside ``alpha``)."""
+    if "state_dim" in ds.dims and "next_state" in ds:
+        names = ds.next_state.attrs.get("state_names")
+        if names and len(names) == ds.sizes["state_dim"]:
+            ds = ds.assign_coords(state_dim=("state_dim", list(names)))
+    degrees = {}
+    for name in list(ds.coords):
+        c = ds[name]
+        if c.attrs.get("units") == "rad" and c.dims == (name,):
+            degrees[f"{name}_deg"] = ((name,), np.degrees(c.values),
+                                      {"units": "deg", "long_name": f"{name} in degrees",
+                                       "role": c.attrs.get("role")})
+    ds = ds.assign_coords(degrees)
+    for name in ds.variables:
+        var = ds[name]
+        units = var.attrs.get("units")
+        if isinstance(units, list):  # one per state component (next_state)
+            var.attrs["units"] = units[0] if len(set(units)) == 1 else ", ".join(units)
+            var.attrs["units_per_component"] = units
+        var.attrs.setdefault("long_name", var.attrs.get("description", name))
+    return ds
 
 
 class _Stores(Mapping[Any, xr.Dataset]):

@@ -47,6 +47,9 @@ def test_compute_shares_the_command_lines_cache(cli_run, tmp_path):
     t = res.transition
     assert set(t.dims) >= {"s", "alpha"} and "chunk_complete" not in t.variables
     assert t.outcome.shape == (24, 24) and t.alpha.attrs["units"] == "rad"
+    assert np.allclose(t.alpha_deg.values, np.linspace(-10, 70, 24))  # degrees beside rad
+    assert list(t.state_dim.values) == ["s"] and t.next_state.attrs["units"] == "1"
+    assert all("long_name" in t[v].attrs for v in t.variables)
     assert int(res.viable.Q_V.sum()) == rep["counts"]["Q_V"]
     assert int(res.viable.S_V.sum()) == rep["counts"]["S_V"]
     assert sorted(res.robust) == sorted((m, e) for m in ("invariant", "one_step")
