@@ -28,24 +28,3 @@ hydra:
     subdir: ${hydra.job.num}_${model.name}_grid${grid}
   job:
     chdir: false
-  help:
-    app_name: pipeline
-    header: |-
-      Viable sets of running models (Heim & Sprowitz, T-RO 2019) as a cached Dask + Zarr pipeline.
-      Stages: transition map (Dask fan-out into Zarr) -> viable sets -> figure -> report.
-    footer: |-
-      Examples:
-        python -m pipeline model=nslip grid=800
-        python -m pipeline -m model=slip,nslip grid=200
-        python -m pipeline model=slip model.energy=2000 cluster.address=tcp://HOST:8786
-      Keys: grid, force, progress, model.*, model.axes.<axis>.{lo,hi,n}, store.root,
-      cluster.{address,n_workers,processes,dashboard_address}, transition.{chunk_points,tol}, figures.{dpi,pdf}.
-      Print the composed config without running: --cfg job
-    template: |-
-      ${hydra.help.header}
-
-      == Config groups ==
-      $APP_CONFIG_GROUPS
-      == Config ==
-      $CONFIG
-      ${hydra.help.footer}

@@ -206,6 +206,61 @@ def refuse_null_groups(args: list[str]) -> str | None:
     return None
 
 
+STAGE_CHAIN = (
+    "transition map P(s, a) (Dask fan-out into a chunked Zarr store)\n"
+    "  -> viable sets Q_V, S_V\n"
+    "  -> robust sets Q_R, S_R per mode (invariant, one_step) and noise level, the margin K(s)"
+    " and the noise threshold\n"
+    "  -> bifurcation diagram (one state axis) / operating point (the monoped)\n"
+    "  -> stages of your own (stages.<label>) -> figures -> report.json, report.md\n"
+    "Experiments add: compare (+experiment=paper, monoped_paper), sweep (energies),"
+    " resolution, switches, optimize (PSO).")
+
+
+def help_text() -> str:
+    """``--help``: the stage chain, every config group and its options, every key with its
+    default (from the schemas), and the verify subcommand."""
+    import dataclasses
+
+    from pipeline import model_registry
+    from pipeline.schema import Config, model_schema
+
+    conf = config_dir()
+    groups = sorted(d.name for d in conf.iterdir() if d.is_dir())
+    lines = ["viability-sweeps (python -m pipeline): viable and robust sets of running models",
+             "(Heim & Sproewitz, T-RO 2019) as a cached Dask + Zarr pipeline.", "",
+             "usage: python -m pipeline [GROUP=OPTION ...] [KEY=VALUE ...] [-m] [--cfg job]",
+             "       python -m pipeline verify [store.root=URL]", "", "Stages:", STAGE_CHAIN,
+             "", "Config groups (GROUP=OPTION; +experiment=NAME adds one):"]
+    for g in groups:
+        options = sorted(f.stem for f in (conf / g).glob("*.yaml"))
+        lines.append(f"  {g}: {', '.join(options)}")
+
+    def keys(node: type, prefix: str) -> list[str]:
+        out = []
+        for f in dataclasses.fields(node):
+            default = (f.default_factory() if f.default_factory is not dataclasses.MISSING
+                       else f.default)
+            if dataclasses.is_dataclass(default):
+                out += keys(type(default), f"{prefix}{f.name}.")
+            elif f.name != "model":
+                out.append(f"  {prefix}{f.name} = {default!r}")
+        return out
+
+    lines += ["", "Keys (KEY=VALUE, default shown):", *keys(Config, "")]
+    for name, model in model_registry.discover().items():
+        fields = [f.name for f in dataclasses.fields(model_schema(model))
+                  if f.name not in ("name", "module", "axes")]
+        axes = ", ".join(a.name for a in model.axes)
+        lines.append(f"  model={name}: model.{{{', '.join(fields)}}}, "
+                     f"model.axes.<{axes}>.{{lo,hi,n}}")
+    lines += ["", "verify: read every chunk of every store under store.root and every cached",
+              "figure and checkpoint; names each damaged one, exit 1 if any.", "",
+              "Print the composed config without running: --cfg job.  Documentation: README.md,"
+              " docs/."]
+    return "\n".join(lines)
+
+
 def cli() -> None:
     refused = refuse_credentials(sys.argv[1:]) or refuse_null_groups(sys.argv[1:])
     if refused is None and {"-m", "--multirun"} & set(sys.argv[1:]):
@@ -215,6 +270,9 @@ def cli() -> None:
         sys.exit(2)
     if sys.argv[1:2] == ["verify"]:
         sys.exit(verify(sys.argv[2:]))
+    if {"--help", "-h"} & set(sys.argv[1:]):
+        print(help_text())
+        sys.exit(0)
     # Let composition errors reach us as exceptions instead of Hydra's multi-line report.
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     signal.signal(signal.SIGTERM, _terminated)  # as Ctrl-C: unwind, close the cluster

@@ -1,4 +1,5 @@
-"""Bad input fails before any computation with one clear line (SPEC §8); help computes nothing."""
+"""Bad input fails before any computation with one clear line (docs/user-guide.md, 'What
+happens when things fail'); help computes nothing."""
 
 from __future__ import annotations
 
@@ -173,3 +174,21 @@ def test_noise_boxes_need_one_half_width_per_action_axis(make_cfg):
 def test_absurd_grid_is_refused(make_cfg):
     with pytest.raises(ConfigError, match=r"grid: 70000 x 70000 = 4.9e\+09 points is more than"):
         resolve(make_cfg("model=slip", "grid=70000"))
+
+
+def test_help_lists_every_group_option_and_key_and_verify(tmp_path):
+    """--help shows the config groups with their options (no schema entries), every key of
+    the schemas with its default, each model's keys, the stage chain and verify."""
+    from pipeline.config_dir import config_dir
+
+    r = run_cli("--help", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "_schema" not in out and "verify" in out and "-> viable sets Q_V, S_V" in out
+    for group in (d for d in config_dir().iterdir() if d.is_dir()):
+        options = ", ".join(sorted(f.stem for f in group.glob("*.yaml")))
+        assert f"  {group.name}: {options}\n" in out
+    for key in ("transition.tol = 1e-10", "robust.modes = ['invariant', 'one_step']",
+                "cluster.dashboard_address = '127.0.0.1:0'", "pso.max_iter = 30",
+                "figures.max_pixels = 1000", "model=monoped: model.{gravity,"):
+        assert key in out, key
