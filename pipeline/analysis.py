@@ -75,22 +75,22 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
                   extra: tuple[ExtraStage, ...] = ()) -> ModelResult:
     """Everything downstream of one model's transition store, and the model's report."""
     stages: dict[str, Status] = {"transition": status}
-    log_status("transition", status, spec.model)
+    log_status("transition", status, label)
     grid = spec.grid
     # the map's blocks live (on the workers) until this function returns
     blocks = MapBlocks.of(spec, transition, client)
     viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
-    log_status("viable", stages["viable"], spec.model)
+    log_status("viable", stages["viable"], label)
     robust = robust_sets(spec, SetSource(blocks, viable), config)
     stages["robust"] = robust.status
-    log_status("robust", stages["robust"], spec.model)
+    log_status("robust", stages["robust"], label)
     sections = {}
     inputs = StageInputs(spec, grid, transition, blocks, viable, robust, config)
     for added in extra:
         stage = added.target(inputs, **added.params)
         value, stages[added.label] = ensure(stage, spec.stores)
         sections[added.label] = stage.summary(value)
-        log_status(added.label, stages[added.label], spec.model)
+        log_status(added.label, stages[added.label], label)
     viable = dataclasses.replace(viable, q_v=None)  # the map's blocks are released here
     del blocks, inputs
 
@@ -100,11 +100,11 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
         result.fixed, bif, stages["bifurcation"] = bifurcation_analysis(spec, grid, transition,
                                                                         result.steps)
         result.basin = bif.pop("basin")
-        log_status("bifurcation", stages["bifurcation"], spec.model)
+        log_status("bifurcation", stages["bifurcation"], label)
 
     if spec.operating_point is not None:
         result.op, stages["operating_point"] = operating_point_analysis(spec, grid, viable)
-        log_status("operating_point", stages["operating_point"], spec.model)
+        log_status("operating_point", stages["operating_point"], label)
 
     result.report = model_report(result, stages)
     if sections:

@@ -82,9 +82,9 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         optimization = optimize.optimize(plan.fitness, plan.pso, config, client)
         plan = optimize.design_plan(plan, optimization["designs"])
 
-    t0 = time.perf_counter()
     plans = plan_transition_stores(plan.all, config)
     first = plan.main[0]
+    t0 = time.perf_counter()  # the graph of every store that lacks chunks (planned above)
     compute_transition_stores(list(plans.values()), plan.context.cluster,
                               show_progress(plan.context.progress), client)
     seconds = time.perf_counter() - t0
@@ -92,7 +92,9 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
     compare = len(plan.main) > 1
     results = []
     for label, spec in zip(plan.labels, plan.main, strict=True):
-        result = analyse_model(label, spec, plans.of(spec).ref, plans.of(spec).status(seconds),
+        n_computed = sum(bool(p.todo) for p in plans.values())
+        result = analyse_model(label, spec, plans.of(spec).ref,
+                               plans.of(spec).status(seconds, n_computed),
                                config, client, plan.stages)
         if compare:  # its own directory; the figures are drawn side by side below
             write_report(result.report, out / label, t_start)
@@ -103,7 +105,7 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         rep = results[0].report
         status = model_figures(results[0], out)
         rep["stages"]["figures"] = status.as_dict()
-        log_status("figures", status, first.model)
+        log_status("figures", status, plan.labels[0])
         rep.update(sections)
         write_report(rep, out, t_start)
         if "switch_study" in rep:

@@ -8,10 +8,12 @@ region, then its flag. The store is marked complete when every flag is set.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import os
 import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -129,10 +131,18 @@ class TransitionPlan:
     todo: tuple[tuple[int, ...], ...]
     total: int
     why: str
+    plan_seconds: float = 0.0  #: deciding reuse (reading and checking the store)
 
-    def status(self, seconds: float) -> Status:
-        """What this run did to the store: computed (the chunks it lacked) or reused."""
-        return Status("computed" if self.todo else "reused", self.why, seconds,
+    def status(self, graph_seconds: float, n_computed: int = 1) -> Status:
+        """What this run did to the store: reused (in the time its planning took), or
+        computed (the chunks it lacked) in the one graph of the ``n_computed`` stores that
+        lacked chunks (``graph_seconds``: that graph's time, shared by all of them)."""
+        if not self.todo:
+            return Status("reused", self.why, self.plan_seconds, chunks_computed=0,
+                          chunks_total=self.total)
+        why = self.why if n_computed <= 1 else (
+            f"{self.why}; in one graph with {n_computed - 1} other stores, its time shared")
+        return Status("computed", why, self.plan_seconds + graph_seconds,
                       chunks_computed=len(self.todo), chunks_total=self.total)
 
 
@@ -163,9 +173,11 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     another run is still creating. Two runs of one config both compute the missing chunks
     (identical bytes, each file replaced atomically); the first to finish marks the store
     complete, and a complete store is left alone."""
+    t0 = time.perf_counter()
     ref = transition_ref(spec)
     with cache.store_lock(ref.url):
-        return _plan(spec, config, ref)
+        plan = _plan(spec, config, ref)
+    return dataclasses.replace(plan, plan_seconds=time.perf_counter() - t0)
 
 
 def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:

@@ -194,3 +194,20 @@ def test_a_stage_that_breaks_the_contract_is_refused_before_running(make_cfg):
                               "+stages.bad={target: 'pipeline.cache:StoreRef'}"))
     with pytest.raises(ConfigError, match="stages.gone.target: cannot import"):
         resolve_plan(make_cfg("model=slip", "grid=5", "+stages.gone={target: 'nope:Nope'}"))
+
+
+def test_a_transition_store_reports_its_own_time_not_the_shared_graphs():
+    """Reused: the time its planning took (the shared graph of other stores is not its time);
+    computed in a graph with others: that graph's time, and a why that says it is shared."""
+    from pipeline.cache import StoreRef
+    from pipeline.transition_store import TransitionPlan
+
+    ref = StoreRef("transition", "k", "/x")
+    reused = TransitionPlan(ref, None, (), 8, "complete store with this key", plan_seconds=0.2)
+    st = reused.status(377.0, n_computed=2)
+    assert (st.action, st.seconds, st.chunks_computed) == ("reused", 0.2, 0)
+    computed = TransitionPlan(ref, None, ((0,), (1,)), 8, "no store with this key", 0.1)
+    st = computed.status(30.0, n_computed=3)
+    assert st.action == "computed" and st.seconds == pytest.approx(30.1)
+    assert st.why.endswith("in one graph with 2 other stores, its time shared")
+    assert computed.status(30.0, n_computed=1).why == "no store with this key"
