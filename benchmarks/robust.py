@@ -2,7 +2,8 @@
 thresholds at 800 x 800 in <= 3 s), per model, two ways side by side in one run:
 
 * fixed points: each noise level its own greatest fixed point from Q_V, each threshold by
-  bisection over multiples of the spacing (SPEC §4's description; one fixed point a step);
+  bisection over multiples of the spacing (docs/method.md, 'Robustness margin and noise
+  threshold'; one fixed point a step);
 * margin: one robustness-margin fixed point per mode (:mod:`pipeline.stages.margin`), then
   every level in one pass and the threshold as its maximum (what the pipeline does).
 

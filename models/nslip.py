@@ -66,7 +66,7 @@ def liftoff(params: Params, points: np.ndarray, tol: float = 1e-10
 
 
 def published(params: Params) -> dict[str, float | bool]:
-    """The paper's values for NSLIP (Sec. IV-A): the noise above which Q_R is empty
+    """The paper's values for NSLIP (Sec. IV-B): the noise above which Q_R is empty
     (one-step robustness), and its comparison with SLIP."""
     return {"Q_R_empty_above_deg": 20.00, **spring_mass.PUBLISHED_PAIR}
 

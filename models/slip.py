@@ -65,7 +65,7 @@ def liftoff(params: Params, points: np.ndarray, tol: float = 1e-10
 
 
 def published(params: Params) -> dict[str, float | bool]:
-    """The paper's values for SLIP (Sec. IV-A): the noise above which Q_R is empty
+    """The paper's values for SLIP (Sec. IV-B): the noise above which Q_R is empty
     (one-step robustness), and its comparison with NSLIP."""
     return {"Q_R_empty_above_deg": 10.75, **spring_mass.PUBLISHED_PAIR}
 

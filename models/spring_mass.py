@@ -39,7 +39,7 @@ from models.base import FALL, INFEASIBLE, MAX_STEP_TIME, OK, REVERSAL
 
 VERSION = "2"  # bump whenever results change: part of every SLIP/NSLIP transition store's key
 
-#: the paper's comparison of SLIP and NSLIP on their 800 x 800 grids (Sec. IV-A)
+#: the paper's comparison of SLIP and NSLIP on their 800 x 800 grids (Fig. 4, Sec. III-C; Sec. IV-B)
 PUBLISHED_PAIR = {"S_V_equal": True, "Q_V_ratio_nslip_over_slip": 1.36,
                   "S_R_equal_below_deg": 5.0}
 

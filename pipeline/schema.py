@@ -89,7 +89,7 @@ class OperatingPointConfig:
 
 @dataclass
 class ResolutionConfig:
-    """Resolution study: the hypervolume |Q_V| / |Q| of every main model at these grids."""
+    """Resolution study: the hypervolume ``|Q_V| / |Q|`` of every main model at these grids."""
 
     grids: list[int] = field(default_factory=list)  # empty: no study
 

@@ -1,12 +1,12 @@
-"""Independent reference for the SLIP and NSLIP apex maps (SPEC 2.1, 2.2, 2.4).
+"""Independent reference for the SLIP and NSLIP apex maps (paper Appendix).
 
-Written from the SPEC alone, not from the kernel: stance is integrated per point with
+Written from the paper's Appendix alone, not from the kernel: stance is integrated per point with
 ``scipy.integrate.solve_ivp`` (DOP853, rtol = atol = 1e-12) and terminal event functions
 for liftoff, ground contact of the body and forward-velocity reversal; both flight phases
 are analytic. Slow (milliseconds per point) and meant for tests only.
 
 The model is chosen by its parameters: a params object with ``rest_angle_deg`` is NSLIP
-(knee spring, written in the SPEC's arccos form), otherwise SLIP (linear spring).
+(knee spring, written in the Appendix's arccos form), otherwise SLIP (linear spring).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class Leg:
 
 
 def leg(params) -> Leg:
-    """The leg law of SLIP or NSLIP, from the SPEC's formulas."""
+    """The leg law of SLIP or NSLIP, from the Appendix's formulas."""
     l0, k = params.rest_length, params.stiffness
     if not hasattr(params, "rest_angle_deg"):  # SLIP: F = k (l0 - l)
         return Leg(l0, lambda l: k * (l0 - l), lambda l: 0.5 * k * (l0 - l) ** 2)

@@ -1,6 +1,7 @@
-"""Bad input on the command line (SPEC §8 and what a user could mistype), case by case through
-``python -m pipeline``: each exits non-zero within 10 s with exactly one line on stderr,
-``error: ...`` naming the key and the reason, prints no traceback, and creates no store."""
+"""Bad input on the command line (docs/user-guide.md, 'What happens when things fail', and
+what a user could mistype), case by case through ``python -m pipeline``: each exits non-zero
+within 10 s with exactly one line on stderr, ``error: ...`` naming the key and the reason,
+prints no traceback, and creates no store."""
 
 from __future__ import annotations
 

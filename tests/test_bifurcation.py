@@ -1,4 +1,4 @@
-"""Bifurcation diagram (SPEC §4): fixed points, slopes and basins on toy maps with known
+"""Bifurcation diagram (paper §II-B, Fig. 2): fixed points, slopes and basins on toy maps with known
 answers, and properties on the real SLIP map checked against the model itself."""
 
 import dataclasses

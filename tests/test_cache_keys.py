@@ -1,4 +1,5 @@
-"""Cache keys (SPEC §5): a store's key is a hash of exactly what determines its content.
+"""Cache keys (docs/user-guide.md, 'Outputs'): a store's key is a hash of exactly what
+determines its content.
 
 Property tests: a parameter that affects a stage changes that stage's key and every key
 downstream of it, and no other; a setting that does not affect content (figure style, the
@@ -501,9 +502,9 @@ def noncontent_overrides(model: str, root: Path) -> st.SearchStrategy[dict[str, 
 def test_noncontent_settings_change_no_store_key(model, data, root, base, base_keys):
     """Chunking is not part of the key, by design: every point is simulated on its own from
     the same grid coordinates whatever the chunk, so the map's content does not depend on it
-    (SPEC §5: keyed by what determines the content "and nothing else"); a complete store is
-    reused whatever chunking it was written with, and an incomplete one with other chunking
-    is started over (pipeline/transition_store.py plan_transition_store)."""
+    (docs/user-guide.md, 'Outputs': keyed by exactly what determines the content); a
+    complete store is reused whatever chunking it was written with, and an incomplete one with
+    other chunking is started over (pipeline/transition_store.py plan_transition_store)."""
     drawn = data.draw(noncontent_overrides(model, root), label="overrides")
     new = keys_with(base[model], *(f"{k}={v}" for k, v in drawn.items()))
     old = base_keys[model]

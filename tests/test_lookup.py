@@ -1,4 +1,4 @@
-"""Conservative lookup (SPEC §3) on hand-built grids with known answers."""
+"""Conservative lookup (docs/method.md) on hand-built grids with known answers."""
 
 import numpy as np
 

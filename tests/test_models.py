@@ -1,10 +1,11 @@
 """SLIP and NSLIP apex maps against an independent reference and against exact physics.
 
-SPEC 2.1, 2.2, 2.4. ``tests.reference`` integrates each point with scipy (DOP853, 1e-12)
-and event functions; the kernels must reproduce it to 1e-8 in the next state and classify
-outcomes identically away from outcome boundaries. Further tests check what can be derived
-by hand: infeasibility, vertical bounces, symmetric fixed points, steep angles, scaling
-invariances, the leg laws, and properties of the batch interface.
+Paper Appendix; the targets: docs/interpretations.md, 'Accuracy of the transition maps'.
+``tests.reference`` integrates each point with scipy (DOP853, 1e-12) and event functions;
+the kernels must reproduce it to 1e-8 in the next state and classify outcomes identically
+away from outcome boundaries. Further tests check what can be derived by hand:
+infeasibility, vertical bounces, symmetric fixed points, steep angles, scaling invariances,
+the leg laws, and properties of the batch interface.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from tests.reference import (
 )
 
 MODELS = (slip, nslip)
-NEXT_STATE_TOL = 1e-8  # SPEC 2.4
-BOUNDARY_EPS = 1e-6  # SPEC 2.4: in s, and in radians of alpha
+NEXT_STATE_TOL = 1e-8  # docs/interpretations.md, 'Accuracy of the transition maps'
+BOUNDARY_EPS = 1e-6  # the same section: in s, and in radians of alpha
 
 
 def _ids(model):

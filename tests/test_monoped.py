@@ -127,8 +127,9 @@ def _grid_sample(n: int, seed: int) -> np.ndarray:
 
 
 def test_convergence_table():
-    """Next states at DT and 2 DT vs a reference at DT / 16 (SPEC §9: median <= 1e-8,
-    max <= 1e-5), the outcomes identical, and the error falling at the method's order."""
+    """Next states at DT and 2 DT vs a reference at DT / 16 (docs/interpretations.md,
+    'Accuracy of the transition maps': median <= 1e-8, max <= 1e-5), the outcomes identical,
+    and the error falling at the method's order."""
     pts = _grid_sample(600, 7)
     ref, c_ref = mp.step(P, pts, dt=mp.DT / 16)
     errs = {}

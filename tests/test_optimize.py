@@ -1,4 +1,4 @@
-"""The optimization (SPEC §9 PSO) as orchestrated: cached fitness, checkpoints, resume after
+"""The optimization (PSO, paper §V-C) as orchestrated: cached fitness, checkpoints, resume after
 SIGKILL, non-positive-definite K never simulated, the radial-stiffness control."""
 
 from __future__ import annotations

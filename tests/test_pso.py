@@ -1,4 +1,4 @@
-"""Constriction particle swarm (SPEC §9): update equations by hand, bests, stopping, resume."""
+"""Constriction particle swarm (paper §V-C): update equations by hand, bests, stopping, resume."""
 
 import json
 import math

@@ -1,5 +1,6 @@
-"""Robust sets and noise thresholds (SPEC §4): toy maps with known answers, a brute-force
-reference on random maps (1 and 2 action axes), and properties on real SLIP/NSLIP maps."""
+"""Robust sets and noise thresholds (paper §IV-A, Algorithm 2): toy maps with known answers,
+a brute-force reference on random maps (1 and 2 action axes), and properties on real
+SLIP/NSLIP maps."""
 
 from __future__ import annotations
 
@@ -66,7 +67,8 @@ def test_invariant_is_stricter_than_one_step():
 
 
 def brute_force(q_n, q_v, corners, n_state, widths, mode):
-    """Algorithm 2 in its SPEC §4 reading, with explicit loops (for small arrays only)."""
+    """Algorithm 2 in its two-mode reading (docs/method.md, 'Robust sets'), with explicit
+    loops (for small arrays only)."""
     shape = q_v.shape
     s_shape = shape[:n_state]
     a_shape = shape[n_state:]

@@ -1,4 +1,5 @@
-"""Viable sets (SPEC §4) on toy maps with known answers, and properties on real maps."""
+"""Viable sets (paper §III-C, Algorithm 1) on toy maps with known answers, and properties on
+real maps."""
 
 import numpy as np
 import pytest

@@ -1,6 +1,6 @@
 # @package _global_
 # python -m pipeline +experiment=optimize : PSO of the monoped's virtual leg compliance for
-# robustness (SPEC §9, paper Section V-C): fitness = Q_V hypervolume on the 20^4 grid, every
+# robustness (paper Section V-C): fitness = Q_V hypervolume on the 20^4 grid, every
 # evaluation a cached transition store, the swarm checkpointed after every iteration. Then the
 # baseline, the paper's optimum and ours side by side (fig:monokernel, resolution study), the
 # linear-spring control experiment and fig:pso.

@@ -2,7 +2,7 @@
 # python -m pipeline +experiment=paper : SLIP and NSLIP on the paper's 800 x 800 grid, side by
 # side (fig:rummelT with SLIP's Q_V, fig:robustNoiseLevels, fig:setsize), the NSLIP energy
 # sweep at eta = 7.5 deg (fig:stepdown), the SLIP bifurcation diagram, and a report beside the
-# published values (SPEC §7).
+# published values (paper §III-C, §IV-B, §IV-C).
 defaults:
   - /model@compare.models.slip: slip
   - /model@compare.models.nslip: nslip

@@ -84,7 +84,8 @@ def foot_position(params: Params, z) -> np.ndarray:
                              mechanics(params)))
 
 def stiffness_positive_definite(params: Params) -> bool:
-    """K = [[k11, kij], [kij, k22]] positive definite (SPEC §9: the PSO never simulates others)."""
+    """K = [[k11, kij], [kij, k22]] positive definite (paper §V-B: the PSO never simulates
+    others)."""
     _, k11, k22, kij = (float(v) for v in params.stiffness)
     return k11 > 0.0 and k11 * k22 - kij * kij > 0.0
 

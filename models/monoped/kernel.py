@@ -73,7 +73,7 @@ FOOT_TOLERANCE = 1e-9
 
 DT = 0.0175  #: default integration step [s] at tol = 1e-10 (step = DT (tol / 1e-10)^(1/8))
 
-_EOM_SHA256 = "0b72be4ce2b963365ae73c39584e54b35f2c0ea1dd3ca42b5dfd8e42bc18df50"
+_EOM_SHA256 = "7d103c1323081919d7f45b565d3af306495433a660ca20239eca1408e0a05e42"
 
 
 class Constants(NamedTuple):

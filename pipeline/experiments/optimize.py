@@ -1,4 +1,4 @@
-"""Design optimization for robustness (SPEC §9 PSO; paper Section V-C/D), orchestrated.
+"""Design optimization for robustness (PSO, paper Section V-C/D), orchestrated.
 
 Maximize the fitness h(k) = |Q_V(k)| / |Q| (the Q_V hypervolume on the ``pso.grid`` grid)
 over the box of a vector model parameter k (the monoped's [k_v, k11, k22, kij]) with the

@@ -18,8 +18,9 @@ from pipeline.viable_store import ViableStage
 
 def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
                      config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
-    """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (SPEC §9: the
-    conservative lookup converges from below as the grid is refined)."""
+    """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (paper §V-C: a
+    lower resolution is more conservative; the lookup converges from below as the grid is
+    refined)."""
     t0 = time.perf_counter()
     grids = sorted({g for _, g, _ in plan.resolution})
     table: dict[str, dict[int, float]] = {r.label: {} for r in results}

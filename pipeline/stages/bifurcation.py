@@ -1,4 +1,4 @@
-"""Bifurcation diagram of a 1-D apex map over its action (SPEC §4, paper Fig. bifurcation).
+"""Bifurcation diagram of a 1-D apex map over its action (paper §II-B, Fig. bifurcation).
 
 Fixed points (period 1). For each action column alpha, d(s) = P(s, alpha) - s on the grid
 brackets the fixed points s* (P(s*, alpha) = s*): a sign change of d between consecutive
@@ -34,7 +34,9 @@ from pipeline.stages.lookup import NODE_TOLERANCE
 
 Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
-MAX_RESIDUAL = 1e-9  #: a refined root must satisfy |P(s*) - s*| below this (SPEC §4)
+#: a refined root must satisfy |P(s*) - s*| below this (docs/interpretations.md, 'Fixed points
+#: of the bifurcation diagram')
+MAX_RESIDUAL = 1e-9
 SLOPE_STEP = 1e-5  #: h of the slope's difference quotients (in s)
 
 

@@ -1,5 +1,5 @@
-"""Comparison of models on the same grid (paper Section IV-A, SPEC §7): our numbers beside the
-published ones.
+"""Comparison of models on the same grid (paper Section IV-A; published values from §III-C,
+§IV-B, §IV-C): our numbers beside the published ones.
 
 Compared: the viability kernels S_V (equal as sets?), |Q_V| of each model and the ratio
 |Q_V(b)| / |Q_V(a)|, the noise thresholds per mode, and the noise levels below which the

@@ -1,4 +1,4 @@
-"""Model-comparison figures (SPEC §6): fig:robustNoiseLevels, fig:setsize, fig:stepdown.
+"""Model-comparison figures (paper Figs. 5-7): fig:robustNoiseLevels, fig:setsize, fig:stepdown.
 
 Pure functions: arrays (and report rows) in, a matplotlib Figure out; saving is the caller's
 business (:func:`pipeline.stages.figures.save`). Grids are drawn cell-centred on their nodes,

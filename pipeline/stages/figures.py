@@ -1,4 +1,4 @@
-"""Figures of the paper (SPEC §6), drawn from arrays; saving is the caller's business."""
+"""Figures of the paper (Figs. 3-4), drawn from arrays; saving is the caller's business."""
 
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """The Q-space grid: the product of ``linspace(lo, hi, n)`` over a model's axes, and its chunks.
 
-Axes are ordered state axes first, then action axes (SPEC §3). A chunk is a box of grid
-indices; chunks tile the grid and align with the Zarr chunks of every store.
+Axes are ordered state axes first, then action axes (docs/method.md, 'The state-action
+grid'). A chunk is a box of grid indices; chunks tile the grid and align with the Zarr chunks
+of every store.
 """
 
 from __future__ import annotations

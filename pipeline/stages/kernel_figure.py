@@ -1,4 +1,4 @@
-"""fig:monokernel (paper Fig. 9): viability kernels of a model with a 2-D state, one row per
+"""fig:monokernel (paper Fig. 10): viability kernels of a model with a 2-D state, one row per
 design.
 
 Left: the state grid (y, xdot) with intensity = |{a : (s, a) in Q_V}| / |A|, the fraction of

@@ -1,4 +1,5 @@
-"""Conservative membership of continuous next states in a state set on the grid (SPEC §3).
+"""Conservative membership of continuous next states in a state set on the grid (docs/method.md,
+'Conservative lookup').
 
 s' lies in S_X iff every corner of the grid cell containing s' is in S_X (2^d corners in
 d-D); a point on a grid node (within 1e-12 relative) needs that node only; a point outside

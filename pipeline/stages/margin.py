@@ -1,6 +1,6 @@
 """Robustness margin: the robust sets of every noise level at once, and the noise threshold.
 
-For noise boxes of m action nodes per side on every action axis (SPEC §4), the margin of a
+For noise boxes of m action nodes per side on every action axis (paper §IV-A), the margin of a
 state is K(s) = max{m : s in S_R(m)} (-1 off S_V). It is the greatest fixed point, from
 K = floor((n_a - 1) / 2) on S_V, of
 
@@ -15,8 +15,8 @@ below S_R(m); and max{m : s in S_R(m)} is a post-fixed point of the K operator, 
 below K*. Every update min(K, best(K)) keeps K above K* (best is monotone), in any order,
 which is what lets blocks update in place and between exchanges. Each level is then one pass,
 Q_R(m) = F_m(S_R(m)) (:func:`robust_from_margin`), and the noise threshold of a mode, the
-largest m with Q_R(m) non-empty, is max K* (the bisection SPEC §4 describes finds the same m
-with one fixed point per step).
+largest m with Q_R(m) non-empty, is max K* (a bisection over m, with one fixed point per step,
+finds the same m; docs/method.md, 'Robustness margin and noise threshold').
 
 One action axis (SLIP, NSLIP): a block holds only its Q_V pairs, row by row, with the pairs
 that look up each state (a counting sort), and finds its rows' K level by level, m = 0, 1,

@@ -1,4 +1,4 @@
-"""Particle swarm optimisation with Clerc's constriction (SPEC §9), as a pure ask/tell algorithm.
+"""Particle swarm optimisation with Clerc's constriction (paper §V-C), as a pure ask/tell algorithm.
 
 The fitness f is MAXIMISED (in the pipeline it is a hypervolume in [0, 1]). With P particles
 at positions x_i in the box [lo, hi] (d-D), personal bests p_i and the global best g, one

@@ -1,4 +1,4 @@
-"""fig:pso: the course of the particle swarm (SPEC §9).
+"""fig:pso: the course of the particle swarm (paper §V-C).
 
 Left: the best fitness so far and the mean of the particles' current fitness per iteration,
 beside the fitness of reference designs on the same grid. Middle: the variance of the

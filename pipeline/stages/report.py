@@ -1,4 +1,5 @@
-"""The run's report: counts and measures of the sets (SPEC §4-5), as JSON and Markdown."""
+"""The run's report: counts and measures of the sets (paper §III-IV; docs/method.md), as JSON and
+Markdown."""
 
 from __future__ import annotations
 
@@ -152,7 +153,7 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
         lines += diagnostics_markdown(report["diagnostics"])
     lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
-    lines += ["", "## Published values (SPEC §7)", ""] + [
+    lines += ["", "## Published values (paper §III-C, §IV-B, §IV-C, §V-D)", ""] + [
         f"* {k}: {v}" for k, v in report["paper"]["published"].items()]
     return "\n".join(lines) + "\n"
 

@@ -1,4 +1,4 @@
-"""Robust sets under bounded action noise (paper Algorithm 2, SPEC §4), one noise box at a time.
+"""Robust sets under bounded action noise (paper §IV-A, Algorithm 2), one noise box at a time.
 
 Noise is a box H = prod_j [-eta_j, eta_j] over the action axes. On the grid, the noisy actions
 of (s, a) are the action nodes within the box, k_j = floor(eta_j / da_j + 1e-9) nodes to

@@ -1,4 +1,4 @@
-"""Viable sets (paper Algorithm 1, SPEC §4) as a greatest fixed point on the grid.
+"""Viable sets (paper §III-C, Algorithm 1) as a greatest fixed point on the grid.
 
 Q_N = {(s, a): outcome ok}; Q_V is the largest subset of Q_N whose successors all lie in
 S_V = proj(Q_V) (conservative lookup). Iterate from Q_V = Q_N:
