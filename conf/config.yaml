@@ -25,6 +25,9 @@ hydra:
     dir: outputs/runs/${model.name}/grid${grid}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${model.name}_grid${grid}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}  # its swept values, e.g. 0_grid=10
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [store.root, cluster.address, hydra.run.dir, hydra.sweep.dir]

@@ -192,3 +192,12 @@ def test_help_lists_every_group_option_and_key_and_verify(tmp_path):
                 "cluster.dashboard_address = '127.0.0.1:0'", "pso.max_iter = 30",
                 "figures.max_pixels = 1000", "model=monoped: model.{gravity,"):
         assert key in out, key
+
+
+@pytest.mark.parametrize("experiment", ["paper", "monoped_paper", "optimize"])
+def test_an_experiment_runs_in_a_directory_of_its_own_name(tmp_path, experiment):
+    """+experiment=paper used to land in runs/nslip/..., monoped_paper and optimize both in
+    runs/monoped/grid20/..."""
+    r = run_cli(f"+experiment={experiment}", "--cfg", "hydra", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"dir: outputs/runs/{experiment}/grid" in r.stdout

@@ -25,3 +25,7 @@ switches:
     pd_flight_control: {model: {flight_control: pd}}
     split_10x10x40x40: {grid_split: {y: 10, xdot: 10, alpha: 40, lambda: 40}}
     earlier_reading: {model: {contact: bilateral_until_bottom, flight_control: pd}}
+
+hydra:  # its own run directory (not the main model's)
+  run:
+    dir: outputs/runs/monoped_paper/grid${grid}/${now:%Y-%m-%d_%H-%M-%S}

@@ -12,3 +12,7 @@ pso:
   enabled: true
 resolution:
   grids: [8, 12, 16, 20]
+
+hydra:  # its own run directory (not the main model's)
+  run:
+    dir: outputs/runs/optimize/grid${grid}/${now:%Y-%m-%d_%H-%M-%S}

@@ -11,3 +11,7 @@ defaults:
 grid: 800
 sweep:
   enabled: true
+
+hydra:  # its own run directory (not the main model's)
+  run:
+    dir: outputs/runs/paper/grid${grid}/${now:%Y-%m-%d_%H-%M-%S}
