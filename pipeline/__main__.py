@@ -262,6 +262,9 @@ def help_text() -> str:
 
 
 def cli() -> None:
+    from pipeline.model_registry import add_model_dirs, search_path_dirs
+
+    add_model_dirs(search_path_dirs(sys.argv[1:]))  # a model's module beside its YAML
     refused = refuse_credentials(sys.argv[1:]) or refuse_null_groups(sys.argv[1:])
     if refused is None and {"-m", "--multirun"} & set(sys.argv[1:]):
         refused = check_multirun(sys.argv[1:])

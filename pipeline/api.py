@@ -222,7 +222,8 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
     ``client``: a Dask ``Client`` or scheduler address (default: embedded threads, see the
     module docstring); ``out_dir``: where report.json, report.md and the figures go (default
     ``outputs/api/<model>/<time>``); ``config_dirs``: directories added to Hydra's search
-    path, holding ``model/<name>.yaml`` of your own models (or stage configs)."""
+    path, holding ``model/<name>.yaml`` of your own models (or stage configs); modules in
+    them are importable (here and in the workers this call starts)."""
     from hydra import compose, initialize_config_dir
 
     from pipeline.cache import probe_writable
@@ -238,8 +239,11 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
     if store_root is not None:
         args.append(f"store.root={os.fspath(store_root)}")
     if config_dirs:
-        dirs = ",".join(f"file://{Path(d).resolve()}" for d in config_dirs)
-        args.append(f"hydra.searchpath=[{dirs}]")
+        from pipeline.model_registry import add_model_dirs
+
+        resolved = [str(Path(d).resolve()) for d in config_dirs]
+        add_model_dirs(resolved)  # a model's module may sit beside its YAML
+        args.append(f"hydra.searchpath=[{','.join(f'file://{d}' for d in resolved)}]")
     if isinstance(client, str):
         args.append(f"cluster.address={client}")
         client = None

@@ -16,6 +16,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import Axis, Model, ModelContractError
@@ -54,6 +55,34 @@ def checked_model(name: str, module: str | None) -> Model:
         raise ConfigError(f"model.module: cannot import '{module}' ({exc})") from None
     except ModelContractError as exc:
         raise ConfigError(f"model: {exc}") from None
+
+
+def checked_step(model: Model, params: Any, axes: tuple[Axis, ...], tol: float,
+                 module: str) -> None:
+    """A model of one's own keeps the kernel contract on two points (every axis at its lo,
+    then at its hi): next_state (2, n_state) float, outcome (2,) integer codes it declares.
+    Otherwise its first chunk would fail on a worker, as a traceback."""
+    points = np.array([[a.lo * a.si_scale for a in axes], [a.hi * a.si_scale for a in axes]])
+    n_state = sum(a.role == "state" for a in axes)
+    where = f"model.module: {module}.step(params, points of shape {points.shape}, tol)"
+    try:
+        out = model.step(params, points, tol)
+    except Exception as exc:
+        raise ConfigError(f"{where} raised {type(exc).__name__}: {exc}".splitlines()[0]
+                          ) from None
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ConfigError(f"{where} must return (next_state, outcome), got {type(out).__name__}")
+    next_state, outcome = np.asarray(out[0]), np.asarray(out[1])
+    if next_state.shape != (2, n_state) or next_state.dtype.kind != "f":
+        raise ConfigError(f"{where}: next_state must be float of shape (2, {n_state}), got "
+                          f"{next_state.dtype} {next_state.shape}")
+    if outcome.shape != (2,) or outcome.dtype.kind not in "iu":
+        raise ConfigError(f"{where}: outcome must be integer of shape (2,), got "
+                          f"{outcome.dtype} {outcome.shape}")
+    unknown = sorted(set(outcome.tolist()) - set(model.outcome_names))
+    if unknown:
+        raise ConfigError(f"{where}: outcome codes {unknown} are not in the model's "
+                          f"outcome_names {dict(model.outcome_names)}")
 
 
 def typed_model(cfg: DictConfig, model: Model) -> DictConfig:

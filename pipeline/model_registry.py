@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import functools
 import importlib
+import os
+import re
+import sys
 
 from models.base import Model, ModelContractError, check_model
 from pipeline.config_dir import config_dir
@@ -24,6 +27,10 @@ def load(name: str, module: str | None = None) -> Model:
     """The checked model ``name`` of module ``module`` (default: the built-in ``models.<name>``)."""
     path = module or f"models.{name}"
     found = importlib.import_module(path)
+    if getattr(found, "__file__", None) is None and not hasattr(found, "MODEL"):
+        raise ModuleNotFoundError(  # a directory of that name in the working directory
+            f"'{path}' is a directory here (a namespace package: {list(found.__path__)}), not "
+            "your module: put the directory holding the module on the Python path")
     model = check_model(getattr(found, "MODEL", None), f"{path}.MODEL")
     if model.name != name:
         raise ModelContractError(f"{path}.MODEL: name is {model.name!r}, not {name!r}")
@@ -33,3 +40,24 @@ def load(name: str, module: str | None = None) -> Model:
 def discover() -> dict[str, Model]:
     """Every model with a config under ``conf/model``, by name."""
     return {path.stem: load(path.stem) for path in sorted(MODEL_CONFIGS.glob("*.yaml"))}
+
+
+def add_model_dirs(dirs: list[str]) -> None:
+    """Make modules in ``dirs`` (the directories of Hydra's search path, holding one's own
+    ``model/<name>.yaml``) importable, here and in every worker process the run starts
+    (through ``PYTHONPATH``): a model's module may sit beside its config."""
+    for d in reversed(dirs):
+        if d not in sys.path:
+            sys.path.insert(0, d)
+    known = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    os.environ["PYTHONPATH"] = os.pathsep.join([*(d for d in dirs if d not in known), *known])
+
+
+SEARCHPATH = re.compile(r"file://([^,\]\s'\"]+)")
+
+
+def search_path_dirs(args: list[str]) -> list[str]:
+    """The local directories a command line adds to Hydra's search path
+    (``hydra.searchpath=[file://DIR,...]``), absolute."""
+    return [os.path.abspath(m) for a in args if a.lstrip("+~").startswith("hydra.searchpath=")
+            for m in SEARCHPATH.findall(a)]

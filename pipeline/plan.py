@@ -108,8 +108,10 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     axes = checks.checked_axes(cfg, model)
     context = RunContext(checks.store_root(cfg.store.root), checks.checked_cluster(cfg),
                          checks.checked_figures(cfg), bool(cfg.force), cfg.progress)
-    return RunSpec(name, checks.checked_params(cfg, model), axes,
-                   checks.checked_transition(cfg), checks.checked_robust(cfg, list(axes)),
+    params, transition = checks.checked_params(cfg, model), checks.checked_transition(cfg)
+    if module is not None:  # a model of one's own: its kernel tried once, before any store
+        checks.checked_step(model, params, axes, transition.tol, module)
+    return RunSpec(name, params, axes, transition, checks.checked_robust(cfg, list(axes)),
                    checks.checked_operating_point(cfg, list(axes)), checks.checked_blocks(cfg),
                    module, context)
 

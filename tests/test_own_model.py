@@ -140,3 +140,62 @@ def test_own_model_from_the_python_api(own, tmp_path):
     assert np.array_equal(t.outcome.values == 0, ok)
     assert np.allclose(t.next_state.values[..., 0][ok], want[ok])
     assert res.counts["Q"] == 121 and int(res.viable.Q_V.sum()) == res.counts["Q_V"]
+
+
+def test_a_module_beside_its_yaml_needs_no_pythonpath(tmp_path):
+    """``DIR/hop_beside.py`` and ``DIR/model/hop.yaml``: the search path makes the module
+    importable for the driver and the embedded cluster's worker processes, from any working
+    directory, with no PYTHONPATH."""
+    home = tmp_path / "mine"
+    (home / "model").mkdir(parents=True)
+    (home / "hop_beside.py").write_text(textwrap.dedent(MODULE))
+    (home / "model" / "hop.yaml").write_text(YAML.format(module="hop_beside"))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "cli"
+    proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=hop", "grid=11",
+                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={out}",
+                   "cluster.n_workers=1", "robust.eta_deg=[0.0]", cwd=elsewhere)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((out / "report.json").read_text())["counts"]["Q_V"] == 91
+
+
+def test_a_directory_named_like_the_module_is_named_as_such(own, tmp_path, monkeypatch):
+    """Run from the parent of a folder called like the module, Python imports the folder
+    (a namespace package): the error says so instead of 'MODEL must be a Model (got None)'."""
+    (tmp_path / "ghost_model").mkdir()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ConfigError, match=r"'ghost_model' is a directory here"):
+        resolve(compose_own(own, tmp_path, "grid=5", "model.module=ghost_model"))
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ("return np.zeros(len(points)), np.zeros(len(points), np.int8)",
+     r"next_state must be float of shape \(2, 1\), got float64 \(2,\)"),
+    ("return np.zeros((len(points), 1)), np.zeros(len(points))",
+     r"outcome must be integer of shape \(2,\), got float64"),
+    ("return np.zeros((len(points), 1)), np.full(len(points), 9, np.int8)",
+     r"outcome codes \[9\] are not in the model's outcome_names"),
+    ("raise RuntimeError('boom')", r"raised RuntimeError: boom"),
+])
+def test_a_kernel_that_breaks_its_contract_fails_before_any_store(own, tmp_path, body,
+                                                                   message):
+    """The kernel of one's own model is tried on two points at startup: a wrong shape, dtype
+    or code is one line naming it (it was a worker traceback after the store's template)."""
+    source = textwrap.dedent(MODULE).replace(
+        "def step(params, points, tol):\n",
+        f"def step(params, points, tol):\n    {body}\n", 1)
+    name = f"toy_hop_badstep_{abs(hash(body))}"  # a fresh module per case (import cache)
+    (own / f"{name}.py").write_text(source)
+    with pytest.raises(ConfigError, match=message):
+        resolve(compose_own(own, tmp_path, "grid=5", f"model.module={name}"))
+    assert not (tmp_path / "cache").exists()
+
+
+def test_a_model_without_published_values_has_no_empty_section(own, tmp_path):
+    from pipeline.run import run
+
+    run(compose_own(own, tmp_path, "grid=5", "figures.dpi=20"), out_dir=tmp_path / "out")
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "Published values" not in text and "## Stores" in text

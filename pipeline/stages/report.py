@@ -153,8 +153,10 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
         lines += diagnostics_markdown(report["diagnostics"])
     lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
-    lines += ["", "## Published values (paper §III-C, §IV-B, §IV-C, §V-D)", ""] + [
-        f"* {k}: {v}" for k, v in report["paper"]["published"].items()]
+    published = report["paper"]["published"]
+    if published:  # a model of one's own has none: no empty section
+        lines += ["", "## Published values (paper §III-C, §IV-B, §IV-C, §V-D)", ""] + [
+            f"* {k}: {v}" for k, v in published.items()]
     return "\n".join(lines) + "\n"
 
 
