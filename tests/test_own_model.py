@@ -198,4 +198,4 @@ def test_a_model_without_published_values_has_no_empty_section(own, tmp_path):
 
     run(compose_own(own, tmp_path, "grid=5", "figures.dpi=20"), out_dir=tmp_path / "out")
     text = (tmp_path / "out" / "report.md").read_text()
-    assert "Published values" not in text and "## Stores" in text
+    assert "Beside the paper" not in text and "## Stores" in text

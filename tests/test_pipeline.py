@@ -430,3 +430,19 @@ def test_single_monoped_run_reports_its_operating_point(make_cfg, tmp_path):
     assert rep["paper"]["published"]["hypervolume"] == 0.08  # the paper's baseline design
     assert rep["operating_point"]["fixed_action_units"] == ["deg", "1"]
     assert (tmp_path / "run" / "fig_monokernel.png").exists()
+
+
+def test_report_md_holds_every_number_of_report_json(slip_run):
+    """report.md is complete: every robust level (requested and applied noise, both set
+    sizes), each mode's threshold, the bifurcation, and each published value beside ours."""
+    _, rep, tmp = slip_run
+    text = (tmp / "run" / "report.md").read_text()
+    for row in rep["robust"]:
+        assert (f"| {row['mode']} | {row['eta_deg']:g} deg | {row['eta_grid_deg']:.2f} deg | "
+                f"{row['Q_R']} | {row['Q_R/Q']:.4f} | {row['S_R']} | ") in text
+    for mode, th in rep["threshold_deg"].items():
+        assert f"* {mode}: {th['last_nonempty']:.2f} deg" in text
+    assert f"{rep['bifurcation']['fixed_points']} fixed points" in text
+    ours = rep["paper"]["ours"]["Q_R_empty_above_deg"]
+    assert f"| Q_R_empty_above_deg | 10.75 | {ours:.4g} |" in text
+    assert "None" not in text and "{" not in text

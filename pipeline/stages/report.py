@@ -152,12 +152,78 @@ def markdown(report: dict[str, Any]) -> str:
     if report.get("diagnostics"):
         lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
         lines += diagnostics_markdown(report["diagnostics"])
+    lines += robust_markdown(report)
+    if report.get("bifurcation"):
+        b = report["bifurcation"]
+        lo, hi = b["stable_alpha_range_deg"] or (None, None)
+        lines += ["", "## Bifurcation (paper Fig. 2)", "",
+                  f"{b['fixed_points']} fixed points, {b['stable_fixed_points']} stable"
+                  + (f", stable for alpha in [{lo:.1f}, {hi:.1f}] deg" if lo is not None
+                     else "") + f"; largest residual |P(s*) - s*| {b['max_residual']:.1e}"]
+    lines += beside_the_paper_markdown(report["paper"])
     lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
-    published = report["paper"]["published"]
-    if published:  # a model of one's own has none: no empty section
-        lines += ["", "## Published values (paper §III-C, §IV-B, §IV-C, §V-D)", ""] + [
-            f"* {k}: {v}" for k, v in published.items()]
     return "\n".join(lines) + "\n"
+
+
+def robust_markdown(report: dict[str, Any]) -> list[str]:
+    """The robust sets per mode and noise level (requested and applied on the grid) and each
+    mode's noise threshold."""
+    rows = report.get("robust") or []
+    if not rows:
+        return []
+    lines = ["", "## Robust sets (paper §IV-A; the noise applied is a whole number of action "
+             "nodes per side)", "", "| mode | noise requested | noise applied | Q_R | Q_R/Q | "
+             "S_R | S_R/S |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        if "eta_deg" in r:
+            asked, applied = f"{r['eta_deg']:g} deg", f"{r['eta_grid_deg']:.2f} deg"
+        else:
+            asked = " x ".join(f"{e:g} {_unit(u)}".strip()
+                               for e, u in zip(r["eta"], r["eta_units"], strict=True))
+            applied = " x ".join(f"{w} nodes" for w in r["half_widths"])
+        lines.append(f"| {r['mode']} | {asked} | {applied} | {r['Q_R']} | {r['Q_R/Q']:.4f} | "
+                     f"{r['S_R']} | {r['S_R/S']:.4f} |")
+    th = {m: t for m, t in (report.get("threshold_deg") or {}).items() if t}
+    if th:
+        lines += ["", "Noise thresholds (from the robustness margin: the largest noise with "
+                  "S_R non-empty; the next grid level is empty):", ""]
+        for mode, t in th.items():
+            unit = _unit(t.get("unit", ""))
+            lines.append(f"* {mode}: {t['last_nonempty']:.2f} {unit} "
+                         f"({t['last_nonempty_nodes']} nodes of {t['spacing']:.3g} {unit}); "
+                         f"empty from {t['first_empty']:.2f} {unit}")
+    return lines
+
+
+def _unit(unit: str) -> str:
+    """A unit for print: dimensionless ("1") prints as nothing."""
+    return "" if unit in ("1", "") else unit
+
+
+def beside_the_paper_markdown(paper: dict[str, Any]) -> list[str]:
+    """Each published value beside ours (or what is needed to compute ours), and where the
+    differences are discussed."""
+    published, ours = paper.get("published") or {}, paper.get("ours") or {}
+    if not published:  # a model of one's own has none: no empty section
+        return []
+    lines = ["", "## Beside the paper (paper §III-C, §IV-B, §IV-C, §V-D)", "",
+             "| measure | paper | ours |", "| --- | ---: | ---: |"]
+    for key, value in published.items():
+        got = ours.get(key)
+        shown = (_fmt(got) if got is not None else
+                 "needs both models: `+experiment=paper`")
+        lines.append(f"| {key} | {_fmt(value)} | {shown} |")
+    lines += ["", "Thresholds are resolved to the grid's action spacing (a finer grid moves "
+              "them); REPRODUCTION.md says what each difference from the paper means."]
+    return lines
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
 
 
 def comparison_markdown(rep: dict[str, Any]) -> str:
