@@ -271,7 +271,9 @@ def test_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     assert cmp_["threshold_deg"]["one_step"]["slip"] == slip["threshold_deg"]["one_step"][
         "last_nonempty"]
     assert rep["paper"]["published"]["threshold_deg"] == {"slip": 10.75, "nslip": 20.0}
-    assert "| quantity | paper | ours |" in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "| quantity | paper | ours |" in text and "REPRODUCTION.md" in text
+    assert "Grids: slip: " in text and "{" not in text and "up to None" not in text
     # the sweep: one level per energy, sorted, and the nominal energy is the main NSLIP store
     levels = rep["sweep"]["levels"]
     assert [lv["energy_J"] for lv in levels] == [1860.0, 2500.0, 4000.0]

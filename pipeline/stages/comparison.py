@@ -77,10 +77,12 @@ def markdown_table(ours: dict[str, Any], models: list[str], published: dict[str,
         rows.append((f"Q_R empty above, {m} (invariant) [deg]", "n/a",
                      _deg(th["invariant"][m])))
     sr = ours["S_R_equal_below_deg"]["one_step"]
-    diff = ", ".join(f"{eta:g}: {100 * f:.1f}%" for eta, f in sr["differing_fraction"].items())
+    diff = ", ".join(f"{float(eta):g}: {100 * f:.1f}%"  # float: JSON keys are strings
+                     for eta, f in sr["differing_fraction"].items())
     rows.append(("S_R equal for both below [deg] (one_step)",
                  _paper(published["S_R_equal_below_deg"]),
-                 f"equal up to {sr['equal_up_to']}; states differing per eta: {diff}"))
+                 (f"equal up to {sr['equal_up_to']:g} deg" if sr["equal_up_to"] is not None
+                  else "differ at every level") + f"; states differing per eta: {diff}"))
     lines = ["| quantity | paper | ours |", "| --- | --- | --- |"]
     lines += [f"| {q} | {p} | {o} |" for q, p, o in rows]
     return "\n".join(lines) + "\n"

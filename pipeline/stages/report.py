@@ -230,7 +230,9 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
     """The comparison report: the table beside the paper, then each model's summary."""
     models = rep["models"]
     grids = {m: rep["reports"][m]["grid"] for m in models}
-    lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {grids}", "",
+    shown = "; ".join(f"{m}: " + " x ".join(f"{n} {axis}" for axis, n in g.items())
+                      for m, g in grids.items())
+    lines = [f"# Comparison: {' vs '.join(models)}", "", f"Grids: {shown}", "",
              "## Beside the published values", ""]
     if all(len(g) == 2 for g in grids.values()):
         lines.append(comparison.markdown_table(rep["comparison"], models,
@@ -246,6 +248,8 @@ def comparison_markdown(rep: dict[str, Any]) -> str:
     demands = demands_markdown({m: rep["reports"][m] for m in models})
     if demands:
         lines += ["", demands]
+    lines += ["", "What each difference from the paper means (grid resolution, the two readings "
+              "of the robust sets, modelling choices): REPRODUCTION.md."]
     for m in models:
         lines += ["", f"## {m}", "", f"See `{m}/report.md`."]
     return "\n".join(lines) + "\n"
