@@ -188,10 +188,16 @@ def robust_markdown(report: dict[str, Any]) -> list[str]:
         lines += ["", "Noise thresholds (from the robustness margin: the largest noise with "
                   "S_R non-empty; the next grid level is empty):", ""]
         for mode, t in th.items():
-            unit = _unit(t.get("unit", ""))
-            lines.append(f"* {mode}: {t['last_nonempty']:.2f} {unit} "
-                         f"({t['last_nonempty_nodes']} nodes of {t['spacing']:.3g} {unit}); "
-                         f"empty from {t['first_empty']:.2f} {unit}")
+            unit = _unit(t.get("unit") or "")
+            if t.get("last_nonempty") is not None:  # one action axis: in its unit
+                lines.append(f"* {mode}: {t['last_nonempty']:.2f} {unit} "
+                             f"({t['last_nonempty_nodes']} nodes of {t['spacing']:.3g} {unit})"
+                             f"; empty from {t['first_empty']:.2f} {unit}")
+            else:  # a box over several action axes: per axis
+                per_axis = t.get("last_nonempty_per_axis") or {}
+                box = ", ".join(f"{a} {_fmt(v)}" for a, v in per_axis.items()) or "none"
+                lines.append(f"* {mode}: largest even box with S_R non-empty: {box} "
+                             f"({_fmt(t.get('last_nonempty_nodes'))} nodes per side)")
     return lines
 
 
