@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import figure_cache
+from pipeline import cache, figure_cache
 from pipeline.analysis import ModelResult, figure_grid
 from pipeline.derived import Status
 from pipeline.map_blocks import read_decimated
@@ -137,9 +137,18 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}
+    thresholds = {r.label: r.robust.thresholds for r in results}
+
+    def margins() -> dict[str, dict[str, tuple[Any, float]]]:
+        return {label: {mode: (cache.open_group(t["store"])["margin"][...], t["spacing"])
+                        for mode, t in by_mode.items() if t and "store" in t}
+                for label, by_mode in thresholds.items()}
+
+    inputs = {m: {"rows": rows[m], "margins": {mode: t.get("store") for mode, t in
+                                               thresholds[m].items() if t}} for m in models}
     drawn.append(figure_cache.cached_figure(
-        spec.context, out, "fig:setsize", {m: rows[m] for m in models},
-        lambda: comparison_figures.setsize_figure(rows, colors)))
+        spec.context, out, "fig:setsize", inputs,
+        lambda: comparison_figures.setsize_figure(rows, colors, margins())))
     return drawn
 
 

@@ -111,31 +111,53 @@ def report_rows() -> dict[str, list[dict]]:
     return rows
 
 
-def test_setsize_lines_carry_the_report_rows():
+def test_setsize_curve_from_the_margin_is_exact_at_every_level():
+    """K(s) = [-1, 0, 2, 2, 5]: S_R at m nodes = {K >= m}: 4, 3, 3, 1, 1, 1, then empty at 6."""
+    from pipeline.stages.comparison_figures import setsize_curve
+
+    x, y = setsize_curve(np.array([-1, 0, 2, 2, 5]), 2.5)
+    np.testing.assert_allclose(x, 2.5 * np.arange(7))
+    np.testing.assert_allclose(y, np.array([4, 3, 3, 1, 1, 1, 0]) / 5)
+    x, y = setsize_curve(np.array([-1, -1]), 1.0)  # nothing viable: empty from level 0
+    np.testing.assert_allclose(y, [0.0])
+
+
+def test_setsize_draws_s_r_from_the_margin_and_q_r_where_it_is_known():
+    """The S_R panel: the margin's exact step curve per model and mode, reaching 0 at the
+    first empty level, with the threshold marked; the Q_R panel: each computed level over the
+    noise interval it holds for; one colour per model, one line style per mode."""
     rows = report_rows()
-    fig = setsize_figure(rows)
-    assert len(fig.axes) == 2
+    spacing = 2.5
+    margins = {m: {mode: (np.array([-1, 0, 1, 2, 4 if mode == "one_step" else 2]), spacing)
+                   for mode in ("one_step", "invariant")} for m in rows}
+    fig = setsize_figure(rows, margins=margins)
     ax_s, ax_q = fig.axes
     assert "S_R" in ax_s.get_ylabel() and "Q_R" in ax_q.get_ylabel()
-    assert "[deg]" in ax_s.get_xlabel()
-    for ax, key in ((ax_s, "S_R/S"), (ax_q, "Q_R/Q")):
-        lines = {line.get_label(): line for line in ax.get_lines()}
-        assert set(lines) == {"SLIP, one_step", "SLIP, invariant", "NSLIP, one_step",
-                              "NSLIP, invariant"}
-        for model in ("slip", "nslip"):
-            for mode, style in (("one_step", "-"), ("invariant", "--")):
-                line = lines[f"{model.upper()}, {mode}"]
-                sel = sorted((r for r in rows[model] if r["mode"] == mode),
-                             key=lambda r: r["eta_deg"])
-                np.testing.assert_allclose(line.get_xdata(), [r["eta_deg"] for r in sel])
-                np.testing.assert_allclose(line.get_ydata(), [r[key] for r in sel])
-                assert line.get_linestyle() == style
-                assert line.get_marker() == "o"
-        colors = {lines["SLIP, one_step"].get_color(), lines["NSLIP, one_step"].get_color()}
-        assert len(colors) == 2
-        assert lines["SLIP, one_step"].get_color() == lines["SLIP, invariant"].get_color()
-        assert ax.get_ylim()[0] == 0
-    assert len(fig.legends) == 1
+    assert "applied" in ax_s.get_xlabel() and "[deg]" in ax_s.get_xlabel()
+    lines = {line.get_label(): line for line in ax_s.get_lines()
+             if not line.get_label().startswith("_")}
+    assert set(lines) == {"SLIP, one_step", "SLIP, invariant", "NSLIP, one_step",
+                          "NSLIP, invariant"}
+    for label, line in lines.items():
+        mode = label.split(", ")[1]
+        k = margins["slip"][mode][0]
+        top = k.max()
+        assert line.get_ydata()[-1] == 0 and line.get_ydata()[-2] == 0  # empty at top + 1
+        np.testing.assert_allclose(line.get_xdata()[:top + 2], spacing * np.arange(top + 2))
+        np.testing.assert_allclose(line.get_ydata()[:top + 2],
+                                   [(k >= m).mean() for m in range(top + 2)])
+        assert line.get_linestyle() == ("-" if mode == "one_step" else "--")
+    marked = sorted({round(ln.get_xdata()[0], 6) for ln in ax_s.get_lines()
+                     if ln.get_label().startswith("_") and len(ln.get_xdata()) == 2
+                     and ln.get_xdata()[0] == ln.get_xdata()[1]})
+    assert marked == [2 * spacing, 4 * spacing]  # the thresholds: max K of each mode
+    assert lines["SLIP, one_step"].get_color() != lines["NSLIP, one_step"].get_color()
+    # Q_R: a marker at every computed level's applied noise
+    points = [ln for ln in ax_q.get_lines() if ln.get_marker() == "o"]
+    got = sorted(round(x, 6) for ln in points for x in ln.get_xdata())
+    want = sorted(round(r["eta_grid_deg"], 6) for m in rows for r in rows[m])
+    assert got == want
+    assert ax_s.get_ylim()[0] == 0 and len(fig.legends) == 1
 
 
 def test_cell_edges_are_halfway_between_unequal_levels():

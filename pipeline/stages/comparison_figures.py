@@ -188,27 +188,59 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
     return fig
 
 
-def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None] | None = None
+def setsize_curve(margin: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """|S_R| / |S| at every noise level of the grid, from the robustness margin K(s): S_R at
+    m nodes per side is {s : K(s) >= m}, so the curve is exact at every level m * spacing,
+    m = 0 .. max K + 1 (the first empty level), constant between levels."""
+    top = int(margin.max()) if margin.size and margin.max() >= 0 else -1
+    levels = np.arange(top + 2)
+    sizes = np.array([(margin >= m).sum() for m in levels]) / margin.size
+    return levels * spacing, sizes
+
+
+def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None] | None = None,
+                   margins: Mapping[str, Mapping[str, tuple[np.ndarray, float]]] | None = None
                    ) -> Figure:
-    """fig:setsize: |S_R|/|S| and |Q_R|/|Q| against eta; colour = model, line style = mode."""
+    """fig:setsize: |S_R|/|S| and |Q_R|/|Q| against the applied noise eta; colour = model,
+    line style = mode. |S_R| is the exact step curve from the margin (``margins``: model ->
+    mode -> (K(s), node spacing in deg)) with the threshold marked; |Q_R| is known at the
+    computed levels only, each drawn over the interval of noise it holds for (the applied
+    noise is a whole number of nodes: constant up to the next node)."""
     fig, (ax_s, ax_q) = plt.subplots(1, 2, figsize=(9.0, 3.9), sharex=True,
                                      constrained_layout=True)
     for i, (model, model_rows) in enumerate(rows.items()):
         color = model_color(model, i, colors)
         modes = list(dict.fromkeys(r["mode"] for r in model_rows))
         for mode in modes:
-            sel = sorted((r for r in model_rows if r["mode"] == mode),
-                         key=lambda r: r["eta_deg"])
-            eta = [r["eta_deg"] for r in sel]
+            sel = sorted((r for r in model_rows if r["mode"] == mode and "eta_grid_deg" in r),
+                         key=lambda r: r["eta_grid_deg"])
             label = f"{model_name(model)}, {mode}"
             style = MODE_STYLES.get(mode, ":")
-            for ax, key in ((ax_s, "S_R/S"), (ax_q, "Q_R/Q")):
-                ax.plot(eta, [r[key] for r in sel], linestyle=style, marker="o", markersize=4.5,
-                        color=color, label=label, zorder=3 if mode == "one_step" else 4,
-                        markerfacecolor=color if mode == "one_step" else "white")
+            face = color if mode == "one_step" else "white"
+            order = 3 if mode == "one_step" else 4
+            margin = (margins or {}).get(model, {}).get(mode)
+            if margin is not None:
+                x, y = setsize_curve(*margin)
+                ax_s.step(np.append(x, x[-1] + margin[1]), np.append(y, 0.0), where="post",
+                          linestyle=style, color=color, label=label, zorder=order)
+                ax_s.axvline(x[-2] if len(x) > 1 else 0.0, color=color, linestyle=style,
+                             linewidth=0.7, alpha=0.6)
+                ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel], "o",
+                          markersize=4, color=color, markerfacecolor=face, zorder=order)
+            else:
+                ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel],
+                          linestyle=style, marker="o", markersize=4.5, color=color,
+                          markerfacecolor=face, label=label, zorder=order)
+            for r in sel:
+                width = r["eta_grid_deg"] / r["half_width"] if r.get("half_width") else (
+                    margin[1] if margin is not None else 0.0)
+                ax_q.plot([r["eta_grid_deg"], r["eta_grid_deg"] + width], [r["Q_R/Q"]] * 2,
+                          linestyle=style, color=color, linewidth=1.2, zorder=order)
+            ax_q.plot([r["eta_grid_deg"] for r in sel], [r["Q_R/Q"] for r in sel], "o",
+                      markersize=4.5, color=color, markerfacecolor=face, zorder=order)
     for ax, ylabel, title in ((ax_s, r"$|S_R|\,/\,|S|$", r"robust states $S_R$"),
                               (ax_q, r"$|Q_R|\,/\,|Q|$", r"robust state-action pairs $Q_R$")):
-        ax.set_xlabel(r"noise bound $\eta$ [deg] (actions perturbed by up to $\pm\eta$)")
+        ax.set_xlabel(r"noise $\eta$ applied on the grid [deg]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.set_ylim(bottom=0)
@@ -217,8 +249,8 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(handles)),
                    fontsize="small", frameon=False)
-    fig.suptitle(r"Size of the robust sets against action noise $\eta$ "
-                 "(solid, filled: one_step; dashed, open: invariant)", fontsize="medium")
+    fig.suptitle(r"Robust sets against action noise $\eta$ (solid, filled: one_step; dashed, "
+                 "open: invariant; thin vertical lines: the thresholds)", fontsize="medium")
     return fig
 
 
