@@ -180,6 +180,11 @@ def checked_figures(cfg: DictConfig) -> FiguresConfig:
         raise ConfigError(f"figures.dpi: must be in [10, {MAX_DPI}] (got {figures.dpi})")
     if figures.max_pixels < 2:
         raise ConfigError(f"figures.max_pixels: must be >= 2 (got {figures.max_pixels})")
+    levels = [float(e) for e in OmegaConf.select(cfg, "robust.eta_deg", default=[]) or []]
+    for e in figures.noise_levels:
+        if not any(math.isclose(float(e), x) for x in levels):
+            raise ConfigError(f"figures.noise_levels: {e} is not one of robust.eta_deg "
+                              f"{levels}")
     return figures
 
 

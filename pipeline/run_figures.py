@@ -108,6 +108,22 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
                                       draw)
 
 
+def drawn_levels(results: list[ModelResult], mode: str) -> list[float]:
+    """The noise levels fig:robustNoiseLevels draws for ``mode``: ``figures.noise_levels``
+    if set, else every configured level at which some model's S_R is not empty, and the
+    first level at which all are (where the robust sets end): no row of empty panels."""
+    spec = results[0].spec
+    configured = [float(e) for e in spec.robust.eta_deg]
+    chosen = [float(e) for e in spec.context.figures.noise_levels]
+    if chosen:
+        return [e for e in configured if any(np.isclose(e, c) for c in chosen)]
+    sizes = {e: max(row["S_R"] for r in results for row in r.robust.rows
+                    if row["mode"] == mode and row.get("eta_deg") == e) for e in configured}
+    out = [e for e in configured if sizes[e] > 0]
+    empty = [e for e in sorted(configured) if sizes[e] == 0 and (not out or e > max(out))]
+    return sorted(out + empty[:1]) or configured[:1]
+
+
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
     """fig:robustNoiseLevels (per mode; one_step under the paper's name) and fig:setsize.
 
@@ -123,17 +139,23 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     s_values, alpha_deg = g.axes[0].values(), g.axes[1].values()
     drawn = []
     for mode in spec.robust.modes:
-        def draw(mode=mode):
+        levels = drawn_levels(results, mode)
+        applied = {row["eta_deg"]: row["eta_grid_deg"] for row in results[0].robust.rows
+                   if row["mode"] == mode and "eta_deg" in row}
+
+        def draw(mode=mode, levels=levels, applied=applied):
             q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
                                                   steps))
-                             for eta in spec.robust.eta_deg] for r in results}
+                             for eta in levels] for r in results}
             q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
             return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
-                                                                 mode, colors)
+                                                                 mode, colors, applied)
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
-                                       if row["mode"] == mode] for r in results},
-                  "eta_deg": list(spec.robust.eta_deg)}  # the panel titles show eta itself
+                                       if row["mode"] == mode and row.get("eta_deg") in levels]
+                             for r in results},
+                  "eta_deg": levels,  # the panel titles show eta itself
+                  "applied": [applied[e] for e in levels]}
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}

@@ -141,6 +141,9 @@ class FiguresConfig:
     dpi: int = 200
     pdf: bool = False
     max_pixels: int = 1000  # maps with more nodes per axis are drawn from every k-th node
+    # fig:robustNoiseLevels: the levels drawn (of robust.eta_deg); empty: those where some
+    # model's S_R is not empty, and the first where all are
+    noise_levels: list[float] = field(default_factory=list)
 
 
 @dataclass

@@ -234,3 +234,11 @@ def test_a_scheduler_address_held_by_another_server_fails_in_seconds(tmp_path):
         server.shutdown()
     assert r.returncode == 2 and "does not answer as a Dask scheduler" in r.stderr, r.stderr
     assert wall < 30 and not (tmp_path / "cache" / "transition").exists()
+
+
+def test_figure_noise_levels_must_be_configured_levels(make_cfg):
+    from pipeline.plan import resolve
+    from pipeline.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=r"figures.noise_levels: 3.0 is not one of"):
+        resolve(make_cfg("model=slip", "grid=10", "figures.noise_levels=[3]"))

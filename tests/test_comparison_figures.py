@@ -222,3 +222,32 @@ def test_stepdown_rejects_wrong_shapes():
     energies, s_r, s_v = sweep()
     with pytest.raises(ValueError, match="n_E, n_s"):
         stepdown_figure(energies, S, s_r.T, s_v, 80.0, [3.2], 7.5)
+
+
+def test_noise_panels_are_titled_with_the_applied_noise():
+    from pipeline.stages.comparison_figures import noise_title
+
+    assert noise_title(5.0) == "η = ±5°" and noise_title(5.0, 5.0) == "η = ±5°"
+    assert noise_title(2.5, 2.4) == "η = ±2.40° (2.5° asked)"
+
+
+def test_drawn_levels_end_at_the_first_empty_one():
+    """Only the levels with a non-empty S_R in some model, and the first empty one: no rows
+    of empty panels (one_step SLIP used to draw 4 empty of 9, invariant 7 of 9)."""
+    from types import SimpleNamespace
+
+    from pipeline.run_figures import drawn_levels
+
+    def result(sizes):
+        rows = [{"mode": "invariant", "eta_deg": e, "S_R": n} for e, n in sizes.items()]
+        return SimpleNamespace(robust=SimpleNamespace(rows=rows), spec=spec)
+
+    etas = [0.0, 2.5, 5.0, 7.5, 10.0, 12.5]
+    spec = SimpleNamespace(robust=SimpleNamespace(eta_deg=etas),
+                           context=SimpleNamespace(figures=SimpleNamespace(noise_levels=[])))
+    a = result(dict(zip(etas, [30, 20, 0, 0, 0, 0], strict=True)))
+    b = result(dict(zip(etas, [30, 25, 10, 0, 0, 0], strict=True)))
+    assert drawn_levels([a, b], "invariant") == [0.0, 2.5, 5.0, 7.5]
+    assert drawn_levels([a], "invariant") == [0.0, 2.5, 5.0]
+    spec.context.figures.noise_levels = [12.5, 0.0]
+    assert drawn_levels([a, b], "invariant") == [0.0, 12.5]  # as configured, in level order

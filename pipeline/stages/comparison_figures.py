@@ -41,9 +41,12 @@ def model_name(model: str) -> str:
     return model.upper()
 
 
-def noise_title(eta_deg: float) -> str:
-    """Panel title of a noise level: "η = ±5°"."""
-    return f"η = ±{eta_deg:g}°"
+def noise_title(eta_deg: float, applied_deg: float | None = None) -> str:
+    """Panel title of a noise level: "η = ±5°", or the noise applied on the grid (a whole
+    number of nodes) beside the one asked for: "η = ±4.80° (5° asked)"."""
+    if applied_deg is None or np.isclose(applied_deg, eta_deg):
+        return f"η = ±{eta_deg:g}°"
+    return f"η = ±{applied_deg:.2f}° ({eta_deg:g}° asked)"
 
 
 def speed_label(speed_mps: float) -> str:
@@ -117,9 +120,10 @@ def _state_strip(ax: Axes, s_edges: np.ndarray, s_v: np.ndarray, s_r: np.ndarray
 def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                                q_v: dict[str, np.ndarray],
                                q_r: dict[str, list[tuple[float, np.ndarray]]],
-                               mode: str, colors: Mapping[str, str | None] | None = None
-                               ) -> Figure:
-    """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns)."""
+                               mode: str, colors: Mapping[str, str | None] | None = None,
+                               applied: Mapping[float, float] | None = None) -> Figure:
+    """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns), each
+    panel titled with the noise applied on the grid (``applied``: level -> applied noise)."""
     s = np.asarray(s_values, dtype=float)
     alpha = np.asarray(alpha_deg, dtype=float)
     shape = (s.size, alpha.size)
@@ -165,7 +169,7 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
             ax.text(0.04, 0.04, size, transform=ax.transAxes, ha="left", va="bottom",
                     fontsize="x-small", color="0.2",
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.6"})
-            ax.set_title(noise_title(eta), fontsize="medium")
+            ax.set_title(noise_title(eta, (applied or {}).get(eta)), fontsize="medium")
             ax.set_xlim(a_edges[0], x_right)
             ax.set_ylim(s_edges[0], s_edges[-1])
             ax.set_xticks(ticks)  # none under the strip, where there is no alpha
