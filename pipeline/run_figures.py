@@ -43,14 +43,15 @@ def model_figures(result: ModelResult, out: Path) -> Status:
                         files=tuple(p for paths, _ in drawn for p in paths))
 
 
-def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None = None
-                      ) -> tuple[list[str], bool]:
+def transition_figure(r: ModelResult, out: Path,
+                      outline: tuple[str, str, str] | None = None) -> tuple[list[str], bool]:
     """fig:slipT / fig:rummelT with limit cycles (and the Q_V of another model's viable store
-    ``outline`` = (URL, label) outlined), from the map decimated to the figure's pixels."""
+    ``outline`` = (URL, label, note) hatched), from the map decimated to the figure's
+    pixels."""
     def draw():
         steps = r.steps
         mask = None if outline is None else (read_decimated(outline[0], "Q_V", steps),
-                                             outline[1])
+                                             *outline[1:])
         return figures.transition_map_figure(
             figure_grid(r), read_decimated(r.transition.url, "outcome", steps),
             read_decimated(r.transition.url, "next_state", steps), _map_title(r.spec),
@@ -58,7 +59,8 @@ def transition_figure(r: ModelResult, out: Path, outline: tuple[str, str] | None
 
     return figure_cache.cached_figure(
         r.spec.context, out, r.spec.dynamics.transition_figure,
-        {"transition": r.transition.url, "outline": outline and outline[0]}, draw)
+        {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 1},
+        draw)
 
 
 def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:

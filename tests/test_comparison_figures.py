@@ -251,3 +251,28 @@ def test_drawn_levels_end_at_the_first_empty_one():
     assert drawn_levels([a], "invariant") == [0.0, 2.5, 5.0]
     spec.context.figures.noise_levels = [12.5, 0.0]
     assert drawn_levels([a, b], "invariant") == [0.0, 12.5]  # as configured, in level order
+
+
+def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
+    """fig:rummelT draws SLIP's Q_V hatched (inside and outside unambiguous, as in the
+    paper), with a legend entry and the Q_V ratio in the corner."""
+    from matplotlib.contour import ContourSet
+
+    from models.base import Axis
+    from pipeline.stages.figures import transition_map_figure
+    from pipeline.stages.grid import Grid
+
+    grid = Grid((Axis("s", "state", "1", 0.0, 1.0, 6), Axis("alpha", "action", "deg", 0, 50, 5)))
+    outcome = np.zeros(grid.shape, np.int8)
+    nxt = np.full((*grid.shape, 1), 0.5)
+    mask = np.zeros(grid.shape, bool)
+    mask[2:4, 1:3] = True
+    fig = transition_map_figure(grid, outcome, nxt, "NSLIP", outline=(mask, "SLIP Q_V",
+                                                                     "|Q_V| NSLIP / SLIP = 1.36"))
+    ax = fig.axes[0]
+    hatched = [c for c in ax.collections if isinstance(c, ContourSet) and c.filled]
+    assert len(hatched) == 1 and list(hatched[0].hatches) == ["////"]
+    legend = {t.get_text() for t in ax.get_legend().get_texts()}
+    assert "SLIP Q_V" in legend
+    assert "|Q_V| NSLIP / SLIP = 1.36" in {t.get_text() for t in ax.texts}
+    plt.close(fig)

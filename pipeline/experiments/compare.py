@@ -43,8 +43,10 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
         {r.label: {k: v.s_r for k, v in r.robust.sets.items()} for r in results})
     ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
     for r in results:
-        transition_figure(r, out, None if r is ref else (ref.viable.ref.url,
-                                                          f"{ref.label.upper()} Q_V"))
+        ratio = r.viable.counts["Q_V"] / max(ref.viable.counts["Q_V"], 1)
+        transition_figure(r, out, None if r is ref else (
+            ref.viable.ref.url, f"{ref.label.upper()} Q_V",
+            f"|Q_V| {r.label.upper()} / {ref.label.upper()} = {ratio:.2f}"))
     if ref.fixed is not None:
         bifurcation_figure(ref, out)
     robust_figures(results, out)

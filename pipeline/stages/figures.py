@@ -19,11 +19,12 @@ FAIL_GRAY = "0.62"
 
 def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
                           title: str, fixed: FixedPoints | None = None,
-                          outline: tuple[np.ndarray, str] | None = None,
+                          outline: tuple[np.ndarray, str, str] | None = None,
                           columns: int | None = None) -> Figure:
     """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black;
-    limit cycles (``fixed``: stable solid, unstable dashed) and the outline of another set
-    (``outline`` = (bool array on the grid, label), e.g. SLIP's Q_V on the NSLIP map).
+    limit cycles (``fixed``: stable solid, unstable dashed) and another set hatched, as the
+    paper draws SLIP's Q_V on the NSLIP map (``outline`` = (bool array on the grid, label,
+    a note such as the Q_V ratio, written in the corner)).
 
     The arrays may be a decimated map (``grid`` then is the decimated grid): ``columns`` is
     the number of action columns the fixed points were found on (default: the grid's)."""
@@ -52,9 +53,15 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
         handles += [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                     Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle")]
     if outline is not None:
-        mask, name = outline
-        ax.contour(alpha, s, mask.astype(float), levels=[0.5], colors="0.25", linewidths=1.0)
-        handles.append(Line2D([], [], color="0.25", lw=1.0, label=name))
+        mask, name, note = outline
+        inside = mask.astype(float)
+        ax.contourf(alpha, s, inside, levels=[0.5, 1.5], colors="none", hatches=["////"])
+        ax.contour(alpha, s, inside, levels=[0.5], colors="0.15", linewidths=0.8)
+        handles.append(Patch(facecolor="none", edgecolor="0.15", hatch="////", label=name))
+        if note:
+            ax.text(0.02, 0.97, note, transform=ax.transAxes, ha="left", va="top",
+                    fontsize="small", bbox={"boxstyle": "round,pad=0.25", "fc": "white",
+                                            "ec": "0.6"})
     ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
     return fig
 
