@@ -72,7 +72,9 @@ def test_open_results_of_a_finished_run(cli_run):
     for where in (run_dir, run_dir / "report.json"):
         res = open_results(where)
         assert res.report == rep and res.run_dir == run_dir
-        assert res.viable.Q_V.equals(xr.open_zarr(rep["stores"]["viable"]).Q_V)
+        raw = xr.open_zarr(rep["stores"]["viable"]).Q_V
+        assert np.array_equal(res.viable.Q_V.values, raw.values)
+        assert res.viable.Q_V.dims == raw.dims
     with pytest.raises(FileNotFoundError, match="report.json"):
         open_results(root)
 
