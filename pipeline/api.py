@@ -152,8 +152,9 @@ class Results:
     def margin(self) -> Mapping[str, xr.Dataset]:
         """The robustness margin K(s) per mode (-1 outside S_V), from its threshold store."""
         if "margin" not in self._cache:
-            self._cache["margin"] = _Stores({mode: t["store"] for mode, t in
-                                             self.thresholds.items() if t and "store" in t})
+            self._cache["margin"] = _Stores({k.removeprefix("threshold_"): url for k, url
+                                             in self.report["stores"].items()
+                                             if k.startswith("threshold_")})
         return self._cache["margin"]
 
     @property

@@ -27,11 +27,12 @@ def load(name: str, module: str | None = None) -> Model:
     """The checked model ``name`` of module ``module`` (default: the built-in ``models.<name>``)."""
     path = module or f"models.{name}"
     found = importlib.import_module(path)
-    if getattr(found, "__file__", None) is None and not hasattr(found, "MODEL"):
+    declared = getattr(found, "MODEL", None)
+    if declared is None and getattr(found, "__file__", None) is None:
         raise ModuleNotFoundError(  # a directory of that name in the working directory
             f"'{path}' is a directory here (a namespace package: {list(found.__path__)}), not "
             "your module: put the directory holding the module on the Python path")
-    model = check_model(getattr(found, "MODEL", None), f"{path}.MODEL")
+    model = check_model(declared, f"{path}.MODEL")
     if model.name != name:
         raise ModelContractError(f"{path}.MODEL: name is {model.name!r}, not {name!r}")
     return model

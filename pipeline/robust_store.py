@@ -222,6 +222,7 @@ class RobustResults:
     thresholds: dict[str, dict[str, Any]]  #: per mode
     sets: dict[tuple[str, Any], RobustLevel]  #: per (mode, eta) (eta: a float, or a box)
     status: Status
+    margin_stores: dict[str, str] = field(default_factory=dict)  #: per mode: K(s)'s store
 
 
 def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
@@ -256,14 +257,14 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     boxes = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
     spacing = tuple(a.spacing for a in grid.action_axes)
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
-    levels, thresholds, statuses = [], {}, []
+    levels, thresholds, statuses, margin_stores = [], {}, [], {}
     for mode in spec.robust.modes:
         margin = None
         if spec.robust.threshold or even:  # the margin: every even box in one pass each
             stage = MarginStage(source, mode, spec.blocks.points)
             m, status = ensure(stage, spec.stores)
-            margin = m.margin
-            thresholds[mode] = {**m.threshold, "store": stage_ref(stage, spec.stores).url}
+            margin, thresholds[mode] = m.margin, m.threshold
+            margin_stores[mode] = stage_ref(stage, spec.stores).url
             statuses.append(status)
         done = robust_levels(spec.stores, source, mode, boxes, config, margin)
         levels += [lv for lv, _ in done]
@@ -287,4 +288,5 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     action = "reused" if statuses and reused == len(statuses) else "computed"
     why = (f"{reused} of {len(statuses)} stores reused" if statuses
            else "no noise levels configured")
-    return RobustResults(rows, thresholds, by_level, Status.since(t0, action, why))
+    return RobustResults(rows, thresholds, by_level, Status.since(t0, action, why),
+                         margin_stores)

@@ -161,15 +161,14 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}
-    thresholds = {r.label: r.robust.thresholds for r in results}
+    stores = {r.label: r.robust.margin_stores for r in results}
+    spacing = {r.label: r.grid.action_axes[0].spacing for r in results}
 
     def margins() -> dict[str, dict[str, tuple[Any, float]]]:
-        return {label: {mode: (cache.open_group(t["store"])["margin"][...], t["spacing"])
-                        for mode, t in by_mode.items() if t and "store" in t}
-                for label, by_mode in thresholds.items()}
+        return {label: {mode: (cache.open_group(url)["margin"][...], spacing[label])
+                        for mode, url in by_mode.items()} for label, by_mode in stores.items()}
 
-    inputs = {m: {"rows": rows[m], "margins": {mode: t.get("store") for mode, t in
-                                               thresholds[m].items() if t}} for m in models}
+    inputs = {m: {"rows": rows[m], "margins": stores[m]} for m in models}
     drawn.append(figure_cache.cached_figure(
         spec.context, out, "fig:setsize", inputs,
         lambda: comparison_figures.setsize_figure(rows, colors, margins())))
