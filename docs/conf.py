@@ -7,7 +7,6 @@ Build (warnings are errors, as in CI)::
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import sys
 from pathlib import Path
@@ -49,41 +48,6 @@ html_theme_options = {
     "fixed_sidebar": True,
 }
 
-# ---- pages that depend on files other people are writing -------------------------------
-#
-# * ``own-model.md`` (a guide to adding your own model) is written separately: while the file
-#   does not exist, its entry is dropped from the index's toctree, so the build does not warn
-#   about a missing document; once it exists it is listed.
-# * ``api-python.md`` documents ``pipeline.api`` and ``pipeline.plotting``: a module that is
-#   not in this checkout yet has its ``automodule`` block replaced by a short note, so autodoc
-#   does not fail on the import; once the module exists its reference is built.
-
-OPTIONAL_PAGES = {"own-model": HERE / "own-model.md"}
-OPTIONAL_MODULES = ("pipeline.api", "pipeline.plotting")
-
-
-def _module_exists(name: str) -> bool:
-    try:
-        return importlib.util.find_spec(name) is not None
-    except (ImportError, ValueError):
-        return False
-
-
-def _drop_missing_pages(app, docname: str, source: list[str]) -> None:
-    if docname == "index":
-        for page, path in OPTIONAL_PAGES.items():
-            if not path.exists():
-                source[0] = re.sub(rf"^{re.escape(page)}\n", "", source[0], flags=re.M)
-    elif docname == "api-python":
-        for module in OPTIONAL_MODULES:
-            if not _module_exists(module):
-                block = re.compile(
-                    rf"```{{eval-rst}}\n\.\. automodule:: {re.escape(module)}\n.*?```\n", re.S)
-                source[0] = block.sub(
-                    f"*`{module}` is not in this checkout yet; its reference appears here "
-                    "once the module exists.*\n", source[0])
-
-
 # ---- docstrings: |X| is a set size, not a reStructuredText substitution ------------------
 #
 # The docstrings write set sizes and norms as |Q_V|, |S| or |f_x / f_y|. In reStructuredText
@@ -105,6 +69,5 @@ def _docstring_bars(app, what, name, obj, options, lines: list[str]) -> None:
 
 
 def setup(app):
-    app.connect("source-read", _drop_missing_pages)
     app.connect("autodoc-process-docstring", _docstring_bars)
     return {"parallel_read_safe": True}

@@ -195,9 +195,12 @@ def robust_markdown(report: dict[str, Any]) -> list[str]:
                              f"; empty from {t['first_empty']:.2f} {unit}")
             else:  # a box over several action axes: per axis
                 per_axis = t.get("last_nonempty_per_axis") or {}
-                box = ", ".join(f"{a} {_fmt(v)}" for a, v in per_axis.items()) or "none"
+                if not per_axis:
+                    lines.append(f"* {mode}: S_R is empty for every box of whole nodes")
+                    continue
+                box = ", ".join(f"{a} {_fmt(v)}" for a, v in per_axis.items())
                 lines.append(f"* {mode}: largest even box with S_R non-empty: {box} "
-                             f"({_fmt(t.get('last_nonempty_nodes'))} nodes per side)")
+                             f"({t['last_nonempty_nodes']} nodes per side)")
     return lines
 
 
