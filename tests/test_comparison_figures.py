@@ -276,3 +276,31 @@ def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
     assert "SLIP Q_V" in legend
     assert "|Q_V| NSLIP / SLIP = 1.36" in {t.get_text() for t in ax.texts}
     plt.close(fig)
+
+
+def test_pso_figure_is_colour_safe_typeset_and_keeps_legends_off_the_data():
+    """fig:pso: no red/green pair (Okabe-Ito colours), typeset parameter symbols, every
+    legend below its axes (it covered the curves), no hard-coded 7 pt legends."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_hex
+
+    from pipeline.stages.pso_figure import PALETTE, pso_figure, symbol
+
+    assert symbol("k_v") == "$k_{v}$" and symbol("k11") == "$k_{11}$"
+    assert symbol("kij") == "$k_{ij}$"
+    history = [{"iteration": i, "best": 0.1 * i, "mean": 0.05 * i, "variance": 10.0 ** -i}
+               for i in range(1, 5)]
+    box = {"k_v": [0, 1], "k11": [0, 1], "k22": [0, 1], "kij": [-1, 1]}
+    fig = pso_figure(history, [[0.5, 0.5, 0.5, 0.0]] * 4, box,
+                     {"baseline": 0.05, "paper optimum": 0.2}, 1e-5, "PSO")
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    used = {to_hex(line.get_color()) for ax in fig.axes for line in ax.get_lines()}
+    assert used <= {to_hex(c) for c in PALETTE} | {"#000000"}
+    assert not {"#d62728", "#2ca02c"} & used  # tab:red, tab:green
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        assert legend.get_window_extent(renderer).y1 <= ax.get_window_extent(renderer).y0
+        assert all(t.get_fontsize() >= 7 for t in legend.get_texts())
+    labels = {t.get_text() for t in fig.axes[2].get_legend().get_texts()}
+    assert any(label.startswith("$k_{11}$ = ") for label in labels)
