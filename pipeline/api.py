@@ -16,7 +16,9 @@ a store computed by one is reused by the other. It computes on
 * an existing Dask ``Client`` (``client=``; left open), or a scheduler address
   (``client="tcp://host:8786"``, the same as ``cluster.address=``), or
 * by default, an embedded Dask cluster of **threads** (``cluster.processes=false``): the
-  numba kernels release the GIL, so threads use every core, and unlike worker processes
+  numba kernels release the GIL, so chunks run in parallel (the Python around them does
+  not: on 2 cores the NSLIP 600 x 600 map took 2.6-3.0 s on 2 threads, 3.7 s on one, 4.0 s
+  on 2 worker processes with their start-up; BENCHMARKS.md), and unlike worker processes
   (which re-import the calling script) they need no ``if __name__ == "__main__":`` guard in
   a plain script and work in a Jupyter kernel. ``overrides=["cluster.processes=true"]``
   asks for processes (then a script needs the guard).
