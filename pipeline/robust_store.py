@@ -12,12 +12,14 @@ box computed before it that it contains (Q_R shrinks as the box grows).
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 import zarr
+from tqdm import tqdm
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
@@ -29,6 +31,7 @@ from pipeline.stages.grid import Grid
 from pipeline.stages.margin import margin_blocks, robust_from_margin, threshold_from_margin
 from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
+from pipeline.transition_store import show_progress
 from pipeline.viable_store import ViableResult, coordinate_specs
 
 
@@ -258,6 +261,8 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     spacing = tuple(a.spacing for a in grid.action_axes)
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
     levels, thresholds, statuses, margin_stores = [], {}, [], {}
+    bar = tqdm(total=len(spec.robust.modes) * (len(boxes) + 1), desc="robust sets",
+               unit="store", file=sys.stderr, disable=not show_progress(spec.context.progress))
     for mode in spec.robust.modes:
         margin = None
         if spec.robust.threshold or even:  # the margin: every even box in one pass each
@@ -266,9 +271,12 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
             margin, thresholds[mode] = m.margin, m.threshold
             margin_stores[mode] = stage_ref(stage, spec.stores).url
             statuses.append(status)
+        bar.update(1)
         done = robust_levels(spec.stores, source, mode, boxes, config, margin)
+        bar.update(len(boxes))
         levels += [lv for lv, _ in done]
         statuses += [st for _, st in done]
+    bar.close()
     if not spec.robust.threshold:
         thresholds = {}
     for lv in levels:

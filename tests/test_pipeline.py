@@ -448,3 +448,16 @@ def test_report_md_holds_every_number_of_report_json(slip_run):
     ours = rep["paper"]["ours"]["Q_R_empty_above_deg"]
     assert f"| Q_R_empty_above_deg | 10.75 | {ours:.4g} |" in text
     assert "None" not in text and "{" not in text
+
+
+def test_report_md_of_a_map_without_fixed_points(slip_run):
+    """A grid with no limit cycle (bifurcation: 0 fixed points, no residual) still writes
+    report.md (it failed formatting None)."""
+    import copy
+
+    from pipeline.stages.report import markdown
+
+    rep = copy.deepcopy(slip_run[1])
+    rep["bifurcation"] = {"stable_alpha_range_deg": None, "fixed_points": 0,
+                          "stable_fixed_points": 0, "max_residual": None, "basin_points": 0}
+    assert "0 fixed points, 0 stable\n" in markdown(rep)

@@ -23,12 +23,14 @@ import dataclasses
 import hashlib
 import json
 import logging
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
 import fsspec
 import numpy as np
+from tqdm import tqdm
 
 from pipeline import cache, transition_store
 from pipeline.cluster import lazy_client
@@ -37,7 +39,11 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec, resolution_specs
 from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
-from pipeline.transition_store import compute_transition_stores, plan_transition_stores
+from pipeline.transition_store import (
+    compute_transition_stores,
+    plan_transition_stores,
+    show_progress,
+)
 from pipeline.viable_store import ViableStage
 
 log = logging.getLogger("pipeline")
@@ -154,6 +160,9 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
     with contextlib.ExitStack() as stack:
         if client is None:
             client = stack.enter_context(lazy_client(fit.context.cluster))
+        bar = stack.enter_context(tqdm(total=pso.max_iter, initial=resumed_at, unit="iteration",
+                                       desc="pso", file=sys.stderr,
+                                       disable=not show_progress(fit.context.progress)))
 
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]
@@ -171,6 +180,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
             tally["best_per_iteration"].append([float(v) for v in s.global_position])
             tally["wall_s"] = wall_before + time.perf_counter() - t0
             save_checkpoint(url, {"swarm": s.to_dict(), "tally": tally})
+            bar.update(1)
             row = s.history[-1]
             log.info("pso iteration %d: best %.4f, mean %.4f, variance %.2e (tol %.0e), "
                      "%.0f s", row["iteration"], row["best"], row["mean"], row["variance"],

@@ -5,17 +5,20 @@ stores.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from tqdm import tqdm
 
 from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan
 from pipeline.robust_store import RobustLevelStage, SetSource
 from pipeline.run_figures import stepdown_figure
-from pipeline.transition_store import TransitionPlans
+from pipeline.transition_store import TransitionPlans, show_progress
 from pipeline.viable_store import ViableStage
 
 
@@ -25,7 +28,9 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
     t0 = time.perf_counter()
     sweep = plan.sweep_config
     rows, reused = [], 0
-    for spec in plan.sweep:
+    bar = tqdm(plan.sweep, desc="sweep", unit="energy", file=sys.stderr,
+               disable=not show_progress(plan.context.progress))
+    for spec in bar:
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
         blocks = MapBlocks.of(spec, transition_plan.ref, client)

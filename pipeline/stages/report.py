@@ -156,10 +156,13 @@ def markdown(report: dict[str, Any]) -> str:
     if report.get("bifurcation"):
         b = report["bifurcation"]
         lo, hi = b["stable_alpha_range_deg"] or (None, None)
+        residual = b.get("max_residual")
         lines += ["", "## Bifurcation (paper Fig. 2)", "",
                   f"{b['fixed_points']} fixed points, {b['stable_fixed_points']} stable"
                   + (f", stable for alpha in [{lo:.1f}, {hi:.1f}] deg" if lo is not None
-                     else "") + f"; largest residual |P(s*) - s*| {b['max_residual']:.1e}"]
+                     else "")
+                  + (f"; largest residual |P(s*) - s*| {residual:.1e}" if residual is not None
+                     else "")]
     lines += beside_the_paper_markdown(report["paper"])
     lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
     return "\n".join(lines) + "\n"
