@@ -247,11 +247,10 @@ def staging_url(url: str) -> str:
     """Where to write a replacement for the complete store at ``url`` (force=true, or a
     damaged store) without touching it while other runs may be reading it: a fresh location
     beside it, held by this process until :func:`swap_in`. ``url`` itself where stores cannot
-    be renamed atomically (object stores: rewritten in place, as documented)."""
-    lock = _lock_file(url)
-    if lock is None:
+    be renamed atomically (object stores: rewritten in place, as documented). Its callers
+    have removed stale staging copies first (:func:`remove_stale_staging`, under the lock)."""
+    if _lock_file(url) is None:
         return url
-    remove_stale_staging(url)
     staging = f"{url}{STAGING}{os.getpid()}-{uuid.uuid4().hex[:8]}"
     fd = os.open(_in_use_file(staging), os.O_RDWR | os.O_CREAT, 0o644)
     fcntl.flock(fd, fcntl.LOCK_EX)  # fresh file: never contended
