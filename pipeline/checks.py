@@ -175,11 +175,23 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
 
 
 def checked_figures(cfg: DictConfig) -> FiguresConfig:
+    import matplotlib.style  # here: the other checks do not need Matplotlib
+
+    from pipeline.stages import figure_style
+
     figures = FiguresConfig(**OmegaConf.to_container(cfg.figures, resolve=True))
     if not 10 <= figures.dpi <= MAX_DPI:
         raise ConfigError(f"figures.dpi: must be in [10, {MAX_DPI}] (got {figures.dpi})")
     if figures.max_pixels < 2:
         raise ConfigError(f"figures.max_pixels: must be >= 2 (got {figures.max_pixels})")
+    if figures.width not in figure_style.WIDTHS:
+        raise ConfigError(f"figures.width: one of {', '.join(figure_style.WIDTHS)} (got "
+                          f"'{figures.width}')")
+    if not (figures.style == "paper" or figures.style in matplotlib.style.available
+            or figures.style.endswith(".mplstyle")):
+        raise ConfigError(f"figures.style: 'paper', a Matplotlib style (e.g. "
+                          f"{', '.join(sorted(matplotlib.style.available)[:3])}) or a "
+                          f".mplstyle file (got '{figures.style}')")
     levels = [float(e) for e in OmegaConf.select(cfg, "robust.eta_deg", default=[]) or []]
     for e in figures.noise_levels:
         if not any(math.isclose(float(e), x) for x in levels):

@@ -139,7 +139,11 @@ class CompareConfig:
 @dataclass
 class FiguresConfig:
     dpi: int = 200
-    pdf: bool = False
+    pdf: bool = False  # also write a PDF (vector: text as text, maps as embedded images)
+    svg: bool = False  # also write an SVG
+    # printed width: paper (each figure as wide as in the paper), column (3.5 in), text (7.16)
+    width: str = "paper"
+    style: str = "paper"  # the built-in settings (>= 7 pt type), or a Matplotlib style over them
     max_pixels: int = 1000  # maps with more nodes per axis are drawn from every k-th node
     # fig:robustNoiseLevels: the levels drawn (of robust.eta_deg); empty: those where some
     # model's S_R is not empty, and the first where all are
