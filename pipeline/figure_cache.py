@@ -14,23 +14,44 @@ from matplotlib.figure import Figure
 
 from pipeline import cache
 from pipeline.plan import RunContext
-from pipeline.stages import figures
+from pipeline.schema import FiguresConfig
+from pipeline.stages import figure_style, figures
 
 STAGE = "figures"
-VERSION = "1"  # bump when any figure's drawing changes
+VERSION = "2"  # bump when any figure's drawing changes
+
+Draw = Callable[[float], Figure]  #: the printed width [in] -> the figure
+
+
+def formats(settings: FiguresConfig) -> tuple[str, ...]:
+    """The file formats written: PNG, and PDF / SVG where asked."""
+    return ("png",) + ("pdf",) * settings.pdf + ("svg",) * settings.svg
+
+
+def drawn_figure(context: RunContext, out: Path, label: str, draw: Draw) -> list[str]:
+    """Draw ``label`` at its printed width in the figures' style and write it into ``out``."""
+    settings = context.figures
+    with figure_style.figure_style(settings.style):
+        fig = draw(figure_style.width_inches(settings.width, label))
+        return figures.save(fig, str(out / label.replace(":", "_")), settings.dpi,
+                            formats(settings))
 
 
 def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
-                  draw: Callable[[], Figure]) -> tuple[list[str], bool]:
-    """Write ``label`` (PNG, and PDF if asked) into ``out``; draw only if not cached.
+                  draw: Draw) -> tuple[list[str], bool]:
+    """Write ``label`` (PNG, and PDF / SVG if asked) into ``out``; draw only if not cached.
 
     ``inputs`` is whatever determines the figure (typically upstream store keys). Returns the
     paths written and whether the cached copy was used."""
-    fmt = ["png", "pdf"] if context.figures.pdf else ["png"]
+    settings = context.figures
+    fmt = formats(settings)
     key = cache.store_key(STAGE, VERSION, {"label": label,
                                            "inputs": _relative(inputs, context.store_root),
-                                           "dpi": context.figures.dpi,
-                                           "max_pixels": context.figures.max_pixels})
+                                           "dpi": settings.dpi,
+                                           "max_pixels": settings.max_pixels,
+                                           "width": figure_style.width_inches(settings.width,
+                                                                              label),
+                                           "style": settings.style})
     name = label.replace(":", "_")
     cached = {ext: f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
     targets = {ext: out / f"{name}.{ext}" for ext in fmt}
@@ -39,7 +60,7 @@ def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
         for ext, data in found.items():
             targets[ext].write_bytes(data)
         return [str(p) for p in targets.values()], True
-    paths = figures.save(draw(), str(out / name), context.figures.dpi, context.figures.pdf)
+    paths = drawn_figure(context, out, label, draw)
     for ext, url in cached.items():  # whole or not at all: a damaged copy is never reused
         cache.write_checked(url, targets[ext].read_bytes())
     return paths, False

@@ -48,14 +48,14 @@ def transition_figure(r: ModelResult, out: Path,
     """fig:slipT / fig:rummelT with limit cycles (and the Q_V of another model's viable store
     ``outline`` = (URL, label, note) hatched), from the map decimated to the figure's
     pixels."""
-    def draw():
+    def draw(width: float):
         steps = r.steps
         mask = None if outline is None else (read_decimated(outline[0], "Q_V", steps),
                                              *outline[1:])
         return figures.transition_map_figure(
             figure_grid(r), read_decimated(r.transition.url, "outcome", steps),
             read_decimated(r.transition.url, "next_state", steps), _map_title(r.spec),
-            r.fixed, mask, columns=r.grid.axes[1].n)
+            r.fixed, mask, columns=r.grid.axes[1].n, width=width)
 
     return figure_cache.cached_figure(
         r.spec.context, out, r.spec.dynamics.transition_figure,
@@ -65,13 +65,13 @@ def transition_figure(r: ModelResult, out: Path,
 
 def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
     """fig:bifurcation of one model."""
-    def draw():
+    def draw(width: float):
         g = figure_grid(r)
         return bifurcation_figures.bifurcation_figure(
             g.axes[0].si_values(), g.axes[1].si_values(),
             read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
             title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
-            columns=r.grid.axes[1].n)
+            columns=r.grid.axes[1].n, width=width)
 
     return figure_cache.cached_figure(r.spec.context, out, "fig:bifurcation",
                                       {"transition": r.transition.url}, draw)
@@ -94,7 +94,7 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
         shape = "x".join(str(a.n) for a in r.grid.axes)
         return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
 
-    def draw():
+    def draw(width: float):
         return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
             title(r), r.grid.state_axes, r.grid.action_axes,
             r.viable.viable_actions / np.prod([a.n for a in r.grid.action_axes]),
@@ -133,7 +133,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     many pixels (nearest-neighbour drawing shows no more)."""
     spec = results[0].spec
     pixels = min(spec.context.figures.max_pixels,
-                 math.ceil(max(comparison_figures.PANEL_INCHES) * spec.context.figures.dpi))
+                 math.ceil(comparison_figures.MAX_PANEL_INCHES * spec.context.figures.dpi))
     steps = strides(results[0].grid.shape, pixels)
     g = decimated(results[0].grid, steps)
     models = [r.label for r in results]
@@ -145,13 +145,13 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
         applied = {row["eta_deg"]: row["eta_grid_deg"] for row in results[0].robust.rows
                    if row["mode"] == mode and "eta_deg" in row}
 
-        def draw(mode=mode, levels=levels, applied=applied):
+        def draw(width: float, mode=mode, levels=levels, applied=applied):
             q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
                                                   steps))
                              for eta in levels] for r in results}
             q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
-            return comparison_figures.robust_noise_levels_figure(s_values, alpha_deg, q_v, q_r,
-                                                                 mode, colors, applied)
+            return comparison_figures.robust_noise_levels_figure(
+                s_values, alpha_deg, q_v, q_r, mode, colors, applied, width=width)
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
                                        if row["mode"] == mode and row.get("eta_deg") in levels]
@@ -171,7 +171,7 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     inputs = {m: {"rows": rows[m], "margins": stores[m]} for m in models}
     drawn.append(figure_cache.cached_figure(
         spec.context, out, "fig:setsize", inputs,
-        lambda: comparison_figures.setsize_figure(rows, colors, margins())))
+        lambda width: comparison_figures.setsize_figure(rows, colors, margins(), width=width)))
     return drawn
 
 
@@ -182,11 +182,13 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
     return figure_cache.cached_figure(
         spec.context, out, "fig:stepdown",
         {"levels": [(r["energy_J"], r["store"]) for r in rows], "sweep": vars(sweep)},
-        lambda: comparison_figures.stepdown_figure(
+        lambda width: comparison_figures.stepdown_figure(
             [r["energy_J"] for r in rows], spec.axes[0].values(),
             np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
             spec.params.mass, sweep.speeds_mps, sweep.eta_deg, model=spec.model,
-            mode=sweep.mode, color=spec.dynamics.color))
+            mode=sweep.mode, color=spec.dynamics.color,
+            s_n=np.array([r["S_N"] for r in rows]) if all("S_N" in r for r in rows) else None,
+            width=width))
 
 
 def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[str]:
@@ -194,7 +196,6 @@ def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[s
     p, control = optimization["pso"], optimization["control"]
     refs = {k: v["hypervolume"] for k, v in control["designs"].items() if k != "pso_optimum"}
     shape = "x".join(str(n) for n in p["grid"].values())
-    fig = pso_figures.pso_figure(p["history"], p["best_per_iteration"], p["box"], refs,
-                                 p["tol"], f"PSO, {p['particles']} particles, {shape} grid")
-    settings = spec.context.figures
-    return figures.save(fig, str(out / "fig_pso"), settings.dpi, settings.pdf)
+    return figure_cache.drawn_figure(spec.context, out, "fig:pso", lambda width: (
+        pso_figures.pso_figure(p["history"], p["best_per_iteration"], p["box"], refs, p["tol"],
+                               f"PSO, {p['particles']} particles, {shape} grid", width=width)))

@@ -85,9 +85,10 @@ def test_noise_levels_figure_stays_a_grid_for_nine_levels():
     etas = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
     q_v, q_r = noise_sets(etas)
     fig = robust_noise_levels_figure(S, ALPHA, q_v, q_r, "one_step")
-    assert len(fig.axes) == 18
-    assert fig.get_figwidth() >= 2.0 * 9
-    assert [ax.get_title() for ax in fig.axes[9:]] == [noise_title(e) for e in etas]
+    shown = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(shown) == 18  # wrapped into rows of the text width, no empty panel shown
+    assert fig.get_figwidth() == pytest.approx(7.16)
+    assert [ax.get_title() for ax in shown[9:]] == [noise_title(e) for e in etas]
 
 
 def test_noise_levels_figure_rejects_mismatched_shapes():
@@ -133,7 +134,7 @@ def test_setsize_draws_s_r_from_the_margin_and_q_r_where_it_is_known():
     fig = setsize_figure(rows, margins=margins)
     ax_s, ax_q = fig.axes
     assert "S_R" in ax_s.get_ylabel() and "Q_R" in ax_q.get_ylabel()
-    assert "applied" in ax_s.get_xlabel() and "[deg]" in ax_s.get_xlabel()
+    assert "applied" in ax_q.get_xlabel() and "[deg]" in ax_q.get_xlabel()
     lines = {line.get_label(): line for line in ax_s.get_lines()
              if not line.get_label().startswith("_")}
     assert set(lines) == {"SLIP, one_step", "SLIP, invariant", "NSLIP, one_step",
@@ -228,7 +229,7 @@ def test_noise_panels_are_titled_with_the_applied_noise():
     from pipeline.stages.comparison_figures import noise_title
 
     assert noise_title(5.0) == "η = ±5°" and noise_title(5.0, 5.0) == "η = ±5°"
-    assert noise_title(2.5, 2.4) == "η = ±2.40° (2.5° asked)"
+    assert noise_title(2.5, 2.4) == "η = ±2.40°\n(2.5° asked)"
 
 
 def test_drawn_levels_end_at_the_first_empty_one():
@@ -272,7 +273,7 @@ def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
     ax = fig.axes[0]
     hatched = [c for c in ax.collections if isinstance(c, ContourSet) and c.filled]
     assert len(hatched) == 1 and list(hatched[0].hatches) == ["////"]
-    legend = {t.get_text() for t in ax.get_legend().get_texts()}
+    legend = {t.get_text() for t in fig.legends[0].get_texts()}
     assert "SLIP Q_V" in legend
     assert "|Q_V| NSLIP / SLIP = 1.36" in {t.get_text() for t in ax.texts}
     plt.close(fig)

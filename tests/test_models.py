@@ -429,3 +429,18 @@ def test_kernel_vertical_bounce_lifts_off_straight_up(model):
     assert x == 0.0 and vx == 0.0
     assert y == pytest.approx(l_td, abs=1e-12)
     assert vy == pytest.approx(np.sqrt(2 * params.gravity * (y0 - l_td)), rel=1e-9)
+
+
+def test_nslip_step_down_of_s_v_at_3100_J_is_the_models_not_the_grids():
+    """fig:stepdown: S_V loses every state above s = 0.5 between 3000 and 3100 J. That is the
+    model: at s = 0.6 a window of non-failing angles of attack (about 40.8-41.1 deg) is left at
+    3050 J and none at 3100 J, at 0.01 deg resolution over every angle from -89 to 89 deg
+    (the body reaches the ground in stance), so no finer action grid brings it back."""
+    alpha = np.deg2rad(np.linspace(-89.0, 89.0, 17801))
+    points = np.stack([np.full_like(alpha, 0.6), alpha], axis=1)
+    _, before = nslip.step(nslip.Params(energy=3050.0), points)
+    _, after = nslip.step(nslip.Params(energy=3100.0), points)
+    window = np.rad2deg(alpha[before == 0])
+    assert len(window) > 10 and 40.5 < window.min() < window.max() < 41.5
+    assert not (after == 0).any()
+    assert (after == FALL).mean() > 0.99  # the body on the ground, not a reversal

@@ -39,8 +39,10 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
                                                   (sweep.eta_deg,), config), spec.stores)
         s_v, s_r = viable.s_v, level.s_r
         reused += not transition_plan.todo and v_status.action == r_status.action == "reused"
-        rows.append({"energy_J": spec.params.energy, "S_V": s_v.tolist(), "S_R": s_r.tolist(),
-                     "S_V_count": int(s_v.sum()), "S_R_count": int(s_r.sum()),
+        rows.append({"energy_J": spec.params.energy, "S_N": viable.s_n.tolist(),
+                     "S_V": s_v.tolist(), "S_R": s_r.tolist(),
+                     "S_N_count": int(viable.s_n.sum()), "S_V_count": int(s_v.sum()),
+                     "S_R_count": int(s_r.sum()),
                      "store": transition_plan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
     stepdown_figure(list(plan.sweep), rows, sweep, out)

@@ -5,14 +5,14 @@ basins of attraction of :mod:`pipeline.stages.bifurcation`.
 
 from __future__ import annotations
 
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
+from matplotlib.patches import Patch, Rectangle
 
 from models.base import INFEASIBLE, OK
+from pipeline.stages import figure_style
 from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches, stability_runs
 
 INFEASIBLE_GRAY = "0.15"
@@ -58,10 +58,12 @@ def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float
 
 def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
                        fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram",
-                       columns: int | None = None) -> Figure:
+                       columns: int | None = None,
+                       width: float = figure_style.COLUMN_INCHES) -> Figure:
     """fig:bifurcation: fixed points over alpha (stable solid, unstable dashed), basins shaded.
 
-    Left: every fixed point; right (if there are stable ones): the stable range enlarged.
+    Top: every fixed point; below it (if there are stable ones): the stable range enlarged,
+    its window outlined in the top panel (side by side when wider than a column).
     ``outcome`` and ``basin`` may be decimated (with their ``s_values`` and ``alpha_values``):
     ``columns`` is the number of action columns the fixed points were found on.
     """
@@ -80,10 +82,13 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
 
     zoom = bool(fp.stable.any())
-    fig, axes = plt.subplots(1, 2 if zoom else 1, figsize=(10.5 if zoom else 7.0, 4.6),
-                             constrained_layout=True, squeeze=False,
-                             gridspec_kw={"width_ratios": [1.7, 1] if zoom else [1]})
-    main = axes[0, 0]
+    wide = width > 5
+    fig = Figure(figsize=(width, (0.5 if wide else 0.78) * width * (1.6 if zoom and not wide
+                                                                        else 1.0)),
+                 layout="constrained")
+    shape = ((1, 2) if wide else (2, 1)) if zoom else (1, 1)
+    axes = fig.subplots(*shape, squeeze=False).ravel()
+    main = axes[0]
     _draw(main, extent, status, shade, fp, label, folds)
     a_fp = np.rad2deg(fp.alpha)
     if len(fp):
@@ -93,7 +98,7 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     main.set_ylim(*extent[2:])
     main.set_title(title)
     if zoom:
-        detail = axes[0, 1]
+        detail = axes[1]
         _draw(detail, extent, status, shade, fp, label, folds)
         a_st = a_fp[fp.stable]
         x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *extent[:2])
@@ -104,16 +109,23 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
         detail.set_xlim(x_lo, x_hi)
         detail.set_ylim(y_lo, y_hi)
         detail.set_title("stable range, enlarged")
-        main.indicate_inset((x_lo, y_lo, x_hi - x_lo, y_hi - y_lo), detail, edgecolor="0.3")
-    for ax in axes[0]:
-        ax.set_xlabel(r"angle of attack $\alpha$ [deg from vertical]")
-    main.set_ylabel(r"normalized apex height $s = m g y / E$")
+        # the window only: connector lines would cross the other panel's data
+        main.add_patch(Rectangle((x_lo, y_lo), x_hi - x_lo, y_hi - y_lo, fill=False,
+                                 edgecolor="0.2", linewidth=0.8, zorder=5))
+    for ax in axes:
+        ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
+        ax.set_ylabel(r"apex height $s = m g y / E$")
     several = len(colour_of) > 1
     handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
-               Patch(color=BASIN_COLORS[0], label="basins of attraction (colour per stable "
-                     "branch)" if several else "basin of attraction"),
+               Patch(color=BASIN_COLORS[0], label="basins (colour per stable branch)"
+                     if several else "basin of attraction"),
+               Patch(facecolor="white", edgecolor="0.6", linewidth=0.5,
+                     label="steps, but in no basin (falls later)"),
                Patch(color=FAIL_GRAY, label="fails in one step"),
                Patch(color=INFEASIBLE_GRAY, label="infeasible (foot under ground)")]
-    main.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
+    if zoom:
+        handles.append(Patch(facecolor="none", edgecolor="0.2", label="enlarged window"))
+    fig.legend(handles=handles, loc="outside lower center", frameon=False,
+               ncols=3 if wide else 1)
     return fig

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.colors import ListedColormap, to_rgb
@@ -18,12 +17,15 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import MaxNLocator
 
+from pipeline.stages import figure_style
+
 VIABLE_GRAY = "0.80"  #: Q_V / S_V behind the robust sets
 MODE_STYLES = {"one_step": "-", "invariant": "--"}
 MODE_NOTES = {"one_step": r"noisy actions in $Q_V$, nominal successor in $S_R$; "
                           "reproduces the paper",
               "invariant": r"every noisy successor stays in $S_R$; the strict guarantee"}
-PANEL_INCHES = (2.0, 2.1)  #: width and height of a noise-level panel
+MIN_PANEL_INCHES = 1.1  #: narrowest noise-level panel (three 7 pt alpha ticks)
+MAX_PANEL_INCHES = 2.0  #: widest noise-level panel
 STRIP = 0.06  #: width of the S_V / S_R strip at a panel's right edge, fraction of the axes
 GAP = 0.02  #: white gap between the data and the strip, fraction of the axes
 FALLBACK_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan")
@@ -43,10 +45,10 @@ def model_name(model: str) -> str:
 
 def noise_title(eta_deg: float, applied_deg: float | None = None) -> str:
     """Panel title of a noise level: "η = ±5°", or the noise applied on the grid (a whole
-    number of nodes) beside the one asked for: "η = ±4.80° (5° asked)"."""
+    number of nodes) above the one asked for: "η = ±4.80°\n(5° asked)"."""
     if applied_deg is None or np.isclose(applied_deg, eta_deg):
         return f"η = ±{eta_deg:g}°"
-    return f"η = ±{applied_deg:.2f}° ({eta_deg:g}° asked)"
+    return f"η = ±{applied_deg:.2f}°\n({eta_deg:g}° asked)"
 
 
 def speed_label(speed_mps: float) -> str:
@@ -117,13 +119,23 @@ def _state_strip(ax: Axes, s_edges: np.ndarray, s_v: np.ndarray, s_r: np.ndarray
                                    zorder=4))
 
 
+def noise_level_columns(width: float, n_levels: int) -> int:
+    """Panels per row of fig:robustNoiseLevels at a printed ``width``: panels at least
+    ``MIN_PANEL_INCHES`` wide (legible 7 pt ticks), the levels wrapped into rows."""
+    return max(1, min(n_levels, int(width // MIN_PANEL_INCHES)))
+
+
 def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                                q_v: dict[str, np.ndarray],
                                q_r: dict[str, list[tuple[float, np.ndarray]]],
                                mode: str, colors: Mapping[str, str | None] | None = None,
-                               applied: Mapping[float, float] | None = None) -> Figure:
+                               applied: Mapping[float, float] | None = None,
+                               width: float = figure_style.TEXT_INCHES) -> Figure:
     """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns), each
-    panel titled with the noise applied on the grid (``applied``: level -> applied noise)."""
+    panel titled with the noise applied on the grid (``applied``: level -> applied noise).
+
+    At a printed ``width`` too narrow for every level in one row, each model's levels wrap
+    into several rows (:func:`noise_level_columns`)."""
     s = np.asarray(s_values, dtype=float)
     alpha = np.asarray(alpha_deg, dtype=float)
     shape = (s.size, alpha.size)
@@ -143,52 +155,59 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
             if np.shape(q) != shape:
                 raise ValueError(f"q_r[{m!r}] at eta {e} has shape {np.shape(q)}, grid is {shape}")
 
-    n_rows, n_cols = len(models), len(etas)
-    fig, axes = plt.subplots(n_rows, n_cols, sharex=True, sharey=True, squeeze=False,
-                             figsize=(1.2 + PANEL_INCHES[0] * n_cols,
-                                      1.0 + PANEL_INCHES[1] * n_rows),
-                             constrained_layout=True)
+    n_cols = noise_level_columns(width, len(etas))
+    per_model = -(-len(etas) // n_cols)  # rows of panels per model
+    n_rows = len(models) * per_model
+    panel = min(width / n_cols, MAX_PANEL_INCHES)
+    fig = Figure(figsize=(width, 0.95 + 0.92 * panel * n_rows), layout="constrained")
+    axes = fig.subplots(n_rows, n_cols, sharex=True, sharey=True, squeeze=False)
     a_edges, s_edges = cell_edges(alpha), cell_edges(s)
-    width = a_edges[-1] - a_edges[0]
-    x_right = a_edges[-1] + width * (STRIP + GAP) / (1 - STRIP - GAP)  # room for the strip
-    ticks = MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]).tick_values(alpha[0], alpha[-1])
+    span = a_edges[-1] - a_edges[0]
+    x_right = a_edges[-1] + span * (STRIP + GAP) / (1 - STRIP - GAP)  # room for the strip
+    ticks = MaxNLocator(nbins=3, steps=[1, 2, 2.5, 5, 10]).tick_values(alpha[0], alpha[-1])
     ticks = ticks[(ticks >= a_edges[0]) & (ticks <= a_edges[-1])]
-    for row, m in enumerate(models):
-        color = model_color(m, row, colors)
+    for index, m in enumerate(models):
+        color = model_color(m, index, colors)
         cmap = ListedColormap([VIABLE_GRAY, color])
         viable = np.asarray(q_v[m], dtype=bool)
         s_v = viable.any(axis=1)
-        for col, (eta, q) in enumerate(q_r[m]):
+        for k, (eta, q) in enumerate(q_r[m]):
+            row, col = index * per_model + k // n_cols, k % n_cols
             ax = axes[row, col]
             robust = np.asarray(q, dtype=bool)
             image = np.ma.masked_array(robust.astype(float), mask=~(viable | robust))
             _draw_cells(ax, a_edges, s_edges, image, cmap)
             _state_strip(ax, s_edges, s_v, robust.any(axis=1), color)
             size = (r"$Q_R = \emptyset$" if not robust.any()
-                    else rf"$|Q_R|/|Q|$ = {100 * robust.mean():.2g} %")
+                    else f"{100 * robust.mean():.2g} %")
             ax.text(0.04, 0.04, size, transform=ax.transAxes, ha="left", va="bottom",
-                    fontsize="x-small", color="0.2",
-                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.6"})
-            ax.set_title(noise_title(eta, (applied or {}).get(eta)), fontsize="medium")
+                    color="0.2", fontsize=figure_style.MIN_FONT_PT,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "0.6", "lw": 0.4})
+            ax.set_title(noise_title(eta, (applied or {}).get(eta)),
+                         fontsize=figure_style.MIN_FONT_PT)
             ax.set_xlim(a_edges[0], x_right)
             ax.set_ylim(s_edges[0], s_edges[-1])
             ax.set_xticks(ticks)  # none under the strip, where there is no alpha
-            ax.tick_params(labelsize="small")
-            if row == n_rows - 1:
-                ax.set_xlabel(r"angle of attack $\alpha$ [deg]", fontsize="small")
             if col == 0:
-                bold = model_name(m).replace("_", r"\_")
-                ax.set_ylabel(rf"$\mathbf{{{bold}}}$" + "\n" + r"apex height $s$ [1]")
-    handles = [Patch(color=VIABLE_GRAY, label=r"$Q_V$ (viable)")]
-    handles += [Patch(color=model_color(m, i, colors), label=rf"$Q_R$ (robust), {model_name(m)}")
+                ax.set_ylabel(rf"{model_name(m)}: $s$")
+        for k in range(len(etas), per_model * n_cols):  # unused cells of a wrapped last row
+            axes[index * per_model + k // n_cols, k % n_cols].set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel(r"$\alpha$ [deg]")
+    handles = [Patch(color=VIABLE_GRAY, label=r"$Q_V$")]
+    handles += [Patch(color=model_color(m, i, colors), label=rf"$Q_R$, {model_name(m)}")
                 for i, m in enumerate(models)]
     handles.append(Patch(facecolor="white", edgecolor="0.4",
                          label=r"right strip: $S_V$ (gray), $S_R$ (colour)"))
-    fig.legend(handles=handles, loc="outside lower center", fontsize="small", frameon=False,
-               ncols=len(handles) if n_cols >= 4 else 2)
+    fig.legend(handles=handles, loc="outside lower center", frameon=False,
+               ncols=len(handles) if width > 5 else 2)
+    lines = [rf"Robust sets $Q_R$ under action noise, mode {mode}"]
     note = MODE_NOTES.get(mode)
-    title = f"Robust sets $Q_R$ under action noise in [-η, η], mode {mode}"
-    fig.suptitle(title + (f"\n({note})" if note else ""), fontsize="medium")
+    if note:  # one line at text width, a line per clause at column width
+        lines += [f"({note})"] if width > 5 else [f"({part.strip()})" for part in
+                                                  note.split(";")]
+    lines.append(r"corner: $|Q_R|\,/\,|Q|$")
+    fig.suptitle("\n".join(lines))
     return fig
 
 
@@ -203,15 +222,17 @@ def setsize_curve(margin: np.ndarray, spacing: float) -> tuple[np.ndarray, np.nd
 
 
 def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None] | None = None,
-                   margins: Mapping[str, Mapping[str, tuple[np.ndarray, float]]] | None = None
-                   ) -> Figure:
+                   margins: Mapping[str, Mapping[str, tuple[np.ndarray, float]]] | None = None,
+                   width: float = figure_style.COLUMN_INCHES) -> Figure:
     """fig:setsize: |S_R|/|S| and |Q_R|/|Q| against the applied noise eta; colour = model,
     line style = mode. |S_R| is the exact step curve from the margin (``margins``: model ->
     mode -> (K(s), node spacing in deg)) with the threshold marked; |Q_R| is known at the
     computed levels only, each drawn over the interval of noise it holds for (the applied
-    noise is a whole number of nodes: constant up to the next node)."""
-    fig, (ax_s, ax_q) = plt.subplots(1, 2, figsize=(9.0, 3.9), sharex=True,
-                                     constrained_layout=True)
+    noise is a whole number of nodes: constant up to the next node). The two panels stand
+    side by side at text width, one above the other at column width."""
+    wide = width > 5
+    fig = Figure(figsize=(width, 0.45 * width if wide else 1.3 * width), layout="constrained")
+    ax_s, ax_q = fig.subplots(1, 2, sharex=True) if wide else fig.subplots(2, 1, sharex=True)
     for i, (model, model_rows) in enumerate(rows.items()):
         color = model_color(model, i, colors)
         modes = list(dict.fromkeys(r["mode"] for r in model_rows))
@@ -230,10 +251,10 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
                 ax_s.axvline(x[-2] if len(x) > 1 else 0.0, color=color, linestyle=style,
                              linewidth=0.7, alpha=0.6)
                 ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel], "o",
-                          markersize=4, color=color, markerfacecolor=face, zorder=order)
+                          markersize=3, color=color, markerfacecolor=face, zorder=order)
             else:
                 ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel],
-                          linestyle=style, marker="o", markersize=4.5, color=color,
+                          linestyle=style, marker="o", markersize=3, color=color,
                           markerfacecolor=face, label=label, zorder=order)
             for r in sel:
                 width = r["eta_grid_deg"] / r["half_width"] if r.get("half_width") else (
@@ -241,47 +262,66 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
                 ax_q.plot([r["eta_grid_deg"], r["eta_grid_deg"] + width], [r["Q_R/Q"]] * 2,
                           linestyle=style, color=color, linewidth=1.2, zorder=order)
             ax_q.plot([r["eta_grid_deg"] for r in sel], [r["Q_R/Q"] for r in sel], "o",
-                      markersize=4.5, color=color, markerfacecolor=face, zorder=order)
-    for ax, ylabel, title in ((ax_s, r"$|S_R|\,/\,|S|$", r"robust states $S_R$"),
-                              (ax_q, r"$|Q_R|\,/\,|Q|$", r"robust state-action pairs $Q_R$")):
-        ax.set_xlabel(r"noise $\eta$ applied on the grid [deg]")
+                      markersize=3, color=color, markerfacecolor=face, zorder=order)
+    for ax, ylabel in ((ax_s, r"$|S_R|\,/\,|S|$"), (ax_q, r"$|Q_R|\,/\,|Q|$")):
         ax.set_ylabel(ylabel)
-        ax.set_title(title)
         ax.set_ylim(bottom=0)
         ax.grid(True, color="0.9", linewidth=0.6)
+    ax_q.set_xlabel(r"noise $\eta$ applied on the grid [deg]")
+    if wide:
+        ax_s.set_xlabel(ax_q.get_xlabel())
     handles, labels = ax_s.get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(4, len(handles)),
-                   fontsize="small", frameon=False)
-    fig.suptitle(r"Robust sets against action noise $\eta$ (solid, filled: one_step; dashed, "
-                 "open: invariant; thin vertical lines: the thresholds)", fontsize="medium")
+        handles.append(Line2D([], [], color="0.4", linewidth=0.7))
+        labels.append("threshold (last non-empty level)")
+        fig.legend(handles, labels, loc="outside lower center", frameon=False,
+                   ncols=min(3 if wide else 2, len(handles)))
     return fig
 
 
 def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarray,
                     s_r: np.ndarray, s_v: np.ndarray, mass: float, speeds_mps: Sequence[float],
                     eta_deg: float, nominal_energy_J: float | None = 1860.0,
-                    model: str = "model", mode: str | None = None, color: str | None = None
-                    ) -> Figure:
-    """fig:stepdown: S_R (over S_V) against total energy, with forward-velocity isolines."""
+                    model: str = "model", mode: str | None = None, color: str | None = None,
+                    s_n: np.ndarray | None = None,
+                    width: float = figure_style.COLUMN_INCHES) -> Figure:
+    """fig:stepdown: S_R (over S_V) against total energy, with forward-velocity isolines and
+    (``s_n``) the edge of S_N, the states with any non-failing action: where S_V shrinks
+    with it, the model itself has no step there (not a grid effect)."""
     energies = np.asarray(energies_J, dtype=float)
     s = np.asarray(s_values, dtype=float)
     s_r = np.asarray(s_r, dtype=bool)
     s_v = np.asarray(s_v, dtype=bool)
     shape = (energies.size, s.size)
-    if s_r.shape != shape or s_v.shape != shape:
-        raise ValueError(f"s_r {s_r.shape} and s_v {s_v.shape} must be (n_E, n_s) = {shape}")
+    if s_r.shape != shape or s_v.shape != shape or (s_n is not None
+                                                    and np.shape(s_n) != shape):
+        raise ValueError(f"s_r {s_r.shape}, s_v {s_v.shape} (and s_n) must be (n_E, n_s) = "
+                         f"{shape}")
     order = np.argsort(energies, kind="stable")
     energies, s_r, s_v = energies[order], s_r[order], s_v[order]
     e_edges, s_edges = cell_edges(energies), cell_edges(s)
     color = color or model_color(model)
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.8), constrained_layout=True)
+    fig = Figure(figsize=(width, 0.95 * width if width < 5 else 0.55 * width),
+                 layout="constrained")
+    ax = fig.add_subplot()
     status = np.where(s_r, 1.0, np.where(s_v, 0.0, np.nan)).T  # (n_s, n_E): s vertical
     _draw_cells(ax, e_edges, s_edges, np.ma.masked_invalid(status),
                 ListedColormap([_light(color, 0.8), color]))
-    ax.plot(energies, np.ones_like(energies), linestyle="none", marker="|", markersize=7,
-            color="0.25", transform=ax.get_xaxis_transform(), clip_on=False)
+    handles = [Patch(color=color, label=rf"$S_R$ ($\eta$ = ±{eta_deg:g}°)"),
+               Patch(color=_light(color, 0.8), label=r"$S_V$")]
+    if s_n is not None:
+        top = np.asarray(s_n, dtype=bool)[order]
+        # the highest state with a non-failing action at each energy, as a step line
+        edge = np.array([s_edges[np.flatnonzero(row)[-1] + 1] if row.any() else s_edges[0]
+                         for row in top])
+        ax.stairs(edge, e_edges, baseline=None, color="0.1", linewidth=0.9)
+        handles.append(Line2D([], [], color="0.1", linewidth=0.9,
+                              label=r"top of $S_N$ (some step does not fail)"))
+    # the computed levels as ticks inside the top edge: nothing outside the axes to collide
+    ax.set_xticks(energies, minor=True)
+    ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="in",
+                   length=3, width=0.5, color="0.25")
     x_lo, x_hi = e_edges[0], e_edges[-1]
     for v in speeds_mps:
         e_zero = mass * v**2 / 2.0  # s = 0 here; s grows towards 1 with E
@@ -290,33 +330,31 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
         x = np.linspace(max(x_lo, e_zero), x_hi, 400)
         y = velocity_isoline(v, mass, x)
         keep = (y >= 0) & (y <= 1)
-        ax.plot(x[keep], y[keep], linestyle="--", color="black", linewidth=1.1,
+        ax.plot(x[keep], y[keep], linestyle="--", color="black", linewidth=0.9,
                 label=speed_label(v))
-        x_text = x_lo + 0.9 * (x_hi - x_lo)
-        if x_text < x[keep][0]:
-            x_text = x[keep][0] + 0.5 * (x_hi - x[keep][0])
-        ax.annotate(speed_label(v), (x_text, float(velocity_isoline(v, mass, x_text))),
-                    xytext=(0, 4), textcoords="offset points", ha="center", va="bottom",
-                    fontsize="small", bbox={"boxstyle": "round,pad=0.15", "fc": "white",
-                                            "ec": "none", "alpha": 0.8})
-    handles = [Patch(color=color, label=rf"$S_R$ (robust states, $\eta$ = ±{eta_deg:g}°)"),
-               Patch(color=_light(color, 0.8), label=r"$S_V$ (viability kernel)"),
-               Line2D([], [], linestyle="--", color="black",
-                      label=r"forward-velocity isolines $s = 1 - m v^2 / (2E)$"),
-               Line2D([], [], linestyle="none", marker="|", color="0.25",
-                      label="computed energy levels")]
+        # label inside the axes: at the right edge, or where the line reaches s = 0.85
+        y_label = min(float(velocity_isoline(v, mass, x_hi)), 0.85)
+        x_label = min(e_zero / (1.0 - y_label), x_hi)
+        ax.annotate(speed_label(v), (x_label, y_label), xytext=(-2, -2),
+                    textcoords="offset points", ha="right", va="top",
+                    fontsize=figure_style.MIN_FONT_PT,
+                    bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none",
+                          "alpha": 0.8})
+    handles.append(Line2D([], [], linestyle="--", color="black",
+                          label=r"speed isolines $s = 1 - m v^2 / (2E)$"))
+    handles.append(Line2D([], [], linestyle="none", marker="|", color="0.25",
+                          label="computed energies (top ticks)"))
     if nominal_energy_J is not None and x_lo <= nominal_energy_J <= x_hi:
         ax.axvline(nominal_energy_J, color="0.35", linewidth=0.8, linestyle=":",
                    label=f"nominal energy {nominal_energy_J:g} J")
         handles.append(Line2D([], [], color="0.35", linewidth=0.8, linestyle=":",
-                              label=f"nominal energy {nominal_energy_J:g} J"))
+                              label=f"nominal {nominal_energy_J:g} J"))
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(s_edges[0], s_edges[-1])
     ax.set_xlabel(r"total energy $E$ [J]")
-    ax.set_ylabel(r"normalized apex height $s$ [1]")
-    which = f", mode {mode}" if mode else ""
-    ax.set_title(rf"{model_name(model)}: robust states over total energy, "
-                 rf"$\eta$ = ±{eta_deg:g}°{which}")
-    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize="small",
+    ax.set_ylabel(r"normalized apex height $s$")
+    which = f", {mode}" if mode else ""
+    ax.set_title(rf"{model_name(model)}: $S_R$ over energy, $\eta$ = ±{eta_deg:g}°{which}")
+    fig.legend(handles=handles, loc="outside lower center", ncols=2 if width > 5 else 1,
                frameon=False)
     return fig

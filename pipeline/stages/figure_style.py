@@ -10,6 +10,7 @@ width); ``figures.style`` is ``paper`` (the settings below) or a Matplotlib styl
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -20,11 +21,14 @@ COLUMN_INCHES = 3.5  #: IEEE column width
 TEXT_INCHES = 7.16  #: IEEE text width (two columns and the gutter)
 MIN_FONT_PT = 7.0  #: smallest printed font
 
-#: the width each figure has in the paper (fig:pso is ours: a column, as fig:setsize)
+#: the width each figure has in the paper (fig:pso is ours: three panels need the text width)
 PAPER_WIDTH = {"fig:slipT": "text", "fig:rummelT": "text", "fig:robustNoiseLevels": "text",
                "fig:monokernel": "text", "fig:bifurcation": "column", "fig:setsize": "column",
-               "fig:stepdown": "column", "fig:pso": "column"}
+               "fig:stepdown": "column", "fig:pso": "text"}
 WIDTHS = ("paper", "column", "text")
+
+# embedding TrueType in a PDF logs every font table pruned, at INFO, into the run's log
+logging.getLogger("fontTools.subset").setLevel(logging.WARNING)
 
 #: type sizes in points at the printed size; vector text kept as text (TrueType) in PDF/SVG
 PAPER_RC = {

@@ -10,6 +10,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from models.base import INFEASIBLE, OK
+from pipeline.stages import figure_style
 from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches
 from pipeline.stages.bifurcation_figure import draw_branches
 from pipeline.stages.grid import Grid
@@ -20,20 +21,23 @@ FAIL_GRAY = "0.62"
 def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
                           title: str, fixed: FixedPoints | None = None,
                           outline: tuple[np.ndarray, str, str] | None = None,
-                          columns: int | None = None) -> Figure:
+                          columns: int | None = None,
+                          width: float = figure_style.TEXT_INCHES) -> Figure:
     """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black;
     limit cycles (``fixed``: stable solid, unstable dashed) and another set hatched, as the
     paper draws SLIP's Q_V on the NSLIP map (``outline`` = (bool array on the grid, label,
     a note such as the Q_V ratio, written in the corner)).
 
     The arrays may be a decimated map (``grid`` then is the decimated grid): ``columns`` is
-    the number of action columns the fixed points were found on (default: the grid's)."""
+    the number of action columns the fixed points were found on (default: the grid's).
+    ``width``: the printed width [in]; the legend sits under the map, never over it."""
     s_axis, a_axis = grid.axes
     s = s_axis.values()
     alpha = a_axis.values()
     delta = np.where(outcome == OK, next_state[..., 0] - s[:, None], np.nan)
     lim = float(np.nanmax(np.abs(delta))) if np.isfinite(delta).any() else 1.0
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), constrained_layout=True)
+    fig = Figure(figsize=(width, width * (0.62 if width < 5 else 0.5)), layout="constrained")
+    ax = fig.add_subplot()
     da, ds = a_axis.spacing / 2, s_axis.spacing / 2  # pixels centred on the grid nodes
     extent = (alpha[0] - da, alpha[-1] + da, s[0] - ds, s[-1] + ds)
     status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
@@ -41,11 +45,11 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
               cmap=ListedColormap([FAIL_GRAY, "black"]), vmin=0, vmax=1)
     im = ax.imshow(delta, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
                    cmap="RdBu_r", norm=TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim))
-    fig.colorbar(im, ax=ax, label=r"$s_{k+1} - s_k$")
+    fig.colorbar(im, ax=ax, label=r"$s_{k+1} - s_k$", fraction=0.05, pad=0.02)
     ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
     ax.set_ylabel(r"normalized apex height $s_k$")
     ax.set_title(title)
-    handles = [Patch(color=FAIL_GRAY, label="fails (Q_F)"),
+    handles = [Patch(color=FAIL_GRAY, label=r"fails ($Q_F$)"),
                Patch(color="black", label="infeasible")]
     if fixed is not None and len(fixed):
         label, folds = limit_cycle_branches(fixed, s, columns or len(alpha))
@@ -60,18 +64,19 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
         handles.append(Patch(facecolor="none", edgecolor="0.15", hatch="////", label=name))
         if note:
             ax.text(0.02, 0.97, note, transform=ax.transAxes, ha="left", va="top",
-                    fontsize="small", bbox={"boxstyle": "round,pad=0.25", "fc": "white",
-                                            "ec": "0.6"})
-    ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
+                    fontsize=figure_style.MIN_FONT_PT,
+                    bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "0.6"})
+    fig.legend(handles=handles, loc="outside lower center", frameon=False,
+               ncols=min(len(handles), 3 if width < 5 else 5))
     return fig
 
 
-def save(fig: Figure, path_stem: str, dpi: int, pdf: bool) -> list[str]:
-    """Write ``<stem>.png`` (and ``.pdf``); returns the paths."""
-    paths = [f"{path_stem}.png"]
-    fig.savefig(paths[0], dpi=dpi)
-    if pdf:
-        paths.append(f"{path_stem}.pdf")
-        fig.savefig(paths[1])
+def save(fig: Figure, path_stem: str, dpi: int, formats: tuple[str, ...] = ("png",)
+         ) -> list[str]:
+    """Write ``<stem>.<format>`` for each format (png at ``dpi``; pdf and svg are vector: text
+    as text, the maps as embedded images at their own pixels); returns the paths."""
+    paths = [f"{path_stem}.{ext}" for ext in formats]
+    for path in paths:
+        fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return paths

@@ -15,6 +15,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from pipeline.stages import figure_style
+
 #: Okabe-Ito: distinguishable with every common colour-vision deficiency (no red/green pair)
 PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00")
 
@@ -27,23 +29,25 @@ def symbol(name: str) -> str:
 
 def _legend_below(ax: Any) -> None:
     """The legend under the axes, never over the data."""
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize="small",
-              frameon=False, ncols=1)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), frameon=False, ncols=1)
 
 
 def pso_figure(history: list[dict], best_per_iteration: list[list[float]],
                box: dict[str, list[float]], references: dict[str, float], tol: float,
-               title: str) -> Figure:
-    """Three panels: fitness, variance against tol, best position in box units."""
-    fig = Figure(figsize=(13, 4.8), layout="constrained")
-    ax_f, ax_v, ax_p = fig.subplots(1, 3)
+               title: str, width: float = figure_style.TEXT_INCHES) -> Figure:
+    """Three panels: fitness, variance against tol, best position in box units (side by
+    side; one above the other at column width)."""
+    wide = width > 5
+    fig = Figure(figsize=(width, 0.5 * width if wide else 2.4 * width), layout="constrained")
+    ax_f, ax_v, ax_p = fig.subplots(1, 3) if wide else fig.subplots(3, 1)
     it = np.array([r["iteration"] for r in history])
     ax_f.plot(it, [r["best"] for r in history], "o-", color="k", label="best so far")
     ax_f.plot(it, [r["mean"] for r in history], "s--", color=PALETTE[0], ms=4,
               label="mean of the current fitness")
     for (label, value), color in zip(references.items(), PALETTE[1:], strict=False):
         ax_f.axhline(value, color=color, lw=1.2, ls=":", label=f"{label}: {value:.3f}")
-    ax_f.set(xlabel="iteration", ylabel=r"fitness: $|Q_V|\,/\,|Q|$", title=title)
+    ax_f.set(xlabel="iteration", ylabel=r"fitness: $|Q_V|\,/\,|Q|$")
+    fig.suptitle(title)
     _legend_below(ax_f)
     ax_v.semilogy(it, np.maximum([r["variance"] for r in history], 1e-300), "o-", color="k",
                   label="variance of the current fitness")

@@ -1,0 +1,153 @@
+"""Every figure at its printed size: as wide as the page asks (IEEE column 3.5 in, text
+7.16 in), no text below 7 pt there, no two texts on top of each other, nothing cut off at the
+figure's edge. The figures are drawn from small synthetic inputs in the figures' style."""
+
+from __future__ import annotations
+
+import itertools
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.text import Text
+
+from models.base import Axis
+from pipeline.stages import figure_style
+from pipeline.stages.bifurcation import basins, fixed_points
+from pipeline.stages.bifurcation_figure import bifurcation_figure
+from pipeline.stages.comparison_figures import (
+    robust_noise_levels_figure,
+    setsize_figure,
+    stepdown_figure,
+)
+from pipeline.stages.figures import transition_map_figure
+from pipeline.stages.grid import Grid
+from pipeline.stages.pso_figure import pso_figure
+from tests.test_bifurcation import A, S, cached, cubic_step
+from tests.test_comparison_figures import ALPHA, noise_sets, sweep
+from tests.test_comparison_figures import S as S_NODES
+
+WIDTHS = {"column": figure_style.COLUMN_INCHES, "text": figure_style.TEXT_INCHES}
+
+
+def _transition(width: float) -> Figure:
+    grid = Grid((Axis("s", "state", "1", 0.0, 1.0, 101), Axis("alpha", "action", "deg", 0, 1, 11)))
+    outcome, nxt = cached(cubic_step)
+    fp = fixed_points(cubic_step, S, A, outcome, nxt)
+    mask = outcome == 0
+    return transition_map_figure(grid, outcome, nxt, "SLIP transition map, E = 1860 J", fp,
+                                 (mask, "SLIP Q_V", "|Q_V| NSLIP / SLIP = 1.36"), width=width)
+
+
+def _bifurcation(width: float) -> Figure:
+    outcome, nxt = cached(cubic_step)
+    fp = fixed_points(cubic_step, S, A, outcome, nxt)
+    return bifurcation_figure(S, A, outcome, fp, basins(S, outcome, nxt, fp),
+                              title="SLIP bifurcation diagram, E = 1860 J", width=width)
+
+
+def _noise_levels(width: float) -> Figure:
+    q_v, q_r = noise_sets([0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20])
+    applied = {e: e * 0.96 for e in (2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20)}
+    return robust_noise_levels_figure(S_NODES, ALPHA, q_v, q_r, "invariant", applied=applied,
+                                      width=width)
+
+
+def _setsize(width: float) -> Figure:
+    rows, margins = {}, {}
+    for model, top in (("slip", 4), ("nslip", 8)):
+        margin = np.minimum(np.arange(21) % (top + 1), top)
+        rows[model] = [{"mode": mode, "eta_deg": 2.5 * m, "eta_grid_deg": 2.4 * m,
+                        "half_width": m, "S_R/S": float((margin >= m).mean()),
+                        "Q_R/Q": float((margin >= m).mean()) / 3}
+                       for mode in ("one_step", "invariant") for m in range(top + 2)]
+        margins[model] = {mode: (margin, 2.4) for mode in ("one_step", "invariant")}
+    return setsize_figure(rows, {"slip": "tab:blue", "nslip": "tab:red"}, margins, width=width)
+
+
+def _stepdown(width: float) -> Figure:
+    energies, s_r, s_v = sweep()
+    return stepdown_figure(energies, S_NODES, s_r, s_v, 80.0, [3.2, 5.8, 10.8], 7.5,
+                           model="nslip", mode="one_step", s_n=s_v, width=width)
+
+
+def _pso(width: float) -> Figure:
+    history = [{"iteration": i, "best": 0.1 * i, "mean": 0.05 * i, "variance": 10.0 ** -i}
+               for i in range(1, 6)]
+    box = {"k_v": [0, 1e4], "k11": [0, 1e4], "k22": [0, 1e4], "kij": [-1e4, 1e4]}
+    return pso_figure(history, [[5e3, 5e3, 5e3, 0.0]] * 5, box,
+                      {"baseline": 0.05, "paper optimum": 0.2}, 1e-5,
+                      "PSO, 25 particles, 8x8x8x8 grid", width=width)
+
+
+FIGURES = {"fig:slipT": _transition, "fig:bifurcation": _bifurcation,
+           "fig:robustNoiseLevels": _noise_levels, "fig:setsize": _setsize,
+           "fig:stepdown": _stepdown, "fig:pso": _pso}
+
+
+def drawn(make, width: float) -> tuple[Figure, list[tuple[Text, object]]]:
+    """The figure and the texts a reader sees (those rendered, non-empty) with their boxes."""
+    seen: list[Text] = []
+    draw = Text.draw
+
+    def recording(self, renderer):
+        draw(self, renderer)
+        if self.get_visible() and self.get_text().strip():
+            seen.append(self)
+
+    with figure_style.figure_style(), pytest.MonkeyPatch.context() as patch:
+        fig = make(width)
+        FigureCanvasAgg(fig)
+        patch.setattr(Text, "draw", recording)
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        return fig, [(t, t.get_window_extent(renderer)) for t in dict.fromkeys(seen)]
+
+
+def overlap(a, b) -> float:
+    """Pixels by which two boxes overlap in their narrower direction (0 if apart)."""
+    return max(0.0, min(min(a.x1, b.x1) - max(a.x0, b.x0), min(a.y1, b.y1) - max(a.y0, b.y0)))
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    yield
+    plt.close("all")
+
+
+@pytest.mark.parametrize("label", sorted(FIGURES))
+@pytest.mark.parametrize("page", sorted(WIDTHS))
+def test_figure_is_legible_at_its_printed_width(label, page):
+    fig, texts = drawn(FIGURES[label], WIDTHS[page])
+    assert fig.get_figwidth() == pytest.approx(WIDTHS[page])
+    assert 1.0 < fig.get_figheight() < 9.5  # fits a page with its caption
+    small = [(t.get_text(), t.get_fontsize()) for t, _ in texts
+             if t.get_fontsize() < figure_style.MIN_FONT_PT]
+    assert not small, f"below {figure_style.MIN_FONT_PT} pt: {small}"
+    w, h = fig.bbox.width, fig.bbox.height
+    cut = [t.get_text() for t, box in texts
+           if box.x0 < -1 or box.y0 < -1 or box.x1 > w + 1 or box.y1 > h + 1]
+    assert not cut, f"cut off at the figure's edge: {cut}"
+    clash = [(a.get_text(), b.get_text()) for (a, box_a), (b, box_b)
+             in itertools.combinations(texts, 2) if overlap(box_a, box_b) > 1.0]
+    assert not clash, f"texts on top of each other: {clash}"
+
+
+def test_paper_widths_are_the_papers():
+    assert figure_style.width_inches("paper", "fig:bifurcation") == figure_style.COLUMN_INCHES
+    assert figure_style.width_inches("paper", "fig:setsize") == figure_style.COLUMN_INCHES
+    assert figure_style.width_inches("paper", "fig:stepdown") == figure_style.COLUMN_INCHES
+    assert figure_style.width_inches("paper", "fig:robustNoiseLevels") == 7.16
+    assert figure_style.width_inches("text", "fig:setsize") == 7.16
+    with pytest.raises(ValueError):
+        figure_style.width_inches("page", "fig:setsize")
+
+
+def test_a_style_can_be_laid_over_the_papers():
+    before = dict(plt.rcParams)
+    with figure_style.figure_style("ggplot"):
+        assert plt.rcParams["pdf.fonttype"] == 42  # the paper's settings stay where the
+        assert plt.rcParams["axes.facecolor"] == "#E5E5E5"  # style is silent; its own apply
+    assert dict(plt.rcParams) == before  # and nothing is left behind
