@@ -18,7 +18,9 @@ import sys
 
 import hydra
 import matplotlib
+from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, OverrideParseException
+from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
@@ -42,7 +44,8 @@ def main(cfg: DictConfig) -> None:
         why = probe_writable(root)
         if why is not None:
             raise ConfigError(f"store.root: cannot write to '{root}' ({why})")
-        run(cfg)
+        # the jobs of a multirun run one after another in this process: one cluster for all
+        run(cfg, shared_cluster=HydraConfig.get().mode == RunMode.MULTIRUN)
     except ConfigError as exc:  # inside the job, so that Hydra adds no report of its own
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import multiprocessing
 import socket
@@ -96,16 +97,40 @@ def _children_ignore_interrupts() -> Iterator[None]:
             signal.signal(s, handler)
 
 
+#: clients kept open for the process by ``lazy_client(shared=True)``, by cluster config
+_SHARED: dict[str, Client] = {}
+_SHARED_STACK = ExitStack()
+
+
+def close_shared() -> None:
+    """Close the clients (and embedded clusters) shared between the runs of this process."""
+    _SHARED.clear()
+    _SHARED_STACK.close()
+
+
 @contextmanager
-def lazy_client(cfg: ClusterConfig) -> Iterator[Callable[[], Client]]:
-    """A function returning one Dask client for ``cfg``, opened on first use and closed at
-    the end: a run whose stores are all cached starts no cluster."""
+def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[], Client]]:
+    """A function returning one Dask client for ``cfg``, opened on first use: a run whose
+    stores are all cached starts no cluster. Closed at the end, or with ``shared`` kept for
+    the next run of the process with the same ``cfg`` (the jobs of a Hydra multirun: one
+    embedded cluster for all of them, not one per job) until :func:`close_shared` or exit."""
     with ExitStack() as stack:
         opened: list[Any] = []
 
         def get() -> Client:
             if not opened:
-                opened.append(stack.enter_context(dask_client(cfg)))
+                if shared:
+                    key = repr(cfg)
+                    if key not in _SHARED or _SHARED[key].status != "running":
+                        if not _SHARED:
+                            atexit.register(close_shared)
+                        _SHARED[key] = _SHARED_STACK.enter_context(dask_client(cfg))
+                    else:
+                        log.info("dask: the cluster of the previous job, dashboard %s",
+                                 _SHARED[key].dashboard_link)
+                    opened.append(_SHARED[key])
+                else:
+                    opened.append(stack.enter_context(dask_client(cfg)))
             return opened[0]
 
         yield get

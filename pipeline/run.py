@@ -53,12 +53,13 @@ def output_dir() -> Path:
     return Path.cwd()
 
 
-def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = None
-        ) -> dict[str, Any]:
+def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = None,
+        shared_cluster: bool = False) -> dict[str, Any]:
     """Run the pipeline for one composed config; returns the report (also written to disk).
 
     ``client``: an open Dask client to compute on (left open); by default the run opens one
-    for ``cfg.cluster`` when something first needs it (a fully cached run starts none)."""
+    for ``cfg.cluster`` when something first needs it (a fully cached run starts none), and
+    closes it at the end unless ``shared_cluster`` (the jobs of a multirun share one)."""
     t_start = time.perf_counter()
     plan: Plan = resolve_plan(cfg)  # raises ConfigError before anything is computed
     out = Path(out_dir) if out_dir is not None else output_dir()
@@ -67,7 +68,7 @@ def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = No
     try:
         if client is not None:
             return _run(plan, config, out, t_start, lambda: client)
-        with lazy_client(plan.context.cluster) as get:
+        with lazy_client(plan.context.cluster, shared=shared_cluster) as get:
             return _run(plan, config, out, t_start, get)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:

@@ -271,3 +271,20 @@ def test_the_embedded_dashboard_listens_on_this_machine_only():
     assert bound(ClusterConfig(n_workers=1, processes=False)) == {"127.0.0.1"}
     assert bound(ClusterConfig(n_workers=1, processes=False, dashboard_address=":0")) == {
         "0.0.0.0"}
+
+
+def test_the_jobs_of_a_multirun_share_one_embedded_cluster(tmp_path):
+    """Hydra runs a multirun's jobs one after another in one process: the first job that
+    computes starts the embedded cluster, the next reuse it (was: one LocalCluster per job,
+    seconds of start-up each)."""
+    from tests.conftest import run_cli
+
+    r = run_cli("-m", "model=slip", "grid=20", "model.energy=1800,1900,2000",
+                f"store.root={tmp_path / 'cache'}", f"hydra.sweep.dir={tmp_path / 'multi'}",
+                "robust.eta_deg=[0]", "cluster.processes=false", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert log.count("dask: embedded LocalCluster") == 1, log
+    assert log.count("dask: the cluster of the previous job") == 2, log
+    reports = sorted((tmp_path / "multi").glob("*/report.json"))
+    assert len(reports) == 3  # and every job computed its own stores on it
