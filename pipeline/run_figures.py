@@ -19,7 +19,7 @@ from pipeline.map_blocks import read_decimated
 from pipeline.plan import RunSpec
 from pipeline.schema import SweepConfig
 from pipeline.stages import bifurcation_figure as bifurcation_figures
-from pipeline.stages import comparison_figures, figures
+from pipeline.stages import comparison_figures, figure_style, figures
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
 from pipeline.stages.grid import decimated, strides
@@ -87,12 +87,17 @@ def _map_title(spec: RunSpec) -> str:
 
 
 def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
-    """fig:monokernel: one row per design (2-D state models)."""
+    """fig:monokernel: the designs side by side (2-D state models), at the paper's text
+    width (``figures.width``) in ``figures.style``."""
     def title(r: ModelResult) -> str:
         d = r.spec.design
-        design = f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]e3" if d else ""
-        shape = "x".join(str(a.n) for a in r.grid.axes)
+        design = (f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]" + r"$\cdot 10^3$"
+                  if d else "")
+        shape = r"$\times$".join(str(a.n) for a in r.grid.axes)
         return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
+
+    settings = results[0].spec.context.figures
+    width = figure_style.width_inches(settings.width, "fig:monokernel")
 
     def draw():
         return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
@@ -101,13 +106,16 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
             r.viable.s_v, r.op,
             np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
                                                       r.grid.action_axes, strict=True)]))
-            for r in results])
+            for r in results], width=width)
 
-    inputs = [{"label": r.label, "viable": r.report["stores"]["viable"],
-               "operating_point": vars(r.spec.operating_point), "tol": r.spec.transition.tol}
-              for r in results]
-    return figure_cache.cached_figure(results[0].spec.context, out, "fig:monokernel", inputs,
-                                      draw)
+    # the drawing's version, and the printed width and style: each changes the figure
+    inputs = {"designs": [{"label": r.label, "viable": r.report["stores"]["viable"],
+                           "operating_point": vars(r.spec.operating_point),
+                           "tol": r.spec.transition.tol} for r in results],
+              "drawing": 2, "width": width, "style": settings.style}
+    with figure_style.figure_style(settings.style):  # drawn and saved in it (PDF type 42)
+        return figure_cache.cached_figure(results[0].spec.context, out, "fig:monokernel",
+                                          inputs, draw)
 
 
 def drawn_levels(results: list[ModelResult], mode: str) -> list[float]:

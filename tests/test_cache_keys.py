@@ -37,6 +37,7 @@ from pipeline.experiments import optimize
 from pipeline.plan import resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.schema import register
+from pipeline.stages import figure_style
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
@@ -186,9 +187,12 @@ def keys(cfg: DictConfig) -> Keys:
             figs[label] = {"stores": {spec.model: [robust[(m, box)].url for box in levels]},
                            "eta_deg": list(spec.robust.eta_deg)}
     else:
-        figs = {"fig:monokernel": [{"label": spec.model, "viable": v.url,
-                                    "operating_point": vars(spec.operating_point),
-                                    "tol": spec.transition.tol}]}
+        figs = {"fig:monokernel": {
+            "designs": [{"label": spec.model, "viable": v.url,
+                         "operating_point": vars(spec.operating_point),
+                         "tol": spec.transition.tol}],
+            "drawing": 2, "style": spec.context.figures.style,
+            "width": figure_style.width_inches(spec.context.figures.width, "fig:monokernel")}}
     figures = {label: figure_key(spec, label, inputs) for label, inputs in figs.items()}
     url = checkpoint(plan.fitness, plan.pso) if plan.pso is not None else None
     return Keys(spec, t, v, robust, threshold, figures, url)
@@ -542,6 +546,17 @@ def test_store_root_changes_no_figure_key(model, root, base, base_keys):
     new = keys_with(base[model], f"store.root={root.parent / 'moved'}")
     assert new.stores() == base_keys[model].stores()  # holds
     assert new.figures == base_keys[model].figures
+
+
+def test_kernel_figure_key_changes_with_its_printed_width_and_style(base, base_keys):
+    old = base_keys["monoped"]
+    for override in ("figures.width=column", "figures.style=classic"):
+        new = keys_with(base["monoped"], override)
+        assert new.stores() == old.stores()
+        assert new.figures["fig:monokernel"] != old.figures["fig:monokernel"], override
+    # "text" is the width the paper prints it at: the same figure as "paper"
+    same = keys_with(base["monoped"], "figures.width=text")
+    assert same.figures["fig:monokernel"] == old.figures["fig:monokernel"]
 
 
 def test_robust_figure_key_changes_with_its_titles(base, base_keys):
