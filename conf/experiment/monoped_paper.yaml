@@ -1,7 +1,7 @@
 # @package _global_
 # python -m pipeline +experiment=monoped_paper : the monoped's baseline [8, 0, 0, 0]e3 and the
 # paper's optimum [8.1, 5.0, 0.9, -0.5]e3 on the paper's 20^4 grid, side by side: hypervolumes
-# beside the published 0.08 and 0.23, fig:monokernel (one row per design), the resolution
+# beside the published 0.08 and 0.23, fig:monokernel (the designs side by side), the resolution
 # study at grids 8, 12, 16, 20, 24, and the switch study: both designs under every modelling
 # reading the paper leaves open (contact, friction, flight control, grid split), one at a time
 # from the default model.

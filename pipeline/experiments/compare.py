@@ -56,7 +56,7 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
 
 def compare_designs(results: list[ModelResult], out: Path) -> dict[str, Any]:
     """Designs of a 2-D-state model side by side: hypervolumes beside the published ones,
-    and fig:monokernel with one row per design."""
+    and fig:monokernel with the designs side by side."""
     t0 = time.perf_counter()
     ours = {r.label: {"hypervolume": r.report["hypervolume"],
                       "published_hypervolume": r.report["paper"]["published"].get("hypervolume"),
