@@ -33,11 +33,12 @@ from pipeline.stages.operating_point import OperatingPoint
 # cycle (operating point and its action) a red triangle (Okabe-Ito orange and blue: apart for
 # colour-blind readers too, and neither close to the red)
 INNER, RING, LIMIT_CYCLE = "#e69f00", "#0072b2", "#e41a1c"
-# The intensity is a neutral gray ramp, light to mid gray (Greys over [0.2, 0.6]: 0.89 down to
-# 0.48 luminance): orange, blue and red are the only hues in the figure, so each stands out on
+# The intensity is a neutral gray ramp, light to mid gray (Greys over [0.3, 0.6]: sRGB 0.81
+# down to 0.48): orange, blue and red are the only hues in the figure, so each stands out on
 # every level of it, and the ramp stops short of black, where blue would vanish (as orange
-# does on viridis' yellow end). No viable action (intensity 0) is white.
-INTENSITY = ListedColormap(mpl.colormaps["Greys"](np.linspace(0.2, 0.6, 256)), "greys_mid")
+# does on viridis' yellow end). No viable action (intensity 0) is white, and the least viable
+# state is a gray apart from it.
+INTENSITY = ListedColormap(mpl.colormaps["Greys"](np.linspace(0.3, 0.6, 256)), "greys_mid")
 ASPECT = 0.72  #: height / width of a state panel's axes
 PANEL_MIN = 2.6  #: inches a panel needs at least, with its labels (the inset's ticks fit)
 INSET = (0.45, 0.5)  #: the inset's width and height, fractions of the state panel's axes
