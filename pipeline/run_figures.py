@@ -112,7 +112,7 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
     inputs = {"designs": [{"label": r.label, "viable": r.report["stores"]["viable"],
                            "operating_point": vars(r.spec.operating_point),
                            "tol": r.spec.transition.tol} for r in results],
-              "drawing": 2, "width": width, "style": settings.style}
+              "drawing": kernel_figures.DRAWING, "width": width, "style": settings.style}
     with figure_style.figure_style(settings.style):  # drawn and saved in it (PDF type 42)
         return figure_cache.cached_figure(results[0].spec.context, out, "fig:monokernel",
                                           inputs, draw)

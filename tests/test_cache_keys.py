@@ -37,7 +37,7 @@ from pipeline.experiments import optimize
 from pipeline.plan import resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.schema import register
-from pipeline.stages import figure_style
+from pipeline.stages import figure_style, kernel_figure
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
@@ -191,7 +191,7 @@ def keys(cfg: DictConfig) -> Keys:
             "designs": [{"label": spec.model, "viable": v.url,
                          "operating_point": vars(spec.operating_point),
                          "tol": spec.transition.tol}],
-            "drawing": 2, "style": spec.context.figures.style,
+            "drawing": kernel_figure.DRAWING, "style": spec.context.figures.style,
             "width": figure_style.width_inches(spec.context.figures.width, "fig:monokernel")}}
     figures = {label: figure_key(spec, label, inputs) for label, inputs in figs.items()}
     url = checkpoint(plan.fitness, plan.pso) if plan.pso is not None else None

@@ -39,6 +39,7 @@ INNER, RING, LIMIT_CYCLE = "#e69f00", "#0072b2", "#e41a1c"
 # does on viridis' yellow end). No viable action (intensity 0) is white, and the least viable
 # state is a gray apart from it.
 INTENSITY = ListedColormap(mpl.colormaps["Greys"](np.linspace(0.3, 0.6, 256)), "greys_mid")
+DRAWING = 3  #: part of the figure's cache key: bump when what it draws changes
 ASPECT = 0.72  #: height / width of a state panel's axes
 PANEL_MIN = 2.6  #: inches a panel needs at least, with its labels (the inset's ticks fit)
 INSET = (0.45, 0.5)  #: the inset's width and height, fractions of the state panel's axes
