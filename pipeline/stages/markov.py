@@ -1,0 +1,219 @@
+"""The grid's Markov chain under random action noise (beyond the paper: docs/method.md,
+'Stochastic robustness').
+
+A grid pair (s, a) is run with the noisy action a + d, d on the action nodes with weight
+w(d): ``uniform`` on the nodes within +-k per axis (the robust sets' box, w = 1/(2k+1) per
+axis), or ``gaussian`` N(0, sigma^2) on the nodes within +-4 sigma, normalised over them. A
+noisy action outside the action range fails (as a box reaching outside makes a pair
+non-robust). Its successor s' = P(s, a + d) is split over the corners c of its state cell by
+multilinear interpolation weights lambda_c(s') (a successor on a node, within the
+conservative lookup's tolerance, goes to that node only), so
+
+    Pr(s -> c | a) = sum_d w(d) ok(s, a + d) lambda_c(P(s, a + d)),
+
+and the rest, 1 - sum_c Pr(s -> c | a), is the probability of falling (a failing step, or a
+successor outside the state grid: both absorbing).
+
+The chain is kept factorised: ``L`` (pairs x states, ``scipy.sparse`` CSR, at most 2^d
+entries a row) and the noise kernel along the action axes, a separable correlation; never
+their product, which has about (2k+1) times more entries.
+
+Interpolation against the conservative lookup: the lookup asks every corner with a share to
+be in a set (worst case); interpolation gives each corner its share (an expectation). Both
+have the same support, so a state is certain never to fall under the chain exactly when it is
+in S_R of the ``invariant`` mode for the same box (:func:`never_failing`). Interpolation
+assumes the quantity is linear in s' inside a cell: a value that is concave there (as the
+expected steps near the edge of a set are) is over-estimated by up to the curvature times
+the cell width squared / 8, a bias that shrinks with the spacing squared.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse
+from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
+
+from pipeline.stages.lookup import NODE_TOLERANCE, successor_corners
+
+#: a Gaussian's nodes reach +-TRUNCATE sigma (the mass beyond, 6e-5, is left out and the
+#: weights normalised over the nodes kept)
+TRUNCATE = 4.0
+
+
+@dataclass(frozen=True)
+class NoiseKernel:
+    """Weights of the noisy actions' node offsets -k..k, one vector per action axis (the
+    noise is independent across axes)."""
+
+    weights: tuple[np.ndarray, ...]
+
+    @property
+    def half_widths(self) -> tuple[int, ...]:
+        return tuple((len(w) - 1) // 2 for w in self.weights)
+
+
+def uniform_kernel(half_widths: Sequence[int]) -> NoiseKernel:
+    """w(d) = 1 / (2k + 1) on the nodes d = -k..k of each action axis."""
+    return NoiseKernel(tuple(np.full(2 * k + 1, 1.0 / (2 * k + 1)) for k in half_widths))
+
+
+def gaussian_kernel(sigma_nodes: Sequence[float]) -> NoiseKernel:
+    """w(d) proportional to exp(-d^2 / (2 sigma^2)) on the nodes |d| <= 4 sigma (sigma in
+    nodes; sigma = 0: no noise on that axis)."""
+    out = []
+    for sigma in sigma_nodes:
+        if sigma <= 0:
+            out.append(np.ones(1))
+            continue
+        k = int(np.floor(TRUNCATE * sigma + 1e-9))
+        d = np.arange(-k, k + 1)
+        w = np.exp(-0.5 * (d / sigma) ** 2)
+        out.append(w / w.sum())
+    return NoiseKernel(tuple(out))
+
+
+def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
+    """sum_d w(d) x(..., a + d) over the action axes (from axis ``n_state`` on); zero where a
+    noisy action leaves the grid (it fails)."""
+    out = np.asarray(x, dtype=float)
+    for j, w in enumerate(kernel.weights):
+        if len(w) == 1:
+            out = out * w[0]
+            continue
+        axis = n_state + j
+        k = (len(w) - 1) // 2
+        if np.all(w == w[0]):  # a box: a running sum, whatever its width
+            pad = [(0, 0)] * out.ndim
+            pad[axis] = (k + 1, k)
+            c = np.cumsum(np.pad(out, pad), axis=axis)
+            hi = np.take(c, np.arange(2 * k + 1, c.shape[axis]), axis=axis)
+            lo = np.take(c, np.arange(0, c.shape[axis] - 2 * k - 1), axis=axis)
+            out = np.maximum((hi - lo) * w[0], 0.0)  # rounding may leave -1e-16
+        else:
+            out = correlate1d(out, w, axis=axis, mode="constant", cval=0.0)
+    return out
+
+
+def support(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
+    """AND of bool ``x`` over every noisy action with a weight (False where one leaves the
+    grid): the pairs whose every noisy outcome has property x."""
+    out = x.view(np.uint8) if x.dtype == bool else x.astype(np.uint8)
+    for j, k in enumerate(kernel.half_widths):
+        if k > 0:
+            out = minimum_filter1d(out, 2 * k + 1, axis=n_state + j, mode="constant", cval=0)
+    return out.astype(bool)
+
+
+def reach(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
+    """OR of bool ``x`` over the noisy actions on the grid (some noisy outcome has property
+    x; a noisy action off the grid has none)."""
+    out = x.view(np.uint8) if x.dtype == bool else x.astype(np.uint8)
+    for j, k in enumerate(kernel.half_widths):
+        if k > 0:
+            out = maximum_filter1d(out, 2 * k + 1, axis=n_state + j, mode="constant", cval=0)
+    return out.astype(bool)
+
+
+@dataclass(frozen=True)
+class GridChain:
+    """The successors of every grid pair as interpolation weights over the state nodes."""
+
+    state_shape: tuple[int, ...]
+    action_shape: tuple[int, ...]
+    L: scipy.sparse.csr_matrix  #: (pairs, states): lambda_c(s'(s, a)), 0 rows where it fails
+
+    @property
+    def n_states(self) -> int:
+        return int(np.prod(self.state_shape))
+
+    @property
+    def n_state_axes(self) -> int:
+        return len(self.state_shape)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.state_shape + self.action_shape
+
+    def expected(self, values: np.ndarray) -> np.ndarray:
+        """sum_c lambda_c(s'(s, a)) values(c) for every pair (0 where the step fails)."""
+        return (self.L @ np.asarray(values, float).ravel()).reshape(self.shape)
+
+    def ok(self) -> np.ndarray:
+        """The pairs whose step neither fails nor leaves the state grid."""
+        return (np.diff(self.L.indptr) > 0).reshape(self.shape)
+
+
+def grid_chain(outcome: np.ndarray, next_state: np.ndarray,
+               state_values: list[np.ndarray], ok_code: int = 0) -> GridChain:
+    """The chain of a transition map (``outcome`` grid-shaped, ``next_state`` grid shape +
+    (d,)) on state axes with nodes ``state_values``."""
+    d = len(state_values)
+    shape = outcome.shape
+    state_shape = tuple(len(v) for v in state_values)
+    corners = successor_corners(next_state, state_values).reshape(-1, 2**d)
+    n_states = int(np.prod(state_shape))
+    ok = (outcome.ravel() == ok_code) & (corners[:, 0] < n_states)
+    x = next_state.reshape(-1, d)
+    # the upper corner's share per axis: 0 on a node (as successor_corners decides it)
+    t = np.zeros((x.shape[0], d))
+    for k, v in enumerate(state_values):
+        spacing = v[1] - v[0]
+        with np.errstate(invalid="ignore"):
+            u = (x[:, k] - v[0]) / spacing
+            nearest = np.rint(u)
+            node = v[0] + nearest * spacing
+            on_node = np.abs(x[:, k] - node) <= NODE_TOLERANCE * np.maximum(np.abs(node),
+                                                                             spacing)
+            t[:, k] = np.where(on_node | ~ok, 0.0, u - np.floor(u))
+    weights = np.ones((x.shape[0], 2**d))
+    for c, pick in enumerate(itertools.product((0, 1), repeat=d)):
+        for k, upper in enumerate(pick):
+            weights[:, c] *= t[:, k] if upper else 1.0 - t[:, k]
+    keep = ok[:, None] & (weights > 0)
+    rows = np.broadcast_to(np.arange(x.shape[0])[:, None], keep.shape)[keep]
+    L = scipy.sparse.csr_matrix((weights[keep], (rows, corners[keep])),
+                                shape=(x.shape[0], n_states))  # duplicates (on a node) summed
+    return GridChain(state_shape, shape[d:], L)
+
+
+def never_failing(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
+    """N: the largest set of states with an action whose every noisy outcome steps into N
+    (every corner with a share in N). No failure is possible from N, under the best policy;
+    it is S_R of the invariant mode for the same box (the lookup's support is the
+    interpolation's)."""
+    n = chain.n_states
+    cols = chain.L.indices
+    rows = np.repeat(np.arange(chain.L.shape[0]), np.diff(chain.L.indptr))
+    ok = chain.ok().ravel()
+    safe = np.ones(n, dtype=bool)
+    while True:
+        # a pair lands in the set iff it steps and no corner with a share is outside
+        outside = np.zeros(chain.L.shape[0], dtype=bool)
+        np.logical_or.at(outside, rows, ~safe[cols])
+        lands = (ok & ~outside).reshape(chain.shape)
+        new = support(lands, kernel, chain.n_state_axes).reshape(n, -1).any(axis=1)
+        if np.array_equal(new, safe):
+            return safe.reshape(chain.state_shape)
+        safe = new
+
+
+def reaching(chain: GridChain, kernel: NoiseKernel, target: np.ndarray) -> np.ndarray:
+    """The states from which some policy reaches ``target`` with a probability > 0
+    (``target`` included): the least fixed point of adding every state with an action of
+    which some noisy outcome has a corner with a share in the set."""
+    n = chain.n_states
+    cols = chain.L.indices
+    rows = np.repeat(np.arange(chain.L.shape[0]), np.diff(chain.L.indptr))
+    found = np.asarray(target, bool).ravel().copy()
+    while True:
+        hits = np.zeros(chain.L.shape[0], dtype=bool)
+        np.logical_or.at(hits, rows, found[cols])
+        new = found | reach(hits.reshape(chain.shape), kernel,
+                            chain.n_state_axes).reshape(n, -1).any(axis=1)
+        if np.array_equal(new, found):
+            return found.reshape(chain.state_shape)
+        found = new

@@ -1,0 +1,228 @@
+"""Expected steps before a fall (mean first-passage time to failure, MFPT) on the grid's
+Markov chain (:mod:`pipeline.stages.markov`), policy-free and for a given policy (beyond the
+paper: docs/method.md, 'Stochastic robustness').
+
+With T the number of steps taken before the first fall,
+
+    V(s) = max over policies of E[T | s_0 = s],
+    V(s) = max_a sum_d w(d) ok(s, a + d) (1 + sum_c lambda_c V(c))      (Bellman).
+
+The states split in three, exactly (boolean fixed points on the chain's support):
+N (never failing: some policy never falls, V = inf; S_R of the invariant mode for a box),
+A (outside N, some policy reaches N with a probability > 0: V = inf too), and R, where every
+policy falls with probability 1 and V is finite. No step leads from R into A or N (it would
+put its state in A), so on R the problem stands alone, and Howard's policy iteration solves
+it exactly: evaluate a policy pi by one sparse linear solve, (I - P_pi) V = r_pi (r the
+probability that a step does not fail), improve it greedily, until no state's action
+changes. Value iteration needs about max V iterations to converge (thousands near a
+threshold), policy iteration a few dozen.
+
+Values are reported capped at ``horizon`` (default 10^4 steps): V >= horizon (and V = inf)
+reads "at least the horizon", flagged where the cap binds.
+
+For one policy, E[T] is the same solve with the policy fixed (:func:`policy_mfpt`); its
+metastable view: the largest eigenvalue lambda of P_pi on the states that fall with
+probability 1, whose eigenvector is the quasi-stationary distribution q. Started in q, T is
+geometric: E_q[T] = sum_s q(s) V_pi(s) = lambda / (1 - lambda) (the steps taken before the
+fall) -- the check :func:`metastable` returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+
+from pipeline.stages.markov import GridChain, NoiseKernel, never_failing, noisy, reaching
+
+HORIZON = 10_000  #: the cap of reported values [steps]
+MAX_ITERATIONS = 200  #: of policy iteration (it stops when no action changes)
+
+
+@dataclass(frozen=True)
+class ExpectedSteps:
+    """The policy-free expected steps before a fall under one noise kernel."""
+
+    value: np.ndarray  #: V(s) capped at ``horizon`` (float, state shape)
+    capped: np.ndarray  #: V(s) >= horizon (including inf), bool
+    never_fails: np.ndarray  #: N (bool, state shape)
+    reaches_safe: np.ndarray  #: A | N: V = inf (bool)
+    policy: np.ndarray  #: the maximising action per state (flat action index; -1: none)
+    horizon: float
+    iterations: int  #: of policy iteration
+    residual: float  #: max |V - max_a Q(V)| / max(V, 1) on R (the Bellman equation's error)
+
+
+def _pair_index(chain: GridChain, states: np.ndarray, action: np.ndarray,
+                offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Flat pair indices of (state, action + offset) per state and offset, and whether the
+    noisy action is on the grid (action: flat action index; offsets: (K, n_action_axes))."""
+    a = np.array(np.unravel_index(action, chain.action_shape)).T  # (n, m)
+    noisy_a = a[:, None, :] + offsets[None, :, :]  # (n, K, m)
+    inside = np.all((noisy_a >= 0) & (noisy_a < np.array(chain.action_shape)), axis=-1)
+    flat_a = np.ravel_multi_index(tuple(np.moveaxis(np.where(inside[..., None], noisy_a, 0),
+                                                    -1, 0)), chain.action_shape)
+    n_actions = int(np.prod(chain.action_shape))
+    return states[:, None] * n_actions + flat_a, inside
+
+
+def _offsets(kernel: NoiseKernel) -> tuple[np.ndarray, np.ndarray]:
+    """Every noisy offset (K, n_action_axes) and its weight (product over axes)."""
+    grids = np.meshgrid(*[np.arange(len(w)) - (len(w) - 1) // 2 for w in kernel.weights],
+                        indexing="ij")
+    offsets = np.stack([g.ravel() for g in grids], axis=1)
+    weights = np.ones(len(offsets))
+    for j, w in enumerate(kernel.weights):
+        weights *= w[offsets[:, j] + (len(w) - 1) // 2]
+    return offsets, weights
+
+
+def policy_matrix(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
+                  states: np.ndarray) -> tuple[scipy.sparse.csr_matrix, np.ndarray]:
+    """P_pi (states x all states) and r_pi (the probability a step does not fail) of the
+    flat action ``policy[s]`` at each of ``states``."""
+    offsets, w = _offsets(kernel)
+    pairs, inside = _pair_index(chain, states, policy[states], offsets)
+    weight = np.where(inside, w[None, :], 0.0)  # a noisy action off the grid fails
+    # rows of L for every (state, offset), scaled by its weight, summed per state
+    select = scipy.sparse.csr_matrix(
+        (weight.ravel(), (np.repeat(np.arange(len(states)), len(w)), pairs.ravel())),
+        shape=(len(states), chain.L.shape[0]))
+    p = (select @ chain.L).tocsr()
+    return p, np.asarray(p.sum(axis=1)).ravel()
+
+
+def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
+              states: np.ndarray) -> np.ndarray:
+    """E[T] on ``states`` (closed under the policy, falling with probability 1)."""
+    p, r = policy_matrix(chain, kernel, policy, states)
+    local = np.full(chain.n_states, -1)
+    local[states] = np.arange(len(states))
+    p = p[:, states] if len(states) < chain.n_states else p
+    a = scipy.sparse.identity(len(states), format="csc") - p.tocsc()
+    return np.atleast_1d(scipy.sparse.linalg.spsolve(a, r))
+
+
+def _q_values(chain: GridChain, kernel: NoiseKernel, value: np.ndarray) -> np.ndarray:
+    """Q(s, a) = sum_d w(d) ok(s, a + d) (1 + E_lambda V) for every pair (V: all states)."""
+    step = chain.ok() * (1.0 + chain.expected(value))
+    return noisy(step, kernel, chain.n_state_axes).reshape(chain.n_states, -1)
+
+
+def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZON
+                   ) -> ExpectedSteps:
+    """V(s) = max over policies of E[steps before a fall], and a maximising policy."""
+    safe = never_failing(chain, kernel)
+    inf = reaching(chain, kernel, safe).ravel()
+    rest = np.flatnonzero(~inf)
+    n = chain.n_states
+    value = np.zeros(n)
+    value[inf] = np.inf
+    q = _q_values(chain, kernel, np.zeros(n))  # one step: the survival probability
+    policy = np.argmax(q, axis=1)
+    iterations = 0
+    residual = 0.0
+    if len(rest):
+        known = np.where(inf, 0.0, value)  # R never steps into A or N: their value unused
+        for iterations in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported)
+            known[rest] = _evaluate(chain, kernel, policy, rest)
+            q = _q_values(chain, kernel, known)[rest]
+            best = q.max(axis=1)
+            current = q[np.arange(len(rest)), policy[rest]]
+            # keep an action unless another is better by more than rounding
+            better = best > current + 1e-12 * np.maximum(best, 1.0)
+            if not better.any():
+                break
+            policy[rest[better]] = np.argmax(q[better], axis=1)
+        value[rest] = known[rest]
+        residual = float(np.max(np.abs(best - known[rest]) / np.maximum(known[rest], 1.0)))
+    policy = np.where(inf, _safe_policy(chain, kernel, safe, inf), policy)
+    policy[~inf & (value == 0)] = -1  # every action falls at once: no policy to speak of
+    capped = value >= horizon
+    return ExpectedSteps(np.minimum(value, horizon).reshape(chain.state_shape),
+                         capped.reshape(chain.state_shape), safe,
+                         inf.reshape(chain.state_shape), policy.reshape(chain.state_shape),
+                         float(horizon), iterations, residual)
+
+
+def _safe_policy(chain: GridChain, kernel: NoiseKernel, safe: np.ndarray,
+                 inf: np.ndarray) -> np.ndarray:
+    """An action per state of A | N: in N one whose every noisy outcome stays in N (the
+    most-certain: the greatest probability of staying, then the lowest index), in A one
+    with the greatest one-step probability into A | N."""
+    q = _q_values(chain, kernel, np.where(inf, 1.0, 0.0))  # P(not fall) + P(into A | N)
+    return np.argmax(q, axis=1)
+
+
+def policy_mfpt(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray) -> np.ndarray:
+    """E[T | s_0 = s] under a given policy: a flat action index per state (-1: falls at
+    once); inf where the policy does not fall with probability 1."""
+    policy = np.asarray(policy).ravel()
+    n = chain.n_states
+    acting = np.flatnonzero(policy >= 0)
+    p, _ = policy_matrix(chain, kernel, np.where(policy >= 0, policy, 0), acting)
+    # the states from which the policy may never fall: those that can reach a closed set
+    # without failure mass; found as the complement of "falls with probability 1"
+    certain = _falls_surely(p, acting, n)
+    value = np.full(n, np.inf)
+    value[policy < 0] = 0.0
+    surely = acting[certain[acting]]
+    if len(surely):
+        value[surely] = _evaluate(chain, kernel, np.where(policy >= 0, policy, 0), surely)
+    return value.reshape(chain.state_shape)
+
+
+def _falls_surely(p: scipy.sparse.csr_matrix, acting: np.ndarray, n: int) -> np.ndarray:
+    """The states that fall with probability 1 under P (rows: ``acting``): the complement of
+    the states that reach, with a probability > 0, a set the chain never leaves and never
+    falls from (a non-acting state falls at once)."""
+    full = scipy.sparse.csr_matrix((p.data, p.indices, p.indptr), shape=(len(acting), n))
+    rows = np.zeros(n, dtype=np.int64)
+    rows[acting] = np.arange(len(acting))
+    leak = np.ones(n, dtype=bool)
+    leak[acting] = np.asarray(full.sum(axis=1)).ravel() < 1.0 - 1e-12
+    # the largest set C: no leak, every successor in C
+    keep = ~leak
+    while True:
+        out = np.zeros(n, dtype=bool)
+        sub = full[rows[np.flatnonzero(keep)]]
+        if sub.nnz:
+            bad = np.asarray((sub.multiply(~keep[None, :])).sum(axis=1)).ravel() > 0
+            out[np.flatnonzero(keep)[bad]] = True
+        new = keep & ~out
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    # reach C backwards
+    found = keep.copy()
+    while True:
+        hits = np.zeros(n, dtype=bool)
+        sub = full[rows[acting]]
+        hits[acting] = np.asarray(sub.multiply(found[None, :]).sum(axis=1)).ravel() > 0
+        new = found | hits
+        if np.array_equal(new, found):
+            break
+        found = new
+    return ~found
+
+
+def metastable(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
+               value: np.ndarray) -> tuple[float, float]:
+    """(lambda, E_q[T]) of a policy on the states it falls from surely: the largest
+    eigenvalue of P_pi there and the mean of ``value`` (its E[T]) under the
+    quasi-stationary distribution; E_q[T] = lambda / (1 - lambda) exactly."""
+    policy = np.asarray(policy).ravel()
+    v = np.asarray(value).ravel()
+    states = np.flatnonzero((policy >= 0) & np.isfinite(v) & (v > 0))
+    p, _ = policy_matrix(chain, kernel, np.where(policy >= 0, policy, 0), states)
+    p = p[:, states]
+    if len(states) <= 400:
+        vals, vecs = np.linalg.eig(p.T.toarray())
+    else:
+        vals, vecs = scipy.sparse.linalg.eigs(p.T.tocsc(), k=1, which="LR")
+    top = int(np.argmax(vals.real))
+    q = np.abs(vecs[:, top].real)
+    q /= q.sum()
+    return float(vals[top].real), float(q @ v[states])

@@ -1,0 +1,105 @@
+"""The grid's Markov chain and the expected steps before a fall (pipeline.stages.markov,
+pipeline.stages.mfpt): closed forms, the link to the paper's robust sets, optimality."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models import slip
+from models.base import DEG
+from pipeline.stages import markov, mfpt
+from pipeline.stages.lookup import successor_corners
+from pipeline.stages.robust import robust_sets
+from pipeline.stages.viable import viable_sets
+
+
+def walk_map(n: int, k_actions: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """States 0..n-1 (spacing 1), actions -K..K: s' = s + a, off the grid falls."""
+    s = np.arange(n, dtype=float)
+    a = np.arange(-k_actions, k_actions + 1, dtype=float)
+    nxt = (s[:, None] + a[None, :])[..., None]
+    outcome = np.where((nxt[..., 0] >= 0) & (nxt[..., 0] <= n - 1), 0, 2).astype(np.int8)
+    return outcome, np.where(outcome[..., None] == 0, nxt, np.nan), [s]
+
+
+def test_lazy_random_walk_has_the_closed_form_mfpt():
+    """Action 0 under uniform noise on -1, 0, 1: a lazy walk on 0..n-1 that falls off at -1
+    and n. Exit time (with the exit step) (3/2)(x + 1)(n - x); steps before it one fewer."""
+    n, k = 25, 3
+    chain = markov.grid_chain(*walk_map(n, k))
+    kernel = markov.uniform_kernel([1])
+    x = np.arange(n)
+    got = mfpt.policy_mfpt(chain, kernel, np.full(n, k))  # flat index k is a = 0
+    np.testing.assert_allclose(got, 1.5 * (x + 1) * (n - x) - 1, rtol=1e-10)
+    lam, mean_q = mfpt.metastable(chain, kernel, np.full(n, k), got)
+    assert mean_q == pytest.approx(lam / (1 - lam), rel=1e-8)  # geometric from the QSD
+    # the walk's QSD eigenvalue: 1/3 + 2/3 cos(pi / (n + 1))
+    assert lam == pytest.approx(1 / 3 + 2 / 3 * np.cos(np.pi / (n + 1)), rel=1e-10)
+
+
+def test_interpolated_successor_splits_its_probability_over_the_cell():
+    """s' = 2.25 between nodes 2 and 3: 0.75 to node 2, 0.25 to node 3; on a node: all."""
+    s = np.arange(5, dtype=float)
+    nxt = np.array([[[2.25]], [[3.0]], [[7.0]]])  # 3 states (rows) x 1 action
+    outcome = np.zeros((3, 1), np.int8)
+    chain = markov.grid_chain(outcome, nxt, [s[:3]] if False else [np.arange(3.0) * 1.5])
+    dense = chain.L.toarray()
+    np.testing.assert_allclose(dense[0], [0, 0.5, 0.5])  # 2.25 / 1.5 = 1.5: halfway 1..2
+    np.testing.assert_allclose(dense[1], [0, 0, 1.0])  # on node 2 (3.0)
+    assert dense[2].sum() == 0 and not chain.ok()[2, 0]  # off the grid: falls
+
+
+def test_optimal_policy_beats_every_other_and_solves_bellman():
+    rng = np.random.default_rng(3)
+    n, k = 30, 4
+    outcome, nxt, s = walk_map(n, k)
+    # a bumpy map: random drift, and a failing pair in every noise box (every fourth action
+    # fails with probability 0.3): no state is safe, every value finite
+    nxt = nxt + rng.uniform(-0.6, 0.6, nxt.shape)
+    bad = (np.arange(2 * k + 1)[None, :] % 4 == 0) & (rng.random(outcome.shape) < 0.3)
+    bad[:, ::4] |= True
+    outcome = np.where(bad, 2, outcome).astype(np.int8)
+    chain = markov.grid_chain(outcome, nxt, s)
+    kernel = markov.gaussian_kernel([1.2])
+    best = mfpt.expected_steps(chain, kernel)
+    assert not best.reaches_safe.any()
+    assert best.residual < 1e-8
+    mine = mfpt.policy_mfpt(chain, kernel, best.policy)
+    np.testing.assert_allclose(mine, best.value, rtol=1e-9)
+    for _ in range(20):
+        other = rng.integers(0, 2 * k + 1, n)
+        assert np.all(mfpt.policy_mfpt(chain, kernel, other) <= best.value * (1 + 1e-9))
+    # value iteration from 0 converges to the same values
+    v = np.zeros(n)
+    for _ in range(20000):
+        v = mfpt._q_values(chain, kernel, v).max(axis=1)
+    np.testing.assert_allclose(v, best.value, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def slip_map():
+    """SLIP on a 60 x 60 grid of the paper's ranges (the kernel itself, no pipeline)."""
+    s = np.linspace(0.0, 1.0, 60)
+    alpha = np.linspace(-10.0, 70.0, 60)
+    pts = np.stack([m.ravel() for m in np.meshgrid(s, alpha * DEG, indexing="ij")], axis=1)
+    nxt, out = slip.step(slip.Params(), pts)
+    return s, alpha, out.reshape(60, 60), nxt.reshape(60, 60, 1)
+
+
+@pytest.mark.parametrize("half_width", [0, 1, 3, 6])
+def test_states_that_never_fall_are_the_invariant_robust_set(slip_map, half_width):
+    """Uniform noise on the nodes of a robust level's box: the states with no possible
+    failure (V = inf, beyond any horizon) are exactly S_R of the invariant mode there."""
+    s, _, outcome, nxt = slip_map
+    corners = successor_corners(nxt, [s])
+    sets = viable_sets(outcome, corners, 1)
+    s_r = robust_sets(sets.q_n, sets.q_v, corners, 1, (half_width,), "invariant").s_r
+    chain = markov.grid_chain(outcome, nxt, [s])
+    best = mfpt.expected_steps(chain, markov.uniform_kernel([half_width]),
+                               horizon=chain.n_states)
+    np.testing.assert_array_equal(best.never_fails, s_r)
+    assert np.all(best.value[s_r] == chain.n_states) and np.all(best.capped[s_r])
+    assert np.all(best.reaches_safe >= best.never_fails)
+    finite = ~best.reaches_safe
+    assert np.all(best.value[finite] < np.inf)
