@@ -229,7 +229,10 @@ def operating_point_summary(r: ModelResult) -> dict[str, Any]:
                       "successor_in_S_V": int(in_sv[pick].sum())}
     found = bool(np.all(np.isfinite(op.fixed.action)))
     return {"state": list(r.spec.operating_point.state), "eta": list(r.spec.operating_point.eta),
+            "state_axes": [a.name for a in grid.state_axes],
+            "state_units": [a.unit for a in grid.state_axes],
             "fixed_action": [float(v) for v in op.fixed.action / to_cfg] if found else None,
+            "fixed_action_axes": [a.name for a in grid.action_axes],
             "fixed_action_units": [a.unit for a in grid.action_axes],
             "residual": op.fixed.residual, "grid_start": list(op.fixed.start / to_cfg),
             "fixed_point_in_action_range": op.fixed.in_range,
