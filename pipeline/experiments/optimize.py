@@ -39,6 +39,7 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec, resolution_specs
 from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
+from pipeline.stages import report_text
 from pipeline.transition_store import (
     compute_transition_stores,
     plan_transition_stores,
@@ -245,22 +246,25 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
     designs = {k: {"params": named[k], "hypervolume": fitness[k], "k_eq": k_eq[k],
                    "linear_equivalent_hypervolume": by_kv.get(k_eq[k])} for k in named}
     best_linear = max(sweep, key=lambda r: r["hypervolume"])
+    grid = {a.name: a.n for a in fit.axes}
     return {"designs": designs, "linear_sweep": sweep, "best_linear": best_linear,
-            "grid": {a.name: a.n for a in fit.axes},
-            "finding": control_finding(designs, best_linear)}
+            "grid": grid, "finding": control_finding(designs, best_linear, report_text.grid(grid))}
 
 
-def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float]) -> str:
-    """What the numbers say, in one paragraph (computed from them, not written in advance)."""
+def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float],
+                    grid: str = "fitness") -> str:
+    """What the numbers say, in one paragraph (computed from them, not written in advance),
+    every hypervolume on the fitness grid ``grid`` (e.g. "20^4")."""
     if "pso_optimum" not in designs:
         return ("The swarm found no design with a hypervolume above 0 (every particle scored "
                 "0), so there is no optimum to compare; the linear sweep and the given designs "
-                f"are above (best linear spring {best_linear['hypervolume']:.4f} at "
-                f"k_v = {best_linear['k_v']:.0f} N/m).")
+                f"are above (on the {grid} grid, best linear spring "
+                f"{best_linear['hypervolume']:.4f} at k_v = {best_linear['k_v']:.0f} N/m).")
     opt = designs["pso_optimum"]
     lin = opt["linear_equivalent_hypervolume"]
     base = designs.get("baseline", {}).get("hypervolume")
-    text = (f"The PSO optimum reaches a hypervolume of {opt['hypervolume']:.4f}. Its "
+    text = (f"On the {grid} grid, the PSO optimum reaches a hypervolume of "
+            f"{opt['hypervolume']:.4f}. Its "
             f"small-deflection radial stiffness is k_eq = {opt['k_eq']:.0f} N/m; a purely "
             f"linear virtual spring of that stiffness reaches {lin:.4f}, and the best linear "
             f"spring of the sweep reaches {best_linear['hypervolume']:.4f} "
