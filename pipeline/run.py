@@ -96,8 +96,6 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         result = analyse_model(label, spec, plans.of(spec).ref,
                                plans.of(spec).status(seconds, n_computed),
                                config, client, plan.stages)
-        if compare:  # its own directory; the figures are drawn side by side below
-            write_report(result.report, out / label, t_start)
         results.append(result)
 
     sections = experiments(plan, results, plans, config, out, client)
@@ -108,20 +106,21 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         log_status("figures", status, plan.labels[0])
         rep.update(sections)
         write_report(rep, out, t_start)
-        if "switch_study" in rep:
-            with (out / "report.md").open("a") as f:
-                f.write("\n" + report.switch_markdown(rep["switch_study"]) + "\n")
         return rep
     rep: dict[str, Any] = {"experiment": "compare", "models": [r.label for r in results],
                            "reports": {r.label: r.report for r in results}}
     rep["comparison"], rep["paper"] = comparison_section(results, out)
+    for r in results:  # each in its own directory, with what the comparison adds to it
+        if "S_V_equal" in rep["comparison"]:  # two 1-D-state models: the pair's values
+            r.report["paper"]["ours"].update(report.pair_ours(rep["comparison"], r.label))
+        write_report(r.report, out / r.label, t_start)
     rep.update(sections)
     if optimization is not None:
         rep["experiment"] = "optimize"
         rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
         rep["pso"]["figure"] = pso_figure(first, optimization, out)
     write_report(rep, out, t_start, markdown=False)
-    (out / "report.md").write_text(report.comparison_markdown(rep))
+    (out / "report.md").write_text(report.comparison_markdown(rep, out))
     return rep
 
 
@@ -147,5 +146,5 @@ def write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool 
     rep["driver_peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:
-        (out / "report.md").write_text(report.markdown(rep))
+        (out / "report.md").write_text(report.markdown(rep, out))
     log.info("report: %s (%.2f s)", os.fspath(out / "report.json"), rep["timings_s"]["total"])

@@ -13,6 +13,7 @@ from models import monoped
 from pipeline import cache
 from pipeline.plan import resolve
 from pipeline.run import run
+from pipeline.stages.report_text import num
 from pipeline.transition_store import transition_ref
 from tests.conftest import model_version, run_cli
 
@@ -422,7 +423,7 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     # what the designs ask of the hardware, from their diagnostics over Q_V
     assert "## What the designs ask of the hardware" in text
     q_v = opt["diagnostics"]["max_friction_ratio"]["Q_V"]
-    assert f"| optimum | {q_v['median_abs']:.3g} / {q_v['max_abs']:.3g} |" in text
+    assert f"| optimum | {num(q_v['median_abs'])} / {num(q_v['max_abs'])} |" in text
 
 
 @pytest.mark.slow
@@ -446,7 +447,7 @@ def test_report_md_holds_every_number_of_report_json(slip_run):
         assert f"* {mode}: {th['last_nonempty']:.2f} deg" in text
     assert f"{rep['bifurcation']['fixed_points']} fixed points" in text
     ours = rep["paper"]["ours"]["Q_R_empty_above_deg"]
-    assert f"| Q_R_empty_above_deg | 10.75 | {ours:.4g} |" in text
+    assert f"| Q_R empty above (one_step) [deg] | 10.75 | {ours:.2f} (invariant: " in text
     assert "None" not in text and "{" not in text
 
 

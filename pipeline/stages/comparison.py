@@ -1,5 +1,6 @@
 """Comparison of models on the same grid (paper Section IV-A; published values from §III-C,
-§IV-B, §IV-C): our numbers beside the published ones.
+§IV-B, §IV-C): our numbers beside the published ones (report.md writes them:
+:func:`pipeline.stages.report.pair_markdown_table`).
 
 Compared: the viability kernels S_V (equal as sets?), |Q_V| of each model and the ratio
 |Q_V(b)| / |Q_V(a)|, the noise thresholds per mode, and the noise levels below which the
@@ -56,41 +57,3 @@ def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
             "differing_states": differ,
             "differing_fraction": {eta: d / s_v[a].size for eta, d in differ.items()}}
     return ours
-
-
-def markdown_table(ours: dict[str, Any], models: list[str], published: dict[str, Any]) -> str:
-    """The comparison as a Markdown table, the published values (:func:`published_pair`)
-    beside ours."""
-    a, b = models
-    ratio = ours.get(f"Q_V_ratio_{b}_over_{a}")
-    rows = [
-        ("S_V equal for both models", _paper(published["S_V_equal"]),
-         f"{ours['S_V_equal']} ({ours['S_V'][a]} vs {ours['S_V'][b]} states, "
-         f"{ours['S_V_differing_states']} differ)"),
-        (f"Q_V size ratio {b} / {a}", _paper(published["Q_V_ratio_nslip_over_slip"]),
-         "n/a" if ratio is None else f"{ratio:.3f}"),
-    ]
-    for m in models:
-        th = ours["threshold_deg"]
-        rows.append((f"Q_R empty above, {m} (one_step) [deg]",
-                     _paper(published["threshold_deg"].get(m)), _deg(th["one_step"][m])))
-        rows.append((f"Q_R empty above, {m} (invariant) [deg]", "n/a",
-                     _deg(th["invariant"][m])))
-    sr = ours["S_R_equal_below_deg"]["one_step"]
-    diff = ", ".join(f"{float(eta):g}: {100 * f:.1f}%"  # float: JSON keys are strings
-                     for eta, f in sr["differing_fraction"].items())
-    rows.append(("S_R equal for both below [deg] (one_step)",
-                 _paper(published["S_R_equal_below_deg"]),
-                 (f"equal up to {sr['equal_up_to']:g} deg" if sr["equal_up_to"] is not None
-                  else "differ at every level") + f"; states differing per eta: {diff}"))
-    lines = ["| quantity | paper | ours |", "| --- | --- | --- |"]
-    lines += [f"| {q} | {p} | {o} |" for q, p, o in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _paper(value: Any) -> Any:
-    return "n/a" if value is None else value
-
-
-def _deg(value: float | None) -> str:
-    return "none (empty at 0)" if value is None else f"{value:.2f}"
