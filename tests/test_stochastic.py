@@ -103,3 +103,46 @@ def test_states_that_never_fall_are_the_invariant_robust_set(slip_map, half_widt
     assert np.all(best.reaches_safe >= best.never_fails)
     finite = ~best.reaches_safe
     assert np.all(best.value[finite] < np.inf)
+
+
+def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_sets(
+        make_cfg, tmp_path):
+    """+stages=stochastic on a small SLIP run: a labelled store per level, reused by the next
+    run, and at every uniform level the states that never fall are the run's own S_R of the
+    invariant mode at the same eta."""
+    import xarray as xr
+
+    from pipeline import cache
+    from pipeline.run import run
+
+    levels = "[0.0,2.5,5.0,7.5]"
+    cfg = make_cfg("model=slip", "grid=60", f"robust.eta_deg={levels}",
+                   "robust.modes=[invariant]", "+stages=stochastic",
+                   f"stages.stochastic.levels={levels}")
+    rep = run(cfg, out_dir=tmp_path / "run")
+    assert rep["stages"]["stochastic"]["action"] == "computed"
+    rows = rep["stage_results"]["stochastic"]["levels"]
+    assert [r["level"] for r in rows] == [[0.0], [2.5], [5.0], [7.5]]
+    (url,) = [str(p) for p in (tmp_path / "cache" / "stochastic").glob("slip-*.zarr")]
+    assert cache.is_complete(url)
+    ds = xr.open_zarr(url)
+    assert ds.expected_steps.dims == ("level", "s") and ds.sizes["level"] == 4
+    for i, row in enumerate(rows):
+        (robust,) = [r for r in rep["robust"] if r["mode"] == "invariant"
+                     and r["eta_deg"] == row["level"][0]]
+        s_r = zarr_s_r(robust["store"])
+        np.testing.assert_array_equal(ds.never_fails[i].values, s_r)
+        assert row["never_fails"] == robust["S_R"]
+        assert np.all(ds.expected_steps[i].values[s_r] == 10_000)  # the horizon: capped
+    # noise beyond the threshold: nothing is safe, values finite and falling with the noise
+    best = [r["best"] for r in rows]
+    assert rows[-1]["reaches_safe"] == 0 and best[-1] < best[-2] <= 10_000
+    again = run(cfg, out_dir=tmp_path / "again")
+    assert again["stages"]["stochastic"]["action"] == "reused"
+    assert again["stage_results"] == rep["stage_results"]
+
+
+def zarr_s_r(url: str) -> np.ndarray:
+    import zarr
+
+    return zarr.open_group(url, mode="r")["S_R"][...]

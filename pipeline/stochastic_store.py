@@ -1,0 +1,150 @@
+"""The stochastic-robustness store: expected steps before a fall under random action noise,
+per noise level, from a complete transition store (beyond the paper: docs/method.md,
+'Stochastic robustness'; :mod:`pipeline.stages.markov`, :mod:`pipeline.stages.mfpt`).
+
+Added to a run as the stage ``stages.stochastic`` (``+stages=stochastic``,
+``conf/stages/stochastic.yaml``). Noise levels are in the action axes' config units: for
+``uniform`` the half-width of the noise box (the nodes within it, as the robust sets count
+them), for ``gaussian`` the standard deviation; a number applies to a single action axis, a
+list gives one value per action axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import zarr
+
+from pipeline import cache
+from pipeline.cache import ArraySpec, StoreRef
+from pipeline.schema import ConfigError
+from pipeline.stages import markov, mfpt
+from pipeline.stages.robust import half_widths
+from pipeline.viable_store import coordinate_specs
+
+NOISES = ("uniform", "gaussian")
+ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon"),
+          "capped": ("bool", "expected steps >= the horizon (inf included)"),
+          "never_fails": ("bool", "N: no fall is possible (some policy never falls)"),
+          "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite"),
+          "policy": ("int64", "maximising action per state (flat action index; -1: none)")}
+
+
+@dataclass(frozen=True)
+class StochasticResult:
+    levels: tuple[tuple[float, ...], ...]  #: per level: the noise per action axis
+    nodes: tuple[tuple[float, ...], ...]  #: per level: half-widths (uniform) or sigma in nodes
+    results: tuple[mfpt.ExpectedSteps, ...]
+
+
+class StochasticStage:
+    """V(s) = max over policies of E[steps before a fall], at each noise level."""
+
+    name: ClassVar[str] = "stochastic"
+    version: ClassVar[str] = "1"
+
+    def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
+                 horizon: float = mfpt.HORIZON) -> None:
+        if noise not in NOISES:
+            raise ConfigError(f"stages.stochastic.noise: one of {', '.join(NOISES)} "
+                              f"(got '{noise}')")
+        if not levels:
+            raise ConfigError("stages.stochastic.levels: give at least one noise level")
+        if not (math.isfinite(horizon) and horizon >= 1):
+            raise ConfigError(f"stages.stochastic.horizon: must be >= 1 (got {horizon})")
+        actions = inputs.grid.action_axes
+        self.inputs, self.noise, self.horizon = inputs, noise, float(horizon)
+        self.levels = tuple(self._level(v, len(actions)) for v in levels)
+        spacing = tuple(a.spacing for a in actions)
+        if noise == "uniform":
+            self.nodes = tuple(tuple(float(k) for k in half_widths(level, spacing))
+                               for level in self.levels)
+        else:
+            self.nodes = tuple(tuple(v / d for v, d in zip(level, spacing, strict=True))
+                               for level in self.levels)
+
+    @staticmethod
+    def _level(value: Any, n_actions: int) -> tuple[float, ...]:
+        values = tuple(float(v) for v in (value if isinstance(value, list | tuple) else
+                                          [value] * n_actions))
+        if len(values) != n_actions or not all(math.isfinite(v) and v >= 0 for v in values):
+            raise ConfigError(f"stages.stochastic.levels: {value} is not one value >= 0 per "
+                              f"action axis ({n_actions})")
+        return values
+
+    def kernel(self, nodes: tuple[float, ...]) -> markov.NoiseKernel:
+        return (markov.uniform_kernel([int(k) for k in nodes]) if self.noise == "uniform"
+                else markov.gaussian_kernel(nodes))
+
+    def content(self) -> dict[str, Any]:
+        return {"transition": self.inputs.transition.key, "noise": self.noise,
+                "nodes": [list(n) for n in self.nodes], "horizon": self.horizon}
+
+    def compute(self, ref: StoreRef) -> StochasticResult:
+        grid = self.inputs.grid
+        group = cache.open_group(self.inputs.transition.url)
+        chain = markov.grid_chain(group["outcome"][...], group["next_state"][...],
+                                  [a.si_values() for a in grid.state_axes])
+        results = tuple(mfpt.expected_steps(chain, self.kernel(n), self.horizon)
+                        for n in self.nodes)
+        return StochasticResult(self.levels, self.nodes, results)
+
+    def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
+        grid = self.inputs.grid
+        state = [a.name for a in grid.state_axes]
+        arrays = {name: spec for name, (spec, _) in coordinate_specs(grid).items()
+                  if name in state}
+        shape = (len(r.levels), *(a.n for a in grid.state_axes))
+        for name, (dtype, description) in ARRAYS.items():
+            arrays[name] = ArraySpec(["level", *state], shape, dtype,
+                                     attrs={"description": description})
+        arrays["level"] = ArraySpec(["level"], (len(r.levels),), "int64",
+                                    attrs={"description": "index into attrs levels"})
+        attrs = {"upstream": {"transition": self.inputs.transition.url}, "noise": self.noise,
+                 "levels": [list(v) for v in r.levels], "nodes": [list(n) for n in r.nodes],
+                 "horizon": self.horizon,
+                 "iterations": [x.iterations for x in r.results],
+                 "residual": [x.residual for x in r.results], "config": self.inputs.config}
+        return arrays, attrs
+
+    def write(self, group: zarr.Group, ref: StoreRef, r: StochasticResult) -> None:
+        for name, (_, values) in coordinate_specs(self.inputs.grid).items():
+            if name in group:
+                group[name][...] = values
+        group["level"][...] = np.arange(len(r.levels))
+        for name, field in (("expected_steps", "value"), ("capped", "capped"),
+                            ("never_fails", "never_fails"), ("reaches_safe", "reaches_safe"),
+                            ("policy", "policy")):
+            group[name][...] = np.stack([getattr(x, field) for x in r.results])
+
+    def read(self, ref: StoreRef) -> StochasticResult:
+        g = cache.open_group(ref.url)
+        a = g.attrs
+        arrays = {name: g[name][...] for name in ARRAYS}
+        results = tuple(mfpt.ExpectedSteps(arrays["expected_steps"][i], arrays["capped"][i],
+                                           arrays["never_fails"][i], arrays["reaches_safe"][i],
+                                           arrays["policy"][i], float(a["horizon"]),
+                                           int(a["iterations"][i]), float(a["residual"][i]))
+                        for i in range(len(a["levels"])))
+        return StochasticResult(tuple(tuple(v) for v in a["levels"]),
+                                tuple(tuple(n) for n in a["nodes"]), results)
+
+    def summary(self, r: StochasticResult) -> dict[str, Any]:
+        """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
+        s_v = np.asarray(self.inputs.viable.s_v, bool)
+        rows = []
+        for level, nodes, x in zip(r.levels, r.nodes, r.results, strict=True):
+            on = x.value[s_v]
+            finite = on[~x.reaches_safe[s_v]]
+            rows.append({"noise": self.noise, "level": list(level), "nodes": list(nodes),
+                         "never_fails": int(x.never_fails.sum()),
+                         "reaches_safe": int(x.reaches_safe.sum()),
+                         "best": float(on.max()) if on.size else 0.0,
+                         "median_over_S_V": float(np.median(on)) if on.size else 0.0,
+                         "best_finite": float(finite.max()) if finite.size else None,
+                         "capped": int(x.capped.sum()), "iterations": x.iterations,
+                         "residual": x.residual})
+        return {"horizon": self.horizon, "levels": rows}
