@@ -1,0 +1,74 @@
+"""Stochastic robustness from a cached map (issue #17's target: the Markov chain and 9 noise
+levels in <= 20 s per model at 800 x 800 on this 2-core machine), per model and noise kind:
+the chain built once (:func:`pipeline.stages.markov.grid_chain`), then the policy-free
+expected steps before a fall at each level (:func:`pipeline.stages.mfpt.expected_steps`,
+policy iteration), side by side with the worst-case sets they generalise (|N| is checked to
+equal the invariant S_R of the same box). Run: ``python benchmarks/stochastic.py
+[--grid 800]``. The maps are simulated first (not timed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models import nslip, slip  # noqa: E402
+from pipeline.stages import markov, mfpt  # noqa: E402
+from pipeline.stages.grid import Grid  # noqa: E402
+from pipeline.stages.lookup import successor_corners  # noqa: E402
+from pipeline.stages.robust import half_widths, robust_sets  # noqa: E402
+from pipeline.stages.viable import viable_sets  # noqa: E402
+
+ETAS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", type=int, default=800)
+    n = parser.parse_args().grid
+    for module in (slip, nslip):
+        grid = Grid(tuple(a.__class__(**{**a.__dict__, "n": n}) for a in module.AXES))
+        ns, oc = module.step(module.Params(), grid.points((slice(None), slice(None))))
+        outcome, nxt = oc.reshape(grid.shape), ns.reshape(*grid.shape, 1)
+        s = grid.axes[0].si_values()
+        t0 = time.perf_counter()
+        chain = markov.grid_chain(outcome, nxt, [s])
+        t_chain = time.perf_counter() - t0
+        corners = successor_corners(nxt, [s])
+        sets = viable_sets(outcome, corners, 1)
+        spacing = grid.axes[1].spacing
+        for noise in ("uniform", "gaussian"):
+            t0 = time.perf_counter()
+            rows = []
+            for eta in ETAS:
+                if noise == "uniform":
+                    k = half_widths((eta,), (spacing,))[0]
+                    kernel = markov.uniform_kernel([k])
+                else:  # sigma = eta / 2: about 95 % of the mass within +-eta
+                    kernel = markov.gaussian_kernel([eta / 2 / spacing])
+                rows.append((eta, kernel, mfpt.expected_steps(chain, kernel)))
+            t_levels = time.perf_counter() - t0
+            print(f"{module.NAME} {n}x{n} {noise:8s}: chain {t_chain:.2f} s + 9 levels "
+                  f"{t_levels:.2f} s = {t_chain + t_levels:.2f} s (target <= 20 s)")
+            for eta, kernel, r in rows:
+                fin = ~r.reaches_safe & sets.s_v
+                best = r.value[fin].max() if fin.any() else float("nan")
+                line = (f"   eta {eta:4.1f}: |N| {int(r.never_fails.sum()):4d}, "
+                        f"|A| {int(r.reaches_safe.sum()):4d}, best finite V {best:9.1f}, "
+                        f"{r.iterations} policy iterations")
+                if noise == "uniform":
+                    s_r = robust_sets(sets.q_n, sets.q_v, corners, 1, kernel.half_widths,
+                                      "invariant").s_r
+                    assert np.array_equal(s_r, r.never_fails), eta
+                    line += f", = invariant |S_R| {int(s_r.sum())}"
+                print(line)
+
+
+if __name__ == "__main__":
+    main()
