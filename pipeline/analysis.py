@@ -183,7 +183,8 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
         cols = slice(first, min(first + width, grid.shape[1]))
         outcome, next_state = group["outcome"][:, cols], group["next_state"][:, cols]
         fp = bifurcation.fixed_points(step, s_si, a_si[cols], outcome, next_state)
-        local = bifurcation.basins(s_si, outcome, next_state, fp)
+        local = bifurcation.basins(s_si, outcome, next_state, fp, step=step,
+                                   alpha_values=a_si[cols])
         basin_points += int((local >= 0).sum())
         basin.append(np.where(local >= 0, local + found, -1)[::k_s, ::k_a])
         parts.append((first, fp))
