@@ -242,12 +242,20 @@ def test_slip_fixed_points_are_roots_of_the_model(slip_map):
 def test_slip_slopes(slip_map):
     step, _, s, _, outcome, nxt, fp = slip_map
     assert (np.abs(fp.slope[fp.stable]) < 1).all() and (np.abs(fp.slope[~fp.stable]) >= 1).all()
-    # against a plain central difference on the model (another step size, another scheme)
-    h = 1e-7
-    up, o1 = step(np.stack([fp.s + h, fp.alpha], axis=1))
-    dn, o2 = step(np.stack([fp.s - h, fp.alpha], axis=1))
-    both = (o1 == 0) & (o2 == 0)
-    np.testing.assert_allclose(fp.slope[both], ((up - dn)[:, 0] / (2 * h))[both], atol=1e-5)
+    # against a plain central difference on the model (another step size, another scheme),
+    # where the model does not fail within 1e-4 of s*; closer to a failure boundary (the
+    # roots found inside cells with a failing corner, some 1e-7 from it) P curves too much
+    # for either at 1e-5 accuracy: loosely, against a smaller step
+    def central(h):
+        up, o1 = step(np.stack([fp.s + h, fp.alpha], axis=1))
+        dn, o2 = step(np.stack([fp.s - h, fp.alpha], axis=1))
+        return np.where((o1 == 0) & (o2 == 0), (up - dn)[:, 0] / (2 * h), np.nan)
+
+    far = np.isfinite(central(1e-4))
+    assert far.sum() > 0.8 * len(fp)
+    np.testing.assert_allclose(fp.slope[far], central(1e-7)[far], atol=1e-5)
+    close = ~far & np.isfinite(central(1e-8))
+    np.testing.assert_allclose(fp.slope[close], central(1e-8)[close], rtol=1e-4)
     # and, loosely, against the cached map: a parabola through the three nearest nodes
     checked = 0
     for k in range(len(fp)):

@@ -2,13 +2,17 @@
 
 Fixed points (period 1). For each action column alpha, d(s) = P(s, alpha) - s on the grid
 brackets the fixed points s* (P(s*, alpha) = s*): a sign change of d between consecutive
-grid states that are both ok, or a node where |d| <= tol. Each bracket is refined by Brent's
-method on the model itself (not the grid), so |P(s*) - s*| < 1e-9 however coarse the grid;
-a bracket in which the model fails, or whose root is a jump of P rather than a zero of d,
-is dropped. The slope P'(s*) is a Richardson-extrapolated central difference on the model,
+grid states that are both ok, or a node where |d| <= tol. In a cell with one failing corner
+the grid sees no sign change, but a root may lie between the ok corner and the model's
+failure boundary: bisection on the model looks for one (:func:`_edge_brackets`). Each
+bracket is refined by Brent's method on the model itself (not the grid), so
+|P(s*) - s*| < 1e-9 however coarse the grid; a bracket in which the model fails, or whose
+root is a jump of P rather than a zero of d, is dropped. The slope P'(s*) is a
+Richardson-extrapolated central difference on the model,
     D(h) = (P(s* + h) - P(s* - h)) / (2 h),   P' = (4 D(h) - D(2 h)) / 3 + O(h^4),
 (a plain central or a one-sided second-order difference where a stencil point fails; NaN if
-both sides fail); s* is stable iff |P'(s*)| < 1.
+both sides fail), with h = 1e-5 shrunk tenfold while the estimate still changes (next to a
+failure boundary); s* is stable iff |P'(s*)| < 1.
 
 Basins. At a fixed alpha, a state s_0 is in the basin of the stable fixed point s* if its
 iterates s_{k+1} = P(s_k) converge to s*. The map is the cached column interpolated
@@ -39,6 +43,7 @@ Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 #: of the bifurcation diagram')
 MAX_RESIDUAL = 1e-9
 SLOPE_STEP = 1e-5  #: h of the slope's difference quotients (in s)
+SLOPE_AGREEMENT = 1e-6  #: relative change of the slope at h / 10 below which h is kept
 
 
 @dataclass(frozen=True)
@@ -82,9 +87,10 @@ def _refine(step: Step, lo: float, hi: float, alpha: float, xtol: float) -> floa
         return None
 
 
-def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """P'(s*) (Richardson central differences, one-sided near failures) and |P(s*) - s*|."""
+def _stencil(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """P'(s*) by the most accurate difference quotient with step h that the model allows
+    (Richardson central, central, one-sided second order; NaN if none), and |P(s*) - s*|."""
     offsets = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) * h
     p = _evaluate(step, (s[:, None] + offsets).ravel(), np.repeat(alpha, 5)).reshape(-1, 5)
     m2, m1, p0, p1, p2 = p.T
@@ -96,6 +102,63 @@ def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
     for better in (forward, central, richardson):  # the most accurate that is defined
         slope = np.where(np.isfinite(better), better, slope)
     return slope, np.abs(p0 - s)
+
+
+def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float, shrink: int = 3
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """P'(s*) and |P(s*) - s*|: :func:`_stencil` with h, then h / 10, ... (up to ``shrink``
+    times) while two successive estimates differ by more than SLOPE_AGREEMENT (relative):
+    next to a failure boundary P can curve so much that h is too coarse (or the stencil
+    does not fit)."""
+    slope, residual = _stencil(step, s, alpha, h)
+    todo = np.arange(len(s))
+    for k in range(1, shrink + 1):
+        if not len(todo):
+            break
+        finer, _ = _stencil(step, s[todo], alpha[todo], h / 10**k)
+        with np.errstate(invalid="ignore"):
+            agree = np.abs(finer - slope[todo]) <= SLOPE_AGREEMENT * np.maximum(1, np.abs(finer))
+        moved = np.isfinite(finer) & ~agree
+        slope[todo[moved]] = finer[moved]
+        todo = todo[moved]
+    return slope, residual
+
+
+def _edge_brackets(step: Step, s_values: np.ndarray, alpha_values: np.ndarray, ok: np.ndarray,
+                   d: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brackets (lo, hi, column) of the fixed points in cells with one failing corner.
+
+    There the grid sees no sign change of d = P(s) - s, but a root may lie between the ok
+    corner and the model's failure boundary inside the cell. Bisection on the model (all
+    such cells at once) keeps an ok end with the ok corner's sign of d and a failing end,
+    until a midpoint has the other sign (a bracket) or the ends are within tol (none).
+    """
+    i, j = np.nonzero(ok[:-1] ^ ok[1:])  # cell [s_i, s_{i+1}] of column j
+    lower_ok = ok[i, j]
+    good = np.where(lower_ok, s_values[i], s_values[i + 1])
+    bad = np.where(lower_ok, s_values[i + 1], s_values[i])
+    d_good = np.where(lower_ok, d[i, j], d[i + 1, j])
+    active = np.abs(d_good) > tol  # a root on the ok node is found as a node root
+    found = np.zeros(len(i), dtype=bool)
+    other = np.full(len(i), np.nan)  # the midpoint with the other sign
+    while active.any():
+        k = np.flatnonzero(active)
+        mid = (good[k] + bad[k]) / 2
+        with np.errstate(invalid="ignore"):
+            d_mid = _evaluate(step, mid, alpha_values[j[k]]) - mid
+            flipped = np.sign(d_mid) * np.sign(d_good[k]) < 0
+            same = np.sign(d_mid) == np.sign(d_good[k])
+        found[k[flipped]] = True
+        other[k[flipped]] = mid[flipped]
+        good[k[same]] = mid[same]
+        failed = ~flipped & ~same  # the model fails (or d is 0: refined like a bracket)
+        zero = failed & np.isfinite(d_mid)
+        found[k[zero]], other[k[zero]] = True, mid[zero]
+        bad[k[failed & ~zero]] = mid[failed & ~zero]
+        active[k] = ~flipped & ~zero & (np.abs(good[k] - bad[k]) > tol)
+    lo = np.minimum(good, other)[found]
+    hi = np.maximum(good, other)[found]
+    return lo, hi, j[found]
 
 
 def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
@@ -120,8 +183,12 @@ def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
     cols.append(j_node)
     roots.append(s_values[i_node])
     i_br, j_br = np.nonzero(bracket)
-    refined = [_refine(step, s_values[i], s_values[i + 1], alpha_values[j], tol / 10)
-               for i, j in zip(i_br, j_br, strict=True)]
+    lo_br, hi_br = s_values[i_br], s_values[i_br + 1]
+    lo_edge, hi_edge, j_edge = _edge_brackets(step, s_values, alpha_values, ok, d, tol)
+    j_br = np.r_[j_br, j_edge].astype(np.int64)
+    refined = [_refine(step, lo, hi, alpha_values[j], tol / 10)
+               for lo, hi, j in zip(np.r_[lo_br, lo_edge], np.r_[hi_br, hi_edge], j_br,
+                                    strict=True)]
     keep = np.array([r is not None for r in refined], dtype=bool)
     cols.append(j_br[keep])
     roots.append(np.array([r for r in refined if r is not None], dtype=float))
