@@ -167,8 +167,9 @@ def diagnostics_section(r: ModelResult) -> dict[str, Any]:
 def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]
                       ) -> tuple[bifurcation.FixedPoints, dict[str, Any], Status]:
     """Period-1 fixed points of the passive map per action column (root finding on the model
-    itself), their stability, and basins of attraction on the grid (``basin`` on the figure
-    grid of ``steps``). Columns are independent, so the map is read in blocks of columns."""
+    itself), their stability, the folds between columns (located on the model), and basins of
+    attraction on the grid (``basin`` on the figure grid of ``steps``). Columns are
+    independent, so the map is read in blocks of columns (twice: fixed points, then basins)."""
     t0 = time.perf_counter()
     s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
 
@@ -178,22 +179,26 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
     group = cache.require_complete(ref)
     k_s, k_a = steps
     width = max(1, spec.blocks.points // grid.shape[0]) // k_a * k_a or k_a  # whole strides
-    parts, basin, basin_points, found = [], [], 0, 0
-    for first in range(0, grid.shape[1], width):
-        cols = slice(first, min(first + width, grid.shape[1]))
-        outcome, next_state = group["outcome"][:, cols], group["next_state"][:, cols]
-        fp = bifurcation.fixed_points(step, s_si, a_si[cols], outcome, next_state)
-        local = bifurcation.basins(s_si, outcome, next_state, fp, step=step,
-                                   alpha_values=a_si[cols])
+    blocks = [slice(first, min(first + width, grid.shape[1]))
+              for first in range(0, grid.shape[1], width)]
+    parts = [(cols.start, bifurcation.fixed_points(
+        step, s_si, a_si[cols], group["outcome"][:, cols], group["next_state"][:, cols],
+        folds=False)) for cols in blocks]
+    # folds may lie between two blocks: located on the whole; then the basins, block by block
+    fp = bifurcation.complete_folds(step, bifurcation.concatenate(parts), a_si)
+    basin, basin_points = [], 0
+    for cols in blocks:
+        local = bifurcation.basins(s_si, group["outcome"][:, cols], group["next_state"][:, cols],
+                                   fp, step=step, alpha_values=a_si[cols],
+                                   first_column=cols.start)
         basin_points += int((local >= 0).sum())
-        basin.append(np.where(local >= 0, local + found, -1)[::k_s, ::k_a])
-        parts.append((first, fp))
-        found += len(fp)
-    fp = bifurcation.concatenate(parts)
+        basin.append(local[::k_s, ::k_a])
     stable = bifurcation.stable_alpha_range(fp)
     summary = {"stable_alpha_range_deg": list(stable) if stable else None,
                "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
+               "folds_deg": [[float(np.rad2deg(a)), float(s)]
+                             for a, s in zip(fp.fold_alpha, fp.fold_s, strict=True)],
                "basin_points": basin_points, "basin": np.concatenate(basin, axis=1)}
     return fp, summary, Status.since(t0, "computed",
                                      "root finding on the model (cheap, not cached)")

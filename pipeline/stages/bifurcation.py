@@ -14,6 +14,12 @@ Richardson-extrapolated central difference on the model,
 both sides fail), with h = 1e-5 shrunk tenfold while the estimate still changes (next to a
 failure boundary); s* is stable iff |P'(s*)| < 1.
 
+Folds. Where a stable and an unstable branch end in the same column, they meet at a fold
+(saddle-node: P = s and P' = 1) before the next column. :func:`complete_folds` locates it on
+the model, adds the two roots of any further column where they lie in one grid cell (the
+grid sees no sign change there), and samples the branches between the grid's last column and
+the fold (FixedPoints.fold_arc) so that the figures draw them meeting.
+
 Basins. At a fixed alpha, a state s_0 is in the basin of the stable fixed point s* if its
 iterates s_{k+1} = P(s_k) converge to s*. The map is the cached column interpolated
 linearly in s: a point in the cell [s_i, s_{i+1}] maps to the weighted mean of P(s_i) and
@@ -29,10 +35,11 @@ therefore on the grid's resolution, while the fixed points themselves are exact.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from models.base import OK
 from pipeline.stages.lookup import NODE_TOLERANCE
@@ -44,11 +51,17 @@ Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 MAX_RESIDUAL = 1e-9
 SLOPE_STEP = 1e-5  #: h of the slope's difference quotients (in s)
 SLOPE_AGREEMENT = 1e-6  #: relative change of the slope at h / 10 below which h is kept
+FOLD_ARC = 8  #: fixed points drawn on each side of a fold, between it and the grid's last column
+
+
+def _empty(dtype=float, shape=(0,)) -> np.ndarray:
+    return np.empty(shape, dtype=dtype)
 
 
 @dataclass(frozen=True)
 class FixedPoints:
-    """Period-1 fixed points, one entry per (alpha column, root), sorted by column then s."""
+    """Period-1 fixed points, one entry per (alpha column, root), sorted by column then s;
+    and the folds (saddle-nodes) located between columns by :func:`complete_folds`."""
 
     column: np.ndarray  #: index of the alpha column, int
     alpha: np.ndarray  #: angle of attack [rad]
@@ -56,6 +69,13 @@ class FixedPoints:
     slope: np.ndarray  #: dP/ds at s* (NaN if the model fails on both sides)
     stable: np.ndarray  #: |slope| < 1, bool
     residual: np.ndarray  #: |P(s*) - s*| evaluated on the model
+    fold_alpha: np.ndarray = field(default_factory=_empty)  #: alpha of each fold [rad]
+    fold_s: np.ndarray = field(default_factory=_empty)  #: s of each fold
+    #: per fold, the two fixed points (indices) of the last column before it, lower s first
+    fold_ends: np.ndarray = field(default_factory=lambda: _empty(np.int64, (0, 2)))
+    #: per fold, fixed points (alpha [rad], s) on the model along the curve from the lower end
+    #: through the fold (the middle one) to the upper end: (n_folds, 2 FOLD_ARC + 1, 2)
+    fold_arc: np.ndarray = field(default_factory=lambda: _empty(float, (0, 2 * FOLD_ARC + 1, 2)))
 
     def __len__(self) -> int:
         return len(self.s)
@@ -162,13 +182,15 @@ def _edge_brackets(step: Step, s_values: np.ndarray, alpha_values: np.ndarray, o
 
 
 def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
-                 outcome: np.ndarray, next_state: np.ndarray, tol: float = 1e-12
-                 ) -> FixedPoints:
+                 outcome: np.ndarray, next_state: np.ndarray, tol: float = 1e-12,
+                 folds: bool = True) -> FixedPoints:
     """Period-1 fixed points of every alpha column, bracketed on the grid, refined on ``step``.
 
     ``step(points (N, 2) = (s, alpha [rad])) -> (next_state (N, 1), outcome (N,))``; the map
     arrays are (n_s, n_alpha) and (n_s, n_alpha, 1) on ``s_values`` x ``alpha_values`` [rad].
     A node with |P(s) - s| <= tol is a fixed point itself; brackets are refined to tol / 10.
+    With ``folds``, :func:`complete_folds` then locates the folds between these columns (a
+    caller that splits the map into blocks of columns calls it on the concatenation instead).
     """
     s_values = np.asarray(s_values, float)
     alpha_values = np.asarray(alpha_values, float)
@@ -206,8 +228,145 @@ def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
     column, alpha, s_star = column[real], alpha[real], s_star[real]
     with np.errstate(invalid="ignore"):
         stable = np.abs(slope) < 1
-    return FixedPoints(column=column, alpha=alpha, s=s_star, slope=slope, stable=stable,
-                       residual=residual)
+    fp = FixedPoints(column=column, alpha=alpha, s=s_star, slope=slope, stable=stable,
+                     residual=residual)
+    return complete_folds(step, fp, alpha_values, tol) if folds else fp
+
+
+#: columns past the last one the grid resolves in which a fold's two roots are still looked for
+MAX_FOLD_COLUMNS = 8
+FOLD_SLOPE_TOLERANCE = 1e-3  #: |P'(s_f) - 1| a located fold must satisfy
+
+
+def _fold(step: Step, alpha_values: np.ndarray, j: int, direction: int, s1: float, s2: float,
+          sigma: float, tol: float, on_grid: Callable[[int], bool]
+          ) -> tuple[list[tuple[int, float, float]], float, float, np.ndarray] | None:
+    """The fold that ends the pair of roots s1 < s2 of column j towards column j + direction.
+
+    e(s, alpha) = sigma (P(s, alpha) - s) is positive between the pair. Walking columns c in
+    the direction, the pair is still there iff max e(., alpha_c) over [s1, s2] > 0 (then it
+    lies inside one grid cell, where the grid sees no sign change: both roots are refined by
+    Brent on either side of the maximum). At the first column without it, the fixed points
+    between alpha_j and alpha_c form the curve alpha = A(s) over [s1, s2] (A(s1) = A(s2) =
+    alpha_j; A(s) the root of e(s, .) between alpha_j and alpha_c, by Brent), and the fold is
+    its extremum: there P(s, alpha) = s and dP/ds = 1. Returns (the recovered pairs as
+    (column, lower root, upper root), alpha_f, s_f, the arc of A from the last pair through
+    the fold (FixedPoints.fold_arc)), or None if the model fails, the neighbourhood is not a
+    simple fold, or the walk reaches a column where the grid has found roots near the pair
+    (``on_grid(c)``: the branches go on there, a bracket was only lost on the way).
+    """
+    def e(s: float, alpha: float) -> float:
+        p = _evaluate(step, np.array([s]), np.array([alpha]))[0]
+        if not np.isfinite(p):
+            raise _ModelFailed
+        return float(sigma * (p - s))
+
+    pairs: list[tuple[int, float, float]] = []
+    options = {"xatol": tol, "maxiter": 500}
+    try:
+        c = j + direction
+        while True:
+            if not 0 <= c < len(alpha_values) or len(pairs) > MAX_FOLD_COLUMNS or on_grid(c):
+                return None
+            a = alpha_values[c]
+            if e(s1, a) >= 0 or e(s2, a) >= 0:
+                return None  # the roots do not close in between s1 and s2: not a simple fold
+            peak = minimize_scalar(lambda s, a=a: -e(s, a), bounds=(s1, s2), method="bounded",
+                                   options=options)
+            if -peak.fun <= 0:
+                break
+            lo = brentq(e, s1, peak.x, args=(a,), xtol=tol / 10, maxiter=200)
+            hi = brentq(e, peak.x, s2, args=(a,), xtol=tol / 10, maxiter=200)
+            pairs.append((c, lo, hi))
+            c += direction
+        a_lo, a_hi = sorted((alpha_values[j], alpha_values[c]))
+
+        def curve(s: float) -> float:  # A(s)
+            return brentq(lambda a: e(s, a), a_lo, a_hi, xtol=1e-15, maxiter=200)
+
+        best = minimize_scalar(lambda s: -direction * curve(s), bounds=(s1, s2),
+                               method="bounded", options=options)
+        s_f = float(best.x)
+        a_f = curve(s_f)
+        lo, hi = (pairs[-1][1], pairs[-1][2]) if pairs else (s1, s2)
+        a_end = alpha_values[pairs[-1][0] if pairs else j]
+        arc_s = np.r_[np.linspace(lo, s_f, FOLD_ARC + 1), np.linspace(s_f, hi, FOLD_ARC + 1)[1:]]
+        arc_a = np.array([a_end] + [curve(s) for s in arc_s[1:FOLD_ARC]] + [a_f]
+                         + [curve(s) for s in arc_s[FOLD_ARC + 1:-1]] + [a_end])
+    except (_ModelFailed, ValueError, RuntimeError):
+        return None
+    slope, residual = _slopes(step, np.array([s_f]), np.array([a_f]), SLOPE_STEP)
+    if not (s1 < s_f < s2 and a_lo < a_f < a_hi and residual[0] < MAX_RESIDUAL
+            and abs(slope[0] - 1) < FOLD_SLOPE_TOLERANCE):
+        return None
+    return pairs, a_f, s_f, np.stack([arc_a, arc_s], axis=1)
+
+
+def complete_folds(step: Step, fp: FixedPoints, alpha_values: np.ndarray, tol: float = 1e-12
+                   ) -> FixedPoints:
+    """``fp`` with its folds located on the model (and the roots next to a fold that lie within
+    one grid cell added): docs/interpretations.md, 'Folds of the bifurcation diagram'.
+
+    A fold is looked for at every pair of neighbouring roots of a column (one with slope below
+    1, one above) that has no root nearby in the next (or previous) column (:func:`_fold`).
+    ``alpha_values`` [rad] are all columns of ``fp``.
+    """
+    alpha_values = np.asarray(alpha_values, float)
+    add_col: list[int] = []
+    add_s: list[float] = []
+    found = []  # (alpha_f, s_f, arc, end column, lower s, upper s)
+    for j in np.unique(fp.column):
+        here = np.flatnonzero(fp.column == j)
+        for i, k in zip(here[:-1], here[1:], strict=True):
+            g_i, g_k = fp.slope[i] - 1, fp.slope[k] - 1  # d(P - s)/ds at the two roots
+            if not (np.isfinite(g_i) and np.isfinite(g_k) and g_i * g_k < 0):
+                continue
+            s1, s2 = float(fp.s[i]), float(fp.s[k])
+
+            def on_grid(c: int, s1: float = s1, s2: float = s2) -> bool:  # roots near the pair
+                return bool(((fp.column == c) & (fp.s >= 2 * s1 - s2)
+                             & (fp.s <= 2 * s2 - s1)).any())
+
+            for direction in (1, -1):
+                c = j + direction
+                if not 0 <= c < len(alpha_values) or on_grid(c):
+                    continue  # the branches go on (or leave the grid)
+                fold = _fold(step, alpha_values, int(j), direction, s1, s2, np.sign(g_i), tol,
+                             on_grid)
+                if fold is None:
+                    continue
+                pairs, a_f, s_f, arc = fold
+                for c_p, lo, hi in pairs:
+                    add_col += [c_p, c_p]
+                    add_s += [lo, hi]
+                end = pairs[-1] if pairs else (int(j), s1, s2)
+                found.append((a_f, s_f, arc, *end))
+    column, s_star = fp.column, fp.s
+    slope, residual = fp.slope, fp.residual
+    if add_col:
+        new_col, new_s = np.array(add_col, dtype=np.int64), np.array(add_s)
+        new_slope, new_res = _slopes(step, new_s, alpha_values[new_col], SLOPE_STEP)
+        real = new_res < MAX_RESIDUAL
+        column = np.r_[column, new_col[real]]
+        s_star = np.r_[s_star, new_s[real]]
+        slope, residual = np.r_[slope, new_slope[real]], np.r_[residual, new_res[real]]
+    order = np.lexsort((s_star, column))
+    column, s_star, slope, residual = column[order], s_star[order], slope[order], residual[order]
+    ends, fold_alpha, fold_s, arcs = [], [], [], []
+    for a_f, s_f, arc, c, lo, hi in found:
+        idx = [np.flatnonzero((column == c) & (s_star == v)) for v in (lo, hi)]
+        if all(len(i) == 1 for i in idx):
+            ends.append([int(idx[0][0]), int(idx[1][0])])
+            fold_alpha.append(a_f)
+            fold_s.append(s_f)
+            arcs.append(arc)
+    with np.errstate(invalid="ignore"):
+        stable = np.abs(slope) < 1
+    return FixedPoints(column=column, alpha=alpha_values[column], s=s_star, slope=slope,
+                       stable=stable, residual=residual, fold_alpha=np.array(fold_alpha, float),
+                       fold_s=np.array(fold_s, float),
+                       fold_ends=np.array(ends, dtype=np.int64).reshape(-1, 2),
+                       fold_arc=np.array(arcs, float).reshape(-1, 2 * FOLD_ARC + 1, 2))
 
 
 def _column_map(s_values: np.ndarray, nxt: np.ndarray, step: Step | None,
@@ -361,12 +520,18 @@ def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
 def concatenate(parts: list[tuple[int, FixedPoints]]) -> FixedPoints:
     """The fixed points of consecutive column blocks (first column, the block's fixed points
     with block-local columns) as those of the whole map."""
-    fields = ("column", "alpha", "s", "slope", "stable", "residual")
+    names = ("column", "alpha", "s", "slope", "stable", "residual")
     if not parts:
         return FixedPoints(*(np.empty(0, dtype=np.int64 if f == "column" else
-                                      bool if f == "stable" else float) for f in fields))
-    joined = {f: np.concatenate([getattr(fp, f) for _, fp in parts]) for f in fields}
+                                      bool if f == "stable" else float) for f in names))
+    joined = {f: np.concatenate([getattr(fp, f) for _, fp in parts]) for f in names}
     joined["column"] = np.concatenate([fp.column + first for first, fp in parts])
+    offsets = np.cumsum([0] + [len(fp) for _, fp in parts[:-1]])
+    joined["fold_alpha"] = np.concatenate([fp.fold_alpha for _, fp in parts])
+    joined["fold_s"] = np.concatenate([fp.fold_s for _, fp in parts])
+    joined["fold_ends"] = np.concatenate([fp.fold_ends + k for k, (_, fp) in
+                                          zip(offsets, parts, strict=True)]).astype(np.int64)
+    joined["fold_arc"] = np.concatenate([fp.fold_arc for _, fp in parts])
     return FixedPoints(**joined)
 
 
@@ -408,27 +573,41 @@ def stability_runs(stable: np.ndarray) -> list[tuple[int, int, bool]]:
             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def _folds(fp: FixedPoints, label: np.ndarray, max_jump: float) -> list[tuple[int, int]]:
-    """Pairs of branch ends in the same column within max_jump: the two sides of a fold."""
+class FoldJoin(NamedTuple):
+    """Two branch ends (fixed-point indices, i lower in s) that meet at a fold: along the
+    located fold's arc (FixedPoints.fold_arc: (alpha [rad], s), from i through the fold to
+    j), or, where the fold was not located (None), directly."""
+
+    i: int
+    j: int
+    arc: np.ndarray | None = None
+
+
+def _folds(fp: FixedPoints, label: np.ndarray, max_jump: float,
+           taken: set[int]) -> list[FoldJoin]:
+    """Pairs of branch ends in the same column within max_jump (not in ``taken``): the two
+    sides of a fold that :func:`complete_folds` did not locate."""
     ends = []
     for b in np.unique(label):
         idx = np.flatnonzero(label == b)
         ends += [idx[np.argmin(fp.column[idx])], idx[np.argmax(fp.column[idx])]]
-    pairs, used = [], set()
+    pairs, used = [], set(taken)
     for k, i in enumerate(ends):
         for j in ends[k + 1:]:
             if (label[i] != label[j] and fp.column[i] == fp.column[j] and i not in used
                     and j not in used and abs(fp.s[i] - fp.s[j]) <= max_jump):
-                pairs.append((int(i), int(j)))
+                pairs.append(FoldJoin(int(i), int(j)))
                 used |= {i, j}
     return pairs
 
 
 def limit_cycle_branches(fp: FixedPoints, s_values: np.ndarray, n_alpha: int
-                         ) -> tuple[np.ndarray, list[tuple[int, int]]]:
-    """Branch labels and folds as the figures draw them (roots within 5% of the s range)."""
+                         ) -> tuple[np.ndarray, list[FoldJoin]]:
+    """Branch labels and folds as the figures draw them (roots within 5% of the s range):
+    the located folds of ``fp``, and same-column branch ends close in s where none was."""
     max_jump = 0.05 * (s_values[-1] - s_values[0])
     label = branches(fp, max_jump, max_gap=max(2, n_alpha // 50))  # bridge lost roots
-    return label, _folds(fp, label, max_jump)
-
-
+    located = [FoldJoin(int(i), int(j), arc) for (i, j), arc in
+               zip(fp.fold_ends, fp.fold_arc, strict=True)]
+    taken = {k for f in located for k in (f.i, f.j)}
+    return label, located + _folds(fp, label, max_jump, taken)

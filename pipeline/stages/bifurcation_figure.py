@@ -13,7 +13,12 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from models.base import INFEASIBLE, OK
-from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches, stability_runs
+from pipeline.stages.bifurcation import (
+    FixedPoints,
+    FoldJoin,
+    limit_cycle_branches,
+    stability_runs,
+)
 
 INFEASIBLE_GRAY = "0.15"
 
@@ -25,7 +30,7 @@ BASIN_COLORS = ("#bcd7ee", "#c9e7c3", "#f2dcb3", "#dccbe8")
 
 
 def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
-          folds: list[tuple[int, int]]) -> None:
+          folds: list[FoldJoin]) -> None:
     """One panel: infeasible and failing pixels, basins, fixed-point branches."""
     for image, cmap, vmax in ((status, ListedColormap([FAIL_GRAY, INFEASIBLE_GRAY]), 1),
                               (shade, ListedColormap(BASIN_COLORS), len(BASIN_COLORS) - 1)):
@@ -34,8 +39,9 @@ def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
     draw_branches(ax, fp, label, folds)
 
 
-def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[tuple[int, int]]) -> None:
-    """Fixed points as lines over alpha [deg]: stable solid red, unstable dashed red."""
+def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[FoldJoin]) -> None:
+    """Fixed points as lines over alpha [deg]: stable solid red, unstable dashed red; the two
+    branches of a fold meet at its located point (dotted straight across if not located)."""
     a_fp = np.rad2deg(fp.alpha)
     for b in np.unique(label):
         idx = np.flatnonzero(label == b)
@@ -47,8 +53,15 @@ def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[tuple[int,
             else:
                 ax.plot(a_fp[seg], fp.s[seg], "-" if stable else "--", color="red",
                         lw=2.0 if stable else 1.4)
-    for i, j in folds:
-        ax.plot(a_fp[[i, j]], fp.s[[i, j]], ":", color="red", lw=1.4)
+    for i, j, arc in folds:
+        if arc is None:
+            ax.plot(a_fp[[i, j]], fp.s[[i, j]], ":", color="red", lw=1.4)
+            continue
+        half = len(arc) // 2  # arc[half] is the fold: each end's branch runs into it
+        for end, part in ((i, arc[:half + 1]), (j, arc[half:])):
+            stable = fp.stable[end]
+            ax.plot(np.rad2deg(part[:, 0]), part[:, 1], "-" if stable else "--", color="red",
+                    lw=2.0 if stable else 1.4)
 
 
 def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float, float]:

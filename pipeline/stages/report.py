@@ -162,7 +162,9 @@ def markdown(report: dict[str, Any]) -> str:
                   + (f", stable for alpha in [{lo:.1f}, {hi:.1f}] deg" if lo is not None
                      else "")
                   + (f"; largest residual |P(s*) - s*| {residual:.1e}" if residual is not None
-                     else "")]
+                     else "")
+                  + "".join(f"; fold (saddle-node) at alpha {a:.4f} deg, s {s:.5f}"
+                            for a, s in b.get("folds_deg", []))]
     lines += beside_the_paper_markdown(report["paper"])
     lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
     return "\n".join(lines) + "\n"
