@@ -18,8 +18,8 @@ from pipeline.derived import Status
 from pipeline.map_blocks import read_decimated
 from pipeline.plan import RunSpec
 from pipeline.schema import SweepConfig
+from pipeline.stages import bifurcation, comparison_figures, figures
 from pipeline.stages import bifurcation_figure as bifurcation_figures
-from pipeline.stages import comparison_figures, figures
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
 from pipeline.stages.grid import decimated, strides
@@ -59,8 +59,8 @@ def transition_figure(r: ModelResult, out: Path,
 
     return figure_cache.cached_figure(
         r.spec.context, out, r.spec.dynamics.transition_figure,
-        {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 1},
-        draw)
+        {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 1,
+         "bifurcation": bifurcation.VERSION}, draw)
 
 
 def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
@@ -74,7 +74,8 @@ def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
             columns=r.grid.axes[1].n)
 
     return figure_cache.cached_figure(r.spec.context, out, "fig:bifurcation",
-                                      {"transition": r.transition.url}, draw)
+                                      {"transition": r.transition.url,
+                                       "bifurcation": bifurcation.VERSION}, draw)
 
 
 def _energy(spec: RunSpec) -> str:

@@ -37,6 +37,7 @@ from pipeline.experiments import optimize
 from pipeline.plan import resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.schema import register
+from pipeline.stages import bifurcation
 from pipeline.stages.grid import Grid
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
@@ -179,8 +180,9 @@ def keys(cfg: DictConfig) -> Keys:
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
     if spec.operating_point is None:
-        figs = {spec.dynamics.transition_figure: {"transition": t.url, "outline": None},
-                "fig:bifurcation": {"transition": t.url}}
+        figs = {spec.dynamics.transition_figure: {"transition": t.url, "outline": None,
+                                                  "bifurcation": bifurcation.VERSION},
+                "fig:bifurcation": {"transition": t.url, "bifurcation": bifurcation.VERSION}}
         for m in spec.robust.modes:
             label = "fig:robustNoiseLevels" + ("" if m == "one_step" else f"_{m}")
             figs[label] = {"stores": {spec.model: [robust[(m, box)].url for box in levels]},
@@ -361,6 +363,7 @@ DOWNSTREAM = {  # (module, attribute) -> what depends on it (figures hash their 
     (robust_store.RobustLevelStage, "version"): ("robust", "fig:robustNoiseLevels"),
     (robust_store.MarginStage, "version"): ("threshold",),
     (figure_cache, "VERSION"): ("fig",),
+    (bifurcation, "VERSION"): ("fig:slipT", "fig:rummelT", "fig:bifurcation"),
     (optimize, "VERSION"): ("pso",),
     ("model", "VERSION"): ("transition", "viable", "robust", "threshold", "fig", "pso"),
 }

@@ -46,6 +46,9 @@ from pipeline.stages.lookup import NODE_TOLERANCE
 
 Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
+#: the algorithm's version: part of the keys of the cached figures drawn from its results
+#: (their stores do not depend on it); bump when fixed points, folds or basins change
+VERSION = "2"
 #: a refined root must satisfy |P(s*) - s*| below this (docs/interpretations.md, 'Fixed points
 #: of the bifurcation diagram')
 MAX_RESIDUAL = 1e-9
