@@ -2,47 +2,69 @@
 
 Fixed points (period 1). For each action column alpha, d(s) = P(s, alpha) - s on the grid
 brackets the fixed points s* (P(s*, alpha) = s*): a sign change of d between consecutive
-grid states that are both ok, or a node where |d| <= tol. Each bracket is refined by Brent's
-method on the model itself (not the grid), so |P(s*) - s*| < 1e-9 however coarse the grid;
-a bracket in which the model fails, or whose root is a jump of P rather than a zero of d,
-is dropped. The slope P'(s*) is a Richardson-extrapolated central difference on the model,
+grid states that are both ok, or a node where |d| <= tol. In a cell with one failing corner
+the grid sees no sign change, but a root may lie between the ok corner and the model's
+failure boundary: bisection on the model looks for one (:func:`_edge_brackets`). Each
+bracket is refined by Brent's method on the model itself (not the grid), so
+|P(s*) - s*| < 1e-9 however coarse the grid; a bracket in which the model fails, or whose
+root is a jump of P rather than a zero of d, is dropped. The slope P'(s*) is a
+Richardson-extrapolated central difference on the model,
     D(h) = (P(s* + h) - P(s* - h)) / (2 h),   P' = (4 D(h) - D(2 h)) / 3 + O(h^4),
 (a plain central or a one-sided second-order difference where a stencil point fails; NaN if
-both sides fail); s* is stable iff |P'(s*)| < 1.
+both sides fail), with h = 1e-5 shrunk tenfold while the estimate still changes (next to a
+failure boundary); s* is stable iff |P'(s*)| < 1.
+
+Folds. Where a stable and an unstable branch end in the same column, they meet at a fold
+(saddle-node: P = s and P' = 1) before the next column. :func:`complete_folds` locates it on
+the model, adds the two roots of any further column where they lie in one grid cell (the
+grid sees no sign change there), and samples the branches between the grid's last column and
+the fold (FixedPoints.fold_arc) so that the figures draw them meeting.
 
 Basins. At a fixed alpha, a state s_0 is in the basin of the stable fixed point s* if its
 iterates s_{k+1} = P(s_k) converge to s*. The map is the cached column interpolated
 linearly in s: a point in the cell [s_i, s_{i+1}] maps to the weighted mean of P(s_i) and
 P(s_{i+1}) if both corners are ok (a point on a node, within 1e-12, needs that node only);
-otherwise, or when it leaves [s_lo, s_hi], it fails. All grid states of all columns are
-iterated together until each has come within tol of a stable fixed point of its column
-(converged), failed, or used up n_iter. Basins are therefore on the grid's resolution (the
-interpolated map's fixed points differ from the exact s* by O(spacing^2)), while the fixed
-points themselves are exact.
+in a cell with a failing corner it is stepped on the model (the model is defined up to its
+failure boundary inside the cell; without a model it fails); when it leaves [s_lo, s_hi]
+it fails. All grid states of all columns are iterated together until each has entered the
+certified trapping interval of an attracting fixed point of this map (:func:`_attractors`;
+that fixed point is O(spacing^2) from the exact s*), failed, or used up n_iter. Basins are
+therefore on the grid's resolution, while the fixed points themselves are exact.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from models.base import OK
 from pipeline.stages.lookup import NODE_TOLERANCE
 
 Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
+#: the algorithm's version: part of the keys of the cached figures drawn from its results
+#: (their stores do not depend on it); bump when fixed points, folds or basins change
+VERSION = "2"
 #: a refined root must satisfy |P(s*) - s*| below this (docs/interpretations.md, 'Fixed points
 #: of the bifurcation diagram')
 MAX_RESIDUAL = 1e-9
 SLOPE_STEP = 1e-5  #: h of the slope's difference quotients (in s)
+SLOPE_AGREEMENT = 1e-6  #: relative change of the slope at h / 10 below which h is kept
+FOLD_ARC = 8  #: fixed points drawn on each side of a fold, between it and the grid's last column
+
+
+def _empty(dtype=float, shape=(0,)) -> np.ndarray:
+    return np.empty(shape, dtype=dtype)
 
 
 @dataclass(frozen=True)
 class FixedPoints:
-    """Period-1 fixed points, one entry per (alpha column, root), sorted by column then s."""
+    """Period-1 fixed points, one entry per (alpha column, root), sorted by column then s;
+    and the folds (saddle-nodes) located between columns by :func:`complete_folds`."""
 
     column: np.ndarray  #: index of the alpha column, int
     alpha: np.ndarray  #: angle of attack [rad]
@@ -50,6 +72,13 @@ class FixedPoints:
     slope: np.ndarray  #: dP/ds at s* (NaN if the model fails on both sides)
     stable: np.ndarray  #: |slope| < 1, bool
     residual: np.ndarray  #: |P(s*) - s*| evaluated on the model
+    fold_alpha: np.ndarray = field(default_factory=_empty)  #: alpha of each fold [rad]
+    fold_s: np.ndarray = field(default_factory=_empty)  #: s of each fold
+    #: per fold, the two fixed points (indices) of the last column before it, lower s first
+    fold_ends: np.ndarray = field(default_factory=lambda: _empty(np.int64, (0, 2)))
+    #: per fold, fixed points (alpha [rad], s) on the model along the curve from the lower end
+    #: through the fold (the middle one) to the upper end: (n_folds, 2 FOLD_ARC + 1, 2)
+    fold_arc: np.ndarray = field(default_factory=lambda: _empty(float, (0, 2 * FOLD_ARC + 1, 2)))
 
     def __len__(self) -> int:
         return len(self.s)
@@ -81,9 +110,10 @@ def _refine(step: Step, lo: float, hi: float, alpha: float, xtol: float) -> floa
         return None
 
 
-def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """P'(s*) (Richardson central differences, one-sided near failures) and |P(s*) - s*|."""
+def _stencil(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """P'(s*) by the most accurate difference quotient with step h that the model allows
+    (Richardson central, central, one-sided second order; NaN if none), and |P(s*) - s*|."""
     offsets = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) * h
     p = _evaluate(step, (s[:, None] + offsets).ravel(), np.repeat(alpha, 5)).reshape(-1, 5)
     m2, m1, p0, p1, p2 = p.T
@@ -97,14 +127,73 @@ def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float
     return slope, np.abs(p0 - s)
 
 
+def _slopes(step: Step, s: np.ndarray, alpha: np.ndarray, h: float, shrink: int = 3
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """P'(s*) and |P(s*) - s*|: :func:`_stencil` with h, then h / 10, ... (up to ``shrink``
+    times) while two successive estimates differ by more than SLOPE_AGREEMENT (relative):
+    next to a failure boundary P can curve so much that h is too coarse (or the stencil
+    does not fit)."""
+    slope, residual = _stencil(step, s, alpha, h)
+    todo = np.arange(len(s))
+    for k in range(1, shrink + 1):
+        if not len(todo):
+            break
+        finer, _ = _stencil(step, s[todo], alpha[todo], h / 10**k)
+        with np.errstate(invalid="ignore"):
+            agree = np.abs(finer - slope[todo]) <= SLOPE_AGREEMENT * np.maximum(1, np.abs(finer))
+        moved = np.isfinite(finer) & ~agree
+        slope[todo[moved]] = finer[moved]
+        todo = todo[moved]
+    return slope, residual
+
+
+def _edge_brackets(step: Step, s_values: np.ndarray, alpha_values: np.ndarray, ok: np.ndarray,
+                   d: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brackets (lo, hi, column) of the fixed points in cells with one failing corner.
+
+    There the grid sees no sign change of d = P(s) - s, but a root may lie between the ok
+    corner and the model's failure boundary inside the cell. Bisection on the model (all
+    such cells at once) keeps an ok end with the ok corner's sign of d and a failing end,
+    until a midpoint has the other sign (a bracket) or the ends are within tol (none).
+    """
+    i, j = np.nonzero(ok[:-1] ^ ok[1:])  # cell [s_i, s_{i+1}] of column j
+    lower_ok = ok[i, j]
+    good = np.where(lower_ok, s_values[i], s_values[i + 1])
+    bad = np.where(lower_ok, s_values[i + 1], s_values[i])
+    d_good = np.where(lower_ok, d[i, j], d[i + 1, j])
+    active = np.abs(d_good) > tol  # a root on the ok node is found as a node root
+    found = np.zeros(len(i), dtype=bool)
+    other = np.full(len(i), np.nan)  # the midpoint with the other sign
+    while active.any():
+        k = np.flatnonzero(active)
+        mid = (good[k] + bad[k]) / 2
+        with np.errstate(invalid="ignore"):
+            d_mid = _evaluate(step, mid, alpha_values[j[k]]) - mid
+            flipped = np.sign(d_mid) * np.sign(d_good[k]) < 0
+            same = np.sign(d_mid) == np.sign(d_good[k])
+        found[k[flipped]] = True
+        other[k[flipped]] = mid[flipped]
+        good[k[same]] = mid[same]
+        failed = ~flipped & ~same  # the model fails (or d is 0: refined like a bracket)
+        zero = failed & np.isfinite(d_mid)
+        found[k[zero]], other[k[zero]] = True, mid[zero]
+        bad[k[failed & ~zero]] = mid[failed & ~zero]
+        active[k] = ~flipped & ~zero & (np.abs(good[k] - bad[k]) > tol)
+    lo = np.minimum(good, other)[found]
+    hi = np.maximum(good, other)[found]
+    return lo, hi, j[found]
+
+
 def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
-                 outcome: np.ndarray, next_state: np.ndarray, tol: float = 1e-12
-                 ) -> FixedPoints:
+                 outcome: np.ndarray, next_state: np.ndarray, tol: float = 1e-12,
+                 folds: bool = True) -> FixedPoints:
     """Period-1 fixed points of every alpha column, bracketed on the grid, refined on ``step``.
 
     ``step(points (N, 2) = (s, alpha [rad])) -> (next_state (N, 1), outcome (N,))``; the map
     arrays are (n_s, n_alpha) and (n_s, n_alpha, 1) on ``s_values`` x ``alpha_values`` [rad].
     A node with |P(s) - s| <= tol is a fixed point itself; brackets are refined to tol / 10.
+    With ``folds``, :func:`complete_folds` then locates the folds between these columns (a
+    caller that splits the map into blocks of columns calls it on the concatenation instead).
     """
     s_values = np.asarray(s_values, float)
     alpha_values = np.asarray(alpha_values, float)
@@ -119,8 +208,12 @@ def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
     cols.append(j_node)
     roots.append(s_values[i_node])
     i_br, j_br = np.nonzero(bracket)
-    refined = [_refine(step, s_values[i], s_values[i + 1], alpha_values[j], tol / 10)
-               for i, j in zip(i_br, j_br, strict=True)]
+    lo_br, hi_br = s_values[i_br], s_values[i_br + 1]
+    lo_edge, hi_edge, j_edge = _edge_brackets(step, s_values, alpha_values, ok, d, tol)
+    j_br = np.r_[j_br, j_edge].astype(np.int64)
+    refined = [_refine(step, lo, hi, alpha_values[j], tol / 10)
+               for lo, hi, j in zip(np.r_[lo_br, lo_edge], np.r_[hi_br, hi_edge], j_br,
+                                    strict=True)]
     keep = np.array([r is not None for r in refined], dtype=bool)
     cols.append(j_br[keep])
     roots.append(np.array([r for r in refined if r is not None], dtype=float))
@@ -138,63 +231,290 @@ def fixed_points(step: Step, s_values: np.ndarray, alpha_values: np.ndarray,
     column, alpha, s_star = column[real], alpha[real], s_star[real]
     with np.errstate(invalid="ignore"):
         stable = np.abs(slope) < 1
-    return FixedPoints(column=column, alpha=alpha, s=s_star, slope=slope, stable=stable,
-                       residual=residual)
+    fp = FixedPoints(column=column, alpha=alpha, s=s_star, slope=slope, stable=stable,
+                     residual=residual)
+    return complete_folds(step, fp, alpha_values, tol) if folds else fp
 
 
-def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
-           fp: FixedPoints, n_iter: int = 2000, tol: float | None = None) -> np.ndarray:
-    """Index into ``fp`` of the stable fixed point each grid state converges to, or -1.
+#: columns past the last one the grid resolves in which a fold's two roots are still looked for
+MAX_FOLD_COLUMNS = 8
+FOLD_SLOPE_TOLERANCE = 1e-3  #: |P'(s_f) - 1| a located fold must satisfy
 
-    Iterates the linearly interpolated cached map of each alpha column (all states at once);
-    ``tol`` (default: one s spacing) is the distance to s* that counts as converged.
+
+def _fold(step: Step, alpha_values: np.ndarray, j: int, direction: int, s1: float, s2: float,
+          sigma: float, tol: float, on_grid: Callable[[int], bool]
+          ) -> tuple[list[tuple[int, float, float]], float, float, np.ndarray] | None:
+    """The fold that ends the pair of roots s1 < s2 of column j towards column j + direction.
+
+    e(s, alpha) = sigma (P(s, alpha) - s) is positive between the pair. Walking columns c in
+    the direction, the pair is still there iff max e(., alpha_c) over [s1, s2] > 0 (then it
+    lies inside one grid cell, where the grid sees no sign change: both roots are refined by
+    Brent on either side of the maximum). At the first column without it, the fixed points
+    between alpha_j and alpha_c form the curve alpha = A(s) over [s1, s2] (A(s1) = A(s2) =
+    alpha_j; A(s) the root of e(s, .) between alpha_j and alpha_c, by Brent), and the fold is
+    its extremum: there P(s, alpha) = s and dP/ds = 1. Returns (the recovered pairs as
+    (column, lower root, upper root), alpha_f, s_f, the arc of A from the last pair through
+    the fold (FixedPoints.fold_arc)), or None if the model fails, the neighbourhood is not a
+    simple fold, or the walk reaches a column where the grid has found roots near the pair
+    (``on_grid(c)``: the branches go on there, a bracket was only lost on the way).
     """
-    s_values = np.asarray(s_values, float)
-    n_s, n_alpha = outcome.shape
-    s0, spacing = s_values[0], s_values[1] - s_values[0]
-    tol = spacing if tol is None else tol
-    ok = (outcome == OK).ravel()
-    nxt = np.where(outcome == OK, next_state[..., 0], np.nan).ravel()  # flat i * n_alpha + j
-    # the stable fixed points of each column, padded with NaN: (n_alpha, k_max)
-    stable = np.flatnonzero(fp.stable)
-    result = np.full(n_s * n_alpha, -1, dtype=np.int64)
-    if not len(stable):
-        return result.reshape(n_s, n_alpha)
-    cols = fp.column[stable]
-    rank = np.zeros(len(stable), dtype=np.int64)
-    order = np.argsort(cols, kind="stable")
-    starts = np.searchsorted(cols[order], cols[order])
-    rank[order] = np.arange(len(stable)) - starts
-    table_s = np.full((n_alpha, int(rank.max()) + 1), np.nan)
-    table_i = np.full(table_s.shape, -1, dtype=np.int64)
-    table_s[cols, rank] = fp.s[stable]
-    table_i[cols, rank] = stable
-    has_stable = np.isfinite(table_s).any(axis=1)
+    def e(s: float, alpha: float) -> float:
+        p = _evaluate(step, np.array([s]), np.array([alpha]))[0]
+        if not np.isfinite(p):
+            raise _ModelFailed
+        return float(sigma * (p - s))
 
-    # active states: flat start index, current s, column; only columns with a stable point
-    start = np.flatnonzero(ok & np.tile(has_stable, n_s))
-    x = s_values[start // n_alpha]
-    col = start % n_alpha
-    for _ in range(n_iter + 1):
-        dist = np.abs(x[:, None] - table_s[col])
-        nearest = np.argmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
-        done = np.take_along_axis(dist, nearest[:, None], axis=1)[:, 0] <= tol
-        result[start[done]] = table_i[col[done], nearest[done]]
-        start, x, col = start[~done], x[~done], col[~done]
-        if not len(start):
-            break
-        # one step of the interpolated map; NaN marks a failure
+    pairs: list[tuple[int, float, float]] = []
+    options = {"xatol": tol, "maxiter": 500}
+    try:
+        c = j + direction
+        while True:
+            if not 0 <= c < len(alpha_values) or len(pairs) > MAX_FOLD_COLUMNS or on_grid(c):
+                return None
+            a = alpha_values[c]
+            if e(s1, a) >= 0 or e(s2, a) >= 0:
+                return None  # the roots do not close in between s1 and s2: not a simple fold
+            peak = minimize_scalar(lambda s, a=a: -e(s, a), bounds=(s1, s2), method="bounded",
+                                   options=options)
+            if -peak.fun <= 0:
+                break
+            lo = brentq(e, s1, peak.x, args=(a,), xtol=tol / 10, maxiter=200)
+            hi = brentq(e, peak.x, s2, args=(a,), xtol=tol / 10, maxiter=200)
+            pairs.append((c, lo, hi))
+            c += direction
+        a_lo, a_hi = sorted((alpha_values[j], alpha_values[c]))
+
+        def curve(s: float) -> float:  # A(s)
+            return brentq(lambda a: e(s, a), a_lo, a_hi, xtol=1e-15, maxiter=200)
+
+        best = minimize_scalar(lambda s: -direction * curve(s), bounds=(s1, s2),
+                               method="bounded", options=options)
+        s_f = float(best.x)
+        a_f = curve(s_f)
+        lo, hi = (pairs[-1][1], pairs[-1][2]) if pairs else (s1, s2)
+        a_end = alpha_values[pairs[-1][0] if pairs else j]
+        arc_s = np.r_[np.linspace(lo, s_f, FOLD_ARC + 1), np.linspace(s_f, hi, FOLD_ARC + 1)[1:]]
+        arc_a = np.array([a_end] + [curve(s) for s in arc_s[1:FOLD_ARC]] + [a_f]
+                         + [curve(s) for s in arc_s[FOLD_ARC + 1:-1]] + [a_end])
+    except (_ModelFailed, ValueError, RuntimeError):
+        return None
+    slope, residual = _slopes(step, np.array([s_f]), np.array([a_f]), SLOPE_STEP)
+    if not (s1 < s_f < s2 and a_lo < a_f < a_hi and residual[0] < MAX_RESIDUAL
+            and abs(slope[0] - 1) < FOLD_SLOPE_TOLERANCE):
+        return None
+    return pairs, a_f, s_f, np.stack([arc_a, arc_s], axis=1)
+
+
+def complete_folds(step: Step, fp: FixedPoints, alpha_values: np.ndarray, tol: float = 1e-12
+                   ) -> FixedPoints:
+    """``fp`` with its folds located on the model (and the roots next to a fold that lie within
+    one grid cell added): docs/interpretations.md, 'Folds of the bifurcation diagram'.
+
+    A fold is looked for at every pair of neighbouring roots of a column (one with slope below
+    1, one above) that has no root nearby in the next (or previous) column (:func:`_fold`).
+    ``alpha_values`` [rad] are all columns of ``fp``.
+    """
+    alpha_values = np.asarray(alpha_values, float)
+    add_col: list[int] = []
+    add_s: list[float] = []
+    found = []  # (alpha_f, s_f, arc, end column, lower s, upper s)
+    for j in np.unique(fp.column):
+        here = np.flatnonzero(fp.column == j)
+        for i, k in zip(here[:-1], here[1:], strict=True):
+            g_i, g_k = fp.slope[i] - 1, fp.slope[k] - 1  # d(P - s)/ds at the two roots
+            if not (np.isfinite(g_i) and np.isfinite(g_k) and g_i * g_k < 0):
+                continue
+            s1, s2 = float(fp.s[i]), float(fp.s[k])
+
+            def on_grid(c: int, s1: float = s1, s2: float = s2) -> bool:  # roots near the pair
+                return bool(((fp.column == c) & (fp.s >= 2 * s1 - s2)
+                             & (fp.s <= 2 * s2 - s1)).any())
+
+            for direction in (1, -1):
+                c = j + direction
+                if not 0 <= c < len(alpha_values) or on_grid(c):
+                    continue  # the branches go on (or leave the grid)
+                fold = _fold(step, alpha_values, int(j), direction, s1, s2, np.sign(g_i), tol,
+                             on_grid)
+                if fold is None:
+                    continue
+                pairs, a_f, s_f, arc = fold
+                for c_p, lo, hi in pairs:
+                    add_col += [c_p, c_p]
+                    add_s += [lo, hi]
+                end = pairs[-1] if pairs else (int(j), s1, s2)
+                found.append((a_f, s_f, arc, *end))
+    column, s_star = fp.column, fp.s
+    slope, residual = fp.slope, fp.residual
+    if add_col:
+        new_col, new_s = np.array(add_col, dtype=np.int64), np.array(add_s)
+        new_slope, new_res = _slopes(step, new_s, alpha_values[new_col], SLOPE_STEP)
+        real = new_res < MAX_RESIDUAL
+        column = np.r_[column, new_col[real]]
+        s_star = np.r_[s_star, new_s[real]]
+        slope, residual = np.r_[slope, new_slope[real]], np.r_[residual, new_res[real]]
+    order = np.lexsort((s_star, column))
+    column, s_star, slope, residual = column[order], s_star[order], slope[order], residual[order]
+    ends, fold_alpha, fold_s, arcs = [], [], [], []
+    for a_f, s_f, arc, c, lo, hi in found:
+        idx = [np.flatnonzero((column == c) & (s_star == v)) for v in (lo, hi)]
+        if all(len(i) == 1 for i in idx):
+            ends.append([int(idx[0][0]), int(idx[1][0])])
+            fold_alpha.append(a_f)
+            fold_s.append(s_f)
+            arcs.append(arc)
+    with np.errstate(invalid="ignore"):
+        stable = np.abs(slope) < 1
+    return FixedPoints(column=column, alpha=alpha_values[column], s=s_star, slope=slope,
+                       stable=stable, residual=residual, fold_alpha=np.array(fold_alpha, float),
+                       fold_s=np.array(fold_s, float),
+                       fold_ends=np.array(ends, dtype=np.int64).reshape(-1, 2),
+                       fold_arc=np.array(arcs, float).reshape(-1, 2 * FOLD_ARC + 1, 2))
+
+
+def _column_map(s_values: np.ndarray, nxt: np.ndarray, step: Step | None,
+                alpha_values: np.ndarray | None) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """x -> P(x) of each point's column: the cached column interpolated linearly in s; in a cell
+    with a failing corner, the model itself (with ``step``; else a failure). NaN: fails."""
+    n_s, n_alpha = nxt.shape
+    s0, spacing = s_values[0], s_values[1] - s_values[0]
+    flat = nxt.ravel()  # i * n_alpha + j
+
+    def advance(x: np.ndarray, col: np.ndarray) -> np.ndarray:
         u = (x - s0) / spacing
         lo = np.clip(np.floor(u), 0, n_s - 2).astype(np.int64)
         t = u - lo
         snap = NODE_TOLERANCE * np.maximum(np.abs(x), spacing) / spacing
         t = np.where(np.abs(t) <= snap, 0.0, np.where(np.abs(t - 1) <= snap, 1.0, t))
         inside = (t >= 0) & (t <= 1)
-        a, b = nxt[lo * n_alpha + col], nxt[(lo + 1) * n_alpha + col]
+        a, b = flat[lo * n_alpha + col], flat[(lo + 1) * n_alpha + col]
         a = np.where(t == 1.0, 0.0, a)  # on a node: the other corner does not matter
         b = np.where(t == 0.0, 0.0, b)
         with np.errstate(invalid="ignore"):
-            x = np.where(inside, (1 - t) * a + t * b, np.nan)
+            x_next = np.where(inside, (1 - t) * a + t * b, np.nan)
+        if step is not None:  # inside a cell with a failing corner: the model itself
+            exact = inside & (t > 0) & (t < 1) & ~np.isfinite(x_next)
+            if exact.any():
+                x_next[exact] = _evaluate(step, x[exact], alpha_values[col[exact]])
+        return x_next
+
+    return advance
+
+
+def _attractors(s_values: np.ndarray, ok: np.ndarray, nxt: np.ndarray, columns: np.ndarray,
+                s_star: np.ndarray, slope_star: np.ndarray,
+                advance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The attracting fixed point of the basins' map next to each stable s* and the radius of
+    an interval around it that every orbit entering it converges in (NaN where there is none).
+
+    On a cell [s_i, s_{i+1}] whose corners are both ok the map is linear with the secant
+    slope m_i = (P(s_{i+1}) - P(s_i)) / spacing. Its fixed point near s* lies in the cell of s*
+    or a neighbour (O(spacing^2) from s*); it attracts if |m_i| < 1. On the maximal run of such
+    contracting cells around it the map is Lipschitz with a constant below one, so the
+    interval around the fixed point that the run contains maps into itself: entering it is
+    convergence, certified. Where s* lies in a cell with a failing corner, the map there is
+    the model (``advance``, :func:`_column_map`) and its fixed point s* itself: the radius is
+    the largest of spacing / 2^k on which 32 samples contract towards s* by (1 + |P'(s*)|) / 2.
+    """
+    n_s = len(s_values)
+    s0, spacing = s_values[0], s_values[1] - s_values[0]
+    with np.errstate(invalid="ignore"):
+        slope = (nxt[1:] - nxt[:-1]) / spacing  # (n_s - 1, n_alpha) secant slopes
+        contracting = ok[1:] & ok[:-1] & (np.abs(slope) < 1)
+    fixed = np.full(len(s_star), np.nan)
+    radius = np.full(len(s_star), np.nan)
+    offsets = np.r_[-1.0, 1.0][:, None] * np.arange(1, 17) / 16
+    for k, (j, s) in enumerate(zip(columns, s_star, strict=True)):
+        i0 = int(np.clip(np.floor((s - s0) / spacing), 0, n_s - 2))
+        best = None
+        for i in (i0, i0 - 1, i0 + 1):
+            if not 0 <= i <= n_s - 2 or not contracting[i, j]:
+                continue
+            m = slope[i, j]
+            x = (nxt[i, j] - m * s_values[i]) / (1 - m)  # the linear piece's fixed point
+            if s_values[i] - 1e-12 <= x <= s_values[i + 1] + 1e-12:
+                if best is None or abs(x - s) < abs(best[1] - s):
+                    best = (i, x)
+        if best is not None:
+            i, x = best
+            lo = i
+            while lo > 0 and contracting[lo - 1, j]:
+                lo -= 1
+            hi = i + 1
+            while hi < n_s - 1 and contracting[hi, j]:
+                hi += 1
+            fixed[k] = x
+            radius[k] = max(0.0, min(x - s_values[lo], s_values[hi] - x))
+        elif advance is not None and not (ok[i0, j] and ok[i0 + 1, j]):
+            rate = (1 + abs(slope_star[k])) / 2
+            r = spacing
+            for _ in range(40):
+                xs = (s + r * offsets).ravel()
+                with np.errstate(invalid="ignore"):
+                    ys = advance(xs, np.full(len(xs), j))
+                    if np.all(np.abs(ys - s) <= rate * np.abs(xs - s)):
+                        fixed[k], radius[k] = s, r
+                        break
+                r /= 2
+    return fixed, radius
+
+
+def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
+           fp: FixedPoints, n_iter: int = 2000, step: Step | None = None,
+           alpha_values: np.ndarray | None = None, first_column: int = 0) -> np.ndarray:
+    """Index into ``fp`` of the stable fixed point each grid state converges to, or -1.
+
+    Iterates the linearly interpolated cached map of each alpha column (all states at once)
+    until a state enters the trapping interval of an attracting fixed point of that map
+    (:func:`_attractors`), fails, or has used ``n_iter`` steps. With ``step`` (and the columns'
+    ``alpha_values`` [rad]), a point in a cell with a failing corner is stepped on the model
+    instead of failing: the model is defined up to its failure boundary inside the cell.
+    The map arrays may be a block of columns: ``first_column`` is its first column in ``fp``.
+    """
+    s_values = np.asarray(s_values, float)
+    n_s, n_alpha = outcome.shape
+    ok2 = outcome == OK
+    nxt2 = np.where(ok2, next_state[..., 0], np.nan)
+    alpha_values = None if alpha_values is None else np.asarray(alpha_values, float)
+    advance = _column_map(s_values, nxt2, step, alpha_values)
+    result = np.full(n_s * n_alpha, -1, dtype=np.int64)  # flat i * n_alpha + j
+    # the stable fixed points of these columns, their attractors in the basins' map
+    stable = np.flatnonzero(fp.stable & (fp.column >= first_column)
+                            & (fp.column < first_column + n_alpha))
+    cols = fp.column[stable] - first_column
+    fixed, radius = _attractors(s_values, ok2, nxt2, cols, fp.s[stable], fp.slope[stable],
+                                advance if step is not None else None)
+    found = np.isfinite(fixed)
+    stable, cols, fixed, radius = stable[found], cols[found], fixed[found], radius[found]
+    if not len(stable):
+        return result.reshape(n_s, n_alpha)
+    # per column, padded with NaN: (n_alpha, k_max)
+    rank = np.zeros(len(stable), dtype=np.int64)
+    order = np.argsort(cols, kind="stable")
+    starts = np.searchsorted(cols[order], cols[order])
+    rank[order] = np.arange(len(stable)) - starts
+    table_s = np.full((n_alpha, int(rank.max()) + 1), np.nan)
+    table_r = np.full(table_s.shape, np.nan)
+    table_i = np.full(table_s.shape, -1, dtype=np.int64)
+    table_s[cols, rank] = fixed
+    table_r[cols, rank] = radius
+    table_i[cols, rank] = stable
+    has_stable = np.isfinite(table_s).any(axis=1)
+
+    # active states: flat start index, current s, column; only columns with an attractor
+    start = np.flatnonzero(ok2.ravel() & np.tile(has_stable, n_s))
+    x = s_values[start // n_alpha]
+    col = start % n_alpha
+    for _ in range(n_iter + 1):
+        with np.errstate(invalid="ignore"):
+            inside_trap = np.abs(x[:, None] - table_s[col]) <= table_r[col]
+        done = inside_trap.any(axis=1)
+        result[start[done]] = table_i[col[done], np.argmax(inside_trap[done], axis=1)]
+        start, x, col = start[~done], x[~done], col[~done]
+        if not len(start):
+            break
+        x = advance(x, col)  # one step; NaN marks a failure
         alive = np.isfinite(x)
         start, x, col = start[alive], x[alive], col[alive]
     return result.reshape(n_s, n_alpha)
@@ -203,12 +523,18 @@ def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
 def concatenate(parts: list[tuple[int, FixedPoints]]) -> FixedPoints:
     """The fixed points of consecutive column blocks (first column, the block's fixed points
     with block-local columns) as those of the whole map."""
-    fields = ("column", "alpha", "s", "slope", "stable", "residual")
+    names = ("column", "alpha", "s", "slope", "stable", "residual")
     if not parts:
         return FixedPoints(*(np.empty(0, dtype=np.int64 if f == "column" else
-                                      bool if f == "stable" else float) for f in fields))
-    joined = {f: np.concatenate([getattr(fp, f) for _, fp in parts]) for f in fields}
+                                      bool if f == "stable" else float) for f in names))
+    joined = {f: np.concatenate([getattr(fp, f) for _, fp in parts]) for f in names}
     joined["column"] = np.concatenate([fp.column + first for first, fp in parts])
+    offsets = np.cumsum([0] + [len(fp) for _, fp in parts[:-1]])
+    joined["fold_alpha"] = np.concatenate([fp.fold_alpha for _, fp in parts])
+    joined["fold_s"] = np.concatenate([fp.fold_s for _, fp in parts])
+    joined["fold_ends"] = np.concatenate([fp.fold_ends + k for k, (_, fp) in
+                                          zip(offsets, parts, strict=True)]).astype(np.int64)
+    joined["fold_arc"] = np.concatenate([fp.fold_arc for _, fp in parts])
     return FixedPoints(**joined)
 
 
@@ -250,27 +576,41 @@ def stability_runs(stable: np.ndarray) -> list[tuple[int, int, bool]]:
             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def _folds(fp: FixedPoints, label: np.ndarray, max_jump: float) -> list[tuple[int, int]]:
-    """Pairs of branch ends in the same column within max_jump: the two sides of a fold."""
+class FoldJoin(NamedTuple):
+    """Two branch ends (fixed-point indices, i lower in s) that meet at a fold: along the
+    located fold's arc (FixedPoints.fold_arc: (alpha [rad], s), from i through the fold to
+    j), or, where the fold was not located (None), directly."""
+
+    i: int
+    j: int
+    arc: np.ndarray | None = None
+
+
+def _folds(fp: FixedPoints, label: np.ndarray, max_jump: float,
+           taken: set[int]) -> list[FoldJoin]:
+    """Pairs of branch ends in the same column within max_jump (not in ``taken``): the two
+    sides of a fold that :func:`complete_folds` did not locate."""
     ends = []
     for b in np.unique(label):
         idx = np.flatnonzero(label == b)
         ends += [idx[np.argmin(fp.column[idx])], idx[np.argmax(fp.column[idx])]]
-    pairs, used = [], set()
+    pairs, used = [], set(taken)
     for k, i in enumerate(ends):
         for j in ends[k + 1:]:
             if (label[i] != label[j] and fp.column[i] == fp.column[j] and i not in used
                     and j not in used and abs(fp.s[i] - fp.s[j]) <= max_jump):
-                pairs.append((int(i), int(j)))
+                pairs.append(FoldJoin(int(i), int(j)))
                 used |= {i, j}
     return pairs
 
 
 def limit_cycle_branches(fp: FixedPoints, s_values: np.ndarray, n_alpha: int
-                         ) -> tuple[np.ndarray, list[tuple[int, int]]]:
-    """Branch labels and folds as the figures draw them (roots within 5% of the s range)."""
+                         ) -> tuple[np.ndarray, list[FoldJoin]]:
+    """Branch labels and folds as the figures draw them (roots within 5% of the s range):
+    the located folds of ``fp``, and same-column branch ends close in s where none was."""
     max_jump = 0.05 * (s_values[-1] - s_values[0])
     label = branches(fp, max_jump, max_gap=max(2, n_alpha // 50))  # bridge lost roots
-    return label, _folds(fp, label, max_jump)
-
-
+    located = [FoldJoin(int(i), int(j), arc) for (i, j), arc in
+               zip(fp.fold_ends, fp.fold_arc, strict=True)]
+    taken = {k for f in located for k in (f.i, f.j)}
+    return label, located + _folds(fp, label, max_jump, taken)

@@ -280,7 +280,9 @@ def bifurcation_markdown(reports: dict[str, dict[str, Any]], ref: rt.Reproductio
                 + (f", stable for alpha from {rt.deg(lo)} to {rt.deg(hi)} deg" if lo is not None
                    else "")
                 + (f"; largest residual |P(s*) - s*| {rt.num(residual, 2)}"
-                   if residual is not None else ""))
+                   if residual is not None else "")
+                + "".join(f"; fold (saddle-node) at alpha {a:.4f} deg, s {s:.5f}"
+                          for a, s in b.get("folds_deg", [])))
         lines.append(f"* {label}: {text}" if label else text)
     lines += ["", "The paper shows the range of passively stable limit cycles as a figure, "
               f"without numbers; our ranges at the paper's grid are in {ref(rt.AT_800)}."]
