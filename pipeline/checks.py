@@ -29,6 +29,7 @@ from pipeline.schema import (
     OperatingPointConfig,
     PSOConfig,
     RobustConfig,
+    StochasticConfig,
     TransitionConfig,
     model_schema,
 )
@@ -359,9 +360,15 @@ def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:
             raise ConfigError(f"{key}.target: '{entry['target']}' does not keep the stage "
                               f"contract (missing: {', '.join(missing) or 'a class'})")
         if label in ("transition", "viable", "robust", "bifurcation", "operating_point",
-                     "figures"):
+                     "figures", "stochastic"):
             raise ConfigError(f"{key}: '{label}' is a built-in stage's name; choose another")
         out.append(ExtraStage(str(label), target, params))
+    stochastic = StochasticConfig(**OmegaConf.to_container(cfg.stochastic, resolve=True))
+    if stochastic.enabled:  # a built-in stage of the same contract
+        from pipeline.stochastic_store import StochasticStage
+
+        out.append(ExtraStage("stochastic", StochasticStage,
+                              {k: v for k, v in vars(stochastic).items() if k != "enabled"}))
     return tuple(out)
 
 

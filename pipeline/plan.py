@@ -202,6 +202,12 @@ def resolve_plan(cfg: DictConfig) -> Plan:
         grids = ", ".join(f"{lab} {s.grid.shape}" for lab, s in zip(labels, main, strict=True))
         raise ConfigError("compare.models: the side-by-side comparison needs every model on "
                           f"the same grid (got {grids})")
+    stages = checks.extra_stages(cfg)
+    for added in stages:  # a built-in added stage checks its settings against each model
+        check = getattr(added.target, "checked", None)
+        if check is not None:
+            for spec in main:
+                check(**added.params, n_actions=len(spec.grid.action_axes))
     pso = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else None
     fitness = fitness_spec(main[0], pso, dict(cfg.grid_split)) if pso is not None else None
     if pso is not None and (compare or sweep.enabled):
@@ -209,7 +215,7 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     if pso is not None and switches:
         raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
-                fitness, tuple(switches), checks.extra_stages(cfg))
+                fitness, tuple(switches), stages)
 
 
 def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:

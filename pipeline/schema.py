@@ -76,6 +76,19 @@ class SweepConfig:
 
 
 @dataclass
+class StochasticConfig:
+    """Expected steps before a fall under random action noise (beyond the paper;
+    docs/method.md, 'Stochastic robustness'), per model, at each level."""
+
+    enabled: bool = False
+    noise: str = "uniform"  # uniform: levels are box half-widths; gaussian: standard deviations
+    # in the action axes' config units; a number for one action axis, a list per axis
+    levels: list[Any] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0,
+                                                       17.5, 20.0])
+    horizon: float = 10_000.0  # values at or beyond it are reported as the horizon (capped)
+
+
+@dataclass
 class OperatingPointConfig:
     """The fixed-point action at one state and noisy actions around it (fig:monokernel); used
     by models with as many action axes as state axes, and more than one state axis."""
@@ -169,6 +182,7 @@ class Config:
     transition: TransitionConfig = field(default_factory=TransitionConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
+    stochastic: StochasticConfig = field(default_factory=StochasticConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
     operating_point: OperatingPointConfig = field(default_factory=OperatingPointConfig)
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
@@ -207,6 +221,7 @@ def register() -> None:
     cs.store(group="transition", name="transition_schema", node=TransitionConfig)
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
+    cs.store(group="stochastic", name="stochastic_schema", node=StochasticConfig)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
     cs.store(group="blocks", name="blocks_schema", node=BlocksConfig)
     cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)

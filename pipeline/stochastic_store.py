@@ -2,11 +2,11 @@
 per noise level, from a complete transition store (beyond the paper: docs/method.md,
 'Stochastic robustness'; :mod:`pipeline.stages.markov`, :mod:`pipeline.stages.mfpt`).
 
-Added to a run as the stage ``stages.stochastic`` (``+stages=stochastic``,
-``conf/stages/stochastic.yaml``). Noise levels are in the action axes' config units: for
-``uniform`` the half-width of the noise box (the nodes within it, as the robust sets count
-them), for ``gaussian`` the standard deviation; a number applies to a single action axis, a
-list gives one value per action axis.
+Added to a run by ``stochastic.enabled=true`` (``conf/stochastic/default.yaml``), as a stage
+of the same contract as a user's own (:class:`pipeline.analysis.StageInputs`). Noise levels
+are in the action axes' config units: for ``uniform`` the half-width of the noise box (the
+nodes within it, as the robust sets count them), for ``gaussian`` the standard deviation; a
+number applies to a single action axis, a list gives one value per action axis.
 """
 
 from __future__ import annotations
@@ -48,16 +48,9 @@ class StochasticStage:
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
-        if noise not in NOISES:
-            raise ConfigError(f"stages.stochastic.noise: one of {', '.join(NOISES)} "
-                              f"(got '{noise}')")
-        if not levels:
-            raise ConfigError("stages.stochastic.levels: give at least one noise level")
-        if not (math.isfinite(horizon) and horizon >= 1):
-            raise ConfigError(f"stages.stochastic.horizon: must be >= 1 (got {horizon})")
         actions = inputs.grid.action_axes
+        self.levels = self.checked(noise, levels or [], horizon, len(actions))
         self.inputs, self.noise, self.horizon = inputs, noise, float(horizon)
-        self.levels = tuple(self._level(v, len(actions)) for v in levels)
         spacing = tuple(a.spacing for a in actions)
         if noise == "uniform":
             self.nodes = tuple(tuple(float(k) for k in half_widths(level, spacing))
@@ -66,12 +59,24 @@ class StochasticStage:
             self.nodes = tuple(tuple(v / d for v, d in zip(level, spacing, strict=True))
                                for level in self.levels)
 
+    @classmethod
+    def checked(cls, noise: str, levels: list[Any], horizon: float, n_actions: int
+                ) -> tuple[tuple[float, ...], ...]:
+        """The levels per action axis, or a ConfigError naming the key that cannot work."""
+        if noise not in NOISES:
+            raise ConfigError(f"stochastic.noise: one of {', '.join(NOISES)} (got '{noise}')")
+        if not levels:
+            raise ConfigError("stochastic.levels: give at least one noise level")
+        if not (math.isfinite(horizon) and horizon >= 1):
+            raise ConfigError(f"stochastic.horizon: must be >= 1 (got {horizon})")
+        return tuple(cls._level(v, n_actions) for v in levels)
+
     @staticmethod
     def _level(value: Any, n_actions: int) -> tuple[float, ...]:
         values = tuple(float(v) for v in (value if isinstance(value, list | tuple) else
                                           [value] * n_actions))
         if len(values) != n_actions or not all(math.isfinite(v) and v >= 0 for v in values):
-            raise ConfigError(f"stages.stochastic.levels: {value} is not one value >= 0 per "
+            raise ConfigError(f"stochastic.levels: {value} is not one value >= 0 per "
                               f"action axis ({n_actions})")
         return values
 

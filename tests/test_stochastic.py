@@ -107,7 +107,7 @@ def test_states_that_never_fall_are_the_invariant_robust_set(slip_map, half_widt
 
 def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_sets(
         make_cfg, tmp_path):
-    """+stages=stochastic on a small SLIP run: a labelled store per level, reused by the next
+    """stochastic.enabled=true on a small SLIP run: a labelled store per level, reused by the next
     run, and at every uniform level the states that never fall are the run's own S_R of the
     invariant mode at the same eta."""
     import xarray as xr
@@ -117,8 +117,8 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
 
     levels = "[0.0,2.5,5.0,7.5]"
     cfg = make_cfg("model=slip", "grid=60", f"robust.eta_deg={levels}",
-                   "robust.modes=[invariant]", "+stages=stochastic",
-                   f"stages.stochastic.levels={levels}")
+                   "robust.modes=[invariant]", "stochastic.enabled=true",
+                   f"stochastic.levels={levels}")
     rep = run(cfg, out_dir=tmp_path / "run")
     assert rep["stages"]["stochastic"]["action"] == "computed"
     rows = rep["stage_results"]["stochastic"]["levels"]
