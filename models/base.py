@@ -54,6 +54,9 @@ class Axis:
     si_scale: float = 1.0
     si_unit: str = ""
     bounds: tuple[float, float] | None = None  #: the domain a grid may cover (config unit)
+    #: what the axis is, e.g. "angle of attack": the stores' ``long_name`` of its coordinate
+    #: (xarray labels plots with it); default: the axis' name
+    long_name: str = ""
 
     def values(self) -> np.ndarray:
         """Grid values in the config unit, both ends included."""
@@ -137,6 +140,10 @@ def check_model(model: Any, where: str) -> Model:
         fail(f"axes: state axes first, then action axes, at least one of each (got {roles})")
     if len({a.name for a in model.axes}) != len(model.axes):
         fail("axes: names must be unique")
+    reserved = {"state_dim"} | {f"{a.name}_deg" for a in model.axes if a.si_unit == "rad"}
+    if reserved & {a.name for a in model.axes}:  # the stores' own coordinates
+        fail(f"axes: {sorted(reserved & {a.name for a in model.axes})} name coordinates of the "
+             "stores (state_dim, and <angle>_deg beside each angle axis in rad)")
     shared = {k: v for k, v in model.outcome_names.items() if k in OUTCOME_NAMES}
     if shared != OUTCOME_NAMES or not all(0 <= k < 128 for k in model.outcome_names):
         fail(f"outcome_names must keep the shared codes {OUTCOME_NAMES} (int8 codes)")

@@ -19,8 +19,9 @@ TRANSITION_FIGURE = "fig:slipT"
 VERSION = spring_mass.VERSION  # part of every transition store's key
 
 AXES = (
-    Axis("s", "state", "1", 0.0, 1.0, 800, 1.0, "1", bounds=(0.0, 1.0)),
-    Axis("alpha", "action", "deg", -10.0, 70.0, 800, DEG, "rad"),
+    Axis("s", "state", "1", 0.0, 1.0, 800, 1.0, "1", bounds=(0.0, 1.0),
+         long_name="normalized apex height"),
+    Axis("alpha", "action", "deg", -10.0, 70.0, 800, DEG, "rad", long_name="angle of attack"),
 )
 
 

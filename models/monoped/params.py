@@ -15,10 +15,10 @@ NAME = "monoped"
 TRANSITION_FIGURE = "fig:monokernel"
 
 AXES = (
-    Axis("y", "state", "m", 0.85, 1.75, 20, 1.0, "m"),
-    Axis("xdot", "state", "m/s", 0.0, 3.0, 20, 1.0, "m/s"),
-    Axis("alpha", "action", "deg", 0.0, 45.0, 20, DEG, "rad"),
-    Axis("lambda", "action", "1", 1.0, 2.0, 20, 1.0, "1"),
+    Axis("y", "state", "m", 0.85, 1.75, 20, 1.0, "m", long_name="apex height"),
+    Axis("xdot", "state", "m/s", 0.0, 3.0, 20, 1.0, "m/s", long_name="forward speed at apex"),
+    Axis("alpha", "action", "deg", 0.0, 45.0, 20, DEG, "rad", long_name="angle of attack"),
+    Axis("lambda", "action", "1", 1.0, 2.0, 20, 1.0, "1", long_name="thrust factor"),
 )
 
 KNEES = ("forward", "backward")

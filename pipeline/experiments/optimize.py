@@ -95,7 +95,9 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
     content = {"model": spec.model, "model_version": spec.dynamics.version,
                "fitness_versions": [transition_store.VERSION, ViableStage.version],
                "params": params,
-               "axes": [dataclasses.asdict(a) for a in spec.axes], "tol": spec.transition.tol,
+               "axes": [{k: v for k, v in dataclasses.asdict(a).items()
+                         if k != "long_name"} for a in spec.axes],  # a label, not content
+               "tol": spec.transition.tol,
                "pso": {k: v for k, v in vars(pso).items()
                        if k in ("parameter", "box", "particles", "seed", "tol")}}
     key = cache.store_key(STAGE, VERSION, content)
