@@ -12,7 +12,9 @@ skip it: then a deleted chunk file reads back as the fill value, silently), and 
 crc32c checksum (the last codec of its chain), so a missing, truncated or bit-flipped chunk
 is damage, never data. A store lists the arrays it must hold (``arrays`` in its
 attributes). :func:`verify_group` checks every array and every chunk of a store and lists
-what is damaged, and a store with damage is never reused (:func:`is_usable`).
+what is damaged, and a store with damage is never reused (:func:`is_usable`). Bookkeeping
+arrays live in a subgroup (the transition store's ``_progress/chunk_complete``): a plain
+``xr.open_zarr`` of the root shows the data only, and :func:`verify_group` checks them too.
 """
 
 from __future__ import annotations
@@ -147,7 +149,7 @@ def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
     mismatch (bit flip) or a truncated chunk."""
     try:
         group = open_group(url)
-        arrays = list(group.arrays())
+        arrays = all_arrays(group)
         expected = list(group.attrs.get("arrays", ()))
     except Exception as exc:  # the metadata itself is damaged
         return [("<metadata>", (), f"{type(exc).__name__}: {exc}".splitlines()[0])]
@@ -165,6 +167,12 @@ def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
             except Exception as exc:  # whatever the codec raises, the chunk is unusable
                 bad.append((name, index, f"{type(exc).__name__}: {exc}".splitlines()[0]))
     return bad
+
+
+def all_arrays(group: zarr.Group) -> list[tuple[str, zarr.Array]]:
+    """Every array of ``group``, those of its subgroups too (by path: ``_progress/...``)."""
+    return sorted((name, obj) for name, obj in group.members(max_depth=None)
+                  if isinstance(obj, zarr.Array))
 
 
 def _stored_keys(fs: Any, prefix: str) -> set[str]:
@@ -409,13 +417,39 @@ def require_complete(ref: StoreRef) -> zarr.Group:
 
 @dataclass(frozen=True)
 class ArraySpec:
-    """An array of a derived store: its dimensions, shape, dtype, chunks and attributes."""
+    """An array of a store: its dimensions, shape, dtype, chunks and attributes."""
 
     dims: list[str]
     shape: tuple[int, ...]
     dtype: Any
     chunks: tuple[int, ...] | None = None  # None: one chunk
     attrs: dict[str, Any] | None = None
+    #: a coordinate over another array's dimension (``alpha_deg`` over ``alpha``), named in
+    #: the ``coordinates`` attribute of the arrays it labels (CF), so xarray opens it as one
+    coordinate: bool = False
+    fill_value: Any = None  #: None: zarr's default for the dtype
+    compressors: tuple[Any, ...] = DERIVED_CODECS
+
+
+def create_arrays(group: zarr.Group, arrays: dict[str, ArraySpec]) -> None:
+    """Create ``arrays`` (empty) in ``group``; a name with a ``/`` in a subgroup. Each array
+    over every dimension of a non-dimension coordinate names it in its ``coordinates``
+    attribute, as xarray itself writes it (a coordinate no array covers: in the group's)."""
+    aux = {n: set(a.dims) for n, a in arrays.items() if a.coordinate}
+    named: set[str] = set()
+    for name, a in arrays.items():
+        attrs = dict(a.attrs or {})
+        if not a.coordinate and a.dims != [name] and "/" not in name:
+            labels = [c for c, dims in aux.items() if dims <= set(a.dims)]
+            if labels:
+                attrs["coordinates"] = " ".join(labels)
+                named.update(labels)
+        arr = group.create_array(name, shape=a.shape, dtype=a.dtype,
+                                 chunks=a.chunks or a.shape or None, dimension_names=a.dims,
+                                 fill_value=a.fill_value, compressors=a.compressors)
+        arr.attrs.update(attrs)
+    if aux.keys() - named:
+        group.attrs["coordinates"] = " ".join(sorted(aux.keys() - named))
 
 
 @contextlib.contextmanager
@@ -440,11 +474,7 @@ def derived_store(ref: StoreRef, arrays: dict[str, ArraySpec], attrs: dict[str, 
         target = StoreRef(ref.stage, ref.key, staging_url(ref.url)) if is_complete(ref.url) \
             else ref
         group = create_group(target, {**attrs, "arrays": sorted(arrays)}, replace=True)
-        for name, a in arrays.items():
-            arr = group.create_array(name, shape=a.shape, dtype=a.dtype,
-                                     chunks=a.chunks or a.shape or None, dimension_names=a.dims,
-                                     compressors=DERIVED_CODECS)
-            arr.attrs.update(a.attrs or {})
+        create_arrays(group, arrays)
         yield group, target
         _consolidate_and_flag(target.url)  # we hold the lock (mark_complete would wait)
     swap_in(target.url, ref.url)  # takes the lock itself

@@ -21,7 +21,7 @@ import numpy as np
 import zarr
 from tqdm import tqdm
 
-from pipeline import cache
+from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import Status, StoreContext, content_ref, ensure, stage_ref
 from pipeline.map_blocks import MapBlocks
@@ -32,7 +32,7 @@ from pipeline.stages.margin import margin_blocks, robust_from_margin, threshold_
 from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
 from pipeline.transition_store import show_progress
-from pipeline.viable_store import ViableResult, coordinate_specs
+from pipeline.viable_store import ViableResult
 
 
 def _robust_content(viable: StoreRef, mode: Mode, widths: tuple[int, ...]) -> dict[str, Any]:
@@ -101,8 +101,9 @@ class RobustLevelStage:
     margin: np.ndarray | None = None
 
     name: ClassVar[str] = "robust"
-    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
-    version: ClassVar[str] = "3"
+    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes; 4: labelled
+    #: for a plain xr.open_zarr (units and long_name on every array, <angle>_deg coordinates)
+    version: ClassVar[str] = "4"
 
     @property
     def grid(self) -> Grid:
@@ -131,12 +132,14 @@ class RobustLevelStage:
 
     def layout(self, r: RobustLevel) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.grid
-        arrays = {name: a for name, (a, _) in coordinate_specs(grid).items()}
+        arrays = {name: a for name, (a, _) in labels.axis_coordinates(grid.axes).items()}
         arrays["Q_R"] = ArraySpec(list(grid.names), grid.shape, "bool",
                                   self.source.blocks.chunks(),
-                                  {"description": f"Q_R ({r.mode}): robust pairs"})
+                                  {"long_name": f"Q_R ({r.mode}): robust state-action pairs",
+                                   "units": labels.DIMENSIONLESS})
         arrays["S_R"] = ArraySpec([a.name for a in grid.state_axes], r.s_r.shape, "bool",
-                                  attrs={"description": f"S_R = proj(Q_R) ({r.mode})"})
+                                  attrs={"long_name": f"S_R = proj(Q_R) ({r.mode})",
+                                         "units": labels.DIMENSIONLESS})
         attrs = {"mode": r.mode, "half_widths": list(r.half_widths), "eta": list(r.eta),
                  "eta_units": [a.unit for a in grid.action_axes],
                  "iterations": r.iterations, "Q_R": r.q_r_count,
@@ -144,7 +147,7 @@ class RobustLevelStage:
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: RobustLevel) -> None:
-        for name, (_, values) in coordinate_specs(self.grid).items():
+        for name, (_, values) in labels.axis_coordinates(self.grid.axes).items():
             group[name][...] = values
         group["S_R"][...] = r.s_r
         self.source.blocks.write(r.q_r, ref.url, "Q_R")
@@ -173,7 +176,9 @@ class MarginStage:
     block_points: int
 
     name: ClassVar[str] = "threshold"
-    version: ClassVar[str] = "2"  #: 2: the margin K of every state beside the threshold
+    #: 2: the margin K of every state beside the threshold; 3: labelled for a plain
+    #: xr.open_zarr (units and long_name on every array, <angle>_deg coordinates)
+    version: ClassVar[str] = "3"
 
     def content(self) -> dict[str, Any]:
         return _threshold_content(self.source.viable.ref, self.mode)
@@ -198,10 +203,12 @@ class MarginStage:
 
     def layout(self, r: Margin) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.source.blocks.grid
-        coords = coordinate_specs(grid)
-        arrays = {a.name: coords[a.name][0] for a in grid.state_axes}
+        arrays = {name: a for name, (a, _) in labels.axis_coordinates(grid.state_axes).items()}
         arrays["margin"] = ArraySpec([a.name for a in grid.state_axes], r.margin.shape, "int32",
-                                     attrs={"description": f"robustness margin K ({self.mode}): "
+                                     attrs={"long_name": f"robustness margin K ({self.mode}), "
+                                            "in action nodes per side",
+                                            "units": labels.DIMENSIONLESS,
+                                            "description": f"robustness margin K ({self.mode}): "
                                             "the largest m with the state in S_R(m nodes per "
                                             "side on every action axis); -1 off S_V"})
         attrs = {"mode": self.mode, "threshold": r.threshold,
@@ -209,9 +216,9 @@ class MarginStage:
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: Margin) -> None:
-        coords = coordinate_specs(self.source.blocks.grid)
-        for a in self.source.blocks.grid.state_axes:
-            group[a.name][...] = coords[a.name][1]
+        for name, (_, values) in labels.axis_coordinates(
+                self.source.blocks.grid.state_axes).items():
+            group[name][...] = values
         group["margin"][...] = r.margin
 
     def read(self, ref: StoreRef) -> Margin:

@@ -1,9 +1,10 @@
 """The transition store: plan the chunks, fan them out on Dask, resume what is missing.
 
 Plan, then execute: the driver creates the store's template (arrays, coordinates, a
-``chunk_complete`` flag per chunk), lists the chunks whose flag is unset, and maps
+``_progress/chunk_complete`` flag per chunk), lists the chunks whose flag is unset, and maps
 :func:`write_chunk` over them; each task simulates its chunk and writes exactly its own
-region, then its flag. The store is marked complete when every flag is set.
+region, then its flag. The store is marked complete when every flag is set. The flags are
+bookkeeping, in a subgroup: ``xr.open_zarr`` of the store shows the map only.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from tqdm import tqdm
 from zarr.codecs import BloscCodec, BloscShuffle, ZstdCodec
 from zarr.errors import ContainsGroupError
 
-from pipeline import cache, model_registry
-from pipeline.cache import StoreRef
+from pipeline import cache, labels, model_registry
+from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import Status
 from pipeline.plan import RunSpec
 from pipeline.schema import ClusterConfig
@@ -37,8 +38,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STAGE = "transition"
-VERSION = "3"  # bump when the meaning or format of the stored map changes (2: checksums;
-# 3: the outcome array's ``codes`` are the model's own outcome names)
+VERSION = "4"  # bump when the meaning or format of the stored map changes (2: checksums;
+# 3: the outcome array's ``codes`` are the model's own outcome names; 4: self-describing for
+# a plain xr.open_zarr: the flags moved to _progress/, string units and a long_name on every
+# array, the state_dim and <angle>_deg coordinates)
+
+PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
 
 # each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
 FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
@@ -82,7 +87,7 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
     group["outcome"][region] = outcome
     for name, values in diags.items():
         group[f"diag_{name}"][region] = values
-    group["chunk_complete"][index] = 1  # after the data: a killed task leaves no flag
+    group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
     return index
 
 
@@ -91,34 +96,59 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
             ) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
-    names = list(grid.names)
-    for axis in grid.axes:
-        coord = group.create_array(axis.name, shape=(axis.n,), dtype="float64",
-                                   chunks=(axis.n,), dimension_names=[axis.name],
-                                   compressors=FLOAT_CODEC)
-        coord[:] = axis.si_values()
-        coord.attrs.update({"units": axis.si_unit, "role": axis.role,
-                            "config_unit": axis.unit, "config_lo": axis.lo, "config_hi": axis.hi})
-    ns = group.create_array("next_state", shape=(*grid.shape, grid.n_state), dtype="float64",
-                            chunks=(*chunk, grid.n_state), fill_value=np.nan,
-                            dimension_names=[*names, "state_dim"], compressors=FLOAT_CODEC)
-    ns.attrs.update({"description": "state at the next apex (NaN unless outcome == 0)",
-                     "state_names": [a.name for a in grid.state_axes],
-                     "units": [a.si_unit for a in grid.state_axes]})
-    oc = group.create_array("outcome", shape=grid.shape, dtype="int8", chunks=chunk,
-                            fill_value=-1, dimension_names=names, compressors=INT8_CODEC)
-    oc.attrs["codes"] = {str(k): v for k, v in outcome_names.items()}
-    for name, unit in diagnostics.items():
-        d = group.create_array(f"diag_{name}", shape=grid.shape, dtype="float64", chunks=chunk,
-                               fill_value=np.nan, dimension_names=names,
-                               compressors=FLOAT_CODEC)
-        d.attrs.update({"units": unit, "description": f"per-point diagnostic: {name}"})
-    blocks = chunk_grid(grid.shape, chunk)
-    group.create_array("chunk_complete", shape=blocks, dtype="int8", chunks=(1,) * len(blocks),
-                       fill_value=0, dimension_names=[f"chunk_{n}" for n in names],
-                       compressors=INT8_CODEC)
-    group.attrs["arrays"] = sorted(name for name, _ in group.arrays())
+    arrays = _layout(grid, chunk, outcome_names, diagnostics)
+    cache.create_arrays(group, {name: a for name, (a, _) in arrays.items()})
+    for name, (_, values) in arrays.items():
+        if values is not None:
+            group[name][...] = values
+    group["_progress"].attrs["description"] = (
+        "bookkeeping of the pipeline: chunk_complete[i] = 1 once chunk i of every array is "
+        "written (a killed run resumes the others)")
+    group.attrs["arrays"] = sorted(arrays)
     group.attrs["template_complete"] = True  # a run killed before this starts over
+
+
+def _layout(grid: Grid, chunk: tuple[int, ...], outcome_names: Mapping[int, str],
+            diagnostics: Mapping[str, str]) -> dict[str, tuple[ArraySpec, Any]]:
+    """The store's arrays, and the values of its coordinates (None: filled chunk by chunk)."""
+    names = list(grid.names)
+    arrays: dict[str, tuple[ArraySpec, Any]] = {}
+    for name, (a, values) in labels.axis_coordinates(grid.axes).items():
+        axis = next(x for x in grid.axes if x.name == a.dims[0])
+        extra = {"config_unit": axis.unit, "config_lo": axis.lo, "config_hi": axis.hi} \
+            if name == axis.name else {}
+        arrays[name] = (dataclasses.replace(a, attrs={**(a.attrs or {}), **extra},
+                                            compressors=FLOAT_CODEC), values)
+    state, state_names = labels.state_coordinate(grid)
+    arrays[labels.STATE_DIM] = (state, state_names)
+    units = [a.si_unit for a in grid.state_axes]
+    arrays["next_state"] = (ArraySpec(
+        [*names, labels.STATE_DIM], (*grid.shape, grid.n_state), "float64",
+        (*chunk, grid.n_state), fill_value=np.nan, compressors=FLOAT_CODEC, attrs={
+            "long_name": "state at the next apex",
+            "description": "state at the next apex (NaN unless outcome == 0)",
+            "units": labels.joint_units(units), "units_per_component": units,
+            "state_names": list(state_names)}), None)
+    codes = sorted(outcome_names)
+    arrays["outcome"] = (ArraySpec(names, grid.shape, "int8", chunk, fill_value=-1,
+                                   compressors=INT8_CODEC, attrs={
+        "long_name": "outcome of the step", "units": labels.DIMENSIONLESS,
+        "description": "outcome code of the step from each state-action pair (see codes)",
+        "codes": {str(k): outcome_names[k] for k in codes},
+        # the same, as CF flags: flag_meanings is a blank-separated list
+        "flag_values": codes,
+        "flag_meanings": " ".join(outcome_names[k].replace(" ", "_") for k in codes)}), None)
+    for name, unit in diagnostics.items():
+        arrays[f"diag_{name}"] = (ArraySpec(names, grid.shape, "float64", chunk,
+                                            fill_value=np.nan, compressors=FLOAT_CODEC, attrs={
+            "units": unit, "long_name": f"diagnostic: {name}",
+            "description": f"per-point diagnostic: {name}"}), None)
+    blocks = chunk_grid(grid.shape, chunk)
+    arrays[PROGRESS] = (ArraySpec([f"chunk_{n}" for n in names], blocks, "int8",
+                                  (1,) * len(blocks), fill_value=0, compressors=INT8_CODEC,
+                                  attrs={"units": labels.DIMENSIONLESS,
+                                         "long_name": "chunk written (1) or not (0)"}), None)
+    return arrays
 
 
 @dataclass(frozen=True)
@@ -198,7 +228,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
             group = cache.open_group(ref.url, mode="r+")
             group.attrs["complete"] = False  # first: a kill from here on leaves it incomplete
             for index in corrupt:
-                group["chunk_complete"][index] = 0
+                group[PROGRESS][index] = 0
             log.warning("transition store %s: %d corrupt chunks (checksums); recomputing them",
                         ref.url, len(corrupt))
             return TransitionPlan(ref, job, tuple(sorted(corrupt)),
@@ -235,7 +265,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)
             why = None
-    done = cache.open_group(target.url)["chunk_complete"][...]
+    done = cache.open_group(target.url)[PROGRESS][...]
     todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])
     if why is None:
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
@@ -248,11 +278,11 @@ ALL: Any = object()  # sentinel: the whole store is unusable
 
 
 def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
-    """Chunk indices (of the chunk_complete grid) whose data fail their checksum or were lost
+    """Chunk indices (of the flags' grid) whose data fail their checksum or were lost
     (a missing chunk file, or an outcome chunk still holding the fill value -1), or ``ALL`` if
     coordinates, flags, metadata or a whole array are damaged."""
     bad = cache.verify_group(url)
-    if any(index == () or name in ("<metadata>", "chunk_complete") or not (
+    if any(index == () or name in ("<metadata>", PROGRESS) or not (
             name in ("next_state", "outcome") or name.startswith("diag_"))
            for name, index, _ in bad):
         return ALL
@@ -316,7 +346,7 @@ def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfi
 
 def _finish(plan: TransitionPlan) -> None:
     """Mark the filled store complete; a replacement written beside the store is swapped in."""
-    if not cache.open_group(plan.job.url)["chunk_complete"][...].all():
+    if not cache.open_group(plan.job.url)[PROGRESS][...].all():
         raise RuntimeError(f"{plan.ref.url}: chunks missing after the fan-out")
     cache.mark_complete(plan.job.url)
     cache.swap_in(plan.job.url, plan.ref.url)

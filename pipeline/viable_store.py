@@ -14,12 +14,11 @@ from typing import Any, ClassVar
 import numpy as np
 import zarr
 
-from pipeline import cache
+from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import StoreContext, content_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages.blocks import total
-from pipeline.stages.grid import Grid
 from pipeline.stages.viable import viable_blocks
 
 
@@ -43,13 +42,6 @@ class ViableResult:
         return self.counts["Q_V"] / self.counts["Q"]
 
 
-def coordinate_specs(grid: Grid) -> dict[str, tuple[ArraySpec, np.ndarray]]:
-    """Coordinate arrays of a store on ``grid`` (SI values, with units)."""
-    return {a.name: (ArraySpec([a.name], (a.n,), "float64",
-                               attrs={"units": a.si_unit, "role": a.role}), a.si_values())
-            for a in grid.axes}
-
-
 def _content(transition: StoreRef) -> dict[str, Any]:
     return {"transition": transition.key}
 
@@ -67,8 +59,9 @@ class ViableStage:
     config: dict[str, Any]  #: the run's resolved config (recorded in the store)
 
     name: ClassVar[str] = "viable"
-    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes
-    version: ClassVar[str] = "3"
+    #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes; 4: labelled
+    #: for a plain xr.open_zarr (units and long_name on every array, <angle>_deg coordinates)
+    version: ClassVar[str] = "4"
 
     def content(self) -> dict[str, Any]:
         return _content(self.blocks.ref)
@@ -87,14 +80,14 @@ class ViableStage:
     def layout(self, r: ViableResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.blocks.grid
         dims, sdims = list(grid.names), [a.name for a in grid.state_axes]
-        arrays = {name: a for name, (a, _) in coordinate_specs(grid).items()}
+        arrays = {name: a for name, (a, _) in labels.axis_coordinates(grid.axes).items()}
         for name, description in (("Q_N", "Q_N: non-failing state-action pairs"),
                                   ("Q_V", "Q_V: viable state-action pairs")):
             arrays[name] = ArraySpec(dims, grid.shape, "bool", self.blocks.chunks(),
-                                     {"description": description})
+                                     {"long_name": description, "units": labels.DIMENSIONLESS})
         for name, (values, description) in _small(r).items():
-            arrays[name] = ArraySpec(sdims, values.shape, values.dtype,
-                                     attrs={"description": description})
+            arrays[name] = ArraySpec(sdims, values.shape, values.dtype, attrs={
+                "long_name": description, "units": labels.DIMENSIONLESS})
         attrs = {"upstream": {"transition": self.blocks.ref.url}, "iterations": r.iterations,
                  "counts": r.counts,
                  "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()},
@@ -102,7 +95,7 @@ class ViableStage:
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: ViableResult) -> None:
-        for name, (_, values) in coordinate_specs(self.blocks.grid).items():
+        for name, (_, values) in labels.axis_coordinates(self.blocks.grid.axes).items():
             group[name][...] = values
         for name, (values, _) in _small(r).items():
             group[name][...] = values
@@ -115,7 +108,7 @@ class ViableStage:
 
 def _small(r: ViableResult) -> dict[str, tuple[np.ndarray, str]]:
     """The state-sized arrays of the store: values and description."""
-    return {"S_N": (r.s_n, "S_N = proj(Q_N)"),
+    return {"S_N": (r.s_n, "S_N = proj(Q_N): states with a non-failing action"),
             "S_V": (r.s_v, "S_V = proj(Q_V): viability kernel"),
             "viable_actions": (r.viable_actions, "number of actions a with (s, a) in Q_V")}
 

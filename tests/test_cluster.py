@@ -38,6 +38,7 @@ import numpy as np
 import pytest
 import zarr
 
+from pipeline.transition_store import PROGRESS
 from tests.conftest import ROOT
 
 DASK = Path(sys.executable).with_name("dask")
@@ -132,7 +133,7 @@ def _run(args: list[str], cwd: Path, timeout: float = TIMEOUT) -> tuple[int, str
 
 def _flags(store_root: Path) -> list[Path]:
     """Completion flags written so far (not zarr's temporary files of writes in flight)."""
-    return [p for p in (store_root / "transition").glob("*.zarr/chunk_complete/c/*/*")
+    return [p for p in (store_root / "transition").glob(f"*.zarr/{PROGRESS}/c/*/*")
             if p.name.isdigit()]
 
 
@@ -159,7 +160,7 @@ def assert_stores_identical(a_root: Path, b_root: Path) -> None:
         assert b_group.attrs.get("complete") is True, rel
         a_arrays, b_arrays = _arrays(a_group), _arrays(b_group)
         assert a_arrays.keys() == b_arrays.keys(), rel
-        expected = {"transition": {"next_state", "outcome", "chunk_complete"},
+        expected = {"transition": {"next_state", "outcome", PROGRESS},
                     "viable": {"Q_N", "Q_V", "S_N", "S_V"}}.get(rel.split("/")[0], set())
         assert expected <= a_arrays.keys(), (rel, sorted(a_arrays))
         for name in a_arrays:
@@ -170,7 +171,7 @@ def assert_stores_identical(a_root: Path, b_root: Path) -> None:
             assert np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"), where
             assert a.tobytes() == b.tobytes(), where  # bit for bit (NaN payloads, signed zeros)
         if rel.startswith("transition/"):
-            assert a_arrays["chunk_complete"][...].all(), rel
+            assert a_arrays[PROGRESS][...].all(), rel
 
 
 def _stage_line(log: str, stage: str) -> str:

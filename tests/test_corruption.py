@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import zarr
 
+from pipeline import cache
 from pipeline.run import run
 from tests.conftest import run_cli
 
@@ -102,8 +103,9 @@ def test_every_chunk_of_every_store_is_written(computed):
     _, stores, _ = computed
     for kind, store in stores.items():
         g = zarr.open_group(str(store), mode="r")
-        assert sorted(g.attrs["arrays"]) == sorted(name for name, _ in g.arrays()), kind
-        for name, a in g.arrays():
+        arrays = cache.all_arrays(g)  # the transition store's flags in _progress/ too
+        assert sorted(g.attrs["arrays"]) == [name for name, _ in arrays], kind
+        for name, a in arrays:
             assert a.nchunks_initialized == a.nchunks, (kind, name)
 
 

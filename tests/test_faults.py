@@ -61,7 +61,7 @@ import pytest
 import zarr
 
 from pipeline import cache
-from pipeline.transition_store import corrupt_chunks
+from pipeline.transition_store import PROGRESS, corrupt_chunks
 from tests.conftest import ROOT, run_cli
 
 # ~10-20 s uninterrupted on 2 busy cores: startup, 64 chunks, 7 derived stores, 5 figures
@@ -139,8 +139,8 @@ def _assert_same_store(got: Path, got_root: Path, want: Path, want_root: Path) -
     a, b = zarr.open_group(str(got), mode="r"), zarr.open_group(str(want), mode="r")
     assert _normalized(_provenance_masked(a.attrs), got_root) == _normalized(
         _provenance_masked(b.attrs), want_root), got
-    names = sorted(n for n, _ in a.arrays())
-    assert names == sorted(n for n, _ in b.arrays()), got
+    names = [n for n, _ in cache.all_arrays(a)]  # the flags in _progress/ too
+    assert names == [n for n, _ in cache.all_arrays(b)], got
     for name in names:
         x, y = a[name][...], b[name][...]
         assert x.dtype == y.dtype and x.shape == y.shape, f"{got}/{name}"
@@ -168,7 +168,7 @@ def _assert_nothing_incomplete_taken_for_complete(root: Path, ref_root: Path) ->
         assert meta.get("consolidated_metadata"), f"{rel}: complete before consolidated"
         assert cache.verify_group(url) == [], rel
         if rel.startswith("transition/"):
-            assert zarr.open_group(url, mode="r")["chunk_complete"][...].all(), rel
+            assert zarr.open_group(url, mode="r")[PROGRESS][...].all(), rel
             assert corrupt_chunks(url) == set(), rel  # no outcome chunk lost either
         assert rel in reference, f"{rel}: a complete store the uninterrupted run lacks"
         _assert_same_store(store, root, reference[rel], ref_root)
@@ -180,11 +180,11 @@ def _flagged_chunk_files(store: Path) -> dict[str, tuple[int, bytes] | None]:
     """Every file (data of every per-chunk array, and the flag) of every chunk whose flag is
     set: (mtime_ns, bytes), or None where no file exists (a chunk all fill value: zarr writes
     none, and must not write one later either)."""
-    if not all((store / p / "zarr.json").exists() for p in ("", "chunk_complete")):
+    if not all((store / p / "zarr.json").exists() for p in ("", PROGRESS)):
         return {}  # no template yet (or the debris of a killed creation)
     group = zarr.open_group(str(store), mode="r")
-    flags = group["chunk_complete"][...]
-    arrays = [arr for _, arr in group.arrays()
+    flags = group[PROGRESS][...]
+    arrays = [arr for _, arr in cache.all_arrays(group)
               if arr.cdata_shape[:flags.ndim] == flags.shape]  # flags, next_state, outcome, ...
     out = {}
     for index in zip(*np.nonzero(flags), strict=True):
@@ -207,7 +207,7 @@ def _phase(root: Path, state: dict, n_stores: int) -> str:
     if not attrs.get("template_complete"):
         return "store creation"
     if not attrs.get("complete"):
-        flags = zarr.open_group(str(store), mode="r")["chunk_complete"][...]
+        flags = zarr.open_group(str(store), mode="r")[PROGRESS][...]
         if not flags.any():
             return f"cluster startup (template complete, 0/{flags.size} chunks)"
         return (f"simulation ({int(flags.sum())}/{flags.size} chunks)" if not flags.all()
@@ -227,7 +227,7 @@ def _n_flags(root: Path) -> int:
     """Chunk flags written so far (not zarr's temporary files of writes in flight)."""
     store = _transition(root)
     return 0 if store is None else sum(
-        p.name.isdigit() for p in store.glob("chunk_complete/c/*/*"))
+        p.name.isdigit() for p in store.glob(f"{PROGRESS}/c/*/*"))
 
 
 def _transition_complete(root: Path) -> bool:
@@ -548,7 +548,7 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
             run(cfg, out_dir=tmp_path / "run1")
         monkeypatch.undo()
         assert not cache.is_complete(url)
-        assert zarr.open_group(url, mode="r")["chunk_complete"][...].all()
+        assert zarr.open_group(url, mode="r")[PROGRESS][...].all()
         chunks = {p: (p.stat().st_mtime_ns, p.read_bytes())
                   for p in store.glob("*/c/**/*") if p.is_file()}
     else:
@@ -604,7 +604,7 @@ def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code):
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
-    while not list((tmp_path / "cache" / "transition").glob("*/chunk_complete/c/*/*")):
+    while not list((tmp_path / "cache" / "transition").glob(f"*/{PROGRESS}/c/*/*")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.2)  # until the first chunks are in
     os.killpg(proc.pid, sig)

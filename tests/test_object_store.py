@@ -38,6 +38,8 @@ import s3fs  # noqa: E402
 import xarray as xr  # noqa: E402
 import zarr  # noqa: E402
 
+from pipeline import cache  # noqa: E402
+from pipeline.transition_store import PROGRESS  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 BUCKET = "viability-test"
@@ -214,7 +216,7 @@ def test_s3_sigkill_mid_stage_then_resume_is_bit_identical(s3, tmp_path):
     root = s3.url("resume")
 
     def flags() -> list[str]:
-        return [p for p in s3.fs.glob(f"{BUCKET}/resume/transition/*.zarr/chunk_complete/c/*/*")
+        return [p for p in s3.fs.glob(f"{BUCKET}/resume/transition/*.zarr/{PROGRESS}/c/*/*")
                 if p.rsplit("/", 1)[1].isdigit()]
 
     cmd = [sys.executable, "-m", "pipeline", *RESUME, "transition.chunk_points=100",
@@ -233,7 +235,7 @@ def test_s3_sigkill_mid_stage_then_resume_is_bit_identical(s3, tmp_path):
     time.sleep(1)  # let the server finish a request that had fully arrived
     (store,) = s3.fs.glob(f"{BUCKET}/resume/transition/*.zarr")
     assert s3.json(f"{store}/zarr.json")["attributes"]["complete"] is False
-    total = int(np.prod(s3.json(f"{store}/chunk_complete/zarr.json")["shape"]))
+    total = int(np.prod(s3.json(f"{store}/{PROGRESS}/zarr.json")["shape"]))
     done_at_kill = len(flags())
     assert 20 <= done_at_kill < total
 
@@ -257,11 +259,11 @@ def test_s3_sigkill_mid_stage_then_resume_is_bit_identical(s3, tmp_path):
     a = zarr.open_group(f"s3://{store}", mode="r", storage_options=s3.storage_options)
     b = zarr.open_group(clean_store, mode="r")
     assert a.attrs["complete"] is True
-    names = sorted(name for name, _ in b.arrays())
-    assert sorted(name for name, _ in a.arrays()) == names
+    names = [name for name, _ in cache.all_arrays(b)]
+    assert [name for name, _ in cache.all_arrays(a)] == names
     assert {"next_state", "outcome"} <= set(names)
     for name in names:
-        if name == "chunk_complete":  # one flag per chunk: its shape is the chunking's
+        if name == PROGRESS:  # one flag per chunk: its shape is the chunking's
             assert a[name][...].all() and b[name][...].all()
             continue
         x, y = a[name][...], b[name][...]

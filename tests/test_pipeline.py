@@ -13,7 +13,7 @@ from models import monoped
 from pipeline import cache
 from pipeline.plan import resolve
 from pipeline.run import run
-from pipeline.transition_store import transition_ref
+from pipeline.transition_store import PROGRESS, transition_ref
 from tests.conftest import model_version, run_cli
 
 REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "threshold_deg",
@@ -84,7 +84,8 @@ def test_store_layout_opens_with_xarray(slip_run):
     ok = ds["outcome"].values == 0
     assert np.isfinite(ds["next_state"].values[ok]).all()
     assert np.isnan(ds["next_state"].values[~ok]).all()
-    assert ds["chunk_complete"].values.all()
+    assert "chunk_complete" not in ds.variables  # bookkeeping: in _progress/, not data
+    assert cache.open_group(rep["stores"]["transition"])[PROGRESS][...].all()
     codecs = {n: json.loads((Path(rep["stores"]["transition"]) / n / "zarr.json").read_text())
               ["codecs"] for n in ("next_state", "outcome")}
     assert {"name": "zstd", "configuration": {"level": 3, "checksum": False}} in codecs[

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from pipeline.transition_store import PROGRESS
 from tests.conftest import ROOT, run_cli
 
 ARGS = ["model=nslip", "grid=200", "cluster.n_workers=1"]
@@ -21,7 +22,7 @@ ARGS = ["model=nslip", "grid=200", "cluster.n_workers=1"]
 
 def _flags(store_root):
     """Completion flags written so far (not zarr's temporary files of writes in flight)."""
-    return [p for p in (store_root / "transition").glob("*.zarr/chunk_complete/c/*/*")
+    return [p for p in (store_root / "transition").glob(f"*.zarr/{PROGRESS}/c/*/*")
             if p.name.isdigit()]
 
 
@@ -43,7 +44,7 @@ def test_sigkill_mid_stage_then_resume_is_bit_identical(tmp_path):
     (store,) = (killed_root / "transition").glob("*.zarr")
     attrs = json.loads((store / "zarr.json").read_text())["attributes"]
     assert attrs["complete"] is False
-    flags_meta = json.loads((store / "chunk_complete" / "zarr.json").read_text())
+    flags_meta = json.loads((store / PROGRESS / "zarr.json").read_text())
     total = int(np.prod(flags_meta["shape"]))
     done_at_kill = len(_flags(killed_root))
     assert 20 <= done_at_kill < total
