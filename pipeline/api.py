@@ -48,34 +48,39 @@ if TYPE_CHECKING:
 
 __all__ = ["Results", "compute", "open_results", "open_store"]
 
-INTERNAL = ("chunk_complete",)  #: bookkeeping arrays of a store, not data
-
-
 def open_store(url: str | os.PathLike[str]) -> xr.Dataset:
     """One complete store as a lazily loaded Dataset (coordinates in SI units, radians for
-    angles); refuses an incomplete store (a run still writing it, or one killed midway)."""
+    angles, degrees beside them); refuses an incomplete store (a run still writing it, or one
+    killed midway). The stores label themselves (units, long_name, state_dim, <angle>_deg:
+    the same Dataset as a plain ``xr.open_zarr(url)``); a store written before they did
+    (transition version 3, viable and robust 3, threshold 2) is labelled here the same way."""
     url = os.fspath(url)
     if not cache.is_complete(url):
         raise FileNotFoundError(f"no complete store at {url} (still being written, or "
                                 "killed midway: rerun the command that makes it)")
     ds = xr.open_zarr(url, consolidated=True, zarr_format=3)
-    return _labelled(ds.drop_vars([v for v in INTERNAL if v in ds.variables]))
+    labelled = all(isinstance(ds[v].attrs.get("units"), str) and "long_name" in ds[v].attrs
+                   for v in ds.variables)
+    return ds if labelled else _previous_layout(ds)
 
 
-def _labelled(ds: xr.Dataset) -> xr.Dataset:
-    """For xarray's own plots and printing: ``long_name`` on every variable, ``units`` a
-    string, a ``state_dim`` coordinate naming the state components, and each angle axis in
-    degrees beside its radians (``alpha_deg`` beside ``alpha``)."""
+def _previous_layout(ds: xr.Dataset) -> xr.Dataset:
+    """A store of the previous layout, labelled as the stores now label themselves: its
+    ``chunk_complete`` flags dropped, ``units`` a string (``units_per_component`` beside it;
+    "1" where missing: its sets and codes), ``long_name`` on every variable, ``state_dim``
+    naming the state components, and each angle axis in degrees beside its radians."""
+    ds = ds.drop_vars([v for v in ("chunk_complete",) if v in ds.variables])
     if "state_dim" in ds.dims and "next_state" in ds:
         names = ds.next_state.attrs.get("state_names")
         if names and len(names) == ds.sizes["state_dim"]:
-            ds = ds.assign_coords(state_dim=("state_dim", list(names)))
+            ds = ds.assign_coords(state_dim=("state_dim", list(names),
+                                             {"units": "1", "long_name": "state component"}))
     degrees = {}
     for name in list(ds.coords):
         c = ds[name]
         if c.attrs.get("units") == "rad" and c.dims == (name,):
             degrees[f"{name}_deg"] = ((name,), np.degrees(c.values),
-                                      {"units": "deg", "long_name": f"{name} in degrees",
+                                      {"units": "deg", "long_name": name,
                                        "role": c.attrs.get("role")})
     ds = ds.assign_coords(degrees)
     for name in ds.variables:
@@ -84,6 +89,7 @@ def _labelled(ds: xr.Dataset) -> xr.Dataset:
         if isinstance(units, list):  # one per state component (next_state)
             var.attrs["units"] = units[0] if len(set(units)) == 1 else ", ".join(units)
             var.attrs["units_per_component"] = units
+        var.attrs.setdefault("units", "1")
         var.attrs.setdefault("long_name", var.attrs.get("description", name))
     return ds
 
