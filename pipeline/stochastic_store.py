@@ -18,19 +18,20 @@ from typing import Any, ClassVar
 import numpy as np
 import zarr
 
-from pipeline import cache
+from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.schema import ConfigError
 from pipeline.stages import markov, mfpt
 from pipeline.stages.robust import half_widths
-from pipeline.viable_store import coordinate_specs
 
 NOISES = ("uniform", "gaussian")
-ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon"),
-          "capped": ("bool", "expected steps >= the horizon (inf included)"),
-          "never_fails": ("bool", "N: no fall is possible (some policy never falls)"),
-          "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite"),
-          "policy": ("int64", "maximising action per state (flat action index; -1: none)")}
+ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",
+                             "steps"),
+          "capped": ("bool", "expected steps >= the horizon (inf included)", "1"),
+          "never_fails": ("bool", "N: no fall is possible (some policy never falls)", "1"),
+          "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite", "1"),
+          "policy": ("int64", "maximising action per state (flat action index; -1: none)",
+                     "1")}
 
 
 @dataclass(frozen=True)
@@ -100,14 +101,14 @@ class StochasticStage:
     def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.inputs.grid
         state = [a.name for a in grid.state_axes]
-        arrays = {name: spec for name, (spec, _) in coordinate_specs(grid).items()
-                  if name in state}
+        arrays = {name: spec for name, (spec, _) in
+                  labels.axis_coordinates(grid.state_axes).items()}
         shape = (len(r.levels), *(a.n for a in grid.state_axes))
-        for name, (dtype, description) in ARRAYS.items():
+        for name, (dtype, description, units) in ARRAYS.items():
             arrays[name] = ArraySpec(["level", *state], shape, dtype,
-                                     attrs={"description": description})
-        arrays["level"] = ArraySpec(["level"], (len(r.levels),), "int64",
-                                    attrs={"description": "index into attrs levels"})
+                                     attrs={"long_name": description, "units": units})
+        arrays["level"] = ArraySpec(["level"], (len(r.levels),), "int64", attrs={
+            "long_name": "noise level (index into the attribute levels)", "units": "1"})
         attrs = {"upstream": {"transition": self.inputs.transition.url}, "noise": self.noise,
                  "levels": [list(v) for v in r.levels], "nodes": [list(n) for n in r.nodes],
                  "horizon": self.horizon,
@@ -116,9 +117,9 @@ class StochasticStage:
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: StochasticResult) -> None:
-        for name, (_, values) in coordinate_specs(self.inputs.grid).items():
-            if name in group:
-                group[name][...] = values
+        for name, (_, values) in labels.axis_coordinates(
+                self.inputs.grid.state_axes).items():
+            group[name][...] = values
         group["level"][...] = np.arange(len(r.levels))
         for name, field in (("expected_steps", "value"), ("capped", "capped"),
                             ("never_fails", "never_fails"), ("reaches_safe", "reaches_safe"),

@@ -127,6 +127,8 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     assert cache.is_complete(url)
     ds = xr.open_zarr(url)
     assert ds.expected_steps.dims == ("level", "s") and ds.sizes["level"] == 4
+    for name in ds.variables:  # as self-describing as every store
+        assert isinstance(ds[name].attrs["units"], str) and ds[name].attrs["long_name"]
     for i, row in enumerate(rows):
         (robust,) = [r for r in rep["robust"] if r["mode"] == "invariant"
                      and r["eta_deg"] == row["level"][0]]
