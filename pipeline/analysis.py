@@ -16,7 +16,7 @@ import numpy as np
 from pipeline import cache
 from pipeline.cache import StoreRef
 from pipeline.checks import ExtraStage
-from pipeline.derived import Status, ensure, log_status
+from pipeline.derived import Status, ensure, log_status, stage_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
 from pipeline.robust_store import RobustResults, SetSource, robust_sets
@@ -86,10 +86,12 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     log_status("robust", stages["robust"], label)
     sections = {}
     inputs = StageInputs(spec, grid, transition, blocks, viable, robust, config)
+    added_stores = {}
     for added in extra:
         stage = added.target(inputs, **added.params)
         value, stages[added.label] = ensure(stage, spec.stores)
         sections[added.label] = stage.summary(value)
+        added_stores[added.label] = stage_ref(stage, spec.stores).url
         log_status(added.label, stages[added.label], label)
     viable = dataclasses.replace(viable, q_v=None)  # the map's blocks are released here
     del blocks, inputs
@@ -109,6 +111,7 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     result.report = model_report(result, stages)
     if sections:
         result.report["stage_results"] = sections
+        result.report["stores"].update(added_stores)
     if bif is not None:
         result.report["bifurcation"] = bif
     return result

@@ -22,6 +22,7 @@ from pipeline.stages import bifurcation, comparison_figures, figures
 from pipeline.stages import bifurcation_figure as bifurcation_figures
 from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
+from pipeline.stages import stochastic_figure as stochastic_figures
 from pipeline.stages.grid import decimated, strides
 
 
@@ -36,6 +37,8 @@ def model_figures(result: ModelResult, out: Path) -> Status:
         drawn.append(bifurcation_figure(result, out))
     if result.robust.rows and two_d:
         drawn += robust_figures([result], out)
+    if "stochastic" in result.report.get("stage_results", {}):
+        drawn.append(stochastic_figure([result], out))
     reused = sum(r for _, r in drawn)
     return Status.since(t0, "reused" if drawn and reused == len(drawn) else
                         "computed" if drawn else "none for this model",
@@ -178,6 +181,32 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
         spec.context, out, "fig:setsize", inputs,
         lambda width: comparison_figures.setsize_figure(rows, colors, margins(), width=width)))
     return drawn
+
+
+def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
+    """fig:stochastic: expected steps before a fall per model (those with the stage)."""
+    rs = [r for r in results if "stochastic" in r.report.get("stage_results", {})]
+    noise = rs[0].report["stage_results"]["stochastic"]["levels"][0]["noise"]
+
+    def draw(width: float):
+        panels = []
+        for r in rs:
+            summary = r.report["stage_results"]["stochastic"]
+            state = r.grid.state_axes
+            threshold = (r.report.get("threshold_deg") or {}).get("invariant") or {}
+            panels.append(stochastic_figures.StochasticPanel(
+                r.label, [row["level"][0] for row in summary["levels"]],
+                cache.open_group(r.report["stores"]["stochastic"])["expected_steps"][...],
+                state[0].values() if len(state) == 1 else None, np.asarray(r.viable.s_v),
+                summary["horizon"], threshold.get("last_nonempty") if noise == "uniform"
+                else None, r.spec.dynamics.color))
+        return stochastic_figures.stochastic_figure(
+            panels, noise, rs[0].grid.action_axes[0].unit, width=width)
+
+    inputs = {r.label: {"store": r.report["stores"]["stochastic"],
+                        "threshold": (r.report.get("threshold_deg") or {}).get("invariant")}
+              for r in rs}
+    return figure_cache.cached_figure(rs[0].spec.context, out, "fig:stochastic", inputs, draw)
 
 
 def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: SweepConfig,

@@ -82,7 +82,19 @@ def _pso(width: float) -> Figure:
                       "PSO, 25 particles, 8x8x8x8 grid", width=width)
 
 
-FIGURES = {"fig:slipT": _transition, "fig:bifurcation": _bifurcation,
+def _stochastic(width: float) -> Figure:
+    from pipeline.stages.stochastic_figure import StochasticPanel, stochastic_figure
+
+    levels = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
+    s = np.linspace(0, 1, 50)
+    panels = [StochasticPanel(m, levels, np.array([np.full(50, 1e4) if e < top else
+                                                   10 ** (4 - e / 5) * s for e in levels]),
+                              s, s > 0.2, 1e4, top, None) for m, top in (("slip", 4),
+                                                                         ("nslip", 6))]
+    return stochastic_figure(panels, "uniform", width=width)
+
+
+FIGURES = {"fig:stochastic": _stochastic, "fig:slipT": _transition, "fig:bifurcation": _bifurcation,
            "fig:robustNoiseLevels": _noise_levels, "fig:setsize": _setsize,
            "fig:stepdown": _stepdown, "fig:pso": _pso}
 

@@ -15,6 +15,7 @@ from pipeline.run_figures import (
     bifurcation_figure,
     kernel_figure,
     robust_figures,
+    stochastic_figure,
     transition_figure,
 )
 from pipeline.stages import comparison
@@ -50,6 +51,8 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
     if ref.fixed is not None:
         bifurcation_figure(ref, out)
     robust_figures(results, out)
+    if all("stochastic" in r.report.get("stage_results", {}) for r in results):
+        stochastic_figure(results, out)
     log_status("comparison", Status.since(t0, "computed", "from the models' stores"))
     return ours
 

@@ -24,7 +24,8 @@ MIN_FONT_PT = 7.0  #: smallest printed font
 #: the width each figure has in the paper (fig:pso is ours: three panels need the text width)
 PAPER_WIDTH = {"fig:slipT": "text", "fig:rummelT": "text", "fig:robustNoiseLevels": "text",
                "fig:monokernel": "text", "fig:bifurcation": "column", "fig:setsize": "column",
-               "fig:stepdown": "column", "fig:pso": "text"}
+               "fig:stepdown": "column", "fig:pso": "text",
+               "fig:stochastic": "text"}
 WIDTHS = ("paper", "column", "text")
 
 # embedding TrueType in a PDF logs every font table pruned, at INFO, into the run's log

@@ -134,10 +134,13 @@ def markdown(report: dict[str, Any], where: Path | None = None) -> str:
     if report.get("diagnostics"):
         lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
         lines += diagnostics_markdown(report["diagnostics"])
-    if report.get("stage_results"):  # the stages a run adds (stages.<label>): their summaries
+    added = {k: v for k, v in (report.get("stage_results") or {}).items()
+             if k != "stochastic"}
+    if added:  # the stages a run adds (stages.<label>): their summaries
         lines += ["", "## Added stages", ""] + [
-            f"* {label}: {rt.value(summary)}" for label, summary in
-            report["stage_results"].items()]
+            f"* {label}: {rt.value(summary)}" for label, summary in added.items()]
+    if "stochastic" in (report.get("stage_results") or {}):
+        lines += stochastic_markdown({"": report})
     if report.get("operating_point"):
         lines += operating_point_markdown({"": report})
     lines += robust_markdown({"": report})
@@ -286,6 +289,45 @@ def bifurcation_markdown(reports: dict[str, dict[str, Any]], ref: rt.Reproductio
         lines.append(f"* {label}: {text}" if label else text)
     lines += ["", "The paper shows the range of passively stable limit cycles as a figure, "
               f"without numbers; our ranges at the paper's grid are in {ref(rt.AT_800)}."]
+    return lines
+
+
+def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
+    """Expected steps before a fall per model and noise level, beside the worst-case sets:
+    the states that never fall (N) against S_R of the invariant mode at the same level."""
+    head, rule = _labelled(reports)
+    differ: list[str] = []
+    horizon = None
+    lines = ["", "## Stochastic robustness (beyond the paper; docs/method.md, 'Stochastic "
+             "robustness')", "", "Expected steps before a fall under random action noise, "
+             "maximised over policies (fig_stochastic.png); values at or beyond the horizon are "
+             "shown as the horizon. N: the states that never fall.", "",
+             head + "| noise | level | N | S_R (invariant, same level) | reach N | best over "
+             "S_V | median over S_V | policy iterations |",
+             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for label, rep in reports.items():
+        st = (rep.get("stage_results") or {}).get("stochastic")
+        if not st:
+            continue
+        horizon = st["horizon"]
+        s_r = {r["eta_deg"]: r["S_R"] for r in rep.get("robust") or []
+               if r["mode"] == "invariant" and "eta_deg" in r}
+        for row in st["levels"]:
+            level = row["level"]
+            same = (s_r.get(level[0]) if row["noise"] == "uniform" and len(level) == 1
+                    else None)
+            first = f"| {label} " if label else ""
+            if same is not None and same != row["never_fails"]:
+                differ.append(f"{label or 'this model'} at {level[0]:g}")
+            lines.append(f"{first}| {row['noise']} | {', '.join(f'{v:g}' for v in level)} | "
+                         f"{row['never_fails']} | {'-' if same is None else same} | "
+                         f"{row['reaches_safe']} | {rt.num(row['best'], 4)} | "
+                         f"{rt.num(row['median_over_S_V'], 4)} | {row['iterations']} |")
+    agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
+             else "they agree at every level computed in both")
+    lines += ["", f"Horizon {rt.num(horizon)} steps. For uniform noise the never-failing states "
+              f"are S_R of the invariant mode for the same box (the chain's support is the "
+              f"conservative lookup's): {agree}."]
     return lines
 
 
@@ -548,6 +590,8 @@ def comparison_markdown(rep: dict[str, Any], where: Path | None = None) -> str:
     lines += robust_markdown(reports)
     if any(r.get("bifurcation") for r in reports.values()):
         lines += bifurcation_markdown(reports, ref)
+    if any("stochastic" in (r.get("stage_results") or {}) for r in reports.values()):
+        lines += stochastic_markdown(reports)
     if "sweep" in rep:
         states = reports.get(rep["sweep"]["model"], reports[models[0]])["counts"]["S"]
         lines += ["", sweep_markdown(rep["sweep"], states, ref)]

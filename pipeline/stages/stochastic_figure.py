@@ -1,0 +1,98 @@
+"""fig:stochastic (beyond the paper): expected steps before a fall under random action noise,
+the stochastic counterpart of fig:setsize (docs/method.md, 'Stochastic robustness').
+
+Left, one panel per model with a 1-D state: V(s) at each noise level (log scale, capped at the
+horizon: a state that never falls sits on the horizon line). Right: the best expected steps
+over S_V against the noise level per model, on the same noise axis as the worst-case
+thresholds (the invariant mode's, marked): below its threshold a model has states that never
+fall, beyond it every state falls in expectation after V steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from pipeline.stages import figure_style
+from pipeline.stages.comparison_figures import model_color, model_name
+
+
+@dataclass(frozen=True)
+class StochasticPanel:
+    """One model's expected steps: per level (rows) over its states, and its S_V."""
+
+    label: str
+    levels: Sequence[float]  #: the noise per level (first action axis, config units)
+    value: np.ndarray  #: (levels, states) capped at ``horizon``
+    s_values: np.ndarray | None  #: the states' coordinate (None: not a 1-D state)
+    s_v: np.ndarray  #: S_V over the states (flat)
+    horizon: float
+    threshold: float | None = None  #: the invariant mode's noise threshold, if computed
+    color: str | None = None
+
+
+def best_over(panel: StochasticPanel) -> np.ndarray:
+    """max over S_V of V at each level (0 where S_V is empty)."""
+    v = panel.value.reshape(len(panel.levels), -1)[:, np.asarray(panel.s_v, bool).ravel()]
+    return v.max(axis=1) if v.size else np.zeros(len(panel.levels))
+
+
+def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str = "deg",
+                      width: float = figure_style.TEXT_INCHES,
+                      colors: Mapping[str, str | None] | None = None) -> Figure:
+    """V(s) per level for each 1-D-state model, and the best V against the noise level."""
+    curves = [p for p in panels if p.s_values is not None]
+    wide = width > 5
+    n = len(curves) + 1
+    cols = n if wide else 1
+    rows = 1 if wide else n
+    fig = Figure(figsize=(width, (0.42 * width) if wide else 0.8 * width * rows),
+                 layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False).ravel())
+    kind = "half-width" if noise == "uniform" else "standard deviation"
+    cmap = colormaps["viridis"]
+    top = max(p.horizon for p in panels)
+    for ax, p in zip(axes, curves, strict=False):
+        shade = cmap(np.linspace(0.0, 0.9, len(p.levels)))
+        for level, v, c in zip(p.levels, p.value.reshape(len(p.levels), -1), shade,
+                               strict=True):
+            ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
+                    label=f"{level:g} {unit}")
+        ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")
+        ax.set_yscale("log")
+        ax.set_ylim(0.5, top * 2)
+        ax.set_xlabel(r"apex height $s$")
+        ax.set_ylabel("expected steps before a fall")
+        ax.set_title(f"{model_name(p.label)}: $V(s)$ per noise {kind}")
+    if curves:  # under the figure: the curves fill their panels
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, title=f"noise {kind}", loc="outside lower center",
+                   ncols=min(len(labels), 9 if wide else 3), frameon=False)
+    summary = axes[len(curves)]
+    handles = []
+    for i, p in enumerate(panels):
+        color = p.color or model_color(p.label, i, colors)
+        summary.plot(p.levels, np.maximum(best_over(p), 1e-1), "o-", color=color, ms=3,
+                     lw=1.2)
+        handles.append(Line2D([], [], color=color, marker="o", ms=3,
+                              label=f"{model_name(p.label)}: best over $S_V$"))
+        if p.threshold is not None:
+            summary.axvline(p.threshold, color=color, lw=0.7, ls="--")
+    if any(p.threshold is not None for p in panels):
+        handles.append(Line2D([], [], color="0.4", lw=0.7, ls="--",
+                              label="invariant threshold (worst case)"))
+    summary.axhline(top, color="0.3", lw=0.7, ls=":")
+    handles.append(Line2D([], [], color="0.3", lw=0.7, ls=":",
+                          label=f"horizon {top:g} steps (never falls)"))
+    summary.set_yscale("log")
+    summary.set_ylim(0.5, top * 2)
+    summary.set_xlabel(f"noise {kind} [{unit}]")
+    summary.set_ylabel("expected steps before a fall")
+    summary.set_title(f"{noise} action noise")
+    summary.legend(handles=handles, loc="lower left", frameon=True, framealpha=0.9)
+    return fig
