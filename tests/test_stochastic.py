@@ -148,3 +148,46 @@ def zarr_s_r(url: str) -> np.ndarray:
     import zarr
 
     return zarr.open_group(url, mode="r")["S_R"][...]
+
+
+def slip_chain(n: int, eta: float):
+    """SLIP's map on n x n, its chain, the uniform kernel of eta and the noise applied."""
+    s, a = np.linspace(0.0, 1.0, n), np.linspace(-10.0, 70.0, n)
+    pts = np.stack([m.ravel() for m in np.meshgrid(s, a * DEG, indexing="ij")], axis=1)
+    nxt, out = slip.step(slip.Params(), pts)
+    chain = markov.grid_chain(out.reshape(n, n), nxt.reshape(n, n, 1), [s])
+    k = int(np.floor(eta / (a[1] - a[0]) + 1e-9))
+    return s, a, chain, markov.uniform_kernel([k]), k * (a[1] - a[0])
+
+
+def test_monte_carlo_of_the_model_agrees_with_the_grid_and_the_gap_shrinks():
+    """The most robust policy of the grid at 10 deg of uniform noise, run through SLIP's
+    kernel itself (continuous states, continuous noise on the applied box) from three
+    states, 20,000 runs each: at 800 x 800 the grid's expected steps lie within the runs'
+    95 % interval; at 200 x 200 they are further off (the grid's discretization)."""
+    from pipeline.stages import monte_carlo
+
+    def step(pts):
+        return slip.step(slip.Params(), pts)
+
+    gaps = {}
+    for n in (200, 800):
+        s, a, chain, kernel, applied = slip_chain(n, 10.0)
+        best = mfpt.expected_steps(chain, kernel)
+        policy = np.where(best.policy >= 0, best.policy, 0)
+        grid_v = mfpt.policy_mfpt(chain, kernel, policy)
+        np.testing.assert_allclose(grid_v, best.value, rtol=1e-9)  # the same policy
+        act = monte_carlo.grid_policy(policy, [s], [a * DEG])
+
+        def noise(rng, m, applied=applied):
+            return rng.uniform(-applied, applied, (m, 1)) * DEG
+
+        gaps[n] = []
+        for s0 in (0.3, 0.5, 0.7):
+            i = int(np.rint(s0 * (n - 1)))
+            est = monte_carlo.steps_to_fall(step, act, noise, s[i:i + 1], np.zeros(1),
+                                            np.ones(1), runs=20_000, seed=1)
+            assert est.capped == 0
+            gaps[n].append((abs(est.mean - grid_v[i]), est.half_width))
+    assert all(gap <= half for gap, half in gaps[800]), gaps
+    assert np.mean([g for g, _ in gaps[200]]) > 2 * np.mean([g for g, _ in gaps[800]]), gaps
