@@ -175,6 +175,57 @@ class Results:
         """|Q|, |Q_V|, |S|, |S_V|, ... as in the report."""
         return dict(self.report["counts"])
 
+    @property
+    def stochastic(self) -> xr.Dataset:
+        """Expected steps before a fall per noise level (``stochastic.enabled=true``)."""
+        return self._store("stochastic")
+
+    def expected_steps(self, policy: Any, level: float | Sequence[float],
+                       noise: str = "uniform") -> xr.DataArray:
+        """E[steps before a fall] from every state node under ``policy`` and one noise
+        ``level`` (half-width of the box for ``uniform``, standard deviation for
+        ``gaussian``; in the action axes' config units, as ``stochastic.levels``), on this
+        run's transition map (docs/method.md, 'Stochastic robustness'; inf where the policy
+        may never fall).
+
+        ``policy``: a flat action index per state node (an array of the state grid's shape,
+        e.g. ``results.stochastic.policy[i]``), or a callable from the state nodes (n, d), in
+        the state axes' config units, to actions (n, m) in the action axes' config units,
+        taken at the nearest action node."""
+        from pipeline.stages import markov, mfpt
+
+        ds = self.transition
+        axes = self.report["axes"]
+        names = list(self.report["grid"])
+        n_state = ds.next_state.shape[-1]
+        state, action = names[:n_state], names[n_state:]
+        chain = markov.grid_chain(ds.outcome.values, ds.next_state.values,
+                                  [ds[a].values for a in state])
+        spacing = [(axes[a]["hi"] - axes[a]["lo"]) / (axes[a]["n"] - 1) for a in action]
+        levels = [float(level)] * len(action) if np.isscalar(level) else list(level)
+        if noise == "uniform":
+            kernel = markov.uniform_kernel([int(np.floor(v / d + 1e-9))
+                                            for v, d in zip(levels, spacing, strict=True)])
+        else:
+            kernel = markov.gaussian_kernel([v / d for v, d in zip(levels, spacing,
+                                                                   strict=True)])
+        if callable(policy):
+            nodes = np.stack([m.ravel() for m in np.meshgrid(
+                *[np.linspace(axes[a]["lo"], axes[a]["hi"], axes[a]["n"]) for a in state],
+                indexing="ij")], axis=1)
+            acts = np.asarray(policy(nodes), float).reshape(len(nodes), len(action))
+            index = [np.clip(np.rint((acts[:, j] - axes[a]["lo"]) / d), 0, axes[a]["n"] - 1)
+                     .astype(np.int64) for j, (a, d) in enumerate(zip(action, spacing,
+                                                                      strict=True))]
+            flat = np.ravel_multi_index(index, tuple(axes[a]["n"] for a in action))
+        else:
+            flat = np.asarray(policy).ravel()
+        steps = mfpt.policy_mfpt(chain, kernel, flat)
+        return xr.DataArray(steps, coords={a: ds[a] for a in state}, dims=state,
+                            name="expected_steps", attrs={
+                                "long_name": "expected steps before a fall", "units": "steps",
+                                "noise": noise, "level": levels})
+
     def robust_table(self) -> list[dict[str, Any]]:
         """One row per (mode, eta): the sizes of Q_R and S_R and their fractions."""
         return [{k: v for k, v in row.items() if k != "store"}

@@ -31,7 +31,10 @@ ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at
           "never_fails": ("bool", "N: no fall is possible (some policy never falls)", "1"),
           "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite", "1"),
           "policy": ("int64", "maximising action per state (flat action index; -1: none)",
-                     "1")}
+                     "1"),
+          "limit_cycle_steps": ("float64", "expected steps before a fall of the limit-cycle "
+                                "policy (the action returning closest to the state), capped",
+                                "steps")}
 
 
 @dataclass(frozen=True)
@@ -39,13 +42,14 @@ class StochasticResult:
     levels: tuple[tuple[float, ...], ...]  #: per level: the noise per action axis
     nodes: tuple[tuple[float, ...], ...]  #: per level: half-widths (uniform) or sigma in nodes
     results: tuple[mfpt.ExpectedSteps, ...]
+    limit_cycle: tuple[np.ndarray, ...]  #: per level: E[T] of the limit-cycle policy, capped
 
 
 class StochasticStage:
     """V(s) = max over policies of E[steps before a fall], at each noise level."""
 
     name: ClassVar[str] = "stochastic"
-    version: ClassVar[str] = "1"
+    version: ClassVar[str] = "2"  # 2: the limit-cycle policy's expected steps
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -92,11 +96,18 @@ class StochasticStage:
     def compute(self, ref: StoreRef) -> StochasticResult:
         grid = self.inputs.grid
         group = cache.open_group(self.inputs.transition.url)
-        chain = markov.grid_chain(group["outcome"][...], group["next_state"][...],
-                                  [a.si_values() for a in grid.state_axes])
-        results = tuple(mfpt.expected_steps(chain, self.kernel(n), self.horizon)
-                        for n in self.nodes)
-        return StochasticResult(self.levels, self.nodes, results)
+        values = [a.si_values() for a in grid.state_axes]
+        next_state = group["next_state"][...]
+        chain = markov.grid_chain(group["outcome"][...], next_state, values)
+        naive = mfpt.limit_cycle_policy(chain, next_state, values)
+        del next_state
+        results, limit_cycle = [], []
+        for n in self.nodes:
+            kernel = self.kernel(n)
+            results.append(mfpt.expected_steps(chain, kernel, self.horizon))
+            limit_cycle.append(np.minimum(mfpt.policy_mfpt(chain, kernel, naive),
+                                          self.horizon))
+        return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle))
 
     def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.inputs.grid
@@ -125,6 +136,7 @@ class StochasticStage:
                             ("never_fails", "never_fails"), ("reaches_safe", "reaches_safe"),
                             ("policy", "policy")):
             group[name][...] = np.stack([getattr(x, field) for x in r.results])
+        group["limit_cycle_steps"][...] = np.stack(r.limit_cycle)
 
     def read(self, ref: StoreRef) -> StochasticResult:
         g = cache.open_group(ref.url)
@@ -136,21 +148,26 @@ class StochasticStage:
                                            int(a["iterations"][i]), float(a["residual"][i]))
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
-                                tuple(tuple(n) for n in a["nodes"]), results)
+                                tuple(tuple(n) for n in a["nodes"]), results,
+                                tuple(arrays["limit_cycle_steps"]))
 
     def summary(self, r: StochasticResult) -> dict[str, Any]:
         """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
         s_v = np.asarray(self.inputs.viable.s_v, bool)
         rows = []
-        for level, nodes, x in zip(r.levels, r.nodes, r.results, strict=True):
+        for level, nodes, x, naive in zip(r.levels, r.nodes, r.results, r.limit_cycle,
+                                          strict=True):
             on = x.value[s_v]
             finite = on[~x.reaches_safe[s_v]]
+            lc = naive[s_v]
             rows.append({"noise": self.noise, "level": list(level), "nodes": list(nodes),
                          "never_fails": int(x.never_fails.sum()),
                          "reaches_safe": int(x.reaches_safe.sum()),
                          "best": float(on.max()) if on.size else 0.0,
                          "median_over_S_V": float(np.median(on)) if on.size else 0.0,
                          "best_finite": float(finite.max()) if finite.size else None,
+                         "limit_cycle_best": float(lc.max()) if lc.size else 0.0,
+                         "limit_cycle_median": float(np.median(lc)) if lc.size else 0.0,
                          "capped": int(x.capped.sum()), "iterations": x.iterations,
                          "residual": x.residual})
         return {"horizon": self.horizon, "levels": rows}

@@ -136,6 +136,10 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
         np.testing.assert_array_equal(ds.never_fails[i].values, s_r)
         assert row["never_fails"] == robust["S_R"]
         assert np.all(ds.expected_steps[i].values[s_r] == 10_000)  # the horizon: capped
+    # the limit-cycle controller (ignores the noise) never beats the most robust policy
+    naive, best_v = ds.limit_cycle_steps.values, ds.expected_steps.values
+    assert np.all(naive <= best_v * (1 + 1e-9))
+    assert (naive < 0.5 * best_v).any()  # and loses much somewhere
     # noise beyond the threshold: nothing is safe, values finite and falling with the noise
     best = [r["best"] for r in rows]
     assert rows[-1]["reaches_safe"] == 0 and best[-1] < best[-2] <= 10_000
@@ -191,3 +195,24 @@ def test_monte_carlo_of_the_model_agrees_with_the_grid_and_the_gap_shrinks():
             gaps[n].append((abs(est.mean - grid_v[i]), est.half_width))
     assert all(gap <= half for gap, half in gaps[800]), gaps
     assert np.mean([g for g, _ in gaps[200]]) > 2 * np.mean([g for g, _ in gaps[800]]), gaps
+
+
+def test_the_api_gives_a_policys_expected_steps_from_an_array_or_a_callable(tmp_path):
+    from pipeline import api
+
+    r = api.compute("slip", grid=40, overrides=["stochastic.enabled=true",
+                                                "stochastic.levels=[7.5]",
+                                                "robust.eta_deg=[7.5]", "progress=false"],
+                    store_root=str(tmp_path / "cache"), out_dir=tmp_path / "run")
+    st = r.stochastic
+    best = r.expected_steps(st.policy[0].values, 7.5)
+    np.testing.assert_allclose(np.minimum(best.values, 1e4), st.expected_steps[0].values,
+                               rtol=1e-9)
+    assert best.dims == ("s",) and best.attrs["units"] == "steps"
+    # a constant 30 deg from a callable is the array of the node nearest 30 deg
+    alpha = np.linspace(-10, 70, 40)
+    node = int(np.argmin(np.abs(alpha - 30.0)))
+    const = r.expected_steps(lambda states: np.full((len(states), 1), 30.0), 7.5)
+    np.testing.assert_array_equal(const.values,
+                                  r.expected_steps(np.full(40, node), 7.5).values)
+    assert np.all(const.values <= best.values * (1 + 1e-9))  # no policy beats the best

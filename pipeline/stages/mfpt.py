@@ -156,6 +156,21 @@ def _safe_policy(chain: GridChain, kernel: NoiseKernel, safe: np.ndarray,
     return np.argmax(q, axis=1)
 
 
+def limit_cycle_policy(chain: GridChain, next_state: np.ndarray,
+                       state_values: list[np.ndarray]) -> np.ndarray:
+    """The action per state whose nominal step returns closest to the state itself (in grid
+    spacings): the limit-cycle controller a designer would start from, which ignores the
+    noise. -1 where every action falls."""
+    grid = np.stack(np.meshgrid(*state_values, indexing="ij"), axis=-1)  # (*state, d)
+    spacing = np.array([v[1] - v[0] for v in state_values])
+    d = len(state_values)
+    nxt = next_state.reshape(*chain.state_shape, -1, d)
+    miss = np.linalg.norm((nxt - grid[..., None, :]) / spacing, axis=-1)
+    miss = np.where(chain.ok().reshape(miss.shape), miss, np.inf).reshape(chain.n_states, -1)
+    best = np.argmin(miss, axis=1)
+    return np.where(np.isfinite(miss.min(axis=1)), best, -1)
+
+
 def policy_mfpt(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray) -> np.ndarray:
     """E[T | s_0 = s] under a given policy: a flat action index per state (-1: falls at
     once); inf where the policy does not fall with probability 1."""

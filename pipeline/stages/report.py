@@ -301,10 +301,12 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     lines = ["", "## Stochastic robustness (beyond the paper; docs/method.md, 'Stochastic "
              "robustness')", "", "Expected steps before a fall under random action noise, "
              "maximised over policies (fig_stochastic.png); values at or beyond the horizon are "
-             "shown as the horizon. N: the states that never fall.", "",
+             "shown as the horizon. N: the states that never fall. The limit-cycle policy takes "
+             "at each state the action whose nominal step returns closest to it (it ignores "
+             "the noise).", "",
              head + "| noise | level | N | S_R (invariant, same level) | reach N | best over "
-             "S_V | median over S_V | policy iterations |",
-             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "S_V | median over S_V | limit-cycle policy: best, median | policy iterations |",
+             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for label, rep in reports.items():
         st = (rep.get("stage_results") or {}).get("stochastic")
         if not st:
@@ -322,7 +324,9 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
             lines.append(f"{first}| {row['noise']} | {', '.join(f'{v:g}' for v in level)} | "
                          f"{row['never_fails']} | {'-' if same is None else same} | "
                          f"{row['reaches_safe']} | {rt.num(row['best'], 4)} | "
-                         f"{rt.num(row['median_over_S_V'], 4)} | {row['iterations']} |")
+                         f"{rt.num(row['median_over_S_V'], 4)} | "
+                         f"{rt.num(row.get('limit_cycle_best'), 4)}, "
+                         f"{rt.num(row.get('limit_cycle_median'), 4)} | {row['iterations']} |")
     agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
              else "they agree at every level computed in both")
     lines += ["", f"Horizon {rt.num(horizon)} steps. For uniform noise the never-failing states "
