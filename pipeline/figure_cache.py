@@ -18,7 +18,7 @@ from pipeline.schema import FiguresConfig
 from pipeline.stages import figure_style, figures
 
 STAGE = "figures"
-VERSION = "2"  # bump when any figure's drawing changes
+VERSION = "3"  # bump when any figure's drawing changes
 
 Draw = Callable[[float], Figure]  #: the printed width [in] -> the figure
 

@@ -39,6 +39,8 @@ def model_figures(result: ModelResult, out: Path) -> Status:
         drawn += robust_figures([result], out)
     if "stochastic" in result.report.get("stage_results", {}):
         drawn.append(stochastic_figure([result], out))
+        if two_d:
+            drawn.append(measure_figure(result, out))
     reused = sum(r for _, r in drawn)
     return Status.since(t0, "reused" if drawn and reused == len(drawn) else
                         "computed" if drawn else "none for this model",
@@ -207,6 +209,28 @@ def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str],
                         "threshold": (r.report.get("threshold_deg") or {}).get("invariant")}
               for r in rs}
     return figure_cache.cached_figure(rs[0].spec.context, out, "fig:stochastic", inputs, draw)
+
+
+def measure_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
+    """fig:measure: Q_M, S_M and the N-step capturability of a 1-D-state model."""
+    url = r.report["stores"]["stochastic"]
+
+    def draw(width: float):
+        g = cache.open_group(url)
+        names = list(g.attrs["robust_levels"])
+        rows = g["S_M_robust"][...]
+        # the invariant mode's non-empty levels (else one_step's), by noise
+        pairs = [(n, row) for n, row in zip(names, rows, strict=True) if row.any()]
+        chosen = sorted([p for p in pairs if p[0].startswith("invariant")] or pairs,
+                        key=lambda p: float(p[0].split(" ", 1)[1].strip("()").split(",")[0]))
+        steps = r.steps
+        return stochastic_figures.measure_figure(
+            r.label, r.grid.axes[0].values(), r.grid.axes[1].values()[::steps[1]],
+            g["Q_M"][::steps[0], ::steps[1]], g["S_M"][...], chosen, g["capture_depth"][...],
+            width=width)
+
+    return figure_cache.cached_figure(r.spec.context, out, "fig:measure", {"store": url},
+                                      draw)
 
 
 def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: SweepConfig,

@@ -21,7 +21,8 @@ import zarr
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.schema import ConfigError
-from pipeline.stages import markov, mfpt
+from pipeline.stages import markov, measure, mfpt
+from pipeline.stages.lookup import successor_corners
 from pipeline.stages.robust import half_widths
 
 NOISES = ("uniform", "gaussian")
@@ -37,19 +38,32 @@ ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at
                                 "steps")}
 
 
+#: state-sized (and one grid-sized) arrays that do not depend on the noise
+MEASURES = {"S_M": ("float64", "viability measure: share of the actions at s that are viable"),
+            "capture_depth": ("float64", "non-failing steps still possible from s (inf: S_V)"),
+            "Q_M": ("float64", "S_M of the state a pair reaches (least over its cell; 0: "
+                               "fails)")}
+
+
 @dataclass(frozen=True)
 class StochasticResult:
     levels: tuple[tuple[float, ...], ...]  #: per level: the noise per action axis
     nodes: tuple[tuple[float, ...], ...]  #: per level: half-widths (uniform) or sigma in nodes
     results: tuple[mfpt.ExpectedSteps, ...]
     limit_cycle: tuple[np.ndarray, ...]  #: per level: E[T] of the limit-cycle policy, capped
+    s_m: np.ndarray  #: S_M over the states
+    capture_depth: np.ndarray  #: over the states
+    q_m: np.ndarray | None  #: Q_M over the grid (None when read back: it stays in the store)
+    s_m_robust: np.ndarray  #: (robust levels, states): the share of actions in Q_R
+    robust_levels: tuple[str, ...]  #: "mode eta" of each row of s_m_robust
 
 
 class StochasticStage:
     """V(s) = max over policies of E[steps before a fall], at each noise level."""
 
     name: ClassVar[str] = "stochastic"
-    version: ClassVar[str] = "2"  # 2: the limit-cycle policy's expected steps
+    #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth
+    version: ClassVar[str] = "3"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -98,16 +112,30 @@ class StochasticStage:
         group = cache.open_group(self.inputs.transition.url)
         values = [a.si_values() for a in grid.state_axes]
         next_state = group["next_state"][...]
-        chain = markov.grid_chain(group["outcome"][...], next_state, values)
+        outcome = group["outcome"][...]
+        chain = markov.grid_chain(outcome, next_state, values)
         naive = mfpt.limit_cycle_policy(chain, next_state, values)
+        corners = successor_corners(next_state, values)
         del next_state
+        n_state = grid.n_state
+        s_m = self.inputs.viable.viable_actions / np.prod([a.n for a in grid.action_axes])
+        q_m = measure.successor_measure(corners, s_m)
+        depth = measure.capture_depth(chain.ok(), corners, n_state)
+        del corners
+        robust = sorted(self.inputs.robust.sets.items(), key=lambda kv: (kv[0][0],
+                                                                        str(kv[0][1])))
+        s_m_robust = np.stack([measure.viability_measure(
+            cache.open_group(level.ref.url)["Q_R"][...], n_state) for _, level in robust]
+            ) if robust else np.zeros((0, *s_m.shape))
+        names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
         results, limit_cycle = [], []
         for n in self.nodes:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
             limit_cycle.append(np.minimum(mfpt.policy_mfpt(chain, kernel, naive),
                                           self.horizon))
-        return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle))
+        return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle),
+                                np.asarray(s_m, float), depth, q_m, s_m_robust, names)
 
     def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.inputs.grid
@@ -118,19 +146,33 @@ class StochasticStage:
         for name, (dtype, description, units) in ARRAYS.items():
             arrays[name] = ArraySpec(["level", *state], shape, dtype,
                                      attrs={"long_name": description, "units": units})
+        for name, (dtype, description) in MEASURES.items():
+            dims = list(grid.names) if name == "Q_M" else state
+            arrays[name] = ArraySpec(dims, grid.shape if name == "Q_M" else shape[1:], dtype,
+                                     attrs={"long_name": description, "units": "1"})
+        arrays.update({name: spec for name, (spec, _) in
+                       labels.axis_coordinates(grid.action_axes).items()})
+        arrays["S_M_robust"] = ArraySpec(["robust_level", *state], r.s_m_robust.shape,
+                                         "float64", attrs={
+            "long_name": "share of the actions at s in Q_R (per robust level: attribute "
+                         "robust_levels)", "units": "1"})
         arrays["level"] = ArraySpec(["level"], (len(r.levels),), "int64", attrs={
             "long_name": "noise level (index into the attribute levels)", "units": "1"})
         attrs = {"upstream": {"transition": self.inputs.transition.url}, "noise": self.noise,
                  "levels": [list(v) for v in r.levels], "nodes": [list(n) for n in r.nodes],
                  "horizon": self.horizon,
                  "iterations": [x.iterations for x in r.results],
-                 "residual": [x.residual for x in r.results], "config": self.inputs.config}
+                 "residual": [x.residual for x in r.results],
+                 "robust_levels": list(r.robust_levels), "config": self.inputs.config}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: StochasticResult) -> None:
-        for name, (_, values) in labels.axis_coordinates(
-                self.inputs.grid.state_axes).items():
+        for name, (_, values) in labels.axis_coordinates(self.inputs.grid.axes).items():
             group[name][...] = values
+        group["S_M"][...] = r.s_m
+        group["capture_depth"][...] = r.capture_depth
+        group["Q_M"][...] = r.q_m
+        group["S_M_robust"][...] = r.s_m_robust
         group["level"][...] = np.arange(len(r.levels))
         for name, field in (("expected_steps", "value"), ("capped", "capped"),
                             ("never_fails", "never_fails"), ("reaches_safe", "reaches_safe"),
@@ -149,7 +191,9 @@ class StochasticStage:
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
                                 tuple(tuple(n) for n in a["nodes"]), results,
-                                tuple(arrays["limit_cycle_steps"]))
+                                tuple(arrays["limit_cycle_steps"]), g["S_M"][...],
+                                g["capture_depth"][...], None, g["S_M_robust"][...],
+                                tuple(a["robust_levels"]))
 
     def summary(self, r: StochasticResult) -> dict[str, Any]:
         """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
@@ -170,4 +214,7 @@ class StochasticStage:
                          "limit_cycle_median": float(np.median(lc)) if lc.size else 0.0,
                          "capped": int(x.capped.sum()), "iterations": x.iterations,
                          "residual": x.residual})
-        return {"horizon": self.horizon, "levels": rows}
+        depth = r.capture_depth[~s_v]
+        return {"horizon": self.horizon, "levels": rows,
+                "S_M_median_over_S_V": float(np.median(r.s_m[s_v])) if s_v.any() else 0.0,
+                "capture_depth_max_outside_S_V": float(depth.max()) if depth.size else 0.0}

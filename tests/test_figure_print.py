@@ -94,7 +94,19 @@ def _stochastic(width: float) -> Figure:
     return stochastic_figure(panels, "uniform", width=width)
 
 
-FIGURES = {"fig:stochastic": _stochastic, "fig:slipT": _transition, "fig:bifurcation": _bifurcation,
+def _measure(width: float) -> Figure:
+    from pipeline.stages.stochastic_figure import measure_figure
+
+    s, a = np.linspace(0, 1, 40), np.linspace(-10, 70, 30)
+    s_m = np.clip(1 - np.abs(s - 0.5) * 3, 0, None)
+    q_m = np.outer(s_m, np.ones(30))
+    depth = np.where(s_m > 0, np.inf, 0.0)
+    return measure_figure("nslip", s, a, q_m, s_m, [("invariant 2.5", s_m / 2)], depth,
+                          width=width)
+
+
+FIGURES = {"fig:measure": _measure, "fig:stochastic": _stochastic, "fig:slipT": _transition,
+           "fig:bifurcation": _bifurcation,
            "fig:robustNoiseLevels": _noise_levels, "fig:setsize": _setsize,
            "fig:stepdown": _stepdown, "fig:pso": _pso}
 

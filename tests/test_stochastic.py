@@ -136,6 +136,12 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
         np.testing.assert_array_equal(ds.never_fails[i].values, s_r)
         assert row["never_fails"] == robust["S_R"]
         assert np.all(ds.expected_steps[i].values[s_r] == 10_000)  # the horizon: capped
+    # the measures: S_M > 0 on S_V exactly, the robust shares below it, depth inf on S_V
+    s_v = zarr_s_v(rep["stores"]["viable"])
+    np.testing.assert_array_equal(ds.S_M.values > 0, s_v)
+    np.testing.assert_array_equal(np.isinf(ds.capture_depth.values), s_v)
+    assert np.all(ds.S_M_robust.values <= ds.S_M.values[None, :] + 1e-12)
+    assert ds.Q_M.dims == ("s", "alpha") and "alpha_deg" in ds.coords
     # the limit-cycle controller (ignores the noise) never beats the most robust policy
     naive, best_v = ds.limit_cycle_steps.values, ds.expected_steps.values
     assert np.all(naive <= best_v * (1 + 1e-9))
@@ -146,6 +152,12 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     again = run(cfg, out_dir=tmp_path / "again")
     assert again["stages"]["stochastic"]["action"] == "reused"
     assert again["stage_results"] == rep["stage_results"]
+
+
+def zarr_s_v(url: str) -> np.ndarray:
+    import zarr
+
+    return zarr.open_group(url, mode="r")["S_V"][...]
 
 
 def zarr_s_r(url: str) -> np.ndarray:
@@ -216,3 +228,35 @@ def test_the_api_gives_a_policys_expected_steps_from_an_array_or_a_callable(tmp_
     np.testing.assert_array_equal(const.values,
                                   r.expected_steps(np.full(40, node), 7.5).values)
     assert np.all(const.values <= best.values * (1 + 1e-9))  # no policy beats the best
+
+
+def test_capture_depth_counts_the_steps_left_on_a_conveyor():
+    """s' = s - 1 node whatever the action, falling below node 0: from node i exactly i
+    steps are possible. Once node 0 may stay where it is, every state is viable: all inf."""
+    from pipeline.stages import measure
+
+    n, m = 12, 3
+    s = np.arange(n, dtype=float)
+    nxt = np.repeat((s - 1)[:, None], m, axis=1)[..., None]
+    outcome = np.where(nxt[..., 0] >= 0, 0, 2).astype(np.int8)
+    corners = successor_corners(np.where(outcome[..., None] == 0, nxt, np.nan), [s])
+    depth = measure.capture_depth(outcome == 0, corners, 1)
+    np.testing.assert_array_equal(depth, np.arange(n))
+    nxt[0, 0, 0], outcome[0, 0] = 0.0, 0  # node 0 may stay where it is: viable, all inf
+    corners = successor_corners(np.where(outcome[..., None] == 0, nxt, np.nan), [s])
+    assert np.all(np.isinf(measure.capture_depth(outcome == 0, corners, 1)))
+
+
+def test_viability_measure_and_its_successor_reading_on_slip(slip_map):
+    from pipeline.stages import measure
+
+    s, _, outcome, nxt = slip_map
+    corners = successor_corners(nxt, [s])
+    sets = viable_sets(outcome, corners, 1)
+    s_m = measure.viability_measure(sets.q_v, 1)
+    np.testing.assert_array_equal(s_m > 0, sets.s_v)
+    q_m = measure.successor_measure(corners, s_m)
+    np.testing.assert_array_equal(q_m > 0, sets.q_v)  # a pair is viable iff it lands in S_V
+    depth = measure.capture_depth(outcome == 0, corners, 1)
+    np.testing.assert_array_equal(np.isinf(depth), sets.s_v)
+    np.testing.assert_array_equal(depth >= 1, sets.s_n)

@@ -96,3 +96,43 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
     summary.set_title(f"{noise} action noise")
     summary.legend(handles=handles, loc="lower left", frameon=True, framealpha=0.9)
     return fig
+
+
+def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m: np.ndarray,
+                   s_m: np.ndarray, s_m_robust: Sequence[tuple[str, np.ndarray]],
+                   depth: np.ndarray, width: float = figure_style.TEXT_INCHES) -> Figure:
+    """fig:measure (1-D state): Q_M over (alpha, s); S_M(s) of Q_V and of the robust sets;
+    the non-failing steps still possible from s (inf: S_V, drawn at the top)."""
+    wide = width > 5
+    fig = Figure(figsize=(width, 0.36 * width if wide else 2.2 * width), layout="constrained")
+    ax_q, ax_m, ax_d = fig.subplots(1, 3) if wide else fig.subplots(3, 1)
+    da = (alpha_deg[-1] - alpha_deg[0]) / max(len(alpha_deg) - 1, 1) / 2
+    ds = (s_values[-1] - s_values[0]) / max(len(s_values) - 1, 1) / 2
+    image = np.ma.masked_equal(np.asarray(q_m, float), 0.0)
+    im = ax_q.imshow(image, origin="lower", aspect="auto", interpolation="nearest",
+                     cmap="viridis", vmin=0.0, vmax=max(float(np.max(s_m)), 1e-9),
+                     extent=(alpha_deg[0] - da, alpha_deg[-1] + da, s_values[0] - ds,
+                             s_values[-1] + ds))
+    fig.colorbar(im, ax=ax_q, label=r"$Q_M$: $S_M$ of the state reached")
+    ax_q.set(xlabel=r"$\alpha$ [deg]", ylabel=r"apex height $s$",
+             title=f"{model_name(label)}: $Q_M$ (white: falls or not viable)")
+    ax_m.plot(s_values, s_m, color="k", lw=1.2, label=r"$Q_V$")
+    shade = colormaps["viridis"](np.linspace(0.1, 0.9, max(len(s_m_robust), 1)))
+    for (name, row), c in zip(s_m_robust, shade, strict=False):
+        ax_m.plot(s_values, row, color=c, lw=0.9, label=f"$Q_R$ {name}")
+    ax_m.set(xlabel=r"apex height $s$", ylabel=r"$S_M$: share of viable actions",
+             title=r"viability measure $S_M$")
+    handles, labels = ax_m.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", frameon=False,
+               ncols=min(len(labels), 6 if wide else 3))
+    ax_m.set_ylim(0, max(float(np.max(s_m)) * 1.6, 1e-3))
+    finite = np.where(np.isinf(depth), np.nan, depth)
+    top = (np.nanmax(finite) if np.isfinite(finite).any() else 1.0) + 1
+    ax_d.step(s_values, np.where(np.isinf(depth), top, depth), where="mid", color="k", lw=1.0)
+    ax_d.axhline(top, color="0.4", lw=0.7, ls=":")
+    if not np.isfinite(finite).any() or np.nanmax(finite) == 0:
+        ax_d.text(0.5, 0.5, "every state falls at once\nor is viable (no state\ncan take "
+                  "only N steps)", transform=ax_d.transAxes, ha="center", va="center")
+    ax_d.set(xlabel=r"apex height $s$", ylabel="steps that can still be taken",
+             title="N-step capturability (dotted: $S_V$)")
+    return fig
