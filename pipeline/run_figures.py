@@ -249,6 +249,27 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
             width=width))
 
 
+def stepdown_stochastic_figure(specs: list[RunSpec], rows: list[dict[str, Any]],
+                               sweep: SweepConfig, out: Path) -> tuple[list[str], bool]:
+    """fig:stepdown_stochastic: the sweep's expected steps at the stochastic level nearest
+    sweep.eta_deg."""
+    spec = specs[0]
+    levels = [lv[0] for lv in rows[0]["stochastic"]["levels"]]
+    index = int(np.argmin(np.abs(np.array(levels) - sweep.eta_deg)))
+    urls = [r["stochastic"]["store"] for r in rows]
+
+    def draw(width: float):
+        first = cache.open_group(urls[0])
+        value = np.stack([cache.open_group(u)["expected_steps"][index] for u in urls])
+        return stochastic_figures.stepdown_stochastic_figure(
+            [r["energy_J"] for r in rows], spec.axes[0].values(), value,
+            float(first.attrs["horizon"]), levels[index], first.attrs["noise"], spec.model,
+            width=width)
+
+    return figure_cache.cached_figure(spec.context, out, "fig:stepdown_stochastic",
+                                      {"stores": urls, "index": index}, draw)
+
+
 def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[str]:
     """fig:pso (cheap line plots: drawn every time)."""
     p, control = optimization["pso"], optimization["control"]

@@ -13,11 +13,12 @@ from typing import Any
 
 from tqdm import tqdm
 
-from pipeline.derived import Status, ensure, log_status
+from pipeline.analysis import StageInputs
+from pipeline.derived import Status, ensure, log_status, stage_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan
-from pipeline.robust_store import RobustLevelStage, SetSource
-from pipeline.run_figures import stepdown_figure
+from pipeline.robust_store import RobustLevelStage, RobustResults, SetSource
+from pipeline.run_figures import stepdown_figure, stepdown_stochastic_figure
 from pipeline.transition_store import TransitionPlans, show_progress
 from pipeline.viable_store import ViableStage
 
@@ -27,6 +28,7 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
     """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
     t0 = time.perf_counter()
     sweep = plan.sweep_config
+    stochastic = next((s for s in plan.stages if s.label == "stochastic"), None)
     rows, reused = [], 0
     bar = tqdm(plan.sweep, desc="sweep", unit="energy", file=sys.stderr,
                disable=not show_progress(plan.context.progress))
@@ -38,14 +40,29 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
         level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sweep.mode,
                                                   (sweep.eta_deg,), config), spec.stores)
         s_v, s_r = viable.s_v, level.s_r
-        reused += not transition_plan.todo and v_status.action == r_status.action == "reused"
-        rows.append({"energy_J": spec.params.energy, "S_N": viable.s_n.tolist(),
+        cached = not transition_plan.todo and v_status.action == r_status.action == "reused"
+        extra = {}
+        if stochastic is not None:  # the stochastic view of the same energy
+            inputs = StageInputs(spec, spec.grid, transition_plan.ref, blocks, viable,
+                                 RobustResults([], {}, {(sweep.mode, sweep.eta_deg): level},
+                                               r_status), config)
+            stage = stochastic.target(inputs, **stochastic.params)
+            result, st_status = ensure(stage, spec.stores)
+            cached = cached and st_status.action == "reused"
+            summary = stage.summary(result)
+            extra = {"stochastic": {"store": stage_ref(stage, spec.stores).url,
+                                    "best": [row["best"] for row in summary["levels"]],
+                                    "levels": [row["level"] for row in summary["levels"]]}}
+        reused += cached
+        rows.append({"energy_J": spec.params.energy, "S_N": viable.s_n.tolist(), **extra,
                      "S_V": s_v.tolist(), "S_R": s_r.tolist(),
                      "S_N_count": int(viable.s_n.sum()), "S_V_count": int(s_v.sum()),
                      "S_R_count": int(s_r.sum()),
                      "store": transition_plan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
     stepdown_figure(list(plan.sweep), rows, sweep, out)
+    if stochastic is not None:
+        stepdown_stochastic_figure(list(plan.sweep), rows, sweep, out)
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
                           f"{len(rows)} energies, {reused} fully cached; figure drawn")
     log_status("sweep", status, plan.sweep[0].model)

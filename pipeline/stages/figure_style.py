@@ -25,7 +25,8 @@ MIN_FONT_PT = 7.0  #: smallest printed font
 PAPER_WIDTH = {"fig:slipT": "text", "fig:rummelT": "text", "fig:robustNoiseLevels": "text",
                "fig:monokernel": "text", "fig:bifurcation": "column", "fig:setsize": "column",
                "fig:stepdown": "column", "fig:pso": "text",
-               "fig:stochastic": "text", "fig:measure": "text"}
+               "fig:stochastic": "text", "fig:measure": "text",
+               "fig:stepdown_stochastic": "column"}
 WIDTHS = ("paper", "column", "text")
 
 # embedding TrueType in a PDF logs every font table pruned, at INFO, into the run's log

@@ -340,9 +340,17 @@ def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction) -> 
     lines = ["## Energy sweep (paper §IV-C, Fig. 7)", "",
              f"{sweep['model']}, S_R in {sweep['mode']} mode at eta = {sweep['eta_deg']:g} deg, "
              f"{len(sweep['levels'])} energies, of |S| = {states} states (fig_stepdown.png):", "",
-             "| energy [J] | S_V | S_R |", "| ---: | ---: | ---: |"]
-    lines += [f"| {lv['energy_J']:g} | {lv['S_V_count']} | {lv['S_R_count']} |"
-              for lv in sweep["levels"]]
+             "| energy [J] | S_N | S_V | S_R |", "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {lv['energy_J']:g} | {lv.get('S_N_count', '-')} | {lv['S_V_count']} | "
+              f"{lv['S_R_count']} |" for lv in sweep["levels"]]
+    if all("stochastic" in lv for lv in sweep["levels"]):
+        levels = [lv[0] for lv in sweep["levels"][0]["stochastic"]["levels"]]
+        lines += ["", "Stochastic view (fig_stepdown_stochastic.png): the best expected steps "
+                  "before a fall over S_V at each energy and noise level:", "",
+                  "| energy [J] | " + " | ".join(f"{e:g}" for e in levels) + " |",
+                  "| ---: | " + " | ".join("---:" for _ in levels) + " |"]
+        lines += [f"| {lv['energy_J']:g} | " + " | ".join(
+            rt.num(b, 4) for b in lv["stochastic"]["best"]) + " |" for lv in sweep["levels"]]
     lines += ["", "The paper gives the sweep as a figure, without numbers to set beside these; "
               f"where our S_V differs from its smooth boundary at high energy: {ref(rt.SWEEP)}."]
     return "\n".join(lines)

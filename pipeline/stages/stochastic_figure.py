@@ -136,3 +136,34 @@ def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m:
     ax_d.set(xlabel=r"apex height $s$", ylabel="steps that can still be taken",
              title="N-step capturability (dotted: $S_V$)")
     return fig
+
+
+def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray,
+                               value: np.ndarray, horizon: float, level: float, noise: str,
+                               model: str, width: float = figure_style.COLUMN_INCHES
+                               ) -> Figure:
+    """fig:stepdown_stochastic: expected steps before a fall over (energy, s) at one noise
+    level, the stochastic counterpart of fig:stepdown (log colour; the horizon: never
+    falls)."""
+    from matplotlib.colors import LogNorm
+
+    from pipeline.stages.comparison_figures import cell_edges
+
+    energies = np.asarray(energies_J, float)
+    order = np.argsort(energies, kind="stable")
+    v = np.asarray(value, float)[order]
+    fig = Figure(figsize=(width, 0.95 * width if width < 5 else 0.55 * width),
+                 layout="constrained")
+    ax = fig.add_subplot()
+    shown = np.ma.masked_less(v.T, 1.0)  # under one step expected: blank (falls at once)
+    mesh = ax.pcolormesh(cell_edges(energies[order]), cell_edges(np.asarray(s_values, float)),
+                         shown, norm=LogNorm(1.0, horizon), cmap="viridis", shading="flat",
+                         rasterized=True)
+    fig.colorbar(mesh, ax=ax, label=f"expected steps (top: >= {horizon:g})")
+    ax.set_xticks(energies, minor=True)
+    ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="in",
+                   length=3, width=0.5, color="0.25")
+    kind = "±" if noise == "uniform" else "sigma "
+    ax.set(xlabel=r"total energy $E$ [J]", ylabel=r"normalized apex height $s$",
+           title=f"{model_name(model)}: steps before a fall, {noise} {kind}{level:g}°")
+    return fig
