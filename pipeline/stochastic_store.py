@@ -22,7 +22,6 @@ from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.schema import ConfigError
 from pipeline.stages import markov, measure, mfpt
-from pipeline.stages.lookup import successor_corners
 from pipeline.stages.robust import half_widths
 
 NOISES = ("uniform", "gaussian")
@@ -111,17 +110,13 @@ class StochasticStage:
         grid = self.inputs.grid
         group = cache.open_group(self.inputs.transition.url)
         values = [a.si_values() for a in grid.state_axes]
-        next_state = group["next_state"][...]
-        outcome = group["outcome"][...]
-        chain = markov.grid_chain(outcome, next_state, values)
-        naive = mfpt.limit_cycle_policy(chain, next_state, values)
-        corners = successor_corners(next_state, values)
-        del next_state
+        # read block by block: the driver never holds the grid-sized map whole
+        chain = markov.grid_chain(group["outcome"], group["next_state"], values)
+        naive = mfpt.limit_cycle_policy(chain, group["next_state"], values)
         n_state = grid.n_state
         s_m = self.inputs.viable.viable_actions / np.prod([a.n for a in grid.action_axes])
-        q_m = measure.successor_measure(corners, s_m)
-        depth = measure.capture_depth(chain.ok(), corners, n_state)
-        del corners
+        q_m = measure.chain_successor_measure(chain, s_m)
+        depth = measure.chain_capture_depth(chain)
         robust = sorted(self.inputs.robust.sets.items(), key=lambda kv: (kv[0][0],
                                                                         str(kv[0][1])))
         s_m_robust = np.stack([measure.viability_measure(

@@ -260,3 +260,20 @@ def test_viability_measure_and_its_successor_reading_on_slip(slip_map):
     depth = measure.capture_depth(outcome == 0, corners, 1)
     np.testing.assert_array_equal(np.isinf(depth), sets.s_v)
     np.testing.assert_array_equal(depth >= 1, sets.s_n)
+
+
+@pytest.mark.parametrize("taps", [5, 301])
+@pytest.mark.parametrize("kind", ["box", "random"])
+def test_noisy_sums_equal_a_direct_sum_for_narrow_and_wide_kernels(taps, kind):
+    """sum_d w(d) x(a + d), zero off the grid: a box by running sums, other narrow kernels
+    directly, wide ones by FFT; each against the plain double loop."""
+    rng = np.random.default_rng(0)
+    x = rng.random((7, 400))
+    w = np.full(taps, 1.0 / taps) if kind == "box" else rng.random(taps)
+    w /= w.sum()
+    k = (taps - 1) // 2
+    want = np.array([[sum(w[d + k] * x[i, j + d] for d in range(-k, k + 1)
+                          if 0 <= j + d < x.shape[1]) for j in range(x.shape[1])]
+                     for i in range(x.shape[0])])
+    got = markov.noisy(x, markov.NoiseKernel((w,)), 1)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)

@@ -36,8 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
+from scipy.signal import fftconvolve
 
 from pipeline.stages.lookup import NODE_TOLERANCE, successor_corners
+
+FFT_TAPS = 64  #: kernels wider than this are applied by FFT
 
 #: a Gaussian's nodes reach +-TRUNCATE sigma (the mass beyond, 6e-5, is left out and the
 #: weights normalised over the nodes kept)
@@ -93,6 +96,11 @@ def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
             hi = np.take(c, np.arange(2 * k + 1, c.shape[axis]), axis=axis)
             lo = np.take(c, np.arange(0, c.shape[axis] - 2 * k - 1), axis=axis)
             out = np.maximum((hi - lo) * w[0], 0.0)  # rounding may leave -1e-16
+        elif len(w) > FFT_TAPS:  # a wide kernel: by FFT, O(n log n) instead of O(n k)
+            shape = [1] * out.ndim
+            shape[axis] = len(w)
+            out = np.maximum(fftconvolve(out, w[::-1].reshape(shape), mode="same",
+                                         axes=axis), 0.0)
         else:
             out = correlate1d(out, w, axis=axis, mode="constant", cval=0.0)
     return out
@@ -147,15 +155,33 @@ class GridChain:
         return (np.diff(self.L.indptr) > 0).reshape(self.shape)
 
 
+#: grid pairs per block when building the chain (bounds the temporaries to ~100 MB)
+BLOCK_PAIRS = 1 << 21
+
+
 def grid_chain(outcome: np.ndarray, next_state: np.ndarray,
                state_values: list[np.ndarray], ok_code: int = 0) -> GridChain:
     """The chain of a transition map (``outcome`` grid-shaped, ``next_state`` grid shape +
-    (d,)) on state axes with nodes ``state_values``."""
+    (d,), either may be a lazily read array) on state axes with nodes ``state_values``,
+    built in blocks of state rows."""
     d = len(state_values)
-    shape = outcome.shape
+    shape = tuple(outcome.shape)
     state_shape = tuple(len(v) for v in state_values)
+    per_row = int(np.prod(shape[1:]))
+    step = max(1, BLOCK_PAIRS // per_row)
+    blocks = [_chain_rows(np.asarray(outcome[i:i + step]), np.asarray(next_state[i:i + step]),
+                          state_values, ok_code) for i in range(0, shape[0], step)]
+    L = scipy.sparse.vstack(blocks, format="csr")
+    L.sum_duplicates()
+    return GridChain(state_shape, shape[d:], L)
+
+
+def _chain_rows(outcome: np.ndarray, next_state: np.ndarray, state_values: list[np.ndarray],
+                ok_code: int) -> scipy.sparse.csr_matrix:
+    """L of a block of rows: the interpolation weights of each pair's successor."""
+    d = len(state_values)
+    n_states = int(np.prod([len(v) for v in state_values]))
     corners = successor_corners(next_state, state_values).reshape(-1, 2**d)
-    n_states = int(np.prod(state_shape))
     ok = (outcome.ravel() == ok_code) & (corners[:, 0] < n_states)
     x = next_state.reshape(-1, d)
     # the upper corner's share per axis: 0 on a node (as successor_corners decides it)
@@ -174,10 +200,27 @@ def grid_chain(outcome: np.ndarray, next_state: np.ndarray,
         for k, upper in enumerate(pick):
             weights[:, c] *= t[:, k] if upper else 1.0 - t[:, k]
     keep = ok[:, None] & (weights > 0)
-    rows = np.broadcast_to(np.arange(x.shape[0])[:, None], keep.shape)[keep]
-    L = scipy.sparse.csr_matrix((weights[keep], (rows, corners[keep])),
-                                shape=(x.shape[0], n_states))  # duplicates (on a node) summed
-    return GridChain(state_shape, shape[d:], L)
+    rows = np.broadcast_to(np.arange(x.shape[0], dtype=np.int32)[:, None], keep.shape)[keep]
+    return scipy.sparse.csr_matrix((weights[keep], (rows, corners[keep].astype(np.int32))),
+                                   shape=(x.shape[0], n_states))  # on a node: summed
+
+
+def lands_in(chain: GridChain, states: np.ndarray) -> np.ndarray:
+    """The pairs that step and whose every corner with a share is in ``states`` (the
+    conservative lookup on the chain's support), grid shape."""
+    outside = chain.L @ (~np.asarray(states, bool).ravel()).astype(float)
+    return (chain.ok().ravel() & (outside == 0)).reshape(chain.shape)
+
+
+def least_over_cell(chain: GridChain, values: np.ndarray) -> np.ndarray:
+    """min of ``values`` over the corners with a share of each pair's successor (0 where the
+    pair falls), grid shape."""
+    v = np.asarray(values, float).ravel()
+    out = np.zeros(chain.L.shape[0])
+    ok = np.diff(chain.L.indptr) > 0
+    if ok.any():
+        out[ok] = np.minimum.reduceat(v[chain.L.indices], chain.L.indptr[:-1][ok])
+    return out.reshape(chain.shape)
 
 
 def never_failing(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
@@ -186,16 +229,10 @@ def never_failing(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
     it is S_R of the invariant mode for the same box (the lookup's support is the
     interpolation's)."""
     n = chain.n_states
-    cols = chain.L.indices
-    rows = np.repeat(np.arange(chain.L.shape[0]), np.diff(chain.L.indptr))
-    ok = chain.ok().ravel()
     safe = np.ones(n, dtype=bool)
     while True:
-        # a pair lands in the set iff it steps and no corner with a share is outside
-        outside = np.zeros(chain.L.shape[0], dtype=bool)
-        np.logical_or.at(outside, rows, ~safe[cols])
-        lands = (ok & ~outside).reshape(chain.shape)
-        new = support(lands, kernel, chain.n_state_axes).reshape(n, -1).any(axis=1)
+        new = support(lands_in(chain, safe), kernel,
+                      chain.n_state_axes).reshape(n, -1).any(axis=1)
         if np.array_equal(new, safe):
             return safe.reshape(chain.state_shape)
         safe = new
@@ -206,12 +243,9 @@ def reaching(chain: GridChain, kernel: NoiseKernel, target: np.ndarray) -> np.nd
     (``target`` included): the least fixed point of adding every state with an action of
     which some noisy outcome has a corner with a share in the set."""
     n = chain.n_states
-    cols = chain.L.indices
-    rows = np.repeat(np.arange(chain.L.shape[0]), np.diff(chain.L.indptr))
     found = np.asarray(target, bool).ravel().copy()
     while True:
-        hits = np.zeros(chain.L.shape[0], dtype=bool)
-        np.logical_or.at(hits, rows, found[cols])
+        hits = (chain.L @ found.astype(float)) > 0
         new = found | reach(hits.reshape(chain.shape), kernel,
                             chain.n_state_axes).reshape(n, -1).any(axis=1)
         if np.array_equal(new, found):

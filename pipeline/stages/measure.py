@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.stages.lookup import in_set
+from pipeline.stages.markov import GridChain, lands_in, least_over_cell
 
 
 def viability_measure(q: np.ndarray, n_state: int) -> np.ndarray:
@@ -46,4 +47,25 @@ def capture_depth(ok: np.ndarray, corners: np.ndarray, n_state: int) -> np.ndarr
         if np.array_equal(nxt, current):
             depth[nxt] = np.inf
             return depth.reshape(states)
+        current = nxt
+
+
+def chain_successor_measure(chain: GridChain, measure: np.ndarray) -> np.ndarray:
+    """:func:`successor_measure` from the chain's support (no corner array needed)."""
+    return least_over_cell(chain, measure)
+
+
+def chain_capture_depth(chain: GridChain) -> np.ndarray:
+    """:func:`capture_depth` from the chain's support."""
+    n = chain.n_states
+    depth = np.zeros(n)
+    current = np.ones(n, dtype=bool)
+    k = 0
+    while True:
+        nxt = lands_in(chain, current).reshape(n, -1).any(axis=1)
+        k += 1
+        depth[nxt] = k
+        if np.array_equal(nxt, current):
+            depth[nxt] = np.inf
+            return depth.reshape(chain.state_shape)
         current = nxt

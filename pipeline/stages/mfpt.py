@@ -160,15 +160,22 @@ def limit_cycle_policy(chain: GridChain, next_state: np.ndarray,
                        state_values: list[np.ndarray]) -> np.ndarray:
     """The action per state whose nominal step returns closest to the state itself (in grid
     spacings): the limit-cycle controller a designer would start from, which ignores the
-    noise. -1 where every action falls."""
-    grid = np.stack(np.meshgrid(*state_values, indexing="ij"), axis=-1)  # (*state, d)
-    spacing = np.array([v[1] - v[0] for v in state_values])
+    noise. -1 where every action falls. ``next_state`` may be read lazily (by rows)."""
     d = len(state_values)
-    nxt = next_state.reshape(*chain.state_shape, -1, d)
-    miss = np.linalg.norm((nxt - grid[..., None, :]) / spacing, axis=-1)
-    miss = np.where(chain.ok().reshape(miss.shape), miss, np.inf).reshape(chain.n_states, -1)
-    best = np.argmin(miss, axis=1)
-    return np.where(np.isfinite(miss.min(axis=1)), best, -1)
+    spacing = np.array([v[1] - v[0] for v in state_values])
+    nodes = np.stack(np.meshgrid(*state_values, indexing="ij"), axis=-1)  # (*state, d)
+    ok = chain.ok()
+    rows = max(1, (1 << 21) // int(np.prod(next_state.shape[1:-1])))
+    out = []
+    for i in range(0, next_state.shape[0], rows):
+        block = np.asarray(next_state[i:i + rows])
+        here = nodes[i:i + rows]
+        nxt = block.reshape(*here.shape[:-1], -1, d)
+        miss = np.linalg.norm((nxt - here[..., None, :]) / spacing, axis=-1)
+        miss = np.where(ok[i:i + rows].reshape(miss.shape), miss, np.inf)
+        miss = miss.reshape(-1, miss.shape[-1])
+        out.append(np.where(np.isfinite(miss.min(axis=1)), np.argmin(miss, axis=1), -1))
+    return np.concatenate(out)
 
 
 def policy_mfpt(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray) -> np.ndarray:
