@@ -312,12 +312,11 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
         if not st:
             continue
         horizon = st["horizon"]
-        s_r = {r["eta_deg"]: r["S_R"] for r in rep.get("robust") or []
-               if r["mode"] == "invariant" and "eta_deg" in r}
+        s_r = {(r["eta_deg"],) if "eta_deg" in r else tuple(r["eta"]): r["S_R"]
+               for r in rep.get("robust") or [] if r["mode"] == "invariant"}
         for row in st["levels"]:
             level = row["level"]
-            same = (s_r.get(level[0]) if row["noise"] == "uniform" and len(level) == 1
-                    else None)
+            same = s_r.get(tuple(level)) if row["noise"] == "uniform" else None
             first = f"| {label} " if label else ""
             if same is not None and same != row["never_fails"]:
                 differ.append(f"{label or 'this model'} at {level[0]:g}")
