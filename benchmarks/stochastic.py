@@ -5,6 +5,10 @@ expected steps before a fall at each level (:func:`pipeline.stages.mfpt.expected
 policy iteration), side by side with the worst-case sets they generalise (|N| is checked to
 equal the invariant S_R of the same box). Run: ``python benchmarks/stochastic.py
 [--grid 800]``. The maps are simulated first (not timed).
+
+``--memory``: the driver's peak memory of the stochastic stage at that grid (tracemalloc:
+numpy's and scipy's arrays), the map read from a Zarr store block by block as the pipeline
+reads it (issue #17: <= 1.5 GB at 4000 x 4000), SLIP only.
 """
 
 from __future__ import annotations
@@ -28,10 +32,54 @@ from pipeline.stages.viable import viable_sets  # noqa: E402
 ETAS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)
 
 
+def memory(n: int) -> None:
+    """Peak traced memory of chain + 9 uniform levels, the map read lazily from Zarr."""
+    import tempfile
+    import tracemalloc
+
+    import zarr
+
+    grid = Grid(tuple(a.__class__(**{**a.__dict__, "n": n}) for a in slip.AXES))
+    with tempfile.TemporaryDirectory() as tmp:
+        g = zarr.open_group(f"{tmp}/map.zarr", mode="w")
+        rows = max(1, 2_000_000 // n)
+        out = g.create_array("outcome", shape=(n, n), chunks=(rows, n), dtype="int8")
+        nxt = g.create_array("next_state", shape=(n, n, 1), chunks=(rows, n, 1),
+                             dtype="float64")
+        t0 = time.perf_counter()
+        for i in range(0, n, rows):
+            sl = (slice(i, min(i + rows, n)), slice(None))
+            ns, oc = slip.step(slip.Params(), grid.points(sl))
+            out[sl] = oc.reshape(-1, n)
+            nxt[sl] = ns.reshape(-1, n, 1)
+        print(f"slip {n}x{n}: map simulated in {time.perf_counter() - t0:.0f} s (not timed "
+              "below)")
+        s = grid.axes[0].si_values()
+        spacing = grid.axes[1].spacing
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        chain = markov.grid_chain(g["outcome"], g["next_state"], [s])
+        t_chain = time.perf_counter() - t0
+        for eta in ETAS:
+            mfpt.expected_steps(chain, markov.uniform_kernel(half_widths((eta,), (spacing,))))
+        total = time.perf_counter() - t0
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        size = chain.L.data.nbytes + chain.L.indices.nbytes + chain.L.indptr.nbytes
+        print(f"slip {n}x{n} uniform: chain {t_chain:.1f} s, chain + 9 levels {total:.1f} s; "
+              f"peak traced memory {peak / 2**30:.2f} GiB (L: {chain.L.nnz:,} entries, "
+              f"{size / 2**20:.0f} MiB)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=int, default=800)
-    n = parser.parse_args().grid
+    parser.add_argument("--memory", action="store_true")
+    args = parser.parse_args()
+    n = args.grid
+    if args.memory:
+        memory(n)
+        return
     for module in (slip, nslip):
         grid = Grid(tuple(a.__class__(**{**a.__dict__, "n": n}) for a in module.AXES))
         ns, oc = module.step(module.Params(), grid.points((slice(None), slice(None))))

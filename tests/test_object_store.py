@@ -296,6 +296,7 @@ def test_unusable_s3_root_fails_fast_naming_store_root(s3, tmp_path, case):
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # a long fault scenario (about a minute): under -m soak
 def test_s3_damage_is_named_by_verify_and_recomputed(s3, tmp_path):
     """On an object store too: a deleted chunk (all-fill-value or not), a store that lacks an
     array it lists, a truncated root zarr.json and a truncated cached figure are damage,

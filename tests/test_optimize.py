@@ -134,6 +134,7 @@ def test_checkpoint_key_ignores_max_iter_and_the_start_value(make_cfg):
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # a long fault scenario (about a minute): under -m soak
 def test_killed_optimization_resumes_to_the_uninterrupted_result(tmp_path):
     """SIGKILL a real optimization after its second checkpoint, resume it: the swarm's course
     and result equal an uninterrupted run's exactly."""
