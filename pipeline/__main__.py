@@ -214,10 +214,12 @@ STAGE_CHAIN = (
     "  -> viable sets Q_V, S_V\n"
     "  -> robust sets Q_R, S_R per mode (invariant, one_step) and noise level, the margin K(s)"
     " and the noise threshold\n"
+    "  -> expected steps before a fall under random noise (stochastic.enabled=true) and"
+    " stages of your own (stages.<label>)\n"
     "  -> bifurcation diagram (one state axis) / operating point (the monoped)\n"
-    "  -> stages of your own (stages.<label>) -> figures -> report.json, report.md\n"
-    "Experiments add: compare (+experiment=paper, monoped_paper), sweep (energies),"
-    " resolution, switches, optimize (PSO).")
+    "  -> figures -> report.json, report.md\n"
+    "Experiments add: compare (+experiment=paper, monoped_paper, stochastic), sweep"
+    " (energies), resolution, switches, optimize (PSO).")
 
 
 def help_text() -> str:
