@@ -180,6 +180,18 @@ class Results:
         """Expected steps before a fall per noise level (``stochastic.enabled=true``)."""
         return self._store("stochastic")
 
+    def chain(self) -> Any:
+        """The grid's Markov chain (:class:`pipeline.stages.markov.GridChain`) as the
+        stochastic stage stored it (``stochastic.enabled=true``)."""
+        from pipeline import cache
+        from pipeline.stages import markov
+
+        g = cache.open_group(self.report["stores"]["stochastic"])
+        shapes = g.attrs["chain"]
+        parts = [g[f"{markov.CHAIN_GROUP}/{n}"][...] if f"{markov.CHAIN_GROUP}/{n}" in g
+                 else np.zeros(0) for n in ("data", "indices", "indptr")]
+        return markov.chain_from_csr(shapes["state_shape"], shapes["action_shape"], *parts)
+
     def expected_steps(self, policy: Any, level: float | Sequence[float],
                        noise: str = "uniform") -> xr.DataArray:
         """E[steps before a fall] from every state node under ``policy`` and one noise

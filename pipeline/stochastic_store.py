@@ -55,14 +55,18 @@ class StochasticResult:
     q_m: np.ndarray | None  #: Q_M over the grid (None when read back: it stays in the store)
     s_m_robust: np.ndarray  #: (robust levels, states): the share of actions in Q_R
     robust_levels: tuple[str, ...]  #: "mode eta" of each row of s_m_robust
+    chain: markov.GridChain | None = None  #: the grid's chain (None when read back)
+    #: per level, of the most robust policy where it falls surely: (lambda, E_q[T]) or None
+    metastable: tuple[tuple[float, float] | None, ...] = ()
 
 
 class StochasticStage:
     """V(s) = max over policies of E[steps before a fall], at each noise level."""
 
     name: ClassVar[str] = "stochastic"
-    #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth
-    version: ClassVar[str] = "3"
+    #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth; 4: the chain,
+    #: the metastable check
+    version: ClassVar[str] = "4"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -123,14 +127,22 @@ class StochasticStage:
             cache.open_group(level.ref.url)["Q_R"][...], n_state) for _, level in robust]
             ) if robust else np.zeros((0, *s_m.shape))
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
-        results, limit_cycle = [], []
+        results, limit_cycle, meta = [], [], []
         for n in self.nodes:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
+            best = results[-1]
+            finite = ~best.reaches_safe  # R: every policy falls surely (closed: no step
+            # leads into A or N), so the check runs on R alone
+            meta.append(mfpt.metastable(chain, kernel, np.where(finite, best.policy, -1),
+                                        np.where(finite, best.value, np.inf))
+                        if (finite & (best.value > 0)).any() and not best.capped[finite].any()
+                        else None)
             limit_cycle.append(np.minimum(mfpt.policy_mfpt(chain, kernel, naive),
                                           self.horizon))
         return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle),
-                                np.asarray(s_m, float), depth, q_m, s_m_robust, names)
+                                np.asarray(s_m, float), depth, q_m, s_m_robust, names, chain,
+                                tuple(meta))
 
     def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
         grid = self.inputs.grid
@@ -153,12 +165,25 @@ class StochasticStage:
                          "robust_levels)", "units": "1"})
         arrays["level"] = ArraySpec(["level"], (len(r.levels),), "int64", attrs={
             "long_name": "noise level (index into the attribute levels)", "units": "1"})
+        # the chain's L as CSR arrays, in a subgroup (xarray shows the results only):
+        # markov.read_chain rebuilds it
+        L = r.chain.L
+        for name, values in (("data", L.data), ("indices", L.indices),
+                             ("indptr", L.indptr)):
+            arrays[f"{markov.CHAIN_GROUP}/{name}"] = ArraySpec(
+                [f"chain_{name}"], values.shape, values.dtype,
+                chunks=(min(len(values), 1 << 22),) if len(values) else None,
+                attrs={"long_name": f"CSR {name} of L (pairs x states)", "units": "1"})
         attrs = {"upstream": {"transition": self.inputs.transition.url}, "noise": self.noise,
+                 "chain": {"state_shape": list(r.chain.state_shape),
+                           "action_shape": list(r.chain.action_shape)},
                  "levels": [list(v) for v in r.levels], "nodes": [list(n) for n in r.nodes],
                  "horizon": self.horizon,
                  "iterations": [x.iterations for x in r.results],
                  "residual": [x.residual for x in r.results],
-                 "robust_levels": list(r.robust_levels), "config": self.inputs.config}
+                 "robust_levels": list(r.robust_levels),
+                 "metastable": [list(m) if m else None for m in r.metastable],
+                 "config": self.inputs.config}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: StochasticResult) -> None:
@@ -174,6 +199,10 @@ class StochasticStage:
                             ("policy", "policy")):
             group[name][...] = np.stack([getattr(x, field) for x in r.results])
         group["limit_cycle_steps"][...] = np.stack(r.limit_cycle)
+        for name in ("data", "indices", "indptr"):
+            values = getattr(r.chain.L, name)
+            if len(values):
+                group[f"{markov.CHAIN_GROUP}/{name}"][...] = values
 
     def read(self, ref: StoreRef) -> StochasticResult:
         g = cache.open_group(ref.url)
@@ -188,14 +217,15 @@ class StochasticStage:
                                 tuple(tuple(n) for n in a["nodes"]), results,
                                 tuple(arrays["limit_cycle_steps"]), g["S_M"][...],
                                 g["capture_depth"][...], None, g["S_M_robust"][...],
-                                tuple(a["robust_levels"]))
+                                tuple(a["robust_levels"]), None,
+                                tuple(tuple(m) if m else None for m in a["metastable"]))
 
     def summary(self, r: StochasticResult) -> dict[str, Any]:
         """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
         s_v = np.asarray(self.inputs.viable.s_v, bool)
         rows = []
-        for level, nodes, x, naive in zip(r.levels, r.nodes, r.results, r.limit_cycle,
-                                          strict=True):
+        for level, nodes, x, naive, meta in zip(r.levels, r.nodes, r.results,
+                                                r.limit_cycle, r.metastable, strict=True):
             on = x.value[s_v]
             finite = on[~x.reaches_safe[s_v]]
             lc = naive[s_v]
@@ -207,6 +237,9 @@ class StochasticStage:
                          "best_finite": float(finite.max()) if finite.size else None,
                          "limit_cycle_best": float(lc.max()) if lc.size else 0.0,
                          "limit_cycle_median": float(np.median(lc)) if lc.size else 0.0,
+                         "metastable": None if meta is None else {
+                             "lambda": meta[0], "mean_from_qsd": meta[1],
+                             "geometric": meta[0] / (1 - meta[0])},
                          "capped": int(x.capped.sum()), "iterations": x.iterations,
                          "residual": x.residual})
         depth = r.capture_depth[~s_v]

@@ -146,6 +146,11 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     naive, best_v = ds.limit_cycle_steps.values, ds.expected_steps.values
     assert np.all(naive <= best_v * (1 + 1e-9))
     assert (naive < 0.5 * best_v).any()  # and loses much somewhere
+    # the metastable check: started in the quasi-stationary distribution, T is geometric
+    checked = [r["metastable"] for r in rows if r["metastable"]]
+    assert checked
+    for m in checked:
+        assert m["mean_from_qsd"] == pytest.approx(m["geometric"], rel=1e-6)
     # noise beyond the threshold: nothing is safe, values finite and falling with the noise
     best = [r["best"] for r in rows]
     assert rows[-1]["reaches_safe"] == 0 and best[-1] < best[-2] <= 10_000
@@ -217,6 +222,14 @@ def test_the_api_gives_a_policys_expected_steps_from_an_array_or_a_callable(tmp_
                                                 "robust.eta_deg=[7.5]", "progress=false"],
                     store_root=str(tmp_path / "cache"), out_dir=tmp_path / "run")
     st = r.stochastic
+    assert "markov" not in st.variables  # the stored chain stays out of the Dataset
+    stored = r.chain()
+    s = np.linspace(0, 1, 40)
+    pts = np.stack([m.ravel() for m in np.meshgrid(s, np.linspace(-10, 70, 40) * DEG,
+                                                   indexing="ij")], axis=1)
+    nxt, out = slip.step(slip.Params(), pts)
+    rebuilt = markov.grid_chain(out.reshape(40, 40), nxt.reshape(40, 40, 1), [s])
+    assert abs(stored.L - rebuilt.L).max() < 1e-12 and stored.L.nnz == rebuilt.L.nnz
     best = r.expected_steps(st.policy[0].values, 7.5)
     np.testing.assert_allclose(np.minimum(best.values, 1e4), st.expected_steps[0].values,
                                rtol=1e-9)

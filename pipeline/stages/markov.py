@@ -155,6 +155,8 @@ class GridChain:
         return (np.diff(self.L.indptr) > 0).reshape(self.shape)
 
 
+CHAIN_GROUP = "markov"  #: the subgroup of a store that keeps a chain's L (CSR arrays)
+
 #: grid pairs per block when building the chain (bounds the temporaries to ~100 MB)
 BLOCK_PAIRS = 1 << 21
 
@@ -251,3 +253,12 @@ def reaching(chain: GridChain, kernel: NoiseKernel, target: np.ndarray) -> np.nd
         if np.array_equal(new, found):
             return found.reshape(chain.state_shape)
         found = new
+
+
+def chain_from_csr(state_shape: Sequence[int], action_shape: Sequence[int], data: np.ndarray,
+                   indices: np.ndarray, indptr: np.ndarray) -> GridChain:
+    """A chain from its stored L (CSR arrays)."""
+    n_pairs = int(np.prod(state_shape)) * int(np.prod(action_shape))
+    L = scipy.sparse.csr_matrix((data, indices, indptr),
+                                shape=(n_pairs, int(np.prod(state_shape))))
+    return GridChain(tuple(state_shape), tuple(action_shape), L)

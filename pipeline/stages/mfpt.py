@@ -232,14 +232,16 @@ def _falls_surely(p: scipy.sparse.csr_matrix, acting: np.ndarray, n: int) -> np.
 
 def metastable(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
                value: np.ndarray) -> tuple[float, float]:
-    """(lambda, E_q[T]) of a policy on the states it falls from surely: the largest
-    eigenvalue of P_pi there and the mean of ``value`` (its E[T]) under the
-    quasi-stationary distribution; E_q[T] = lambda / (1 - lambda) exactly."""
+    """(lambda, E_q[T]) of a policy on the states it falls from surely (``value`` finite; a
+    state without an action, policy -1, falls at once): the largest eigenvalue of P_pi
+    there and the mean of ``value`` (its E[T]) under the quasi-stationary distribution;
+    E_q[T] = lambda / (1 - lambda) exactly."""
     policy = np.asarray(policy).ravel()
     v = np.asarray(value).ravel()
-    states = np.flatnonzero((policy >= 0) & np.isfinite(v) & (v > 0))
+    states = np.flatnonzero(np.isfinite(v))
     p, _ = policy_matrix(chain, kernel, np.where(policy >= 0, policy, 0), states)
-    p = p[:, states]
+    acting = scipy.sparse.diags((policy[states] >= 0).astype(float))
+    p = (acting @ p[:, states]).tocsr()
     if len(states) <= 400:
         vals, vecs = np.linalg.eig(p.T.toarray())
     else:

@@ -328,10 +328,44 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
                          f"{rt.num(row.get('limit_cycle_median'), 4)} | {row['iterations']} |")
     agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
              else "they agree at every level computed in both")
+    ranked = _stochastic_ranking(reports)
+    if ranked:
+        lines += ["", ranked]
     lines += ["", f"Horizon {rt.num(horizon)} steps. For uniform noise the never-failing states "
               f"are S_R of the invariant mode for the same box (the chain's support is the "
               f"conservative lookup's): {agree}."]
     return lines
+
+
+def _stochastic_ranking(reports: dict[str, dict[str, Any]]) -> str:
+    """Whether the best expected steps rank the models as |Q_V| / |Q| does, level by level
+    (a tie at the horizon, or where both fall at once, ranks neither)."""
+    labelled = {k: r for k, r in reports.items()
+                if k and "stochastic" in (r.get("stage_results") or {})}
+    if len(labelled) < 2:
+        return ""
+    by_volume = sorted(labelled, key=lambda k: -labelled[k]["hypervolume"])
+    levels = labelled[by_volume[0]]["stage_results"]["stochastic"]["levels"]
+    same, other, tied = [], [], []
+    for i, row in enumerate(levels):
+        best = {k: r["stage_results"]["stochastic"]["levels"][i]["best"]
+                for k, r in labelled.items()}
+        ordered = [best[k] for k in by_volume]
+        name = ", ".join(f"{v:g}" for v in row["level"])
+        name = f"({name})" if len(row["level"]) > 1 else name
+        if len(set(ordered)) < len(ordered):
+            tied.append(name)
+        elif all(a > b for a, b in zip(ordered, ordered[1:], strict=False)):
+            same.append(name)
+        else:
+            other.append(name)
+    text = (f"Ranked by |Q_V| / |Q|: {' > '.join(by_volume)}. The best expected steps rank "
+            f"them the same way at {', '.join(same) or 'no level'}")
+    if other:
+        text += f", differently at {', '.join(other)}"
+    if tied:
+        text += f"; tied at {', '.join(tied)} (both at the horizon, or both falling at once)"
+    return text + "."
 
 
 def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction) -> str:
