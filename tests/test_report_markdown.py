@@ -173,8 +173,8 @@ def test_report_is_complete(variant):
     if "sweep" in rep:
         assert "## Energy sweep" in text
         for level in rep["sweep"]["levels"]:
-            assert f"| {level['energy_J']:g} | {level['S_V_count']} | {level['S_R_count']} |" \
-                in text
+            assert (f"| {level['energy_J']:g} | {level['S_N_count']} | {level['S_V_count']} | "
+                    f"{level['S_R_count']} |") in text
     if name == "paper":
         for label, r in rep["reports"].items():
             th = r["threshold_deg"]["invariant"]["last_nonempty"]
