@@ -65,8 +65,8 @@ class StochasticStage:
 
     name: ClassVar[str] = "stochastic"
     #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth; 4: the chain,
-    #: the metastable check
-    version: ClassVar[str] = "4"
+    #: the metastable check; 5: a policy on A | N that never falls or reaches N
+    version: ClassVar[str] = "5"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -181,6 +181,7 @@ class StochasticStage:
                  "horizon": self.horizon,
                  "iterations": [x.iterations for x in r.results],
                  "residual": [x.residual for x in r.results],
+                 "converged": [x.converged for x in r.results],
                  "robust_levels": list(r.robust_levels),
                  "metastable": [list(m) if m else None for m in r.metastable],
                  "config": self.inputs.config}
@@ -211,7 +212,8 @@ class StochasticStage:
         results = tuple(mfpt.ExpectedSteps(arrays["expected_steps"][i], arrays["capped"][i],
                                            arrays["never_fails"][i], arrays["reaches_safe"][i],
                                            arrays["policy"][i], float(a["horizon"]),
-                                           int(a["iterations"][i]), float(a["residual"][i]))
+                                           int(a["iterations"][i]), float(a["residual"][i]),
+                                           bool(a["converged"][i]))
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
                                 tuple(tuple(n) for n in a["nodes"]), results,
@@ -241,6 +243,7 @@ class StochasticStage:
                              "lambda": meta[0], "mean_from_qsd": meta[1],
                              "geometric": meta[0] / (1 - meta[0])},
                          "capped": int(x.capped.sum()), "iterations": x.iterations,
+                         "converged": x.converged,
                          "residual": x.residual})
         depth = r.capture_depth[~s_v]
         return {"horizon": self.horizon, "levels": rows,

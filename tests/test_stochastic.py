@@ -101,8 +101,13 @@ def test_states_that_never_fall_are_the_invariant_robust_set(slip_map, half_widt
     np.testing.assert_array_equal(best.never_fails, s_r)
     assert np.all(best.value[s_r] == chain.n_states) and np.all(best.capped[s_r])
     assert np.all(best.reaches_safe >= best.never_fails)
+    # the policy given for A | N keeps the promise: its own expected steps are infinite there
+    # (in N it never falls; in A it reaches N with a probability > 0)
+    own = mfpt.policy_mfpt(chain, markov.uniform_kernel([half_width]), best.policy)
+    assert np.all(np.isinf(own[best.reaches_safe]))
     finite = ~best.reaches_safe
-    assert np.all(best.value[finite] < np.inf)
+    np.testing.assert_allclose(np.minimum(own[finite], best.horizon), best.value[finite],
+                               rtol=1e-9)
 
 
 def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_sets(

@@ -244,14 +244,24 @@ def reaching(chain: GridChain, kernel: NoiseKernel, target: np.ndarray) -> np.nd
     """The states from which some policy reaches ``target`` with a probability > 0
     (``target`` included): the least fixed point of adding every state with an action of
     which some noisy outcome has a corner with a share in the set."""
+    return np.isfinite(reach_order(chain, kernel, target))
+
+
+def reach_order(chain: GridChain, kernel: NoiseKernel, target: np.ndarray) -> np.ndarray:
+    """The round in which :func:`reaching` adds each state (0: ``target``; inf: never): a
+    state of round j has an action with a noisy outcome in a state of an earlier round."""
     n = chain.n_states
     found = np.asarray(target, bool).ravel().copy()
+    order = np.where(found, 0.0, np.inf)
+    j = 0
     while True:
+        j += 1
         hits = (chain.L @ found.astype(float)) > 0
         new = found | reach(hits.reshape(chain.shape), kernel,
                             chain.n_state_axes).reshape(n, -1).any(axis=1)
         if np.array_equal(new, found):
-            return found.reshape(chain.state_shape)
+            return order.reshape(chain.state_shape)
+        order[new & ~found] = j
         found = new
 
 

@@ -35,7 +35,15 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from pipeline.stages.markov import GridChain, NoiseKernel, never_failing, noisy, reaching
+from pipeline.stages.markov import (
+    GridChain,
+    NoiseKernel,
+    lands_in,
+    never_failing,
+    noisy,
+    reach_order,
+    support,
+)
 
 HORIZON = 10_000  #: the cap of reported values [steps]
 MAX_ITERATIONS = 200  #: of policy iteration (it stops when no action changes)
@@ -53,6 +61,7 @@ class ExpectedSteps:
     horizon: float
     iterations: int  #: of policy iteration
     residual: float  #: max |V - max_a Q(V)| / max(V, 1) on R (the Bellman equation's error)
+    converged: bool = True  #: False: MAX_ITERATIONS reached (the values are the policy's)
 
 
 def _pair_index(chain: GridChain, states: np.ndarray, action: np.ndarray,
@@ -98,8 +107,6 @@ def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
               states: np.ndarray) -> np.ndarray:
     """E[T] on ``states`` (closed under the policy, falling with probability 1)."""
     p, r = policy_matrix(chain, kernel, policy, states)
-    local = np.full(chain.n_states, -1)
-    local[states] = np.arange(len(states))
     p = p[:, states] if len(states) < chain.n_states else p
     a = scipy.sparse.identity(len(states), format="csc") - p.tocsc()
     return np.atleast_1d(scipy.sparse.linalg.spsolve(a, r))
@@ -115,7 +122,8 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
                    ) -> ExpectedSteps:
     """V(s) = max over policies of E[steps before a fall], and a maximising policy."""
     safe = never_failing(chain, kernel)
-    inf = reaching(chain, kernel, safe).ravel()
+    order = reach_order(chain, kernel, safe).ravel()
+    inf = np.isfinite(order)
     rest = np.flatnonzero(~inf)
     n = chain.n_states
     value = np.zeros(n)
@@ -124,6 +132,7 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
     policy = np.argmax(q, axis=1)
     iterations = 0
     residual = 0.0
+    converged = True
     if len(rest):
         known = np.where(inf, 0.0, value)  # R never steps into A or N: their value unused
         for iterations in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported)
@@ -135,25 +144,41 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
             better = best > current + 1e-12 * np.maximum(best, 1.0)
             if not better.any():
                 break
+            if iterations == MAX_ITERATIONS:  # the cap: the values are this policy's
+                converged = False
+                break
             policy[rest[better]] = np.argmax(q[better], axis=1)
         value[rest] = known[rest]
         residual = float(np.max(np.abs(best - known[rest]) / np.maximum(known[rest], 1.0)))
-    policy = np.where(inf, _safe_policy(chain, kernel, safe, inf), policy)
+    policy = np.where(inf, _safe_policy(chain, kernel, safe, order), policy)
     policy[~inf & (value == 0)] = -1  # every action falls at once: no policy to speak of
     capped = value >= horizon
     return ExpectedSteps(np.minimum(value, horizon).reshape(chain.state_shape),
                          capped.reshape(chain.state_shape), safe,
                          inf.reshape(chain.state_shape), policy.reshape(chain.state_shape),
-                         float(horizon), iterations, residual)
+                         float(horizon), iterations, residual, converged)
 
 
 def _safe_policy(chain: GridChain, kernel: NoiseKernel, safe: np.ndarray,
-                 inf: np.ndarray) -> np.ndarray:
-    """An action per state of A | N: in N one whose every noisy outcome stays in N (the
-    most-certain: the greatest probability of staying, then the lowest index), in A one
-    with the greatest one-step probability into A | N."""
-    q = _q_values(chain, kernel, np.where(inf, 1.0, 0.0))  # P(not fall) + P(into A | N)
-    return np.argmax(q, axis=1)
+                 order: np.ndarray) -> np.ndarray:
+    """An action per state of A | N under which it never falls, or reaches N, with a
+    probability > 0 (so its expected steps are infinite too): in N an action whose every
+    noisy outcome lands in N (the lowest such index), in A (found in round j of
+    :func:`reach_order`) the action with the greatest probability of stepping into a state
+    of an earlier round."""
+    n = chain.n_states
+    stays = support(lands_in(chain, safe), kernel, chain.n_state_axes).reshape(n, -1)
+    policy = np.argmax(stays, axis=1)
+    ahead = np.flatnonzero(np.isfinite(order) & (order > 0))
+    if len(ahead):
+        # P(a step into a state of an earlier round) for every pair, then per state
+        for j in np.unique(order[ahead]):
+            here = ahead[order[ahead] == j]
+            earlier = (order < j).astype(float)
+            q = noisy(chain.ok() * chain.expected(earlier), kernel,
+                      chain.n_state_axes).reshape(n, -1)
+            policy[here] = np.argmax(q[here], axis=1)
+    return policy
 
 
 def limit_cycle_policy(chain: GridChain, next_state: np.ndarray,
