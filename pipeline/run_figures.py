@@ -197,7 +197,7 @@ def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str],
             state = r.grid.state_axes
             threshold = (r.report.get("threshold_deg") or {}).get("invariant") or {}
             panels.append(stochastic_figures.StochasticPanel(
-                r.label, [row["level"][0] for row in summary["levels"]],
+                r.label, [row.get("applied", row["level"])[0] for row in summary["levels"]],
                 cache.open_group(r.report["stores"]["stochastic"])["expected_steps"][...],
                 state[0].values() if len(state) == 1 else None, np.asarray(r.viable.s_v),
                 summary["horizon"], threshold.get("last_nonempty") if noise == "uniform"

@@ -95,8 +95,11 @@ class StochasticStage:
 
     @staticmethod
     def _level(value: Any, n_actions: int) -> tuple[float, ...]:
+        if not isinstance(value, list | tuple) and n_actions > 1:
+            raise ConfigError(f"stochastic.levels: {value} is one number for {n_actions} "
+                              f"action axes; give a list per level, e.g. [[5, 0.1]]")
         values = tuple(float(v) for v in (value if isinstance(value, list | tuple) else
-                                          [value] * n_actions))
+                                          [value]))
         if len(values) != n_actions or not all(math.isfinite(v) and v >= 0 for v in values):
             raise ConfigError(f"stochastic.levels: {value} is not one value >= 0 per "
                               f"action axis ({n_actions})")
@@ -231,7 +234,9 @@ class StochasticStage:
             on = x.value[s_v]
             finite = on[~x.reaches_safe[s_v]]
             lc = naive[s_v]
+            spacing = [a.spacing for a in self.inputs.grid.action_axes]
             rows.append({"noise": self.noise, "level": list(level), "nodes": list(nodes),
+                         "applied": [n * d for n, d in zip(nodes, spacing, strict=True)],
                          "never_fails": int(x.never_fails.sum()),
                          "reaches_safe": int(x.reaches_safe.sum()),
                          "best": float(on.max()) if on.size else 0.0,

@@ -23,8 +23,10 @@ be in a set (worst case); interpolation gives each corner its share (an expectat
 have the same support, so a state is certain never to fall under the chain exactly when it is
 in S_R of the ``invariant`` mode for the same box (:func:`never_failing`). Interpolation
 assumes the quantity is linear in s' inside a cell: a value that is concave there (as the
-expected steps near the edge of a set are) is over-estimated by up to the curvature times
-the cell width squared / 8, a bias that shrinks with the spacing squared.
+expected steps near the edge of a set are) is under-estimated (the chord lies below it) by
+up to the curvature times the cell width squared / 8, a bias that shrinks with the spacing
+squared. A Gaussian with sigma below a quarter of a node keeps no neighbour within 4 sigma:
+it is no noise on that axis.
 """
 
 from __future__ import annotations

@@ -301,12 +301,16 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     lines = ["", "## Stochastic robustness (beyond the paper; docs/method.md, 'Stochastic "
              "robustness')", "", "Expected steps before a fall under random action noise, "
              "maximised over policies (fig_stochastic.png); values at or beyond the horizon are "
-             "shown as the horizon. N: the states that never fall. The limit-cycle policy takes "
+             "shown as the horizon (capped: the states where that happens; their expectation "
+             "is infinite when they are in N or reach it, else merely large). N: the states "
+             "that never fall. The noise applied is a whole number of action nodes (uniform). "
+             "The limit-cycle policy takes "
              "at each state the action whose nominal step returns closest to it (it ignores "
              "the noise).", "",
-             head + "| noise | level | N | S_R (invariant, same level) | reach N | best over "
-             "S_V | median over S_V | limit-cycle policy: best, median | policy iterations |",
-             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             head + "| noise | level applied (asked) | N | S_R (invariant, same level) | "
+             "reach N | capped | best over S_V | median over S_V | limit-cycle policy: best, "
+             "median | policy iterations |",
+             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for label, rep in reports.items():
         st = (rep.get("stage_results") or {}).get("stochastic")
         if not st:
@@ -320,9 +324,13 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
             first = f"| {label} " if label else ""
             if same is not None and same != row["never_fails"]:
                 differ.append(f"{label or 'this model'} at {level[0]:g}")
-            lines.append(f"{first}| {row['noise']} | {', '.join(f'{v:g}' for v in level)} | "
+            asked = ", ".join(f"{v:g}" for v in level)
+            applied = ", ".join(rt.num(v, 4) for v in row.get("applied", level))
+            shown = asked if applied == asked else f"{applied} ({asked})"
+            lines.append(f"{first}| {row['noise']} | {shown} | "
                          f"{row['never_fails']} | {'-' if same is None else same} | "
-                         f"{row['reaches_safe']} | {rt.num(row['best'], 4)} | "
+                         f"{row['reaches_safe']} | {row['capped']} | "
+                         f"{rt.num(row['best'], 4)} | "
                          f"{rt.num(row['median_over_S_V'], 4)} | "
                          f"{rt.num(row.get('limit_cycle_best'), 4)}, "
                          f"{rt.num(row.get('limit_cycle_median'), 4)} | {row['iterations']} |")

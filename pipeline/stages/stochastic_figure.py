@@ -63,7 +63,7 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
                                strict=True):
             ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
                     label=f"{level:g} {unit}")
-        ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")
+        ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")  # at or beyond the horizon
         ax.set_yscale("log")
         ax.set_ylim(0.5, top * 2)
         ax.set_xlabel(r"apex height $s$")
@@ -88,10 +88,13 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
                               label="invariant threshold (worst case)"))
     summary.axhline(top, color="0.3", lw=0.7, ls=":")
     handles.append(Line2D([], [], color="0.3", lw=0.7, ls=":",
-                          label=f"horizon {top:g} steps (never falls)"))
+                          label=f"horizon {top:g} steps (at or beyond it)"))
     summary.set_yscale("log")
     summary.set_ylim(0.5, top * 2)
-    summary.set_xlabel(f"noise {kind} [{unit}]")
+    if len({lv for p in panels for lv in p.levels}) == 1:  # one level: room around it
+        only = panels[0].levels[0]
+        summary.set_xlim(only - 1.0, only + 1.0)
+    summary.set_xlabel(f"noise {kind} applied [{unit}]")
     summary.set_ylabel("expected steps before a fall")
     summary.set_title(f"{noise} action noise")
     summary.legend(handles=handles, loc="lower left", frameon=True, framealpha=0.9)
