@@ -24,6 +24,7 @@ from pipeline.stages import kernel_figure as kernel_figures
 from pipeline.stages import pso_figure as pso_figures
 from pipeline.stages import stochastic_figure as stochastic_figures
 from pipeline.stages.grid import decimated, strides
+from pipeline.stages.robust import half_widths
 
 
 def model_figures(result: ModelResult, out: Path) -> Status:
@@ -120,20 +121,26 @@ def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], boo
                                       inputs, draw)
 
 
-def drawn_levels(results: list[ModelResult], mode: str) -> list[float]:
-    """The noise levels fig:robustNoiseLevels draws for ``mode``: ``figures.noise_levels``
-    if set, else every configured level at which some model's S_R is not empty, and the
-    first level at which all are (where the robust sets end): no row of empty panels."""
+def drawn_levels(results: list[ModelResult], mode: str) -> dict[str, list[float]]:
+    """The noise levels fig:robustNoiseLevels draws for ``mode``, per model:
+    ``figures.noise_levels`` if set (the same for every model), else the configured levels
+    at which that model's S_R is not empty and the first at which it is (where its robust
+    sets end): no model gets rows of empty panels."""
     spec = results[0].spec
     configured = [float(e) for e in spec.robust.eta_deg]
     chosen = [float(e) for e in spec.context.figures.noise_levels]
     if chosen:
-        return [e for e in configured if any(np.isclose(e, c) for c in chosen)]
-    sizes = {e: max(row["S_R"] for r in results for row in r.robust.rows
-                    if row["mode"] == mode and row.get("eta_deg") == e) for e in configured}
-    out = [e for e in configured if sizes[e] > 0]
-    empty = [e for e in sorted(configured) if sizes[e] == 0 and (not out or e > max(out))]
-    return sorted(out + empty[:1]) or configured[:1]
+        return {r.label: [e for e in configured if any(np.isclose(e, c) for c in chosen)]
+                for r in results}
+    out = {}
+    for r in results:
+        sizes = {row["eta_deg"]: row["S_R"] for row in r.robust.rows
+                 if row["mode"] == mode and "eta_deg" in row}
+        kept = [e for e in configured if sizes.get(e, 0) > 0]
+        empty = [e for e in sorted(configured)
+                 if sizes.get(e, 0) == 0 and (not kept or e > max(kept))]
+        out[r.label] = sorted(kept + empty[:1]) or configured[:1]
+    return out
 
 
 def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str], bool]]:
@@ -158,16 +165,17 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
         def draw(width: float, mode=mode, levels=levels, applied=applied):
             q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
                                                   steps))
-                             for eta in levels] for r in results}
+                             for eta in levels[r.label]] for r in results}
             q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
             return comparison_figures.robust_noise_levels_figure(
                 s_values, alpha_deg, q_v, q_r, mode, colors, applied, width=width)
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
-                                       if row["mode"] == mode and row.get("eta_deg") in levels]
+                                       if row["mode"] == mode
+                                       and row.get("eta_deg") in levels[r.label]]
                              for r in results},
                   "eta_deg": levels,  # the panel titles show eta itself
-                  "applied": [applied[e] for e in levels]}
+                  "applied": {k: [applied[e] for e in v] for k, v in levels.items()}}
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
     rows = {r.label: r.robust.rows for r in results}
@@ -245,6 +253,8 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
             np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
             spec.params.mass, sweep.speeds_mps, sweep.eta_deg, model=spec.model,
             mode=sweep.mode, color=spec.dynamics.color,
+            applied_deg=half_widths((sweep.eta_deg,), (spec.axes[1].spacing,))[0]
+            * spec.axes[1].spacing,
             s_n=np.array([r["S_N"] for r in rows]) if all("S_N" in r for r in rows) else None,
             width=width))
 

@@ -233,25 +233,25 @@ def test_noise_panels_are_titled_with_the_applied_noise():
 
 
 def test_drawn_levels_end_at_the_first_empty_one():
-    """Only the levels with a non-empty S_R in some model, and the first empty one: no rows
-    of empty panels (one_step SLIP used to draw 4 empty of 9, invariant 7 of 9)."""
+    """Per model, only the levels with a non-empty S_R and its first empty one: no rows of
+    empty panels (one_step SLIP drew 4 empty of 9 beside NSLIP, invariant 7 of 9)."""
     from types import SimpleNamespace
 
     from pipeline.run_figures import drawn_levels
 
-    def result(sizes):
+    def result(label, sizes):
         rows = [{"mode": "invariant", "eta_deg": e, "S_R": n} for e, n in sizes.items()]
-        return SimpleNamespace(robust=SimpleNamespace(rows=rows), spec=spec)
+        return SimpleNamespace(label=label, robust=SimpleNamespace(rows=rows), spec=spec)
 
     etas = [0.0, 2.5, 5.0, 7.5, 10.0, 12.5]
     spec = SimpleNamespace(robust=SimpleNamespace(eta_deg=etas),
                            context=SimpleNamespace(figures=SimpleNamespace(noise_levels=[])))
-    a = result(dict(zip(etas, [30, 20, 0, 0, 0, 0], strict=True)))
-    b = result(dict(zip(etas, [30, 25, 10, 0, 0, 0], strict=True)))
-    assert drawn_levels([a, b], "invariant") == [0.0, 2.5, 5.0, 7.5]
-    assert drawn_levels([a], "invariant") == [0.0, 2.5, 5.0]
+    a = result("slip", dict(zip(etas, [30, 20, 0, 0, 0, 0], strict=True)))
+    b = result("nslip", dict(zip(etas, [30, 25, 10, 0, 0, 0], strict=True)))
+    assert drawn_levels([a, b], "invariant") == {"slip": [0.0, 2.5, 5.0],
+                                                 "nslip": [0.0, 2.5, 5.0, 7.5]}
     spec.context.figures.noise_levels = [12.5, 0.0]
-    assert drawn_levels([a, b], "invariant") == [0.0, 12.5]  # as configured, in level order
+    assert drawn_levels([a, b], "invariant") == {"slip": [0.0, 12.5], "nslip": [0.0, 12.5]}
 
 
 def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():

@@ -70,7 +70,8 @@ def _setsize(width: float) -> Figure:
 def _stepdown(width: float) -> Figure:
     energies, s_r, s_v = sweep()
     return stepdown_figure(energies, S_NODES, s_r, s_v, 80.0, [3.2, 5.8, 10.8], 7.5,
-                           model="nslip", mode="one_step", s_n=s_v, width=width)
+                           model="nslip", mode="one_step", s_n=s_v, applied_deg=7.39,
+                           width=width)
 
 
 def _pso(width: float) -> Figure:

@@ -14,6 +14,7 @@ from pipeline.derived import Status, log_status
 from pipeline.run_figures import (
     bifurcation_figure,
     kernel_figure,
+    measure_figure,
     robust_figures,
     stochastic_figure,
     transition_figure,
@@ -53,6 +54,9 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
     robust_figures(results, out)
     if all("stochastic" in r.report.get("stage_results", {}) for r in results):
         stochastic_figure(results, out)
+        for r in results:  # each model's measures, in its own directory
+            (out / r.label).mkdir(parents=True, exist_ok=True)
+            measure_figure(r, out / r.label)
     log_status("comparison", Status.since(t0, "computed", "from the models' stores"))
     return ours
 

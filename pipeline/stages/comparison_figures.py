@@ -133,6 +133,7 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                                width: float = figure_style.TEXT_INCHES) -> Figure:
     """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns), each
     panel titled with the noise applied on the grid (``applied``: level -> applied noise).
+    Each model draws its own levels (e.g. up to its first empty one).
 
     At a printed ``width`` too narrow for every level in one row, each model's levels wrap
     into several rows (:func:`noise_level_columns`)."""
@@ -142,21 +143,19 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
     models = list(q_v)
     if not models or set(models) != set(q_r):
         raise ValueError(f"q_v and q_r must name the same models, got {list(q_v)}, {list(q_r)}")
-    etas = [float(e) for e, _ in q_r[models[0]]]
-    if not etas:
-        raise ValueError("no noise levels given")
+    counts = {m: len(q_r[m]) for m in models}
+    if not all(counts.values()):
+        raise ValueError(f"no noise levels given (levels per model: {counts})")
     for m in models:
         if np.shape(q_v[m]) != shape:
             raise ValueError(f"q_v[{m!r}] has shape {np.shape(q_v[m])}, grid is {shape}")
-        levels = [float(e) for e, _ in q_r[m]]
-        if len(levels) != len(etas) or not np.allclose(levels, etas):
-            raise ValueError(f"models have different noise levels: {etas} vs {levels} ({m})")
         for e, q in q_r[m]:
             if np.shape(q) != shape:
                 raise ValueError(f"q_r[{m!r}] at eta {e} has shape {np.shape(q)}, grid is {shape}")
 
-    n_cols = noise_level_columns(width, len(etas))
-    per_model = -(-len(etas) // n_cols)  # rows of panels per model
+    most = max(counts.values())  # each model draws its own levels (to its first empty one)
+    n_cols = noise_level_columns(width, most)
+    per_model = -(-most // n_cols)  # rows of panels per model
     n_rows = len(models) * per_model
     panel = min(width / n_cols, MAX_PANEL_INCHES)
     fig = Figure(figsize=(width, 0.95 + 0.92 * panel * n_rows), layout="constrained")
@@ -190,7 +189,7 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
             ax.set_xticks(ticks)  # none under the strip, where there is no alpha
             if col == 0:
                 ax.set_ylabel(rf"{model_name(m)}: $s$")
-        for k in range(len(etas), per_model * n_cols):  # unused cells of a wrapped last row
+        for k in range(counts[m], per_model * n_cols):  # unused cells of a wrapped last row
             axes[index * per_model + k // n_cols, k % n_cols].set_visible(False)
     for ax in axes[-1]:
         ax.set_xlabel(r"$\alpha$ [deg]")
@@ -283,7 +282,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
                     s_r: np.ndarray, s_v: np.ndarray, mass: float, speeds_mps: Sequence[float],
                     eta_deg: float, nominal_energy_J: float | None = 1860.0,
                     model: str = "model", mode: str | None = None, color: str | None = None,
-                    s_n: np.ndarray | None = None,
+                    s_n: np.ndarray | None = None, applied_deg: float | None = None,
                     width: float = figure_style.COLUMN_INCHES) -> Figure:
     """fig:stepdown: S_R (over S_V) against total energy, with forward-velocity isolines and
     (``s_n``) the edge of S_N, the states with any non-failing action: where S_V shrinks
@@ -308,7 +307,8 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     status = np.where(s_r, 1.0, np.where(s_v, 0.0, np.nan)).T  # (n_s, n_E): s vertical
     _draw_cells(ax, e_edges, s_edges, np.ma.masked_invalid(status),
                 ListedColormap([_light(color, 0.8), color]))
-    handles = [Patch(color=color, label=rf"$S_R$ ($\eta$ = ±{eta_deg:g}°)"),
+    noise = noise_title(eta_deg, applied_deg).replace("\n", " ")
+    handles = [Patch(color=color, label=rf"$S_R$ ({noise})"),
                Patch(color=_light(color, 0.8), label=r"$S_V$")]
     if s_n is not None:
         top = np.asarray(s_n, dtype=bool)[order]
@@ -320,8 +320,8 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
                               label=r"top of $S_N$ (some step does not fail)"))
     # the computed levels as ticks inside the top edge: nothing outside the axes to collide
     ax.set_xticks(energies, minor=True)
-    ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="in",
-                   length=3, width=0.5, color="0.25")
+    ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="out",
+                   length=2.5, width=0.5, color="0.25")
     x_lo, x_hi = e_edges[0], e_edges[-1]
     for v in speeds_mps:
         e_zero = mass * v**2 / 2.0  # s = 0 here; s grows towards 1 with E
@@ -338,8 +338,8 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
         ax.annotate(speed_label(v), (x_label, y_label), xytext=(-2, -2),
                     textcoords="offset points", ha="right", va="top",
                     fontsize=figure_style.MIN_FONT_PT,
-                    bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none",
-                          "alpha": 0.8})
+                    bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none"},
+                    zorder=5)
     handles.append(Line2D([], [], linestyle="--", color="black",
                           label=r"speed isolines $s = 1 - m v^2 / (2E)$"))
     handles.append(Line2D([], [], linestyle="none", marker="|", color="0.25",
@@ -354,7 +354,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     ax.set_xlabel(r"total energy $E$ [J]")
     ax.set_ylabel(r"normalized apex height $s$")
     which = f", {mode}" if mode else ""
-    ax.set_title(rf"{model_name(model)}: $S_R$ over energy, $\eta$ = ±{eta_deg:g}°{which}")
+    ax.set_title(rf"{model_name(model)}: $S_R$ over energy" + f"\n{noise}{which}")
     fig.legend(handles=handles, loc="outside lower center", ncols=2 if width > 5 else 1,
                frameon=False)
     return fig

@@ -339,6 +339,22 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     ranked = _stochastic_ranking(reports)
     if ranked:
         lines += ["", ranked]
+    for label, rep in reports.items():
+        st = (rep.get("stage_results") or {}).get("stochastic")
+        if not st:
+            continue
+        checks = [m for m in (row.get("metastable") for row in st["levels"]) if m]
+        worst = max((abs(m["mean_from_qsd"] / m["geometric"] - 1) for m in checks
+                     if m["geometric"] > 0), default=None)
+        lines += ["", f"{label + ': ' if label else ''}viability measure S_M (share of viable "
+                  f"actions) median over S_V {rt.frac(st.get('S_M_median_over_S_V', 0.0))}; "
+                  f"at most {rt.num(st.get('capture_depth_max_outside_S_V', 0.0))} non-failing "
+                  f"steps remain from a state outside S_V ({label + '/' if label else ''}"
+                  "fig_measure.png)"
+                  + (f"; metastable check at {len(checks)} levels: started in the "
+                     "quasi-stationary distribution, the expected steps equal "
+                     f"lambda / (1 - lambda) to {rt.num(worst, 2)} (relative)"
+                     if worst is not None else "") + "."]
     lines += ["", f"Horizon {rt.num(horizon)} steps. For uniform noise the never-failing states "
               f"are S_R of the invariant mode for the same box (the chain's support is the "
               f"conservative lookup's): {agree}."]
