@@ -39,15 +39,23 @@ def test_lazy_random_walk_has_the_closed_form_mfpt():
 
 
 def test_interpolated_successor_splits_its_probability_over_the_cell():
-    """s' = 2.25 between nodes 2 and 3: 0.75 to node 2, 0.25 to node 3; on a node: all."""
-    s = np.arange(5, dtype=float)
-    nxt = np.array([[[2.25]], [[3.0]], [[7.0]]])  # 3 states (rows) x 1 action
-    outcome = np.zeros((3, 1), np.int8)
-    chain = markov.grid_chain(outcome, nxt, [s[:3]] if False else [np.arange(3.0) * 1.5])
+    """Nodes 0, 1.5, 3: s' = 2.25 is halfway between nodes 1 and 2 (half to each), s' = 2.7
+    a fifth of the way from node 2 down (0.2 to node 1, 0.8 to node 2), s' = 3 + 1e-13 on
+    node 2 within the lookup's tolerance (all to it), s' = 7 off the grid (falls)."""
+    nodes = np.arange(3.0) * 1.5
+    nxt = np.array([[[2.25], [2.7]], [[3.0 + 1e-13], [7.0]], [[0.0], [1.5]]])  # 3 x 2
+    outcome = np.zeros((3, 2), np.int8)
+    chain = markov.grid_chain(outcome, nxt, [nodes])
     dense = chain.L.toarray()
-    np.testing.assert_allclose(dense[0], [0, 0.5, 0.5])  # 2.25 / 1.5 = 1.5: halfway 1..2
-    np.testing.assert_allclose(dense[1], [0, 0, 1.0])  # on node 2 (3.0)
-    assert dense[2].sum() == 0 and not chain.ok()[2, 0]  # off the grid: falls
+    np.testing.assert_allclose(dense[0], [0, 0.5, 0.5])
+    np.testing.assert_allclose(dense[1], [0, 0.2, 0.8])
+    np.testing.assert_array_equal(dense[2], [0, 0, 1.0])
+    assert dense[3].sum() == 0 and not chain.ok()[1, 1]  # off the grid: falls
+    np.testing.assert_array_equal(dense[4:], [[1.0, 0, 0], [0, 1.0, 0]])  # on nodes
+    # the support is the conservative lookup's corners
+    corners = successor_corners(nxt, [nodes]).reshape(-1, 2)
+    for row, c in zip(dense, corners, strict=True):
+        assert set(np.flatnonzero(row)) == ({int(i) for i in c} - {3} if c[0] < 3 else set())
 
 
 def test_optimal_policy_beats_every_other_and_solves_bellman():
