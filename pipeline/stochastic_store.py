@@ -12,17 +12,20 @@ number applies to a single action axis, a list gives one value per action axis.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import zarr
+from tqdm import tqdm
 
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.schema import ConfigError
 from pipeline.stages import markov, measure, mfpt
 from pipeline.stages.robust import half_widths
+from pipeline.transition_store import show_progress
 
 NOISES = ("uniform", "gaussian")
 ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",
@@ -131,7 +134,9 @@ class StochasticStage:
             ) if robust else np.zeros((0, *s_m.shape))
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
         results, limit_cycle, meta = [], [], []
-        for n in self.nodes:
+        bar = tqdm(self.nodes, desc="stochastic", unit="level", file=sys.stderr,
+                   disable=not show_progress(self.inputs.spec.context.progress))
+        for n in bar:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
             best = results[-1]

@@ -204,12 +204,14 @@ def test_an_experiment_runs_in_a_directory_of_its_own_name(tmp_path, experiment)
 
 
 def test_progress_bars_on_every_long_stage(tmp_path):
-    """progress=true: a bar for the transition map, the robust sets and the sweep (the
-    optimization's iterations have one too: pipeline.experiments.optimize)."""
+    """progress=true: a bar for the transition map, the robust sets, the sweep and the
+    stochastic levels (the optimization's iterations have one too:
+    pipeline.experiments.optimize)."""
     r = run_cli("model=nslip", "grid=12", "sweep.enabled=true", "sweep.energies_J=[1500,1860]",
                 "robust.eta_deg=[0,5]", "progress=true", "figures.dpi=20", "cluster.n_workers=1",
+                "stochastic.enabled=true", "stochastic.levels=[0,5]",
                 f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
                 cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
-    for bar in ("transition (", "robust sets:", "sweep:"):
+    for bar in ("transition (", "robust sets:", "sweep:", "stochastic:"):
         assert bar in r.stderr, (bar, r.stderr[-2000:])
