@@ -303,3 +303,47 @@ def test_noisy_sums_equal_a_direct_sum_for_narrow_and_wide_kernels(taps, kind):
                      for i in range(x.shape[0])])
     got = markov.noisy(x, markov.NoiseKernel((w,)), 1)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+def test_the_stochastic_figures_draw_their_data():
+    """fig:stochastic: one V(s) line per level with the values given (floored at 0.1 for the
+    log axis), the best over S_V per model against the levels, a threshold line per model;
+    fig:measure: the Q_M image, S_M lines; fig:stepdown_stochastic: the values as cells."""
+    from pipeline.stages.stochastic_figure import (
+        StochasticPanel,
+        best_over,
+        measure_figure,
+        stepdown_stochastic_figure,
+        stochastic_figure,
+    )
+
+    s = np.linspace(0, 1, 30)
+    levels = [0.0, 2.4, 4.8]
+    value = np.array([np.full(30, 1e4), 50 * s, 3 * s])
+    s_v = s > 0.2
+    panel = StochasticPanel("slip", levels, value, s, s_v, 1e4, 3.6, None)
+    fig = stochastic_figure([panel], "uniform")
+    curves = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in
+              {f"{e:g} deg" for e in levels}]
+    assert len(curves) == 3
+    for ln, v in zip(curves, value, strict=True):
+        np.testing.assert_allclose(ln.get_ydata(), np.maximum(v, 0.1))
+    summary = fig.axes[1]
+    best = [ln for ln in summary.get_lines() if len(ln.get_xdata()) == 3][0]
+    np.testing.assert_allclose(best.get_xdata(), levels)
+    np.testing.assert_allclose(best.get_ydata(), np.maximum(best_over(panel), 0.1))
+    np.testing.assert_allclose(best_over(panel), [1e4, 50 * s[s_v].max(), 3 * s[s_v].max()])
+    assert any(np.allclose(ln.get_xdata(), 3.6) for ln in summary.get_lines())  # threshold
+    q_m = np.outer(s, np.ones(20))
+    depth = np.where(s > 0.2, np.inf, 0.0)
+    fig = measure_figure("nslip", s, np.linspace(-10, 70, 20), q_m, s,
+                         [("invariant 2.5", s / 2)], depth)
+    image = fig.axes[0].get_images()[0].get_array()
+    np.testing.assert_allclose(np.ma.filled(image, 0.0), q_m)
+    drawn = {ln.get_label(): ln.get_ydata() for ln in fig.axes[1].get_lines()}
+    np.testing.assert_allclose(drawn["$Q_R$ invariant 2.5"], s / 2)
+    energies = [1000.0, 2000.0, 3000.0]
+    grid_v = np.array([2 + 100 * s, 3 + 10 * s, 1e4 * np.ones(30)])
+    fig = stepdown_stochastic_figure(energies, s, grid_v, 1e4, 7.5, "uniform", "nslip")
+    cells = fig.axes[0].collections[0].get_array()
+    np.testing.assert_allclose(np.ma.filled(cells, np.nan).reshape(30, 3), grid_v.T)
