@@ -374,8 +374,12 @@ def test_sigkill_at_random_moments_then_resume_is_bit_identical(tmp_path, refere
     assert not [name for name, before in seen.items() if final[name] != before]  # none redone
     report = json.loads((tmp_path / "final" / "report.json").read_text())
     _same_results(report, root, ref_report, ref_root)
+    # the same cached figures, each whole (its digest beside it matches)
     figures = sorted(p.name for p in (root / "figures").iterdir() if p.suffix == ".png")
-    assert figures == sorted(p.name for p in (ref_root / "figures").iterdir())
+    assert figures == sorted(p.name for p in (ref_root / "figures").iterdir()
+                             if p.suffix == ".png")
+    assert all(cache.read_checked(str(root / "figures" / name)) is not None
+               for name in figures)
 
 
 def _run_pair(root: Path, tmp_path: Path, tag: str, *extra: str) -> list[tuple[str, dict]]:
