@@ -160,6 +160,17 @@ def checked_transition(cfg: DictConfig) -> TransitionConfig:
         raise ConfigError(f"transition.tol: must be in [{MIN_TOL:g}, 1e-3) (got "
                           f"{transition.tol}; below {MIN_TOL:g} double precision gains nothing "
                           "and the adaptive integrator slows by orders of magnitude, then fails)")
+    k = transition.refine
+    if k and (k < 2 or k & (k - 1)):
+        raise ConfigError(f"transition.refine: must be 0 (dense) or a power of two >= 2 "
+                          f"(got {k})")
+    if not transition.refine_safety >= 1:
+        raise ConfigError(f"transition.refine_safety: must be >= 1 (got "
+                          f"{transition.refine_safety}; below 1 the bound is below the error "
+                          "measured)")
+    if not 0 < transition.refine_max_error <= 0.5:
+        raise ConfigError(f"transition.refine_max_error: must be in (0, 0.5] state spacings "
+                          f"(got {transition.refine_max_error})")
     return transition
 
 

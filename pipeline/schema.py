@@ -49,6 +49,12 @@ class ClusterConfig:
 class TransitionConfig:
     chunk_points: int = 16384  # target points per chunk (one Dask task each)
     tol: float = 1e-10  # integrator rtol = atol
+    # edge refinement (docs/method.md, 'Edge refinement'): 0 = dense (every point simulated);
+    # k (a power of two) = simulate the grid lines every k nodes, refine blocks at the sets'
+    # edges, fill the rest, certified to give the dense grid's sets
+    refine: int = 0
+    refine_safety: float = 2.0  # error bound = this x the largest error seen at a block's probes
+    refine_max_error: float = 0.25  # split a block whose bound exceeds this many state spacings
 
 
 @dataclass

@@ -30,6 +30,9 @@ from pipeline.derived import Status
 from pipeline.plan import RunSpec
 from pipeline.schema import ClusterConfig
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
+from pipeline.stages.refine import VERSION as REFINE_VERSION
+from pipeline.stages.refine import RefineSettings
+from pipeline.stages.robust import half_widths
 from pipeline.stages.transition import simulate_chunk
 
 if TYPE_CHECKING:
@@ -44,6 +47,7 @@ VERSION = "4"  # bump when the meaning or format of the stored map changes (2: c
 # array, the state_dim and <angle>_deg coordinates)
 
 PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
+PARTS = "_progress/parts"  #: a refined store's simulated points, one subgroup per task
 
 # each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
 FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
@@ -62,14 +66,47 @@ class TransitionJob:
     tol: float
     url: str
     chunk: tuple[int, ...]
+    refine: RefineSettings | None = None  #: None: dense (every point simulated)
+    boxes: tuple[tuple[int, ...], ...] = ()  #: noise boxes the refinement certifies besides
+    # the margins (several action axes: half-widths per axis)
+    diagnostics: tuple[str, ...] = ()  #: the model's per-point diagnostics
+
+
+def refine_settings(spec: RunSpec) -> RefineSettings | None:
+    """The edge refinement of ``spec``'s map (None: the dense map)."""
+    t = spec.transition
+    if not t.refine:
+        return None
+    return RefineSettings(t.refine, t.refine_safety, t.refine_max_error)
+
+
+def certified_boxes(spec: RunSpec) -> tuple[tuple[int, ...], ...]:
+    """The noise boxes (half-widths) a refined map is certified for beyond the margins,
+    which cover every box of equal half-widths on all action axes."""
+    spacing = tuple(a.spacing for a in spec.grid.action_axes)
+    widths = {half_widths(tuple(b), spacing) for b in spec.robust.boxes}
+    return tuple(sorted(w for w in widths if len(set(w)) > 1))
 
 
 def transition_content(spec: RunSpec) -> dict[str, Any]:
-    """Exactly what determines the transition map's content (the model's kernel version too)."""
-    return {"model": spec.model, "kernel_version": spec.dynamics.version, "params": spec.params,
-            "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
-                     for a in spec.axes],
-            "tol": spec.transition.tol}
+    """Exactly what determines the transition map's content (the model's kernel version too;
+    a refined map's settings and what it is certified for)."""
+    content = {"model": spec.model, "kernel_version": spec.dynamics.version,
+               "params": spec.params,
+               "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
+                        for a in spec.axes],
+               "tol": spec.transition.tol}
+    settings = refine_settings(spec)
+    if settings is not None:  # a dense map's key is unchanged
+        content["refine"] = {**dataclasses.asdict(settings), "version": REFINE_VERSION,
+                             "certified_boxes": [list(b) for b in certified_boxes(spec)]}
+    return content
+
+
+def make_job(spec: RunSpec, url: str, chunk: tuple[int, ...]) -> TransitionJob:
+    return TransitionJob(spec.model, spec.model_module, spec.params, spec.grid,
+                         spec.transition.tol, url, chunk, refine_settings(spec),
+                         certified_boxes(spec), tuple(spec.dynamics.diagnostics))
 
 
 def transition_ref(spec: RunSpec) -> StoreRef:
@@ -92,11 +129,16 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
 
 
 def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
-            replace: bool, outcome_names: Mapping[int, str], diagnostics: Mapping[str, str]
-            ) -> None:
+            replace: bool, outcome_names: Mapping[int, str], diagnostics: Mapping[str, str],
+            refined: bool = False) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
     arrays = _layout(grid, chunk, outcome_names, diagnostics)
+    if refined:
+        from pipeline.refined_store import refined_arrays
+
+        arrays.update({name: (a, None) for name, a in refined_arrays(
+            grid, chunk, labels.STATE_DIM, list(grid.names)).items()})
     cache.create_arrays(group, {name: a for name, (a, _) in arrays.items()})
     for name, (_, values) in arrays.items():
         if values is not None:
@@ -218,8 +260,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
     damaged = False
     if attrs.get("complete") and not spec.context.force:
         chunk = tuple(attrs["chunk"])
-        job = TransitionJob(spec.model, spec.model_module, spec.params, grid,
-                            spec.transition.tol, ref.url, chunk)
+        job = make_job(spec, ref.url, chunk)
         corrupt = corrupt_chunks(ref.url)
         if not corrupt:
             return TransitionPlan(ref, job, (), len(chunk_indices(grid.shape, chunk)),
@@ -261,7 +302,8 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
                     replace=target.url != ref.url or spec.context.force
                     or cache.occupied(ref.url),
                     outcome_names=spec.dynamics.outcome_names,
-                    diagnostics=spec.dynamics.diagnostics)
+                    diagnostics=spec.dynamics.diagnostics,
+                    refined=refine_settings(spec) is not None)
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)
             why = None
@@ -269,8 +311,7 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
     todo = tuple(i for i in chunk_indices(grid.shape, chunk) if not done[i])
     if why is None:
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
-    job = TransitionJob(spec.model, spec.model_module, spec.params, grid, spec.transition.tol,
-                        target.url, chunk)
+    job = make_job(spec, target.url, chunk)
     return TransitionPlan(ref, job, todo, int(done.size), why)
 
 
@@ -281,12 +322,15 @@ def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
     """Chunk indices (of the flags' grid) whose data fail their checksum or were lost
     (a missing chunk file, or an outcome chunk still holding the fill value -1), or ``ALL`` if
     coordinates, flags, metadata or a whole array are damaged."""
-    bad = cache.verify_group(url)
+    bad = [b for b in cache.verify_group(url) if not b[0].startswith(PARTS)]  # a damaged
+    # part of a refined store is redone when the map is refined again (read_parts)
     if any(index == () or name in ("<metadata>", PROGRESS) or not (
-            name in ("next_state", "outcome") or name.startswith("diag_"))
+            name in ("next_state", "outcome", "simulated", "fill_error")
+            or name.startswith("diag_"))
            for name, index, _ in bad):
         return ALL
-    out = {index[:-1] if name == "next_state" else index for name, index, _ in bad}
+    out = {index[:-1] if name in ("next_state", "fill_error") else index
+           for name, index, _ in bad}
     outcome = cache.open_group(url)["outcome"]
     for index in itertools.product(*(range(n) for n in outcome.cdata_shape)):
         if index not in out and np.any(outcome.blocks[index] == -1):  # a deleted chunk file
@@ -300,6 +344,8 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
     store complete as soon as all its chunks are in."""
     from distributed import as_completed
 
+    refined = [p for p in plans if p.job.refine is not None]
+    plans = [p for p in plans if p.job.refine is None]
     pending = {p.ref.url: len(p.todo) for p in plans}
     by_url = {p.ref.url: p for p in plans}
     futures, owner = [], {}
@@ -322,6 +368,13 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
         if pending[url] == 0:
             _finish(by_url[url])
     bar.close()
+    if refined:
+        from pipeline.refined_store import run_refined
+
+        for plan in tqdm(refined, unit="store", disable=not progress or len(refined) < 2,
+                         desc=f"{STAGE} (refined)", file=sys.stderr):
+            run_refined(plan, client)  # the driver refines; the points go to the workers
+            _finish(plan)
 
 
 def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfig,

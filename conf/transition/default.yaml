@@ -1,5 +1,8 @@
-# The transition map: chunk_points (points per chunk = per Dask task, 16384) and tol (the
-# integrator's rtol = atol, 1e-10). Defaults: pipeline/schema.py (TransitionConfig)
+# The transition map: chunk_points (points per chunk = per Dask task, 16384), tol (the
+# integrator's rtol = atol, 1e-10), and the edge refinement: refine (0 = dense; k = grid
+# lines every k nodes, refinement at the sets' edges, certified to give the dense grid's
+# sets; docs/method.md, 'Edge refinement'), refine_safety, refine_max_error.
+# Defaults: pipeline/schema.py (TransitionConfig)
 defaults:
   - transition_schema
   - _self_

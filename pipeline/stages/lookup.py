@@ -10,8 +10,7 @@ one gather (:func:`in_set`).
 
 from __future__ import annotations
 
-import itertools
-
+import numba
 import numpy as np
 
 NODE_TOLERANCE = 1e-12  #: relative tolerance for "exactly on a grid node"
@@ -25,32 +24,55 @@ def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) ->
     ``n_S`` (one past the last state), which :func:`in_set` reads as "not in the set".
     """
     d = len(state_values)
-    shape = tuple(len(v) for v in state_values)
-    n_states = int(np.prod(shape))
     lead = next_state.shape[:-1]
-    x = next_state.reshape(-1, d)
-    lower = np.empty((x.shape[0], d), dtype=np.int64)
-    upper = np.empty((x.shape[0], d), dtype=np.int64)
-    outside = np.zeros(x.shape[0], dtype=bool)
-    for k, v in enumerate(state_values):
-        spacing = v[1] - v[0]
-        u = (x[:, k] - v[0]) / spacing  # position in units of the spacing
-        with np.errstate(invalid="ignore"):
-            nearest = np.rint(u)
-            node = v[0] + nearest * spacing
-            # on a node: within 1e-12 of its value (of the spacing, for a node at 0)
-            on_node = np.abs(x[:, k] - node) <= NODE_TOLERANCE * np.maximum(np.abs(node), spacing)
-            lo = np.where(on_node, nearest, np.floor(u))
-            hi = np.where(on_node, nearest, lo + 1)
-            outside |= ~(lo >= 0) | ~(hi <= len(v) - 1)  # also catches NaN
-        lower[:, k] = np.where(outside, 0, lo)
-        upper[:, k] = np.where(outside, 0, hi)
+    x = np.ascontiguousarray(next_state, dtype=np.float64).reshape(-1, d)
+    first = np.array([v[0] for v in state_values], dtype=np.float64)
+    spacing = np.array([v[1] - v[0] for v in state_values], dtype=np.float64)
+    dims = np.array([len(v) for v in state_values], dtype=np.int64)
     corners = np.empty((x.shape[0], 2**d), dtype=np.int64)
-    for c, pick in enumerate(itertools.product((0, 1), repeat=d)):
-        idx = np.where(np.array(pick, dtype=bool), upper, lower)
-        corners[:, c] = np.ravel_multi_index(tuple(idx.T), shape)
-    corners[outside] = n_states
+    _corners(x, first, spacing, dims, NODE_TOLERANCE, corners)
     return corners.reshape(*lead, 2**d)
+
+
+@numba.njit(cache=True, nogil=True)
+def _corners(x: np.ndarray, first: np.ndarray, spacing: np.ndarray, dims: np.ndarray,
+             tol: float, out: np.ndarray) -> None:
+    """Per point: the corners of its cell, C order over the state axes (the last fastest);
+    a point within ``tol`` (relative) of a node needs that node only on that axis."""
+    n, d = x.shape
+    n_states = 1
+    for k in range(d):
+        n_states *= dims[k]
+    lower = np.empty(d, dtype=np.int64)
+    upper = np.empty(d, dtype=np.int64)
+    for i in range(n):
+        outside = False
+        for k in range(d):
+            u = (x[i, k] - first[k]) / spacing[k]  # position in units of the spacing
+            if not np.isfinite(u):
+                outside = True
+                break
+            nearest = np.rint(u)
+            node = first[k] + nearest * spacing[k]
+            # on a node: within tol of its value (of the spacing, for a node at 0)
+            if abs(x[i, k] - node) <= tol * max(abs(node), spacing[k]):
+                lo, hi = nearest, nearest
+            else:
+                lo = np.floor(u)
+                hi = lo + 1
+            if not (lo >= 0) or not (hi <= dims[k] - 1):
+                outside = True
+                break
+            lower[k], upper[k] = int(lo), int(hi)
+        for c in range(2**d):
+            if outside:
+                out[i, c] = n_states
+                continue
+            flat = 0
+            for k in range(d):
+                bit = (c >> (d - 1 - k)) & 1  # itertools.product order: the last axis fastest
+                flat = flat * dims[k] + (upper[k] if bit else lower[k])
+            out[i, c] = flat
 
 
 def in_set(corners: np.ndarray, state_set: np.ndarray) -> np.ndarray:

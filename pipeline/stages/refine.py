@@ -1,0 +1,433 @@
+"""Edge refinement of a transition map: simulate densely only where the sets' edges are
+(the paper's outlook, §VI: "active sampling close to the edge of the viable set").
+
+The dense map simulates P(s, a) at every grid point. The refined map simulates
+
+1. the lattice's skeleton: every grid line through nodes at multiples of ``k`` on all other
+   axes (the edges of every coarse block of k nodes per side), and each block's centre;
+2. recursively, every block whose skeleton and centre do not share one outcome, or whose
+   interpolation error bound exceeds ``max_error`` state spacings, split at its midpoints
+   (the children's new edges and centres simulated), down to blocks with no point left to
+   fill;
+3. the certification (:func:`refine_map`'s ``certify``): filled points whose successor could
+   lie in more than one cell of the state grid are simulated wherever that could change a
+   set, until none could.
+
+A filled point carries its block's outcome and, where that is ok, the interpolated successor
+(a Coons patch from the block's four simulated edges in 2-D, multilinear from its corners
+otherwise) with the error bound e_j = safety |P_j(c) - I_j(c)| + floor h_j per state axis j
+(c the block's simulated centre, h_j the state spacing).
+
+Exactness. Write lo(S)(p) / hi(S)(p) for the conservative lookup of S at p's successor
+taken at the worst / best point of its interval [x - e, x + e]. Where that interval crosses a
+grid node, the stored successor is snapped onto the node, so the lookup the set stages
+compute there *is* hi (it needs only the nodes that every possible cell shares). Every set
+of the pipeline is a greatest fixed point of a monotone operator of these lookups, so with
+hi it is the largest one, Q_hi >= Q_dense. If lo(S) = hi(S) at every filled point for the
+final sets S (the certificate), Q_hi is also a fixed point of the dense operator, hence
+Q_hi <= Q_dense: the sets are the dense grid's, bit for bit (docs/method.md, 'Edge
+refinement'). What is assumed: inside a block whose skeleton and centre share one outcome,
+every point has it (a feature of the outcome map found by no lattice line and no centre,
+e.g. an island smaller than a block, is missed), and the successor's interpolation error is
+within the bound measured at the centre.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+VERSION = "1"  #: bump when the refined map's content for the same settings changes
+NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as crossing it
+
+#: flat indices -> (next_state (m, n_state), outcome (m,)): the model at those grid points
+Simulate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """The refinement's parameters (``transition.refine*`` in the config)."""
+
+    k: int  #: coarse lattice spacing in nodes (a power of two >= 2)
+    safety: float = 2.0  #: error bound = safety x the error measured at a block's centre
+    max_error: float = 0.25  #: split a block whose bound exceeds this many state spacings
+    floor: float = 1e-3  #: the bound's floor, in state spacings (the integrator's noise)
+
+    def __post_init__(self) -> None:
+        if self.k < 2 or self.k & (self.k - 1):
+            raise ValueError(f"refine: k must be a power of two >= 2 (got {self.k})")
+
+
+@dataclass(frozen=True)
+class Ambiguity:
+    """Filled points whose successor interval crosses a grid node (one per state axis at
+    most): the nodes every possible cell shares, and all nodes of every possible cell."""
+
+    index: np.ndarray  #: (m,) flat grid indices
+    common: np.ndarray  #: (m, 2^d) flat state indices (n_S: outside the grid)
+    union: np.ndarray  #: (m, 3^d)
+
+
+#: (outcome, next_state, ambiguity, changed) -> (m,) bool: the ambiguous points the sets of
+#: this map need simulated; ``changed``: flat indices changed since the last call (None: all)
+Certify = Callable[[np.ndarray, np.ndarray, Ambiguity, np.ndarray | None], np.ndarray]
+
+
+@dataclass
+class RefinedMap:
+    next_state: np.ndarray  #: grid shape + (d,) (snapped where ambiguous)
+    outcome: np.ndarray  #: int8, grid shape
+    simulated: np.ndarray  #: bool, grid shape
+    fill_error: np.ndarray  #: float32, grid shape + (d,): e at filled ok points, else 0
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class _State:
+    """The driver's view of the map while it is refined."""
+
+    next_state: np.ndarray
+    outcome: np.ndarray
+    simulated: np.ndarray
+    simulate: Simulate
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def ensure(self, flat: np.ndarray, phase: str) -> None:
+        """Simulate the points of ``flat`` not simulated yet (``phase``: for the counts)."""
+        flat = np.unique(flat)
+        flat = flat[~self.simulated.ravel()[flat]]
+        self.counts[phase] = self.counts.get(phase, 0) + len(flat)
+        if not len(flat):
+            return
+        nxt, out = self.simulate(flat)
+        d = self.next_state.shape[-1]
+        self.next_state.reshape(-1, d)[flat] = nxt
+        self.outcome.ravel()[flat] = out
+        self.simulated.ravel()[flat] = True
+
+
+def lattice(n: int, k: int) -> np.ndarray:
+    """The coarse nodes of an axis of n nodes: every k-th, and the last."""
+    return np.unique(np.r_[np.arange(0, n, k), n - 1])
+
+
+def coarse_blocks(shape: tuple[int, ...], k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corner indices (B, D) of the boxes between consecutive lattice nodes."""
+    edges = [lattice(n, k) for n in shape]
+    lo = np.array(list(itertools.product(*(e[:-1] for e in edges))), dtype=np.int64)
+    hi = np.array(list(itertools.product(*(e[1:] for e in edges))), dtype=np.int64)
+    return lo.reshape(-1, len(shape)), hi.reshape(-1, len(shape))
+
+
+def lattice_skeleton(shape: tuple[int, ...], k: int) -> np.ndarray:
+    """Flat indices of every grid line through lattice nodes on all other axes."""
+    mask = np.zeros(shape, dtype=bool)
+    edges = [lattice(n, k) for n in shape]
+    for j in range(len(shape)):
+        mask[np.ix_(*(np.arange(n) if i == j else edges[i] for i, n in enumerate(shape)))] = True
+    return np.flatnonzero(mask)
+
+
+def _segments(shape: tuple[int, ...], start: np.ndarray, axis: int,
+              length: np.ndarray) -> np.ndarray:
+    """Flat indices of the segments start + t e_axis, t = 0 .. length - 1 (start: (B, D))."""
+    total = int(length.sum())
+    if total == 0:
+        return np.empty(0, dtype=np.int64)
+    owner = np.repeat(np.arange(len(start)), length)
+    t = np.arange(total) - np.repeat(np.cumsum(length) - length, length)
+    idx = start[owner].copy()
+    idx[:, axis] += t
+    return np.ravel_multi_index(tuple(idx.T), shape)
+
+
+def children(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The blocks' halves along every axis of at least 2 spacings (2^D' children each)."""
+    mid = (lo + hi) // 2
+    split = hi - lo >= 2
+    los, his = [], []
+    for pick in itertools.product((0, 1), repeat=lo.shape[1]):
+        p = np.array(pick, dtype=bool)
+        keep = np.all(split | ~p, axis=1)  # the upper half only along split axes
+        c_lo = np.where(p, mid, lo)
+        c_hi = np.where(p, hi, np.where(split, mid, hi))
+        los.append(c_lo[keep])
+        his.append(c_hi[keep])
+    return np.concatenate(los), np.concatenate(his)
+
+
+def uniform(outcome: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per block: its skeleton (every edge, all simulated) and its probes share one outcome."""
+    shape, D = outcome.shape, lo.shape[1]
+    code = outcome[tuple(lo.T)]
+    same = np.ones(len(lo), dtype=bool)
+    flat = outcome.ravel()
+    for j in range(D):
+        for pick in itertools.product((0, 1), repeat=D - 1):
+            start = lo.copy()
+            for i, p in zip([i for i in range(D) if i != j], pick, strict=True):
+                if p:
+                    start[:, i] = hi[:, i]
+            length = hi[:, j] - lo[:, j] + 1  # >= 2: blocks are never flat
+            values = flat[_segments(shape, start, j, length)]
+            first = np.cumsum(length) - length
+            same &= ((np.minimum.reduceat(values, first) == code)
+                     & (np.maximum.reduceat(values, first) == code))
+    at = probes(lo, hi)
+    return same & np.all(outcome[tuple(np.moveaxis(at, 2, 0))] == code[:, None], axis=1)
+
+
+def interpolate(values: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                offset: np.ndarray) -> np.ndarray:
+    """The successor at ``lo + offset`` (per point: its block (lo, hi)) from the block's
+    simulated values: a Coons patch from its four edges in 2-D, multilinear from its
+    corners otherwise. ``values``: grid shape + (d,); returns (m, d)."""
+    D = lo.shape[1]
+    size = np.maximum(hi - lo, 1)
+    u = offset / size  # local coordinates in [0, 1]
+    if D == 2:
+        x = lo + offset  # the point itself
+        i0, j0, i1, j1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+        xi, yj = x[:, 0], x[:, 1]
+        uu, vv = u[:, :1], u[:, 1:]
+        edges = ((1 - uu) * values[i0, yj] + uu * values[i1, yj]
+                 + (1 - vv) * values[xi, j0] + vv * values[xi, j1])
+        corners = ((1 - uu) * (1 - vv) * values[i0, j0] + uu * (1 - vv) * values[i1, j0]
+                   + (1 - uu) * vv * values[i0, j1] + uu * vv * values[i1, j1])
+        return edges - corners
+    out = np.zeros((len(lo), values.shape[-1]))
+    for pick in itertools.product((0, 1), repeat=D):
+        p = np.array(pick, dtype=bool)
+        w = np.prod(np.where(p, u, 1 - u), axis=1)
+        out += w[:, None] * values[tuple(np.where(p, hi, lo).T)]
+    return out
+
+
+def _own_points(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(block, offset): every point a block owns (half-open boxes, the grid's last node
+    included), as its block's row and its offset from lo (m, D)."""
+    last = np.array(shape) - 1
+    extent = hi - lo + (hi == last)  # points owned per axis
+    kinds, which = np.unique(extent, axis=0, return_inverse=True)
+    owners, offsets = [], []
+    for g, kind in enumerate(kinds):  # few shapes (halvings of k): one template each
+        blocks = np.flatnonzero(which.ravel() == g)
+        template = np.indices(kind).reshape(len(kind), -1).T
+        owners.append(np.repeat(blocks, len(template)))
+        offsets.append(np.tile(template, (len(blocks), 1)))
+    return np.concatenate(owners), np.concatenate(offsets)
+
+
+@dataclass
+class _Blocks:
+    lo: np.ndarray
+    hi: np.ndarray
+    error: np.ndarray  #: (B, d) bound of a final ok block; NaN for a failing one
+
+
+def probes(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Each block's probe points (B, 1 + 2^D, D): its centre and the points a quarter of the
+    way in from each corner; simulated, they test the outcome and the interpolation."""
+    size = hi - lo
+    picks = [size // 2] + [np.where(np.array(p, dtype=bool), (3 * size) // 4, size // 4)
+                           for p in itertools.product((0, 1), repeat=lo.shape[1])]
+    return lo[:, None, :] + np.stack(picks, axis=1)
+
+
+def _probe_flat(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.ravel_multi_index(tuple(probes(lo, hi).reshape(-1, lo.shape[1]).T), shape)
+
+
+def _error_bound(st: _State, lo: np.ndarray, hi: np.ndarray, spacing: np.ndarray,
+                 settings: RefineSettings) -> np.ndarray:
+    """e = safety max_p |P(p) - I(p)| + floor h over each block's probes p, per state axis
+    (B, d)."""
+    at = probes(lo, hi)
+    B, n, D = at.shape
+    flat = at.reshape(-1, D)
+    exact = st.next_state[tuple(flat.T)]
+    approx = interpolate(st.next_state, np.repeat(lo, n, axis=0), np.repeat(hi, n, axis=0),
+                         flat - np.repeat(lo, n, axis=0))
+    worst = np.abs(exact - approx).reshape(B, n, -1).max(axis=1)
+    return settings.safety * worst + settings.floor * spacing
+
+
+def _refine_blocks(st: _State, shape: tuple[int, ...], spacing: np.ndarray,
+                   settings: RefineSettings) -> tuple[_Blocks, int]:
+    """Steps 1 and 2: the final blocks (those with points to fill) and the levels taken."""
+    lo, hi = coarse_blocks(shape, settings.k)
+    st.ensure(np.r_[lattice_skeleton(shape, settings.k), _probe_flat(shape, lo, hi)],
+              "lattice")
+    final = _Blocks(np.empty((0, len(shape)), np.int64), np.empty((0, len(shape)), np.int64),
+                    np.empty((0, len(spacing))))
+    levels = 0
+    while len(lo):
+        levels += 1
+        same = uniform(st.outcome, lo, hi)
+        ok = same & (st.outcome[tuple(lo.T)] == 0)
+        error = np.full((len(lo), len(spacing)), np.nan)
+        if ok.any():
+            error[ok] = _error_bound(st, lo[ok], hi[ok], spacing, settings)
+        small = np.all(error <= settings.max_error * spacing, axis=1)
+        done = same & (~ok | small)
+        # points off the skeleton need two axes of >= 2 spacings; else all are simulated
+        fillable = np.sum(hi - lo >= 2, axis=1) >= 2
+        keep = done & fillable
+        final = _Blocks(np.r_[final.lo, lo[keep]], np.r_[final.hi, hi[keep]],
+                        np.r_[final.error, error[keep]])
+        split = ~done & fillable
+        lo, hi = children(lo[split], hi[split])
+        st.ensure(np.r_[_edges(shape, lo, hi), _probe_flat(shape, lo, hi)], f"level {levels}")
+    return final, levels
+
+
+def _edges(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Flat indices of every edge of the blocks (lo, hi) (the unsimulated ones are new)."""
+    D = lo.shape[1]
+    out = []
+    for j in range(D):
+        for pick in itertools.product((0, 1), repeat=D - 1):
+            start = lo.copy()
+            for i, p in zip([i for i in range(D) if i != j], pick, strict=True):
+                if p:
+                    start[:, i] = hi[:, i]
+            out.append(_segments(shape, start, j, hi[:, j] - lo[:, j] + 1))
+    return np.concatenate(out) if out else np.empty(0, dtype=np.int64)
+
+
+def fill(st: _State, shape: tuple[int, ...], blocks: _Blocks,
+         batch: int = 1 << 21) -> np.ndarray:
+    """Fill every unsimulated point of the final blocks: their outcome, and where ok the
+    interpolated successor; returns the bound e per point (grid shape + (d,), float32)."""
+    d = st.next_state.shape[-1]
+    bound = np.zeros((*shape, d), dtype=np.float32)
+    last = np.array(shape) - 1
+    ends = np.cumsum(np.prod(blocks.hi - blocks.lo + (blocks.hi == last), axis=1))
+    start = 0
+    while start < len(ends):  # batches of ~``batch`` points: bounded index arrays
+        before = ends[start - 1] if start else 0
+        stop = max(start + 1, int(np.searchsorted(ends, before + batch, side="right")))
+        lo, hi = blocks.lo[start:stop], blocks.hi[start:stop]
+        err = blocks.error[start:stop]
+        start = stop
+        owner, offset = _own_points(shape, lo, hi)
+        flat = np.ravel_multi_index(tuple((lo[owner] + offset).T), shape)
+        todo = ~st.simulated.ravel()[flat]
+        owner, offset, flat = owner[todo], offset[todo], flat[todo]
+        code = st.outcome[tuple(lo.T)][owner]
+        st.outcome.ravel()[flat] = code
+        ok = code == 0
+        values = np.full((len(flat), d), np.nan)
+        if ok.any():
+            values[ok] = interpolate(st.next_state, lo[owner[ok]], hi[owner[ok]], offset[ok])
+            bound.reshape(-1, d)[flat[ok]] = err[owner[ok]]
+        st.next_state.reshape(-1, d)[flat] = values
+    return bound
+
+
+def ambiguity(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
+              state_values: list[np.ndarray]
+              ) -> tuple[Ambiguity, np.ndarray, np.ndarray]:
+    """(the ambiguous points, their snapped successors (m, d), the points to simulate
+    outright): of ``candidates`` (flat indices of filled ok points), those whose interval
+    x +- e crosses one grid node on some state axis (and at most one on each), and those
+    crossing two or more on some axis."""
+    d = len(state_values)
+    dims = tuple(len(v) for v in state_values)
+    n_states = math.prod(dims)
+    x = next_state.reshape(-1, d)[candidates]
+    e = bound.reshape(-1, d)[candidates].astype(np.float64)
+    snapped = x.copy()
+    crossed = np.zeros(x.shape, dtype=bool)
+    base = np.zeros(x.shape, dtype=np.int64)
+    inside = np.ones(len(x), dtype=bool)
+    many = np.zeros(len(x), dtype=bool)
+    for j, v in enumerate(state_values):
+        h = v[1] - v[0]
+        u = (x[:, j] - v[0]) / h
+        lo_u = u - e[:, j] / h - NODE_SLACK
+        hi_u = u + e[:, j] / h + NODE_SLACK
+        first, last = np.ceil(lo_u), np.floor(hi_u)
+        nodes = last - first + 1  # grid nodes inside the interval (before range checks)
+        many |= nodes >= 2
+        one = nodes == 1
+        crossed[:, j] = one
+        cell = np.floor(lo_u)  # lower node of the cell, when no node is crossed
+        base[:, j] = np.where(one, first, cell)
+        # a crossed node inside the grid, or a cell with both nodes inside
+        inside &= np.where(one, (first >= 0) & (first <= len(v) - 1),
+                           (cell >= 0) & (cell + 1 <= len(v) - 1))
+        snapped[:, j] = np.where(one, v[0] + first * h, x[:, j])  # successor_corners' node
+    amb = ~many & inside & crossed.any(axis=1)
+    cross, b = crossed[amb], base[amb]
+    common = np.empty((int(amb.sum()), 2**d), dtype=np.int64)
+    union = np.empty((int(amb.sum()), 3**d), dtype=np.int64)
+    for out, offsets_c, offsets_u in ((common, (0, 1), None), (union, None, (-1, 0, 1))):
+        picks = list(itertools.product(range(2 if offsets_c else 3), repeat=d))
+        for c, pick in enumerate(picks):
+            idx = np.empty((len(b), d), dtype=np.int64)
+            for j, p in enumerate(pick):
+                if offsets_c:  # common: the crossed node, or the cell's two nodes
+                    idx[:, j] = np.where(cross[:, j], b[:, j], b[:, j] + offsets_c[p])
+                else:  # union: the node's two neighbours too, or the cell's nodes
+                    idx[:, j] = np.where(cross[:, j], b[:, j] + offsets_u[p],
+                                         b[:, j] + min(p, 1))
+            outside = np.any((idx < 0) | (idx >= np.array(dims)), axis=1)
+            flat = np.ravel_multi_index(tuple(np.clip(idx, 0, np.array(dims) - 1).T), dims)
+            out[:, c] = np.where(outside, n_states, flat)
+    return (Ambiguity(candidates[amb], common, union), snapped[amb],
+            candidates[many & inside] if d else candidates[:0])
+
+
+def refine_map(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
+               certify: Certify, settings: RefineSettings,
+               start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+               max_rounds: int = 100) -> RefinedMap:
+    """The refined map of a grid of ``shape`` (state axes first, ``state_values`` their
+    coordinates): steps 1-3 of the module doc. ``start``: (next_state, outcome, simulated) of
+    points simulated before (a resumed run simulates only what they lack; the result is the
+    same, since every decision depends only on the simulated values)."""
+    d = len(state_values)
+    if start is None:
+        start = (np.full((*shape, d), np.nan), np.full(shape, -1, dtype=np.int8),
+                 np.zeros(shape, dtype=bool))
+    st = _State(*(np.array(a) for a in start), simulate=simulate)
+    spacing = np.array([v[1] - v[0] for v in state_values])
+    blocks, levels = _refine_blocks(st, shape, spacing, settings)
+    bound = fill(st, shape, blocks)
+    while True:
+        filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
+        amb, snapped, outright = ambiguity(st.next_state, bound, filled_ok, state_values)
+        if not len(outright):
+            break
+        st.ensure(outright, "wide interval")  # the interval spans a cell: no lookup is sure
+    current = st.next_state.copy()  # the map the sets see: snapped where ambiguous
+    current.reshape(-1, d)[amb.index] = snapped
+    changed, rounds = None, 0
+    while True:
+        rounds += 1
+        unsure = certify(st.outcome, current, amb, changed)
+        if not unsure.any():
+            break
+        if rounds >= max_rounds:
+            raise RuntimeError(f"refinement: certification not reached in {max_rounds} rounds")
+        changed = amb.index[unsure]
+        st.ensure(changed, "certification")
+        current.reshape(-1, d)[changed] = st.next_state.reshape(-1, d)[changed]
+        bound.reshape(-1, d)[changed] = 0
+        keep = ~unsure
+        amb = Ambiguity(amb.index[keep], amb.common[keep], amb.union[keep])
+    st.next_state = current
+    bound.reshape(-1, d)[st.simulated.ravel()] = 0
+    stats = {"points": math.prod(shape), "simulated": int(st.simulated.sum()),
+             "levels": levels, "certification_rounds": rounds,
+             "final_blocks": len(blocks.lo), "ambiguous": len(amb.index),
+             "simulated_by_phase": dict(st.counts)}
+    stats["fraction_simulated"] = stats["simulated"] / stats["points"]
+    return RefinedMap(st.next_state, st.outcome, st.simulated, bound, stats)

@@ -1,0 +1,193 @@
+"""Edge refinement (pipeline.stages.refine): the pieces on problems with known answers, and
+the refined map's sets against the dense map's on random smooth maps, thin slivers included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.stages.blocks import LocalExecutor
+from pipeline.stages.certify import Certifier
+from pipeline.stages.lookup import successor_corners
+from pipeline.stages.margin import margin_blocks
+from pipeline.stages.refine import (
+    RefineSettings,
+    _own_points,
+    children,
+    coarse_blocks,
+    interpolate,
+    lattice,
+    refine_map,
+)
+from pipeline.stages.robust import MODES
+from pipeline.stages.viable import viable_sets
+
+
+def test_lattice_and_blocks_tile_the_grid():
+    assert lattice(10, 4).tolist() == [0, 4, 8, 9]
+    assert lattice(9, 4).tolist() == [0, 4, 8]
+    shape = (10, 7)
+    lo, hi = coarse_blocks(shape, 4)
+    owner, offset = _own_points(shape, lo, hi)
+    flat = np.ravel_multi_index(tuple((lo[owner] + offset).T), shape)
+    assert np.array_equal(np.sort(flat), np.arange(70))  # every point owned exactly once
+    c_lo, c_hi = children(lo, hi)
+    owner, offset = _own_points(shape, c_lo, c_hi)
+    flat = np.ravel_multi_index(tuple((c_lo[owner] + offset).T), shape)
+    assert np.array_equal(np.sort(flat), np.arange(70))  # so do the children
+
+
+def test_coons_patch_is_exact_for_sums_and_bilinear_terms():
+    i, j = np.meshgrid(np.arange(17), np.arange(33), indexing="ij")
+    f = np.sin(i / 3.0) + np.cos(j / 5.0) ** 2 + 0.3 * i * j  # f(x) + g(y) + c x y
+    values = f[..., None]
+    lo, hi = np.array([[0, 0], [8, 16]]), np.array([[8, 16], [16, 32]])
+    owner, offset = _own_points(values.shape[:2], lo, hi)
+    got = interpolate(values, lo[owner], hi[owner], offset)[:, 0]
+    assert np.allclose(got, f[tuple((lo[owner] + offset).T)], atol=1e-12)
+    g = f + (i - 4.0) ** 2 * (j - 8.0) ** 2  # not a sum: the patch is not exact
+    got = interpolate(g[..., None], lo[owner], hi[owner], offset)[:, 0]
+    assert not np.allclose(got, g[tuple((lo[owner] + offset).T)], atol=1e-3)
+
+
+def test_multilinear_is_exact_for_multilinear_functions():
+    idx = np.indices((5, 5, 9)).astype(float)
+    f = 1 + 2 * idx[0] - idx[1] + 0.5 * idx[0] * idx[1] * idx[2]
+    lo, hi = np.array([[0, 0, 0]]), np.array([[4, 4, 8]])
+    owner, offset = _own_points(f.shape, lo, hi)
+    got = interpolate(f[..., None], lo[owner], hi[owner], offset)[:, 0]
+    assert np.allclose(got, f[tuple((lo[owner] + offset).T)], atol=1e-12)
+
+
+def test_settings_refuse_a_k_that_is_not_a_power_of_two():
+    with pytest.raises(ValueError, match="power of two"):
+        RefineSettings(6)
+
+
+# ---- random smooth maps: the refined sets are the dense ones --------------------------------
+
+N_S, N_A = 161, 193  # states (s in [0, 1]), actions
+
+
+class ToyMap:
+    """A smooth 1-D apex map s' = P(s, a) with failure where g(s, a) < 0: random smooth
+    terms, and optionally a thin diagonal sliver of success through failure."""
+
+    def __init__(self, seed: int, sliver: bool = False) -> None:
+        rng = np.random.default_rng(seed)
+        self.s = np.linspace(0, 1, N_S)
+        self.a = np.linspace(-1, 1, N_A)
+        s, a = np.meshgrid(self.s, self.a, indexing="ij")
+        w = rng.uniform(1, 4, 4)
+        p = rng.uniform(0, 2 * np.pi, 4)
+        self.next = (0.5 + 0.45 * np.sin(w[0] * a + p[0]) * np.cos(w[1] * s + p[1])
+                     + 0.2 * (s - 0.5) * np.sin(w[2] * a * s + p[2]))
+        g = np.cos(w[3] * a + p[3]) + rng.uniform(-0.6, 0.6) + 0.8 * (s - 0.5)
+        ok = g > 0
+        if sliver:  # ~1.5 action nodes wide, slanted across the lattice lines
+            ok = np.abs(a - (0.6 * s - 0.3)) < 1.5 * (self.a[1] - self.a[0]) / 2
+        self.outcome = np.where(ok, 0, 2).astype(np.int8)
+        self.next = np.where(ok, self.next, np.nan)[..., None]
+        self.calls = 0
+
+    def simulate(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.calls += len(flat)
+        return self.next.reshape(-1, 1)[flat], self.outcome.ravel()[flat]
+
+
+def sets(outcome: np.ndarray, next_state: np.ndarray, values: list[np.ndarray]):
+    corners = successor_corners(next_state, values)
+    corners[outcome != 0] = len(values[0])
+    v = viable_sets(outcome, corners, 1)
+    margins = [margin_blocks(LocalExecutor(), [slice(0, N_S)], [corners], [v.q_v], v.s_v,
+                             (N_A,), mode)[0] for mode in MODES]
+    return v, margins
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("k", [8, 32])
+def test_refined_sets_equal_the_dense_sets_on_random_smooth_maps(seed, k):
+    toy = ToyMap(seed, sliver=seed % 4 == 3)
+    values = [toy.s]
+    refined = refine_map((N_S, N_A), values, toy.simulate, Certifier(values), RefineSettings(k))
+    assert np.array_equal(refined.outcome, toy.outcome)
+    dense_v, dense_k = sets(toy.outcome, toy.next, values)
+    v, k_ = sets(refined.outcome, refined.next_state, values)
+    assert np.array_equal(v.q_v, dense_v.q_v) and np.array_equal(v.s_v, dense_v.s_v)
+    for a, b in zip(k_, dense_k, strict=True):
+        assert np.array_equal(a, b)
+    # simulated points carry the model's values; the rest was filled
+    sim = refined.simulated
+    assert np.array_equal(refined.next_state[sim], toy.next[sim], equal_nan=True)
+    assert toy.calls == sim.sum() < sim.size
+    filled_ok = ~sim & (toy.outcome == 0)
+    assert np.all(refined.fill_error[filled_ok] > 0) and np.all(refined.fill_error[sim] == 0)
+    # the bound holds: the stored successor is within e (2 e where snapped onto a node)
+    dev = np.abs(refined.next_state - toy.next)[filled_ok]
+    assert np.all(dev <= 2 * refined.fill_error[filled_ok] + 1e-15)
+
+
+def test_a_sliver_one_node_wide_is_found():
+    toy = ToyMap(3, sliver=True)
+    assert 0 < (toy.outcome == 0).sum() < 0.02 * toy.outcome.size
+    refined = refine_map((N_S, N_A), [toy.s], toy.simulate, Certifier([toy.s]),
+                         RefineSettings(32))
+    assert np.array_equal(refined.outcome, toy.outcome)
+
+
+def test_without_the_certificate_the_sets_can_differ():
+    """The certification is what makes the sets exact: skipping it (no point ever unsure),
+    some random map's sets differ from the dense ones."""
+    differ = 0
+    for seed in range(12):
+        toy = ToyMap(seed)
+        values = [toy.s]
+        refined = refine_map((N_S, N_A), values, toy.simulate,
+                             lambda o, x, a, c: np.zeros(len(a.index), dtype=bool),
+                             RefineSettings(32))
+        v, margins = sets(refined.outcome, refined.next_state, values)
+        dense_v, dense_k = sets(toy.outcome, toy.next, values)
+        differ += not (np.array_equal(v.q_v, dense_v.q_v)
+                       and all(np.array_equal(a, b) for a, b in zip(margins, dense_k,
+                                                                     strict=True)))
+    assert differ > 0
+
+
+def test_identity_map_has_the_known_sets():
+    """s' = s on a band of actions: every state of the band is its own fixed point, so
+    Q_V = Q_N, S_V = every state, and the margin is the band's half-width in nodes."""
+    s, a = np.linspace(0, 1, 65), np.linspace(-1, 1, 129)
+    ok = np.abs(a) <= 0.25 + 1e-12  # 33 action nodes: 16 per side of a = 0
+    outcome = np.broadcast_to(np.where(ok, 0, 2).astype(np.int8), (65, 129)).copy()
+    nxt = np.where(outcome == 0, s[:, None], np.nan)[..., None]
+
+    def simulate(flat):
+        return nxt.reshape(-1, 1)[flat], outcome.ravel()[flat]
+
+    refined = refine_map((65, 129), [s], simulate, Certifier([s]), RefineSettings(16))
+    corners = successor_corners(refined.next_state, [s])
+    corners[refined.outcome != 0] = 65
+    v = viable_sets(refined.outcome, corners, 1)
+    assert np.array_equal(v.q_v, outcome == 0) and v.s_v.all()
+    for mode in MODES:
+        k, _ = margin_blocks(LocalExecutor(), [slice(0, 65)], [corners], [v.q_v], v.s_v,
+                             (129,), mode)
+        assert np.all(k == 16)
+    assert refined.simulated.mean() < 0.5
+
+
+def test_a_resumed_refinement_simulates_only_what_it_lacks():
+    toy = ToyMap(5)
+    values = [toy.s]
+    full = refine_map((N_S, N_A), values, toy.simulate, Certifier(values), RefineSettings(16))
+    # a killed run: only some of the points it simulated were written
+    kept = full.simulated & (np.random.default_rng(0).random(full.simulated.shape) < 0.6)
+    start = (np.where(kept[..., None], toy.next, np.nan), np.where(kept, toy.outcome, -1)
+             .astype(np.int8), kept)
+    toy.calls = 0
+    again = refine_map((N_S, N_A), values, toy.simulate, Certifier(values),
+                       RefineSettings(16), start=start)
+    assert toy.calls == full.simulated.sum() - kept.sum()
+    assert np.array_equal(again.simulated, full.simulated)
+    assert np.array_equal(again.next_state, full.next_state, equal_nan=True)
+    assert np.array_equal(again.outcome, full.outcome)
