@@ -14,6 +14,7 @@ then marks the store complete. Downstream stages read it like a dense store.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 import uuid
@@ -68,14 +69,25 @@ def simulate_part(flat: np.ndarray, name: str, job: PartJob
         next_state, outcome, diags = model.step_diagnostics(job.params, points, job.tol)
     else:
         (next_state, outcome), diags = model.step(job.params, points, job.tol), {}
-    group = cache.open_group(job.url, mode="r+").require_group(f"{PARTS}/{name}")
+    group = cache.open_group(job.url, mode="r+", consolidated=False).require_group(
+        f"{PARTS}/{name}")
     arrays = {"index": np.asarray(flat, dtype=np.int64), "next_state": next_state,
               "outcome": outcome, **{f"diag_{k}": v for k, v in diags.items()}}
     for key, values in arrays.items():
         group.create_array(key, shape=values.shape, dtype=values.dtype, chunks=values.shape,
                            compressors=cache.DERIVED_CODECS, overwrite=True)[...] = values
-    group.attrs["complete"] = True  # last: a part without it is a killed task's
+    # last: a part without it is a killed task's; the digest catches a lost chunk file,
+    # which zarr would read back as fill values
+    group.attrs["digest"] = _digest(arrays)
     return next_state, outcome
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        h.update(key.encode())
+        h.update(np.ascontiguousarray(arrays[key]).tobytes())
+    return h.hexdigest()
 
 
 def read_parts(url: str, grid: Grid, diagnostics: list[str]
@@ -87,17 +99,17 @@ def read_parts(url: str, grid: Grid, diagnostics: list[str]
     outcome = np.full(grid.shape, -1, dtype=np.int8)
     simulated = np.zeros(grid.shape, dtype=bool)
     diags = {k: np.full(grid.shape, np.nan) for k in diagnostics}
-    group = cache.open_group(url, mode="r+")
+    group = cache.open_group(url, mode="r+", consolidated=False)  # the parts stored now
     if PARTS not in group:
         return (next_state, outcome, simulated), diags
     parts = group[PARTS]
     for name, part in list(parts.groups()):
         try:
-            if not part.attrs.get("complete"):
-                raise ValueError("unfinished")
-            flat = part["index"][...]
-            values = {k: part[k][...] for k in ("next_state", "outcome",
+            values = {k: part[k][...] for k in ("index", "next_state", "outcome",
                                                *(f"diag_{n}" for n in diagnostics))}
+            if part.attrs.get("digest") != _digest(values):
+                raise ValueError("unfinished or damaged (digest)")
+            flat = values["index"]
         except Exception as exc:  # whatever the codec raises, the part is unusable
             log.warning("transition store %s: part %s unusable (%s); redoing its points", url,
                         name, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

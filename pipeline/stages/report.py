@@ -54,8 +54,9 @@ def diagnostics_summary(values: dict[str, np.ndarray], units: dict[str, str],
         if units[name] == "code":
             names = codes.get(name, {})
             for set_name, m in masks.items():
-                n = int(m.sum())
-                kinds, counts = np.unique(v[m], return_counts=True)
+                seen = v[m][np.isfinite(v[m])]  # a refined map's filled points have none
+                n = len(seen)
+                kinds, counts = np.unique(seen, return_counts=True)
                 entry[set_name] = {names.get(int(k), str(int(k))): int(c) / n if n else 0.0
                                    for k, c in zip(kinds, counts, strict=True)}
             out[name] = entry

@@ -1,0 +1,123 @@
+"""Edge refinement through the pipeline: a refined run's sets, margins, thresholds and robust
+sets equal the dense run's bit for bit (SLIP, NSLIP, the energy sweep, the 4-D monoped); the
+refined store is an ordinary transition store (flags per point, verify, resume)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline import cache
+from pipeline.checks import ConfigError
+from pipeline.refined_store import PARTS
+from pipeline.run import run
+from pipeline.transition_store import PROGRESS
+
+
+def same_results(refined: dict, dense: dict) -> None:
+    """Everything the sets decide is identical; the stores of the sets too."""
+    assert refined["counts"] == dense["counts"]
+    assert refined["threshold_deg"] == dense["threshold_deg"]
+    assert refined["outcomes"] == dense["outcomes"]
+
+    def rows(rep: dict) -> list[dict]:
+        return [{k: v for k, v in r.items() if k != "store"} for r in rep["robust"]]
+
+    assert rows(refined) == rows(dense)
+    for name, url in dense["stores"].items():
+        if name == "transition":
+            continue
+        a, b = cache.open_group(refined["stores"][name]), cache.open_group(url)
+        assert sorted(a.array_keys()) == sorted(b.array_keys())
+        for key in b.array_keys():
+            assert np.array_equal(a[key][...], b[key][...]), (name, key)
+    for r_row, d_row in zip(refined["robust"], dense["robust"], strict=True):
+        a, b = cache.open_group(r_row["store"]), cache.open_group(d_row["store"])
+        for key in b.array_keys():
+            assert np.array_equal(a[key][...], b[key][...]), (d_row["mode"], key)
+
+
+@pytest.mark.parametrize("model", ["slip", "nslip"])
+def test_refined_run_equals_the_dense_run(make_cfg, tmp_path, model):
+    common = (f"model={model}", "grid=161", "transition.chunk_points=4096",
+              "robust.eta_deg=[0,2.5,5,7.5,10]")
+    dense = run(make_cfg(*common), out_dir=tmp_path / "dense")
+    refined = run(make_cfg(*common, "transition.refine=16"), out_dir=tmp_path / "refined")
+    assert refined["stores"]["transition"] != dense["stores"]["transition"]
+    same_results(refined, dense)
+    # the store: every point flagged; the simulated ones are the model's own values
+    t = xr.open_zarr(refined["stores"]["transition"])
+    d = xr.open_zarr(dense["stores"]["transition"])
+    simulated = t.simulated.values.astype(bool)
+    assert 0.1 < simulated.mean() < 0.6  # a 161^2 grid saves little; 4000^2: BENCHMARKS.md
+    assert np.array_equal(t.outcome.values, d.outcome.values)
+    assert np.array_equal(t.next_state.values[simulated], d.next_state.values[simulated],
+                          equal_nan=True)
+    assert float(t.fill_error.values[simulated].max()) == 0.0
+    filled_ok = ~simulated & (d.outcome.values == 0)
+    dev = np.abs(t.next_state.values - d.next_state.values)[filled_ok]
+    assert np.all(dev <= 2 * t.fill_error.values[filled_ok] + 1e-15)
+    stats = cache.open_group(refined["stores"]["transition"]).attrs["refinement"]
+    assert stats["simulated"] == simulated.sum()
+    assert not cache.verify_group(refined["stores"]["transition"])
+    # reused like any store
+    again = run(make_cfg(*common, "transition.refine=16"), out_dir=tmp_path / "again")
+    assert again["stages"]["transition"]["action"] == "reused"
+
+
+def test_a_killed_refinement_resumes_from_its_parts(make_cfg, tmp_path):
+    cfg = ("model=slip", "grid=129", "transition.chunk_points=4096", "robust.eta_deg=[5]",
+           "transition.refine=8")
+    first = run(make_cfg(*cfg), out_dir=tmp_path / "first")
+    url = first["stores"]["transition"]
+    saved = {k: cache.open_group(url)[k][...] for k in ("next_state", "outcome", "simulated")}
+    # a run killed before its map was written: not complete, chunks unflagged, and half of
+    # its parts lost
+    group = cache.open_group(url, mode="r+")
+    group.attrs["complete"] = False
+    group[PROGRESS][...] = 0
+    group["next_state"][...] = np.nan
+    parts = sorted(name for name, _ in group[PARTS].groups())
+    lost = 0
+    for name in parts[::2]:
+        lost += group[PARTS][name]["index"].shape[0]
+        del group[PARTS][name]
+    resumed = run(make_cfg(*cfg), out_dir=tmp_path / "resumed")
+    assert resumed["stages"]["transition"]["action"] == "computed"
+    stats = cache.open_group(url).attrs["refinement"]
+    assert stats["resumed_points"] == stats["simulated"] - lost
+    for k, v in saved.items():
+        assert np.array_equal(cache.open_group(url)[k][...], v, equal_nan=True), k
+    same_results(resumed, first)
+
+
+def test_refined_energy_sweep_equals_the_dense_sweep(make_cfg, tmp_path):
+    """At each energy of the sweep (3000 J: NSLIP's Q_N is a sliver about a column wide)."""
+    common = ("model=nslip", "grid=121", "sweep.enabled=true", "robust.eta_deg=[7.5]",
+              "sweep.energies_J=[1860,2400,3000]", "robust.modes=[one_step]")
+    dense = run(make_cfg(*common), out_dir=tmp_path / "dense")
+    refined = run(make_cfg(*common, "transition.refine=8"), out_dir=tmp_path / "refined")
+
+    def levels(rep: dict) -> list[dict]:
+        return [{k: v for k, v in lv.items() if "store" not in k}
+                for lv in rep["sweep"]["levels"]]
+
+    assert levels(refined) == levels(dense)
+
+
+@pytest.mark.slow
+def test_refined_monoped_equals_the_dense_monoped(make_cfg, tmp_path):
+    """The 4-D grid: multilinear fill, a noise box of unequal half-widths certified too."""
+    common = ("model=monoped", "grid=12", "robust.boxes=[[7,0.15]]",
+              "model.stiffness=[8100,5000,900,-500]")
+    dense = run(make_cfg(*common), out_dir=tmp_path / "dense")
+    refined = run(make_cfg(*common, "transition.refine=4"), out_dir=tmp_path / "refined")
+    same_results(refined, dense)
+    simulated = cache.open_group(refined["stores"]["transition"])["simulated"][...]
+    assert simulated.mean() < 1
+
+
+def test_refine_must_be_a_power_of_two(make_cfg, tmp_path):
+    with pytest.raises(ConfigError, match="transition.refine"):
+        run(make_cfg("model=slip", "grid=20", "transition.refine=6"), out_dir=tmp_path)
