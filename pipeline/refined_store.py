@@ -1,126 +1,65 @@
 """The refined transition store (``transition.refine: k``): the edge refinement of
-:mod:`pipeline.stages.refine` run against Dask workers, resumable, into an ordinary
-transition store.
+:mod:`pipeline.stages.refine` as chunk tasks on Dask, into an ordinary transition store.
 
-Execute: the driver runs the refinement; every batch of points it asks for is split into
-parts, one Dask task each, which simulate their points and write them as one part of the
-store's ``_progress/parts`` group (indices, next states, outcomes, diagnostics), then return
-them. A killed run resumes from the parts written: every decision of the refinement depends
-only on simulated values, so the rerun asks for the same points and finds them there. Once
-the map is certified, the driver writes every chunk of the map (simulated and filled points,
-the ``simulated`` flags, the bounds ``fill_error``) and its flag in ``_progress/chunk_complete``,
-then marks the store complete. Downstream stages read it like a dense store.
+Plan, then execute, in two stages over the store's chunks (each a whole number of coarse
+blocks per axis):
+
+1. ``refine_chunk``: one task per chunk simulates its lattice lines, refines and fills its
+   blocks (:func:`pipeline.stages.refine.refine_region`, on the chunk and the first line of
+   the next chunk, its blocks' far edges), writes its own region and then its flag in
+   ``_progress/chunk_complete``: a killed run redoes only the unflagged chunks;
+2. certification rounds: the driver computes the map's state functions (S_V and the margin K
+   of both modes, the S_R of the certified boxes) from the store with the set stages' own
+   blocked code (:func:`pipeline.stages.certify.state_functions`); then ``certify_chunk``, one
+   task per chunk, simulates its unsure points and rewrites them. Another round only if a
+   simulated point changed a lookup of those functions. The driver holds state-sized arrays
+   only.
+
+The store is marked complete after the last round; downstream stages read it like a dense
+store.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
+import math
+import sys
 import time
-import uuid
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm import tqdm
 
 from pipeline import cache, model_registry
 from pipeline.cache import ArraySpec
-from pipeline.stages.certify import Certifier
+from pipeline.map_blocks import DaskExecutor, read_corners, read_q_n
+from pipeline.stages.blocks import LocalExecutor, row_blocks
+from pipeline.stages.certify import state_functions
 from pipeline.stages.grid import Grid, chunk_indices, chunk_region
-from pipeline.stages.refine import RefinedMap, refine_map
+from pipeline.stages.lookup import successor_corners
+from pipeline.stages.refine import (
+    certificate,
+    lookups_equal,
+    refine_region,
+    stored_ambiguity,
+)
 
 if TYPE_CHECKING:
     from distributed import Client
 
-    from pipeline.transition_store import TransitionPlan
+    from pipeline.transition_store import TransitionJob, TransitionPlan
 
 log = logging.getLogger(__name__)
 
-PARTS = "_progress/parts"  #: one subgroup per simulated part
-PART_POINTS = 1 << 15  #: points per simulation task at most
+CHUNK_SCALE = 4  #: a refined store's chunks hold ~4x the dense chunk's points (fewer
+# duplicated lines at chunk edges; each chunk's work is mostly its lattice lines)
 
 
-@dataclass(frozen=True)
-class PartJob:
-    """What a worker needs to simulate one part (frozen, pickled)."""
-
-    model: str
-    module: str | None
-    params: Any
-    grid: Grid
-    tol: float
-    url: str
-
-
-def grid_points(grid: Grid, flat: np.ndarray) -> np.ndarray:
-    """SI coordinates (m, D) of the grid points with flat indices ``flat`` (the same floats
-    as :meth:`Grid.points`)."""
-    index = np.unravel_index(flat, grid.shape)
-    return np.stack([a.si_values()[i] for a, i in zip(grid.axes, index, strict=True)], axis=1)
-
-
-def simulate_part(flat: np.ndarray, name: str, job: PartJob
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate the grid points ``flat`` and write them as part ``name`` (on a worker)."""
-    model = model_registry.load(job.model, job.module)
-    points = grid_points(job.grid, flat)
-    if model.step_diagnostics is not None:
-        next_state, outcome, diags = model.step_diagnostics(job.params, points, job.tol)
-    else:
-        (next_state, outcome), diags = model.step(job.params, points, job.tol), {}
-    group = cache.open_group(job.url, mode="r+", consolidated=False).require_group(
-        f"{PARTS}/{name}")
-    arrays = {"index": np.asarray(flat, dtype=np.int64), "next_state": next_state,
-              "outcome": outcome, **{f"diag_{k}": v for k, v in diags.items()}}
-    for key, values in arrays.items():
-        group.create_array(key, shape=values.shape, dtype=values.dtype, chunks=values.shape,
-                           compressors=cache.DERIVED_CODECS, overwrite=True)[...] = values
-    # last: a part without it is a killed task's; the digest catches a lost chunk file,
-    # which zarr would read back as fill values
-    group.attrs["digest"] = _digest(arrays)
-    return next_state, outcome
-
-
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for key in sorted(arrays):
-        h.update(key.encode())
-        h.update(np.ascontiguousarray(arrays[key]).tobytes())
-    return h.hexdigest()
-
-
-def read_parts(url: str, grid: Grid, diagnostics: list[str]
-               ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], dict[str, np.ndarray]]:
-    """(next_state, outcome, simulated) and the diagnostics of every complete, undamaged
-    part of the store (a damaged or unfinished part is removed: its points are redone)."""
-    d = grid.n_state
-    next_state = np.full((*grid.shape, d), np.nan)
-    outcome = np.full(grid.shape, -1, dtype=np.int8)
-    simulated = np.zeros(grid.shape, dtype=bool)
-    diags = {k: np.full(grid.shape, np.nan) for k in diagnostics}
-    group = cache.open_group(url, mode="r+", consolidated=False)  # the parts stored now
-    if PARTS not in group:
-        return (next_state, outcome, simulated), diags
-    parts = group[PARTS]
-    for name, part in list(parts.groups()):
-        try:
-            values = {k: part[k][...] for k in ("index", "next_state", "outcome",
-                                               *(f"diag_{n}" for n in diagnostics))}
-            if part.attrs.get("digest") != _digest(values):
-                raise ValueError("unfinished or damaged (digest)")
-            flat = values["index"]
-        except Exception as exc:  # whatever the codec raises, the part is unusable
-            log.warning("transition store %s: part %s unusable (%s); redoing its points", url,
-                        name, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-            del parts[name]
-            continue
-        next_state.reshape(-1, d)[flat] = values["next_state"]
-        outcome.ravel()[flat] = values["outcome"]
-        simulated.ravel()[flat] = True
-        for k in diagnostics:
-            diags[k].ravel()[flat] = values[f"diag_{k}"]
-    return (next_state, outcome, simulated), diags
+def refined_chunk(grid: Grid, target_points: int, k: int) -> tuple[int, ...]:
+    """Chunks of ~``CHUNK_SCALE`` x ``target_points`` points, each edge a multiple of k (or
+    the whole axis), so coarse blocks never straddle two chunks."""
+    chunk = grid.chunk_shape(CHUNK_SCALE * target_points)
+    return tuple(min(n, math.ceil(c / k) * k) for c, n in zip(chunk, grid.shape, strict=True))
 
 
 def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
@@ -129,6 +68,7 @@ def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
     from pipeline import labels
     from pipeline.transition_store import FLOAT_CODEC, INT8_CODEC
 
+    units = [a.si_unit for a in grid.state_axes]
     return {
         "simulated": ArraySpec(names, grid.shape, "int8", chunk, fill_value=0,
                                compressors=INT8_CODEC, attrs={
@@ -140,75 +80,162 @@ def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
                                 (*chunk, grid.n_state), fill_value=0.0,
                                 compressors=FLOAT_CODEC, attrs={
             "long_name": "bound on the interpolated successor's error",
-            "units_per_component": [a.si_unit for a in grid.state_axes],
-            "units": labels.joint_units([a.si_unit for a in grid.state_axes]),
+            "units_per_component": units, "units": labels.joint_units(units),
             "description": "e per state axis at a filled point whose step is ok (the true "
                            "successor lies within +-e of the interpolated one, which is "
                            "snapped onto a grid node where that interval crosses one); 0 at "
                            "simulated points"})}
 
 
-def run_refined(plan: TransitionPlan, client: Client) -> RefinedMap:
-    """Refine the plan's map on ``client``, write every chunk still unflagged, mark it done."""
-    from distributed import wait
+class _Simulator:
+    """The model at points of one box of the grid (local flat indices), recording the
+    diagnostics of what it simulates."""
 
-    job = plan.job
-    assert job.refine is not None
-    grid = job.grid
-    diagnostics = sorted(job.diagnostics)
-    t0 = time.perf_counter()
-    start, diags = read_parts(job.url, grid, diagnostics)
-    resumed = int(start[2].sum())
-    part_job = PartJob(job.model, job.module, job.params, grid, job.tol, job.url)
-    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-    batches: list[int] = []
+    def __init__(self, job: TransitionJob, box: tuple[slice, ...]) -> None:
+        self.model = model_registry.load(job.model, job.module)
+        self.job, self.box = job, box
+        self.shape = tuple(r.stop - r.start for r in box)
+        self.diags = {k: np.full(self.shape, np.nan) for k in job.diagnostics}
 
-    def simulate(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        size = max(1024, min(PART_POINTS, -(-len(flat) // (4 * n_workers))))
-        pieces = [flat[i:i + size] for i in range(0, len(flat), size)]
-        names = [uuid.uuid4().hex for _ in pieces]
-        futures = client.map(simulate_part, pieces, names, job=part_job, pure=False)
-        wait(futures)
-        results = client.gather(futures)
-        batches.append(len(flat))
-        return (np.concatenate([r[0] for r in results]),
-                np.concatenate([r[1] for r in results]))
-
-    values = [a.si_values() for a in grid.state_axes]
-    refined = refine_map(grid.shape, values, simulate, Certifier(values, job.boxes),
-                         job.refine, start=start)
-    if diagnostics:  # the points simulated by this run: their diagnostics from the parts
-        _, diags = read_parts(job.url, grid, diagnostics)
-    t_refine = time.perf_counter() - t0
-    write_map(job.url, grid, job.chunk, refined, diags, plan.todo)
-    stats = {**refined.stats, "resumed_points": resumed, "batches": len(batches),
-             "refine_seconds": round(t_refine, 3),
-             "write_seconds": round(time.perf_counter() - t0 - t_refine, 3)}
-    cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
-    log.info("transition store %s: refined, %.2f %% of %d points simulated (%d resumed), "
-             "%d certification rounds", job.url, 100 * stats["fraction_simulated"],
-             stats["points"], resumed, stats["certification_rounds"])
-    return refined
+    def __call__(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        index = np.unravel_index(flat, self.shape)
+        points = np.stack([a.si_values()[r.start + i] for a, r, i in
+                           zip(self.job.grid.axes, self.box, index, strict=True)], axis=1)
+        if self.model.step_diagnostics is not None:
+            next_state, outcome, diags = self.model.step_diagnostics(self.job.params, points,
+                                                                     self.job.tol)
+            for k, v in diags.items():
+                self.diags[k].ravel()[flat] = v
+        else:
+            next_state, outcome = self.model.step(self.job.params, points, self.job.tol)
+        return next_state, outcome
 
 
-def write_map(url: str, grid: Grid, chunk: tuple[int, ...], refined: RefinedMap,
-              diags: dict[str, np.ndarray], todo: tuple[tuple[int, ...], ...]) -> None:
-    """Write the chunks ``todo`` of the refined map, each followed by its flag."""
+def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
+    """Stage 1 on chunk ``index`` (on a worker): refine and fill it, write its region, then
+    its flag; returns the counts."""
     from pipeline.transition_store import PROGRESS
 
-    group = cache.open_group(url, mode="r+")
-    arrays = {"next_state": refined.next_state, "outcome": refined.outcome,
-              "simulated": refined.simulated.astype(np.int8), "fill_error": refined.fill_error,
-              **{f"diag_{k}": v for k, v in diags.items()}}
-    handles = {name: group[name] for name in arrays}
-    flags = group[PROGRESS]
-    todo_set = set(todo)
+    grid = job.grid
+    region = chunk_region(index, grid.shape, job.chunk)
+    # the chunk and the first line of the next one: the far edges of its blocks
+    box = tuple(slice(r.start, min(r.stop + 1, n)) for r, n in zip(region, grid.shape,
+                                                                    strict=True))
+    simulate = _Simulator(job, box)
+    values = [a.si_values() for a in grid.state_axes]
+    refined = refine_region(simulate.shape, values, simulate, job.refine)
+    own = tuple(slice(0, r.stop - r.start) for r in region)
+    group = cache.open_group(job.url, mode="r+")
+    group["next_state"][region] = refined.next_state[own]
+    group["outcome"][region] = refined.outcome[own]
+    group["fill_error"][region] = refined.fill_error[own]
+    for k, v in simulate.diags.items():
+        group[f"diag_{k}"][region] = v[own]
+    group["simulated"][region] = refined.simulated[own].astype(np.int8)
+    group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
+    return refined.stats
 
-    def one(index: tuple[int, ...]) -> None:
-        region = chunk_region(index, grid.shape, chunk)
-        for name, values in arrays.items():
-            handles[name][region] = values[region]
-        flags[index] = 1  # after the data: a killed write leaves the chunk to redo
 
-    with ThreadPoolExecutor(4) as pool:  # the codecs release the GIL
-        list(pool.map(one, [i for i in chunk_indices(grid.shape, chunk) if i in todo_set]))
+def certify_chunk(index: tuple[int, ...], job: TransitionJob,
+                  functions: list[np.ndarray]) -> tuple[int, int, int]:
+    """Stage 2 on chunk ``index`` (on a worker): simulate its unsure points and rewrite them.
+    Returns (unsure points, those whose exact lookups differ from the snapped ones, points of
+    the chunk simulated)."""
+    grid = job.grid
+    region = chunk_region(index, grid.shape, job.chunk)
+    group = cache.open_group(job.url, mode="r+")
+    next_state = group["next_state"][region]
+    outcome = group["outcome"][region]
+    simulated = group["simulated"][region].astype(bool)
+    values = [a.si_values() for a in grid.state_axes]
+    amb = stored_ambiguity(next_state, outcome, simulated, values)
+    unsure = certificate(amb, functions)
+    if not unsure.any():
+        return 0, 0, int(simulated.sum())
+    flat = amb.index[unsure]
+    simulate = _Simulator(job, region)
+    exact, codes = simulate(flat)
+    d = grid.n_state
+    corners = successor_corners(exact, values)
+    corners[codes != 0] = len(functions[0]) - 1
+    changed = int((~lookups_equal(corners, amb.common[unsure], functions)).sum())
+    next_state.reshape(-1, d)[flat] = exact
+    outcome.ravel()[flat] = codes
+    simulated.ravel()[flat] = True
+    error = group["fill_error"][region]
+    error.reshape(-1, d)[flat] = 0
+    # in this order, so that a kill between any two writes leaves a sound map: an exact
+    # successor with its old bound, or with none, before the flag says simulated
+    group["next_state"][region] = next_state
+    group["fill_error"][region] = error
+    group["outcome"][region] = outcome
+    for k, v in simulate.diags.items():
+        stored = group[f"diag_{k}"][region]
+        stored.ravel()[flat] = v.ravel()[flat]
+        group[f"diag_{k}"][region] = stored
+    group["simulated"][region] = simulated.astype(np.int8)
+    return int(unsure.sum()), changed, int(simulated.sum())
+
+
+def map_functions(job: TransitionJob, client: Client) -> list[np.ndarray]:
+    """The state functions of the store's map as it stands, by the set stages' blocked code
+    (row blocks read on the workers; a map of one block in the driver)."""
+    grid = job.grid
+    rows = row_blocks(grid.shape, job.block_points)
+    ex = LocalExecutor() if len(rows) == 1 else DaskExecutor(client)
+    values = [a.si_values() for a in grid.state_axes]
+    corners = ex.map(read_corners, rows, url=job.url, state_values=values)
+    q_n = ex.map(read_q_n, rows, url=job.url)
+    return state_functions(ex, rows, corners, q_n, grid.n_state, grid.shape[grid.n_state:],
+                           job.boxes, job.block_points)
+
+
+def run_refined(plan: TransitionPlan, client: Client, progress: bool,
+                max_rounds: int = 50) -> dict[str, Any]:
+    """Both stages for the plan's store on ``client``; the store's ``refinement`` attribute
+    records what was done. The caller marks it complete."""
+    from distributed import as_completed
+
+    job = plan.job
+    t0 = time.perf_counter()
+    counts: dict[str, int] = {}
+    blocks = levels = 0
+    bar = tqdm(total=plan.total, initial=plan.total - len(plan.todo), unit="chunk",
+               desc="transition (refined)", disable=not progress, file=sys.stderr)
+    futures = client.map(refine_chunk, list(plan.todo), job=job, pure=False)
+    for future in as_completed(futures):
+        stats = future.result()
+        future.release()
+        bar.update(1)
+        blocks += stats["final_blocks"]
+        levels = max(levels, stats["levels"])
+        for phase, n in stats["simulated_by_phase"].items():
+            counts[phase] = counts.get(phase, 0) + n
+    bar.close()
+    t_refine = time.perf_counter() - t0
+    everything = chunk_indices(job.grid.shape, job.chunk)
+    rounds, certified = 0, 0
+    while True:
+        rounds += 1
+        functions = client.scatter(map_functions(job, client), broadcast=True)
+        results = client.gather(client.map(certify_chunk, everything, job=job,
+                                           functions=functions, pure=False))
+        unsure = sum(r[0] for r in results)
+        certified += unsure
+        if not sum(r[1] for r in results):  # no lookup changed: the sets stand
+            break
+        if rounds >= max_rounds:
+            raise RuntimeError(f"{job.url}: certification not reached in {max_rounds} rounds")
+    simulated = sum(r[2] for r in results)
+    points = math.prod(job.grid.shape)
+    stats = {"points": points, "simulated": simulated, "fraction_simulated": simulated / points,
+             "simulated_by_phase": {**counts, "certification": certified},
+             "chunks_refined": len(plan.todo), "chunks": plan.total, "levels": levels,
+             "final_blocks": blocks, "certification_rounds": rounds,
+             "refine_seconds": round(t_refine, 3),
+             "certify_seconds": round(time.perf_counter() - t0 - t_refine, 3)}
+    cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
+    log.info("transition store %s: refined, %.2f %% of %d points simulated, %d certification "
+             "rounds (%d points)", job.url, 100 * stats["fraction_simulated"], points, rounds,
+             certified)
+    return stats

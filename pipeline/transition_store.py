@@ -47,7 +47,6 @@ VERSION = "4"  # bump when the meaning or format of the stored map changes (2: c
 # array, the state_dim and <angle>_deg coordinates)
 
 PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
-PARTS = "_progress/parts"  #: a refined store's simulated points, one subgroup per task
 
 # each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
 FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
@@ -70,6 +69,7 @@ class TransitionJob:
     boxes: tuple[tuple[int, ...], ...] = ()  #: noise boxes the refinement certifies besides
     # the margins (several action axes: half-widths per axis)
     diagnostics: tuple[str, ...] = ()  #: the model's per-point diagnostics
+    block_points: int = 4_000_000  #: a refined map's certification: points per row block
 
 
 def refine_settings(spec: RunSpec) -> RefineSettings | None:
@@ -106,7 +106,8 @@ def transition_content(spec: RunSpec) -> dict[str, Any]:
 def make_job(spec: RunSpec, url: str, chunk: tuple[int, ...]) -> TransitionJob:
     return TransitionJob(spec.model, spec.model_module, spec.params, spec.grid,
                          spec.transition.tol, url, chunk, refine_settings(spec),
-                         certified_boxes(spec), tuple(spec.dynamics.diagnostics))
+                         certified_boxes(spec), tuple(spec.dynamics.diagnostics),
+                         spec.blocks.points)
 
 
 def transition_ref(spec: RunSpec) -> StoreRef:
@@ -255,6 +256,10 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
 def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
     grid = spec.grid
     chunk = grid.chunk_shape(spec.transition.chunk_points)
+    if spec.transition.refine:
+        from pipeline.refined_store import refined_chunk
+
+        chunk = refined_chunk(grid, spec.transition.chunk_points, spec.transition.refine)
     cache.remove_stale_staging(ref.url)  # a killed force=true run's replacement
     attrs = cache.read_attrs(ref.url)
     damaged = False
@@ -322,8 +327,7 @@ def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
     """Chunk indices (of the flags' grid) whose data fail their checksum or were lost
     (a missing chunk file, or an outcome chunk still holding the fill value -1), or ``ALL`` if
     coordinates, flags, metadata or a whole array are damaged."""
-    bad = [b for b in cache.verify_group(url) if not b[0].startswith(PARTS)]  # a damaged
-    # part of a refined store is redone when the map is refined again (read_parts)
+    bad = cache.verify_group(url)
     if any(index == () or name in ("<metadata>", PROGRESS) or not (
             name in ("next_state", "outcome", "simulated", "fill_error")
             or name.startswith("diag_"))
@@ -371,9 +375,8 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
     if refined:
         from pipeline.refined_store import run_refined
 
-        for plan in tqdm(refined, unit="store", disable=not progress or len(refined) < 2,
-                         desc=f"{STAGE} (refined)", file=sys.stderr):
-            run_refined(plan, client)  # the driver refines; the points go to the workers
+        for plan in refined:  # one after another: each fans its chunks out on the cluster
+            run_refined(plan, client, progress)
             _finish(plan)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.certify import Certifier
+from pipeline.stages.certify import MapFunctions
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.margin import margin_blocks
 from pipeline.stages.refine import (
@@ -109,7 +109,7 @@ def sets(outcome: np.ndarray, next_state: np.ndarray, values: list[np.ndarray]):
 def test_refined_sets_equal_the_dense_sets_on_random_smooth_maps(seed, k):
     toy = ToyMap(seed, sliver=seed % 4 == 3)
     values = [toy.s]
-    refined = refine_map((N_S, N_A), values, toy.simulate, Certifier(values), RefineSettings(k))
+    refined = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values), RefineSettings(k))
     assert np.array_equal(refined.outcome, toy.outcome)
     dense_v, dense_k = sets(toy.outcome, toy.next, values)
     v, k_ = sets(refined.outcome, refined.next_state, values)
@@ -130,9 +130,13 @@ def test_refined_sets_equal_the_dense_sets_on_random_smooth_maps(seed, k):
 def test_a_sliver_one_node_wide_is_found():
     toy = ToyMap(3, sliver=True)
     assert 0 < (toy.outcome == 0).sum() < 0.02 * toy.outcome.size
-    refined = refine_map((N_S, N_A), [toy.s], toy.simulate, Certifier([toy.s]),
+    refined = refine_map((N_S, N_A), [toy.s], toy.simulate, MapFunctions([toy.s]),
                          RefineSettings(32))
     assert np.array_equal(refined.outcome, toy.outcome)
+
+
+def NO_CERTIFICATE(outcome, next_state, changed):  # no state function: nothing is unsure
+    return []
 
 
 def test_without_the_certificate_the_sets_can_differ():
@@ -143,7 +147,7 @@ def test_without_the_certificate_the_sets_can_differ():
         toy = ToyMap(seed)
         values = [toy.s]
         refined = refine_map((N_S, N_A), values, toy.simulate,
-                             lambda o, x, a, c: np.zeros(len(a.index), dtype=bool),
+                             NO_CERTIFICATE,
                              RefineSettings(32))
         v, margins = sets(refined.outcome, refined.next_state, values)
         dense_v, dense_k = sets(toy.outcome, toy.next, values)
@@ -164,7 +168,7 @@ def test_identity_map_has_the_known_sets():
     def simulate(flat):
         return nxt.reshape(-1, 1)[flat], outcome.ravel()[flat]
 
-    refined = refine_map((65, 129), [s], simulate, Certifier([s]), RefineSettings(16))
+    refined = refine_map((65, 129), [s], simulate, MapFunctions([s]), RefineSettings(16))
     corners = successor_corners(refined.next_state, [s])
     corners[refined.outcome != 0] = 65
     v = viable_sets(refined.outcome, corners, 1)
@@ -179,13 +183,13 @@ def test_identity_map_has_the_known_sets():
 def test_a_resumed_refinement_simulates_only_what_it_lacks():
     toy = ToyMap(5)
     values = [toy.s]
-    full = refine_map((N_S, N_A), values, toy.simulate, Certifier(values), RefineSettings(16))
+    full = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values), RefineSettings(16))
     # a killed run: only some of the points it simulated were written
     kept = full.simulated & (np.random.default_rng(0).random(full.simulated.shape) < 0.6)
     start = (np.where(kept[..., None], toy.next, np.nan), np.where(kept, toy.outcome, -1)
              .astype(np.int8), kept)
     toy.calls = 0
-    again = refine_map((N_S, N_A), values, toy.simulate, Certifier(values),
+    again = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values),
                        RefineSettings(16), start=start)
     assert toy.calls == full.simulated.sum() - kept.sum()
     assert np.array_equal(again.simulated, full.simulated)

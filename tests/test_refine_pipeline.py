@@ -10,7 +10,6 @@ import xarray as xr
 
 from pipeline import cache
 from pipeline.checks import ConfigError
-from pipeline.refined_store import PARTS
 from pipeline.run import run
 from pipeline.transition_store import PROGRESS
 
@@ -66,27 +65,28 @@ def test_refined_run_equals_the_dense_run(make_cfg, tmp_path, model):
     assert again["stages"]["transition"]["action"] == "reused"
 
 
-def test_a_killed_refinement_resumes_from_its_parts(make_cfg, tmp_path):
-    cfg = ("model=slip", "grid=129", "transition.chunk_points=4096", "robust.eta_deg=[5]",
+def test_a_killed_refinement_redoes_only_its_unflagged_chunks(make_cfg, tmp_path):
+    cfg = ("model=slip", "grid=129", "transition.chunk_points=1024", "robust.eta_deg=[5]",
            "transition.refine=8")
     first = run(make_cfg(*cfg), out_dir=tmp_path / "first")
     url = first["stores"]["transition"]
-    saved = {k: cache.open_group(url)[k][...] for k in ("next_state", "outcome", "simulated")}
-    # a run killed before its map was written: not complete, chunks unflagged, and half of
-    # its parts lost
+    names = ("next_state", "outcome", "simulated", "fill_error")
+    saved = {k: cache.open_group(url)[k][...] for k in names}
+    # a run killed midway: not complete, half of the chunks never written
     group = cache.open_group(url, mode="r+")
     group.attrs["complete"] = False
-    group[PROGRESS][...] = 0
-    group["next_state"][...] = np.nan
-    parts = sorted(name for name, _ in group[PARTS].groups())
-    lost = 0
-    for name in parts[::2]:
-        lost += group[PARTS][name]["index"].shape[0]
-        del group[PARTS][name]
+    flags = group[PROGRESS]
+    lost = [i for n, i in enumerate(np.ndindex(flags.shape)) if n % 2]
+    chunk = tuple(group.attrs["chunk"])
+    for index in lost:
+        flags[index] = 0
+        region = tuple(slice(i * c, (i + 1) * c) for i, c in zip(index, chunk, strict=True))
+        group["simulated"][region] = 0
+        group["next_state"][region] = np.nan
     resumed = run(make_cfg(*cfg), out_dir=tmp_path / "resumed")
     assert resumed["stages"]["transition"]["action"] == "computed"
     stats = cache.open_group(url).attrs["refinement"]
-    assert stats["resumed_points"] == stats["simulated"] - lost
+    assert stats["chunks_refined"] == len(lost) < stats["chunks"]
     for k, v in saved.items():
         assert np.array_equal(cache.open_group(url)[k][...], v, equal_nan=True), k
     same_results(resumed, first)

@@ -40,7 +40,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
+
+from pipeline.stages.lookup import successor_corners
 
 VERSION = "1"  #: bump when the refined map's content for the same settings changes
 NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as crossing it
@@ -73,17 +76,12 @@ class Ambiguity:
     union: np.ndarray  #: (m, 3^d)
 
 
-#: (outcome, next_state, ambiguity, changed) -> (m,) bool: the ambiguous points the sets of
-#: this map need simulated; ``changed``: flat indices changed since the last call (None: all)
-Certify = Callable[[np.ndarray, np.ndarray, Ambiguity, np.ndarray | None], np.ndarray]
-
-
 @dataclass
 class RefinedMap:
     next_state: np.ndarray  #: grid shape + (d,) (snapped where ambiguous)
     outcome: np.ndarray  #: int8, grid shape
     simulated: np.ndarray  #: bool, grid shape
-    fill_error: np.ndarray  #: float32, grid shape + (d,): e at filled ok points, else 0
+    fill_error: np.ndarray  #: float32 (rounded up), grid shape + (d,): e at filled ok points
     stats: dict[str, Any] = field(default_factory=dict)
 
 
@@ -304,9 +302,13 @@ def _edges(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray
 def fill(st: _State, shape: tuple[int, ...], blocks: _Blocks,
          batch: int = 1 << 21) -> np.ndarray:
     """Fill every unsimulated point of the final blocks: their outcome, and where ok the
-    interpolated successor; returns the bound e per point (grid shape + (d,), float32)."""
+    interpolated successor; returns the bound e per point (grid shape + (d,))."""
     d = st.next_state.shape[-1]
-    bound = np.zeros((*shape, d), dtype=np.float32)
+    bound = np.zeros((*shape, d))
+    if len(shape) == 2:  # the compiled Coons fill: no per-point index arrays
+        _fill_2d(st.next_state, st.outcome, st.simulated, blocks.lo, blocks.hi,
+                 blocks.error, bound)
+        return bound
     last = np.array(shape) - 1
     ends = np.cumsum(np.prod(blocks.hi - blocks.lo + (blocks.hi == last), axis=1))
     start = 0
@@ -331,68 +333,130 @@ def fill(st: _State, shape: tuple[int, ...], blocks: _Blocks,
     return bound
 
 
-def ambiguity(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
-              state_values: list[np.ndarray]
-              ) -> tuple[Ambiguity, np.ndarray, np.ndarray]:
-    """(the ambiguous points, their snapped successors (m, d), the points to simulate
-    outright): of ``candidates`` (flat indices of filled ok points), those whose interval
-    x +- e crosses one grid node on some state axis (and at most one on each), and those
-    crossing two or more on some axis."""
+@numba.njit(cache=True, nogil=True)
+def _fill_2d(values: np.ndarray, outcome: np.ndarray, simulated: np.ndarray, lo: np.ndarray,
+             hi: np.ndarray, err: np.ndarray, bound: np.ndarray) -> None:
+    """:func:`fill` in 2-D, block by block: the same Coons patch as :func:`interpolate`."""
+    n0, n1, d = values.shape
+    for b in range(lo.shape[0]):
+        i0, j0, i1, j1 = lo[b, 0], lo[b, 1], hi[b, 0], hi[b, 1]
+        code = outcome[i0, j0]
+        s0, s1 = max(i1 - i0, 1), max(j1 - j0, 1)
+        for i in range(i0, i1 + (1 if i1 == n0 - 1 else 0)):  # the points the block owns
+            u = (i - i0) / s0
+            for j in range(j0, j1 + (1 if j1 == n1 - 1 else 0)):
+                if simulated[i, j]:
+                    continue
+                outcome[i, j] = code
+                if code != 0:
+                    for c in range(d):
+                        values[i, j, c] = np.nan
+                    continue
+                v = (j - j0) / s1
+                for c in range(d):
+                    edges = ((1 - u) * values[i0, j, c] + u * values[i1, j, c]
+                             + (1 - v) * values[i, j0, c] + v * values[i, j1, c])
+                    corners = ((1 - u) * (1 - v) * values[i0, j0, c]
+                               + u * (1 - v) * values[i1, j0, c]
+                               + (1 - u) * v * values[i0, j1, c] + u * v * values[i1, j1, c])
+                    values[i, j, c] = edges - corners
+                    bound[i, j, c] = err[b, c]
+
+
+def _crossings(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
+               state_values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(the snapped successors (m, d), the candidates crossing two or more nodes on some
+    axis): each filled ok point's interval x +- e, per state axis, snapped onto the one grid
+    node inside it (the node :func:`successor_corners` computes)."""
     d = len(state_values)
-    dims = tuple(len(v) for v in state_values)
-    n_states = math.prod(dims)
     x = next_state.reshape(-1, d)[candidates]
-    e = bound.reshape(-1, d)[candidates].astype(np.float64)
+    e = bound.reshape(-1, d)[candidates]
     snapped = x.copy()
-    crossed = np.zeros(x.shape, dtype=bool)
-    base = np.zeros(x.shape, dtype=np.int64)
-    inside = np.ones(len(x), dtype=bool)
     many = np.zeros(len(x), dtype=bool)
     for j, v in enumerate(state_values):
         h = v[1] - v[0]
         u = (x[:, j] - v[0]) / h
-        lo_u = u - e[:, j] / h - NODE_SLACK
-        hi_u = u + e[:, j] / h + NODE_SLACK
-        first, last = np.ceil(lo_u), np.floor(hi_u)
-        nodes = last - first + 1  # grid nodes inside the interval (before range checks)
+        first = np.ceil(u - e[:, j] / h - NODE_SLACK)
+        nodes = np.floor(u + e[:, j] / h + NODE_SLACK) - first + 1  # grid nodes inside
         many |= nodes >= 2
-        one = nodes == 1
-        crossed[:, j] = one
-        cell = np.floor(lo_u)  # lower node of the cell, when no node is crossed
-        base[:, j] = np.where(one, first, cell)
-        # a crossed node inside the grid, or a cell with both nodes inside
-        inside &= np.where(one, (first >= 0) & (first <= len(v) - 1),
-                           (cell >= 0) & (cell + 1 <= len(v) - 1))
-        snapped[:, j] = np.where(one, v[0] + first * h, x[:, j])  # successor_corners' node
-    amb = ~many & inside & crossed.any(axis=1)
+        snapped[:, j] = np.where(nodes == 1, v[0] + first * h, x[:, j])
+    return snapped, candidates[many]
+
+
+def stored_ambiguity(next_state: np.ndarray, outcome: np.ndarray, simulated: np.ndarray,
+                     state_values: list[np.ndarray]) -> Ambiguity:
+    """The ambiguous points of a refined map as stored: filled ok points with a successor
+    coordinate snapped onto a node (exactly a node's value: an interval holding a node is
+    always snapped onto it), with the nodes of every cell they could lie in."""
+    d = len(state_values)
+    dims = np.array([len(v) for v in state_values])
+    n_states = int(np.prod(dims))
+    candidates = np.flatnonzero(~simulated.ravel() & (outcome.ravel() == 0))
+    x = next_state.reshape(-1, d)[candidates]
+    crossed = np.zeros(x.shape, dtype=bool)
+    base = np.zeros(x.shape, dtype=np.int64)
+    for j, v in enumerate(state_values):
+        h = v[1] - v[0]
+        u = (x[:, j] - v[0]) / h
+        nearest = np.rint(u)
+        crossed[:, j] = x[:, j] == v[0] + nearest * h
+        base[:, j] = np.where(crossed[:, j], nearest, np.floor(u))
+    # a crossed node inside the grid, or a cell with both nodes inside
+    inside = np.all(np.where(crossed, (base >= 0) & (base <= dims - 1),
+                             (base >= 0) & (base + 1 <= dims - 1)), axis=1)
+    amb = inside & crossed.any(axis=1)
     cross, b = crossed[amb], base[amb]
-    common = np.empty((int(amb.sum()), 2**d), dtype=np.int64)
-    union = np.empty((int(amb.sum()), 3**d), dtype=np.int64)
-    for out, offsets_c, offsets_u in ((common, (0, 1), None), (union, None, (-1, 0, 1))):
-        picks = list(itertools.product(range(2 if offsets_c else 3), repeat=d))
-        for c, pick in enumerate(picks):
-            idx = np.empty((len(b), d), dtype=np.int64)
-            for j, p in enumerate(pick):
-                if offsets_c:  # common: the crossed node, or the cell's two nodes
-                    idx[:, j] = np.where(cross[:, j], b[:, j], b[:, j] + offsets_c[p])
-                else:  # union: the node's two neighbours too, or the cell's nodes
-                    idx[:, j] = np.where(cross[:, j], b[:, j] + offsets_u[p],
-                                         b[:, j] + min(p, 1))
-            outside = np.any((idx < 0) | (idx >= np.array(dims)), axis=1)
-            flat = np.ravel_multi_index(tuple(np.clip(idx, 0, np.array(dims) - 1).T), dims)
-            out[:, c] = np.where(outside, n_states, flat)
-    return (Ambiguity(candidates[amb], common, union), snapped[amb],
-            candidates[many & inside] if d else candidates[:0])
+    common = np.empty((len(b), 2**d), dtype=np.int64)
+    union = np.empty((len(b), 3**d), dtype=np.int64)
+    for c, pick in enumerate(itertools.product((0, 1), repeat=d)):  # the shared nodes
+        common[:, c] = _flat(np.where(cross, b, b + np.array(pick)), dims, n_states)
+    for c, pick in enumerate(itertools.product((-1, 0, 1), repeat=d)):  # every cell's nodes
+        union[:, c] = _flat(np.where(cross, b + np.array(pick),
+                                     b + np.minimum(np.array(pick) + 1, 1)), dims, n_states)
+    return Ambiguity(candidates[amb], common, union)
 
 
-def refine_map(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
-               certify: Certify, settings: RefineSettings,
-               start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-               max_rounds: int = 100) -> RefinedMap:
-    """The refined map of a grid of ``shape`` (state axes first, ``state_values`` their
-    coordinates): steps 1-3 of the module doc. ``start``: (next_state, outcome, simulated) of
-    points simulated before (a resumed run simulates only what they lack; the result is the
-    same, since every decision depends only on the simulated values)."""
+def _flat(idx: np.ndarray, dims: np.ndarray, n_states: int) -> np.ndarray:
+    """Flat state indices of node indices (m, d); outside the grid: ``n_states``."""
+    outside = np.any((idx < 0) | (idx >= dims), axis=1)
+    flat = np.ravel_multi_index(tuple(np.clip(idx, 0, dims - 1).T), tuple(dims))
+    return np.where(outside, n_states, flat)
+
+
+def certificate(amb: Ambiguity, functions: list[np.ndarray]) -> np.ndarray:
+    """(m,) bool, the unsure points: some state function f (padded with its minimum at the
+    outside index) has min f over the union != min f over the common nodes. For a set as 0 /
+    -1 that is lo(S) != hi(S); for the margin K, v's lo != hi."""
+    unsure = np.zeros(len(amb.index), dtype=bool)
+    for f in functions:
+        unsure |= f[amb.union].min(axis=1) != f[amb.common].min(axis=1)
+    return unsure
+
+
+def lookups_equal(corners: np.ndarray, common: np.ndarray,
+                  functions: list[np.ndarray]) -> np.ndarray:
+    """(m,) bool: the exact successor's corners (failing: the outside index) give every
+    function the minimum the snapped one gave, so the sets' operator is unchanged there."""
+    same = np.ones(len(corners), dtype=bool)
+    for f in functions:
+        same &= f[corners].min(axis=1) == f[common].min(axis=1)
+    return same
+
+
+#: (outcome, next_state, changed) -> the state functions the certificate checks (padded int
+#: arrays: K of each mode, S_R of each box as 0 / -1), computed from that map; ``changed``:
+#: flat indices changed since the last call (None: all)
+Functions = Callable[[np.ndarray, np.ndarray, np.ndarray | None], list[np.ndarray]]
+
+
+def refine_region(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
+                  settings: RefineSettings,
+                  start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                  ) -> RefinedMap:
+    """Steps 1 and 2 of the module doc and the fill, on a box of the grid (``shape``; the
+    coarse lattice from its first node, so a box of whole coarse blocks refines exactly as
+    the whole grid does there): the map before its certification, snapped where ambiguous.
+    ``start``: (next_state, outcome, simulated) of points simulated before."""
     d = len(state_values)
     if start is None:
         start = (np.full((*shape, d), np.nan), np.full(shape, -1, dtype=np.int8),
@@ -403,31 +467,54 @@ def refine_map(shape: tuple[int, ...], state_values: list[np.ndarray], simulate:
     bound = fill(st, shape, blocks)
     while True:
         filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
-        amb, snapped, outright = ambiguity(st.next_state, bound, filled_ok, state_values)
+        snapped, outright = _crossings(st.next_state, bound, filled_ok, state_values)
         if not len(outright):
             break
         st.ensure(outright, "wide interval")  # the interval spans a cell: no lookup is sure
-    current = st.next_state.copy()  # the map the sets see: snapped where ambiguous
-    current.reshape(-1, d)[amb.index] = snapped
-    changed, rounds = None, 0
+    st.next_state.reshape(-1, d)[filled_ok] = snapped
+    bound.reshape(-1, d)[st.simulated.ravel()] = 0
+    stats = {"points": math.prod(shape), "levels": levels, "final_blocks": len(blocks.lo),
+             "simulated_by_phase": dict(st.counts)}
+    # stored as float32, rounded up: the stored bound never understates the one used
+    stored = np.nextafter(bound.astype(np.float32), np.float32(np.inf), where=bound > 0,
+                          out=bound.astype(np.float32))
+    return RefinedMap(st.next_state, st.outcome, st.simulated, stored, stats)
+
+
+def refine_map(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
+               functions: Functions, settings: RefineSettings,
+               start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+               max_rounds: int = 100) -> RefinedMap:
+    """The refined map of a whole grid in memory: :func:`refine_region`, then step 3: the
+    unsure points simulated until the certificate holds at the map's own sets (recomputed
+    only when a simulated point changes a lookup of the sets)."""
+    refined = refine_region(shape, state_values, simulate, settings, start)
+    st = _State(refined.next_state, refined.outcome, refined.simulated, simulate,
+                dict(refined.stats["simulated_by_phase"]))
+    d = len(state_values)
+    amb = stored_ambiguity(st.next_state, st.outcome, st.simulated, state_values)
+    values = functions(st.outcome, st.next_state, None)
+    rounds = 1
     while True:
-        rounds += 1
-        unsure = certify(st.outcome, current, amb, changed)
+        unsure = certificate(amb, values)
         if not unsure.any():
             break
         if rounds >= max_rounds:
             raise RuntimeError(f"refinement: certification not reached in {max_rounds} rounds")
         changed = amb.index[unsure]
         st.ensure(changed, "certification")
-        current.reshape(-1, d)[changed] = st.next_state.reshape(-1, d)[changed]
-        bound.reshape(-1, d)[changed] = 0
+        refined.fill_error.reshape(-1, d)[changed] = 0
+        corners = successor_corners(st.next_state.reshape(-1, d)[changed], state_values)
+        corners[st.outcome.ravel()[changed] != 0] = len(values[0]) - 1
+        same = lookups_equal(corners, amb.common[unsure], values)
         keep = ~unsure
         amb = Ambiguity(amb.index[keep], amb.common[keep], amb.union[keep])
-    st.next_state = current
-    bound.reshape(-1, d)[st.simulated.ravel()] = 0
-    stats = {"points": math.prod(shape), "simulated": int(st.simulated.sum()),
-             "levels": levels, "certification_rounds": rounds,
-             "final_blocks": len(blocks.lo), "ambiguous": len(amb.index),
+        if same.all():  # the sets' operator is unchanged at its fixed point: still its sets
+            break
+        values = functions(st.outcome, st.next_state, changed)
+        rounds += 1
+    stats = {**refined.stats, "simulated": int(st.simulated.sum()),
+             "certification_rounds": rounds, "ambiguous": len(amb.index),
              "simulated_by_phase": dict(st.counts)}
     stats["fraction_simulated"] = stats["simulated"] / stats["points"]
-    return RefinedMap(st.next_state, st.outcome, st.simulated, bound, stats)
+    return RefinedMap(st.next_state, st.outcome, st.simulated, refined.fill_error, stats)
