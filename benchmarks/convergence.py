@@ -1,9 +1,11 @@
 """Grid-convergence study for the reproduction table (issue #3): SLIP and NSLIP side by side
 at several grids, with the numbers the paper publishes.
 
-Run: ``python benchmarks/convergence.py [--grids 100 200 400 800 1600] [--store DIR]``.
-Each grid is one ``python -m pipeline +experiment=paper grid=N sweep.enabled=false`` run
-(cached in ``--store``, so a rerun is quick); prints a Markdown table.
+Run: ``python benchmarks/convergence.py [--grids 100 200 400 800 1600] [--store DIR]
+[overrides ...]``. Each grid is one ``python -m pipeline +experiment=paper grid=N
+sweep.enabled=false [overrides]`` run (cached in ``--store``, so a rerun is quick); prints a
+Markdown table. The grids beyond 1600 use the edge refinement (e.g. ``transition.refine=32``:
+the same sets as the dense grid, docs/method.md 'Edge refinement').
 """
 
 from __future__ import annotations
@@ -20,10 +22,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_grid(n: int, store: str) -> tuple[dict, float]:
+def run_grid(n: int, store: str, extra: list[str]) -> tuple[dict, float]:
     out = tempfile.mkdtemp(prefix=f"conv-{n}-")
     cmd = [sys.executable, "-m", "pipeline", "+experiment=paper", f"grid={n}",
-           "sweep.enabled=false", f"store.root={store}", f"hydra.run.dir={out}"]
+           "sweep.enabled=false", f"store.root={store}", f"hydra.run.dir={out}", *extra]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True,
                    env={**os.environ, "CI": "true"})
@@ -53,7 +55,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grids", type=int, nargs="+", default=[100, 200, 400, 800, 1600])
     ap.add_argument("--store", default=str(ROOT / "outputs" / "cache"))
-    args = ap.parse_args()
+    args, extra = ap.parse_known_args()
     head = ("| grid | SLIP Q_V/Q | SLIP S_V/S | SLIP thr one_step | SLIP thr invariant "
             "| NSLIP Q_V/Q | NSLIP S_V/S | NSLIP thr one_step | NSLIP thr invariant "
             "| Q_V ratio | S_V equal | S_V states differing | S_R equal up to (one_step) "
@@ -61,7 +63,7 @@ def main() -> None:
     print(head)
     print("|" + " ---: |" * (head.count("|") - 1))
     for n in args.grids:
-        rep, wall = run_grid(n, args.store)
+        rep, wall = run_grid(n, args.store, extra)
         print(row(n, rep, wall), flush=True)
     print("| paper (800) | | | 10.75 | | | | 20.00 | | 1.36 | True | 0 | 5 (below) | |")
 

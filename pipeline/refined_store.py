@@ -34,7 +34,7 @@ from pipeline import cache, model_registry
 from pipeline.cache import ArraySpec
 from pipeline.map_blocks import DaskExecutor, read_corners, read_q_n
 from pipeline.stages.blocks import LocalExecutor, row_blocks
-from pipeline.stages.certify import state_functions
+from pipeline.stages.certify import keeps_fixed_point, state_functions
 from pipeline.stages.grid import Grid, chunk_indices, chunk_region
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.refine import (
@@ -137,10 +137,10 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
 
 
 def certify_chunk(index: tuple[int, ...], job: TransitionJob,
-                  functions: list[np.ndarray]) -> tuple[int, int, int]:
+                  functions: list[np.ndarray]) -> tuple[int, np.ndarray, int]:
     """Stage 2 on chunk ``index`` (on a worker): simulate its unsure points and rewrite them.
-    Returns (unsure points, those whose exact lookups differ from the snapped ones, points of
-    the chunk simulated)."""
+    Returns (unsure points, the states (flat) of those whose exact lookups differ from the
+    snapped ones, points of the chunk simulated)."""
     grid = job.grid
     region = chunk_region(index, grid.shape, job.chunk)
     group = cache.open_group(job.url, mode="r+")
@@ -151,14 +151,18 @@ def certify_chunk(index: tuple[int, ...], job: TransitionJob,
     amb = stored_ambiguity(next_state, outcome, simulated, values)
     unsure = certificate(amb, functions)
     if not unsure.any():
-        return 0, 0, int(simulated.sum())
+        return 0, np.empty(0, dtype=np.int64), int(simulated.sum())
     flat = amb.index[unsure]
     simulate = _Simulator(job, region)
     exact, codes = simulate(flat)
     d = grid.n_state
     corners = successor_corners(exact, values)
     corners[codes != 0] = len(functions[0]) - 1
-    changed = int((~lookups_equal(corners, amb.common[unsure], functions)).sum())
+    moved = flat[~lookups_equal(corners, amb.common[unsure], functions)]
+    where = np.unravel_index(moved, next_state.shape[:-1])
+    changed = np.unique(np.ravel_multi_index(
+        tuple(r.start + i for r, i in zip(region[:d], where[:d], strict=True)),
+        grid.state_shape))
     next_state.reshape(-1, d)[flat] = exact
     outcome.ravel()[flat] = codes
     simulated.ravel()[flat] = True
@@ -175,6 +179,22 @@ def certify_chunk(index: tuple[int, ...], job: TransitionJob,
         group[f"diag_{k}"][region] = stored
     group["simulated"][region] = simulated.astype(np.int8)
     return int(unsure.sum()), changed, int(simulated.sum())
+
+
+def check_rows(rows: slice, job: TransitionJob, functions: list[np.ndarray],
+               affected: np.ndarray) -> bool:
+    """:func:`pipeline.stages.certify.keeps_fixed_point` on one row block (on a worker)."""
+    grid = job.grid
+    values = [a.si_values() for a in grid.state_axes]
+    per_row = math.prod(grid.state_shape[1:])
+    first = rows.start * per_row
+    mask = np.zeros((rows.stop - rows.start) * per_row, dtype=bool)
+    inside = affected[(affected >= first) & (affected < rows.stop * per_row)]
+    mask[inside - first] = True
+    if not mask.any():
+        return True
+    return keeps_fixed_point(read_corners(rows, job.url, values), read_q_n(rows, job.url),
+                             functions, mask, first, grid.n_state, job.boxes)
 
 
 def map_functions(job: TransitionJob, client: Client) -> list[np.ndarray]:
@@ -214,24 +234,31 @@ def run_refined(plan: TransitionPlan, client: Client, progress: bool,
     bar.close()
     t_refine = time.perf_counter() - t0
     everything = chunk_indices(job.grid.shape, job.chunk)
-    rounds, certified = 0, 0
+    rounds, certified, checks = 0, 0, 0
+    functions = client.scatter(map_functions(job, client), broadcast=True)
     while True:
         rounds += 1
-        functions = client.scatter(map_functions(job, client), broadcast=True)
         results = client.gather(client.map(certify_chunk, everything, job=job,
                                            functions=functions, pure=False))
-        unsure = sum(r[0] for r in results)
-        certified += unsure
-        if not sum(r[1] for r in results):  # no lookup changed: the sets stand
+        certified += sum(r[0] for r in results)
+        affected = np.unique(np.concatenate([r[1] for r in results]))
+        if not len(affected):  # no lookup changed: the sets stand
+            break
+        checks += 1  # some did: are the sets still a fixed point of the map now?
+        rows = row_blocks(job.grid.shape, job.block_points)
+        if all(client.gather(client.map(check_rows, rows, job=job, functions=functions,
+                                        affected=affected, pure=False))):
             break
         if rounds >= max_rounds:
             raise RuntimeError(f"{job.url}: certification not reached in {max_rounds} rounds")
+        functions = client.scatter(map_functions(job, client), broadcast=True)
     simulated = sum(r[2] for r in results)
     points = math.prod(job.grid.shape)
     stats = {"points": points, "simulated": simulated, "fraction_simulated": simulated / points,
              "simulated_by_phase": {**counts, "certification": certified},
              "chunks_refined": len(plan.todo), "chunks": plan.total, "levels": levels,
              "final_blocks": blocks, "certification_rounds": rounds,
+             "fixed_point_checks": checks,
              "refine_seconds": round(t_refine, 3),
              "certify_seconds": round(time.perf_counter() - t0 - t_refine, 3)}
     cache.open_group(job.url, mode="r+").attrs["refinement"] = stats

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.certify import MapFunctions
+from pipeline.stages.certify import MapFunctions, keeps_fixed_point, state_functions
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.margin import margin_blocks
 from pipeline.stages.refine import (
@@ -195,3 +195,44 @@ def test_a_resumed_refinement_simulates_only_what_it_lacks():
     assert np.array_equal(again.simulated, full.simulated)
     assert np.array_equal(again.next_state, full.next_state, equal_nan=True)
     assert np.array_equal(again.outcome, full.outcome)
+
+
+def test_the_fixed_point_check_agrees_with_recomputing_the_sets():
+    answers = set()
+    for seed in range(8):
+        answers |= _fixed_point_check(seed)
+    assert answers == {True, False}  # both cases occur, and the check got both right
+
+
+def _fixed_point_check(seed: int) -> set[bool]:
+    """keeps_fixed_point on the rows of changed pairs answers exactly whether the sets of the
+    map before (a greatest fixed point) are the sets of the map after, when the change only
+    lowers lookups (as simulating a snapped point does)."""
+    toy = ToyMap(seed)
+    values = [toy.s]
+    before = MapFunctions(values)(toy.outcome, toy.next, None)
+    rng = np.random.default_rng(seed)
+    corners = successor_corners(toy.next, values)
+    corners[toy.outcome != 0] = N_S
+    k_inv = before[0]
+    answers = set()
+    for trial in range(6):
+        moved = corners.copy()
+        ok = np.flatnonzero((toy.outcome.ravel() == 0) & (corners[..., 0].ravel() < N_S - 1))
+        pick = rng.choice(ok, size=1 + trial * 3, replace=False)
+        # each picked successor one cell over, where that lowers K_inv's min (never raises it)
+        c = moved.reshape(-1, 2)
+        shifted = np.minimum(c[pick] + rng.choice([-1, 1], size=(len(pick), 1)), N_S - 1)
+        shifted = np.maximum(shifted, 0)
+        lower = k_inv[shifted].min(axis=1) <= k_inv[c[pick]].min(axis=1)
+        for f in before[1:]:
+            lower &= f[shifted].min(axis=1) <= f[c[pick]].min(axis=1)
+        c[pick[lower]] = shifted[lower]
+        after = state_functions(LocalExecutor(), [slice(0, N_S)], [moved],
+                                [toy.outcome == 0], 1, (N_A,))
+        same = all(np.array_equal(a, b) for a, b in zip(after, before, strict=True))
+        affected = np.zeros(N_S, dtype=bool)
+        affected[pick[lower] // N_A] = True
+        assert keeps_fixed_point(moved, toy.outcome == 0, before, affected, 0, 1) == same
+        answers.add(same)
+    return answers

@@ -26,8 +26,8 @@ import numpy as np
 
 from pipeline.stages.blocks import Executor, LocalExecutor
 from pipeline.stages.lookup import successor_corners
-from pipeline.stages.margin import margin_blocks
-from pipeline.stages.robust import MODES, robust_blocks
+from pipeline.stages.margin import _level, margin_blocks
+from pipeline.stages.robust import MODES, erode, robust_blocks
 from pipeline.stages.viable import viable_blocks
 
 
@@ -79,3 +79,49 @@ class MapFunctions:
         n_state = len(self.state_values)
         return state_functions(LocalExecutor(), [slice(0, outcome.shape[0])], [self.corners],
                                [outcome == 0], n_state, outcome.shape[n_state:], self.boxes)
+
+
+def keeps_fixed_point(corners: np.ndarray, q_n: np.ndarray, functions: list[np.ndarray],
+                      affected: np.ndarray, first_state: int, n_state: int,
+                      boxes: tuple[tuple[int, ...], ...] = ()) -> bool:
+    """Whether the state functions of the map before some points were simulated are still
+    a fixed point of the sets' operators on the map now, checked on one row block (its
+    successor corners now, its Q_N; ``affected``: its states with a changed pair, bool).
+
+    Simulating a point only lowers its lookups, so each operator now is below the one the
+    functions are the greatest fixed point of; if they are also a fixed point of the operator
+    now, they are its greatest (docs/method.md, 'Edge refinement'). Only rows with a changed
+    pair can differ: per mode, K(s) <= best(s; K) (invariant: a box of K(s) nodes per side,
+    inside the grid, with v >= K(s) on it; one_step: an action with v >= K(s) whose box of
+    K(s) lies in Q_V), and per box, proj F(S_R) = S_R."""
+    states = np.flatnonzero(affected)
+    if not len(states):
+        return True
+    rows = corners.reshape(affected.size, -1, corners.shape[-1])[states]
+    action_shape = q_n.shape[n_state:]
+    q = q_n.reshape(affected.size, -1)[states].reshape(len(states), *action_shape)
+    rows = rows.reshape(len(states), *action_shape, corners.shape[-1])
+    s_v = np.append(functions[0][:-1] >= 0, False)
+    q_v = q & s_v[rows].all(axis=-1)
+    per_mode = len(functions) // len(MODES)
+    for i, mode in enumerate(MODES):
+        k = functions[i * per_mode]
+        m = k[first_state + states]
+        v = np.where(q_v, k[rows].min(axis=-1), -1)
+        for level in np.unique(m[m >= 0]):
+            at = m == level
+            w = (int(level),) * len(action_shape)
+            good = v[at] >= level
+            if mode == "invariant":
+                ok = erode(good, w, 1)
+            else:
+                ok = good & erode(q_v[at], w, 1)
+            if not ok.reshape(int(at.sum()), -1).any(axis=1).all():
+                return False
+        for j, widths in enumerate(boxes):
+            s_r = functions[i * per_mode + 1 + j][:-1] >= 0
+            q_r = _level(rows, q_v, s_r, widths, 1, mode)
+            if not np.array_equal(q_r.reshape(len(states), -1).any(axis=1),
+                                  s_r[first_state + states]):
+                return False
+    return True
