@@ -1,22 +1,12 @@
 """The refined transition store (``transition.refine: k``): the edge refinement of
 :mod:`pipeline.stages.refine` as chunk tasks on Dask, into an ordinary transition store.
 
-Plan, then execute, in two stages over the store's chunks (each a whole number of coarse
-blocks per axis):
-
-1. ``refine_chunk``: one task per chunk simulates its lattice lines, refines and fills its
-   blocks (:func:`pipeline.stages.refine.refine_region`, on the chunk and the first line of
-   the next chunk, its blocks' far edges), writes its own region and then its flag in
-   ``_progress/chunk_complete``: a killed run redoes only the unflagged chunks;
-2. certification rounds: the driver computes the map's state functions (S_V and the margin K
-   of both modes, the S_R of the certified boxes) from the store with the set stages' own
-   blocked code (:func:`pipeline.stages.certify.state_functions`); then ``certify_chunk``, one
-   task per chunk, simulates its unsure points and rewrites them. Another round only if a
-   simulated point changed a lookup of those functions. The driver holds state-sized arrays
-   only.
-
-The store is marked complete after the last round; downstream stages read it like a dense
-store.
+Each chunk of the store is a whole number of coarse blocks per axis. One task per chunk
+(``refine_chunk``) refines it (:func:`pipeline.stages.refine.refine_region`, on the chunk
+and the first line of the next one: its blocks' far edges, which both chunks simulate),
+writes its own region, then its flag in ``_progress/chunk_complete``; a killed run redoes
+only the unflagged chunks. Every chunk's result depends on the model alone, so the store is
+content-keyed like a dense one and downstream stages read it the same way.
 """
 
 from __future__ import annotations
@@ -32,17 +22,8 @@ from tqdm import tqdm
 
 from pipeline import cache, model_registry
 from pipeline.cache import ArraySpec
-from pipeline.map_blocks import DaskExecutor, read_corners, read_q_n
-from pipeline.stages.blocks import LocalExecutor, row_blocks
-from pipeline.stages.certify import keeps_fixed_point, state_functions
 from pipeline.stages.grid import Grid, chunk_indices, chunk_region
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.refine import (
-    certificate,
-    lookups_equal,
-    refine_region,
-    stored_ambiguity,
-)
+from pipeline.stages.refine import refine_region
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -136,84 +117,9 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
     return refined.stats
 
 
-def certify_chunk(index: tuple[int, ...], job: TransitionJob,
-                  functions: list[np.ndarray]) -> tuple[int, np.ndarray, int]:
-    """Stage 2 on chunk ``index`` (on a worker): simulate its unsure points and rewrite them.
-    Returns (unsure points, the states (flat) of those whose exact lookups differ from the
-    snapped ones, points of the chunk simulated)."""
-    grid = job.grid
-    region = chunk_region(index, grid.shape, job.chunk)
-    group = cache.open_group(job.url, mode="r+")
-    next_state = group["next_state"][region]
-    outcome = group["outcome"][region]
-    simulated = group["simulated"][region].astype(bool)
-    values = [a.si_values() for a in grid.state_axes]
-    amb = stored_ambiguity(next_state, outcome, simulated, values)
-    unsure = certificate(amb, functions)
-    if not unsure.any():
-        return 0, np.empty(0, dtype=np.int64), int(simulated.sum())
-    flat = amb.index[unsure]
-    simulate = _Simulator(job, region)
-    exact, codes = simulate(flat)
-    d = grid.n_state
-    corners = successor_corners(exact, values)
-    corners[codes != 0] = len(functions[0]) - 1
-    moved = flat[~lookups_equal(corners, amb.common[unsure], functions)]
-    where = np.unravel_index(moved, next_state.shape[:-1])
-    changed = np.unique(np.ravel_multi_index(
-        tuple(r.start + i for r, i in zip(region[:d], where[:d], strict=True)),
-        grid.state_shape))
-    next_state.reshape(-1, d)[flat] = exact
-    outcome.ravel()[flat] = codes
-    simulated.ravel()[flat] = True
-    error = group["fill_error"][region]
-    error.reshape(-1, d)[flat] = 0
-    # in this order, so that a kill between any two writes leaves a sound map: an exact
-    # successor with its old bound, or with none, before the flag says simulated
-    group["next_state"][region] = next_state
-    group["fill_error"][region] = error
-    group["outcome"][region] = outcome
-    for k, v in simulate.diags.items():
-        stored = group[f"diag_{k}"][region]
-        stored.ravel()[flat] = v.ravel()[flat]
-        group[f"diag_{k}"][region] = stored
-    group["simulated"][region] = simulated.astype(np.int8)
-    return int(unsure.sum()), changed, int(simulated.sum())
-
-
-def check_rows(rows: slice, job: TransitionJob, functions: list[np.ndarray],
-               affected: np.ndarray) -> bool:
-    """:func:`pipeline.stages.certify.keeps_fixed_point` on one row block (on a worker)."""
-    grid = job.grid
-    values = [a.si_values() for a in grid.state_axes]
-    per_row = math.prod(grid.state_shape[1:])
-    first = rows.start * per_row
-    mask = np.zeros((rows.stop - rows.start) * per_row, dtype=bool)
-    inside = affected[(affected >= first) & (affected < rows.stop * per_row)]
-    mask[inside - first] = True
-    if not mask.any():
-        return True
-    return keeps_fixed_point(read_corners(rows, job.url, values), read_q_n(rows, job.url),
-                             functions, mask, first, grid.n_state, job.boxes)
-
-
-def map_functions(job: TransitionJob, client: Client) -> list[np.ndarray]:
-    """The state functions of the store's map as it stands, by the set stages' blocked code
-    (row blocks read on the workers; a map of one block in the driver)."""
-    grid = job.grid
-    rows = row_blocks(grid.shape, job.block_points)
-    ex = LocalExecutor() if len(rows) == 1 else DaskExecutor(client)
-    values = [a.si_values() for a in grid.state_axes]
-    corners = ex.map(read_corners, rows, url=job.url, state_values=values)
-    q_n = ex.map(read_q_n, rows, url=job.url)
-    return state_functions(ex, rows, corners, q_n, grid.n_state, grid.shape[grid.n_state:],
-                           job.boxes, job.block_points)
-
-
-def run_refined(plan: TransitionPlan, client: Client, progress: bool,
-                max_rounds: int = 50) -> dict[str, Any]:
-    """Both stages for the plan's store on ``client``; the store's ``refinement`` attribute
-    records what was done. The caller marks it complete."""
+def run_refined(plan: TransitionPlan, client: Client, progress: bool) -> dict[str, Any]:
+    """The chunks the plan lacks, refined on ``client``; the store's ``refinement``
+    attribute records what was done. The caller marks it complete."""
     from distributed import as_completed
 
     job = plan.job
@@ -232,37 +138,16 @@ def run_refined(plan: TransitionPlan, client: Client, progress: bool,
         for phase, n in stats["simulated_by_phase"].items():
             counts[phase] = counts.get(phase, 0) + n
     bar.close()
-    t_refine = time.perf_counter() - t0
-    everything = chunk_indices(job.grid.shape, job.chunk)
-    rounds, certified, checks = 0, 0, 0
-    functions = client.scatter(map_functions(job, client), broadcast=True)
-    while True:
-        rounds += 1
-        results = client.gather(client.map(certify_chunk, everything, job=job,
-                                           functions=functions, pure=False))
-        certified += sum(r[0] for r in results)
-        affected = np.unique(np.concatenate([r[1] for r in results]))
-        if not len(affected):  # no lookup changed: the sets stand
-            break
-        checks += 1  # some did: are the sets still a fixed point of the map now?
-        rows = row_blocks(job.grid.shape, job.block_points)
-        if all(client.gather(client.map(check_rows, rows, job=job, functions=functions,
-                                        affected=affected, pure=False))):
-            break
-        if rounds >= max_rounds:
-            raise RuntimeError(f"{job.url}: certification not reached in {max_rounds} rounds")
-        functions = client.scatter(map_functions(job, client), broadcast=True)
-    simulated = sum(r[2] for r in results)
     points = math.prod(job.grid.shape)
+    flags = cache.open_group(job.url)["simulated"]  # chunk by chunk: bounded memory
+    simulated = int(sum(np.count_nonzero(flags.blocks[i])
+                        for i in chunk_indices(job.grid.shape, job.chunk)))
     stats = {"points": points, "simulated": simulated, "fraction_simulated": simulated / points,
-             "simulated_by_phase": {**counts, "certification": certified},
-             "chunks_refined": len(plan.todo), "chunks": plan.total, "levels": levels,
-             "final_blocks": blocks, "certification_rounds": rounds,
-             "fixed_point_checks": checks,
-             "refine_seconds": round(t_refine, 3),
-             "certify_seconds": round(time.perf_counter() - t0 - t_refine, 3)}
+             # simulations per phase, the lines two chunks share counted twice
+             "simulated_by_phase": counts, "chunks_refined": len(plan.todo),
+             "chunks": plan.total, "levels": levels, "final_blocks": blocks,
+             "seconds": round(time.perf_counter() - t0, 3)}
     cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
-    log.info("transition store %s: refined, %.2f %% of %d points simulated, %d certification "
-             "rounds (%d points)", job.url, 100 * stats["fraction_simulated"], points, rounds,
-             certified)
+    log.info("transition store %s: refined, %.2f %% of %d points simulated", job.url,
+             100 * stats["fraction_simulated"], points)
     return stats

@@ -32,7 +32,6 @@ from pipeline.schema import ClusterConfig
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.refine import VERSION as REFINE_VERSION
 from pipeline.stages.refine import RefineSettings
-from pipeline.stages.robust import half_widths
 from pipeline.stages.transition import simulate_chunk
 
 if TYPE_CHECKING:
@@ -66,10 +65,7 @@ class TransitionJob:
     url: str
     chunk: tuple[int, ...]
     refine: RefineSettings | None = None  #: None: dense (every point simulated)
-    boxes: tuple[tuple[int, ...], ...] = ()  #: noise boxes the refinement certifies besides
-    # the margins (several action axes: half-widths per axis)
     diagnostics: tuple[str, ...] = ()  #: the model's per-point diagnostics
-    block_points: int = 4_000_000  #: a refined map's certification: points per row block
 
 
 def refine_settings(spec: RunSpec) -> RefineSettings | None:
@@ -80,17 +76,9 @@ def refine_settings(spec: RunSpec) -> RefineSettings | None:
     return RefineSettings(t.refine, t.refine_safety, t.refine_max_error)
 
 
-def certified_boxes(spec: RunSpec) -> tuple[tuple[int, ...], ...]:
-    """The noise boxes (half-widths) a refined map is certified for beyond the margins,
-    which cover every box of equal half-widths on all action axes."""
-    spacing = tuple(a.spacing for a in spec.grid.action_axes)
-    widths = {half_widths(tuple(b), spacing) for b in spec.robust.boxes}
-    return tuple(sorted(w for w in widths if len(set(w)) > 1))
-
-
 def transition_content(spec: RunSpec) -> dict[str, Any]:
     """Exactly what determines the transition map's content (the model's kernel version too;
-    a refined map's settings and what it is certified for)."""
+    a refined map's settings)."""
     content = {"model": spec.model, "kernel_version": spec.dynamics.version,
                "params": spec.params,
                "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
@@ -98,16 +86,14 @@ def transition_content(spec: RunSpec) -> dict[str, Any]:
                "tol": spec.transition.tol}
     settings = refine_settings(spec)
     if settings is not None:  # a dense map's key is unchanged
-        content["refine"] = {**dataclasses.asdict(settings), "version": REFINE_VERSION,
-                             "certified_boxes": [list(b) for b in certified_boxes(spec)]}
+        content["refine"] = {**dataclasses.asdict(settings), "version": REFINE_VERSION}
     return content
 
 
 def make_job(spec: RunSpec, url: str, chunk: tuple[int, ...]) -> TransitionJob:
     return TransitionJob(spec.model, spec.model_module, spec.params, spec.grid,
                          spec.transition.tol, url, chunk, refine_settings(spec),
-                         certified_boxes(spec), tuple(spec.dynamics.diagnostics),
-                         spec.blocks.points)
+                         tuple(spec.dynamics.diagnostics))
 
 
 def transition_ref(spec: RunSpec) -> StoreRef:

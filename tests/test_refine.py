@@ -7,14 +7,17 @@ import numpy as np
 import pytest
 
 from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.certify import MapFunctions, keeps_fixed_point, state_functions
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.margin import margin_blocks
 from pipeline.stages.refine import (
     RefineSettings,
     _own_points,
+    _refine_blocks,
+    _State,
     children,
     coarse_blocks,
+    crossing_points,
+    fill,
     interpolate,
     lattice,
     refine_map,
@@ -95,9 +98,15 @@ class ToyMap:
         return self.next.reshape(-1, 1)[flat], self.outcome.ravel()[flat]
 
 
-def sets(outcome: np.ndarray, next_state: np.ndarray, values: list[np.ndarray]):
+def corners_of(outcome: np.ndarray, next_state: np.ndarray,
+               values: list[np.ndarray]) -> np.ndarray:
     corners = successor_corners(next_state, values)
     corners[outcome != 0] = len(values[0])
+    return corners
+
+
+def sets(outcome: np.ndarray, next_state: np.ndarray, values: list[np.ndarray]):
+    corners = corners_of(outcome, next_state, values)
     v = viable_sets(outcome, corners, 1)
     margins = [margin_blocks(LocalExecutor(), [slice(0, N_S)], [corners], [v.q_v], v.s_v,
                              (N_A,), mode)[0] for mode in MODES]
@@ -109,8 +118,11 @@ def sets(outcome: np.ndarray, next_state: np.ndarray, values: list[np.ndarray]):
 def test_refined_sets_equal_the_dense_sets_on_random_smooth_maps(seed, k):
     toy = ToyMap(seed, sliver=seed % 4 == 3)
     values = [toy.s]
-    refined = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values), RefineSettings(k))
+    refined = refine_map((N_S, N_A), values, toy.simulate, RefineSettings(k))
     assert np.array_equal(refined.outcome, toy.outcome)
+    # every successor in the dense one's cell: the lookups are the dense map's everywhere
+    assert np.array_equal(corners_of(refined.outcome, refined.next_state, values),
+                          corners_of(toy.outcome, toy.next, values))
     dense_v, dense_k = sets(toy.outcome, toy.next, values)
     v, k_ = sets(refined.outcome, refined.next_state, values)
     assert np.array_equal(v.q_v, dense_v.q_v) and np.array_equal(v.s_v, dense_v.s_v)
@@ -122,39 +134,53 @@ def test_refined_sets_equal_the_dense_sets_on_random_smooth_maps(seed, k):
     assert toy.calls == sim.sum() < sim.size
     filled_ok = ~sim & (toy.outcome == 0)
     assert np.all(refined.fill_error[filled_ok] > 0) and np.all(refined.fill_error[sim] == 0)
-    # the bound holds: the stored successor is within e (2 e where snapped onto a node)
+    # the bound holds: the filled successor is within e of the true one
     dev = np.abs(refined.next_state - toy.next)[filled_ok]
-    assert np.all(dev <= 2 * refined.fill_error[filled_ok] + 1e-15)
+    assert np.all(dev <= refined.fill_error[filled_ok])
 
 
 def test_a_sliver_one_node_wide_is_found():
     toy = ToyMap(3, sliver=True)
     assert 0 < (toy.outcome == 0).sum() < 0.02 * toy.outcome.size
-    refined = refine_map((N_S, N_A), [toy.s], toy.simulate, MapFunctions([toy.s]),
-                         RefineSettings(32))
+    refined = refine_map((N_S, N_A), [toy.s], toy.simulate, RefineSettings(32))
     assert np.array_equal(refined.outcome, toy.outcome)
 
 
-def NO_CERTIFICATE(outcome, next_state, changed):  # no state function: nothing is unsure
-    return []
-
-
-def test_without_the_certificate_the_sets_can_differ():
-    """The certification is what makes the sets exact: skipping it (no point ever unsure),
-    some random map's sets differ from the dense ones."""
-    differ = 0
+def test_without_step_3_the_lookups_differ():
+    """What step 3 simulates is needed: filled by interpolation alone, some successors of
+    every random map lie in another cell than the model's, and some sets differ; the points
+    step 3 picks are exactly where the interval holds a node."""
+    differ_sets = 0
     for seed in range(12):
         toy = ToyMap(seed)
         values = [toy.s]
-        refined = refine_map((N_S, N_A), values, toy.simulate,
-                             NO_CERTIFICATE,
-                             RefineSettings(32))
-        v, margins = sets(refined.outcome, refined.next_state, values)
+        st = _State(np.full((N_S, N_A, 1), np.nan), np.full((N_S, N_A), -1, np.int8),
+                    np.zeros((N_S, N_A), bool), toy.simulate)
+        blocks, _ = _refine_blocks(st, (N_S, N_A), np.array([toy.s[1]]), RefineSettings(32))
+        bound = fill(st, (N_S, N_A), blocks)
+        wrong = np.any(corners_of(st.outcome, st.next_state, values)
+                       != corners_of(toy.outcome, toy.next, values), axis=-1)
+        assert wrong.any()
+        filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
+        picked = np.zeros(wrong.size, bool)
+        picked[crossing_points(st.next_state, bound, filled_ok, values)] = True
+        assert not (wrong.ravel() & ~picked).any()  # every wrong cell is picked
+        v, margins = sets(st.outcome, st.next_state, values)
         dense_v, dense_k = sets(toy.outcome, toy.next, values)
-        differ += not (np.array_equal(v.q_v, dense_v.q_v)
-                       and all(np.array_equal(a, b) for a, b in zip(margins, dense_k,
-                                                                     strict=True)))
-    assert differ > 0
+        differ_sets += not (np.array_equal(v.q_v, dense_v.q_v)
+                            and all(np.array_equal(a, b) for a, b in zip(margins, dense_k,
+                                                                         strict=True)))
+    assert differ_sets > 0
+
+
+def test_crossing_points_are_the_intervals_holding_a_node():
+    v = [np.linspace(0.0, 1.0, 11)]  # nodes every 0.1
+    x = np.array([0.05, 0.11, 0.19, 0.5, 0.5, 1.02, -0.3])[:, None]
+    e = np.array([0.01, 0.02, 0.02, 1e-6, 0.0, 0.01, 0.1])[:, None]
+    picked = crossing_points(x, e, np.arange(7), v)
+    # 0.09-0.13 holds 0.1; 0.17-0.21 holds 0.2; 0.5 is a node; 1.01-1.03 and -0.4..-0.2 hold
+    # none (outside the grid: no set either way)
+    assert picked.tolist() == [1, 2, 3, 4]
 
 
 def test_identity_map_has_the_known_sets():
@@ -168,7 +194,7 @@ def test_identity_map_has_the_known_sets():
     def simulate(flat):
         return nxt.reshape(-1, 1)[flat], outcome.ravel()[flat]
 
-    refined = refine_map((65, 129), [s], simulate, MapFunctions([s]), RefineSettings(16))
+    refined = refine_map((65, 129), [s], simulate, RefineSettings(16))
     corners = successor_corners(refined.next_state, [s])
     corners[refined.outcome != 0] = 65
     v = viable_sets(refined.outcome, corners, 1)
@@ -183,56 +209,14 @@ def test_identity_map_has_the_known_sets():
 def test_a_resumed_refinement_simulates_only_what_it_lacks():
     toy = ToyMap(5)
     values = [toy.s]
-    full = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values), RefineSettings(16))
+    full = refine_map((N_S, N_A), values, toy.simulate, RefineSettings(16))
     # a killed run: only some of the points it simulated were written
     kept = full.simulated & (np.random.default_rng(0).random(full.simulated.shape) < 0.6)
     start = (np.where(kept[..., None], toy.next, np.nan), np.where(kept, toy.outcome, -1)
              .astype(np.int8), kept)
     toy.calls = 0
-    again = refine_map((N_S, N_A), values, toy.simulate, MapFunctions(values),
-                       RefineSettings(16), start=start)
+    again = refine_map((N_S, N_A), values, toy.simulate, RefineSettings(16), start=start)
     assert toy.calls == full.simulated.sum() - kept.sum()
     assert np.array_equal(again.simulated, full.simulated)
     assert np.array_equal(again.next_state, full.next_state, equal_nan=True)
     assert np.array_equal(again.outcome, full.outcome)
-
-
-def test_the_fixed_point_check_agrees_with_recomputing_the_sets():
-    answers = set()
-    for seed in range(8):
-        answers |= _fixed_point_check(seed)
-    assert answers == {True, False}  # both cases occur, and the check got both right
-
-
-def _fixed_point_check(seed: int) -> set[bool]:
-    """keeps_fixed_point on the rows of changed pairs answers exactly whether the sets of the
-    map before (a greatest fixed point) are the sets of the map after, when the change only
-    lowers lookups (as simulating a snapped point does)."""
-    toy = ToyMap(seed)
-    values = [toy.s]
-    before = MapFunctions(values)(toy.outcome, toy.next, None)
-    rng = np.random.default_rng(seed)
-    corners = successor_corners(toy.next, values)
-    corners[toy.outcome != 0] = N_S
-    k_inv = before[0]
-    answers = set()
-    for trial in range(6):
-        moved = corners.copy()
-        ok = np.flatnonzero((toy.outcome.ravel() == 0) & (corners[..., 0].ravel() < N_S - 1))
-        pick = rng.choice(ok, size=1 + trial * 3, replace=False)
-        # each picked successor one cell over, where that lowers K_inv's min (never raises it)
-        c = moved.reshape(-1, 2)
-        shifted = np.minimum(c[pick] + rng.choice([-1, 1], size=(len(pick), 1)), N_S - 1)
-        shifted = np.maximum(shifted, 0)
-        lower = k_inv[shifted].min(axis=1) <= k_inv[c[pick]].min(axis=1)
-        for f in before[1:]:
-            lower &= f[shifted].min(axis=1) <= f[c[pick]].min(axis=1)
-        c[pick[lower]] = shifted[lower]
-        after = state_functions(LocalExecutor(), [slice(0, N_S)], [moved],
-                                [toy.outcome == 0], 1, (N_A,))
-        same = all(np.array_equal(a, b) for a, b in zip(after, before, strict=True))
-        affected = np.zeros(N_S, dtype=bool)
-        affected[pick[lower] // N_A] = True
-        assert keeps_fixed_point(moved, toy.outcome == 0, before, affected, 0, 1) == same
-        answers.add(same)
-    return answers

@@ -10,6 +10,7 @@ import xarray as xr
 
 from pipeline import cache
 from pipeline.checks import ConfigError
+from pipeline.map_blocks import read_corners
 from pipeline.run import run
 from pipeline.transition_store import PROGRESS
 
@@ -56,7 +57,12 @@ def test_refined_run_equals_the_dense_run(make_cfg, tmp_path, model):
     assert float(t.fill_error.values[simulated].max()) == 0.0
     filled_ok = ~simulated & (d.outcome.values == 0)
     dev = np.abs(t.next_state.values - d.next_state.values)[filled_ok]
-    assert np.all(dev <= 2 * t.fill_error.values[filled_ok] + 1e-15)
+    assert np.all(dev <= t.fill_error.values[filled_ok])
+    # every lookup is the dense map's: the same successor corners at every point
+    values = [t.s.values]
+    rows = slice(0, t.sizes["s"])
+    assert np.array_equal(read_corners(rows, refined["stores"]["transition"], values),
+                          read_corners(rows, dense["stores"]["transition"], values))
     stats = cache.open_group(refined["stores"]["transition"]).attrs["refinement"]
     assert stats["simulated"] == simulated.sum()
     assert not cache.verify_group(refined["stores"]["transition"])

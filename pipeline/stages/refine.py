@@ -4,32 +4,29 @@
 The dense map simulates P(s, a) at every grid point. The refined map simulates
 
 1. the lattice's skeleton: every grid line through nodes at multiples of ``k`` on all other
-   axes (the edges of every coarse block of k nodes per side), and each block's centre;
-2. recursively, every block whose skeleton and centre do not share one outcome, or whose
+   axes (the edges of every coarse block of k nodes per side), and each block's probes (its
+   centre and the points a quarter of the way in from its corners);
+2. recursively, every block whose skeleton and probes do not share one outcome, or whose
    interpolation error bound exceeds ``max_error`` state spacings, split at its midpoints
-   (the children's new edges and centres simulated), down to blocks with no point left to
-   fill;
-3. the certification (:func:`refine_map`'s ``certify``): filled points whose successor could
-   lie in more than one cell of the state grid are simulated wherever that could change a
-   set, until none could.
+   (the children's new edges and probes simulated), down to blocks with no point left to
+   fill (:func:`refine_region`, which also fills);
+3. every filled point whose successor could lie in another cell of the state grid than the
+   interpolated one: where its interval [x - e, x + e] holds a grid node on some state axis.
 
 A filled point carries its block's outcome and, where that is ok, the interpolated successor
 (a Coons patch from the block's four simulated edges in 2-D, multilinear from its corners
-otherwise) with the error bound e_j = safety |P_j(c) - I_j(c)| + floor h_j per state axis j
-(c the block's simulated centre, h_j the state spacing).
+otherwise) with the error bound e_j = safety max_c |P_j(c) - I_j(c)| + floor h_j per state
+axis j (c over the block's simulated probes, h_j the state spacing).
 
-Exactness. Write lo(S)(p) / hi(S)(p) for the conservative lookup of S at p's successor
-taken at the worst / best point of its interval [x - e, x + e]. Where that interval crosses a
-grid node, the stored successor is snapped onto the node, so the lookup the set stages
-compute there *is* hi (it needs only the nodes that every possible cell shares). Every set
-of the pipeline is a greatest fixed point of a monotone operator of these lookups, so with
-hi it is the largest one, Q_hi >= Q_dense. If lo(S) = hi(S) at every filled point for the
-final sets S (the certificate), Q_hi is also a fixed point of the dense operator, hence
-Q_hi <= Q_dense: the sets are the dense grid's, bit for bit (docs/method.md, 'Edge
-refinement'). What is assumed: inside a block whose skeleton and centre share one outcome,
-every point has it (a feature of the outcome map found by no lattice line and no centre,
-e.g. an island smaller than a block, is missed), and the successor's interpolation error is
-within the bound measured at the centre.
+Exactness. After step 3 every filled successor's interval lies inside one open cell of the
+state grid (or wholly outside the grid), so the true successor has the same conservative
+lookup corners as the filled one: the successor corners of the refined map are the dense
+map's at every point, and so is every set computed from them (Q_V, S_V, every robust set of
+both modes, the margins, the thresholds), bit for bit, whatever the noise levels
+(docs/method.md, 'Edge refinement'). What is assumed: inside a final block every point has
+the outcome its edges and probes share (a feature of the outcome map found by no lattice
+line and no probe, e.g. an island smaller than a block, is missed), and the successor's
+interpolation error is within the bound measured at the probes.
 """
 
 from __future__ import annotations
@@ -42,8 +39,6 @@ from typing import Any
 
 import numba
 import numpy as np
-
-from pipeline.stages.lookup import successor_corners
 
 VERSION = "1"  #: bump when the refined map's content for the same settings changes
 NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as crossing it
@@ -66,19 +61,9 @@ class RefineSettings:
             raise ValueError(f"refine: k must be a power of two >= 2 (got {self.k})")
 
 
-@dataclass(frozen=True)
-class Ambiguity:
-    """Filled points whose successor interval crosses a grid node (one per state axis at
-    most): the nodes every possible cell shares, and all nodes of every possible cell."""
-
-    index: np.ndarray  #: (m,) flat grid indices
-    common: np.ndarray  #: (m, 2^d) flat state indices (n_S: outside the grid)
-    union: np.ndarray  #: (m, 3^d)
-
-
 @dataclass
 class RefinedMap:
-    next_state: np.ndarray  #: grid shape + (d,) (snapped where ambiguous)
+    next_state: np.ndarray  #: grid shape + (d,)
     outcome: np.ndarray  #: int8, grid shape
     simulated: np.ndarray  #: bool, grid shape
     fill_error: np.ndarray  #: float32 (rounded up), grid shape + (d,): e at filled ok points
@@ -363,100 +348,31 @@ def _fill_2d(values: np.ndarray, outcome: np.ndarray, simulated: np.ndarray, lo:
                     bound[i, j, c] = err[b, c]
 
 
-def _crossings(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
-               state_values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """(the snapped successors (m, d), the candidates crossing two or more nodes on some
-    axis): each filled ok point's interval x +- e, per state axis, snapped onto the one grid
-    node inside it (the node :func:`successor_corners` computes)."""
+def crossing_points(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
+                    state_values: list[np.ndarray]) -> np.ndarray:
+    """The candidates (flat indices of filled ok points) whose interval x +- e holds a grid
+    node on some state axis: the true successor's cell (or its node) could differ from the
+    filled one's there."""
     d = len(state_values)
     x = next_state.reshape(-1, d)[candidates]
     e = bound.reshape(-1, d)[candidates]
-    snapped = x.copy()
-    many = np.zeros(len(x), dtype=bool)
+    holds = np.zeros(len(x), dtype=bool)
     for j, v in enumerate(state_values):
         h = v[1] - v[0]
         u = (x[:, j] - v[0]) / h
-        first = np.ceil(u - e[:, j] / h - NODE_SLACK)
-        nodes = np.floor(u + e[:, j] / h + NODE_SLACK) - first + 1  # grid nodes inside
-        many |= nodes >= 2
-        snapped[:, j] = np.where(nodes == 1, v[0] + first * h, x[:, j])
-    return snapped, candidates[many]
-
-
-def stored_ambiguity(next_state: np.ndarray, outcome: np.ndarray, simulated: np.ndarray,
-                     state_values: list[np.ndarray]) -> Ambiguity:
-    """The ambiguous points of a refined map as stored: filled ok points with a successor
-    coordinate snapped onto a node (exactly a node's value: an interval holding a node is
-    always snapped onto it), with the nodes of every cell they could lie in."""
-    d = len(state_values)
-    dims = np.array([len(v) for v in state_values])
-    n_states = int(np.prod(dims))
-    candidates = np.flatnonzero(~simulated.ravel() & (outcome.ravel() == 0))
-    x = next_state.reshape(-1, d)[candidates]
-    crossed = np.zeros(x.shape, dtype=bool)
-    base = np.zeros(x.shape, dtype=np.int64)
-    for j, v in enumerate(state_values):
-        h = v[1] - v[0]
-        u = (x[:, j] - v[0]) / h
-        nearest = np.rint(u)
-        crossed[:, j] = x[:, j] == v[0] + nearest * h
-        base[:, j] = np.where(crossed[:, j], nearest, np.floor(u))
-    # a crossed node inside the grid, or a cell with both nodes inside
-    inside = np.all(np.where(crossed, (base >= 0) & (base <= dims - 1),
-                             (base >= 0) & (base + 1 <= dims - 1)), axis=1)
-    amb = inside & crossed.any(axis=1)
-    cross, b = crossed[amb], base[amb]
-    common = np.empty((len(b), 2**d), dtype=np.int64)
-    union = np.empty((len(b), 3**d), dtype=np.int64)
-    for c, pick in enumerate(itertools.product((0, 1), repeat=d)):  # the shared nodes
-        common[:, c] = _flat(np.where(cross, b, b + np.array(pick)), dims, n_states)
-    for c, pick in enumerate(itertools.product((-1, 0, 1), repeat=d)):  # every cell's nodes
-        union[:, c] = _flat(np.where(cross, b + np.array(pick),
-                                     b + np.minimum(np.array(pick) + 1, 1)), dims, n_states)
-    return Ambiguity(candidates[amb], common, union)
-
-
-def _flat(idx: np.ndarray, dims: np.ndarray, n_states: int) -> np.ndarray:
-    """Flat state indices of node indices (m, d); outside the grid: ``n_states``."""
-    outside = np.any((idx < 0) | (idx >= dims), axis=1)
-    flat = np.ravel_multi_index(tuple(np.clip(idx, 0, dims - 1).T), tuple(dims))
-    return np.where(outside, n_states, flat)
-
-
-def certificate(amb: Ambiguity, functions: list[np.ndarray]) -> np.ndarray:
-    """(m,) bool, the unsure points: some state function f (padded with its minimum at the
-    outside index) has min f over the union != min f over the common nodes. For a set as 0 /
-    -1 that is lo(S) != hi(S); for the margin K, v's lo != hi."""
-    unsure = np.zeros(len(amb.index), dtype=bool)
-    for f in functions:
-        unsure |= f[amb.union].min(axis=1) != f[amb.common].min(axis=1)
-    return unsure
-
-
-def lookups_equal(corners: np.ndarray, common: np.ndarray,
-                  functions: list[np.ndarray]) -> np.ndarray:
-    """(m,) bool: the exact successor's corners (failing: the outside index) give every
-    function the minimum the snapped one gave, so the sets' operator is unchanged there."""
-    same = np.ones(len(corners), dtype=bool)
-    for f in functions:
-        same &= f[corners].min(axis=1) == f[common].min(axis=1)
-    return same
-
-
-#: (outcome, next_state, changed) -> the state functions the certificate checks (padded int
-#: arrays: K of each mode, S_R of each box as 0 / -1), computed from that map; ``changed``:
-#: flat indices changed since the last call (None: all)
-Functions = Callable[[np.ndarray, np.ndarray, np.ndarray | None], list[np.ndarray]]
+        first = np.maximum(np.ceil(u - e[:, j] / h - NODE_SLACK), 0)
+        last = np.minimum(np.floor(u + e[:, j] / h + NODE_SLACK), len(v) - 1)
+        holds |= first <= last  # a node of the grid inside (NaN compares False)
+    return candidates[holds]
 
 
 def refine_region(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
                   settings: RefineSettings,
                   start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                   ) -> RefinedMap:
-    """Steps 1 and 2 of the module doc and the fill, on a box of the grid (``shape``; the
-    coarse lattice from its first node, so a box of whole coarse blocks refines exactly as
-    the whole grid does there): the map before its certification, snapped where ambiguous.
-    ``start``: (next_state, outcome, simulated) of points simulated before."""
+    """Steps 1-3 of the module doc on a box of the grid (``shape``; the coarse lattice from
+    its first node, so a box of whole coarse blocks refines exactly as the whole grid does
+    there). ``start``: (next_state, outcome, simulated) of points simulated before."""
     d = len(state_values)
     if start is None:
         start = (np.full((*shape, d), np.nan), np.full(shape, -1, dtype=np.int8),
@@ -465,56 +381,18 @@ def refine_region(shape: tuple[int, ...], state_values: list[np.ndarray], simula
     spacing = np.array([v[1] - v[0] for v in state_values])
     blocks, levels = _refine_blocks(st, shape, spacing, settings)
     bound = fill(st, shape, blocks)
-    while True:
-        filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
-        snapped, outright = _crossings(st.next_state, bound, filled_ok, state_values)
-        if not len(outright):
-            break
-        st.ensure(outright, "wide interval")  # the interval spans a cell: no lookup is sure
-    st.next_state.reshape(-1, d)[filled_ok] = snapped
+    filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
+    st.ensure(crossing_points(st.next_state, bound, filled_ok, state_values), "cell")
     bound.reshape(-1, d)[st.simulated.ravel()] = 0
-    stats = {"points": math.prod(shape), "levels": levels, "final_blocks": len(blocks.lo),
+    stats = {"points": math.prod(shape), "simulated": int(st.simulated.sum()),
+             "levels": levels, "final_blocks": len(blocks.lo),
              "simulated_by_phase": dict(st.counts)}
+    stats["fraction_simulated"] = stats["simulated"] / stats["points"]
     # stored as float32, rounded up: the stored bound never understates the one used
     stored = np.nextafter(bound.astype(np.float32), np.float32(np.inf), where=bound > 0,
                           out=bound.astype(np.float32))
     return RefinedMap(st.next_state, st.outcome, st.simulated, stored, stats)
 
 
-def refine_map(shape: tuple[int, ...], state_values: list[np.ndarray], simulate: Simulate,
-               functions: Functions, settings: RefineSettings,
-               start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-               max_rounds: int = 100) -> RefinedMap:
-    """The refined map of a whole grid in memory: :func:`refine_region`, then step 3: the
-    unsure points simulated until the certificate holds at the map's own sets (recomputed
-    only when a simulated point changes a lookup of the sets)."""
-    refined = refine_region(shape, state_values, simulate, settings, start)
-    st = _State(refined.next_state, refined.outcome, refined.simulated, simulate,
-                dict(refined.stats["simulated_by_phase"]))
-    d = len(state_values)
-    amb = stored_ambiguity(st.next_state, st.outcome, st.simulated, state_values)
-    values = functions(st.outcome, st.next_state, None)
-    rounds = 1
-    while True:
-        unsure = certificate(amb, values)
-        if not unsure.any():
-            break
-        if rounds >= max_rounds:
-            raise RuntimeError(f"refinement: certification not reached in {max_rounds} rounds")
-        changed = amb.index[unsure]
-        st.ensure(changed, "certification")
-        refined.fill_error.reshape(-1, d)[changed] = 0
-        corners = successor_corners(st.next_state.reshape(-1, d)[changed], state_values)
-        corners[st.outcome.ravel()[changed] != 0] = len(values[0]) - 1
-        same = lookups_equal(corners, amb.common[unsure], values)
-        keep = ~unsure
-        amb = Ambiguity(amb.index[keep], amb.common[keep], amb.union[keep])
-        if same.all():  # the sets' operator is unchanged at its fixed point: still its sets
-            break
-        values = functions(st.outcome, st.next_state, changed)
-        rounds += 1
-    stats = {**refined.stats, "simulated": int(st.simulated.sum()),
-             "certification_rounds": rounds, "ambiguous": len(amb.index),
-             "simulated_by_phase": dict(st.counts)}
-    stats["fraction_simulated"] = stats["simulated"] / stats["points"]
-    return RefinedMap(st.next_state, st.outcome, st.simulated, refined.fill_error, stats)
+#: the whole grid in one piece (the pipeline refines chunk by chunk, the same way)
+refine_map = refine_region
