@@ -62,6 +62,9 @@ def main() -> None:
     parser.add_argument("--grids", type=int, nargs="+", default=[1600, 4000])
     parser.add_argument("--k", type=int, nargs="+", default=[32])
     parser.add_argument("--no-dense", action="store_true")
+    parser.add_argument("--sweep", type=int, default=0, metavar="GRID",
+                        help="also the energy sweep at this grid (NSLIP, every energy's S_V "
+                        "and S_R compared with the dense sweep's)")
     args, extra = parser.parse_known_args()
     work = Path(tempfile.mkdtemp(prefix="bench-refine-"))
     run("slip", 20, work, "warm", ["transition.refine=4", *extra])  # numba's cache
@@ -89,7 +92,30 @@ def main() -> None:
                 shutil.rmtree(work / f"cache-{name}", ignore_errors=True)
             if dense is not None:
                 shutil.rmtree(work / f"cache-{model}{grid}-dense", ignore_errors=True)
+    if args.sweep:
+        sweep(args.sweep, args.k[0], work, extra)
     shutil.rmtree(work, ignore_errors=True)
+
+
+def sweep(grid: int, k: int, work: Path, extra: list[str]) -> None:
+    """The energy sweep of NSLIP at ``grid``, dense and refined: every level's counts and
+    the stores of its sets compared."""
+    cfg = ["sweep.enabled=true", "robust.eta_deg=[7.5]", "robust.modes=[one_step]", *extra]
+    wall_d, dense = run("nslip", grid, work, "sweep-dense", cfg)
+    wall_r, refined = run("nslip", grid, work, "sweep-refined", [f"transition.refine={k}",
+                                                                  *cfg])
+    levels = zip(dense["sweep"]["levels"], refined["sweep"]["levels"], strict=True)
+    same = [a["energy_J"] for a, b in levels
+            if {x: v for x, v in a.items() if "store" not in x}
+            == {x: v for x, v in b.items() if "store" not in x}]
+    shares = []
+    for lv in refined["sweep"]["levels"]:
+        stats = zarr.open_group(lv["store"], mode="r").attrs["refinement"]
+        shares.append(stats["fraction_simulated"])
+    print(f"\nEnergy sweep, NSLIP {grid} x {grid}, {len(dense['sweep']['levels'])} energies: "
+          f"dense {wall_d:.1f} s, refine={k} {wall_r:.1f} s; levels identical (S_V, S_R "
+          f"counts): {len(same)} of {len(dense['sweep']['levels'])}; points simulated per "
+          f"energy {min(shares):.3f}-{max(shares):.3f}")
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ class TransitionConfig:
     # edges, fill the rest, certified to give the dense grid's sets
     refine: int = 0
     refine_safety: float = 2.0  # error bound = this x the largest error seen at a block's probes
-    refine_max_error: float = 0.25  # split a block whose bound exceeds this many state spacings
+    refine_max_error: float = 0.05  # split a block whose bound exceeds this many state spacings
 
 
 @dataclass

@@ -67,7 +67,7 @@ def test_settings_refuse_a_k_that_is_not_a_power_of_two():
         RefineSettings(6)
 
 
-# ---- random smooth maps: the refined sets are the dense ones --------------------------------
+# ---- random smooth maps: the refined map looks up what the dense one does ----------------
 
 N_S, N_A = 161, 193  # states (s in [0, 1]), actions
 

@@ -114,7 +114,7 @@ def test_refined_energy_sweep_equals_the_dense_sweep(make_cfg, tmp_path):
 
 @pytest.mark.slow
 def test_refined_monoped_equals_the_dense_monoped(make_cfg, tmp_path):
-    """The 4-D grid: multilinear fill, a noise box of unequal half-widths certified too."""
+    """The 4-D grid: multilinear fill; a noise box of unequal half-widths comes out the same."""
     common = ("model=monoped", "grid=12", "robust.boxes=[[7,0.15]]",
               "model.stiffness=[8100,5000,900,-500]")
     dense = run(make_cfg(*common), out_dir=tmp_path / "dense")

@@ -53,7 +53,7 @@ class RefineSettings:
 
     k: int  #: coarse lattice spacing in nodes (a power of two >= 2)
     safety: float = 2.0  #: error bound = safety x the error measured at a block's centre
-    max_error: float = 0.25  #: split a block whose bound exceeds this many state spacings
+    max_error: float = 0.05  #: split a block whose bound exceeds this many state spacings
     floor: float = 1e-3  #: the bound's floor, in state spacings (the integrator's noise)
 
     def __post_init__(self) -> None:
