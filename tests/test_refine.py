@@ -156,7 +156,8 @@ def test_without_step_3_the_lookups_differ():
         values = [toy.s]
         st = _State(np.full((N_S, N_A, 1), np.nan), np.full((N_S, N_A), -1, np.int8),
                     np.zeros((N_S, N_A), bool), toy.simulate)
-        blocks, _ = _refine_blocks(st, (N_S, N_A), np.array([toy.s[1]]), RefineSettings(32))
+        blocks, _ = _refine_blocks(st, (N_S, N_A), np.array([toy.s[1]]),
+                                   RefineSettings(32, max_error=0.5))
         bound = fill(st, (N_S, N_A), blocks)
         wrong = np.any(corners_of(st.outcome, st.next_state, values)
                        != corners_of(toy.outcome, toy.next, values), axis=-1)
