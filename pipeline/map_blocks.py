@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,12 +36,34 @@ class DaskExecutor:
     """Blocks as Dask futures on the workers; only what is gathered reaches the driver."""
 
     client: Client
+    #: scattered arguments, held while the executor lives (a released one is lost to the
+    #: tasks still waiting for it)
+    held: list[Any] = field(default_factory=list, compare=False, repr=False)
 
     def map(self, fn: Callable[..., Any], *blocks: Sequence[Any], **kwargs: Any) -> list[Any]:
+        # a large argument goes to the workers once, under a key of its own content: left to
+        # client.map, an argument above its size limit became a task keyed by the argument's
+        # name, and two maps with a large `state_values` (a 16000-node axis) collided there
+        for k, v in kwargs.items():
+            if _nbytes(v) > LARGE_ARGUMENT:
+                kwargs[k] = self.client.scatter(v, broadcast=True, hash=True)
+                self.held.append(kwargs[k])
         return self.client.map(fn, *blocks, pure=False, **kwargs)
 
     def gather(self, handles: Sequence[Any]) -> list[Any]:
         return self.client.gather(list(handles))
+
+
+LARGE_ARGUMENT = 32_000  #: bytes: a keyword argument above this is scattered once
+
+
+def _nbytes(value: Any) -> int:
+    """Bytes of the numpy arrays in ``value`` (an array, or a list or tuple of them)."""
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if isinstance(value, list | tuple):
+        return sum(_nbytes(v) for v in value)
+    return 0
 
 
 def read_corners(rows: slice, url: str, state_values: list[np.ndarray]) -> np.ndarray:

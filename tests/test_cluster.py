@@ -289,3 +289,28 @@ def test_the_jobs_of_a_multirun_share_one_embedded_cluster(tmp_path):
     assert log.count("dask: the cluster of the previous job") == 2, log
     reports = sorted((tmp_path / "multi").glob("*/report.json"))
     assert len(reports) == 3  # and every job computed its own stores on it
+
+
+def _axis_length(i: int, state_values: list) -> int:
+    return i + sum(len(v) for v in state_values)
+
+
+@pytest.mark.parametrize("processes", [False, True])
+def test_large_block_arguments_reach_every_map(processes):
+    """Two maps over blocks with the same large keyword argument (a 16000-node state axis,
+    as the set stages pass it at a 16000^2 grid): client.map alone keyed such an argument by
+    its name, and the second map's tasks collided with the first's in the scheduler."""
+    from distributed import Client, LocalCluster
+
+    from pipeline.map_blocks import LARGE_ARGUMENT, DaskExecutor
+
+    values = [np.linspace(0.0, 1.0, 16000)]
+    assert values[0].nbytes > LARGE_ARGUMENT
+    with LocalCluster(n_workers=2, processes=processes,
+                      dashboard_address="127.0.0.1:0") as cluster, \
+            Client(cluster) as client:
+        ex = DaskExecutor(client)
+        first = ex.map(_axis_length, [1, 2, 3], state_values=values)
+        second = ex.map(_axis_length, [4, 5], state_values=values)
+        assert ex.gather(first) == [16001, 16002, 16003]
+        assert ex.gather(second) == [16004, 16005]
