@@ -76,7 +76,7 @@ def main() -> None:
             dense = None
             if not args.no_dense:
                 wall, dense = run(model, grid, work, f"{model}{grid}-dense", extra)
-                print(f"| {model} | {grid} | dense | {grid * grid} | 1 | "
+                print(f"| {model} | {grid} | dense | {dense['counts']['Q']} | 1 | "
                       f"{dense['timings_s']['transition']:.1f} | {wall:.1f} | "
                       f"{dense['driver_peak_rss_MB']:.0f} | |", flush=True)
             for k in args.k:
