@@ -4,6 +4,8 @@ refined store is an ordinary transition store (flags per point, verify, resume).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -127,3 +129,27 @@ def test_refined_monoped_equals_the_dense_monoped(make_cfg, tmp_path):
 def test_refine_must_be_a_power_of_two(make_cfg, tmp_path):
     with pytest.raises(ConfigError, match="transition.refine"):
         run(make_cfg("model=slip", "grid=20", "transition.refine=6"), out_dir=tmp_path)
+
+
+@pytest.mark.parametrize("array", ["simulated", "fill_error", "next_state"])
+def test_a_damaged_chunk_of_a_refined_store_is_refined_again(make_cfg, tmp_path, array):
+    """A chunk's refinement depends on the model alone: the damaged chunk is redone and the
+    store comes back bit for bit."""
+    cfg = ("model=slip", "grid=129", "transition.chunk_points=1024", "robust.eta_deg=[5]",
+           "transition.refine=8")
+    first = run(make_cfg(*cfg), out_dir=tmp_path / "first")
+    url = first["stores"]["transition"]
+    before = {k: cache.open_group(url)[k][...]
+              for k in ("next_state", "outcome", "simulated", "fill_error")}
+    victim = sorted(p for p in (Path(url) / array / "c").rglob("*") if p.is_file())[1]
+    data = bytearray(victim.read_bytes())
+    data[10] ^= 0x40
+    victim.write_bytes(bytes(data))
+    assert cache.verify_group(url)
+    again = run(make_cfg(*cfg), out_dir=tmp_path / "again")
+    st = again["stages"]["transition"]
+    assert st["why"] == "recomputing 1 corrupt chunks (checksums)" and st["chunks_computed"] == 1
+    assert not cache.verify_group(url)
+    for k, v in before.items():
+        assert np.array_equal(cache.open_group(url)[k][...], v, equal_nan=True), k
+    same_results(again, first)
