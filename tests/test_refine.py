@@ -221,3 +221,15 @@ def test_a_resumed_refinement_simulates_only_what_it_lacks():
     assert np.array_equal(again.simulated, full.simulated)
     assert np.array_equal(again.next_state, full.next_state, equal_nan=True)
     assert np.array_equal(again.outcome, full.outcome)
+
+
+def test_a_successor_the_lookup_puts_on_a_node_is_never_filled():
+    """The lookup counts a successor within 1e-12 of a node's value as on the node; on a
+    16001-node axis that reaches 1.6e-8 spacings from the node at 1.0, so an interval ending
+    just short of that node must still count as holding it."""
+    v = [np.linspace(0.0, 1.0, 16001)]
+    e = 1e-3 * (v[0][1] - v[0][0])
+    x = np.array([[1.0 - e - 5e-13]])  # its interval ends 5e-13 below the node
+    assert crossing_points(x, np.array([[e]]), np.arange(1), v).tolist() == [0]
+    true = np.array([[1.0 - 5e-13]])  # a true successor inside the interval, "on" the node
+    assert successor_corners(true, v).tolist() == [[16000, 16000]]

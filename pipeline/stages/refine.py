@@ -40,8 +40,11 @@ from typing import Any
 import numba
 import numpy as np
 
-VERSION = "1"  #: bump when the refined map's content for the same settings changes
-NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as crossing it
+from pipeline.stages.lookup import NODE_TOLERANCE
+
+VERSION = "2"  #: bump when the refined map's content for the same settings changes (2: the
+# interval widened by the lookup's on-node tolerance)
+NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as holding it
 
 #: flat indices -> (next_state (m, n_state), outcome (m,)): the model at those grid points
 Simulate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -360,8 +363,11 @@ def crossing_points(next_state: np.ndarray, bound: np.ndarray, candidates: np.nd
     for j, v in enumerate(state_values):
         h = v[1] - v[0]
         u = (x[:, j] - v[0]) / h
-        first = np.maximum(np.ceil(u - e[:, j] / h - NODE_SLACK), 0)
-        last = np.minimum(np.floor(u + e[:, j] / h + NODE_SLACK), len(v) - 1)
+        # beyond the lookup's own on-node tolerance (relative to the node's value), so a true
+        # successor the lookup would put on a node is always inside a widened interval
+        slack = NODE_SLACK + 2 * NODE_TOLERANCE * max(np.abs(v).max(), h) / h
+        first = np.maximum(np.ceil(u - e[:, j] / h - slack), 0)
+        last = np.minimum(np.floor(u + e[:, j] / h + slack), len(v) - 1)
         holds |= first <= last  # a node of the grid inside (NaN compares False)
     return candidates[holds]
 
