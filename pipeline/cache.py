@@ -112,10 +112,8 @@ def exists(url: str) -> bool:
     return fs.exists(f"{path}/zarr.json")
 
 
-def open_group(url: str, mode: str = "r", consolidated: bool | None = None) -> zarr.Group:
-    """The store's group; ``consolidated=False`` lists what is stored now, not what the
-    consolidated metadata recorded when the store was completed."""
-    return zarr.open_group(url, mode=mode, zarr_format=3, use_consolidated=consolidated)
+def open_group(url: str, mode: str = "r") -> zarr.Group:
+    return zarr.open_group(url, mode=mode, zarr_format=3)
 
 
 def read_attrs(url: str) -> dict[str, Any]:

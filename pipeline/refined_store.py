@@ -63,9 +63,8 @@ def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
             "long_name": "bound on the interpolated successor's error",
             "units_per_component": units, "units": labels.joint_units(units),
             "description": "e per state axis at a filled point whose step is ok (the true "
-                           "successor lies within +-e of the interpolated one, which is "
-                           "snapped onto a grid node where that interval crosses one); 0 at "
-                           "simulated points"})}
+                           "successor lies within +-e of the interpolated one, an interval "
+                           "inside one cell of the state grid); 0 at simulated points"})}
 
 
 class _Simulator:

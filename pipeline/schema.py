@@ -50,8 +50,9 @@ class TransitionConfig:
     chunk_points: int = 16384  # target points per chunk (one Dask task each)
     tol: float = 1e-10  # integrator rtol = atol
     # edge refinement (docs/method.md, 'Edge refinement'): 0 = dense (every point simulated);
-    # k (a power of two) = simulate the grid lines every k nodes, refine blocks at the sets'
-    # edges, fill the rest, certified to give the dense grid's sets
+    # k (a power of two) = simulate the grid lines every k nodes, refine blocks where the
+    # outcome changes, fill the rest, simulate every filled point whose successor could be in
+    # another cell: every set is the dense grid's
     refine: int = 0
     refine_safety: float = 2.0  # error bound = this x the largest error seen at a block's probes
     refine_max_error: float = 0.05  # split a block whose bound exceeds this many state spacings

@@ -147,23 +147,32 @@ def children(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(los), np.concatenate(his)
 
 
-def uniform(outcome: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Per block: its skeleton (every edge, all simulated) and its probes share one outcome."""
-    shape, D = outcome.shape, lo.shape[1]
-    code = outcome[tuple(lo.T)]
-    same = np.ones(len(lo), dtype=bool)
-    flat = outcome.ravel()
+def _edge_families(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray
+                   ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per family of parallel block edges (D 2^(D-1) of them): the flat indices of its
+    segments, block after block, and each segment's length (>= 2: blocks are never flat)."""
+    D = lo.shape[1]
+    out = []
     for j in range(D):
         for pick in itertools.product((0, 1), repeat=D - 1):
             start = lo.copy()
             for i, p in zip([i for i in range(D) if i != j], pick, strict=True):
                 if p:
                     start[:, i] = hi[:, i]
-            length = hi[:, j] - lo[:, j] + 1  # >= 2: blocks are never flat
-            values = flat[_segments(shape, start, j, length)]
-            first = np.cumsum(length) - length
-            same &= ((np.minimum.reduceat(values, first) == code)
-                     & (np.maximum.reduceat(values, first) == code))
+            length = hi[:, j] - lo[:, j] + 1
+            out.append((_segments(shape, start, j, length), length))
+    return out
+
+
+def uniform(outcome: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per block: its skeleton (every edge, all simulated) and its probes share one outcome."""
+    code = outcome[tuple(lo.T)]
+    same = np.ones(len(lo), dtype=bool)
+    flat = outcome.ravel()
+    for index, length in _edge_families(outcome.shape, lo, hi):
+        values, first = flat[index], np.cumsum(length) - length
+        same &= ((np.minimum.reduceat(values, first) == code)
+                 & (np.maximum.reduceat(values, first) == code))
     at = probes(lo, hi)
     return same & np.all(outcome[tuple(np.moveaxis(at, 2, 0))] == code[:, None], axis=1)
 
@@ -275,16 +284,7 @@ def _refine_blocks(st: _State, shape: tuple[int, ...], spacing: np.ndarray,
 
 def _edges(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Flat indices of every edge of the blocks (lo, hi) (the unsimulated ones are new)."""
-    D = lo.shape[1]
-    out = []
-    for j in range(D):
-        for pick in itertools.product((0, 1), repeat=D - 1):
-            start = lo.copy()
-            for i, p in zip([i for i in range(D) if i != j], pick, strict=True):
-                if p:
-                    start[:, i] = hi[:, i]
-            out.append(_segments(shape, start, j, hi[:, j] - lo[:, j] + 1))
-    return np.concatenate(out) if out else np.empty(0, dtype=np.int64)
+    return np.concatenate([index for index, _ in _edge_families(shape, lo, hi)])
 
 
 def fill(st: _State, shape: tuple[int, ...], blocks: _Blocks,
