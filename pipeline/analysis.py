@@ -17,10 +17,11 @@ from pipeline import cache
 from pipeline.cache import StoreRef
 from pipeline.checks import ExtraStage
 from pipeline.derived import Status, ensure, log_status, stage_ref
-from pipeline.map_blocks import MapBlocks
+from pipeline.map_blocks import DaskExecutor, MapBlocks
 from pipeline.plan import RunSpec
 from pipeline.robust_store import RobustResults, SetSource, robust_sets
 from pipeline.stages import bifurcation, report
+from pipeline.stages.blocks import LocalExecutor
 from pipeline.stages.grid import Grid, decimated, strides
 from pipeline.stages.lookup import in_set, successor_corners
 from pipeline.stages.operating_point import OperatingPoint, operating_point
@@ -99,8 +100,8 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     result = ModelResult(label, spec, grid, transition, viable, robust, None, None, None, {})
     bif = None
     if grid.n_state == 1 and len(grid.axes) == 2:
-        result.fixed, bif, stages["bifurcation"] = bifurcation_analysis(spec, grid, transition,
-                                                                        result.steps)
+        result.fixed, bif, stages["bifurcation"] = bifurcation_analysis(
+            spec, grid, transition, result.steps, client)
         result.basin = bif.pop("basin")
         log_status("bifurcation", stages["bifurcation"], label)
 
@@ -167,42 +168,78 @@ def diagnostics_section(r: ModelResult) -> dict[str, Any]:
         (first.name, first.values()))
 
 
-def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...]
-                      ) -> tuple[bifurcation.FixedPoints, dict[str, Any], Status]:
+@dataclass(frozen=True)
+class ModelStep:
+    """The model's step at (N, d) points of Q-space, picklable: what the bifurcation's tasks
+    root-find on, wherever they run."""
+
+    spec: RunSpec
+
+    def __call__(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.spec.dynamics.step(self.spec.params, points, self.spec.transition.tol)
+
+
+#: column blocks per block of the set computations: enough tasks to keep every worker busy
+#: (the fixed points cluster in a few columns)
+BIFURCATION_SPLIT = 4
+
+
+def column_blocks(grid: Grid, points: int, stride: int) -> list[slice]:
+    """Blocks of alpha columns of about ``points / BIFURCATION_SPLIT`` points each, whole
+    multiples of the figure's ``stride`` (so the blocks' decimated basins join to the map's)."""
+    width = max(1, points // BIFURCATION_SPLIT // grid.shape[0]) // stride * stride or stride
+    return [slice(first, min(first + width, grid.shape[1]))
+            for first in range(0, grid.shape[1], width)]
+
+
+def column_fixed_points(cols: slice, url: str, spec: RunSpec) -> bifurcation.FixedPoints:
+    """The fixed points of the columns ``cols`` of a transition store (column-local indices;
+    folds between columns are located on the whole, :func:`bifurcation.complete_folds`)."""
+    grid, group = spec.grid, cache.open_group(url)
+    return bifurcation.fixed_points(ModelStep(spec), grid.axes[0].si_values(),
+                                    grid.axes[1].si_values()[cols], group["outcome"][:, cols],
+                                    group["next_state"][:, cols], folds=False)
+
+
+def column_basins(cols: slice, url: str, spec: RunSpec, fp: bifurcation.FixedPoints,
+                  steps: tuple[int, ...]) -> tuple[np.ndarray, int]:
+    """(the basins of the columns ``cols`` on the figure grid of ``steps``, the number of grid
+    points in a basin)."""
+    grid, group = spec.grid, cache.open_group(url)
+    local = bifurcation.basins(grid.axes[0].si_values(), group["outcome"][:, cols],
+                               group["next_state"][:, cols], fp, step=ModelStep(spec),
+                               alpha_values=grid.axes[1].si_values()[cols],
+                               first_column=cols.start)
+    return local[::steps[0], ::steps[1]], int((local >= 0).sum())
+
+
+def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...],
+                         client: Callable[[], Any]
+                         ) -> tuple[bifurcation.FixedPoints, dict[str, Any], Status]:
     """Period-1 fixed points of the passive map per action column (root finding on the model
     itself), their stability, the folds between columns (located on the model), and basins of
     attraction on the grid (``basin`` on the figure grid of ``steps``). Columns are
-    independent, so the map is read in blocks of columns (twice: fixed points, then basins)."""
+    independent: blocks of columns are tasks (on the run's Dask workers when there is more
+    than one), each reading its columns of the map (twice: fixed points, then basins)."""
     t0 = time.perf_counter()
-    s_si, a_si = grid.axes[0].si_values(), grid.axes[1].si_values()
-
-    def step(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return spec.dynamics.step(spec.params, points, spec.transition.tol)
-
-    group = cache.require_complete(ref)
-    k_s, k_a = steps
-    width = max(1, spec.blocks.points // grid.shape[0]) // k_a * k_a or k_a  # whole strides
-    blocks = [slice(first, min(first + width, grid.shape[1]))
-              for first in range(0, grid.shape[1], width)]
-    parts = [(cols.start, bifurcation.fixed_points(
-        step, s_si, a_si[cols], group["outcome"][:, cols], group["next_state"][:, cols],
-        folds=False)) for cols in blocks]
-    # folds may lie between two blocks: located on the whole; then the basins, block by block
-    fp = bifurcation.complete_folds(step, bifurcation.concatenate(parts), a_si)
-    basin, basin_points = [], 0
-    for cols in blocks:
-        local = bifurcation.basins(s_si, group["outcome"][:, cols], group["next_state"][:, cols],
-                                   fp, step=step, alpha_values=a_si[cols],
-                                   first_column=cols.start)
-        basin_points += int((local >= 0).sum())
-        basin.append(local[::k_s, ::k_a])
+    cache.require_complete(ref)
+    blocks = column_blocks(grid, spec.blocks.points, steps[1])
+    ex = LocalExecutor() if len(blocks) == 1 else DaskExecutor(client())
+    parts = ex.gather(ex.map(column_fixed_points, blocks, url=ref.url, spec=spec))
+    # folds may lie between two blocks: located on the whole (a few hundred model steps)
+    fp = bifurcation.complete_folds(ModelStep(spec), bifurcation.concatenate(
+        [(cols.start, part) for cols, part in zip(blocks, parts, strict=True)]),
+        grid.axes[1].si_values())
+    basins = ex.gather(ex.map(column_basins, blocks, url=ref.url, spec=spec, fp=fp,
+                              steps=steps))
     stable = bifurcation.stable_alpha_range(fp)
     summary = {"stable_alpha_range_deg": list(stable) if stable else None,
                "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
                "folds_deg": [[float(np.rad2deg(a)), float(s)]
                              for a, s in zip(fp.fold_alpha, fp.fold_s, strict=True)],
-               "basin_points": basin_points, "basin": np.concatenate(basin, axis=1)}
+               "basin_points": sum(n for _, n in basins),
+               "basin": np.concatenate([b for b, _ in basins], axis=1)}
     return fp, summary, Status.since(t0, "computed",
                                      "root finding on the model (cheap, not cached)")
 

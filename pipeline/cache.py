@@ -401,10 +401,14 @@ def mark_complete(url: str) -> None:
             _consolidate_and_flag(url)
 
 
+# zarr warns that consolidated metadata is not in the v3 spec: we consolidate on purpose (one
+# read opens a store). A filter for the process, not warnings.catch_warnings around the call:
+# that one is not thread-safe (the robust sets' threads let the warning through)
+warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+
+
 def _consolidate_and_flag(url: str) -> None:
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
-        zarr.consolidate_metadata(url, zarr_format=3)
+    zarr.consolidate_metadata(url, zarr_format=3)
     open_group(url, mode="r+").attrs["complete"] = True
 
 

@@ -12,8 +12,11 @@ box computed before it that it contains (Q_R shrinks as the box grows).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -28,7 +31,13 @@ from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
 from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
-from pipeline.stages.margin import margin_blocks, robust_from_margin, threshold_from_margin
+from pipeline.stages.margin import (
+    PairBlocks,
+    margin_blocks,
+    pair_blocks,
+    robust_from_margin,
+    threshold_from_margin,
+)
 from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
 from pipeline.transition_store import show_progress
@@ -74,17 +83,33 @@ class RobustLevel:
 
 class SetSource:
     """Q_V of one map as blocks, made from its corners and S_V on first use (Q_V =
-    lookup(S_V) exactly: a failing pair looks up nothing)."""
+    lookup(S_V) exactly: a failing pair looks up nothing); with one action axis, its pair
+    blocks (both modes' margins start from them). Safe to share between the threads of
+    :func:`robust_sets`: each is made once."""
 
     def __init__(self, blocks: MapBlocks, viable: ViableResult) -> None:
         self.blocks, self.viable, self._q_v = blocks, viable, viable.q_v
+        self._pairs: dict[int, PairBlocks] = {}
+        self._lock = threading.Lock()
 
     @property
     def q_v(self) -> list[Any]:
-        if self._q_v is None:
-            self._q_v = self.blocks.ex.map(viable_from_kernel, self.blocks.corners,
-                                           s=self.viable.s_v)
-        return self._q_v
+        with self._lock:
+            if self._q_v is None:
+                self._q_v = self.blocks.ex.map(viable_from_kernel, self.blocks.corners,
+                                               s=self.viable.s_v)
+            return self._q_v
+
+    def pairs(self, points: int) -> PairBlocks:
+        """Q_V's pairs in groups of up to ``points`` viable pairs (one action axis)."""
+        q_v = self.q_v
+        with self._lock:
+            if points not in self._pairs:
+                b = self.blocks
+                self._pairs[points] = pair_blocks(b.ex, b.rows, b.corners, q_v,
+                                                  self.viable.s_v.size,
+                                                  self.viable.viable_actions, points)
+            return self._pairs[points]
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,10 +211,10 @@ class MarginStage:
     def compute(self, ref: StoreRef) -> Margin:
         source, blocks = self.source, self.source.blocks
         grid = blocks.grid
-        margin, iterations = margin_blocks(blocks.ex, blocks.rows, blocks.corners, source.q_v,
-                                           source.viable.s_v, grid.shape[grid.n_state:],
-                                           self.mode, source.viable.viable_actions,
-                                           self.block_points)
+        actions = grid.shape[grid.n_state:]
+        margin, iterations = margin_blocks(
+            blocks.ex, blocks.rows, blocks.corners, source.q_v, source.viable.s_v, actions,
+            self.mode, pairs=source.pairs(self.block_points) if len(actions) == 1 else None)
         t = threshold_from_margin(margin, iterations)
         spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing
         result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
@@ -235,31 +260,68 @@ class RobustResults:
     margin_stores: dict[str, str] = field(default_factory=dict)  #: per mode: K(s)'s store
 
 
+#: noise levels of one mode computed at once from its margin: each is a few short passes over
+#: the map's blocks, so several keep the workers busy between the driver's round trips
+LEVEL_THREADS = 4
+
+
 def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
                   boxes: list[tuple[float, ...]], config: dict[str, Any],
                   margin: np.ndarray | None = None) -> list[tuple[RobustLevel, Status]]:
-    """The levels of one mode (in the order given): from the margin where it covers the box,
-    the others from small to large boxes, each warm-started from the Q_R of the largest box
-    computed before it that it contains (Q_R shrinks as the box grows)."""
+    """The levels of one mode (in the order given): those the margin covers at once (each one
+    pass from it, independent), the others from small to large boxes, each warm-started from
+    the Q_R of the largest box computed before it that it contains (Q_R shrinks as the box
+    grows). The returned levels hold no Q_R blocks (they are in the stores)."""
     spacing = tuple(a.spacing for a in source.blocks.grid.action_axes)
-    order = sorted(range(len(boxes)), key=lambda i: half_widths(boxes[i], spacing))
-    done: list[tuple[tuple[int, ...], list[Any]]] = []  # computed Q_R blocks by half-widths
+    widths = [half_widths(b, spacing) for b in boxes]
+    order = sorted(range(len(boxes)), key=lambda i: widths[i])
     out: dict[int, tuple[RobustLevel, Status]] = {}
-    for i in order:
-        widths = half_widths(boxes[i], spacing)
-        inside = [(w, q) for w, q in done if all(a <= b for a, b in zip(w, widths, strict=True))]
-        warm = max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None
-        level, status = ensure(RobustLevelStage(source, mode, boxes[i], config, warm, margin),
-                               at)
-        out[i] = level, status
-        if level.q_r is not None:
+
+    def level(i: int, warm: list[Any] | None = None) -> tuple[RobustLevel, Status]:
+        return ensure(RobustLevelStage(source, mode, boxes[i], config, warm, margin), at)
+
+    if margin is not None:  # one level per store: a box of the same nodes reuses it after
+        even = [i for i in order if len(set(widths[i])) == 1]
+        first = list({widths[i]: i for i in reversed(even)}.values())
+        with ThreadPoolExecutor(LEVEL_THREADS) as pool:
+            out.update(zip(first, pool.map(level, first), strict=True))
+        out.update((i, level(i)) for i in even if i not in out)
+    done = [(widths[i], lv.q_r) for i, (lv, _) in out.items() if lv.q_r is not None]
+    for i in order:  # the rest, each its own fixed point from the best warm start
+        if i in out:
+            continue
+        inside = [(w, q) for w, q in done if all(a <= b for a, b in
+                                                 zip(w, widths[i], strict=True))]
+        out[i] = level(i, max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None)
+        if out[i][0].q_r is not None:
             done = [(w, q) for w, q in done if not all(  # keep only what may still warm
-                a <= b for a, b in zip(w, widths, strict=True))] + [(widths, level.q_r)]
-    return [out[i] for i in range(len(boxes))]
+                a <= b for a, b in zip(w, widths[i], strict=True))] + [(widths[i],
+                                                                          out[i][0].q_r)]
+    return [(dataclasses.replace(out[i][0], q_r=None), out[i][1]) for i in range(len(boxes))]
+
+
+def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[float, ...]],
+               even: bool, config: dict[str, Any], bar: tqdm
+               ) -> tuple[Margin | None, str | None, list[tuple[RobustLevel, Status]],
+                          list[Status]]:
+    """One mode: its margin (if the threshold or an even box needs it) and its levels."""
+    m = url = None
+    statuses = []
+    if spec.robust.threshold or even:  # the margin: every even box in one pass each
+        stage = MarginStage(source, mode, spec.blocks.points)
+        m, status = ensure(stage, spec.stores)
+        url = stage_ref(stage, spec.stores).url
+        statuses.append(status)
+    bar.update(1)
+    done = robust_levels(spec.stores, source, mode, boxes, config,
+                         None if m is None else m.margin)
+    bar.update(len(boxes))
+    return m, url, done, statuses
 
 
 def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
-    """All configured noise levels and modes, and the thresholds."""
+    """All configured noise levels and modes, and the thresholds. The modes run at once (in
+    threads of this process: their tasks share the workers, and the driver only waits)."""
     t0 = time.perf_counter()
     grid = source.blocks.grid
     rows, by_level = [], {}
@@ -268,22 +330,17 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     spacing = tuple(a.spacing for a in grid.action_axes)
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
     levels, thresholds, statuses, margin_stores = [], {}, [], {}
-    bar = tqdm(total=len(spec.robust.modes) * (len(boxes) + 1), desc="robust sets",
-               unit="store", file=sys.stderr, disable=not show_progress(spec.context.progress))
-    for mode in spec.robust.modes:
-        margin = None
-        if spec.robust.threshold or even:  # the margin: every even box in one pass each
-            stage = MarginStage(source, mode, spec.blocks.points)
-            m, status = ensure(stage, spec.stores)
-            margin, thresholds[mode] = m.margin, m.threshold
-            margin_stores[mode] = stage_ref(stage, spec.stores).url
-            statuses.append(status)
-        bar.update(1)
-        done = robust_levels(spec.stores, source, mode, boxes, config, margin)
-        bar.update(len(boxes))
+    modes = list(spec.robust.modes)
+    bar = tqdm(total=len(modes) * (len(boxes) + 1), desc="robust sets", unit="store",
+               file=sys.stderr, disable=not show_progress(spec.context.progress))
+    with bar, ThreadPoolExecutor(max(1, len(modes))) as pool:
+        per_mode = list(pool.map(lambda mode: _mode_sets(spec, source, mode, boxes, even,
+                                                         config, bar), modes))
+    for mode, (m, url, done, mode_statuses) in zip(modes, per_mode, strict=True):
+        if m is not None:
+            thresholds[mode], margin_stores[mode] = m.threshold, url
+        statuses += mode_statuses + [st for _, st in done]
         levels += [lv for lv, _ in done]
-        statuses += [st for _, st in done]
-    bar.close()
     if not spec.robust.threshold:
         thresholds = {}
     for lv in levels:

@@ -105,19 +105,18 @@ class PairBlock:
     pred_ptr: np.ndarray  #: (n_S + 1,) the pairs looking up state t: pred[pred_ptr[t]:...]
     pred: np.ndarray  #: (P 2^d,) pair indices
     pair_row: np.ndarray  #: (P,) row of each pair
-    invariant: bool
 
 
 def pair_block(rows: slice, corners: Sequence[np.ndarray], q_v: Sequence[np.ndarray],
-               n_states: int, mode: Mode) -> PairBlock:
+               n_states: int) -> PairBlock:
     """The Q_V pairs of consecutive row blocks (``corners``, ``q_v``: the blocks' arrays, one
-    action axis) starting at state row ``rows.start``."""
+    action axis) starting at state row ``rows.start``: the same for both modes (one_step's w
+    is unused in invariant mode)."""
     c = np.concatenate(list(corners), axis=0)
     q = np.concatenate(list(q_v), axis=0)
     states = int(np.prod(q.shape[:-1]))
     q, c = q.reshape(states, -1), c.reshape(states, q.shape[-1], -1)
-    depth = (erosion_depth(q, 1)[q].astype(np.int32) if mode == "one_step"
-             else np.empty(0, np.int32))
+    depth = erosion_depth(q, 1)[q].astype(np.int32)
     row, action = np.nonzero(q)
     pairs = c[row, action]
     row_ptr = np.zeros(states + 1, dtype=np.int64)
@@ -125,7 +124,7 @@ def pair_block(rows: slice, corners: Sequence[np.ndarray], q_v: Sequence[np.ndar
     pred_ptr, pred = _predecessors(pairs, n_states)
     return PairBlock(rows.start * states // (rows.stop - rows.start), row_ptr,
                      action.astype(np.int32), pairs, depth, pred_ptr, pred,
-                     row.astype(np.int32), mode == "invariant")
+                     row.astype(np.int32))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -150,7 +149,7 @@ def _predecessors(corners: np.ndarray, n_states: int) -> tuple[np.ndarray, np.nd
 
 
 def pair_step(block: PairBlock, prev: np.ndarray | tuple[np.ndarray, np.ndarray],
-              s: np.ndarray, n_state: int) -> tuple[np.ndarray, np.ndarray]:
+              s: np.ndarray, n_state: int, invariant: bool) -> tuple[np.ndarray, np.ndarray]:
     """(the block's rows of the greatest K at or below ``s`` with the other blocks' states held
     at ``s``, the K it was computed from), level by level (:func:`_levels`). ``prev``: the
     block's rows of K_0, or the previous call's result: then only the levels from the lowest
@@ -165,7 +164,7 @@ def pair_step(block: PairBlock, prev: np.ndarray | tuple[np.ndarray, np.ndarray]
     else:
         rows, start = prev, 0
     out = np.empty(rows.size, dtype=np.int32)
-    _levels(block.row_ptr, block.action, block.corners, block.depth, block.invariant,
+    _levels(block.row_ptr, block.action, block.corners, block.depth, invariant,
             block.pred_ptr, block.pred, block.pair_row, k_pad, block.first, start, out)
     k_pad[block.first:block.first + out.size] = out
     return out.reshape(rows.shape), k_pad
@@ -365,13 +364,37 @@ def _rows(k: np.ndarray, n_state: int) -> np.ndarray:
     return k
 
 
+@dataclass(frozen=True)
+class PairBlocks:
+    """The Q_V pairs of a map with one action axis in groups of row blocks: each group's
+    rows (``spans``) and its :class:`PairBlock` (a handle of the executor); both modes'
+    margins are computed from the same blocks."""
+
+    spans: list[slice]
+    blocks: list[Any]
+
+
+def pair_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
+                q_v: Sequence[Any], n_states: int, viable_actions: np.ndarray | None = None,
+                points: int | None = None) -> PairBlocks:
+    """The pair blocks of the grid blocks ``rows`` in groups of up to ``points`` viable pairs
+    (``viable_actions``: per state; default: all in one group)."""
+    groups = ([list(range(len(rows)))] if viable_actions is None or points is None
+              else pair_groups(rows, viable_actions, points))
+    spans = [slice(rows[g[0]].start, rows[g[-1]].stop) for g in groups]
+    return PairBlocks(spans, ex.map(pair_block, spans, [[corners[i] for i in g] for g in groups],
+                                    [[q_v[i] for i in g] for g in groups], n_states=n_states))
+
+
 def margin_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
                   q_v: Sequence[Any], s_v: np.ndarray, action_shape: tuple[int, ...],
                   mode: Mode, viable_actions: np.ndarray | None = None,
-                  points: int | None = None) -> tuple[np.ndarray, int]:
+                  points: int | None = None, pairs: PairBlocks | None = None
+                  ) -> tuple[np.ndarray, int]:
     """(K*, iterations): the robustness margin of every state, from the grid blocks ``rows``
     (their corners and Q_V); with one action axis on groups of up to ``points`` viable pairs
-    (``viable_actions``: per state; default: all in one group)."""
+    (``viable_actions``: per state; default: all in one group), or on ``pairs`` already built
+    from them."""
     if mode not in MODES:
         raise ValueError(f"unknown robust mode {mode!r}")
     n_state = s_v.ndim
@@ -383,14 +406,12 @@ def margin_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
             ex, grid_step, rows, [corners, q_v, depth], [k0[r] for r in rows], k0, n_state,
             {"n_state": n_state, "mode": mode}, own=_rows, bottom=-1)
         return margin, iterations
-    groups = ([list(range(len(rows)))] if viable_actions is None or points is None
-              else pair_groups(rows, viable_actions, points))
-    spans = [slice(rows[g[0]].start, rows[g[-1]].stop) for g in groups]
-    blocks = ex.map(pair_block, spans, [[corners[i] for i in g] for g in groups],
-                    [[q_v[i] for i in g] for g in groups], n_states=s_v.size, mode=mode)
+    if pairs is None:
+        pairs = pair_blocks(ex, rows, corners, q_v, s_v.size, viable_actions, points)
     _, margin, iterations = greatest_fixed_point(
-        ex, pair_step, spans, [blocks], [k0[r] for r in spans], k0, n_state,
-        {"n_state": n_state}, own=_pair_rows, bottom=-1, settles=True)
+        ex, pair_step, pairs.spans, [pairs.blocks], [k0[r] for r in pairs.spans], k0, n_state,
+        {"n_state": n_state, "invariant": mode == "invariant"}, own=_pair_rows, bottom=-1,
+        settles=True)
     return margin, iterations
 
 
