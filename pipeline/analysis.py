@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,10 +75,23 @@ class StageInputs:
 def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
                   config: dict[str, Any], client: Callable[[], Any],
                   extra: tuple[ExtraStage, ...] = ()) -> ModelResult:
-    """Everything downstream of one model's transition store, and the model's report."""
+    """Everything downstream of one model's transition store, and the model's report. The
+    bifurcation (1-D state, one action) runs beside the set stages, in a thread of its own:
+    it needs only the map, and its tasks fill the workers while the sets wait on the driver."""
+    with ThreadPoolExecutor(1) as pool:
+        return _analyse_model(label, spec, transition, status, config, client, extra, pool)
+
+
+def _analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
+                   config: dict[str, Any], client: Callable[[], Any],
+                   extra: tuple[ExtraStage, ...], pool: ThreadPoolExecutor) -> ModelResult:
     stages: dict[str, Status] = {"transition": status}
     log_status("transition", status, label)
     grid = spec.grid
+    pending = None
+    if grid.n_state == 1 and len(grid.axes) == 2:
+        pending = pool.submit(bifurcation_analysis, spec, grid, transition,
+                              strides(grid.shape, spec.context.figures.max_pixels), client)
     # the map's blocks live (on the workers) until this function returns
     blocks = MapBlocks.of(spec, transition, client)
     viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
@@ -99,9 +113,8 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
 
     result = ModelResult(label, spec, grid, transition, viable, robust, None, None, None, {})
     bif = None
-    if grid.n_state == 1 and len(grid.axes) == 2:
-        result.fixed, bif, stages["bifurcation"] = bifurcation_analysis(
-            spec, grid, transition, result.steps, client)
+    if pending is not None:
+        result.fixed, bif, stages["bifurcation"] = pending.result()
         result.basin = bif.pop("basin")
         log_status("bifurcation", stages["bifurcation"], label)
 
@@ -202,15 +215,16 @@ def column_fixed_points(cols: slice, url: str, spec: RunSpec) -> bifurcation.Fix
 
 
 def column_basins(cols: slice, url: str, spec: RunSpec, fp: bifurcation.FixedPoints,
-                  steps: tuple[int, ...]) -> tuple[np.ndarray, int]:
-    """(the basins of the columns ``cols`` on the figure grid of ``steps``, the number of grid
-    points in a basin)."""
+                  steps: tuple[int, ...]) -> np.ndarray:
+    """The basins of the columns ``cols`` on the figure grid of ``steps`` (orbits only from its
+    states: each runs on the whole map, so they are the full grid's basins there; a grid of
+    more than ``figures.max_pixels`` nodes per axis costs what the figure's grid does)."""
     grid, group = spec.grid, cache.open_group(url)
     local = bifurcation.basins(grid.axes[0].si_values(), group["outcome"][:, cols],
                                group["next_state"][:, cols], fp, step=ModelStep(spec),
                                alpha_values=grid.axes[1].si_values()[cols],
-                               first_column=cols.start)
-    return local[::steps[0], ::steps[1]], int((local >= 0).sum())
+                               first_column=cols.start, every=(steps[0], steps[1]))
+    return local[::steps[0], ::steps[1]]
 
 
 def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[int, ...],
@@ -238,8 +252,11 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
                "folds_deg": [[float(np.rad2deg(a)), float(s)]
                              for a, s in zip(fp.fold_alpha, fp.fold_s, strict=True)],
-               "basin_points": sum(n for _, n in basins),
-               "basin": np.concatenate([b for b, _ in basins], axis=1)}
+               "basin": np.concatenate(basins, axis=1)}
+    # counted where the basins are computed: the figure's grid (the whole grid up to
+    # figures.max_pixels nodes per axis)
+    summary["basin_points"] = int((summary["basin"] >= 0).sum())
+    summary["basin_grid"] = list(summary["basin"].shape)
     return fp, summary, Status.since(t0, "computed",
                                      "root finding on the model (cheap, not cached)")
 

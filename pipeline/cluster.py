@@ -7,6 +7,7 @@ import atexit
 import logging
 import multiprocessing
 import socket
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from typing import TYPE_CHECKING, Any
@@ -116,8 +117,13 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
     embedded cluster for all of them, not one per job) until :func:`close_shared` or exit."""
     with ExitStack() as stack:
         opened: list[Any] = []
+        lock = threading.Lock()  # the analysis' threads may ask for it first at once
 
         def get() -> Client:
+            with lock:
+                return _get()
+
+        def _get() -> Client:
             if not opened:
                 if shared:
                     key = repr(cfg)

@@ -304,3 +304,23 @@ def test_slip_basins_converge_under_the_model(slip_map):
     assert rng is not None
     lo, hi = rng
     assert axes[1].lo <= lo <= hi <= axes[1].hi
+
+
+def test_basins_of_every_kth_state_are_the_full_grids_there(slip_map):
+    """A figure's grid: orbits started only from every k-th state of every k-th column get
+    the basins those states have on the whole grid (each orbit runs on the whole map), with
+    the model stepped in cells with a failing corner; the others are -1."""
+    step, _, s, alpha, outcome, nxt, fp = slip_map
+    full = basins(s, outcome, nxt, fp, step=step, alpha_values=alpha)
+    for every in ((1, 1), (2, 3), (4, 4), (7, 5)):
+        part = basins(s, outcome, nxt, fp, step=step, alpha_values=alpha, every=every)
+        assert np.array_equal(part[::every[0], ::every[1]], full[::every[0], ::every[1]])
+        drawn = np.zeros(full.shape, bool)
+        drawn[::every[0], ::every[1]] = True
+        assert (part[~drawn] == -1).all()
+    assert (full >= 0).sum() > 20
+    # a block of columns (first_column) decimated the same way
+    cols = slice(12, 60)
+    part = basins(s, outcome[:, cols], nxt[:, cols], fp, step=step, alpha_values=alpha[cols],
+                  first_column=cols.start, every=(3, 4))
+    assert np.array_equal(part[::3, ::4], full[::3, cols][:, ::4])

@@ -461,5 +461,6 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
 
     rep = copy.deepcopy(slip_run[1])
     rep["bifurcation"] = {"stable_alpha_range_deg": None, "fixed_points": 0,
-                          "stable_fixed_points": 0, "max_residual": None, "basin_points": 0}
+                          "stable_fixed_points": 0, "max_residual": None, "basin_points": 0,
+                          "basin_grid": [0, 0]}
     assert "0 fixed points, 0 stable\n" in markdown(rep)

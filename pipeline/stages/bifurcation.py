@@ -462,7 +462,8 @@ def _attractors(s_values: np.ndarray, ok: np.ndarray, nxt: np.ndarray, columns: 
 
 def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
            fp: FixedPoints, n_iter: int = 2000, step: Step | None = None,
-           alpha_values: np.ndarray | None = None, first_column: int = 0) -> np.ndarray:
+           alpha_values: np.ndarray | None = None, first_column: int = 0,
+           every: tuple[int, int] = (1, 1)) -> np.ndarray:
     """Index into ``fp`` of the stable fixed point each grid state converges to, or -1.
 
     Iterates the linearly interpolated cached map of each alpha column (all states at once)
@@ -471,6 +472,9 @@ def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
     ``alpha_values`` [rad]), a point in a cell with a failing corner is stepped on the model
     instead of failing: the model is defined up to its failure boundary inside the cell.
     The map arrays may be a block of columns: ``first_column`` is its first column in ``fp``.
+    ``every`` = (k_s, k_a): only the states of every k_s-th row in every k_a-th column of the
+    block start an orbit (a figure's grid: each orbit runs on the whole map, so those states
+    get the basins they have on the full grid); the others are -1.
     """
     s_values = np.asarray(s_values, float)
     n_s, n_alpha = outcome.shape
@@ -503,7 +507,9 @@ def basins(s_values: np.ndarray, outcome: np.ndarray, next_state: np.ndarray,
     has_stable = np.isfinite(table_s).any(axis=1)
 
     # active states: flat start index, current s, column; only columns with an attractor
-    start = np.flatnonzero(ok2.ravel() & np.tile(has_stable, n_s))
+    drawn = np.zeros((n_s, n_alpha), dtype=bool)
+    drawn[::every[0], ::every[1]] = True
+    start = np.flatnonzero(ok2.ravel() & np.tile(has_stable, n_s) & drawn.ravel())
     x = s_values[start // n_alpha]
     col = start % n_alpha
     for _ in range(n_iter + 1):
