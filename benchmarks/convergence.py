@@ -4,8 +4,8 @@ at several grids, with the numbers the paper publishes.
 Run: ``python benchmarks/convergence.py [--grids 100 200 400 800 1600] [--store DIR]
 [overrides ...]``. Each grid is one ``python -m pipeline +experiment=paper grid=N
 sweep.enabled=false [overrides]`` run (cached in ``--store``, so a rerun is quick); prints a
-Markdown table. The grids beyond 1600 use the edge refinement (e.g. ``transition.refine=32``:
-the same sets as the dense grid, docs/method.md 'Edge refinement').
+Markdown table. Grids of 1600 and more are edge-refined by default (k = 64: the same sets as
+the dense grid, docs/method.md 'Edge refinement'); ``transition.refine=0`` runs them dense.
 """
 
 from __future__ import annotations

@@ -75,7 +75,8 @@ def main() -> None:
         for grid in args.grids:
             dense = None
             if not args.no_dense:
-                wall, dense = run(model, grid, work, f"{model}{grid}-dense", extra)
+                wall, dense = run(model, grid, work, f"{model}{grid}-dense",
+                                  ["transition.refine=0", *extra])
                 print(f"| {model} | {grid} | dense | {dense['counts']['Q']} | 1 | "
                       f"{dense['timings_s']['transition']:.1f} | {wall:.1f} | "
                       f"{dense['driver_peak_rss_MB']:.0f} | |", flush=True)

@@ -1,7 +1,8 @@
 """Cost against grid size (issue #6, item 9): ``python -m pipeline model=nslip grid=N`` end to
 end from an empty store root for N = 200 ... 4000, with wall time, points per second per core
 and the driver's peak RSS (from its report.json), so that linear growth in the number of
-points, and the driver's memory at 4000 x 4000 (16 M points), can be read off one table.
+points, and the driver's memory at 4000 x 4000 (16 M points), can be read off one table. The
+dense map at every grid (``transition.refine=0``).
 
 Run: ``python benchmarks/scaling.py [--grids 200 400 800 1600 3200 4000] [overrides ...]``.
 The numba cache is warmed first (one tiny run), so compile time is not in the table.
@@ -25,8 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run(grid: int, work: Path, extra: list[str]) -> tuple[float, dict]:
     out = work / f"run{grid}"
+    # the dense map at every grid (the default refines from 1600 nodes per axis: its own
+    # benchmark, benchmarks/refine.py); an override after it wins
     cmd = [sys.executable, "-m", "pipeline", "model=nslip", f"grid={grid}",
-           f"store.root={work / f'cache{grid}'}", f"hydra.run.dir={out}", *extra]
+           f"store.root={work / f'cache{grid}'}", f"hydra.run.dir={out}",
+           "transition.refine=0", *extra]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
     t0 = time.perf_counter()
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)

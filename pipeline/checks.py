@@ -161,9 +161,9 @@ def checked_transition(cfg: DictConfig) -> TransitionConfig:
                           f"{transition.tol}; below {MIN_TOL:g} double precision gains nothing "
                           "and the adaptive integrator slows by orders of magnitude, then fails)")
     k = transition.refine
-    if k and (k < 2 or k & (k - 1)):
-        raise ConfigError(f"transition.refine: must be 0 (dense) or a power of two >= 2 "
-                          f"(got {k})")
+    if k is not None and k and (k < 2 or k & (k - 1)):
+        raise ConfigError(f"transition.refine: must be null (automatic), 0 (dense) or a power "
+                          f"of two >= 2 (got {k})")
     if not transition.refine_safety >= 1:
         raise ConfigError(f"transition.refine_safety: must be >= 1 (got "
                           f"{transition.refine_safety}; below 1 the bound is below the error "

@@ -52,8 +52,9 @@ class TransitionConfig:
     # edge refinement (docs/method.md, 'Edge refinement'): 0 = dense (every point simulated);
     # k (a power of two) = simulate the grid lines every k nodes, refine blocks where the
     # outcome changes, fill the rest, simulate every filled point whose successor could be in
-    # another cell: every set is the dense grid's
-    refine: int = 0
+    # another cell: every set is the dense grid's; null = 64 on grids of 1600+ nodes on every
+    # axis, dense below (pipeline/stages/refine.py, auto_k)
+    refine: int | None = None
     refine_safety: float = 2.0  # error bound = this x the largest error seen at a block's probes
     refine_max_error: float = 0.05  # split a block whose bound exceeds this many state spacings
 

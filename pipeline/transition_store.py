@@ -31,7 +31,7 @@ from pipeline.plan import RunSpec
 from pipeline.schema import ClusterConfig
 from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
 from pipeline.stages.refine import VERSION as REFINE_VERSION
-from pipeline.stages.refine import RefineSettings
+from pipeline.stages.refine import RefineSettings, auto_k
 from pipeline.stages.transition import simulate_chunk
 
 if TYPE_CHECKING:
@@ -68,12 +68,19 @@ class TransitionJob:
     diagnostics: tuple[str, ...] = ()  #: the model's per-point diagnostics
 
 
+def refine_k(spec: RunSpec) -> int:
+    """The refinement's k of ``spec``'s map (0: dense): ``transition.refine``, or when null
+    the automatic choice for its grid (:func:`pipeline.stages.refine.auto_k`)."""
+    k = spec.transition.refine
+    return auto_k(spec.grid.shape) if k is None else k
+
+
 def refine_settings(spec: RunSpec) -> RefineSettings | None:
     """The edge refinement of ``spec``'s map (None: the dense map)."""
-    t = spec.transition
-    if not t.refine:
+    t, k = spec.transition, refine_k(spec)
+    if not k:
         return None
-    return RefineSettings(t.refine, t.refine_safety, t.refine_max_error)
+    return RefineSettings(k, t.refine_safety, t.refine_max_error)
 
 
 def transition_content(spec: RunSpec) -> dict[str, Any]:
@@ -242,10 +249,10 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
 def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
     grid = spec.grid
     chunk = grid.chunk_shape(spec.transition.chunk_points)
-    if spec.transition.refine:
+    if refine_k(spec):
         from pipeline.refined_store import refined_chunk
 
-        chunk = refined_chunk(grid, spec.transition.chunk_points, spec.transition.refine)
+        chunk = refined_chunk(grid, spec.transition.chunk_points, refine_k(spec))
     cache.remove_stale_staging(ref.url)  # a killed force=true run's replacement
     attrs = cache.read_attrs(ref.url)
     damaged = False

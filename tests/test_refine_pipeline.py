@@ -131,6 +131,32 @@ def test_refine_must_be_a_power_of_two(make_cfg, tmp_path):
         run(make_cfg("model=slip", "grid=20", "transition.refine=6"), out_dir=tmp_path)
 
 
+def test_the_default_refines_grids_of_1600_nodes_per_axis_and_no_smaller(make_cfg):
+    """transition.refine: null is k = 64 from 1600 nodes on every axis and the dense map
+    below (whose key is the one it always had: refine=0 names the same store); an explicit k
+    or 0 wins at any grid (the key follows what is computed, not how it was asked for)."""
+    from pipeline.plan import resolve_plan
+    from pipeline.stages.refine import AUTO_K, AUTO_MIN_NODES
+    from pipeline.transition_store import refine_settings, transition_ref
+
+    def spec(*overrides):
+        return resolve_plan(make_cfg("model=nslip", *overrides)).main[0]
+
+    assert (AUTO_K, AUTO_MIN_NODES) == (64, 1600)
+    assert refine_settings(spec("grid=800")) is None
+    assert refine_settings(spec("grid=1599")) is None
+    assert transition_ref(spec("grid=800")) == transition_ref(spec("grid=800",
+                                                                   "transition.refine=0"))
+    auto = spec("grid=1600")
+    assert refine_settings(auto).k == 64
+    assert transition_ref(auto) == transition_ref(spec("grid=1600", "transition.refine=64"))
+    assert transition_ref(auto) != transition_ref(spec("grid=1600", "transition.refine=32"))
+    assert refine_settings(spec("grid=1600", "transition.refine=0")) is None
+    assert refine_settings(spec("grid=200", "transition.refine=8")).k == 8
+    # one axis below the threshold: dense
+    assert refine_settings(spec("grid=1600", "model.axes.alpha.n=1000")) is None
+
+
 @pytest.mark.parametrize("array", ["simulated", "fill_error", "next_state"])
 def test_a_damaged_chunk_of_a_refined_store_is_refined_again(make_cfg, tmp_path, array):
     """A chunk's refinement depends on the model alone: the damaged chunk is redone and the

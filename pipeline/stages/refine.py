@@ -46,6 +46,20 @@ VERSION = "2"  #: bump when the refined map's content for the same settings chan
 # interval widened by the lookup's on-node tolerance)
 NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as holding it
 
+#: ``transition.refine: null`` (the default): this k on grids with at least AUTO_MIN_NODES
+#: nodes on every axis, the dense map below. 64: the best measured k (BENCHMARKS.md, 'Edge
+#: refinement'); 1600: above the paper's 800 grid, whose published comparisons
+#: (REPRODUCTION.md) were measured on dense maps, and where it saves 9x the points
+AUTO_K = 64
+AUTO_MIN_NODES = 1600
+
+
+def auto_k(shape: tuple[int, ...]) -> int:
+    """The automatic refinement of a grid of ``shape``: AUTO_K if every axis has at least
+    AUTO_MIN_NODES nodes, else 0 (dense)."""
+    return AUTO_K if min(shape) >= AUTO_MIN_NODES else 0
+
+
 #: flat indices -> (next_state (m, n_state), outcome (m,)): the model at those grid points
 Simulate = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
