@@ -216,6 +216,8 @@ def checked_blocks(cfg: DictConfig) -> BlocksConfig:
     blocks = BlocksConfig(**OmegaConf.to_container(cfg.blocks, resolve=True))
     if blocks.points < 1:
         raise ConfigError(f"blocks.points: must be >= 1 (got {blocks.points})")
+    if blocks.pairs < 1:
+        raise ConfigError(f"blocks.pairs: must be >= 1 (got {blocks.pairs})")
     return blocks
 
 

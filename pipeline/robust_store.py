@@ -198,7 +198,7 @@ class MarginStage:
 
     source: SetSource
     mode: Mode
-    block_points: int
+    block_pairs: int  #: viable pairs per task (one action axis)
 
     name: ClassVar[str] = "threshold"
     #: 2: the margin K of every state beside the threshold; 3: labelled for a plain
@@ -214,7 +214,7 @@ class MarginStage:
         actions = grid.shape[grid.n_state:]
         margin, iterations = margin_blocks(
             blocks.ex, blocks.rows, blocks.corners, source.q_v, source.viable.s_v, actions,
-            self.mode, pairs=source.pairs(self.block_points) if len(actions) == 1 else None)
+            self.mode, pairs=source.pairs(self.block_pairs) if len(actions) == 1 else None)
         t = threshold_from_margin(margin, iterations)
         spacing = grid.action_axes[0].spacing  # the same multiple of every axis' spacing
         result = {"last_nonempty": None if t.last_nonempty is None else t.last_nonempty * spacing,
@@ -308,7 +308,7 @@ def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[f
     m = url = None
     statuses = []
     if spec.robust.threshold or even:  # the margin: every even box in one pass each
-        stage = MarginStage(source, mode, spec.blocks.points)
+        stage = MarginStage(source, mode, spec.blocks.pairs)
         m, status = ensure(stage, spec.stores)
         url = stage_ref(stage, spec.stores).url
         statuses.append(status)

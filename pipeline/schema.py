@@ -174,6 +174,9 @@ class FiguresConfig:
 @dataclass
 class BlocksConfig:
     points: int = 4_000_000  # grid points per block of the set computations (one task each)
+    # viable pairs per task of the robustness margin (one action axis; about 30 bytes each):
+    # fewer tasks, fewer exchange rounds between them (16000^2 NSLIP: 59 M pairs, one task)
+    pairs: int = 64_000_000
 
 
 @dataclass

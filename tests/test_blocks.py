@@ -172,7 +172,7 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
     from pipeline.run import run
 
     reports = {}
-    for name, extra in (("one", []), ("many", ["blocks.points=300"])):
+    for name, extra in (("one", []), ("many", ["blocks.points=300", "blocks.pairs=300"])):
         cfg = make_cfg("model=slip", "grid=48", *extra, store=tmp_path / name)
         reports[name] = run(cfg, out_dir=tmp_path / f"run_{name}")
     one, many = reports["one"], reports["many"]

@@ -26,6 +26,7 @@ BAD = [
     (["transition.chunk_points=0"], "transition.chunk_points: must be >= 1"),
     (["transition.tol=0"], "transition.tol: must be in"),
     (["cluster.n_workers=0"], "cluster.n_workers: must be >= 1"),
+    (["blocks.pairs=0"], "blocks.pairs: must be >= 1"),
     (["cluster.address=localhost:8786"], "cluster.address: expected tcp://HOST:PORT"),
     (["robust.eta_deg=[2.5,-1]"], "robust.eta_deg: noise must be finite and >= 0 (got -1.0)"),
     (["robust.eta_deg=[41]"], "robust.eta_deg: a noise box of +-41.0 is wider than the alpha"),

@@ -107,24 +107,39 @@ class PairBlock:
     pair_row: np.ndarray  #: (P,) row of each pair
 
 
-def pair_block(rows: slice, corners: Sequence[np.ndarray], q_v: Sequence[np.ndarray],
-               n_states: int) -> PairBlock:
-    """The Q_V pairs of consecutive row blocks (``corners``, ``q_v``: the blocks' arrays, one
-    action axis) starting at state row ``rows.start``: the same for both modes (one_step's w
-    is unused in invariant mode)."""
-    c = np.concatenate(list(corners), axis=0)
-    q = np.concatenate(list(q_v), axis=0)
-    states = int(np.prod(q.shape[:-1]))
-    q, c = q.reshape(states, -1), c.reshape(states, q.shape[-1], -1)
-    depth = erosion_depth(q, 1)[q].astype(np.int32)
+@dataclass(frozen=True)
+class PairPiece:
+    """The Q_V pairs of one row block, row by row: what a :class:`PairBlock` is joined from
+    (made where the block's corners are, so only Q_V's pairs move between workers)."""
+
+    counts: np.ndarray  #: (rows,) pairs per state row
+    action: np.ndarray  #: (P,) action node of each pair, int32
+    corners: np.ndarray  #: (P, 2^d) successor corners
+    depth: np.ndarray  #: (P,) w of one_step mode, int32
+
+
+def pair_piece(corners: np.ndarray, q_v: np.ndarray) -> PairPiece:
+    """The Q_V pairs of one row block (``corners``, ``q_v``: its arrays, one action axis)."""
+    states = int(np.prod(q_v.shape[:-1]))
+    q, c = q_v.reshape(states, -1), corners.reshape(states, q_v.shape[-1], -1)
     row, action = np.nonzero(q)
-    pairs = c[row, action]
+    return PairPiece(np.bincount(row, minlength=states), action.astype(np.int32),
+                     c[row, action], erosion_depth(q, 1)[q].astype(np.int32))
+
+
+def pair_block(rows: slice, pieces: Sequence[PairPiece], n_states: int) -> PairBlock:
+    """The Q_V pairs of consecutive row blocks (their pieces) starting at state row
+    ``rows.start``: the same for both modes (one_step's w is unused in invariant mode)."""
+    counts = np.concatenate([p.counts for p in pieces])
+    pairs = np.concatenate([p.corners for p in pieces], axis=0)
+    states = len(counts)
     row_ptr = np.zeros(states + 1, dtype=np.int64)
-    np.cumsum(np.bincount(row, minlength=states), out=row_ptr[1:])
+    np.cumsum(counts, out=row_ptr[1:])
     pred_ptr, pred = _predecessors(pairs, n_states)
     return PairBlock(rows.start * states // (rows.stop - rows.start), row_ptr,
-                     action.astype(np.int32), pairs, depth, pred_ptr, pred,
-                     row.astype(np.int32))
+                     np.concatenate([p.action for p in pieces]), pairs,
+                     np.concatenate([p.depth for p in pieces]), pred_ptr, pred,
+                     np.repeat(np.arange(states, dtype=np.int32), counts))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -382,8 +397,9 @@ def pair_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
     groups = ([list(range(len(rows)))] if viable_actions is None or points is None
               else pair_groups(rows, viable_actions, points))
     spans = [slice(rows[g[0]].start, rows[g[-1]].stop) for g in groups]
-    return PairBlocks(spans, ex.map(pair_block, spans, [[corners[i] for i in g] for g in groups],
-                                    [[q_v[i] for i in g] for g in groups], n_states=n_states))
+    pieces = ex.map(pair_piece, corners, q_v)
+    return PairBlocks(spans, ex.map(pair_block, spans, [[pieces[i] for i in g] for g in groups],
+                                    n_states=n_states))
 
 
 def margin_blocks(ex: Executor, rows: Sequence[slice], corners: Sequence[Any],
