@@ -238,7 +238,8 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
     t0 = time.perf_counter()
     cache.require_complete(ref)
     blocks = column_blocks(grid, spec.blocks.points, steps[1])
-    ex = LocalExecutor() if len(blocks) == 1 else DaskExecutor(client())
+    # below the set stages' tasks: the bifurcation runs beside them and fills their gaps
+    ex = LocalExecutor() if len(blocks) == 1 else DaskExecutor(client(), priority=-1)
     parts = ex.gather(ex.map(column_fixed_points, blocks, url=ref.url, spec=spec))
     # folds may lie between two blocks: located on the whole (a few hundred model steps)
     fp = bifurcation.complete_folds(ModelStep(spec), bifurcation.concatenate(

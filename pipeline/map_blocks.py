@@ -39,6 +39,9 @@ class DaskExecutor:
     #: scattered arguments, held while the executor lives (a released one is lost to the
     #: tasks still waiting for it)
     held: list[Any] = field(default_factory=list, compare=False, repr=False)
+    #: Dask's task priority (higher first): below 0 for work off the run's critical path,
+    #: which then fills the gaps the set stages' round trips leave on the workers
+    priority: int = 0
 
     def map(self, fn: Callable[..., Any], *blocks: Sequence[Any], **kwargs: Any) -> list[Any]:
         # a large argument goes to the workers once, under a key of its own content: left to
@@ -48,7 +51,7 @@ class DaskExecutor:
             if _nbytes(v) > LARGE_ARGUMENT:
                 kwargs[k] = self.client.scatter(v, broadcast=True, hash=True)
                 self.held.append(kwargs[k])
-        return self.client.map(fn, *blocks, pure=False, **kwargs)
+        return self.client.map(fn, *blocks, pure=False, priority=self.priority, **kwargs)
 
     def gather(self, handles: Sequence[Any]) -> list[Any]:
         return self.client.gather(list(handles))
