@@ -135,26 +135,32 @@ def test_the_default_refines_grids_of_1600_nodes_per_axis_and_no_smaller(make_cf
     """transition.refine: null is k = 64 from 1600 nodes on every axis and the dense map
     below (whose key is the one it always had: refine=0 names the same store); an explicit k
     or 0 wins at any grid (the key follows what is computed, not how it was asked for)."""
+    import dataclasses
+
     from pipeline.plan import resolve_plan
     from pipeline.stages.refine import AUTO_K, AUTO_MIN_NODES
     from pipeline.transition_store import refine_settings, transition_ref
 
-    def spec(*overrides):
-        return resolve_plan(make_cfg("model=nslip", *overrides)).main[0]
+    auto = resolve_plan(make_cfg("model=nslip", "grid=800")).main[0]
+    dense = resolve_plan(make_cfg("model=nslip", "grid=800", "transition.refine=0")).main[0]
+    assert auto.transition.refine is None and dense.transition.refine == 0
+
+    def spec(base, n, k="same", **axes):
+        out = base.on_grid({a.name: axes.get(a.name, n) for a in base.axes})
+        if k != "same":
+            out = dataclasses.replace(out, transition=dataclasses.replace(out.transition,
+                                                                          refine=k))
+        return out
 
     assert (AUTO_K, AUTO_MIN_NODES) == (64, 1600)
-    assert refine_settings(spec("grid=800")) is None
-    assert refine_settings(spec("grid=1599")) is None
-    assert transition_ref(spec("grid=800")) == transition_ref(spec("grid=800",
-                                                                   "transition.refine=0"))
-    auto = spec("grid=1600")
-    assert refine_settings(auto).k == 64
-    assert transition_ref(auto) == transition_ref(spec("grid=1600", "transition.refine=64"))
-    assert transition_ref(auto) != transition_ref(spec("grid=1600", "transition.refine=32"))
-    assert refine_settings(spec("grid=1600", "transition.refine=0")) is None
-    assert refine_settings(spec("grid=200", "transition.refine=8")).k == 8
-    # one axis below the threshold: dense
-    assert refine_settings(spec("grid=1600", "model.axes.alpha.n=1000")) is None
+    assert refine_settings(auto) is None and refine_settings(spec(auto, 1599)) is None
+    assert transition_ref(auto) == transition_ref(dense)
+    assert refine_settings(spec(auto, 1600)).k == 64
+    assert transition_ref(spec(auto, 1600)) == transition_ref(spec(dense, 1600, 64))
+    assert transition_ref(spec(auto, 1600)) != transition_ref(spec(dense, 1600, 32))
+    assert refine_settings(spec(dense, 1600)) is None
+    assert refine_settings(spec(dense, 200, 8)).k == 8
+    assert refine_settings(spec(auto, 1600, alpha=1000)) is None  # one axis below: dense
 
 
 @pytest.mark.parametrize("array", ["simulated", "fill_error", "next_state"])
