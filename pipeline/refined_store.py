@@ -32,8 +32,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-CHUNK_SCALE = 4  #: a refined store's chunks hold ~4x the dense chunk's points (fewer
-# duplicated lines at chunk edges; each chunk's work is mostly its lattice lines)
+#: a refined store's chunks hold ~16x the dense chunk's points (512 x 512 in 2-D): a chunk
+#: simulates a few percent of its points, so its fixed costs (five array writes, its flag,
+#: its task) would dominate at 4x (NSLIP 4000^2: transition 9.5 -> 6.9 s), and fewer lines
+#: at chunk edges are simulated twice
+CHUNK_SCALE = 16
 
 
 def refined_chunk(grid: Grid, target_points: int, k: int) -> tuple[int, ...]:

@@ -42,11 +42,14 @@ def same_results(refined: dict, dense: dict) -> None:
 
 @pytest.mark.parametrize("model", ["slip", "nslip"])
 def test_refined_run_equals_the_dense_run(make_cfg, tmp_path, model):
-    common = (f"model={model}", "grid=161", "transition.chunk_points=4096",
+    common = (f"model={model}", "grid=161", "transition.chunk_points=1024",
               "robust.eta_deg=[0,2.5,5,7.5,10]")
     dense = run(make_cfg(*common), out_dir=tmp_path / "dense")
     refined = run(make_cfg(*common, "transition.refine=16"), out_dir=tmp_path / "refined")
     assert refined["stores"]["transition"] != dense["stores"]["transition"]
+    # blocks next to chunk boundaries too: chunks of ~16 x 1024 points, whole coarse blocks
+    chunks = cache.open_group(refined["stores"]["transition"])["outcome"].chunks
+    assert chunks[0] < 161 and chunks[0] % 16 == 0, chunks
     same_results(refined, dense)
     # the store: every point flagged; the simulated ones are the model's own values
     t = xr.open_zarr(refined["stores"]["transition"])
