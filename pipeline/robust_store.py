@@ -286,18 +286,19 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
         with ThreadPoolExecutor(LEVEL_THREADS) as pool:
             out.update(zip(first, pool.map(level, first), strict=True))
         out.update((i, level(i)) for i in even if i not in out)
-    done = [(widths[i], lv.q_r) for i, (lv, _) in out.items() if lv.q_r is not None]
-    for i in order:  # the rest, each its own fixed point from the best warm start
-        if i in out:
-            continue
+    rest = [i for i in order if i not in out]
+    # Q_R blocks are kept (on the workers) only while a later box may start from them
+    done = [(widths[i], lv.q_r) for i, (lv, _) in out.items() if lv.q_r is not None and rest]
+    out = {i: (dataclasses.replace(lv, q_r=None), st) for i, (lv, st) in out.items()}
+    for i in rest:  # each its own fixed point from the best warm start
         inside = [(w, q) for w, q in done if all(a <= b for a, b in
                                                  zip(w, widths[i], strict=True))]
-        out[i] = level(i, max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None)
-        if out[i][0].q_r is not None:
+        lv, st = level(i, max(inside, key=lambda wq: sum(wq[0]))[1] if inside else None)
+        if lv.q_r is not None:
             done = [(w, q) for w, q in done if not all(  # keep only what may still warm
-                a <= b for a, b in zip(w, widths[i], strict=True))] + [(widths[i],
-                                                                          out[i][0].q_r)]
-    return [(dataclasses.replace(out[i][0], q_r=None), out[i][1]) for i in range(len(boxes))]
+                a <= b for a, b in zip(w, widths[i], strict=True))] + [(widths[i], lv.q_r)]
+        out[i] = dataclasses.replace(lv, q_r=None), st
+    return [out[i] for i in range(len(boxes))]
 
 
 def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[float, ...]],

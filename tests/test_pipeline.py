@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+import zarr
 
 from models import monoped
 from pipeline import cache
@@ -303,6 +304,28 @@ def test_sweep_levels_share_stores_with_single_runs(make_cfg, tmp_path):
     row = next(r for r in single["robust"] if r["mode"] == "one_step")
     assert level["S_R_count"] == row["S_R"] and level["S_V_count"] == single["counts"]["S_V"]
     assert (tmp_path / "sweep" / "fig_stepdown.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_mixed_boxes_in_one_run_equal_each_box_alone(make_cfg, tmp_path):
+    """Boxes of equal half-widths come from the margin (several at once), the others are
+    fixed points warm-started from a box they contain: every Q_R equals the box's own run."""
+    boxes = [[7, 0.15], [7, 0.3], [14, 0.3]]  # half-widths (1, 1), (1, 2), (2, 2)
+    common = ("model=monoped", "grid=6", "model.stiffness=[8100,5000,900,-500]",
+              "robust.eta_deg=[]")
+
+    def q_r(rep):
+        return {(r["mode"], tuple(r["half_widths"])): zarr.open_group(r["store"], mode="r")[
+            "Q_R"][...] for r in rep["robust"]}
+
+    together = q_r(run(make_cfg(*common, f"robust.boxes={boxes}"), out_dir=tmp_path / "all"))
+    assert len(together) == 6
+    for k, box in enumerate(boxes):
+        alone = q_r(run(make_cfg(*common, f"robust.boxes=[{box}]",
+                                 store=tmp_path / f"cache{k}"), out_dir=tmp_path / f"one{k}"))
+        for key, value in alone.items():
+            assert np.array_equal(together[key], value), key
+    assert any(v.any() for v in together.values())
 
 
 @pytest.mark.slow
