@@ -6,6 +6,7 @@ the operating point (cheap, computed every time), diagnostics, and the model's r
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -197,10 +198,15 @@ class ModelStep:
 BIFURCATION_SPLIT = 4
 
 
-def column_blocks(grid: Grid, points: int, stride: int) -> list[slice]:
+def column_blocks(grid: Grid, points: int, stride: int, chunk: int | None = None
+                  ) -> list[slice]:
     """Blocks of alpha columns of about ``points / BIFURCATION_SPLIT`` points each, whole
-    multiples of the figure's ``stride`` (so the blocks' decimated basins join to the map's)."""
-    width = max(1, points // BIFURCATION_SPLIT // grid.shape[0]) // stride * stride or stride
+    multiples of the figure's ``stride`` (so the blocks' decimated basins join to the map's)
+    and, where the store's chunks are ``chunk`` < n_alpha columns wide, of that width (a
+    chunk is then read by one block, not by every block that overlaps it)."""
+    width = max(1, points // BIFURCATION_SPLIT // grid.shape[0])
+    unit = stride if chunk is None or chunk >= grid.shape[1] else math.lcm(stride, chunk)
+    width = max(1, round(width / unit)) * unit
     return [slice(first, min(first + width, grid.shape[1]))
             for first in range(0, grid.shape[1], width)]
 
@@ -236,8 +242,8 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
     independent: blocks of columns are tasks (on the run's Dask workers when there is more
     than one), each reading its columns of the map (twice: fixed points, then basins)."""
     t0 = time.perf_counter()
-    cache.require_complete(ref)
-    blocks = column_blocks(grid, spec.blocks.points, steps[1])
+    chunk = cache.require_complete(ref)["outcome"].chunks[1]
+    blocks = column_blocks(grid, spec.blocks.points, steps[1], chunk)
     # below the set stages' tasks: the bifurcation runs beside them and fills their gaps
     ex = LocalExecutor() if len(blocks) == 1 else DaskExecutor(client(), priority=-1)
     parts = ex.gather(ex.map(column_fixed_points, blocks, url=ref.url, spec=spec))
