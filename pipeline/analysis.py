@@ -27,6 +27,7 @@ from pipeline.stages.blocks import LocalExecutor
 from pipeline.stages.grid import Grid, decimated, strides
 from pipeline.stages.lookup import in_set, successor_corners
 from pipeline.stages.operating_point import OperatingPoint, operating_point
+from pipeline.threads import thread_pool
 from pipeline.viable_store import ViableResult, ViableStage
 
 
@@ -79,7 +80,7 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     """Everything downstream of one model's transition store, and the model's report. The
     bifurcation (1-D state, one action) runs beside the set stages, in a thread of its own:
     it needs only the map, and its tasks fill the workers while the sets wait on the driver."""
-    with ThreadPoolExecutor(1) as pool:
+    with thread_pool(1) as pool:
         return _analyse_model(label, spec, transition, status, config, client, extra, pool)
 
 

@@ -16,7 +16,6 @@ import dataclasses
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -40,6 +39,7 @@ from pipeline.stages.margin import (
 )
 from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
+from pipeline.threads import thread_pool
 from pipeline.transition_store import show_progress
 from pipeline.viable_store import ViableResult
 
@@ -283,7 +283,7 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
     if margin is not None:  # one level per store: a box of the same nodes reuses it after
         even = [i for i in order if len(set(widths[i])) == 1]
         first = list({widths[i]: i for i in reversed(even)}.values())
-        with ThreadPoolExecutor(LEVEL_THREADS) as pool:
+        with thread_pool(LEVEL_THREADS) as pool:
             out.update(zip(first, pool.map(level, first), strict=True))
         out.update((i, level(i)) for i in even if i not in out)
     rest = [i for i in order if i not in out]
@@ -334,7 +334,7 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     modes = list(spec.robust.modes)
     bar = tqdm(total=len(modes) * (len(boxes) + 1), desc="robust sets", unit="store",
                file=sys.stderr, disable=not show_progress(spec.context.progress))
-    with bar, ThreadPoolExecutor(max(1, len(modes))) as pool:
+    with bar, thread_pool(len(modes)) as pool:
         per_mode = list(pool.map(lambda mode: _mode_sets(spec, source, mode, boxes, even,
                                                          config, bar), modes))
     for mode, (m, url, done, mode_statuses) in zip(modes, per_mode, strict=True):

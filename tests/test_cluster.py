@@ -314,3 +314,33 @@ def test_large_block_arguments_reach_every_map(processes):
         second = ex.map(_axis_length, [4, 5], state_values=values)
         assert ex.gather(first) == [16001, 16002, 16003]
         assert ex.gather(second) == [16004, 16005]
+
+
+def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
+    """The driver's stage threads (robust modes, the bifurcation) wait on Dask futures: a
+    failure or Ctrl-C in one must not hang on the others; a normal exit waits for all."""
+    import threading
+    import time
+
+    from pipeline.threads import thread_pool
+
+    release, started = threading.Event(), threading.Event()
+
+    def blocked():
+        started.set()
+        release.wait(30)
+        return "done"
+
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt), thread_pool(2) as pool:
+        running = pool.submit(blocked)
+        queued = [pool.submit(blocked) for _ in range(3)]  # two threads: these wait
+        started.wait(5)
+        raise KeyboardInterrupt
+    assert time.perf_counter() - t0 < 5 and not running.done()
+    assert sum(f.cancelled() for f in queued) >= 2  # not started: cancelled
+    release.set()
+    assert running.result(5) == "done"
+    with thread_pool(2) as pool:
+        slow = pool.submit(time.sleep, 0.3)
+    assert slow.done()
