@@ -6,7 +6,6 @@ the operating point (cheap, computed every time), diagnostics, and the model's r
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -203,10 +202,12 @@ def column_blocks(grid: Grid, points: int, stride: int, chunk: int | None = None
                   ) -> list[slice]:
     """Blocks of alpha columns of about ``points / BIFURCATION_SPLIT`` points each, whole
     multiples of the figure's ``stride`` (so the blocks' decimated basins join to the map's)
-    and, where the store's chunks are ``chunk`` < n_alpha columns wide, of that width (a
-    chunk is then read by one block, not by every block that overlaps it)."""
+    and, where the store's chunks are ``chunk`` < n_alpha columns wide and a multiple of the
+    stride, of whole chunks (a chunk is then read by one block, not by every block that
+    overlaps it; a block is at least one chunk wide)."""
     width = max(1, points // BIFURCATION_SPLIT // grid.shape[0])
-    unit = stride if chunk is None or chunk >= grid.shape[1] else math.lcm(stride, chunk)
+    aligned = chunk is not None and chunk < grid.shape[1] and chunk % stride == 0
+    unit = chunk if aligned else stride
     width = max(1, round(width / unit)) * unit
     return [slice(first, min(first + width, grid.shape[1]))
             for first in range(0, grid.shape[1], width)]

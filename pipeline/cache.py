@@ -404,7 +404,8 @@ def mark_complete(url: str) -> None:
 # zarr warns that consolidated metadata is not in the v3 spec: we consolidate on purpose (one
 # read opens a store). A filter for the process, not warnings.catch_warnings around the call:
 # that one is not thread-safe (the robust sets' threads let the warning through)
-warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning,
+                        module=r"zarr\.")
 
 
 def _consolidate_and_flag(url: str) -> None:

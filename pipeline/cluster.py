@@ -115,12 +115,15 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
     stores are all cached starts no cluster. Closed at the end, or with ``shared`` kept for
     the next run of the process with the same ``cfg`` (the jobs of a Hydra multirun: one
     embedded cluster for all of them, not one per job) until :func:`close_shared` or exit."""
+    closed = False
     with ExitStack() as stack:
         opened: list[Any] = []
         lock = threading.Lock()  # the analysis' threads may ask for it first at once
 
         def get() -> Client:
             with lock:
+                if closed:  # a thread a failed run left behind: never start a cluster
+                    raise RuntimeError("the run's Dask client is closed")
                 return _get()
 
         def _get() -> Client:
@@ -139,7 +142,11 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
                     opened.append(stack.enter_context(dask_client(cfg)))
             return opened[0]
 
-        yield get
+        try:
+            yield get
+        finally:
+            with lock:
+                closed = True
 
 
 def check_scheduler(address: str | None, timeout: float = 5.0) -> None:

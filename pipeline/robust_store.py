@@ -332,6 +332,8 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
     levels, thresholds, statuses, margin_stores = [], {}, [], {}
     modes = list(spec.robust.modes)
+    if boxes or spec.robust.threshold:
+        _ = source.q_v  # the blocks' corners and Q_V made once, before the threads
     bar = tqdm(total=len(modes) * (len(boxes) + 1), desc="robust sets", unit="store",
                file=sys.stderr, disable=not show_progress(spec.context.progress))
     with bar, thread_pool(len(modes)) as pool:

@@ -6,6 +6,8 @@ import dataclasses
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from matplotlib.figure import Figure
 
 from pipeline.stages.bifurcation import (
@@ -324,3 +326,32 @@ def test_basins_of_every_kth_state_are_the_full_grids_there(slip_map):
     part = basins(s, outcome[:, cols], nxt[:, cols], fp, step=step, alpha_values=alpha[cols],
                   first_column=cols.start, every=(3, 4))
     assert np.array_equal(part[::3, ::4], full[::3, cols][:, ::4])
+
+
+@settings(max_examples=200, deadline=None)
+@given(n_s=st.integers(2, 20000), n_a=st.integers(2, 20000), points=st.integers(1, 10**8),
+       stride=st.integers(1, 40), chunk=st.one_of(st.none(), st.integers(1, 4096)))
+def test_column_blocks_tile_the_columns_in_whole_strides(n_s, n_a, points, stride, chunk):
+    """Blocks of columns: consecutive, covering every column, each (but the last) a whole
+    number of figure strides, of whole chunks where the chunk is a multiple of the stride,
+    and never much wider than the budget asks (or one chunk)."""
+    from models import slip
+    from pipeline.analysis import BIFURCATION_SPLIT, column_blocks
+    from pipeline.stages.grid import Grid
+
+    grid = Grid((dataclasses.replace(slip.AXES[0], n=n_s), dataclasses.replace(slip.AXES[1],
+                                                                                n=n_a)))
+    blocks = column_blocks(grid, points, stride, chunk)
+    assert blocks[0].start == 0 and blocks[-1].stop == n_a
+    assert all(a.stop == b.start for a, b in zip(blocks[:-1], blocks[1:], strict=True))
+    widths = {b.stop - b.start for b in blocks[:-1]}
+    assert len(widths) <= 1
+    width = blocks[0].stop - blocks[0].start if len(blocks) > 1 else None
+    if width is not None:
+        assert width % stride == 0
+        aligned = chunk is not None and chunk < n_a and chunk % stride == 0
+        if aligned:
+            assert width % chunk == 0
+        target = max(1, points // BIFURCATION_SPLIT // n_s)
+        assert width <= max(1.5 * target, chunk if aligned else stride) + (
+            chunk if aligned else stride)

@@ -173,7 +173,10 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
 
     reports = {}
     for name, extra in (("one", []), ("many", ["blocks.points=300", "blocks.pairs=300"])):
-        cfg = make_cfg("model=slip", "grid=48", *extra, store=tmp_path / name)
+        # figures of every 3rd node: the bifurcation's 16 blocks of columns compute basins
+        # on that grid only (compared below through the drawn figure, bit for bit)
+        cfg = make_cfg("model=slip", "grid=48", "figures.max_pixels=20", *extra,
+                       store=tmp_path / name)
         reports[name] = run(cfg, out_dir=tmp_path / f"run_{name}")
     one, many = reports["one"], reports["many"]
     for key in ("counts", "hypervolume", "outcomes", "viable_iterations"):
@@ -187,6 +190,10 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
     assert [{k: v for k, v in r.items() if k != "store"} for r in one["robust"]] == [
         {k: v for k, v in r.items() if k != "store"} for r in many["robust"]]
     assert json.dumps(one["bifurcation"]) == json.dumps(many["bifurcation"])
+    assert one["bifurcation"]["basin_grid"] == [16, 16] and one["bifurcation"]["basin_points"]
+    for fig in ("fig_bifurcation.png", "fig_slipT.png"):  # basins, fixed points, the map
+        assert (tmp_path / "run_one" / fig).read_bytes() == (
+            tmp_path / "run_many" / fig).read_bytes(), fig
     compared = 0
     for stage in ("viable", "robust", "threshold"):  # threshold/: the margins
         stores = sorted(glob.glob(str(tmp_path / "one" / stage / "*.zarr")))

@@ -309,23 +309,32 @@ def test_sweep_levels_share_stores_with_single_runs(make_cfg, tmp_path):
 @pytest.mark.slow
 def test_mixed_boxes_in_one_run_equal_each_box_alone(make_cfg, tmp_path):
     """Boxes of equal half-widths come from the margin (several at once), the others are
-    fixed points warm-started from a box they contain: every Q_R equals the box's own run."""
-    boxes = [[7, 0.15], [7, 0.3], [14, 0.3]]  # half-widths (1, 1), (1, 2), (2, 2)
-    common = ("model=monoped", "grid=6", "model.stiffness=[8100,5000,900,-500]",
-              "robust.eta_deg=[]")
+    fixed points warm-started from a box they contain (here a chain: (0, 1) -> (0, 2) ->
+    (0, 3), and (1, 2) from (1, 1) or (0, 2)): every Q_R equals the box's own greatest fixed
+    point from Q_V, computed here in memory."""
+    from pipeline.map_blocks import read_corners
+    from pipeline.stages.blocks import LocalExecutor
+    from pipeline.stages.robust import robust_blocks
 
-    def q_r(rep):
-        return {(r["mode"], tuple(r["half_widths"])): zarr.open_group(r["store"], mode="r")[
-            "Q_R"][...] for r in rep["robust"]}
-
-    together = q_r(run(make_cfg(*common, f"robust.boxes={boxes}"), out_dir=tmp_path / "all"))
-    assert len(together) == 6
-    for k, box in enumerate(boxes):
-        alone = q_r(run(make_cfg(*common, f"robust.boxes=[{box}]",
-                                 store=tmp_path / f"cache{k}"), out_dir=tmp_path / f"one{k}"))
-        for key, value in alone.items():
-            assert np.array_equal(together[key], value), key
-    assert any(v.any() for v in together.values())
+    boxes = [[5, 0.12], [0, 0.12], [0, 0.23], [5, 0.23], [0, 0.34]]
+    cfg = make_cfg("model=monoped", "grid=10", "model.stiffness=[8100,5000,900,-500]",
+                   "robust.eta_deg=[]", f"robust.boxes={boxes}")
+    rep, grid = run(cfg, out_dir=tmp_path / "run"), resolve(cfg).grid
+    q_v = zarr.open_group(rep["stores"]["viable"], mode="r")["Q_V"][...]
+    corners = read_corners(slice(None), rep["stores"]["transition"],
+                           [a.si_values() for a in grid.state_axes])
+    rows = [slice(0, grid.shape[0])]
+    sizes = {}
+    for r in rep["robust"]:
+        (cold,), _, _ = robust_blocks(LocalExecutor(), rows, [corners], [q_v], [q_v],
+                                      tuple(r["half_widths"]), grid.n_state, r["mode"])
+        stored = zarr.open_group(r["store"], mode="r")["Q_R"][...]
+        assert np.array_equal(stored, cold), (r["mode"], r["half_widths"])
+        sizes[(r["mode"], tuple(r["half_widths"]))] = int(cold.sum())
+    # the warm chain is not trivial: non-empty sets below Q_V, warm-started from non-empty ones
+    assert 0 < sizes[("one_step", (0, 3))] < sizes[("one_step", (0, 2))] \
+        < sizes[("one_step", (0, 1))] < q_v.sum()
+    assert sizes[("invariant", (0, 2))] > 0 and sizes[("one_step", (1, 1))] > 0
 
 
 @pytest.mark.slow

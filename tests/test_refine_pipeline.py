@@ -76,6 +76,23 @@ def test_refined_run_equals_the_dense_run(make_cfg, tmp_path, model):
     assert again["stages"]["transition"]["action"] == "reused"
 
 
+@pytest.mark.parametrize("model", ["slip", "nslip"])
+def test_the_default_k_equals_the_dense_run(make_cfg, tmp_path, model):
+    """k = 64 (the default's k from 1600 nodes) on a grid of 4 x 4 of its blocks, across
+    chunk boundaries: every set store, the thresholds and the lookups are the dense run's."""
+    common = (f"model={model}", "grid=257", "transition.chunk_points=1024",
+              "robust.eta_deg=[0,5,10]")
+    dense = run(make_cfg(*common, "transition.refine=0"), out_dir=tmp_path / "dense")
+    refined = run(make_cfg(*common, "transition.refine=64"), out_dir=tmp_path / "refined")
+    group = cache.open_group(refined["stores"]["transition"])
+    assert group["outcome"].chunks[0] < 257 and group.attrs["refinement"]["simulated"] < 257**2
+    same_results(refined, dense)
+    values = [cache.open_group(dense["stores"]["transition"])["s"][...]]
+    rows = slice(0, 257)
+    assert np.array_equal(read_corners(rows, refined["stores"]["transition"], values),
+                          read_corners(rows, dense["stores"]["transition"], values))
+
+
 def test_a_killed_refinement_redoes_only_its_unflagged_chunks(make_cfg, tmp_path):
     cfg = ("model=slip", "grid=129", "transition.chunk_points=1024", "robust.eta_deg=[5]",
            "transition.refine=8")

@@ -47,9 +47,11 @@ VERSION = "2"  #: bump when the refined map's content for the same settings chan
 NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as holding it
 
 #: ``transition.refine: null`` (the default): this k on grids with at least AUTO_MIN_NODES
-#: nodes on every axis, the dense map below. 64: the best measured k (BENCHMARKS.md, 'Edge
-#: refinement'); 1600: above the paper's 800 grid, whose published comparisons
-#: (REPRODUCTION.md) were measured on dense maps, and where it saves 9x the points
+#: nodes on every axis, the dense map below. 64: of the k measured (BENCHMARKS.md, 'Edge
+#: refinement'), 128 simulates 1 % of the points fewer at 4000^2 but doubles the size of
+#: the outcome islands the refinement may miss; 32 simulates more. 1600: above the paper's
+#: 800 grid, whose published comparisons (REPRODUCTION.md) were measured on dense maps, and
+#: where it saves 9x the points
 AUTO_K = 64
 AUTO_MIN_NODES = 1600
 
