@@ -344,3 +344,14 @@ def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
     with thread_pool(2) as pool:
         slow = pool.submit(time.sleep, 0.3)
     assert slow.done()
+
+
+def test_the_lazy_client_cannot_be_opened_after_its_run():
+    """A driver thread a failed run left behind must not start a cluster nobody closes."""
+    from pipeline.cluster import lazy_client
+    from pipeline.schema import ClusterConfig
+
+    with lazy_client(ClusterConfig(processes=False, n_workers=1)) as get:
+        pass  # nothing asked for it: no cluster started
+    with pytest.raises(RuntimeError, match="closed"):
+        get()
