@@ -37,7 +37,7 @@ def row(n: int, rep: dict, wall: float) -> str:
     cells = [str(n)]
     for m in ("slip", "nslip"):
         r = rep["reports"][m]
-        th = r["threshold_deg"]
+        th = r["thresholds"]
         cells += [f"{r['fractions']['Q_V/Q']:.4f}", f"{r['fractions']['S_V/S']:.4f}",
                   _deg(th["one_step"]), _deg(th["invariant"])]
     sr = c["S_R_equal_below_deg"]["one_step"]["equal_up_to"]

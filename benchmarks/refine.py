@@ -42,7 +42,7 @@ def same_sets(a: dict, b: dict) -> bool:
     def rows(rep: dict) -> list[dict]:
         return [{k: v for k, v in r.items() if k != "store"} for r in rep["robust"]]
 
-    if (a["counts"], a["threshold_deg"], rows(a)) != (b["counts"], b["threshold_deg"],
+    if (a["counts"], a["thresholds"], rows(a)) != (b["counts"], b["thresholds"],
                                                      rows(b)):
         return False
     urls = [(a["stores"][k], u) for k, u in b["stores"].items() if k != "transition"]
@@ -101,7 +101,7 @@ def main() -> None:
 def sweep(grid: int, k: int, work: Path, extra: list[str]) -> None:
     """The energy sweep of NSLIP at ``grid``, dense and refined: every level's counts and
     the stores of its sets compared."""
-    cfg = ["sweep.enabled=true", "robust.eta_deg=[7.5]", "robust.modes=[one_step]", *extra]
+    cfg = ["sweep.enabled=true", "robust.eta=[7.5]", "robust.modes=[one_step]", *extra]
     wall_d, dense = run("nslip", grid, work, "sweep-dense", cfg)
     wall_r, refined = run("nslip", grid, work, "sweep-refined", [f"transition.refine={k}",
                                                                   *cfg])

@@ -57,6 +57,10 @@ class Axis:
     #: what the axis is, e.g. "angle of attack": the stores' ``long_name`` of its coordinate
     #: (xarray labels plots with it); default: the axis' name
     long_name: str = ""
+    #: its symbol in figures, as TeX math without the dollars (e.g. r"\alpha"); default: from
+    #: the name (a Greek letter's name as the letter, ``xdot`` as x with a dot, ``y_1`` with
+    #: a subscript)
+    symbol: str = ""
 
     def values(self) -> np.ndarray:
         """Grid values in the config unit, both ends included."""

@@ -70,21 +70,25 @@ class StageInputs:
     blocks: MapBlocks  #: the transition map as row blocks (read on first use)
     viable: ViableResult
     robust: RobustResults
-    config: dict[str, Any]  #: the run's resolved config
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The run's resolved config (provenance)."""
+        return self.spec.stores.config
 
 
 def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
-                  config: dict[str, Any], client: Callable[[], Any],
-                  extra: tuple[ExtraStage, ...] = ()) -> ModelResult:
+                  client: Callable[[], Any], extra: tuple[ExtraStage, ...] = ()
+                  ) -> ModelResult:
     """Everything downstream of one model's transition store, and the model's report. The
     bifurcation (1-D state, one action) runs beside the set stages, in a thread of its own:
     it needs only the map, and its tasks fill the workers while the sets wait on the driver."""
     with thread_pool(1) as pool:
-        return _analyse_model(label, spec, transition, status, config, client, extra, pool)
+        return _analyse_model(label, spec, transition, status, client, extra, pool)
 
 
 def _analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
-                   config: dict[str, Any], client: Callable[[], Any],
+                   client: Callable[[], Any],
                    extra: tuple[ExtraStage, ...], pool: ThreadPoolExecutor) -> ModelResult:
     stages: dict[str, Status] = {"transition": status}
     log_status("transition", status, label)
@@ -95,13 +99,13 @@ def _analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Stat
                               strides(grid.shape, spec.context.figures.max_pixels), client)
     # the map's blocks live (on the workers) until this function returns
     blocks = MapBlocks.of(spec, transition, client)
-    viable, stages["viable"] = ensure(ViableStage(blocks, config), spec.stores)
+    viable, stages["viable"] = ensure(ViableStage(blocks), spec.stores)
     log_status("viable", stages["viable"], label)
-    robust = robust_sets(spec, SetSource(blocks, viable), config)
+    robust = robust_sets(spec, SetSource(blocks, viable))
     stages["robust"] = robust.status
     log_status("robust", stages["robust"], label)
     sections = {}
-    inputs = StageInputs(spec, grid, transition, blocks, viable, robust, config)
+    inputs = StageInputs(spec, grid, transition, blocks, viable, robust)
     added_stores = {}
     for added in extra:
         stage = added.target(inputs, **added.params)
@@ -137,6 +141,7 @@ def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, An
     spec, viable, robust = result.spec, result.viable, result.robust
     counts = viable.counts
     model = spec.dynamics
+    published = model.published(spec.params)
     rep: dict[str, Any] = {
         "model": spec.model,
         "grid": {a.name: a.n for a in spec.axes},
@@ -151,10 +156,12 @@ def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, An
                      for code, name in model.outcome_names.items()},
         "viable_iterations": viable.iterations,
         "robust": robust.rows,
-        "threshold_deg": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
+        "thresholds": {m: robust.thresholds.get(m) for m in ("invariant", "one_step")},
         "stages": {name: status.as_dict() for name, status in stages.items()},
-        "paper": {"published": model.published(spec.params),
-                  "ours": report.ours(model.paper_measure, counts, robust.thresholds)},
+        # ours beside the paper's values, where the paper has values for this model
+        "paper": {"published": published,
+                  "ours": report.ours(model.paper_measure, counts, robust.thresholds)
+                  if published else {}},
     }
     if model.energy is not None:
         rep["energy_J"] = getattr(spec.params, model.energy)
@@ -255,12 +262,16 @@ def bifurcation_analysis(spec: RunSpec, grid: Grid, ref: StoreRef, steps: tuple[
         grid.axes[1].si_values())
     basins = ex.gather(ex.map(column_basins, blocks, url=ref.url, spec=spec, fp=fp,
                               steps=steps))
-    stable = bifurcation.stable_alpha_range(fp)
-    summary = {"stable_alpha_range_deg": list(stable) if stable else None,
+    state, action = grid.axes
+    stable = bifurcation.stable_alpha_range(fp, 1 / action.si_scale)
+    summary = {"state": {"name": state.name, "unit": state.unit},
+               "action": {"name": action.name, "unit": action.unit},
+               "stable_action_range": list(stable) if stable else None,
                "fixed_points": int(len(fp)), "stable_fixed_points": int(fp.stable.sum()),
                "max_residual": float(np.max(fp.residual)) if len(fp) else None,
-               "folds_deg": [[float(np.rad2deg(a)), float(s)]
-                             for a, s in zip(fp.fold_alpha, fp.fold_s, strict=True)],
+               # (action, state) of each fold, in their config units
+               "folds": [[float(a / action.si_scale), float(s / state.si_scale)]
+                         for a, s in zip(fp.fold_alpha, fp.fold_s, strict=True)],
                "basin": np.concatenate(basins, axis=1)}
     # counted where the basins are computed: the figure's grid (the whole grid up to
     # figures.max_pixels nodes per axis)

@@ -126,9 +126,10 @@ class _Stores(Mapping[Any, xr.Dataset]):
 class Results:
     """What one model's run computed: the report and its stores, opened on first use.
 
-    ``robust`` is keyed ``(mode, eta)``: ``eta`` the noise level in degrees for one action
-    axis (as configured, e.g. ``("one_step", 5.0)``), a tuple of half-widths in the action
-    axes' config units for a noise box (e.g. ``("invariant", (5.0, 0.1))``)."""
+    ``robust`` is keyed ``(mode, eta)``: ``eta`` the noise level in the action axis' config
+    unit for one action axis (as configured, e.g. ``("one_step", 5.0)``: degrees of alpha),
+    a tuple of half-widths in the action axes' config units for a noise box (e.g.
+    ``("invariant", (5.0, 0.1))``)."""
 
     report: dict[str, Any]  #: the model's report.json
     run_dir: Path | None = None  #: where report.json, report.md and the figures are
@@ -168,7 +169,8 @@ class Results:
     @property
     def thresholds(self) -> dict[str, dict[str, Any]]:
         """Per mode: the largest noise level with a non-empty S_R, and the first empty one."""
-        return {m: t for m, t in (self.report.get("threshold_deg") or {}).items() if t}
+        found = self.report.get("thresholds", self.report.get("threshold_deg")) or {}
+        return {m: t for m, t in found.items() if t}
 
     @property
     def counts(self) -> dict[str, int]:
@@ -250,8 +252,8 @@ class Results:
 
 
 def _level_key(row: dict[str, Any]) -> tuple[str, Any]:
-    if "eta_deg" in row:
-        return row["mode"], float(row["eta_deg"])
+    if "half_width" in row:  # one action axis: the level as configured
+        return row["mode"], float(row.get("eta_deg", row["eta"]))
     return row["mode"], tuple(float(x) for x in row["eta"])
 
 
@@ -289,7 +291,7 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
     """Run the pipeline for ``model`` (the command line's ``model=``) and return its results.
 
     ``grid``: nodes per axis (``grid=``); ``overrides``: further ``KEY=VALUE`` arguments, as
-    on the command line (``"robust.eta_deg=[2.5,5]"``, ``"+experiment=paper"``);
+    on the command line (``"robust.eta=[2.5,5]"``, ``"+experiment=paper"``);
     ``store_root``: the cache (default ``store.root`` of the config: ``outputs/cache``);
     ``client``: a Dask ``Client`` or scheduler address (default: embedded threads, see the
     module docstring); ``out_dir``: where report.json, report.md and the figures go (default

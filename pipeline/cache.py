@@ -34,8 +34,9 @@ import shutil
 import threading
 import uuid
 import warnings
-from collections.abc import Iterator
-from dataclasses import asdict, dataclass, is_dataclass
+from collections.abc import Iterable, Iterator
+from contextvars import ContextVar
+from dataclasses import asdict, dataclass, field, is_dataclass
 from typing import Any
 
 import fsspec
@@ -89,10 +90,44 @@ class StoreRef:
     stage: str
     key: str
     url: str
+    #: the keys of every store this one's key covers (its inputs, and theirs)
+    covers: frozenset[str] = field(default=frozenset(), compare=False)
 
 
-def store_ref(root: str, stage: str, model: str, key: str) -> StoreRef:
-    return StoreRef(stage, key, f"{root.rstrip('/')}/{stage}/{model}-{key}.zarr")
+def store_ref(root: str, stage: str, model: str, key: str,
+              covers: frozenset[str] = frozenset()) -> StoreRef:
+    return StoreRef(stage, key, f"{root.rstrip('/')}/{stage}/{model}-{key}.zarr", covers)
+
+
+class UndeclaredInput(RuntimeError):
+    """A stage opened a store that is not among the inputs it declared (its key would not
+    cover what it read)."""
+
+
+#: while a stage computes, writes or reads back: its name and the stores it may open
+_declared: ContextVar[tuple[str, tuple[str, ...]] | None] = ContextVar("declared",
+                                                                       default=None)
+
+
+@contextlib.contextmanager
+def declared_reads(stage: str, urls: Iterable[str]) -> Iterator[None]:
+    """Within this block (in this thread), opening any store but those at ``urls`` (and
+    replacements written beside them) raises :class:`UndeclaredInput`."""
+    token = _declared.set((stage, tuple(u.rstrip("/") for u in urls)))
+    try:
+        yield
+    finally:
+        _declared.reset(token)
+
+
+def _check_declared(url: str) -> None:
+    declared = _declared.get()
+    if declared is None or ".zarr" not in url:
+        return
+    stage, allowed = declared
+    if not any(url.rstrip("/").startswith(a) for a in allowed):
+        raise UndeclaredInput(f"stage {stage} opened {url}, which is not among the inputs it "
+                              "declares (Stage.inputs): its key would not cover what it read")
 
 
 @functools.cache
@@ -113,6 +148,7 @@ def exists(url: str) -> bool:
 
 
 def open_group(url: str, mode: str = "r") -> zarr.Group:
+    _check_declared(url)
     return zarr.open_group(url, mode=mode, zarr_format=3)
 
 

@@ -204,11 +204,13 @@ def checked_figures(cfg: DictConfig) -> FiguresConfig:
         raise ConfigError(f"figures.style: 'paper', a Matplotlib style (e.g. "
                           f"{', '.join(sorted(matplotlib.style.available)[:3])}) or a "
                           f".mplstyle file (got '{figures.style}')")
-    levels = [float(e) for e in OmegaConf.select(cfg, "robust.eta_deg", default=[]) or []]
+    levels = OmegaConf.select(cfg, "robust.eta_deg", default=None)
+    if levels is None:
+        levels = OmegaConf.select(cfg, "robust.eta", default=[]) or []
+    levels = [float(e) for e in levels]
     for e in figures.noise_levels:
         if not any(math.isclose(float(e), x) for x in levels):
-            raise ConfigError(f"figures.noise_levels: {e} is not one of robust.eta_deg "
-                              f"{levels}")
+            raise ConfigError(f"figures.noise_levels: {e} is not one of robust.eta {levels}")
     return figures
 
 
@@ -265,20 +267,39 @@ def checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPoint
     return op
 
 
+def degrees_alias(value: Any, key: str, actions: list[Axis]) -> Any:
+    """``value`` of the degrees-named key ``key`` (``robust.eta_deg``), refused unless every
+    action axis is in degrees (the name says degrees; the unit-neutral key is ``key`` without
+    ``_deg``)."""
+    other = [a for a in actions if a.unit != "deg"]
+    if other and value not in ([], None):  # no levels: nothing in degrees
+        a = other[0]
+        raise ConfigError(f"{key}: the action axis {a.name} is in {a.unit or 'no unit'}, not "
+                          f"degrees; give the noise in its unit as {key.removesuffix('_deg')}")
+    return value
+
+
 def checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None = None,
-                    key: str = "robust.eta_deg") -> RobustConfig:
+                   key: str | None = None) -> RobustConfig:
+    """``robust`` checked against the axes; ``levels`` (default: its own) are checked under
+    the name ``key``."""
     robust = RobustConfig(**OmegaConf.to_container(cfg.robust, resolve=True))
+    actions = [a for a in axes if a.role == "action"]
+    own, name = key is None, "robust.eta"
+    if robust.eta_deg is not None:  # the earlier, degrees-only name
+        robust.eta = degrees_alias(robust.eta_deg, "robust.eta_deg", actions)
+        robust.eta_deg, name = None, "robust.eta_deg"
+    key = key or name
     for mode in robust.modes:
         if mode not in ("invariant", "one_step"):
             raise ConfigError(f"robust.modes: unknown mode '{mode}' (invariant, one_step)")
-    for name, values in (("robust.modes", robust.modes), ("robust.eta_deg", robust.eta_deg),
-                         ("robust.boxes", [tuple(b) for b in robust.boxes])):
+    for where, values in (("robust.modes", robust.modes), (name, robust.eta),
+                          ("robust.boxes", [tuple(b) for b in robust.boxes])):
         repeated = sorted({str(v) for v in values if values.count(v) > 1})
         if repeated:
-            raise ConfigError(f"{name}: {', '.join(repeated)} given twice (each once: a set "
+            raise ConfigError(f"{where}: {', '.join(repeated)} given twice (each once: a set "
                               "is computed and reported once)")
-    levels = robust.eta_deg if levels is None else levels
-    actions = [a for a in axes if a.role == "action"]
+    levels = robust.eta if levels is None else levels
     if levels and len(actions) != 1:
         raise ConfigError(f"{key}: needs a model with one action axis "
                           f"(this one has {len(actions)})")
@@ -288,7 +309,7 @@ def checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None
         raise ConfigError(f"robust.boxes: expected a list of lists of numbers "
                           f"(got {robust.boxes})") from None
     checks = [(key, [eta]) for eta in levels]
-    if key == "robust.eta_deg":
+    if own:
         checks += [("robust.boxes", box) for box in robust.boxes]
     for where, box in checks:
         if len(box) != len(actions):
@@ -350,7 +371,7 @@ class ExtraStage:
     params: dict[str, Any]
 
 
-STAGE_MEMBERS = ("name", "version", "content", "compute", "layout", "write", "read", "summary")
+STAGE_MEMBERS = ("name", "version", "inputs", "compute", "layout", "write", "read", "summary")
 
 
 def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:

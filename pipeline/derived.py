@@ -1,19 +1,25 @@
 """The stage contract: a cached stage of the pipeline as data, and the one driver that runs it.
 
 A stage turns complete upstream stores (and its own frozen settings) into one content-keyed
-derived store. It declares what its key covers (:meth:`Stage.content`), how it computes its
-result, the arrays and attributes of its store (:meth:`Stage.layout`), how it fills them and
-how it reads its result back from a complete store. :func:`ensure` does everything else, the
-same way for every stage: key, reuse of a usable store, compute, write (locked, the
-completion flag last), and one :class:`Status`. The chunked, resumable transition store is
-its own driver (:mod:`pipeline.transition_store`) and reports the same :class:`Status`.
+derived store. It declares what it reads (:meth:`Stage.inputs`: the upstream stores and its
+own parameters), how it computes its result, the arrays and attributes of its store
+(:meth:`Stage.layout`), how it fills them and how it reads its result back from a complete
+store. :func:`ensure` does everything else, the same way for every stage: the key (derived
+from the declared inputs, :func:`input_content`: never written by hand), reuse of a usable
+store, compute, write (locked, the completion flag last), and one :class:`Status`. While
+the stage computes, writes or reads, opening a store it did not declare is an error
+(:class:`pipeline.cache.UndeclaredInput`), so its key covers everything it read. The
+chunked, resumable transition store is its own driver (:mod:`pipeline.transition_store`)
+and reports the same :class:`Status`.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import time
-from dataclasses import dataclass, fields
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Protocol, TypeVar
 
 import zarr
@@ -57,16 +63,63 @@ class StoreContext:
     root: str  #: store root (local path or fsspec URL)
     model: str  #: the model's name: stores are named ``<model>-<key>.zarr``
     force: bool = False  #: recompute even complete stores
+    #: the run's resolved config as JSON: recorded in every store it writes (``config``)
+    provenance: str = "{}"
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The run's resolved config (provenance, not content)."""
+        return json.loads(self.provenance)
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What a stage reads: the upstream stores by name (a name may hold a group of stores,
+    name -> store), and its own parameters (the part of the config that decides its content;
+    settings that change only how it is computed stay out)."""
+
+    stores: Mapping[str, StoreRef | Mapping[str, StoreRef]] = field(default_factory=dict)
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def refs(self) -> list[StoreRef]:
+        """Every store read."""
+        return [r for v in self.stores.values()
+                for r in ([v] if isinstance(v, StoreRef) else v.values())]
+
+
+def input_content(inputs: Inputs) -> dict[str, Any]:
+    """What a stage's key covers: the key of every store it reads, except one that another
+    store it reads already covers (the viable sets' key covers the transition map's), and its
+    parameters."""
+    refs = inputs.refs()
+    covered = frozenset().union(*(r.covers for r in refs))
+    out: dict[str, Any] = {}
+    for name, value in inputs.stores.items():
+        if isinstance(value, StoreRef):
+            if value.key not in covered:
+                out[name] = value.key
+        else:
+            out[name] = {k: r.key for k, r in value.items()}
+    clash = set(out) & set(inputs.params)
+    if clash:
+        raise ValueError(f"a store and a parameter share the name {sorted(clash)[0]!r}")
+    return {**out, **inputs.params}
+
+
+def input_covers(inputs: Inputs) -> frozenset[str]:
+    """The keys that a key derived from ``inputs`` covers."""
+    refs = inputs.refs()
+    return frozenset(r.key for r in refs).union(*(r.covers for r in refs))
 
 
 class Stage(Protocol[R]):
-    """A cached stage: one derived store, keyed by exactly what determines its content."""
+    """A cached stage: one derived store, keyed by exactly what it reads."""
 
     name: ClassVar[str]  #: the store's directory under the root, and part of its key
     version: ClassVar[str]  #: bumped when the stage's semantics change
 
-    def content(self) -> dict[str, Any]:
-        """What the key covers: upstream store keys and the stage's own parameters."""
+    def inputs(self) -> Inputs:
+        """The stores it reads and its own parameters: the key covers exactly these."""
 
     def compute(self, ref: StoreRef) -> R:
         """The result (state-sized parts in memory, grid-sized parts as blocks)."""
@@ -82,30 +135,52 @@ class Stage(Protocol[R]):
         """The result, from the complete store at ``ref``."""
 
 
-def content_ref(name: str, version: str, content: dict[str, Any], at: StoreContext) -> StoreRef:
-    """The store of stage ``name`` (at ``version``) whose key covers ``content``."""
-    return cache.store_ref(at.root, name, at.model, cache.store_key(name, version, content))
+def inputs_ref(name: str, version: str, inputs: Inputs, at: StoreContext) -> StoreRef:
+    """The store of stage ``name`` (at ``version``) that reads ``inputs``."""
+    key = cache.store_key(name, version, input_content(inputs))
+    return cache.store_ref(at.root, name, at.model, key, input_covers(inputs))
 
 
 def stage_ref(stage: Stage[Any], at: StoreContext) -> StoreRef:
     """Where ``stage`` keeps its store."""
-    return content_ref(stage.name, stage.version, stage.content(), at)
+    return inputs_ref(stage.name, stage.version, stage.inputs(), at)
 
 
 def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
     """Reuse the stage's store if it is complete and every chunk reads back, else compute
-    its result and write the store; returns the result and what was done."""
+    its result and write the store; returns the result and what was done. The stage may
+    open its declared inputs and its own store only."""
     t0 = time.perf_counter()
-    ref = stage_ref(stage, at)
+    inputs = stage.inputs()
+    ref = inputs_ref(stage.name, stage.version, inputs, at)
+    reads = cache.declared_reads(stage.name, [r.url for r in inputs.refs()] + [ref.url])
     if not at.force and cache.is_usable(ref.url):
-        return stage.read(ref), Status.since(t0, "reused", "complete store with this key")
+        with reads:
+            result = stage.read(ref)
+        return result, Status.since(t0, "reused", "complete store with this key")
     why = "force=true" if at.force else "no complete store with this key"
-    result = stage.compute(ref)
-    arrays, attrs = stage.layout(result)
-    with cache.derived_store(ref, arrays, {"model": at.model, **attrs}) as created:
+    with reads:
+        result = stage.compute(ref)
+        arrays, attrs = stage.layout(result)
+    content = {"inputs": {k: r.url for k, r in _flat(inputs).items()}}
+    with cache.derived_store(ref, arrays, {"model": at.model, "upstream": content["inputs"],
+                                           "config": at.config, **attrs}) as created:
         if created is not None:  # None: another run has just completed this very store
-            stage.write(*created, result)  # the group and where it is (maybe beside ref)
+            with cache.declared_reads(stage.name, [r.url for r in inputs.refs()]
+                                      + [ref.url, created[1].url]):
+                stage.write(*created, result)  # the group and where it is (maybe beside ref)
     return result, Status.since(t0, "computed", why)
+
+
+def _flat(inputs: Inputs) -> dict[str, StoreRef]:
+    """The stores read, by name (``group/member`` for a group's)."""
+    out: dict[str, StoreRef] = {}
+    for name, value in inputs.stores.items():
+        if isinstance(value, StoreRef):
+            out[name] = value
+        else:
+            out.update({f"{name}/{k}": r for k, r in value.items()})
+    return out
 
 
 def log_status(stage: str, status: Status, model: str = "") -> None:

@@ -1,8 +1,12 @@
-"""What the stores say about their arrays, so that a plain ``xr.open_zarr(url)`` is labelled
-without this package: every variable and coordinate has a string ``units`` and a
-``long_name`` (xarray's plots and printing use both), the state components are named by a
-``state_dim`` coordinate, and each angle axis (radians) has its degrees beside it
-(``alpha_deg`` beside ``alpha``, a coordinate over the same dimension).
+"""What the stores, the figures and the report say about a model's axes, all from the model's
+own declaration (:class:`models.base.Axis`: name, long name, symbol, units).
+
+The stores label themselves so that a plain ``xr.open_zarr(url)`` is labelled without this
+package: every variable and coordinate has a string ``units`` and a ``long_name`` (xarray's
+plots and printing use both), the state components are named by a ``state_dim`` coordinate,
+and each angle axis (radians) has its degrees beside it (``alpha_deg`` beside ``alpha``, a
+coordinate over the same dimension). Figures label an axis as ``long name $symbol$ [unit]``
+in its config unit (degrees only for an axis whose config unit is degrees).
 """
 
 from __future__ import annotations
@@ -12,11 +16,62 @@ from collections.abc import Sequence
 import numpy as np
 
 from models.base import Axis
+from models.slip import AXES as PAPER_AXES  # noqa: F401  (the figures' default axes)
 from pipeline.cache import ArraySpec
 from pipeline.stages.grid import Grid
 
 DIMENSIONLESS = "1"  #: the units of sets, counts and codes (UDUNITS' "1")
 STATE_DIM = "state_dim"  #: the dimension of the state components (``next_state``)
+
+
+GREEK = ("alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota", "kappa",
+         "lambda", "mu", "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon", "phi", "chi", "psi",
+         "omega", "Gamma", "Delta", "Theta", "Lambda", "Xi", "Pi", "Sigma", "Phi", "Psi",
+         "Omega")
+
+
+def symbol(axis: Axis) -> str:
+    """The axis' symbol as TeX math (no dollars): the model's own, else from its name."""
+    if axis.symbol:
+        return axis.symbol
+    name, sub = axis.name, ""
+    if "_" in name:
+        name, sub = name.split("_", 1)
+    accent = ""
+    for suffix, tex in (("ddot", r"\ddot"), ("dot", r"\dot")):
+        if name.endswith(suffix) and len(name) > len(suffix):
+            name, accent = name[:-len(suffix)], tex
+            break
+    base = f"\\{name}" if name in GREEK else name if len(name) == 1 else rf"\mathrm{{{name}}}"
+    if accent:
+        base = f"{accent}{{{base}}}"
+    return base + (rf"_{{\mathrm{{{sub}}}}}" if len(sub) > 1 else f"_{sub}" if sub else "")
+
+
+def unit_suffix(unit: str) -> str:
+    """`` [unit]``, or nothing for a dimensionless quantity."""
+    return "" if unit in ("", DIMENSIONLESS) else f" [{unit}]"
+
+
+def axis_label(axis: Axis, unit: str | None = None, lines: int = 1) -> str:
+    """A figure's label of the axis: ``long name $symbol$ [unit]`` (its config unit), on
+    two ``lines`` (the long name above) where a label must be short."""
+    sym = f"${symbol(axis)}$" + unit_suffix(axis.unit if unit is None else unit)
+    if not axis.long_name:
+        return sym
+    return f"{axis.long_name}{chr(10) if lines > 1 else ' '}{sym}"
+
+
+def delta_label(axis: Axis) -> str:
+    """The change of a state component over one step, ``$y_{k+1} - y_k$ [unit]``."""
+    s = symbol(axis)
+    return f"${s}_{{k+1}} - {s}_k$" + unit_suffix(axis.unit) if "_" not in s else (
+        f"${s}' - {s}$" + unit_suffix(axis.unit))
+
+
+def to_config(axis: Axis, si: np.ndarray | float) -> np.ndarray | float:
+    """SI values of the axis in its config unit (radians to degrees for an angle)."""
+    return np.asarray(si) / axis.si_scale if np.ndim(si) else float(si) / axis.si_scale
 
 
 def long_name(axis: Axis) -> str:

@@ -6,6 +6,7 @@ resolution study's grids, the switch study's variants and the optimization's fit
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -43,6 +44,8 @@ class RunContext:
     figures: FiguresConfig
     force: bool  # recompute every store, even complete ones
     progress: bool | None  # a progress bar (None: when stderr is a terminal and not under CI)
+    #: the resolved config as JSON: recorded in every store (provenance, not content)
+    provenance: str = "{}"
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,8 @@ class RunSpec:
     @property
     def stores(self) -> StoreContext:
         """Where this run's stores live, and whether it may reuse them."""
-        return StoreContext(self.context.store_root, self.model, self.context.force)
+        return StoreContext(self.context.store_root, self.model, self.context.force,
+                            self.context.provenance)
 
 
 def resolve(cfg: DictConfig) -> RunSpec:
@@ -107,13 +111,20 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     cfg = checks.typed_model(cfg, model)
     axes = checks.checked_axes(cfg, model)
     context = RunContext(checks.store_root(cfg.store.root), checks.checked_cluster(cfg),
-                         checks.checked_figures(cfg), bool(cfg.force), cfg.progress)
+                         checks.checked_figures(cfg), bool(cfg.force), cfg.progress,
+                         provenance(cfg))
     params, transition = checks.checked_params(cfg, model), checks.checked_transition(cfg)
     if module is not None:  # a model of one's own: its kernel tried once, before any store
         checks.checked_step(model, params, axes, transition.tol, module)
     return RunSpec(name, params, axes, transition, checks.checked_robust(cfg, list(axes)),
                    checks.checked_operating_point(cfg, list(axes)), checks.checked_blocks(cfg),
                    module, context)
+
+
+def provenance(cfg: DictConfig) -> str:
+    """The resolved config as canonical JSON (Hydra's own node left out)."""
+    node = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    return json.dumps(OmegaConf.to_container(node, resolve=True), sort_keys=True, default=str)
 
 
 @dataclass(frozen=True)
@@ -130,6 +141,8 @@ class Plan:
     fitness: RunSpec | None = None
     switches: tuple[tuple[str, str, RunSpec], ...] = ()  # (label, variant, spec) of the study
     stages: tuple[ExtraStage, ...] = ()  # the stages the run adds, per model
+    #: the switch study's variants as configured: label -> its changes
+    switch_variants: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def context(self) -> RunContext:
@@ -149,7 +162,7 @@ class Plan:
         for spec in {repr((s.model, s.axes, s.params)): s for s in self.all}.values():
             points = math.prod(spec.grid.shape)
             per_point = 8 * spec.grid.n_state + 1 + 8 * len(spec.dynamics.diagnostics)
-            n_levels = len(spec.robust.eta_deg) + len(spec.robust.boxes)
+            n_levels = len(spec.robust.eta) + len(spec.robust.boxes)
             per_point += 1 + len(spec.robust.modes) * (n_levels + 8)
             total += points * per_point
         return total
@@ -190,7 +203,11 @@ def resolve_plan(cfg: DictConfig) -> Plan:
                               f"(got {sweep.speeds_mps})")
         if sweep.mode not in ("invariant", "one_step"):
             raise ConfigError(f"sweep.mode: unknown mode '{sweep.mode}' (invariant, one_step)")
-        checks.checked_robust(cfg, list(base.axes), [sweep.eta_deg], "sweep.eta_deg")
+        if sweep.eta_deg is not None:  # the earlier, degrees-only name
+            sweep.eta = checks.degrees_alias(sweep.eta_deg, "sweep.eta_deg",
+                                             list(base.grid.action_axes))
+            sweep.eta_deg = None
+        checks.checked_robust(cfg, list(base.axes), [sweep.eta], "sweep.eta")
         for value in sweep.energies_J:
             params = dataclasses.replace(base.params, **{energy: float(value)})
             problems = base.dynamics.check(params)
@@ -215,7 +232,8 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     if pso is not None and switches:
         raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
-                fitness, tuple(switches), stages)
+                fitness, tuple(switches), stages,
+                OmegaConf.to_container(cfg.switches.variants, resolve=True))
 
 
 def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:

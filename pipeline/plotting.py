@@ -132,10 +132,14 @@ def plot_robust_set(robust: xr.Dataset, ax: Axes | None = None, *,
 
 
 def plot_margin(margin: xr.Dataset, ax: Axes | None = None, *,
+                spacing: float | None = None, unit: str = "",
                 spacing_deg: float | None = None) -> Axes:
     """The robustness margin K(s) over a 1-D state axis, as the step function it is (nodes
-    per side; in degrees when ``spacing_deg`` is given); states off S_V (K = -1) are not
-    drawn."""
+    per side; in the action axis' unit when its node ``spacing`` and ``unit`` are given, e.g.
+    ``results.thresholds[mode]["spacing"]`` and ``["unit"]``; ``spacing_deg``: a spacing in
+    degrees, the earlier name); states off S_V (K = -1) are not drawn."""
+    if spacing_deg is not None:
+        spacing, unit = spacing_deg, "deg"
     ax = _axes(ax)
     k = margin.margin
     if k.ndim != 1:
@@ -143,10 +147,11 @@ def plot_margin(margin: xr.Dataset, ax: Axes | None = None, *,
     y, label = _coord(k, k.dims[0])
     values = np.asarray(k, float)
     values[values < 0] = np.nan
-    if spacing_deg is not None:
-        values = values * spacing_deg
+    if spacing is not None:
+        values = values * spacing
     ax.step(y, values, where="mid", color="k")
-    ax.set(xlabel=label, ylabel="K(s) [deg]" if spacing_deg is not None else "K(s) [nodes]")
+    shown = f" [{unit}]" if unit not in ("", "1") else ""
+    ax.set(xlabel=label, ylabel=f"K(s){shown}" if spacing is not None else "K(s) [nodes]")
     ax.set_title(f"robustness margin ({margin.attrs.get('mode', '')})", fontsize="small")
     return ax
 
@@ -161,8 +166,8 @@ def plot_set_sizes(rows: Sequence[Mapping[str, Any]], ax: Axes | None = None, *,
     ax = _axes(ax)
     modes = sorted({r["mode"] for r in rows})
     for i, mode in enumerate(modes):
-        pts = sorted((r["eta_grid_deg"], r[measure]) for r in rows
-                     if r["mode"] == mode and "eta_grid_deg" in r)
+        pts = sorted((r["eta_applied"], r[measure]) for r in rows
+                     if r["mode"] == mode and "eta_applied" in r)
         if not pts:
             continue
         x, y = zip(*pts, strict=True)
@@ -170,6 +175,8 @@ def plot_set_sizes(rows: Sequence[Mapping[str, Any]], ax: Axes | None = None, *,
         t = (thresholds or {}).get(mode) or {}
         if t.get("last_nonempty") is not None:
             ax.axvline(t["last_nonempty"], ls="--", color=line.get_color(), lw=0.8)
-    ax.set(xlabel="noise level eta [deg] (on the grid)", ylabel=measure)
+    units = {r["unit"] for r in rows if "unit" in r}
+    unit = f" [{units.pop()}]" if len(units) == 1 and None not in units else ""
+    ax.set(xlabel=f"noise level eta{unit} (on the grid)", ylabel=measure)
     ax.legend(fontsize="small")
     return ax

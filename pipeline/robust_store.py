@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Status, StoreContext, content_ref, ensure, stage_ref
+from pipeline.derived import Inputs, Status, StoreContext, ensure, inputs_ref, stage_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
 from pipeline.stages.blocks import total
@@ -44,26 +44,32 @@ from pipeline.transition_store import show_progress
 from pipeline.viable_store import ViableResult
 
 
-def _robust_content(viable: StoreRef, mode: Mode, widths: tuple[int, ...]) -> dict[str, Any]:
-    return {"viable": viable.key, "mode": mode, "half_widths": list(widths)}
+def robust_inputs(viable: StoreRef, transition: StoreRef, mode: Mode,
+                  widths: tuple[int, ...]) -> Inputs:
+    """What Q_R of one mode and noise box reads: Q_V (from S_V and the map's corners); the
+    noise box enters as its half-widths in grid nodes (what decides the content)."""
+    return Inputs({"viable": viable, "transition": transition},
+                  {"mode": mode, "half_widths": list(widths)})
 
 
-def _threshold_content(viable: StoreRef, mode: Mode) -> dict[str, Any]:
-    return {"viable": viable.key, "mode": mode}
+def margin_inputs(viable: StoreRef, transition: StoreRef, mode: Mode) -> Inputs:
+    """What the robustness margin of one mode reads: Q_V and the map's corners."""
+    return Inputs({"viable": viable, "transition": transition}, {"mode": mode})
 
 
-def robust_ref(at: StoreContext, grid: Grid, viable: StoreRef, mode: Mode,
-               eta: tuple[float, ...]) -> StoreRef:
+def robust_ref(at: StoreContext, grid: Grid, viable: StoreRef, transition: StoreRef,
+               mode: Mode, eta: tuple[float, ...]) -> StoreRef:
     """The robust store of one mode and noise box (keyed by the noise box's grid nodes)."""
     widths = half_widths(eta, tuple(a.spacing for a in grid.action_axes))
-    return content_ref(RobustLevelStage.name, RobustLevelStage.version,
-                       _robust_content(viable, mode, widths), at)
+    return inputs_ref(RobustLevelStage.name, RobustLevelStage.version,
+                      robust_inputs(viable, transition, mode, widths), at)
 
 
-def threshold_ref(at: StoreContext, viable: StoreRef, mode: Mode) -> StoreRef:
+def threshold_ref(at: StoreContext, viable: StoreRef, transition: StoreRef,
+                  mode: Mode) -> StoreRef:
     """The margin and threshold store of one mode."""
-    return content_ref(MarginStage.name, MarginStage.version, _threshold_content(viable, mode),
-                       at)
+    return inputs_ref(MarginStage.name, MarginStage.version,
+                      margin_inputs(viable, transition, mode), at)
 
 
 @dataclass(frozen=True)
@@ -121,7 +127,6 @@ class RobustLevelStage:
     source: SetSource
     mode: Mode
     eta: tuple[float, ...]
-    config: dict[str, Any]  #: the run's resolved config (recorded in the store)
     warm: list[Any] | None = None
     margin: np.ndarray | None = None
 
@@ -138,8 +143,9 @@ class RobustLevelStage:
     def widths(self) -> tuple[int, ...]:
         return half_widths(self.eta, tuple(a.spacing for a in self.grid.action_axes))
 
-    def content(self) -> dict[str, Any]:
-        return _robust_content(self.source.viable.ref, self.mode, self.widths)
+    def inputs(self) -> Inputs:
+        return robust_inputs(self.source.viable.ref, self.source.blocks.ref, self.mode,
+                             self.widths)
 
     def compute(self, ref: StoreRef) -> RobustLevel:
         source, blocks, widths = self.source, self.source.blocks, self.widths
@@ -167,8 +173,7 @@ class RobustLevelStage:
                                          "units": labels.DIMENSIONLESS})
         attrs = {"mode": r.mode, "half_widths": list(r.half_widths), "eta": list(r.eta),
                  "eta_units": [a.unit for a in grid.action_axes],
-                 "iterations": r.iterations, "Q_R": r.q_r_count,
-                 "upstream": {"viable": self.source.viable.ref.url}, "config": self.config}
+                 "iterations": r.iterations, "Q_R": r.q_r_count}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: RobustLevel) -> None:
@@ -205,8 +210,8 @@ class MarginStage:
     #: xr.open_zarr (units and long_name on every array, <angle>_deg coordinates)
     version: ClassVar[str] = "3"
 
-    def content(self) -> dict[str, Any]:
-        return _threshold_content(self.source.viable.ref, self.mode)
+    def inputs(self) -> Inputs:
+        return margin_inputs(self.source.viable.ref, self.source.blocks.ref, self.mode)
 
     def compute(self, ref: StoreRef) -> Margin:
         source, blocks = self.source, self.source.blocks
@@ -236,8 +241,7 @@ class MarginStage:
                                             "description": f"robustness margin K ({self.mode}): "
                                             "the largest m with the state in S_R(m nodes per "
                                             "side on every action axis); -1 off S_V"})
-        attrs = {"mode": self.mode, "threshold": r.threshold,
-                 "upstream": {"viable": self.source.viable.ref.url}}
+        attrs = {"mode": self.mode, "threshold": r.threshold}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: Margin) -> None:
@@ -266,8 +270,8 @@ LEVEL_THREADS = 4
 
 
 def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
-                  boxes: list[tuple[float, ...]], config: dict[str, Any],
-                  margin: np.ndarray | None = None) -> list[tuple[RobustLevel, Status]]:
+                  boxes: list[tuple[float, ...]], margin: np.ndarray | None = None
+                  ) -> list[tuple[RobustLevel, Status]]:
     """The levels of one mode (in the order given): those the margin covers at once (each one
     pass from it, independent), the others from small to large boxes, each warm-started from
     the Q_R of the largest box computed before it that it contains (Q_R shrinks as the box
@@ -278,7 +282,7 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
     out: dict[int, tuple[RobustLevel, Status]] = {}
 
     def level(i: int, warm: list[Any] | None = None) -> tuple[RobustLevel, Status]:
-        return ensure(RobustLevelStage(source, mode, boxes[i], config, warm, margin), at)
+        return ensure(RobustLevelStage(source, mode, boxes[i], warm, margin), at)
 
     if margin is not None:  # one level per store: a box of the same nodes reuses it after
         even = [i for i in order if len(set(widths[i])) == 1]
@@ -302,7 +306,7 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
 
 
 def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[float, ...]],
-               even: bool, config: dict[str, Any], bar: tqdm
+               even: bool, bar: tqdm
                ) -> tuple[Margin | None, str | None, list[tuple[RobustLevel, Status]],
                           list[Status]]:
     """One mode: its margin (if the threshold or an even box needs it) and its levels."""
@@ -314,20 +318,20 @@ def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[f
         url = stage_ref(stage, spec.stores).url
         statuses.append(status)
     bar.update(1)
-    done = robust_levels(spec.stores, source, mode, boxes, config,
+    done = robust_levels(spec.stores, source, mode, boxes,
                          None if m is None else m.margin)
     bar.update(len(boxes))
     return m, url, done, statuses
 
 
-def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> RobustResults:
+def robust_sets(spec: RunSpec, source: SetSource) -> RobustResults:
     """All configured noise levels and modes, and the thresholds. The modes run at once (in
     threads of this process: their tasks share the workers, and the driver only waits)."""
     t0 = time.perf_counter()
     grid = source.blocks.grid
     rows, by_level = [], {}
     n_q, n_s = source.viable.counts["Q"], source.viable.counts["S"]
-    boxes = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
+    boxes = [(eta,) for eta in spec.robust.eta] + [tuple(b) for b in spec.robust.boxes]
     spacing = tuple(a.spacing for a in grid.action_axes)
     even = any(len(set(half_widths(b, spacing))) == 1 for b in boxes)
     levels, thresholds, statuses, margin_stores = [], {}, [], {}
@@ -338,7 +342,7 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
                file=sys.stderr, disable=not show_progress(spec.context.progress))
     with bar, thread_pool(len(modes)) as pool:
         per_mode = list(pool.map(lambda mode: _mode_sets(spec, source, mode, boxes, even,
-                                                         config, bar), modes))
+                                                         bar), modes))
     for mode, (m, url, done, mode_statuses) in zip(modes, per_mode, strict=True):
         if m is not None:
             thresholds[mode], margin_stores[mode] = m.threshold, url
@@ -350,10 +354,11 @@ def robust_sets(spec: RunSpec, source: SetSource, config: dict[str, Any]) -> Rob
         q, s = lv.q_r_count, int(lv.s_r.sum())
         row = {"mode": lv.mode, "Q_R": q, "S_R": s, "Q_R/Q": q / n_q, "S_R/S": s / n_s,
                "store": lv.ref.url}
-        if len(lv.eta) == 1:  # a single (angle) action: levels in degrees, as in the paper
+        if len(lv.eta) == 1:  # a single action: the level as configured, in the axis' unit
             by_level[(lv.mode, lv.eta[0])] = lv
-            row.update({"eta_deg": lv.eta[0], "half_width": lv.half_widths[0],
-                        "eta_grid_deg": lv.half_widths[0] * grid.action_axes[0].spacing})
+            row.update({"eta": lv.eta[0], "half_width": lv.half_widths[0],
+                        "eta_applied": lv.half_widths[0] * grid.action_axes[0].spacing,
+                        "unit": grid.action_axes[0].unit})
         else:
             by_level[(lv.mode, lv.eta)] = lv
             row.update({"eta": list(lv.eta), "eta_units": [a.unit for a in grid.action_axes],

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from pipeline import cache
 from pipeline.analysis import ModelResult, analyse_model
@@ -64,26 +64,25 @@ def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = No
     plan: Plan = resolve_plan(cfg)  # raises ConfigError before anything is computed
     out = Path(out_dir) if out_dir is not None else output_dir()
     out.mkdir(parents=True, exist_ok=True)
-    config = OmegaConf.to_container(cfg, resolve=True)
     try:
         if client is not None:
-            return _run(plan, config, out, t_start, lambda: client)
+            return _run(plan, out, t_start, lambda: client)
         with lazy_client(plan.context.cluster, shared=shared_cluster) as get:
-            return _run(plan, config, out, t_start, get)
+            return _run(plan, out, t_start, get)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
             raise cache.DiskFull(exc, plan.context.store_root, plan.store_bytes()) from exc
         raise
 
 
-def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
+def _run(plan: Plan, out: Path, t_start: float,
          client: Callable[[], Any]) -> dict[str, Any]:
     optimization = None
     if plan.pso is not None:  # the designs to analyse are known once the swarm has finished
-        optimization = optimize.optimize(plan.fitness, plan.pso, config, client)
+        optimization = optimize.optimize(plan.fitness, plan.pso, client)
         plan = optimize.design_plan(plan, optimization["designs"])
 
-    plans = plan_transition_stores(plan.all, config)
+    plans = plan_transition_stores(plan.all)
     first = plan.main[0]
     t0 = time.perf_counter()  # the graph of every store that lacks chunks (planned above)
     compute_transition_stores(list(plans.values()), plan.context.cluster,
@@ -96,10 +95,10 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
         n_computed = sum(bool(p.todo) for p in plans.values())
         result = analyse_model(label, spec, plans.of(spec).ref,
                                plans.of(spec).status(seconds, n_computed),
-                               config, client, plan.stages)
+                               client, plan.stages)
         results.append(result)
 
-    sections = experiments(plan, results, plans, config, out, client)
+    sections = experiments(plan, results, plans, out, client)
     if not compare:
         rep = results[0].report
         status = model_figures(results[0], out)
@@ -126,15 +125,15 @@ def _run(plan: Plan, config: dict[str, Any], out: Path, t_start: float,
 
 
 def experiments(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
-                config: dict[str, Any], out: Path, client: Callable[[], Any]) -> dict[str, Any]:
+                out: Path, client: Callable[[], Any]) -> dict[str, Any]:
     """The report sections of the experiments the plan adds (sweep, resolution, switches)."""
     sections: dict[str, Any] = {}
     if plan.resolution:
-        sections["resolution"] = resolution_study(plan, results, plans, config, client)
+        sections["resolution"] = resolution_study(plan, results, plans, client)
     if plan.switches:
-        sections["switch_study"] = switch_study(plan, results, plans, config, client)
+        sections["switch_study"] = switch_study(plan, results, plans, client)
     if plan.sweep:
-        sections["sweep"] = energy_sweep(plan, plans, config, out, client)
+        sections["sweep"] = energy_sweep(plan, plans, out, client)
     return sections
 
 

@@ -77,7 +77,7 @@ def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
             g.axes[0].si_values(), g.axes[1].si_values(),
             read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
             title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
-            columns=r.grid.axes[1].n, width=width)
+            columns=r.grid.axes[1].n, width=width, model_axes=(g.axes[0], g.axes[1]))
 
     return figure_cache.cached_figure(r.spec.context, out, "fig:bifurcation",
                                       {"transition": r.transition.url,
@@ -127,15 +127,15 @@ def drawn_levels(results: list[ModelResult], mode: str) -> dict[str, list[float]
     at which that model's S_R is not empty and the first at which it is (where its robust
     sets end): no model gets rows of empty panels."""
     spec = results[0].spec
-    configured = [float(e) for e in spec.robust.eta_deg]
+    configured = [float(e) for e in spec.robust.eta]
     chosen = [float(e) for e in spec.context.figures.noise_levels]
     if chosen:
         return {r.label: [e for e in configured if any(np.isclose(e, c) for c in chosen)]
                 for r in results}
     out = {}
     for r in results:
-        sizes = {row["eta_deg"]: row["S_R"] for row in r.robust.rows
-                 if row["mode"] == mode and "eta_deg" in row}
+        sizes = {row["eta"]: row["S_R"] for row in r.robust.rows
+                 if row["mode"] == mode and "half_width" in row}
         kept = [e for e in configured if sizes.get(e, 0) > 0]
         empty = [e for e in sorted(configured)
                  if sizes.get(e, 0) == 0 and (not kept or e > max(kept))]
@@ -159,8 +159,8 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     drawn = []
     for mode in spec.robust.modes:
         levels = drawn_levels(results, mode)
-        applied = {row["eta_deg"]: row["eta_grid_deg"] for row in results[0].robust.rows
-                   if row["mode"] == mode and "eta_deg" in row}
+        applied = {row["eta"]: row["eta_applied"] for row in results[0].robust.rows
+                   if row["mode"] == mode and "half_width" in row}
 
         def draw(width: float, mode=mode, levels=levels, applied=applied):
             q_r = {r.label: [(eta, read_decimated(r.robust.sets[(mode, eta)].ref.url, "Q_R",
@@ -168,13 +168,15 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
                              for eta in levels[r.label]] for r in results}
             q_v = {r.label: read_decimated(r.viable.ref.url, "Q_V", steps) for r in results}
             return comparison_figures.robust_noise_levels_figure(
-                s_values, alpha_deg, q_v, q_r, mode, colors, applied, width=width)
+                s_values, alpha_deg, q_v, q_r, mode, colors, applied, width=width,
+                model_axes=(g.axes[0], g.axes[1]))
 
         inputs = {"stores": {r.label: [row["store"] for row in r.robust.rows
                                        if row["mode"] == mode
-                                       and row.get("eta_deg") in levels[r.label]]
+                                       and "half_width" in row
+                                       and row["eta"] in levels[r.label]]
                              for r in results},
-                  "eta_deg": levels,  # the panel titles show eta itself
+                  "eta": levels,  # the panel titles show eta itself
                   "applied": {k: [applied[e] for e in v] for k, v in levels.items()}}
         label = "fig:robustNoiseLevels" + ("" if mode == "one_step" else f"_{mode}")
         drawn.append(figure_cache.cached_figure(spec.context, out, label, inputs, draw))
@@ -203,7 +205,7 @@ def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str],
         for r in rs:
             summary = r.report["stage_results"]["stochastic"]
             state = r.grid.state_axes
-            threshold = (r.report.get("threshold_deg") or {}).get("invariant") or {}
+            threshold = (r.report.get("thresholds") or {}).get("invariant") or {}
             panels.append(stochastic_figures.StochasticPanel(
                 r.label, [row.get("applied", row["level"])[0] for row in summary["levels"]],
                 cache.open_group(r.report["stores"]["stochastic"])["expected_steps"][...],
@@ -211,10 +213,11 @@ def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str],
                 summary["horizon"], threshold.get("last_nonempty") if noise == "uniform"
                 else None, r.spec.dynamics.color))
         return stochastic_figures.stochastic_figure(
-            panels, noise, rs[0].grid.action_axes[0].unit, width=width)
+            panels, noise, rs[0].grid.action_axes[0].unit, width=width,
+            state_axis=rs[0].grid.state_axes[0])
 
     inputs = {r.label: {"store": r.report["stores"]["stochastic"],
-                        "threshold": (r.report.get("threshold_deg") or {}).get("invariant")}
+                        "threshold": (r.report.get("thresholds") or {}).get("invariant")}
               for r in rs}
     return figure_cache.cached_figure(rs[0].spec.context, out, "fig:stochastic", inputs, draw)
 
@@ -235,7 +238,7 @@ def measure_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
         return stochastic_figures.measure_figure(
             r.label, r.grid.axes[0].values(), r.grid.axes[1].values()[::steps[1]],
             g["Q_M"][::steps[0], ::steps[1]], g["S_M"][...], chosen, g["capture_depth"][...],
-            width=width)
+            width=width, model_axes=(r.grid.axes[0], r.grid.axes[1]))
 
     return figure_cache.cached_figure(r.spec.context, out, "fig:measure", {"store": url},
                                       draw)
@@ -251,21 +254,21 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
         lambda width: comparison_figures.stepdown_figure(
             [r["energy_J"] for r in rows], spec.axes[0].values(),
             np.array([r["S_R"] for r in rows]), np.array([r["S_V"] for r in rows]),
-            spec.params.mass, sweep.speeds_mps, sweep.eta_deg, model=spec.model,
+            spec.params.mass, sweep.speeds_mps, sweep.eta, model=spec.model,
             mode=sweep.mode, color=spec.dynamics.color,
-            applied_deg=half_widths((sweep.eta_deg,), (spec.axes[1].spacing,))[0]
+            applied_deg=half_widths((sweep.eta,), (spec.axes[1].spacing,))[0]
             * spec.axes[1].spacing,
             s_n=np.array([r["S_N"] for r in rows]) if all("S_N" in r for r in rows) else None,
-            width=width))
+            width=width, model_axes=(spec.axes[0], spec.axes[1])))
 
 
 def stepdown_stochastic_figure(specs: list[RunSpec], rows: list[dict[str, Any]],
                                sweep: SweepConfig, out: Path) -> tuple[list[str], bool]:
     """fig:stepdown_stochastic: the sweep's expected steps at the stochastic level nearest
-    sweep.eta_deg."""
+    sweep.eta."""
     spec = specs[0]
     levels = [lv[0] for lv in rows[0]["stochastic"]["levels"]]
-    index = int(np.argmin(np.abs(np.array(levels) - sweep.eta_deg)))
+    index = int(np.argmin(np.abs(np.array(levels) - sweep.eta)))
     urls = [r["stochastic"]["store"] for r in rows]
 
     def draw(width: float):
@@ -274,7 +277,7 @@ def stepdown_stochastic_figure(specs: list[RunSpec], rows: list[dict[str, Any]],
         return stochastic_figures.stepdown_stochastic_figure(
             [r["energy_J"] for r in rows], spec.axes[0].values(), value,
             float(first.attrs["horizon"]), levels[index], first.attrs["noise"], spec.model,
-            width=width)
+            width=width, model_axes=(spec.axes[0], spec.axes[1]))
 
     return figure_cache.cached_figure(spec.context, out, "fig:stepdown_stochastic",
                                       {"stores": urls, "index": index}, draw)

@@ -61,9 +61,13 @@ class TransitionConfig:
 
 @dataclass
 class RobustConfig:
-    # noise levels eta (half-width of the box, in the action axis' unit: degrees for alpha)
-    eta_deg: list[float] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5,
-                                                          15.0, 17.5, 20.0])
+    # noise levels eta: half-widths of the noise box in the action axis' config unit (the
+    # paper's degrees for an angle of attack)
+    eta: list[float] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0,
+                                                      17.5, 20.0])
+    # the same levels in degrees (the earlier name; an action axis in degrees only): null, or
+    # replaces eta
+    eta_deg: list[float] | None = None
     # noise boxes for models with several action axes: one half-width per action axis each,
     # in the axes' config units (e.g. [[5.0, 0.1]] for alpha in deg and lambda)
     boxes: list[Any] = field(default_factory=list)  # list of lists (OmegaConf cannot coerce
@@ -78,7 +82,8 @@ class SweepConfig:
 
     enabled: bool = False
     energies_J: list[float] = field(default_factory=lambda: [1860.0, *range(1000, 7201, 200)])
-    eta_deg: float = 7.5
+    eta: float = 7.5  # the noise level, in the action axis' config unit (degrees of alpha)
+    eta_deg: float | None = None  # the same in degrees (the earlier name): null, or replaces eta
     mode: str = "one_step"
     speeds_mps: list[float] = field(default_factory=lambda: [3.2, 5.8, 10.8])  # isolines
 
@@ -166,7 +171,7 @@ class FiguresConfig:
     width: str = "paper"
     style: str = "paper"  # the built-in settings (>= 7 pt type), or a Matplotlib style over them
     max_pixels: int = 1000  # maps with more nodes per axis are drawn from every k-th node
-    # fig:robustNoiseLevels: the levels drawn (of robust.eta_deg); empty: those where some
+    # fig:robustNoiseLevels: the levels drawn (of robust.eta); empty: those where some
     # model's S_R is not empty, and the first where all are
     noise_levels: list[float] = field(default_factory=list)
 

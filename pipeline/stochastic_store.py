@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
+from pipeline.derived import Inputs
 from pipeline.schema import ConfigError
 from pipeline.stages import markov, measure, mfpt
 from pipeline.stages.robust import half_widths
@@ -68,14 +69,15 @@ class StochasticStage:
 
     name: ClassVar[str] = "stochastic"
     #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth; 4: the chain,
-    #: the metastable check; 5: a policy on A | N that never falls or reaches N
-    version: ClassVar[str] = "5"
+    #: the metastable check; 5: a policy on A | N that never falls or reaches N; 6: robust
+    #: levels in the order of their noise (their keys in the stage's)
+    version: ClassVar[str] = "6"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
         actions = inputs.grid.action_axes
         self.levels = self.checked(noise, levels or [], horizon, len(actions))
-        self.inputs, self.noise, self.horizon = inputs, noise, float(horizon)
+        self.upstream, self.noise, self.horizon = inputs, noise, float(horizon)
         spacing = tuple(a.spacing for a in actions)
         if noise == "uniform":
             self.nodes = tuple(tuple(float(k) for k in half_widths(level, spacing))
@@ -112,30 +114,38 @@ class StochasticStage:
         return (markov.uniform_kernel([int(k) for k in nodes]) if self.noise == "uniform"
                 else markov.gaussian_kernel(nodes))
 
-    def content(self) -> dict[str, Any]:
-        return {"transition": self.inputs.transition.key, "noise": self.noise,
-                "nodes": [list(n) for n in self.nodes], "horizon": self.horizon}
+    def _robust(self) -> list[tuple[tuple[str, Any], Any]]:
+        """The robust levels whose share of actions in Q_R the store keeps (S_M_robust)."""
+        return sorted(self.upstream.robust.sets.items(),
+                      key=lambda kv: (kv[0][0], tuple(np.atleast_1d(kv[0][1]))))
+
+    def inputs(self) -> Inputs:
+        """The map (the chain), the viable sets (S_M) and every robust level (S_M_robust)."""
+        return Inputs({"transition": self.upstream.transition, "viable": self.upstream.viable.ref,
+                       "robust": {f"{mode} {eta}": level.ref
+                                  for (mode, eta), level in self._robust()}},
+                      {"noise": self.noise, "nodes": [list(n) for n in self.nodes],
+                       "horizon": self.horizon})
 
     def compute(self, ref: StoreRef) -> StochasticResult:
-        grid = self.inputs.grid
-        group = cache.open_group(self.inputs.transition.url)
+        grid = self.upstream.grid
+        group = cache.open_group(self.upstream.transition.url)
         values = [a.si_values() for a in grid.state_axes]
         # read block by block: the driver never holds the grid-sized map whole
         chain = markov.grid_chain(group["outcome"], group["next_state"], values)
         naive = mfpt.limit_cycle_policy(chain, group["next_state"], values)
         n_state = grid.n_state
-        s_m = self.inputs.viable.viable_actions / np.prod([a.n for a in grid.action_axes])
+        s_m = self.upstream.viable.viable_actions / np.prod([a.n for a in grid.action_axes])
         q_m = measure.chain_successor_measure(chain, s_m)
         depth = measure.chain_capture_depth(chain)
-        robust = sorted(self.inputs.robust.sets.items(), key=lambda kv: (kv[0][0],
-                                                                        str(kv[0][1])))
+        robust = self._robust()
         s_m_robust = np.stack([measure.viability_measure(
             cache.open_group(level.ref.url)["Q_R"][...], n_state) for _, level in robust]
             ) if robust else np.zeros((0, *s_m.shape))
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
         results, limit_cycle, meta = [], [], []
         bar = tqdm(self.nodes, desc="stochastic", unit="level", file=sys.stderr,
-                   disable=not show_progress(self.inputs.spec.context.progress))
+                   disable=not show_progress(self.upstream.spec.context.progress))
         for n in bar:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
@@ -153,7 +163,7 @@ class StochasticStage:
                                 tuple(meta))
 
     def layout(self, r: StochasticResult) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
-        grid = self.inputs.grid
+        grid = self.upstream.grid
         state = [a.name for a in grid.state_axes]
         arrays = {name: spec for name, (spec, _) in
                   labels.axis_coordinates(grid.state_axes).items()}
@@ -182,7 +192,7 @@ class StochasticStage:
                 [f"chain_{name}"], values.shape, values.dtype,
                 chunks=(min(len(values), 1 << 22),) if len(values) else None,
                 attrs={"long_name": f"CSR {name} of L (pairs x states)", "units": "1"})
-        attrs = {"upstream": {"transition": self.inputs.transition.url}, "noise": self.noise,
+        attrs = {"noise": self.noise,
                  "chain": {"state_shape": list(r.chain.state_shape),
                            "action_shape": list(r.chain.action_shape)},
                  "levels": [list(v) for v in r.levels], "nodes": [list(n) for n in r.nodes],
@@ -191,12 +201,11 @@ class StochasticStage:
                  "residual": [x.residual for x in r.results],
                  "converged": [x.converged for x in r.results],
                  "robust_levels": list(r.robust_levels),
-                 "metastable": [list(m) if m else None for m in r.metastable],
-                 "config": self.inputs.config}
+                 "metastable": [list(m) if m else None for m in r.metastable]}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: StochasticResult) -> None:
-        for name, (_, values) in labels.axis_coordinates(self.inputs.grid.axes).items():
+        for name, (_, values) in labels.axis_coordinates(self.upstream.grid.axes).items():
             group[name][...] = values
         group["S_M"][...] = r.s_m
         group["capture_depth"][...] = r.capture_depth
@@ -232,14 +241,14 @@ class StochasticStage:
 
     def summary(self, r: StochasticResult) -> dict[str, Any]:
         """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
-        s_v = np.asarray(self.inputs.viable.s_v, bool)
+        s_v = np.asarray(self.upstream.viable.s_v, bool)
         rows = []
         for level, nodes, x, naive, meta in zip(r.levels, r.nodes, r.results,
                                                 r.limit_cycle, r.metastable, strict=True):
             on = x.value[s_v]
             finite = on[~x.reaches_safe[s_v]]
             lc = naive[s_v]
-            spacing = [a.spacing for a in self.inputs.grid.action_axes]
+            spacing = [a.spacing for a in self.upstream.grid.action_axes]
             rows.append({"noise": self.noise, "level": list(level), "nodes": list(nodes),
                          "applied": [n * d for n, d in zip(nodes, spacing, strict=True)],
                          "never_fails": int(x.never_fails.sum()),

@@ -220,18 +220,18 @@ class TransitionPlans(dict[str, TransitionPlan]):
         return self[transition_ref(spec).url]
 
 
-def plan_transition_stores(specs: Sequence[RunSpec], config: dict[str, Any]) -> TransitionPlans:
+def plan_transition_stores(specs: Sequence[RunSpec]) -> TransitionPlans:
     """One plan per distinct transition store of ``specs`` (specs with equal content share
     one store)."""
     plans = TransitionPlans()
     for spec in specs:
         url = transition_ref(spec).url
         if url not in plans:
-            plans[url] = plan_transition_store(spec, config)
+            plans[url] = plan_transition_store(spec)
     return plans
 
 
-def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPlan:
+def plan_transition_store(spec: RunSpec) -> TransitionPlan:
     """Decide reuse / resume / start over, create the template if needed, list missing chunks.
 
     Locked (:func:`cache.store_lock`): a template without ``template_complete`` is a killed
@@ -242,11 +242,11 @@ def plan_transition_store(spec: RunSpec, config: dict[str, Any]) -> TransitionPl
     t0 = time.perf_counter()
     ref = transition_ref(spec)
     with cache.store_lock(ref.url):
-        plan = _plan(spec, config, ref)
+        plan = _plan(spec, ref)
     return dataclasses.replace(plan, plan_seconds=time.perf_counter() - t0)
 
 
-def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPlan:
+def _plan(spec: RunSpec, ref: StoreRef) -> TransitionPlan:
     grid = spec.grid
     chunk = grid.chunk_shape(spec.transition.chunk_points)
     if refine_k(spec):
@@ -288,7 +288,8 @@ def _plan(spec: RunSpec, config: dict[str, Any], ref: StoreRef) -> TransitionPla
         why = None
     target = ref
     if why is not None:
-        meta = {"model": spec.model, "content": transition_content(spec), "config": config}
+        meta = {"model": spec.model, "content": transition_content(spec),
+                "config": spec.stores.config}
         if attrs.get("complete"):  # force=true (or damage): other runs may be reading it, so
             # the new store is written beside it and swapped in when complete (_finish)
             target = StoreRef(ref.stage, ref.key, cache.staging_url(ref.url))

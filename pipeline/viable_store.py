@@ -16,7 +16,7 @@ import zarr
 
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import StoreContext, content_ref
+from pipeline.derived import Inputs, StoreContext, inputs_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.stages.blocks import total
 from pipeline.stages.viable import viable_blocks
@@ -42,13 +42,14 @@ class ViableResult:
         return self.counts["Q_V"] / self.counts["Q"]
 
 
-def _content(transition: StoreRef) -> dict[str, Any]:
-    return {"transition": transition.key}
+def viable_inputs(transition: StoreRef) -> Inputs:
+    """What the viable sets read: the transition map."""
+    return Inputs({"transition": transition})
 
 
 def viable_ref(at: StoreContext, transition: StoreRef) -> StoreRef:
     """The viable store of the transition map in ``transition``."""
-    return content_ref(ViableStage.name, ViableStage.version, _content(transition), at)
+    return inputs_ref(ViableStage.name, ViableStage.version, viable_inputs(transition), at)
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,15 +57,14 @@ class ViableStage:
     """Q_V = the greatest fixed point of Q_V = {(s, a) in Q_N : s' in S_V}, S_V = proj(Q_V)."""
 
     blocks: MapBlocks  #: the complete transition map, as row blocks
-    config: dict[str, Any]  #: the run's resolved config (recorded in the store)
 
     name: ClassVar[str] = "viable"
     #: 2: crc32c checksums on every chunk; 3: blocked, counts in the attributes; 4: labelled
     #: for a plain xr.open_zarr (units and long_name on every array, <angle>_deg coordinates)
     version: ClassVar[str] = "4"
 
-    def content(self) -> dict[str, Any]:
-        return _content(self.blocks.ref)
+    def inputs(self) -> Inputs:
+        return viable_inputs(self.blocks.ref)
 
     def compute(self, ref: StoreRef) -> ViableResult:
         b, grid = self.blocks, self.blocks.grid
@@ -88,10 +88,9 @@ class ViableStage:
         for name, (values, description) in _small(r).items():
             arrays[name] = ArraySpec(sdims, values.shape, values.dtype, attrs={
                 "long_name": description, "units": labels.DIMENSIONLESS})
-        attrs = {"upstream": {"transition": self.blocks.ref.url}, "iterations": r.iterations,
+        attrs = {"iterations": r.iterations,
                  "counts": r.counts,
-                 "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()},
-                 "config": self.config}
+                 "outcome_counts": {str(k): v for k, v in r.outcome_counts.items()}}
         return arrays, attrs
 
     def write(self, group: zarr.Group, ref: StoreRef, r: ViableResult) -> None:

@@ -55,7 +55,7 @@ def test_compute_shares_the_command_lines_cache(cli_run, tmp_path):
     assert sorted(res.robust) == sorted((m, e) for m in ("invariant", "one_step")
                                         for e in (0.0, 5.0, 10.0))
     for row in rep["robust"]:
-        level = res.robust[row["mode"], row["eta_deg"]]
+        level = res.robust[row["mode"], row["eta"]]
         assert int(level.Q_R.sum()) == row["Q_R"] and int(level.S_R.sum()) == row["S_R"]
     # the margin's maximum, in degrees, is the threshold
     for mode, th in res.thresholds.items():
@@ -152,7 +152,7 @@ def test_plots_draw_the_stored_sets(cli_run):
     q_r = ~np.ma.getmaskarray(axs[0, 2].collections[0].get_array()).reshape(24, 24)
     assert np.array_equal(q_r, level.Q_R.values)
     th = res.thresholds["one_step"]
-    plot_margin(res.margin["one_step"], ax=axs[1, 0], spacing_deg=th["spacing"])
+    plot_margin(res.margin["one_step"], ax=axs[1, 0], spacing=th["spacing"], unit=th["unit"])
     assert np.nanmax(axs[1, 0].lines[0].get_ydata()) == pytest.approx(th["last_nonempty"])
     plot_set_sizes(res.robust_table(), ax=axs[1, 1], thresholds=res.thresholds)
     assert {t.get_text() for t in axs[1, 1].get_legend().get_texts()} == {"invariant",

@@ -184,7 +184,7 @@ def test_many_blocks_on_dask_write_the_same_stores(make_cfg, tmp_path):
 
     def threshold(rep):  # the margin's iterations count rounds or sweeps (blocks.py)
         return {m: {k: v for k, v in t.items() if k != "margin_iterations"}
-                for m, t in rep["threshold_deg"].items()}
+                for m, t in rep["thresholds"].items()}
 
     assert threshold(one) == threshold(many)
     assert [{k: v for k, v in r.items() if k != "store"} for r in one["robust"]] == [

@@ -123,7 +123,7 @@ def checkpoint(fit, pso) -> str:
         raise _Key(_CHECKPOINT_URL(fit, p))
 
     with mock.patch.object(optimize, "checkpoint_url", stop), pytest.raises(_Key) as caught:
-        optimize.optimize(fit, pso, {})
+        optimize.optimize(fit, pso)
     return caught.value.args[0]
 
 
@@ -172,11 +172,11 @@ def keys(cfg: DictConfig) -> Keys:
     spec = plan.main[0]
     t = transition_ref(spec)
     v = viable_ref(spec.stores, t)
-    levels = [(eta,) for eta in spec.robust.eta_deg] + [tuple(b) for b in spec.robust.boxes]
+    levels = [(eta,) for eta in spec.robust.eta] + [tuple(b) for b in spec.robust.boxes]
     grid = Grid(spec.axes)
-    robust = {(m, box): robust_ref(spec.stores, grid, v, m, box)
+    robust = {(m, box): robust_ref(spec.stores, grid, v, t, m, box)
               for m in spec.robust.modes for box in levels}
-    threshold = ({m: threshold_ref(spec.stores, v, m).key
+    threshold = ({m: threshold_ref(spec.stores, v, t, m).key
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
     if spec.operating_point is None:
@@ -186,7 +186,7 @@ def keys(cfg: DictConfig) -> Keys:
         for m in spec.robust.modes:
             label = "fig:robustNoiseLevels" + ("" if m == "one_step" else f"_{m}")
             figs[label] = {"stores": {spec.model: [robust[(m, box)].url for box in levels]},
-                           "eta_deg": list(spec.robust.eta_deg)}
+                           "eta": list(spec.robust.eta)}
     else:
         figs = {"fig:monokernel": {
             "designs": [{"label": spec.model, "viable": v.url,

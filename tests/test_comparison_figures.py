@@ -106,8 +106,9 @@ def report_rows() -> dict[str, list[dict]]:
         for eta in (5.0, 0.0, 10.0, 2.5):
             for mode, factor in (("invariant", 0.5), ("one_step", 1.0)):
                 s_frac = scale * factor * (1 - eta / 20)
-                rows[model].append({"mode": mode, "eta_deg": eta, "eta_grid_deg": eta - 0.1,
-                                    "Q_R": int(1000 * s_frac), "S_R": int(100 * s_frac),
+                rows[model].append({"mode": mode, "eta": eta, "unit": "deg",
+                                    "eta_applied": eta - 0.1, "Q_R": int(1000 * s_frac),
+                                    "S_R": int(100 * s_frac),
                                     "Q_R/Q": 0.2 * s_frac, "S_R/S": s_frac})
     return rows
 
@@ -156,7 +157,7 @@ def test_setsize_draws_s_r_from_the_margin_and_q_r_where_it_is_known():
     # Q_R: a marker at every computed level's applied noise
     points = [ln for ln in ax_q.get_lines() if ln.get_marker() == "o"]
     got = sorted(round(x, 6) for ln in points for x in ln.get_xdata())
-    want = sorted(round(r["eta_grid_deg"], 6) for m in rows for r in rows[m])
+    want = sorted(round(r["eta_applied"], 6) for m in rows for r in rows[m])
     assert got == want
     assert ax_s.get_ylim()[0] == 0 and len(fig.legends) == 1
 
@@ -240,11 +241,12 @@ def test_drawn_levels_end_at_the_first_empty_one():
     from pipeline.run_figures import drawn_levels
 
     def result(label, sizes):
-        rows = [{"mode": "invariant", "eta_deg": e, "S_R": n} for e, n in sizes.items()]
+        rows = [{"mode": "invariant", "eta": e, "half_width": 1, "S_R": n}
+                for e, n in sizes.items()]
         return SimpleNamespace(label=label, robust=SimpleNamespace(rows=rows), spec=spec)
 
     etas = [0.0, 2.5, 5.0, 7.5, 10.0, 12.5]
-    spec = SimpleNamespace(robust=SimpleNamespace(eta_deg=etas),
+    spec = SimpleNamespace(robust=SimpleNamespace(eta=etas),
                            context=SimpleNamespace(figures=SimpleNamespace(noise_levels=[])))
     a = result("slip", dict(zip(etas, [30, 20, 0, 0, 0, 0], strict=True)))
     b = result("nslip", dict(zip(etas, [30, 25, 10, 0, 0, 0], strict=True)))

@@ -166,7 +166,7 @@ def test_a_store_marked_complete_without_an_array_is_not_reused(make_cfg, tmp_pa
     check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
     assert check.returncode == 1 and "margin" in check.stdout, check.stdout
     again = run(make_cfg(*args), out_dir=tmp_path / "run1")
-    assert again["threshold_deg"] == rep["threshold_deg"]
+    assert again["thresholds"] == rep["thresholds"]
     np.testing.assert_array_equal(zarr.open_group(str(threshold), mode="r")["margin"][...],
                                   margin)
 

@@ -285,7 +285,7 @@ def reference(tmp_path_factory):
 
 
 def _same_results(rep: dict, rep_root: Path, want: dict, want_root: Path) -> None:
-    for key in ("counts", "fractions", "hypervolume", "threshold_deg", "outcomes"):
+    for key in ("counts", "fractions", "hypervolume", "thresholds", "outcomes"):
         assert rep[key] == want[key], key
     assert _normalized(rep["stores"], rep_root) == _normalized(want["stores"], want_root)
     assert _normalized(rep["robust"], rep_root) == _normalized(want["robust"], want_root)

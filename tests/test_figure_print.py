@@ -59,7 +59,7 @@ def _setsize(width: float) -> Figure:
     rows, margins = {}, {}
     for model, top in (("slip", 4), ("nslip", 8)):
         margin = np.minimum(np.arange(21) % (top + 1), top)
-        rows[model] = [{"mode": mode, "eta_deg": 2.5 * m, "eta_grid_deg": 2.4 * m,
+        rows[model] = [{"mode": mode, "eta": 2.5 * m, "unit": "deg", "eta_applied": 2.4 * m,
                         "half_width": m, "S_R/S": float((margin >= m).mean()),
                         "Q_R/Q": float((margin >= m).mean()) / 3}
                        for mode in ("one_step", "invariant") for m in range(top + 2)]

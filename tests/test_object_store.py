@@ -329,7 +329,7 @@ def test_s3_damage_is_named_by_verify_and_recomputed(s3, tmp_path):
     rerun = json.loads((tmp_path / "run2" / "report.json").read_text())
     assert rerun["stages"]["transition"]["chunks_computed"] == 1
     assert rerun["counts"] == report["counts"]
-    assert rerun["threshold_deg"] == report["threshold_deg"]
+    assert rerun["thresholds"] == report["thresholds"]
     assert {k: s3.fs.cat_file(f"{transition}/outcome/c/{k}") for k in before} == before
     ok = _pipeline(s3, "verify", f"store.root={root}", cwd=tmp_path)
     assert ok.returncode == 0 and "0 corrupt" in ok.stdout, ok.stdout

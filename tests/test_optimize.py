@@ -94,7 +94,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     same key reuses it without evaluating anything."""
     evaluated = []
 
-    def fake(specs, config, client=None):
+    def fake(specs, client=None):
         evaluated.extend(s.params.stiffness for s in specs)
         return [1.0 - abs(s.params.stiffness[0] - 9000.0) / 1e4 for s in specs], {
             "stores": len(specs), "reused": 0}
@@ -102,8 +102,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     monkeypatch.setattr(optimize, "hypervolumes", fake)
     cfg = make_cfg(*TINY, "pso.box.kij=[-3000,3000]", "pso.box.k11=[0,3000]")
     plan = resolve_plan(cfg)
-    config = dict(cfg)
-    first = optimize.optimize(plan.fitness, plan.pso, config)
+    first = optimize.optimize(plan.fitness, plan.pso)
     p = first["pso"]
     assert p["iterations"] == 5 and p["skipped_not_positive_definite"] > 0
     assert p["evaluations"] == 20 and len(p["best_per_iteration"]) == 5
@@ -117,7 +116,7 @@ def test_orchestration_checkpoints_skips_and_reuses(make_cfg, monkeypatch):
     np.testing.assert_array_equal(state.fitness[~np.array(pd)], 0.0)
     assert state.iteration == 5 and saved["tally"]["best_per_iteration"] == p["best_per_iteration"]
     n = len(evaluated)
-    again = optimize.optimize(plan.fitness, plan.pso, config)
+    again = optimize.optimize(plan.fitness, plan.pso)
     assert again["pso"]["status"]["action"] == "reused"
     assert again["pso"]["history"] == p["history"]
     assert len(evaluated) - n == n - n_swarm  # only the control was evaluated again
@@ -187,7 +186,7 @@ def test_a_swarm_that_finds_nothing_viable_never_simulates_its_best(make_cfg, mo
     control experiment nor analysed as a design."""
     evaluated = []
 
-    def fake(specs, config, client=None):
+    def fake(specs, client=None):
         evaluated.extend(s.params.stiffness for s in specs)
         return [0.1] * len(specs), {"stores": len(specs), "reused": 0}
 
@@ -195,7 +194,7 @@ def test_a_swarm_that_finds_nothing_viable_never_simulates_its_best(make_cfg, mo
     cfg = make_cfg(*TINY, "pso.box.k11=[0,100]", "pso.box.k22=[0,100]",
                    "pso.box.kij=[-5000,-4000]")
     plan = resolve_plan(cfg)
-    out = optimize.optimize(plan.fitness, plan.pso, dict(cfg))
+    out = optimize.optimize(plan.fitness, plan.pso)
     p = out["pso"]
     assert p["best_fitness"] == 0.0 and p["best_simulable"] is False
     assert p["skipped_not_positive_definite"] == p["evaluations"]

@@ -73,7 +73,7 @@ def compose_own(home: Path, tmp_path: Path, *overrides: str):
         return compose(config_name="config", overrides=[
             f"hydra.searchpath=[file://{home / 'conf'}]", "model=hop",
             f"store.root={tmp_path / 'cache'}", "cluster.processes=false", "progress=false",
-            "robust.eta_deg=[0.0,0.1]", *overrides])
+            "robust.eta=[0.0,0.1]", *overrides])
 
 
 def test_own_model_runs_end_to_end_and_is_cached(own, tmp_path):
@@ -86,7 +86,7 @@ def test_own_model_runs_end_to_end_and_is_cached(own, tmp_path):
     assert rep["outcomes"]["fall"] == pytest.approx(15 / 121)
     codes = zarr.open_group(rep["stores"]["transition"], mode="r")["outcome"].attrs["codes"]
     assert codes["5"] == "overshoot"
-    rows = {(r["mode"], r["eta_deg"]): r for r in rep["robust"]}
+    rows = {(r["mode"], r["eta"]): r for r in rep["robust"]}
     # one node of noise: one_step keeps a pair iff both neighbouring actions are in Q_V (and
     # on the grid), which drops both ends of every state's row of actions
     assert rows[("one_step", 0.1)]["Q_R"] == 91 - 2 * 11
@@ -117,7 +117,7 @@ def test_own_model_from_the_command_line_on_worker_processes(own, tmp_path):
     out = tmp_path / "cli"
     proc = run_cli(f"hydra.searchpath=[file://{own / 'conf'}]", "model=hop", "grid=11",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={out}",
-                   "cluster.n_workers=1", "robust.eta_deg=[0.0]", cwd=tmp_path,
+                   "cluster.n_workers=1", "robust.eta=[0.0]", cwd=tmp_path,
                    extra_path=own)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads((out / "report.json").read_text())
@@ -130,7 +130,7 @@ def test_own_model_from_the_python_api(own, tmp_path):
     and its results open like a built-in model's: s' = s + a - 1/2 on the grid nodes."""
     from pipeline.api import compute
 
-    res = compute("hop", grid=11, overrides=["robust.eta_deg=[0.0,0.1]", "figures.dpi=20"],
+    res = compute("hop", grid=11, overrides=["robust.eta=[0.0,0.1]", "figures.dpi=20"],
                   store_root=tmp_path / "cache", out_dir=tmp_path / "api",
                   config_dirs=[own / "conf"])
     t = res.transition
@@ -155,7 +155,7 @@ def test_a_module_beside_its_yaml_needs_no_pythonpath(tmp_path):
     out = tmp_path / "cli"
     proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=hop", "grid=11",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={out}",
-                   "cluster.n_workers=1", "robust.eta_deg=[0.0]", cwd=elsewhere)
+                   "cluster.n_workers=1", "robust.eta=[0.0]", cwd=elsewhere)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((out / "report.json").read_text())["counts"]["Q_V"] == 91
 

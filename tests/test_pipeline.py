@@ -18,7 +18,7 @@ from pipeline.stages.report_text import num
 from pipeline.transition_store import PROGRESS, transition_ref
 from tests.conftest import model_version, run_cli
 
-REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "threshold_deg",
+REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "thresholds",
                "hypervolume", "timings_s", "paper"}
 
 
@@ -51,20 +51,20 @@ def test_report_contract(slip_run):
     assert c["Q"] == 1600 and c["S"] == 40
     assert c["Q"] >= c["Q_feas"] >= c["Q_N"] >= c["Q_V"] > 0 and c["S"] >= c["S_N"] >= c["S_V"] > 0
     assert rep["hypervolume"] == pytest.approx(c["Q_V"] / c["Q"])
-    rows = {(r["mode"], r["eta_deg"]): r for r in rep["robust"]}
+    rows = {(r["mode"], r["eta"]): r for r in rep["robust"]}
     assert len(rows) == 18 and {m for m, _ in rows} == {"invariant", "one_step"}
     assert rows[("one_step", 0.0)]["Q_R"] == c["Q_V"]  # Q_R(0) = Q_V in one_step mode
     for mode in ("invariant", "one_step"):
         sizes = [rows[(mode, e)]["Q_R"] for e in (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)]
         assert sizes == sorted(sizes, reverse=True)
-        th = rep["threshold_deg"][mode]
+        th = rep["thresholds"][mode]
         spacing = 80 / 39
         assert th["first_empty"] == pytest.approx(th["last_nonempty"] + spacing)
         # the threshold separates the configured levels: non-empty up to it, empty beyond
         for (m, _), r in rows.items():
             if m == mode:
                 assert (r["Q_R"] > 0) == (r["half_width"] * spacing <= th["last_nonempty"] + 1e-9)
-    assert rep["threshold_deg"]["invariant"]["last_nonempty"] <= rep["threshold_deg"][
+    assert rep["thresholds"]["invariant"]["last_nonempty"] <= rep["thresholds"][
         "one_step"]["last_nonempty"]
     assert rep["paper"]["ours"]["Q_V"] == c["Q_V"]
     assert rep["stages"]["transition"]["action"] == "computed"
@@ -105,7 +105,7 @@ def test_rerun_reuses_and_force_recomputes(slip_run):
     assert again["stages"]["transition"]["action"] == "reused"
     assert again["stages"]["viable"]["action"] == "reused"
     assert again["stages"]["robust"]["action"] == "reused"
-    assert again["robust"] == rep["robust"] and again["threshold_deg"] == rep["threshold_deg"]
+    assert again["robust"] == rep["robust"] and again["thresholds"] == rep["thresholds"]
     assert again["stages"]["figures"]["action"] == "reused"  # figures are cached too
     for name in ("fig_slipT.png", "fig_setsize.png", "fig_bifurcation.png"):
         assert (tmp / "run2" / name).read_bytes() == (tmp / "run" / name).read_bytes()
@@ -271,9 +271,9 @@ def test_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     assert cmp_["Q_V"] == {"slip": slip["counts"]["Q_V"], "nslip": nslip["counts"]["Q_V"]}
     assert cmp_["Q_V_ratio_nslip_over_slip"] == pytest.approx(
         nslip["counts"]["Q_V"] / slip["counts"]["Q_V"])
-    assert cmp_["threshold_deg"]["one_step"]["slip"] == slip["threshold_deg"]["one_step"][
+    assert cmp_["thresholds"]["one_step"]["slip"] == slip["thresholds"]["one_step"][
         "last_nonempty"]
-    assert rep["paper"]["published"]["threshold_deg"] == {"slip": 10.75, "nslip": 20.0}
+    assert rep["paper"]["published"]["thresholds"] == {"slip": 10.75, "nslip": 20.0}
     text = (out / "report.md").read_text()
     assert "| quantity | paper | ours |" in text and "REPRODUCTION.md" in text
     assert "Grids: slip: " in text and "{" not in text and "up to None" not in text
@@ -286,7 +286,7 @@ def test_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     # the bifurcation: fixed points are roots of the model, inside the alpha range
     bif = slip["bifurcation"]
     assert bif["stable_fixed_points"] > 0 and bif["max_residual"] < 1e-9
-    lo, hi = bif["stable_alpha_range_deg"]
+    lo, hi = bif["stable_action_range"]
     assert -10 <= lo <= hi <= 70
 
 
@@ -474,9 +474,9 @@ def test_report_md_holds_every_number_of_report_json(slip_run):
     _, rep, tmp = slip_run
     text = (tmp / "run" / "report.md").read_text()
     for row in rep["robust"]:
-        assert (f"| {row['mode']} | {row['eta_deg']:g} deg | {row['eta_grid_deg']:.2f} deg | "
+        assert (f"| {row['mode']} | {row['eta']:g} deg | {row['eta_applied']:.2f} deg | "
                 f"{row['Q_R']} | {row['Q_R/Q']:.4f} | {row['S_R']} | ") in text
-    for mode, th in rep["threshold_deg"].items():
+    for mode, th in rep["thresholds"].items():
         assert f"* {mode}: {th['last_nonempty']:.2f} deg" in text
     assert f"{rep['bifurcation']['fixed_points']} fixed points" in text
     ours = rep["paper"]["ours"]["Q_R_empty_above_deg"]
@@ -492,7 +492,9 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
     from pipeline.stages.report import markdown
 
     rep = copy.deepcopy(slip_run[1])
-    rep["bifurcation"] = {"stable_alpha_range_deg": None, "fixed_points": 0,
+    rep["bifurcation"] = {"stable_action_range": None, "fixed_points": 0,
+                          "state": {"name": "s", "unit": "1"},
+                          "action": {"name": "alpha", "unit": "deg"},
                           "stable_fixed_points": 0, "max_residual": None, "basin_points": 0,
                           "basin_grid": [0, 0]}
     assert "0 fixed points, 0 stable\n" in markdown(rep)

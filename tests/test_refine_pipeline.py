@@ -20,7 +20,7 @@ from pipeline.transition_store import PROGRESS
 def same_results(refined: dict, dense: dict) -> None:
     """Everything the sets decide is identical; the stores of the sets too."""
     assert refined["counts"] == dense["counts"]
-    assert refined["threshold_deg"] == dense["threshold_deg"]
+    assert refined["thresholds"] == dense["thresholds"]
     assert refined["outcomes"] == dense["outcomes"]
 
     def rows(rep: dict) -> list[dict]:

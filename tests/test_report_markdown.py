@@ -177,6 +177,6 @@ def test_report_is_complete(variant):
                     f"{level['S_R_count']} |") in text
     if name == "paper":
         for label, r in rep["reports"].items():
-            th = r["threshold_deg"]["invariant"]["last_nonempty"]
+            th = r["thresholds"]["invariant"]["last_nonempty"]
             assert f"{th:.2f}" in text, label
             assert "## Robust sets" in text and "## Bifurcation" in text

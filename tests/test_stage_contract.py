@@ -13,7 +13,7 @@ import zarr
 
 from pipeline import cache
 from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Status, StoreContext, ensure, stage_ref
+from pipeline.derived import Inputs, Status, StoreContext, ensure, stage_ref
 from pipeline.run import run
 
 
@@ -28,8 +28,8 @@ class Squares:
     name: ClassVar[str] = "squares"
     version: ClassVar[str] = "1"
 
-    def content(self) -> dict[str, Any]:
-        return {"n": self.n}
+    def inputs(self) -> Inputs:
+        return Inputs(params={"n": self.n})
 
     def compute(self, ref: StoreRef) -> np.ndarray:
         self.calls.append(1)
@@ -124,21 +124,22 @@ import numpy as np
 
 from pipeline import cache
 from pipeline.cache import ArraySpec
+from pipeline.derived import Inputs
 
 
 class ViableActionHistogram:
     name: ClassVar[str] = "viable_action_histogram"
     version: ClassVar[str] = "1"
 
-    def __init__(self, inputs, bins: int) -> None:
-        self.inputs, self.bins = inputs, bins
+    def __init__(self, run, bins: int) -> None:
+        self.run, self.bins = run, bins
 
-    def content(self) -> dict[str, Any]:
-        return {"viable": self.inputs.viable.ref.key, "bins": self.bins}
+    def inputs(self) -> Inputs:
+        return Inputs({"viable": self.run.viable.ref}, {"bins": self.bins})
 
     def compute(self, ref) -> np.ndarray:
-        n_actions = int(np.prod([a.n for a in self.inputs.grid.action_axes]))
-        counts, _ = np.histogram(self.inputs.viable.viable_actions, self.bins, (0, n_actions))
+        n_actions = int(np.prod([a.n for a in self.run.grid.action_axes]))
+        counts, _ = np.histogram(self.run.viable.viable_actions, self.bins, (0, n_actions))
         return counts
 
     def layout(self, counts):
@@ -211,3 +212,91 @@ def test_a_transition_store_reports_its_own_time_not_the_shared_graphs():
     assert st.action == "computed" and st.seconds == pytest.approx(30.1)
     assert st.why.endswith("in one graph with 2 other stores, its time shared")
     assert computed.status(30.0, n_computed=1).why == "no store with this key"
+
+
+@dataclass(frozen=True, eq=False)
+class Sum:
+    """A toy stage reading the squares' store: total = sum(y); ``also`` is opened as well
+    (to show that an undeclared read is refused)."""
+
+    squares: StoreRef
+    also: StoreRef | None = None
+    declare_also: bool = False
+
+    name: ClassVar[str] = "sum"
+    version: ClassVar[str] = "1"
+
+    def inputs(self) -> Inputs:
+        stores = {"squares": self.squares}
+        if self.declare_also and self.also is not None:
+            stores["also"] = self.also
+        return Inputs(stores)
+
+    def compute(self, ref: StoreRef) -> np.ndarray:
+        if self.also is not None:
+            cache.open_group(self.also.url)
+        return np.array([cache.open_group(self.squares.url)["y"][...].sum()])
+
+    def layout(self, y: np.ndarray) -> tuple[dict[str, ArraySpec], dict[str, Any]]:
+        return {"total": ArraySpec(["one"], y.shape, y.dtype)}, {}
+
+    def write(self, group: zarr.Group, ref: StoreRef, y: np.ndarray) -> None:
+        group["total"][...] = y
+
+    def read(self, ref: StoreRef) -> np.ndarray:
+        return cache.open_group(ref.url)["total"][...]
+
+
+def test_a_stage_may_open_only_the_stores_it_declares(at):
+    """Opening a store that is not among its inputs is an error (its key would not cover
+    it); declared, the same read works, and the key then covers that store too."""
+    a = ensure(Squares(5, []), at)[0]
+    assert a.tolist() == [0, 1, 4, 9, 16]
+    squares, other = stage_ref(Squares(5, []), at), stage_ref(Squares(7, []), at)
+    ensure(Squares(7, []), at)
+    assert ensure(Sum(squares), at)[0].tolist() == [30]
+    forced = StoreContext(at.root, at.model, force=True)  # computed, not read back
+    with pytest.raises(cache.UndeclaredInput, match="stage sum opened .*squares/toy-"):
+        ensure(Sum(squares, also=other), forced)
+    total, status = ensure(Sum(squares, also=other, declare_also=True), at)
+    assert total.tolist() == [30] and status.action == "computed"  # a key of its own
+    assert stage_ref(Sum(squares, other, True), at).key != stage_ref(Sum(squares), at).key
+    # outside a stage, nothing is guarded
+    assert cache.open_group(other.url)["y"].shape == (7,)
+
+
+def test_the_key_covers_each_input_not_covered_by_another(at):
+    """A stage that reads a store and one derived from it is keyed by the derived one (whose
+    key covers the other): the same key as reading the derived store alone; a store it
+    reads that no other covers always enters its key."""
+    squares = stage_ref(Squares(5, []), at)
+    total = stage_ref(Sum(squares), at)
+    assert squares.key in total.covers
+    from pipeline.derived import input_content
+
+    assert input_content(Inputs({"sum": total, "squares": squares})) == {"sum": total.key}
+    assert input_content(Inputs({"sum": total, "other": stage_ref(Squares(6, []), at)})) == {
+        "sum": total.key, "other": stage_ref(Squares(6, []), at).key}
+    with pytest.raises(ValueError, match="share the name 'n'"):
+        input_content(Inputs({"n": squares}, {"n": 1}))
+
+
+def test_the_stochastic_key_covers_the_robust_sets_it_reads(make_cfg, tmp_path):
+    """The stochastic store keeps the share of actions in Q_R at every robust level
+    (fig:measure draws it): two runs that differ only in the robust levels get two stores
+    (one key had served both, and the second run drew the first one's levels)."""
+    from pipeline.api import open_store
+
+    base = ("model=nslip", "grid=31", "stochastic.enabled=true", "stochastic.levels=[2.5,5]",
+            "robust.modes=[invariant]")
+    first = run(make_cfg(*base, "robust.eta_deg=[2.5,5]"), out_dir=tmp_path / "a")
+    second = run(make_cfg(*base, "robust.eta_deg=[7.5,10]"), out_dir=tmp_path / "b")
+    a, b = first["stores"]["stochastic"], second["stores"]["stochastic"]
+    assert a != b and second["stages"]["stochastic"]["action"] == "computed"
+    assert open_store(a).attrs["robust_levels"] == ["invariant 2.5", "invariant 5.0"]
+    assert open_store(b).attrs["robust_levels"] == ["invariant 7.5", "invariant 10.0"]
+    # the noise levels of the chain are the same: only what reads the robust sets differs
+    np.testing.assert_array_equal(open_store(a).expected_steps, open_store(b).expected_steps)
+    again = run(make_cfg(*base, "robust.eta_deg=[2.5,5]"), out_dir=tmp_path / "c")
+    assert again["stores"]["stochastic"] == a
+    assert again["stages"]["stochastic"]["action"] == "reused"

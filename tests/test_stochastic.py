@@ -144,7 +144,7 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
         assert isinstance(ds[name].attrs["units"], str) and ds[name].attrs["long_name"]
     for i, row in enumerate(rows):
         (robust,) = [r for r in rep["robust"] if r["mode"] == "invariant"
-                     and r["eta_deg"] == row["level"][0]]
+                     and r["eta"] == row["level"][0]]
         s_r = zarr_s_r(robust["store"])
         np.testing.assert_array_equal(ds.never_fails[i].values, s_r)
         assert row["never_fails"] == robust["S_R"]

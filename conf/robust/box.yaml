@@ -3,5 +3,5 @@
 defaults:
   - robust_schema
   - _self_
-eta_deg: []
+eta: []
 boxes: [[5.0, 0.1]]

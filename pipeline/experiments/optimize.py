@@ -69,20 +69,20 @@ def simulable(spec: RunSpec) -> bool:
     return model.design_feasible is None or bool(model.design_feasible(spec.params))
 
 
-def hypervolumes(specs: list[RunSpec], config: dict[str, Any],
+def hypervolumes(specs: list[RunSpec],
                  client: Callable[[], Any] | None = None) -> tuple[list[float], dict[str, int]]:
     """|Q_V| / |Q| of every spec: their transition maps in one Dask graph (complete stores
     reused), then Q_V from the (cached) viable store."""
     if not specs:
         return [], {"stores": 0, "reused": 0}
-    plans = plan_transition_stores(specs, config)
+    plans = plan_transition_stores(specs)
     unique = list(plans.values())
     reused = sum(not p.todo for p in unique)
     with contextlib.ExitStack() as stack:
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
         compute_transition_stores(unique, specs[0].context.cluster, False, client)
-        out = [ensure(ViableStage(MapBlocks.of(spec, plan.ref, client), config),
+        out = [ensure(ViableStage(MapBlocks.of(spec, plan.ref, client)),
                       spec.stores)[0].hypervolume
                for spec, plan in ((s, plans.of(s)) for s in specs)]
     return out, {"stores": len(unique), "reused": reused}
@@ -97,7 +97,7 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
                "fitness_versions": [transition_store.VERSION, ViableStage.version],
                "params": params,
                "axes": [{k: v for k, v in dataclasses.asdict(a).items()
-                         if k != "long_name"} for a in spec.axes],  # a label, not content
+                         if k not in ("long_name", "symbol")} for a in spec.axes],  # labels
                "tol": spec.transition.tol,
                "pso": {k: v for k, v in vars(pso).items()
                        if k in ("parameter", "box", "particles", "seed", "tol")}}
@@ -142,7 +142,7 @@ def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
         raise
 
 
-def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
+def optimize(fit: RunSpec, pso: PSOConfig,
              client: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run (or resume, or reuse) the PSO, then the control experiment; the report's ``pso``
     and ``control`` entries, and the designs to analyse side by side.
@@ -171,7 +171,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]
             ok = [simulable(d) for d in designs]
             values, counts = hypervolumes([d for d, k in zip(designs, ok, strict=True) if k],
-                                          config, client)
+                                          client)
             tally["simulated"] += counts["stores"] - counts["reused"]
             tally["reused"] += counts["reused"]
             tally["skipped"] += len(designs) - sum(ok)
@@ -198,8 +198,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
         if not best_simulable:
             log.warning("pso: no particle scored above 0; its best %s is not a simulable "
                         "design and is not analysed", best)
-        control = control_experiment(fit, pso, best if best_simulable else None, config,
-                                     client)
+        control = control_experiment(fit, pso, best if best_simulable else None, client)
 
     wall = tally["wall_s"]
     evaluations = state.iteration * pso.particles
@@ -227,7 +226,7 @@ def optimize(fit: RunSpec, pso: PSOConfig, config: dict[str, Any],
 
 
 def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
-                       config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+                       client: Callable[[], Any]) -> dict[str, Any]:
     """Fitness of the optimum (None: the swarm found no simulable design), the given designs,
     the linear springs [k_eq, 0, 0, 0] of the optimum's (and each design's) small-deflection
     radial stiffness, and the linear sweep."""
@@ -240,7 +239,7 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
     linear = sorted({*pso.linear_kv, *(v for v in k_eq.values() if v is not None)})
     specs = [with_parameter(fit, pso.parameter, v) for v in named.values()]
     specs += [with_parameter(fit, pso.parameter, [kv, *zeros]) for kv in linear]
-    values, _ = hypervolumes(specs, config, client)
+    values, _ = hypervolumes(specs, client)
     fitness = dict(zip(named, values[:len(named)], strict=True))
     sweep = [{"k_v": kv, "hypervolume": h} for kv, h in zip(linear, values[len(named):],
                                                              strict=True)]

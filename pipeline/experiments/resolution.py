@@ -17,7 +17,7 @@ from pipeline.viable_store import ViableStage
 
 
 def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
-                     config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+                     client: Callable[[], Any]) -> dict[str, Any]:
     """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (paper §V-C: a
     lower resolution is more conservative; the lookup converges from below as the grid is
     refined)."""
@@ -27,7 +27,7 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for label, g, spec in plan.resolution:
         viable, _ = ensure(ViableStage(
-            MapBlocks.of(spec, plans.of(spec).ref, client), config),
+            MapBlocks.of(spec, plans.of(spec).ref, client)),
             spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url

@@ -23,9 +23,9 @@ from pipeline.transition_store import TransitionPlans, show_progress
 from pipeline.viable_store import ViableStage
 
 
-def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out: Path,
+def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
                  client: Callable[[], Any]) -> dict[str, Any]:
-    """S_V and S_R (at sweep.eta_deg, sweep.mode) of the sweep model at every energy."""
+    """S_V and S_R (at sweep.eta, sweep.mode) of the sweep model at every energy."""
     t0 = time.perf_counter()
     sweep = plan.sweep_config
     stochastic = next((s for s in plan.stages if s.label == "stochastic"), None)
@@ -36,16 +36,16 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
         blocks = MapBlocks.of(spec, transition_plan.ref, client)
-        viable, v_status = ensure(ViableStage(blocks, config), spec.stores)
+        viable, v_status = ensure(ViableStage(blocks), spec.stores)
         level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sweep.mode,
-                                                  (sweep.eta_deg,), config), spec.stores)
+                                                  (sweep.eta,)), spec.stores)
         s_v, s_r = viable.s_v, level.s_r
         cached = not transition_plan.todo and v_status.action == r_status.action == "reused"
         extra = {}
         if stochastic is not None:  # the stochastic view of the same energy
             inputs = StageInputs(spec, spec.grid, transition_plan.ref, blocks, viable,
-                                 RobustResults([], {}, {(sweep.mode, sweep.eta_deg): level},
-                                               r_status), config)
+                                 RobustResults([], {}, {(sweep.mode, sweep.eta): level},
+                                               r_status))
             stage = stochastic.target(inputs, **stochastic.params)
             result, st_status = ensure(stage, spec.stores)
             cached = cached and st_status.action == "reused"
@@ -66,6 +66,7 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, config: dict[str, Any], out
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
                           f"{len(rows)} energies, {reused} fully cached; figure drawn")
     log_status("sweep", status, plan.sweep[0].model)
-    return {"model": plan.sweep[0].model, "eta_deg": sweep.eta_deg, "mode": sweep.mode,
+    return {"model": plan.sweep[0].model, "eta": sweep.eta,
+            "unit": plan.sweep[0].grid.action_axes[0].unit, "mode": sweep.mode,
             "speeds_mps": sweep.speeds_mps, "levels": rows,
             "status": status.as_dict()}

@@ -22,7 +22,7 @@ from pipeline.viable_store import ViableResult, ViableStage
 
 
 def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
-                 config: dict[str, Any], client: Callable[[], Any]) -> dict[str, Any]:
+                 client: Callable[[], Any]) -> dict[str, Any]:
     """Every main model under each variant of the switch study: hypervolume, its ratio to the
     first model's under the same variant, outcome fractions and failure causes (of all
     points). The main runs are the row ``default``."""
@@ -33,7 +33,7 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
     for label, variant, spec in plan.switches:
         transition_plan = plans.of(spec)
         viable, _ = ensure(ViableStage(
-            MapBlocks.of(spec, transition_plan.ref, client), config),
+            MapBlocks.of(spec, transition_plan.ref, client)),
             spec.stores)
         rows.setdefault(variant, {})[label] = _switch_row(spec, viable, transition_plan.ref)
     first = results[0].label
@@ -43,7 +43,7 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
             row["ratio"] = row["hypervolume"] / base if base else None
     status = Status.since(t0, "computed", f"{len(plan.switches)} maps (cached stores)")
     log_status("switches", status)
-    changes = config["switches"]["variants"]
+    changes = plan.switch_variants
     return {"ratio_to": first, "variants": {"default": {}, **changes}, "rows": rows,
             "status": status.as_dict()}
 

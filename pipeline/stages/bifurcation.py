@@ -544,12 +544,14 @@ def concatenate(parts: list[tuple[int, FixedPoints]]) -> FixedPoints:
     return FixedPoints(**joined)
 
 
-def stable_alpha_range(fp: FixedPoints) -> tuple[float, float] | None:
-    """(min, max) alpha [deg] with a stable fixed point, or None if there is none."""
+def stable_alpha_range(fp: FixedPoints, scale: float = 180 / np.pi
+                       ) -> tuple[float, float] | None:
+    """(min, max) action with a stable fixed point, times ``scale`` (SI to the action's
+    config unit; default radians to degrees), or None if there is none."""
     a = fp.alpha[fp.stable]
     if not len(a):
         return None
-    return float(np.rad2deg(a.min())), float(np.rad2deg(a.max()))
+    return float(a.min() * scale), float(a.max() * scale)
 
 
 def branches(fp: FixedPoints, max_jump: float, max_gap: int = 2) -> np.ndarray:

@@ -11,7 +11,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from models.base import INFEASIBLE, OK
+from models.base import DEG, INFEASIBLE, OK, Axis
+from pipeline import labels
 from pipeline.stages import figure_style
 from pipeline.stages.bifurcation import (
     FixedPoints,
@@ -30,38 +31,40 @@ BASIN_COLORS = ("#bcd7ee", "#c9e7c3", "#f2dcb3", "#dccbe8")
 
 
 def _draw(ax, extent, status, shade, fp: FixedPoints, label: np.ndarray,
-          folds: list[FoldJoin]) -> None:
+          folds: list[FoldJoin], scale: tuple[float, float]) -> None:
     """One panel: infeasible and failing pixels, basins, fixed-point branches."""
     for image, cmap, vmax in ((status, ListedColormap([FAIL_GRAY, INFEASIBLE_GRAY]), 1),
                               (shade, ListedColormap(BASIN_COLORS), len(BASIN_COLORS) - 1)):
         ax.imshow(image, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
                   cmap=cmap, vmin=0, vmax=vmax)
-    draw_branches(ax, fp, label, folds)
+    draw_branches(ax, fp, label, folds, scale)
 
 
-def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[FoldJoin]) -> None:
-    """Fixed points as lines over alpha [deg]: stable solid red, unstable dashed red; the two
-    branches of a fold meet at its located point (dotted straight across if not located)."""
-    a_fp = np.rad2deg(fp.alpha)
+def draw_branches(ax, fp: FixedPoints, label: np.ndarray, folds: list[FoldJoin],
+                  scale: tuple[float, float] = (1 / DEG, 1.0)) -> None:
+    """Fixed points as lines over the action: stable solid red, unstable dashed red; the two
+    branches of a fold meet at its located point (dotted straight across if not located).
+    ``scale``: (action, state) SI value -> drawn value (default: radians in degrees)."""
+    a_fp, s_fp = fp.alpha * scale[0], fp.s * scale[1]
     for b in np.unique(label):
         idx = np.flatnonzero(label == b)
         idx = idx[np.argsort(fp.column[idx], kind="stable")]
         for lo, hi, stable in stability_runs(fp.stable[idx]):
             seg = idx[lo:hi]
             if len(seg) == 1:
-                ax.plot(a_fp[seg], fp.s[seg], ".", color="red", ms=4)
+                ax.plot(a_fp[seg], s_fp[seg], ".", color="red", ms=4)
             else:
-                ax.plot(a_fp[seg], fp.s[seg], "-" if stable else "--", color="red",
+                ax.plot(a_fp[seg], s_fp[seg], "-" if stable else "--", color="red",
                         lw=2.0 if stable else 1.4)
     for i, j, arc in folds:
         if arc is None:
-            ax.plot(a_fp[[i, j]], fp.s[[i, j]], ":", color="red", lw=1.4)
+            ax.plot(a_fp[[i, j]], s_fp[[i, j]], ":", color="red", lw=1.4)
             continue
         half = len(arc) // 2  # arc[half] is the fold: each end's branch runs into it
         for end, part in ((i, arc[:half + 1]), (j, arc[half:])):
             stable = fp.stable[end]
-            ax.plot(np.rad2deg(part[:, 0]), part[:, 1], "-" if stable else "--", color="red",
-                    lw=2.0 if stable else 1.4)
+            ax.plot(part[:, 0] * scale[0], part[:, 1] * scale[1], "-" if stable else "--",
+                    color="red", lw=2.0 if stable else 1.4)
 
 
 def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float, float]:
@@ -72,16 +75,21 @@ def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float
 def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
                        fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram",
                        columns: int | None = None,
-                       width: float = figure_style.COLUMN_INCHES) -> Figure:
-    """fig:bifurcation: fixed points over alpha (stable solid, unstable dashed), basins shaded.
+                       width: float = figure_style.COLUMN_INCHES,
+                       model_axes: tuple[Axis, Axis] = labels.PAPER_AXES) -> Figure:
+    """fig:bifurcation: fixed points over the action (stable solid, unstable dashed), basins
+    shaded, in the ``model_axes``' (state, action) names and config units (the values and fixed
+    points are SI).
 
     Top: every fixed point; below it (if there are stable ones): the stable range enlarged,
     its window outlined in the top panel (side by side when wider than a column).
     ``outcome`` and ``basin`` may be decimated (with their ``s_values`` and ``alpha_values``):
     ``columns`` is the number of action columns the fixed points were found on.
     """
-    s_values = np.asarray(s_values, float)
-    alpha_deg = np.rad2deg(np.asarray(alpha_values, float))
+    state_axis, action_axis = model_axes
+    scale = (1 / action_axis.si_scale, 1 / state_axis.si_scale)
+    s_values = np.asarray(s_values, float) * scale[1]
+    alpha_deg = np.asarray(alpha_values, float) * scale[0]
     ds = (s_values[-1] - s_values[0]) / (len(s_values) - 1)
     da = (alpha_deg[-1] - alpha_deg[0]) / (len(alpha_deg) - 1)
     extent = (alpha_deg[0] - da / 2, alpha_deg[-1] + da / 2,
@@ -102,8 +110,8 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     shape = ((1, 2) if wide else (2, 1)) if zoom else (1, 1)
     axes = fig.subplots(*shape, squeeze=False).ravel()
     main = axes[0]
-    _draw(main, extent, status, shade, fp, label, folds)
-    a_fp = np.rad2deg(fp.alpha)
+    _draw(main, extent, status, shade, fp, label, folds, scale)
+    a_fp, s_fp = fp.alpha * scale[0], fp.s * scale[1]
     if len(fp):
         main.set_xlim(*_window(a_fp, max(0.1 * np.ptp(a_fp), 5 * da, 1.0), *extent[:2]))
     else:
@@ -112,12 +120,12 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     main.set_title(title)
     if zoom:
         detail = axes[1]
-        _draw(detail, extent, status, shade, fp, label, folds)
+        _draw(detail, extent, status, shade, fp, label, folds, scale)
         a_st = a_fp[fp.stable]
         x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *extent[:2])
         cols = (alpha_deg >= x_lo) & (alpha_deg <= x_hi)
         near = (a_fp >= x_lo) & (a_fp <= x_hi)
-        s_in = np.r_[fp.s[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
+        s_in = np.r_[s_fp[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
         y_lo, y_hi = _window(s_in, max(0.15 * np.ptp(s_in), 5 * ds), *extent[2:])
         detail.set_xlim(x_lo, x_hi)
         detail.set_ylim(y_lo, y_hi)
@@ -126,8 +134,8 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
         main.add_patch(Rectangle((x_lo, y_lo), x_hi - x_lo, y_hi - y_lo, fill=False,
                                  edgecolor="0.2", linewidth=0.8, zorder=5))
     for ax in axes:
-        ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
-        ax.set_ylabel(r"apex height $s = m g y / E$")
+        ax.set_xlabel(labels.axis_label(action_axis))
+        ax.set_ylabel(labels.axis_label(state_axis, lines=1 if wide else 2))
     several = len(colour_of) > 1
     handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
@@ -136,7 +144,7 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
                Patch(facecolor="white", edgecolor="0.6", linewidth=0.5,
                      label="steps, but in no basin (falls later)"),
                Patch(color=FAIL_GRAY, label="fails in one step"),
-               Patch(color=INFEASIBLE_GRAY, label="infeasible (foot under ground)")]
+               Patch(color=INFEASIBLE_GRAY, label="infeasible")]
     if zoom:
         handles.append(Patch(facecolor="none", edgecolor="0.2", label="enlarged window"))
     fig.legend(handles=handles, loc="outside lower center", frameon=False,

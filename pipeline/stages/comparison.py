@@ -20,7 +20,7 @@ def published_pair(published: dict[str, dict[str, Any]]) -> dict[str, Any]:
     first = next(iter(published.values()))
     return {"S_V_equal": first.get("S_V_equal"),
             "Q_V_ratio_nslip_over_slip": first.get("Q_V_ratio_nslip_over_slip"),
-            "threshold_deg": {m: p.get("Q_R_empty_above_deg") for m, p in published.items()},
+            "thresholds": {m: p.get("Q_R_empty_above_deg") for m, p in published.items()},
             "S_R_equal_below_deg": first.get("S_R_equal_below_deg")}
 
 
@@ -29,7 +29,7 @@ def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
                    s_r: dict[str, dict[tuple[str, float], np.ndarray]]) -> dict[str, Any]:
     """Side-by-side table of two models (dict order: reference model first, e.g. slip, nslip).
 
-    ``s_r[model][(mode, eta_deg)]`` are the robust state sets at the configured noise levels."""
+    ``s_r[model][(mode, eta)]`` are the robust state sets at the configured noise levels."""
     a, b = list(s_v)
     ours: dict[str, Any] = {
         "S_V_equal": bool(np.array_equal(s_v[a], s_v[b])),
@@ -37,7 +37,7 @@ def compare_models(s_v: dict[str, np.ndarray], q_v_count: dict[str, int],
         "S_V_differing_states": int(np.count_nonzero(s_v[a] != s_v[b])),
         "Q_V": dict(q_v_count),
         f"Q_V_ratio_{b}_over_{a}": q_v_count[b] / q_v_count[a] if q_v_count[a] else None,
-        "threshold_deg": {mode: {m: (thresholds[m].get(mode) or {}).get("last_nonempty")
+        "thresholds": {mode: {m: (thresholds[m].get(mode) or {}).get("last_nonempty")
                                  for m in thresholds} for mode in ("one_step", "invariant")},
         "S_R_equal_below_deg": {},
     }

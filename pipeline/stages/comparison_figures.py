@@ -17,6 +17,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import MaxNLocator
 
+from models.base import Axis
+from pipeline import labels
 from pipeline.stages import figure_style
 
 VIABLE_GRAY = "0.80"  #: Q_V / S_V behind the robust sets
@@ -43,12 +45,19 @@ def model_name(model: str) -> str:
     return model.upper()
 
 
-def noise_title(eta_deg: float, applied_deg: float | None = None) -> str:
-    """Panel title of a noise level: "η = ±5°", or the noise applied on the grid (a whole
-    number of nodes) above the one asked for: "η = ±4.80°\n(5° asked)"."""
-    if applied_deg is None or np.isclose(applied_deg, eta_deg):
-        return f"η = ±{eta_deg:g}°"
-    return f"η = ±{applied_deg:.2f}°\n({eta_deg:g}° asked)"
+def noise_title(eta: float, applied: float | None = None, unit: str = "deg") -> str:
+    """Panel title of a noise level in the action axis' ``unit``: "η = ±5°", or the noise
+    applied on the grid (a whole number of nodes) above the one asked for:
+    "η = ±4.80°\n(5° asked)"; "η = ±0.05 m/s²" in another unit."""
+    def shown(v: float, exact: bool) -> str:
+        if unit == "deg":
+            return f"{v:g}°" if exact else f"{v:.2f}°"
+        text = f"{v:g}" if exact else f"{v:.3g}"
+        return text if unit in ("", "1") else f"{text} {unit}"
+
+    if applied is None or np.isclose(applied, eta):
+        return f"η = ±{shown(eta, True)}"
+    return f"η = ±{shown(applied, False)}\n({shown(eta, True)} asked)"
 
 
 def speed_label(speed_mps: float) -> str:
@@ -130,10 +139,12 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                                q_r: dict[str, list[tuple[float, np.ndarray]]],
                                mode: str, colors: Mapping[str, str | None] | None = None,
                                applied: Mapping[float, float] | None = None,
-                               width: float = figure_style.TEXT_INCHES) -> Figure:
+                               width: float = figure_style.TEXT_INCHES,
+                               model_axes: tuple[Axis, Axis] = labels.PAPER_AXES) -> Figure:
     """fig:robustNoiseLevels: Q_R over Q_V per model (rows) and noise level (columns), each
     panel titled with the noise applied on the grid (``applied``: level -> applied noise).
-    Each model draws its own levels (e.g. up to its first empty one).
+    Each model draws its own levels (e.g. up to its first empty one). ``model_axes``: the (state,
+    action) axes, whose names and units label the panels (values in their config units).
 
     At a printed ``width`` too narrow for every level in one row, each model's levels wrap
     into several rows (:func:`noise_level_columns`)."""
@@ -182,17 +193,19 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
             ax.text(0.04, 0.04, size, transform=ax.transAxes, ha="left", va="bottom",
                     color="0.2", fontsize=figure_style.MIN_FONT_PT,
                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "0.6", "lw": 0.4})
-            ax.set_title(noise_title(eta, (applied or {}).get(eta)),
+            ax.set_title(noise_title(eta, (applied or {}).get(eta), model_axes[1].unit),
                          fontsize=figure_style.MIN_FONT_PT)
             ax.set_xlim(a_edges[0], x_right)
             ax.set_ylim(s_edges[0], s_edges[-1])
             ax.set_xticks(ticks)  # none under the strip, where there is no alpha
             if col == 0:
-                ax.set_ylabel(rf"{model_name(m)}: $s$")
+                ax.set_ylabel(f"{model_name(m)}: ${labels.symbol(model_axes[0])}$"
+                              + labels.unit_suffix(model_axes[0].unit))
         for k in range(counts[m], per_model * n_cols):  # unused cells of a wrapped last row
             axes[index * per_model + k // n_cols, k % n_cols].set_visible(False)
     for ax in axes[-1]:
-        ax.set_xlabel(r"$\alpha$ [deg]")
+        ax.set_xlabel(f"${labels.symbol(model_axes[1])}$"
+                      + labels.unit_suffix(model_axes[1].unit))
     handles = [Patch(color=VIABLE_GRAY, label=r"$Q_V$")]
     handles += [Patch(color=model_color(m, i, colors), label=rf"$Q_R$, {model_name(m)}")
                 for i, m in enumerate(models)]
@@ -225,7 +238,8 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
                    width: float = figure_style.COLUMN_INCHES) -> Figure:
     """fig:setsize: |S_R|/|S| and |Q_R|/|Q| against the applied noise eta; colour = model,
     line style = mode. |S_R| is the exact step curve from the margin (``margins``: model ->
-    mode -> (K(s), node spacing in deg)) with the threshold marked; |Q_R| is known at the
+    mode -> (K(s), node spacing in the action's unit)) with the threshold marked; |Q_R| is
+    known at the
     computed levels only, each drawn over the interval of noise it holds for (the applied
     noise is a whole number of nodes: constant up to the next node). The two panels stand
     side by side at text width, one above the other at column width."""
@@ -236,8 +250,8 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
         color = model_color(model, i, colors)
         modes = list(dict.fromkeys(r["mode"] for r in model_rows))
         for mode in modes:
-            sel = sorted((r for r in model_rows if r["mode"] == mode and "eta_grid_deg" in r),
-                         key=lambda r: r["eta_grid_deg"])
+            sel = sorted((r for r in model_rows if r["mode"] == mode and "eta_applied" in r),
+                         key=lambda r: r["eta_applied"])
             label = f"{model_name(model)}, {mode}"
             style = MODE_STYLES.get(mode, ":")
             face = color if mode == "one_step" else "white"
@@ -249,31 +263,34 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
                           linestyle=style, color=color, label=label, zorder=order)
                 ax_s.axvline(x[-2] if len(x) > 1 else 0.0, color=color, linestyle=style,
                              linewidth=0.7, alpha=0.6)
-                ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel], "o",
+                ax_s.plot([r["eta_applied"] for r in sel], [r["S_R/S"] for r in sel], "o",
                           markersize=3, color=color, markerfacecolor=face, zorder=order)
             else:
-                ax_s.plot([r["eta_grid_deg"] for r in sel], [r["S_R/S"] for r in sel],
+                ax_s.plot([r["eta_applied"] for r in sel], [r["S_R/S"] for r in sel],
                           linestyle=style, marker="o", markersize=3, color=color,
                           markerfacecolor=face, label=label, zorder=order)
             for r in sel:
-                width = r["eta_grid_deg"] / r["half_width"] if r.get("half_width") else (
+                width = r["eta_applied"] / r["half_width"] if r.get("half_width") else (
                     margin[1] if margin is not None else 0.0)
-                ax_q.plot([r["eta_grid_deg"], r["eta_grid_deg"] + width], [r["Q_R/Q"]] * 2,
+                ax_q.plot([r["eta_applied"], r["eta_applied"] + width], [r["Q_R/Q"]] * 2,
                           linestyle=style, color=color, linewidth=1.2, zorder=order)
-            ax_q.plot([r["eta_grid_deg"] for r in sel], [r["Q_R/Q"] for r in sel], "o",
+            ax_q.plot([r["eta_applied"] for r in sel], [r["Q_R/Q"] for r in sel], "o",
                       markersize=3, color=color, markerfacecolor=face, zorder=order)
     for ax, ylabel in ((ax_s, r"$|S_R|\,/\,|S|$"), (ax_q, r"$|Q_R|\,/\,|Q|$")):
         ax.set_ylabel(ylabel)
         ax.set_ylim(bottom=0)
         ax.grid(True, color="0.9", linewidth=0.6)
-    ax_q.set_xlabel(r"noise $\eta$ applied on the grid [deg]")
+    units = {r.get("unit") for model_rows in rows.values() for r in model_rows
+             if "eta_applied" in r}
+    unit = labels.unit_suffix(units.pop() or "") if len(units) == 1 else ""
+    ax_q.set_xlabel(r"noise $\eta$ applied on the grid" + unit)
     if wide:
         ax_s.set_xlabel(ax_q.get_xlabel())
-    handles, labels = ax_s.get_legend_handles_labels()
+    handles, texts = ax_s.get_legend_handles_labels()
     if handles:
         handles.append(Line2D([], [], color="0.4", linewidth=0.7))
-        labels.append("threshold (last non-empty level)")
-        fig.legend(handles, labels, loc="outside lower center", frameon=False,
+        texts.append("threshold (last non-empty level)")
+        fig.legend(handles, texts, loc="outside lower center", frameon=False,
                    ncols=min(3 if wide else 2, len(handles)))
     return fig
 
@@ -283,10 +300,13 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
                     eta_deg: float, nominal_energy_J: float | None = 1860.0,
                     model: str = "model", mode: str | None = None, color: str | None = None,
                     s_n: np.ndarray | None = None, applied_deg: float | None = None,
-                    width: float = figure_style.COLUMN_INCHES) -> Figure:
+                    width: float = figure_style.COLUMN_INCHES,
+                    model_axes: tuple[Axis, Axis] = labels.PAPER_AXES) -> Figure:
     """fig:stepdown: S_R (over S_V) against total energy, with forward-velocity isolines and
     (``s_n``) the edge of S_N, the states with any non-failing action: where S_V shrinks
-    with it, the model itself has no step there (not a grid effect)."""
+    with it, the model itself has no step there (not a grid effect). The isolines assume the
+    spring-mass models' normalized apex height s = m g y / E (state axis of ``model_axes``); the
+    noise is in the action axis' unit."""
     energies = np.asarray(energies_J, dtype=float)
     s = np.asarray(s_values, dtype=float)
     s_r = np.asarray(s_r, dtype=bool)
@@ -307,7 +327,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     status = np.where(s_r, 1.0, np.where(s_v, 0.0, np.nan)).T  # (n_s, n_E): s vertical
     _draw_cells(ax, e_edges, s_edges, np.ma.masked_invalid(status),
                 ListedColormap([_light(color, 0.8), color]))
-    noise = noise_title(eta_deg, applied_deg).replace("\n", " ")
+    noise = noise_title(eta_deg, applied_deg, model_axes[1].unit).replace("\n", " ")
     handles = [Patch(color=color, label=rf"$S_R$ ({noise})"),
                Patch(color=_light(color, 0.8), label=r"$S_V$")]
     if s_n is not None:
@@ -352,7 +372,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(s_edges[0], s_edges[-1])
     ax.set_xlabel(r"total energy $E$ [J]")
-    ax.set_ylabel(r"normalized apex height $s$")
+    ax.set_ylabel(labels.axis_label(model_axes[0]))
     which = f", {mode}" if mode else ""
     ax.set_title(rf"{model_name(model)}: $S_R$ over energy" + f"\n{noise}{which}")
     fig.legend(handles=handles, loc="outside lower center", ncols=2 if width > 5 else 1,

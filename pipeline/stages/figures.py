@@ -10,6 +10,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from models.base import INFEASIBLE, OK
+from pipeline import labels
 from pipeline.stages import figure_style
 from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches
 from pipeline.stages.bifurcation_figure import draw_branches
@@ -23,7 +24,8 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
                           outline: tuple[np.ndarray, str, str] | None = None,
                           columns: int | None = None,
                           width: float = figure_style.TEXT_INCHES) -> Figure:
-    """fig:slipT / fig:rummelT: s_{k+1} - s_k over (alpha, s); failures gray, infeasible black;
+    """fig:slipT / fig:rummelT: s_{k+1} - s_k over (a, s), in the axes' own names and config
+    units (``grid``: one state axis, one action axis); failures gray, infeasible black;
     limit cycles (``fixed``: stable solid, unstable dashed) and another set hatched, as the
     paper draws SLIP's Q_V on the NSLIP map (``outline`` = (bool array on the grid, label,
     a note such as the Q_V ratio, written in the corner)).
@@ -45,15 +47,15 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
               cmap=ListedColormap([FAIL_GRAY, "black"]), vmin=0, vmax=1)
     im = ax.imshow(delta, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
                    cmap="RdBu_r", norm=TwoSlopeNorm(vcenter=0.0, vmin=-lim, vmax=lim))
-    fig.colorbar(im, ax=ax, label=r"$s_{k+1} - s_k$", fraction=0.05, pad=0.02)
-    ax.set_xlabel(r"angle of attack $\alpha$ [deg]")
-    ax.set_ylabel(r"normalized apex height $s_k$")
+    fig.colorbar(im, ax=ax, label=labels.delta_label(s_axis), fraction=0.05, pad=0.02)
+    ax.set_xlabel(labels.axis_label(a_axis))
+    ax.set_ylabel(labels.axis_label(s_axis))
     ax.set_title(title)
     handles = [Patch(color=FAIL_GRAY, label=r"fails ($Q_F$)"),
                Patch(color="black", label="infeasible")]
     if fixed is not None and len(fixed):
         label, folds = limit_cycle_branches(fixed, s, columns or len(alpha))
-        draw_branches(ax, fixed, label, folds)
+        draw_branches(ax, fixed, label, folds, (1 / a_axis.si_scale, 1 / s_axis.si_scale))
         handles += [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
                     Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle")]
     if outline is not None:

@@ -211,8 +211,9 @@ def robust_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
              "Q_R/Q | S_R | S_R/S |", rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for label, r in rows:
         axes = reports[label].get("axes") or {}
-        if "eta_deg" in r:
-            asked, applied = f"{r['eta_deg']:g} deg", f"{rt.deg(r['eta_grid_deg'])} deg"
+        if "half_width" in r:  # one action axis
+            asked, applied = rt.asked(r["eta"], r["unit"]), rt.quantity(r["eta_applied"],
+                                                                         r["unit"])
         else:
             asked = " x ".join(rt.asked(e, u) for e, u in zip(r["eta"], r["eta_units"],
                                                               strict=True))
@@ -221,7 +222,7 @@ def robust_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
         lines.append(f"{first}| {r['mode']} | {asked} | {applied} | {r['Q_R']} | "
                      f"{rt.frac(r['Q_R/Q'])} | {r['S_R']} | {rt.frac(r['S_R/S'])} |")
     th = [(label, m, t) for label, rep in reports.items()
-          for m, t in (rep.get("threshold_deg") or {}).items() if t]
+          for m, t in (rep.get("thresholds") or {}).items() if t]
     if th:
         lines += ["", "Noise thresholds (from the robustness margin: the largest noise with "
                   "S_R non-empty; the next grid level is empty):", ""]
@@ -278,15 +279,17 @@ def bifurcation_markdown(reports: dict[str, dict[str, Any]], ref: rt.Reproductio
         b = rep.get("bifurcation")
         if not b:
             continue
-        lo, hi = b["stable_alpha_range_deg"] or (None, None)
+        lo, hi = b["stable_action_range"] or (None, None)
+        a, s = b["action"], b["state"]
         residual = b.get("max_residual")
         text = (f"{b['fixed_points']} fixed points, {b['stable_fixed_points']} stable"
-                + (f", stable for alpha from {rt.deg(lo)} to {rt.deg(hi)} deg" if lo is not None
-                   else "")
-                + (f"; largest residual |P(s*) - s*| {rt.num(residual, 2)}"
+                + (f", stable for {a['name']} from {rt.quantity(lo, a['unit'])} to "
+                   f"{rt.quantity(hi, a['unit'])}" if lo is not None else "")
+                + (f"; largest residual |P({s['name']}*) - {s['name']}*| {rt.num(residual, 2)}"
                    if residual is not None else "")
-                + "".join(f"; fold (saddle-node) at alpha {a:.4f} deg, s {s:.5f}"
-                          for a, s in b.get("folds_deg", [])))
+                + "".join(f"; fold (saddle-node) at {a['name']} {rt.quantity(x, a['unit'], 6)}, "
+                          f"{s['name']} {rt.quantity(y, s['unit'], 6)}"
+                          for x, y in b.get("folds", [])))
         lines.append(f"* {label}: {text}" if label else text)
     lines += ["", "The paper shows the range of passively stable limit cycles as a figure, "
               f"without numbers; our ranges at the paper's grid are in {ref(rt.AT_800)}."]
@@ -317,7 +320,7 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
         if not st:
             continue
         horizon = st["horizon"]
-        s_r = {(r["eta_deg"],) if "eta_deg" in r else tuple(r["eta"]): r["S_R"]
+        s_r = {(r["eta"],) if "half_width" in r else tuple(r["eta"]): r["S_R"]
                for r in rep.get("robust") or [] if r["mode"] == "invariant"}
         for row in st["levels"]:
             level = row["level"]
@@ -396,7 +399,8 @@ def _stochastic_ranking(reports: dict[str, dict[str, Any]]) -> str:
 def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction) -> str:
     """The energy sweep: S_V and S_R at every energy."""
     lines = ["## Energy sweep (paper §IV-C, Fig. 7)", "",
-             f"{sweep['model']}, S_R in {sweep['mode']} mode at eta = {sweep['eta_deg']:g} deg, "
+             f"{sweep['model']}, S_R in {sweep['mode']} mode at eta = "
+             f"{rt.asked(sweep['eta'], sweep.get('unit'))}, "
              f"{len(sweep['levels'])} energies, of |S| = {states} states (fig_stepdown.png):", "",
              "| energy [J] | S_N | S_V | S_R |", "| ---: | ---: | ---: | ---: |"]
     lines += [f"| {lv['energy_J']:g} | {lv.get('S_N_count', '-')} | {lv['S_V_count']} | "
@@ -509,7 +513,7 @@ def paper_rows(report: dict[str, Any], ref: rt.Reproduction
 
 
 def _threshold_row(key, value, ours, report, ref):
-    th = report.get("threshold_deg") or {}
+    th = report.get("thresholds") or {}
     got = (th.get("one_step") or {}).get("last_nonempty")
     inv = (th.get("invariant") or {}).get("last_nonempty")
     shown = rt.deg(got) + (f" (invariant: {rt.deg(inv)})" if inv is not None else "")
@@ -576,11 +580,11 @@ def _s_r_equal_row(key, value, ours, report, ref):
             f"; at most {100 * worst:.1f} % of the states differ up to {value:g} deg")
     else:
         sizes = [r for r in report.get("robust") or []
-                 if r["mode"] == "one_step" and r.get("eta_deg", value + 1) <= value]
+                 if r["mode"] == "one_step" and "half_width" in r and r["eta"] <= value]
         shown = ("|S_R| = " + ", ".join(str(r["S_R"]) for r in sizes) + " states at "
-                 + ", ".join(f"{r['eta_deg']:g}" for r in sizes) + " deg"
+                 + ", ".join(f"{r['eta']:g}" for r in sizes) + " deg"
                  + " (the other model's: `+experiment=paper`)") if sizes else (
-            f"no one_step level up to {value:g} deg in robust.eta_deg")
+            f"no one_step level up to {value:g} deg in robust.eta")
     return (measure, paper, shown,
             "Exact equality fails wherever S_V differs (1-3 states at its bottom edge); below "
             "5 deg both models' S_R agree to within a percent of the states and above it "
@@ -715,10 +719,10 @@ def pair_markdown_table(ours: dict[str, Any], models: list[str], published: dict
          + "1.45 at every grid from 100 to 1600 and with the authors' own code, so neither the "
          f"grid nor our implementation explains 1.36 ({ref(rt.AT_800)}, note b)."),
     ]
-    th = ours["threshold_deg"]
+    th = ours["thresholds"]
     for m in models:
-        pub, got = published["threshold_deg"].get(m), th["one_step"][m]
-        spacing = ((reports[m].get("threshold_deg") or {}).get("one_step") or {}).get("spacing")
+        pub, got = published["thresholds"].get(m), th["one_step"][m]
+        spacing = ((reports[m].get("thresholds") or {}).get("one_step") or {}).get("spacing")
         if pub is None or got is None:
             meaning = "The paper publishes no threshold for this model."
         else:

@@ -18,6 +18,8 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from models.base import Axis
+from pipeline import labels
 from pipeline.stages import figure_style
 from pipeline.stages.comparison_figures import model_color, model_name
 
@@ -44,8 +46,11 @@ def best_over(panel: StochasticPanel) -> np.ndarray:
 
 def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str = "deg",
                       width: float = figure_style.TEXT_INCHES,
-                      colors: Mapping[str, str | None] | None = None) -> Figure:
-    """V(s) per level for each 1-D-state model, and the best V against the noise level."""
+                      colors: Mapping[str, str | None] | None = None,
+                      state_axis: Axis = labels.PAPER_AXES[0]) -> Figure:
+    """V(s) per level for each 1-D-state model (over ``state_axis``, in its config unit),
+    and the best V against the noise level (in the action's ``unit``)."""
+    shown_unit = "" if unit in ("", "1") else f" {unit}"
     curves = [p for p in panels if p.s_values is not None]
     wide = width > 5
     n = len(curves) + 1
@@ -62,17 +67,17 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
         for level, v, c in zip(p.levels, p.value.reshape(len(p.levels), -1), shade,
                                strict=True):
             ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
-                    label=f"{level:g} {unit}")
+                    label=f"{level:g}{shown_unit}")
         ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")  # at or beyond the horizon
         ax.set_yscale("log")
         ax.set_ylim(0.5, top * 2)
-        ax.set_xlabel(r"apex height $s$")
+        ax.set_xlabel(labels.axis_label(state_axis))
         ax.set_ylabel("expected steps before a fall")
         ax.set_title(f"{model_name(p.label)}: $V(s)$ per noise {kind}")
     if curves:  # under the figure: the curves fill their panels
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, title=f"noise {kind}", loc="outside lower center",
-                   ncols=min(len(labels), 9 if wide else 3), frameon=False)
+        handles, texts = axes[0].get_legend_handles_labels()
+        fig.legend(handles, texts, title=f"noise {kind}", loc="outside lower center",
+                   ncols=min(len(texts), 9 if wide else 3), frameon=False)
     summary = axes[len(curves)]
     handles = []
     for i, p in enumerate(panels):
@@ -94,7 +99,7 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
     if len({lv for p in panels for lv in p.levels}) == 1:  # one level: room around it
         only = panels[0].levels[0]
         summary.set_xlim(only - 1.0, only + 1.0)
-    summary.set_xlabel(f"noise {kind} applied [{unit}]")
+    summary.set_xlabel(f"noise {kind} applied" + labels.unit_suffix(unit))
     summary.set_ylabel("expected steps before a fall")
     summary.set_title(f"{noise} action noise")
     summary.legend(handles=handles, loc="lower left", frameon=True, framealpha=0.9)
@@ -103,9 +108,12 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
 
 def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m: np.ndarray,
                    s_m: np.ndarray, s_m_robust: Sequence[tuple[str, np.ndarray]],
-                   depth: np.ndarray, width: float = figure_style.TEXT_INCHES) -> Figure:
-    """fig:measure (1-D state): Q_M over (alpha, s); S_M(s) of Q_V and of the robust sets;
-    the non-failing steps still possible from s (inf: S_V, drawn at the top)."""
+                   depth: np.ndarray, width: float = figure_style.TEXT_INCHES,
+                   model_axes: tuple[Axis, Axis] = labels.PAPER_AXES) -> Figure:
+    """fig:measure (1-D state): Q_M over (a, s); S_M(s) of Q_V and of the robust sets;
+    the non-failing steps still possible from s (inf: S_V, drawn at the top). The values
+    are in the (state, action) ``model_axes``' config units, which label the panels."""
+    s_label, a_label = labels.axis_label(model_axes[0]), labels.axis_label(model_axes[1])
     wide = width > 5
     fig = Figure(figsize=(width, 0.36 * width if wide else 2.2 * width), layout="constrained")
     ax_q, ax_m, ax_d = fig.subplots(1, 3) if wide else fig.subplots(3, 1)
@@ -117,17 +125,17 @@ def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m:
                      extent=(alpha_deg[0] - da, alpha_deg[-1] + da, s_values[0] - ds,
                              s_values[-1] + ds))
     fig.colorbar(im, ax=ax_q, label=r"$Q_M$: $S_M$ of the state reached")
-    ax_q.set(xlabel=r"$\alpha$ [deg]", ylabel=r"apex height $s$",
+    ax_q.set(xlabel=a_label, ylabel=s_label,
              title=f"{model_name(label)}: $Q_M$ (white: falls or not viable)")
     ax_m.plot(s_values, s_m, color="k", lw=1.2, label=r"$Q_V$")
     shade = colormaps["viridis"](np.linspace(0.1, 0.9, max(len(s_m_robust), 1)))
     for (name, row), c in zip(s_m_robust, shade, strict=False):
         ax_m.plot(s_values, row, color=c, lw=0.9, label=f"$Q_R$ {name}")
-    ax_m.set(xlabel=r"apex height $s$", ylabel=r"$S_M$: share of viable actions",
+    ax_m.set(xlabel=s_label, ylabel=r"$S_M$: share of viable actions",
              title=r"viability measure $S_M$")
-    handles, labels = ax_m.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", frameon=False,
-               ncols=min(len(labels), 6 if wide else 3))
+    handles, texts = ax_m.get_legend_handles_labels()
+    fig.legend(handles, texts, loc="outside lower center", frameon=False,
+               ncols=min(len(texts), 6 if wide else 3))
     ax_m.set_ylim(0, max(float(np.max(s_m)) * 1.6, 1e-3))
     finite = np.where(np.isinf(depth), np.nan, depth)
     top = (np.nanmax(finite) if np.isfinite(finite).any() else 1.0) + 1
@@ -136,15 +144,15 @@ def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m:
     if not np.isfinite(finite).any() or np.nanmax(finite) == 0:
         ax_d.text(0.5, 0.5, "every state falls at once\nor is viable (no state\ncan take "
                   "only N steps)", transform=ax_d.transAxes, ha="center", va="center")
-    ax_d.set(xlabel=r"apex height $s$", ylabel="steps that can still be taken",
+    ax_d.set(xlabel=s_label, ylabel="steps that can still be taken",
              title="N-step capturability (dotted: $S_V$)")
     return fig
 
 
 def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray,
                                value: np.ndarray, horizon: float, level: float, noise: str,
-                               model: str, width: float = figure_style.COLUMN_INCHES
-                               ) -> Figure:
+                               model: str, width: float = figure_style.COLUMN_INCHES,
+                               model_axes: tuple[Axis, Axis] = labels.PAPER_AXES) -> Figure:
     """fig:stepdown_stochastic: expected steps before a fall over (energy, s) at one noise
     level, the stochastic counterpart of fig:stepdown (log colour; the horizon: never
     falls)."""
@@ -167,6 +175,9 @@ def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray
     ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="in",
                    length=3, width=0.5, color="0.25")
     kind = "±" if noise == "uniform" else "sigma "
-    ax.set(xlabel=r"total energy $E$ [J]", ylabel=r"normalized apex height $s$",
-           title=f"{model_name(model)}: steps before a fall, {noise} {kind}{level:g}°")
+    unit = model_axes[1].unit
+    shown = f"{level:g}°" if unit == "deg" else f"{level:g}" + (
+        "" if unit in ("", "1") else f" {unit}")
+    ax.set(xlabel=r"total energy $E$ [J]", ylabel=labels.axis_label(model_axes[0]),
+           title=f"{model_name(model)}: steps before a fall, {noise} {kind}{shown}")
     return fig

@@ -6,5 +6,5 @@
 defaults:
   - robust_schema
   - _self_
-eta_deg: []
+eta: []
 boxes: [[1.5, 0.06], [3.0, 0.12], [4.5, 0.18]]

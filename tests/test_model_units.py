@@ -1,0 +1,117 @@
+"""A model whose state is not SLIP's s and whose action is not an angle (the hopper of
+``tests/data/thrust_hop``: apex height h in m, thrust u in m/s^2) gets every figure and the
+report in its own names and units: no degrees, no alpha, no s, and its action's values as
+they are (the fixed points were drawn at u x 180/pi)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from matplotlib.text import Text
+
+from pipeline.run import run
+
+HOME = Path(__file__).parent / "data" / "thrust_hop"
+#: what the paper's models would print, and this one must not
+FOREIGN = re.compile(r"\\alpha|α|°|\bdeg\b|angle of attack|s_k|s_\{k\+1\}|\$s\$|apex height s")
+
+
+@pytest.fixture(scope="module")
+def thrust_run(tmp_path_factory):
+    """One run of every stage a 1-D state and one action get, with the figures' texts as
+    drawn (each figure's every text, tick labels included)."""
+    import pipeline.stages.figures as drawing
+
+    tmp = tmp_path_factory.mktemp("thrust")
+    drawn: dict[str, list[str]] = {}
+    save = drawing.save
+
+    def capture(fig, path_stem, dpi, formats=("png",)):
+        drawn[Path(path_stem).name] = [t.get_text() for t in fig.findobj(Text)
+                                       if t.get_text().strip()]
+        return save(fig, path_stem, dpi, formats)
+
+    mp = pytest.MonkeyPatch()
+    mp.syspath_prepend(str(HOME))
+    mp.setattr(drawing, "save", capture)
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[
+            f"hydra.searchpath=[file://{HOME}]", "model=thrust_hop",
+            f"store.root={tmp / 'cache'}", "cluster.processes=false", "progress=false",
+            "robust.eta=[0.0,0.05,0.1]", "stochastic.enabled=true",
+            "stochastic.levels=[0.05,0.1]", "figures.dpi=30"])
+    try:
+        rep = run(cfg, out_dir=tmp / "run")
+    finally:
+        mp.undo()
+    return rep, (tmp / "run" / "report.md").read_text(), drawn
+
+
+def test_every_figure_speaks_the_models_names_and_units(thrust_run):
+    rep, _, drawn = thrust_run
+    assert set(drawn) >= {"fig_thrustT", "fig_bifurcation", "fig_robustNoiseLevels",
+                          "fig_robustNoiseLevels_invariant", "fig_setsize", "fig_stochastic",
+                          "fig_measure"}
+    for name, texts in drawn.items():
+        foreign = [t for t in texts if FOREIGN.search(t)]
+        assert not foreign, f"{name}: {foreign}"
+    transition = drawn["fig_thrustT"]
+    assert "thrust $u$ [m/s^2]" in transition and "apex height $h$ [m]" in transition
+    assert "$h_{k+1} - h_k$ [m]" in transition
+    assert "thrust $u$ [m/s^2]" in drawn["fig_bifurcation"]
+    assert "η = ±0.05 m/s^2" in drawn["fig_robustNoiseLevels"]
+    assert any("[m/s^2]" in t for t in drawn["fig_setsize"])
+    assert "apex height $h$ [m]" in drawn["fig_stochastic"]
+    assert "thrust $u$ [m/s^2]" in drawn["fig_measure"]
+
+
+def test_the_report_speaks_the_models_names_and_units(thrust_run):
+    rep, text, _ = thrust_run
+    # h' = 0.8 h + 0.5 u: a stable fixed point h* = 2.5 u for every thrust whose h* lies in
+    # the grid's [0.3, 2.25] m, i.e. u from 0.15 to 0.8 on the grid's 0.05 spacing
+    bif = rep["bifurcation"]
+    assert bif["action"] == {"name": "u", "unit": "m/s^2"}
+    assert bif["stable_action_range"] == pytest.approx([0.15, 0.8])
+    assert "stable for u from 0.15 m/s^2 to 0.8 m/s^2" in text
+    rows = {(r["mode"], r["eta"]): r for r in rep["robust"]}
+    assert rows[("invariant", 0.05)]["unit"] == "m/s^2"
+    assert rows[("invariant", 0.05)]["eta_applied"] == pytest.approx(0.05)
+    assert "| invariant | 0.05 m/s^2 | 0.05 m/s^2 |" in text
+    threshold = rep["thresholds"]["invariant"]
+    assert threshold["unit"] == "m/s^2" and threshold["spacing"] == pytest.approx(0.05)
+    assert f"* invariant: {threshold['last_nonempty']:.4g} m/s^2" in text
+    assert not FOREIGN.search(text), FOREIGN.findall(text)
+    assert rep["paper"] == {"published": {}, "ours": {}}
+
+
+def test_degrees_are_refused_for_an_action_that_is_not_an_angle(tmp_path, monkeypatch):
+    from hydra import compose, initialize_config_dir
+
+    from pipeline.plan import resolve_plan
+    from pipeline.schema import ConfigError
+    from tests.conftest import CONF
+
+    monkeypatch.syspath_prepend(str(HOME))
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[
+            f"hydra.searchpath=[file://{HOME}]", "model=thrust_hop",
+            f"store.root={tmp_path}", "robust.eta_deg=[0.05]"])
+    with pytest.raises(ConfigError, match="robust.eta_deg: the action axis u is in m/s\\^2, "
+                                          "not degrees; give the noise in its unit as "
+                                          "robust.eta"):
+        resolve_plan(cfg)
+
+
+def test_the_degrees_name_still_works_for_an_angle(make_cfg):
+    from pipeline.plan import resolve_plan
+
+    spec = resolve_plan(make_cfg("model=slip", "grid=5", "robust.eta_deg=[2.5,5]")).main[0]
+    assert spec.robust.eta == [2.5, 5.0] and spec.robust.eta_deg is None
+    same = resolve_plan(make_cfg("model=slip", "grid=5", "robust.eta=[2.5,5]")).main[0]
+    assert same.robust == spec.robust
