@@ -183,10 +183,10 @@ class Results:
         return self._store("stochastic")
 
     def chain(self) -> Any:
-        """The grid's Markov chain (:class:`pipeline.stages.markov.GridChain`) as the
+        """The grid's Markov chain (:class:`pipeline.stages.stochastic.markov.GridChain`) as the
         stochastic stage stored it (``stochastic.enabled=true``)."""
         from pipeline import cache
-        from pipeline.stages import markov
+        from pipeline.stages.stochastic import markov
 
         g = cache.open_group(self.report["stores"]["stochastic"])
         shapes = g.attrs["chain"]
@@ -206,7 +206,7 @@ class Results:
         e.g. ``results.stochastic.policy[i]``), or a callable from the state nodes (n, d), in
         the state axes' config units, to actions (n, m) in the action axes' config units,
         taken at the nearest action node."""
-        from pipeline.stages import markov, mfpt
+        from pipeline.stages.stochastic import markov, mfpt
 
         ds = self.transition
         axes = self.report["axes"]

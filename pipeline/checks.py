@@ -20,19 +20,18 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import Axis, Model, ModelContractError
-from pipeline import model_registry
+from pipeline import model_registry, registry
 from pipeline.schema import (
     BlocksConfig,
     ClusterConfig,
     ConfigError,
     FiguresConfig,
-    OperatingPointConfig,
     PSOConfig,
     RobustConfig,
-    StochasticConfig,
     TransitionConfig,
     model_schema,
 )
+from pipeline.stages.operating_point.config import OperatingPointConfig
 
 #: the smallest integrator tolerance: from 1e-14 down the SLIP / NSLIP maps agree with each
 #: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
@@ -242,6 +241,8 @@ def checked_operating_point(cfg: DictConfig, axes: list[Axis]) -> OperatingPoint
     if len(states) < 2 or len(actions) != len(states):
         return None  # the spring-mass models: their fixed points are the bifurcation stage's
     op = OperatingPointConfig(**OmegaConf.to_container(cfg.operating_point, resolve=True))
+    if not op.enabled:
+        return None
     key = "operating_point"
     if len(op.state) != len(states):
         raise ConfigError(f"{key}.state: needs one value per state axis "
@@ -393,17 +394,16 @@ def extra_stages(cfg: DictConfig) -> tuple[ExtraStage, ...]:
         if not isinstance(target, type) or missing:
             raise ConfigError(f"{key}.target: '{entry['target']}' does not keep the stage "
                               f"contract (missing: {', '.join(missing) or 'a class'})")
-        if label in ("transition", "viable", "robust", "bifurcation", "operating_point",
-                     "figures", "stochastic"):
+        if label in ("transition", "viable", "robust", "figures", *registry.configs()):
             raise ConfigError(f"{key}: '{label}' is a built-in stage's name; choose another")
         out.append(ExtraStage(str(label), target, params))
-    stochastic = StochasticConfig(**OmegaConf.to_container(cfg.stochastic, resolve=True))
-    if stochastic.enabled:  # a built-in stage of the same contract
-        from pipeline.stochastic_store import StochasticStage
-
-        out.append(ExtraStage("stochastic", StochasticStage,
-                              {k: v for k, v in vars(stochastic).items() if k != "enabled"}))
     return tuple(out)
+
+
+def stage_settings(cfg: DictConfig) -> dict[str, Any]:
+    """The typed settings of every registered stage (pipeline.registry), by name."""
+    return {name: schema(**OmegaConf.to_container(cfg[name], resolve=True))
+            for name, schema in registry.configs().items()}
 
 
 #: a URL's user:password@ part (group 2): the secret must reach neither Hydra's files nor logs

@@ -12,10 +12,11 @@ in its config unit (degrees only for an axis whose config unit is degrees).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from models.base import Axis
+from models.base import Axis, Model
 from models.slip import AXES as PAPER_AXES  # noqa: F401  (the figures' default axes)
 from pipeline.cache import ArraySpec
 from pipeline.stages.grid import Grid
@@ -67,6 +68,11 @@ def delta_label(axis: Axis) -> str:
     s = symbol(axis)
     return f"${s}_{{k+1}} - {s}_k$" + unit_suffix(axis.unit) if "_" not in s else (
         f"${s}' - {s}$" + unit_suffix(axis.unit))
+
+
+def energy_title(model: Model, params: Any) -> str:
+    """``, E = 1860 J`` for a model with an energy parameter (a figure title's end)."""
+    return "" if model.energy is None else f", E = {getattr(params, model.energy):g} J"
 
 
 def to_config(axis: Axis, si: np.ndarray | float) -> np.ndarray | float:

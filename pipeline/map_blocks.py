@@ -28,8 +28,6 @@ from pipeline.stages.lookup import successor_corners
 if TYPE_CHECKING:
     from distributed import Client
 
-    from pipeline.plan import RunSpec
-
 
 @dataclass(frozen=True)
 class DaskExecutor:
@@ -108,11 +106,6 @@ class MapBlocks:
         self.ref, self.grid = ref, grid
         self.rows = row_blocks(grid.shape, block_points)
         self._client = client
-
-    @classmethod
-    def of(cls, spec: RunSpec, ref: StoreRef, client: Callable[[], Client]) -> MapBlocks:
-        """The map of ``spec`` in the complete store ``ref``, in ``spec``'s blocks."""
-        return cls(ref, spec.grid, spec.blocks.points, client)
 
     @functools.cached_property
     def ex(self) -> Executor:

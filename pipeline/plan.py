@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from models.base import Axis, Model
-from pipeline import checks, model_registry
+from pipeline import checks, model_registry, registry
 from pipeline.checks import MAX_POINTS, ExtraStage
 from pipeline.derived import StoreContext
 from pipeline.schema import (
@@ -24,13 +24,13 @@ from pipeline.schema import (
     ClusterConfig,
     ConfigError,
     FiguresConfig,
-    OperatingPointConfig,
     PSOConfig,
     RobustConfig,
     SweepConfig,
     TransitionConfig,
 )
 from pipeline.stages.grid import Grid
+from pipeline.stages.operating_point.config import OperatingPointConfig
 
 LABEL = re.compile(r"[A-Za-z0-9_.-]+")  #: what a model's label in compare.models may be
 
@@ -62,6 +62,12 @@ class RunSpec:
     blocks: BlocksConfig
     model_module: str | None  # the model's module (None: the built-in models.<name>)
     context: RunContext  # where and how it runs: shared by every spec of a plan
+    #: the settings of every registered stage (pipeline.registry), by name, checked
+    settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def stage_settings(self, name: str) -> Any:
+        """The settings of the registered stage ``name``."""
+        return self.settings[name]
 
     def on_grid(self, n: int | dict[str, int]) -> RunSpec:
         """This run on another grid: ``n`` points on every axis, or per axis name (axes not
@@ -116,9 +122,13 @@ def _resolve(cfg: DictConfig) -> RunSpec:
     params, transition = checks.checked_params(cfg, model), checks.checked_transition(cfg)
     if module is not None:  # a model of one's own: its kernel tried once, before any store
         checks.checked_step(model, params, axes, transition.tol, module)
-    return RunSpec(name, params, axes, transition, checks.checked_robust(cfg, list(axes)),
+    spec = RunSpec(name, params, axes, transition, checks.checked_robust(cfg, list(axes)),
                    checks.checked_operating_point(cfg, list(axes)), checks.checked_blocks(cfg),
-                   module, context)
+                   module, context, checks.stage_settings(cfg))
+    for stage in registry.stages():
+        if stage.applies(spec, spec.stage_settings(stage.name)):
+            stage.check(spec, spec.stage_settings(stage.name))
+    return spec
 
 
 def provenance(cfg: DictConfig) -> str:

@@ -11,24 +11,21 @@ content-keyed like a dense one and downstream stages read it the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
-import sys
-import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
-from pipeline import cache, model_registry
+from pipeline import cache, labels, model_registry
 from pipeline.cache import ArraySpec
 from pipeline.stages.grid import Grid, chunk_indices, chunk_region
-from pipeline.stages.refine import refine_region
-
-if TYPE_CHECKING:
-    from distributed import Client
-
-    from pipeline.transition_store import TransitionJob, TransitionPlan
+from pipeline.stages.refine import VERSION as REFINE_VERSION
+from pipeline.stages.refine import RefineSettings, refine_region
+from pipeline.transition_layout import FLOAT_CODEC, INT8_CODEC, PROGRESS, TransitionJob
 
 log = logging.getLogger(__name__)
 
@@ -49,9 +46,6 @@ def refined_chunk(grid: Grid, target_points: int, k: int) -> tuple[int, ...]:
 def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
                    names: list[str]) -> dict[str, ArraySpec]:
     """The two arrays a refined store has beyond a dense one."""
-    from pipeline import labels
-    from pipeline.transition_store import FLOAT_CODEC, INT8_CODEC
-
     units = [a.si_unit for a in grid.state_axes]
     return {
         "simulated": ArraySpec(names, grid.shape, "int8", chunk, fill_value=0,
@@ -97,8 +91,6 @@ class _Simulator:
 def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
     """Stage 1 on chunk ``index`` (on a worker): refine and fill it, write its region, then
     its flag; returns the counts."""
-    from pipeline.transition_store import PROGRESS
-
     grid = job.grid
     region = chunk_region(index, grid.shape, job.chunk)
     # the chunk and the first line of the next one: the far edges of its blocks
@@ -106,7 +98,7 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
                                                                     strict=True))
     simulate = _Simulator(job, box)
     values = [a.si_values() for a in grid.state_axes]
-    refined = refine_region(simulate.shape, values, simulate, job.refine)
+    refined = refine_region(simulate.shape, values, simulate, job.fill.settings)
     own = tuple(slice(0, r.stop - r.start) for r in region)
     group = cache.open_group(job.url, mode="r+")
     group["next_state"][region] = refined.next_state[own]
@@ -119,37 +111,45 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
     return refined.stats
 
 
-def run_refined(plan: TransitionPlan, client: Client, progress: bool) -> dict[str, Any]:
-    """The chunks the plan lacks, refined on ``client``; the store's ``refinement``
-    attribute records what was done. The caller marks it complete."""
-    from distributed import as_completed
+@dataclass(frozen=True)
+class RefinedFill:
+    """The edge refinement as a transition store's filling strategy: chunks of whole coarse
+    blocks, each refined and filled by one task (:func:`refine_chunk`), the ``simulated`` and
+    ``fill_error`` arrays beside the map, and the ``refinement`` attribute of the run."""
 
-    job = plan.job
-    t0 = time.perf_counter()
-    counts: dict[str, int] = {}
-    blocks = levels = 0
-    bar = tqdm(total=plan.total, initial=plan.total - len(plan.todo), unit="chunk",
-               desc="transition (refined)", disable=not progress, file=sys.stderr)
-    futures = client.map(refine_chunk, list(plan.todo), job=job, pure=False)
-    for future in as_completed(futures):
-        stats = future.result()
-        future.release()
-        bar.update(1)
-        blocks += stats["final_blocks"]
-        levels = max(levels, stats["levels"])
-        for phase, n in stats["simulated_by_phase"].items():
-            counts[phase] = counts.get(phase, 0) + n
-    bar.close()
-    points = math.prod(job.grid.shape)
-    flags = cache.open_group(job.url)["simulated"]  # chunk by chunk: bounded memory
-    simulated = int(sum(np.count_nonzero(flags.blocks[i])
-                        for i in chunk_indices(job.grid.shape, job.chunk)))
-    stats = {"points": points, "simulated": simulated, "fraction_simulated": simulated / points,
-             # simulations per phase, the lines two chunks share counted twice
-             "simulated_by_phase": counts, "chunks_refined": len(plan.todo),
-             "chunks": plan.total, "levels": levels, "final_blocks": blocks,
-             "seconds": round(time.perf_counter() - t0, 3)}
-    cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
-    log.info("transition store %s: refined, %.2f %% of %d points simulated", job.url,
-             100 * stats["fraction_simulated"], points)
-    return stats
+    settings: RefineSettings
+
+    def content(self) -> dict[str, Any] | None:
+        return {"refine": {**dataclasses.asdict(self.settings), "version": REFINE_VERSION}}
+
+    def chunk_shape(self, grid: Grid, target_points: int) -> tuple[int, ...]:
+        return refined_chunk(grid, target_points, self.settings.k)
+
+    def arrays(self, grid: Grid, chunk: tuple[int, ...]) -> dict[str, ArraySpec]:
+        return refined_arrays(grid, chunk, labels.STATE_DIM, list(grid.names))
+
+    @property
+    def task(self) -> Callable[[tuple[int, ...], TransitionJob], Any]:
+        return refine_chunk
+
+    def finish(self, job: TransitionJob, results: list[dict[str, Any]], chunks: int,
+               seconds: float) -> None:
+        """The store's ``refinement`` attribute: what was simulated, by phase."""
+        counts: dict[str, int] = {}
+        for stats in results:
+            for phase, n in stats["simulated_by_phase"].items():
+                counts[phase] = counts.get(phase, 0) + n
+        points = math.prod(job.grid.shape)
+        flags = cache.open_group(job.url)["simulated"]  # chunk by chunk: bounded memory
+        simulated = int(sum(np.count_nonzero(flags.blocks[i])
+                            for i in chunk_indices(job.grid.shape, job.chunk)))
+        stats = {"points": points, "simulated": simulated,
+                 "fraction_simulated": simulated / points,
+                 # simulations per phase, the lines two chunks share counted twice
+                 "simulated_by_phase": counts, "chunks_refined": len(results),
+                 "chunks": chunks, "levels": max((r["levels"] for r in results), default=0),
+                 "final_blocks": sum(r["final_blocks"] for r in results),
+                 "seconds": round(seconds, 3)}
+        cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
+        log.info("transition store %s: refined, %.2f %% of %d points simulated", job.url,
+                 100 * stats["fraction_simulated"], points)

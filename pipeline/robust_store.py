@@ -28,6 +28,7 @@ from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import Inputs, Status, StoreContext, ensure, inputs_ref, stage_ref
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import RunSpec
+from pipeline.progress import show_progress
 from pipeline.stages.blocks import total
 from pipeline.stages.grid import Grid
 from pipeline.stages.margin import (
@@ -40,7 +41,6 @@ from pipeline.stages.margin import (
 from pipeline.stages.robust import Mode, half_widths, robust_blocks
 from pipeline.stages.viable import viable_from_kernel
 from pipeline.threads import thread_pool
-from pipeline.transition_store import show_progress
 from pipeline.viable_store import ViableResult
 
 

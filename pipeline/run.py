@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig
 
-from pipeline import cache
+from pipeline import cache, registry
 from pipeline.analysis import ModelResult, analyse_model
 from pipeline.cluster import lazy_client
 from pipeline.derived import log_status
@@ -29,13 +29,13 @@ from pipeline.experiments.resolution import resolution_study
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
 from pipeline.plan import Plan, resolve_plan
+from pipeline.progress import show_progress
 from pipeline.run_figures import model_figures, pso_figure
 from pipeline.stages import report
 from pipeline.transition_store import (
     TransitionPlans,
     compute_transition_stores,
     plan_transition_stores,
-    show_progress,
 )
 
 if TYPE_CHECKING:
@@ -120,7 +120,7 @@ def _run(plan: Plan, out: Path, t_start: float,
         rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
         rep["pso"]["figure"] = pso_figure(first, optimization, out)
     write_report(rep, out, t_start, markdown=False)
-    (out / "report.md").write_text(report.comparison_markdown(rep, out))
+    (out / "report.md").write_text(report.comparison_markdown(rep, out, registry.stages()))
     return rep
 
 
@@ -146,5 +146,5 @@ def write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool 
     rep["driver_peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:
-        (out / "report.md").write_text(report.markdown(rep, out))
+        (out / "report.md").write_text(report.markdown(rep, out, registry.stages()))
     log.info("report: %s (%.2f s)", os.fspath(out / "report.json"), rep["timings_s"]["total"])

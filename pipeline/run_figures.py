@@ -12,17 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import cache, figure_cache
+from pipeline import cache, figure_cache, labels, registry
 from pipeline.analysis import ModelResult, figure_grid
 from pipeline.derived import Status
 from pipeline.map_blocks import read_decimated
 from pipeline.plan import RunSpec
 from pipeline.schema import SweepConfig
-from pipeline.stages import bifurcation, comparison_figures, figures
-from pipeline.stages import bifurcation_figure as bifurcation_figures
-from pipeline.stages import kernel_figure as kernel_figures
+from pipeline.stages import comparison_figures, figures
 from pipeline.stages import pso_figure as pso_figures
-from pipeline.stages import stochastic_figure as stochastic_figures
+from pipeline.stages.bifurcation import algorithm as bifurcation
 from pipeline.stages.grid import decimated, strides
 from pipeline.stages.robust import half_widths
 
@@ -32,16 +30,10 @@ def model_figures(result: ModelResult, out: Path) -> Status:
     t0 = time.perf_counter()
     two_d = len(result.grid.axes) == 2
     drawn = [transition_figure(result, out)] if two_d else []
-    if result.op is not None:
-        drawn.append(kernel_figure([result], out))
-    if result.fixed is not None:
-        drawn.append(bifurcation_figure(result, out))
     if result.robust.rows and two_d:
         drawn += robust_figures([result], out)
-    if "stochastic" in result.report.get("stage_results", {}):
-        drawn.append(stochastic_figure([result], out))
-        if two_d:
-            drawn.append(measure_figure(result, out))
+    for stage in registry.stages():
+        drawn += stage.figures([result], out)
     reused = sum(r for _, r in drawn)
     return Status.since(t0, "reused" if drawn and reused == len(drawn) else
                         "computed" if drawn else "none for this model",
@@ -69,56 +61,8 @@ def transition_figure(r: ModelResult, out: Path,
          "bifurcation": bifurcation.VERSION}, draw)
 
 
-def bifurcation_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
-    """fig:bifurcation of one model."""
-    def draw(width: float):
-        g = figure_grid(r)
-        return bifurcation_figures.bifurcation_figure(
-            g.axes[0].si_values(), g.axes[1].si_values(),
-            read_decimated(r.transition.url, "outcome", r.steps), r.fixed, r.basin,
-            title=f"{r.spec.model.upper()} bifurcation diagram" + _energy(r.spec),
-            columns=r.grid.axes[1].n, width=width, model_axes=(g.axes[0], g.axes[1]))
-
-    return figure_cache.cached_figure(r.spec.context, out, "fig:bifurcation",
-                                      {"transition": r.transition.url,
-                                       "bifurcation": bifurcation.VERSION}, draw)
-
-
-def _energy(spec: RunSpec) -> str:
-    energy = spec.dynamics.energy
-    return "" if energy is None else f", E = {getattr(spec.params, energy):g} J"
-
-
 def _map_title(spec: RunSpec) -> str:
-    return f"{spec.model.upper()} transition map" + _energy(spec)
-
-
-def kernel_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
-    """fig:monokernel: the designs side by side (2-D state models), at the paper's text
-    width (``figures.width``) in ``figures.style``."""
-    def title(r: ModelResult) -> str:
-        d = r.spec.design
-        design = (f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]" + r"$\cdot 10^3$"
-                  if d else "")
-        shape = r"$\times$".join(str(a.n) for a in r.grid.axes)
-        return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
-
-    def draw(width: float):
-        return kernel_figures.monokernel_figure([kernel_figures.KernelPanel(
-            title(r), r.grid.state_axes, r.grid.action_axes,
-            r.viable.viable_actions / np.prod([a.n for a in r.grid.action_axes]),
-            r.viable.s_v, r.op,
-            np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
-                                                      r.grid.action_axes, strict=True)]))
-            for r in results], width=width)
-
-    # the drawing's version (the printed width and style are in every figure's key)
-    inputs = {"designs": [{"label": r.label, "viable": r.report["stores"]["viable"],
-                           "operating_point": vars(r.spec.operating_point),
-                           "tol": r.spec.transition.tol} for r in results],
-              "drawing": kernel_figures.DRAWING}
-    return figure_cache.cached_figure(results[0].spec.context, out, "fig:monokernel",
-                                      inputs, draw)
+    return f"{spec.model.upper()} transition map" + labels.energy_title(spec.dynamics, spec.params)
 
 
 def drawn_levels(results: list[ModelResult], mode: str) -> dict[str, list[float]]:
@@ -195,55 +139,6 @@ def robust_figures(results: list[ModelResult], out: Path) -> list[tuple[list[str
     return drawn
 
 
-def stochastic_figure(results: list[ModelResult], out: Path) -> tuple[list[str], bool]:
-    """fig:stochastic: expected steps before a fall per model (those with the stage)."""
-    rs = [r for r in results if "stochastic" in r.report.get("stage_results", {})]
-    noise = rs[0].report["stage_results"]["stochastic"]["levels"][0]["noise"]
-
-    def draw(width: float):
-        panels = []
-        for r in rs:
-            summary = r.report["stage_results"]["stochastic"]
-            state = r.grid.state_axes
-            threshold = (r.report.get("thresholds") or {}).get("invariant") or {}
-            panels.append(stochastic_figures.StochasticPanel(
-                r.label, [row.get("applied", row["level"])[0] for row in summary["levels"]],
-                cache.open_group(r.report["stores"]["stochastic"])["expected_steps"][...],
-                state[0].values() if len(state) == 1 else None, np.asarray(r.viable.s_v),
-                summary["horizon"], threshold.get("last_nonempty") if noise == "uniform"
-                else None, r.spec.dynamics.color))
-        return stochastic_figures.stochastic_figure(
-            panels, noise, rs[0].grid.action_axes[0].unit, width=width,
-            state_axis=rs[0].grid.state_axes[0])
-
-    inputs = {r.label: {"store": r.report["stores"]["stochastic"],
-                        "threshold": (r.report.get("thresholds") or {}).get("invariant")}
-              for r in rs}
-    return figure_cache.cached_figure(rs[0].spec.context, out, "fig:stochastic", inputs, draw)
-
-
-def measure_figure(r: ModelResult, out: Path) -> tuple[list[str], bool]:
-    """fig:measure: Q_M, S_M and the N-step capturability of a 1-D-state model."""
-    url = r.report["stores"]["stochastic"]
-
-    def draw(width: float):
-        g = cache.open_group(url)
-        names = list(g.attrs["robust_levels"])
-        rows = g["S_M_robust"][...]
-        # the invariant mode's non-empty levels (else one_step's), by noise
-        pairs = [(n, row) for n, row in zip(names, rows, strict=True) if row.any()]
-        chosen = sorted([p for p in pairs if p[0].startswith("invariant")] or pairs,
-                        key=lambda p: float(p[0].split(" ", 1)[1].strip("()").split(",")[0]))
-        steps = r.steps
-        return stochastic_figures.measure_figure(
-            r.label, r.grid.axes[0].values(), r.grid.axes[1].values()[::steps[1]],
-            g["Q_M"][::steps[0], ::steps[1]], g["S_M"][...], chosen, g["capture_depth"][...],
-            width=width, model_axes=(r.grid.axes[0], r.grid.axes[1]))
-
-    return figure_cache.cached_figure(r.spec.context, out, "fig:measure", {"store": url},
-                                      draw)
-
-
 def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: SweepConfig,
                     out: Path) -> tuple[list[str], bool]:
     """fig:stepdown: S_R over S_V of the sweep model at every energy (``rows``, sorted)."""
@@ -260,27 +155,6 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
             * spec.axes[1].spacing,
             s_n=np.array([r["S_N"] for r in rows]) if all("S_N" in r for r in rows) else None,
             width=width, model_axes=(spec.axes[0], spec.axes[1])))
-
-
-def stepdown_stochastic_figure(specs: list[RunSpec], rows: list[dict[str, Any]],
-                               sweep: SweepConfig, out: Path) -> tuple[list[str], bool]:
-    """fig:stepdown_stochastic: the sweep's expected steps at the stochastic level nearest
-    sweep.eta."""
-    spec = specs[0]
-    levels = [lv[0] for lv in rows[0]["stochastic"]["levels"]]
-    index = int(np.argmin(np.abs(np.array(levels) - sweep.eta)))
-    urls = [r["stochastic"]["store"] for r in rows]
-
-    def draw(width: float):
-        first = cache.open_group(urls[0])
-        value = np.stack([cache.open_group(u)["expected_steps"][index] for u in urls])
-        return stochastic_figures.stepdown_stochastic_figure(
-            [r["energy_J"] for r in rows], spec.axes[0].values(), value,
-            float(first.attrs["horizon"]), levels[index], first.attrs["noise"], spec.model,
-            width=width, model_axes=(spec.axes[0], spec.axes[1]))
-
-    return figure_cache.cached_figure(spec.context, out, "fig:stepdown_stochastic",
-                                      {"stores": urls, "index": index}, draw)
 
 
 def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[str]:

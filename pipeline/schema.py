@@ -16,11 +16,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from models.base import Model
-from pipeline import model_registry
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot work; the message names the key and the reason."""
+from pipeline import model_registry, registry
+from pipeline.errors import ConfigError  # noqa: F401  (where the checks import it from)
 
 
 @dataclass
@@ -86,31 +83,6 @@ class SweepConfig:
     eta_deg: float | None = None  # the same in degrees (the earlier name): null, or replaces eta
     mode: str = "one_step"
     speeds_mps: list[float] = field(default_factory=lambda: [3.2, 5.8, 10.8])  # isolines
-
-
-@dataclass
-class StochasticConfig:
-    """Expected steps before a fall under random action noise (beyond the paper;
-    docs/method.md, 'Stochastic robustness'), per model, at each level."""
-
-    enabled: bool = False
-    noise: str = "uniform"  # uniform: levels are box half-widths; gaussian: standard deviations
-    # in the action axes' config units; a number for one action axis, a list per axis
-    levels: list[Any] = field(default_factory=lambda: [0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0,
-                                                       17.5, 20.0])
-    horizon: float = 10_000.0  # values at or beyond it are reported as the horizon (capped)
-
-
-@dataclass
-class OperatingPointConfig:
-    """The fixed-point action at one state and noisy actions around it (fig:monokernel); used
-    by models with as many action axes as state axes, and more than one state axis."""
-
-    state: list[float] = field(default_factory=lambda: [1.0, 1.0])  # state axes' config units
-    eta: list[float] = field(default_factory=lambda: [5.0, 0.1])  # half-width per action axis
-    samples: int = 50  # actions within eta of the fixed-point action, as many between eta, 2 eta
-    seed: int = 0
-    inset_points: int = 61  # per action axis: the inset's action grid, simulated at the state
 
 
 @dataclass
@@ -185,7 +157,7 @@ class BlocksConfig:
 
 
 @dataclass
-class Config:
+class BaseConfig:
     model: Any = MISSING
     grid: int = 800
     # points per axis by axis name, where model.axes.<axis>.n is null (before `grid`): e.g. the
@@ -198,9 +170,7 @@ class Config:
     transition: TransitionConfig = field(default_factory=TransitionConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
-    stochastic: StochasticConfig = field(default_factory=StochasticConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
-    operating_point: OperatingPointConfig = field(default_factory=OperatingPointConfig)
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
     switches: SwitchesConfig = field(default_factory=SwitchesConfig)
     pso: PSOConfig = field(default_factory=PSOConfig)
@@ -209,6 +179,12 @@ class Config:
     # stages a run adds after the robust sets, per model: label -> {target: "module:Class",
     # and the class's own parameters} (see pipeline.analysis.StageInputs); empty: none
     stages: dict[str, Any] = field(default_factory=dict)
+
+
+#: the whole config: the nodes above and one per registered stage (pipeline.registry)
+Config = dataclasses.make_dataclass(
+    "Config", [(name, schema, field(default_factory=schema))
+               for name, schema in registry.configs().items()], bases=(BaseConfig,))
 
 
 def model_schema(model: Model) -> type:
@@ -237,10 +213,10 @@ def register() -> None:
     cs.store(group="transition", name="transition_schema", node=TransitionConfig)
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
-    cs.store(group="stochastic", name="stochastic_schema", node=StochasticConfig)
+    for name, schema in registry.configs().items():
+        cs.store(group=name, name=f"{name}_schema", node=schema)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)
     cs.store(group="blocks", name="blocks_schema", node=BlocksConfig)
-    cs.store(group="operating_point", name="operating_point_schema", node=OperatingPointConfig)
     cs.store(group="resolution", name="resolution_schema", node=ResolutionConfig)
     cs.store(group="switches", name="switches_schema", node=SwitchesConfig)
     cs.store(group="pso", name="pso_schema", node=PSOConfig)

@@ -2,9 +2,11 @@
 
 Plan, then execute: the driver creates the store's template (arrays, coordinates, a
 ``_progress/chunk_complete`` flag per chunk), lists the chunks whose flag is unset, and maps
-:func:`write_chunk` over them; each task simulates its chunk and writes exactly its own
-region, then its flag. The store is marked complete when every flag is set. The flags are
-bookkeeping, in a subgroup: ``xr.open_zarr`` of the store shows the map only.
+its filling strategy's task (:class:`pipeline.transition_layout.Fill`: the dense map, or the
+edge refinement of :mod:`pipeline.refined_store`) over them, every store's chunks in one
+graph; each task fills its chunk and writes exactly its own region, then its flag. The store
+is marked complete when every flag is set. The flags are bookkeeping, in a subgroup:
+``xr.open_zarr`` of the store shows the map only.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
-import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -21,18 +22,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
-from zarr.codecs import BloscCodec, BloscShuffle, ZstdCodec
 from zarr.errors import ContainsGroupError
 
-from pipeline import cache, labels, model_registry
-from pipeline.cache import ArraySpec, StoreRef
+from pipeline import cache
+from pipeline.cache import StoreRef
 from pipeline.derived import Status
 from pipeline.plan import RunSpec
+from pipeline.refined_store import RefinedFill
 from pipeline.schema import ClusterConfig
-from pipeline.stages.grid import Grid, chunk_grid, chunk_indices, chunk_region
-from pipeline.stages.refine import VERSION as REFINE_VERSION
+from pipeline.stages.grid import Grid, chunk_indices
 from pipeline.stages.refine import RefineSettings, auto_k
-from pipeline.stages.transition import simulate_chunk
+from pipeline.transition_layout import (
+    PROGRESS,
+    DenseFill,
+    Fill,
+    TransitionJob,
+    dense_arrays,
+)
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -45,27 +51,8 @@ VERSION = "4"  # bump when the meaning or format of the stored map changes (2: c
 # a plain xr.open_zarr: the flags moved to _progress/, string units and a long_name on every
 # array, the state_dim and <angle>_deg coordinates)
 
-PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
-
-# each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
-FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
-INT8_CODEC = (BloscCodec(cname="zstd", clevel=5, shuffle=BloscShuffle.bitshuffle, typesize=1),
-              cache.CHECKSUM)
-
-
-@dataclass(frozen=True)
-class TransitionJob:
-    """What a worker needs to fill one chunk (frozen, pickled to the workers)."""
-
-    model: str
-    module: str | None  # the model's module (None: the built-in models.<model>)
-    params: Any
-    grid: Grid
-    tol: float
-    url: str
-    chunk: tuple[int, ...]
-    refine: RefineSettings | None = None  #: None: dense (every point simulated)
-    diagnostics: tuple[str, ...] = ()  #: the model's per-point diagnostics
+__all__ = ["PROGRESS", "TransitionPlan", "compute_transition_stores", "corrupt_chunks",
+           "plan_transition_stores", "transition_ref"]
 
 
 def refine_k(spec: RunSpec) -> int:
@@ -83,23 +70,29 @@ def refine_settings(spec: RunSpec) -> RefineSettings | None:
     return RefineSettings(k, t.refine_safety, t.refine_max_error)
 
 
+def fill_of(spec: RunSpec) -> Fill:
+    """How ``spec``'s map is filled: the edge refinement, or every point simulated."""
+    settings = refine_settings(spec)
+    return DenseFill() if settings is None else RefinedFill(settings)
+
+
 def transition_content(spec: RunSpec) -> dict[str, Any]:
     """Exactly what determines the transition map's content (the model's kernel version too;
-    a refined map's settings)."""
+    what its filling strategy adds: a refined map's settings)."""
     content = {"model": spec.model, "kernel_version": spec.dynamics.version,
                "params": spec.params,
                "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
                         for a in spec.axes],
                "tol": spec.transition.tol}
-    settings = refine_settings(spec)
-    if settings is not None:  # a dense map's key is unchanged
-        content["refine"] = {**dataclasses.asdict(settings), "version": REFINE_VERSION}
+    extra = fill_of(spec).content()
+    if extra is not None:  # a dense map's key is unchanged
+        content.update(extra)
     return content
 
 
 def make_job(spec: RunSpec, url: str, chunk: tuple[int, ...]) -> TransitionJob:
     return TransitionJob(spec.model, spec.model_module, spec.params, spec.grid,
-                         spec.transition.tol, url, chunk, refine_settings(spec),
+                         spec.transition.tol, url, chunk, fill_of(spec),
                          tuple(spec.dynamics.diagnostics))
 
 
@@ -108,31 +101,13 @@ def transition_ref(spec: RunSpec) -> StoreRef:
     return cache.store_ref(spec.context.store_root, STAGE, spec.model, key)
 
 
-def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
-    """Simulate chunk ``index`` and write its region, then its completion flag (on a worker)."""
-    model = model_registry.load(job.model, job.module)
-    region = chunk_region(index, job.grid.shape, job.chunk)
-    next_state, outcome, diags = simulate_chunk(model, job.params, job.grid, region, job.tol)
-    group = cache.open_group(job.url, mode="r+")
-    group["next_state"][region] = next_state
-    group["outcome"][region] = outcome
-    for name, values in diags.items():
-        group[f"diag_{name}"][region] = values
-    group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
-    return index
-
-
 def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, Any],
             replace: bool, outcome_names: Mapping[int, str], diagnostics: Mapping[str, str],
-            refined: bool = False) -> None:
+            fill: Fill) -> None:
     """The store's template: coordinates, empty arrays, unset flags; ``template_complete`` last."""
     group = cache.create_group(ref, {**attrs, "chunk": list(chunk)}, replace=replace)
-    arrays = _layout(grid, chunk, outcome_names, diagnostics)
-    if refined:
-        from pipeline.refined_store import refined_arrays
-
-        arrays.update({name: (a, None) for name, a in refined_arrays(
-            grid, chunk, labels.STATE_DIM, list(grid.names)).items()})
+    arrays = dense_arrays(grid, chunk, outcome_names, diagnostics)
+    arrays.update({name: (a, None) for name, a in fill.arrays(grid, chunk).items()})
     cache.create_arrays(group, {name: a for name, (a, _) in arrays.items()})
     for name, (_, values) in arrays.items():
         if values is not None:
@@ -142,49 +117,6 @@ def _create(ref: StoreRef, grid: Grid, chunk: tuple[int, ...], attrs: dict[str, 
         "written (a killed run resumes the others)")
     group.attrs["arrays"] = sorted(arrays)
     group.attrs["template_complete"] = True  # a run killed before this starts over
-
-
-def _layout(grid: Grid, chunk: tuple[int, ...], outcome_names: Mapping[int, str],
-            diagnostics: Mapping[str, str]) -> dict[str, tuple[ArraySpec, Any]]:
-    """The store's arrays, and the values of its coordinates (None: filled chunk by chunk)."""
-    names = list(grid.names)
-    arrays: dict[str, tuple[ArraySpec, Any]] = {}
-    for name, (a, values) in labels.axis_coordinates(grid.axes).items():
-        axis = next(x for x in grid.axes if x.name == a.dims[0])
-        extra = {"config_unit": axis.unit, "config_lo": axis.lo, "config_hi": axis.hi} \
-            if name == axis.name else {}
-        arrays[name] = (dataclasses.replace(a, attrs={**(a.attrs or {}), **extra},
-                                            compressors=FLOAT_CODEC), values)
-    state, state_names = labels.state_coordinate(grid)
-    arrays[labels.STATE_DIM] = (state, state_names)
-    units = [a.si_unit for a in grid.state_axes]
-    arrays["next_state"] = (ArraySpec(
-        [*names, labels.STATE_DIM], (*grid.shape, grid.n_state), "float64",
-        (*chunk, grid.n_state), fill_value=np.nan, compressors=FLOAT_CODEC, attrs={
-            "long_name": "state at the next apex",
-            "description": "state at the next apex (NaN unless outcome == 0)",
-            "units": labels.joint_units(units), "units_per_component": units,
-            "state_names": list(state_names)}), None)
-    codes = sorted(outcome_names)
-    arrays["outcome"] = (ArraySpec(names, grid.shape, "int8", chunk, fill_value=-1,
-                                   compressors=INT8_CODEC, attrs={
-        "long_name": "outcome of the step", "units": labels.DIMENSIONLESS,
-        "description": "outcome code of the step from each state-action pair (see codes)",
-        "codes": {str(k): outcome_names[k] for k in codes},
-        # the same, as CF flags: flag_meanings is a blank-separated list
-        "flag_values": codes,
-        "flag_meanings": " ".join(outcome_names[k].replace(" ", "_") for k in codes)}), None)
-    for name, unit in diagnostics.items():
-        arrays[f"diag_{name}"] = (ArraySpec(names, grid.shape, "float64", chunk,
-                                            fill_value=np.nan, compressors=FLOAT_CODEC, attrs={
-            "units": unit, "long_name": f"diagnostic: {name}",
-            "description": f"per-point diagnostic: {name}"}), None)
-    blocks = chunk_grid(grid.shape, chunk)
-    arrays[PROGRESS] = (ArraySpec([f"chunk_{n}" for n in names], blocks, "int8",
-                                  (1,) * len(blocks), fill_value=0, compressors=INT8_CODEC,
-                                  attrs={"units": labels.DIMENSIONLESS,
-                                         "long_name": "chunk written (1) or not (0)"}), None)
-    return arrays
 
 
 @dataclass(frozen=True)
@@ -248,11 +180,7 @@ def plan_transition_store(spec: RunSpec) -> TransitionPlan:
 
 def _plan(spec: RunSpec, ref: StoreRef) -> TransitionPlan:
     grid = spec.grid
-    chunk = grid.chunk_shape(spec.transition.chunk_points)
-    if refine_k(spec):
-        from pipeline.refined_store import refined_chunk
-
-        chunk = refined_chunk(grid, spec.transition.chunk_points, refine_k(spec))
+    chunk = fill_of(spec).chunk_shape(grid, spec.transition.chunk_points)
     cache.remove_stale_staging(ref.url)  # a killed force=true run's replacement
     attrs = cache.read_attrs(ref.url)
     damaged = False
@@ -301,8 +229,7 @@ def _plan(spec: RunSpec, ref: StoreRef) -> TransitionPlan:
                     replace=target.url != ref.url or spec.context.force
                     or cache.occupied(ref.url),
                     outcome_names=spec.dynamics.outcome_names,
-                    diagnostics=spec.dynamics.diagnostics,
-                    refined=refine_settings(spec) is not None)
+                    diagnostics=spec.dynamics.diagnostics, fill=fill_of(spec))
         except (FileExistsError, ContainsGroupError):  # another run created it meanwhile
             # (only where store_lock cannot lock: not on the local file system)
             why = None
@@ -338,17 +265,17 @@ def corrupt_chunks(url: str) -> set[tuple[int, ...]] | Any:
 
 def execute_transition_plans(plans: list[TransitionPlan], client: Client,
                              progress: bool) -> None:
-    """Fan the missing chunks of every plan out on ``client`` at once (one graph); mark each
-    store complete as soon as all its chunks are in."""
+    """Fan the missing chunks of every plan out on ``client`` at once (one graph, each chunk
+    its filling strategy's task); mark each store complete as soon as all its chunks are in."""
     from distributed import as_completed
 
-    refined = [p for p in plans if p.job.refine is not None]
-    plans = [p for p in plans if p.job.refine is None]
+    t0 = time.perf_counter()
     pending = {p.ref.url: len(p.todo) for p in plans}
     by_url = {p.ref.url: p for p in plans}
+    results: dict[str, list[Any]] = {p.ref.url: [] for p in plans}
     futures, owner = [], {}
     for plan in plans:
-        submitted = client.map(write_chunk, list(plan.todo), job=plan.job, pure=False)
+        submitted = client.map(plan.job.fill.task, list(plan.todo), job=plan.job, pure=False)
         futures += submitted
         owner.update({f.key: plan.ref.url for f in submitted})
     total = sum(p.total for p in plans)
@@ -358,20 +285,17 @@ def execute_transition_plans(plans: list[TransitionPlan], client: Client,
     futures.clear()  # hold no finished future: a lost worker's finished chunks must not be
     # recomputed (the scheduler reruns lost results that a client still references)
     for future in completed:
-        future.result()  # re-raise a worker's error here
         url = owner[future.key]
+        results[url].append(future.result())  # re-raises a worker's error here
         future.release()
         bar.update(1)
         pending[url] -= 1
         if pending[url] == 0:
-            _finish(by_url[url])
-    bar.close()
-    if refined:
-        from pipeline.refined_store import run_refined
-
-        for plan in refined:  # one after another: each fans its chunks out on the cluster
-            run_refined(plan, client, progress)
+            plan = by_url[url]
+            plan.job.fill.finish(plan.job, results.pop(url), plan.total,
+                                 time.perf_counter() - t0)
             _finish(plan)
+    bar.close()
 
 
 def compute_transition_stores(plans: list[TransitionPlan], cluster: ClusterConfig,
@@ -401,9 +325,3 @@ def _finish(plan: TransitionPlan) -> None:
     cache.mark_complete(plan.job.url)
     cache.swap_in(plan.job.url, plan.ref.url)
 
-
-def show_progress(setting: bool | None) -> bool:
-    """A bar when asked, or by default when stderr is a terminal and not under CI."""
-    if setting is not None:
-        return setting
-    return sys.stderr.isatty() and not os.environ.get("CI")

@@ -10,13 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from matplotlib.figure import Figure
 
-from pipeline.stages.bifurcation import (
+from pipeline.stages.bifurcation.algorithm import (
     FixedPoints,
     basins,
     fixed_points,
     stable_alpha_range,
 )
-from pipeline.stages.bifurcation_figure import bifurcation_figure
+from pipeline.stages.bifurcation.figure import bifurcation_figure
 
 S = np.linspace(0.0, 1.0, 101)  # spacing 0.01
 A = np.linspace(0.0, 1.0, 11)  # the toy's "angles" a = j / 10 [rad]
@@ -336,7 +336,7 @@ def test_column_blocks_tile_the_columns_in_whole_strides(n_s, n_a, points, strid
     number of figure strides, of whole chunks where the chunk is a multiple of the stride,
     and never much wider than the budget asks (or one chunk)."""
     from models import slip
-    from pipeline.analysis import BIFURCATION_SPLIT, column_blocks
+    from pipeline.stages.bifurcation.store import BIFURCATION_SPLIT, column_blocks
     from pipeline.stages.grid import Grid
 
     grid = Grid((dataclasses.replace(slip.AXES[0], n=n_s), dataclasses.replace(slip.AXES[1],

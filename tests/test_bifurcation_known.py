@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from models.base import FALL, OK
-from pipeline.stages.bifurcation import basins, fixed_points, limit_cycle_branches
-from pipeline.stages.bifurcation_figure import draw_branches
+from pipeline.stages.bifurcation.algorithm import basins, fixed_points, limit_cycle_branches
+from pipeline.stages.bifurcation.figure import draw_branches
 
 C, W, EPS = 60.5 / 199, 0.4, 1e-3  # C: the middle of a cell of the 200-row grid
 

@@ -37,8 +37,9 @@ from pipeline.experiments import optimize
 from pipeline.plan import resolve_plan
 from pipeline.robust_store import robust_ref, threshold_ref
 from pipeline.schema import register
-from pipeline.stages import bifurcation, kernel_figure
+from pipeline.stages.bifurcation import algorithm as bifurcation
 from pipeline.stages.grid import Grid
+from pipeline.stages.operating_point import figure as kernel_figure
 from pipeline.transition_store import transition_ref
 from pipeline.viable_store import viable_ref
 from tests.conftest import model_version

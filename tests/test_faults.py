@@ -64,7 +64,7 @@ from pipeline import cache
 from pipeline.transition_store import PROGRESS, corrupt_chunks
 from tests.conftest import ROOT, run_cli
 
-# ~10-20 s uninterrupted on 2 busy cores: startup, 64 chunks, 7 derived stores, 5 figures
+# ~10-20 s uninterrupted on 2 busy cores: startup, 64 chunks, 8 derived stores, 5 figures
 ARGS = ["model=nslip", "grid=80", "transition.chunk_points=100", "robust.eta_deg=[2.5,5]",
         "cluster.n_workers=1", "figures.dpi=40"]
 TIMEOUT_S = 240
@@ -270,7 +270,8 @@ def reference(tmp_path_factory):
     root, run_dir = base / "cache", base / "run"
     proc, log = _start(root, run_dir)
     deadline = time.monotonic() + TIMEOUT_S
-    n_derived = 7  # viable, 2 modes x 2 noise levels, 2 thresholds (checked below)
+    # viable, 2 modes x 2 noise levels, 2 thresholds, bifurcation (checked below)
+    n_derived = 8
     marks = []
     for condition in (lambda: (run_dir / ".hydra").is_dir(), lambda: _n_flags(root) > 0,
                       lambda: _transition_complete(root), lambda: _n_derived_complete(root) > 0,

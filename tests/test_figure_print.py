@@ -15,8 +15,8 @@ from matplotlib.text import Text
 
 from models.base import Axis
 from pipeline.stages import figure_style
-from pipeline.stages.bifurcation import basins, fixed_points
-from pipeline.stages.bifurcation_figure import bifurcation_figure
+from pipeline.stages.bifurcation.algorithm import basins, fixed_points
+from pipeline.stages.bifurcation.figure import bifurcation_figure
 from pipeline.stages.comparison_figures import (
     robust_noise_levels_figure,
     setsize_figure,
@@ -84,7 +84,7 @@ def _pso(width: float) -> Figure:
 
 
 def _stochastic(width: float) -> Figure:
-    from pipeline.stages.stochastic_figure import StochasticPanel, stochastic_figure
+    from pipeline.stages.stochastic.figure import StochasticPanel, stochastic_figure
 
     levels = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
     s = np.linspace(0, 1, 50)
@@ -96,7 +96,7 @@ def _stochastic(width: float) -> Figure:
 
 
 def _measure(width: float) -> Figure:
-    from pipeline.stages.stochastic_figure import measure_figure
+    from pipeline.stages.stochastic.figure import measure_figure
 
     s, a = np.linspace(0, 1, 40), np.linspace(-10, 70, 30)
     s_m = np.clip(1 - np.abs(s - 0.5) * 3, 0, None)

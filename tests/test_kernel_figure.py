@@ -16,8 +16,8 @@ from matplotlib.lines import Line2D
 
 from models.base import DEG, Axis
 from pipeline.stages import figure_style
-from pipeline.stages import kernel_figure as kf
-from pipeline.stages.operating_point import FixedPointAction, OperatingPoint
+from pipeline.stages.operating_point import figure as kf
+from pipeline.stages.operating_point.algorithm import FixedPointAction, OperatingPoint
 
 WIDTH = figure_style.TEXT_INCHES
 Y = Axis("y", "state", "m", 0.85, 1.75, 6, 1.0, "m")

@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.stages.operating_point import fixed_point_action, noisy_actions, operating_point
+from pipeline.stages.operating_point.algorithm import (
+    fixed_point_action,
+    noisy_actions,
+    operating_point,
+)
 
 
 def test_affine_map_known_fixed_point_action():

@@ -191,7 +191,8 @@ def test_multirun_shares_one_cache(tmp_path):
     second = run_cli(*args, cwd=tmp_path)
     assert second.returncode == 0, second.stderr
     # transition, viable, robust and figures of both models
-    assert second.stdout.count("]: reused in") == 8, second.stdout
+    # per model: transition, viable, robust, bifurcation, figures
+    assert second.stdout.count("]: reused in") == 10, second.stdout
 
 
 def _run_in_daemon(cfg_yaml: str, out: str, queue) -> None:
@@ -245,7 +246,7 @@ def test_existing_scheduler_is_used_and_no_local_cluster_started(tmp_path):
 def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch, setting, tty, ci, expected):
     import sys
 
-    from pipeline.transition_store import show_progress
+    from pipeline.progress import show_progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
     if ci is None:
@@ -489,6 +490,7 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
     report.md (it failed formatting None)."""
     import copy
 
+    from pipeline import registry
     from pipeline.stages.report import markdown
 
     rep = copy.deepcopy(slip_run[1])
@@ -497,4 +499,4 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
                           "action": {"name": "alpha", "unit": "deg"},
                           "stable_fixed_points": 0, "max_residual": None, "basin_points": 0,
                           "basin_grid": [0, 0]}
-    assert "0 fixed points, 0 stable\n" in markdown(rep)
+    assert "0 fixed points, 0 stable\n" in markdown(rep, stages=registry.stages())

@@ -28,12 +28,12 @@ def same_results(refined: dict, dense: dict) -> None:
 
     assert rows(refined) == rows(dense)
     for name, url in dense["stores"].items():
-        if name == "transition":
+        if name in ("transition", "bifurcation"):  # the basins read the map's values
             continue
         a, b = cache.open_group(refined["stores"][name]), cache.open_group(url)
         assert sorted(a.array_keys()) == sorted(b.array_keys())
-        for key in b.array_keys():
-            assert np.array_equal(a[key][...], b[key][...]), (name, key)
+        for key in b.array_keys():  # NaN where the model gives no next apex: equal too
+            np.testing.assert_array_equal(a[key][...], b[key][...], err_msg=f"{name} {key}")
     for r_row, d_row in zip(refined["robust"], dense["robust"], strict=True):
         a, b = cache.open_group(r_row["store"]), cache.open_group(d_row["store"])
         for key in b.array_keys():

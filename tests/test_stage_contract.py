@@ -300,3 +300,53 @@ def test_the_stochastic_key_covers_the_robust_sets_it_reads(make_cfg, tmp_path):
     again = run(make_cfg(*base, "robust.eta_deg=[2.5,5]"), out_dir=tmp_path / "c")
     assert again["stores"]["stochastic"] == a
     assert again["stages"]["stochastic"]["action"] == "reused"
+
+
+def test_a_built_in_stage_is_its_folder_and_one_registry_line():
+    """The stochastic stage lives in pipeline/stages/stochastic/ (algorithm, store, report
+    section, figures, config, entry): no module of the pipeline outside that folder imports
+    it but the public API's helpers (Results.chain, Results.expected_steps), and the
+    registry names it once. Every registered stage keeps the ModelStage protocol."""
+    import re
+    from pathlib import Path
+
+    from pipeline import registry
+
+    root = Path(__file__).resolve().parents[1] / "pipeline"
+    folder = root / "stages" / "stochastic"
+    importing = sorted(str(p.relative_to(root)) for p in root.rglob("*.py")
+                       if folder not in p.parents
+                       and re.search(r"stages\.stochastic|stages import stochastic",
+                                     p.read_text()))
+    assert importing == ["api.py", "registry.py"], importing
+    assert registry.STAGES.count("pipeline.stages.stochastic") == 1
+    members = ("name", "background", "sweeps", "applies", "check", "run", "section", "stores",
+               "markdown", "figures")
+    for stage in registry.stages():
+        missing = [m for m in members if not hasattr(stage, m)]
+        assert not missing, f"{stage.name}: {missing}"
+    assert set(registry.configs()) == {s.name for s in registry.stages()}
+    assert all(hasattr(schema(), "enabled") for schema in registry.configs().values())
+
+
+def test_the_bifurcation_and_the_operating_point_are_cached_and_can_be_switched_off(
+        make_cfg, tmp_path):
+    """Both were computed on every run, uncached and without a switch: now a rerun reuses
+    their stores, and ``<stage>.enabled=false`` leaves them out."""
+    slip = ("model=slip", "grid=31", "robust.eta=[2.5]", "figures.dpi=20")
+    first = run(make_cfg(*slip), out_dir=tmp_path / "a")
+    assert first["stages"]["bifurcation"]["action"] == "computed"
+    again = run(make_cfg(*slip), out_dir=tmp_path / "b")
+    assert again["stages"]["bifurcation"]["action"] == "reused"
+    assert again["bifurcation"] == first["bifurcation"] and first["bifurcation"]["fixed_points"]
+    off = run(make_cfg(*slip, "bifurcation.enabled=false"), out_dir=tmp_path / "c")
+    assert "bifurcation" not in off["stages"] and "bifurcation" not in off
+    assert not (tmp_path / "c" / "fig_bifurcation.png").exists()
+    mono = ("model=monoped", "grid=4", "figures.dpi=20")
+    first = run(make_cfg(*mono), out_dir=tmp_path / "m1")
+    again = run(make_cfg(*mono), out_dir=tmp_path / "m2")
+    assert first["stages"]["operating_point"]["action"] == "computed"
+    assert again["stages"]["operating_point"]["action"] == "reused"
+    assert again["operating_point"] == first["operating_point"]
+    off = run(make_cfg(*mono, "operating_point.enabled=false"), out_dir=tmp_path / "m3")
+    assert "operating_point" not in off and not (tmp_path / "m3" / "fig_monokernel.png").exists()

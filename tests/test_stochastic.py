@@ -1,5 +1,5 @@
-"""The grid's Markov chain and the expected steps before a fall (pipeline.stages.markov,
-pipeline.stages.mfpt): closed forms, the link to the paper's robust sets, optimality."""
+"""The grid's Markov chain and the expected steps before a fall (the stochastic stage:
+markov, mfpt): closed forms, the link to the paper's robust sets, optimality."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 
 from models import slip
 from models.base import DEG
-from pipeline.stages import markov, mfpt
 from pipeline.stages.lookup import successor_corners
 from pipeline.stages.robust import robust_sets
+from pipeline.stages.stochastic import markov, mfpt
 from pipeline.stages.viable import viable_sets
 
 
@@ -134,7 +134,7 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
                    f"stochastic.levels={levels}")
     rep = run(cfg, out_dir=tmp_path / "run")
     assert rep["stages"]["stochastic"]["action"] == "computed"
-    rows = rep["stage_results"]["stochastic"]["levels"]
+    rows = rep["stochastic"]["levels"]
     assert [r["level"] for r in rows] == [[0.0], [2.5], [5.0], [7.5]]
     (url,) = [str(p) for p in (tmp_path / "cache" / "stochastic").glob("slip-*.zarr")]
     assert cache.is_complete(url)
@@ -169,7 +169,7 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     assert rows[-1]["reaches_safe"] == 0 and best[-1] < best[-2] <= 10_000
     again = run(cfg, out_dir=tmp_path / "again")
     assert again["stages"]["stochastic"]["action"] == "reused"
-    assert again["stage_results"] == rep["stage_results"]
+    assert again["stochastic"] == rep["stochastic"]
 
 
 def zarr_s_v(url: str) -> np.ndarray:
@@ -199,7 +199,7 @@ def test_monte_carlo_of_the_model_agrees_with_the_grid_and_the_gap_shrinks():
     kernel itself (continuous states, continuous noise on the applied box) from three
     states, 20,000 runs each: at 800 x 800 the grid's expected steps lie within the runs'
     95 % interval; at 200 x 200 they are further off (the grid's discretization)."""
-    from pipeline.stages import monte_carlo
+    from pipeline.stages.stochastic import monte_carlo
 
     def step(pts):
         return slip.step(slip.Params(), pts)
@@ -259,7 +259,7 @@ def test_the_api_gives_a_policys_expected_steps_from_an_array_or_a_callable(tmp_
 def test_capture_depth_counts_the_steps_left_on_a_conveyor():
     """s' = s - 1 node whatever the action, falling below node 0: from node i exactly i
     steps are possible. Once node 0 may stay where it is, every state is viable: all inf."""
-    from pipeline.stages import measure
+    from pipeline.stages.stochastic import measure
 
     n, m = 12, 3
     s = np.arange(n, dtype=float)
@@ -274,7 +274,7 @@ def test_capture_depth_counts_the_steps_left_on_a_conveyor():
 
 
 def test_viability_measure_and_its_successor_reading_on_slip(slip_map):
-    from pipeline.stages import measure
+    from pipeline.stages.stochastic import measure
 
     s, _, outcome, nxt = slip_map
     corners = successor_corners(nxt, [s])
@@ -309,7 +309,7 @@ def test_the_stochastic_figures_draw_their_data():
     """fig:stochastic: one V(s) line per level with the values given (floored at 0.1 for the
     log axis), the best over S_V per model against the levels, a threshold line per model;
     fig:measure: the Q_M image, S_M lines; fig:stepdown_stochastic: the values as cells."""
-    from pipeline.stages.stochastic_figure import (
+    from pipeline.stages.stochastic.figure import (
         StochasticPanel,
         best_over,
         measure_figure,

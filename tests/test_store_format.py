@@ -74,8 +74,9 @@ def assert_self_describing(url: str, state_names: list[str]) -> xr.Dataset:
 def test_every_slip_store_describes_itself(slip_run):
     _, rep = slip_run
     stores = _stores(rep)
-    assert {"transition", "viable", "threshold_invariant", "threshold_one_step"} <= set(stores)
-    assert len(stores) == 4 + 4  # two modes x two levels
+    assert {"transition", "viable", "threshold_invariant", "threshold_one_step",
+            "bifurcation"} <= set(stores)
+    assert len(stores) == 5 + 4  # two modes x two levels
     for url in stores.values():
         ds = assert_self_describing(url, ["s"])
         if "alpha" in ds.dims:

@@ -9,16 +9,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pipeline import registry
 from pipeline.analysis import ModelResult
 from pipeline.derived import Status, log_status
-from pipeline.run_figures import (
-    bifurcation_figure,
-    kernel_figure,
-    measure_figure,
-    robust_figures,
-    stochastic_figure,
-    transition_figure,
-)
+from pipeline.run_figures import robust_figures, transition_figure
 from pipeline.stages import comparison
 
 
@@ -49,14 +43,9 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
         transition_figure(r, out, None if r is ref else (
             ref.viable.ref.url, f"{ref.label.upper()} Q_V",
             f"|Q_V| {r.label.upper()} / {ref.label.upper()} = {ratio:.2f}"))
-    if ref.fixed is not None:
-        bifurcation_figure(ref, out)
     robust_figures(results, out)
-    if all("stochastic" in r.report.get("stage_results", {}) for r in results):
-        stochastic_figure(results, out)
-        for r in results:  # each model's measures, in its own directory
-            (out / r.label).mkdir(parents=True, exist_ok=True)
-            measure_figure(r, out / r.label)
+    for stage in registry.stages():
+        stage.figures(results, out)
     log_status("comparison", Status.since(t0, "computed", "from the models' stores"))
     return ours
 
@@ -71,7 +60,7 @@ def compare_designs(results: list[ModelResult], out: Path) -> dict[str, Any]:
                       "S_V/S": r.report["fractions"]["S_V/S"],
                       "design": r.spec.design,
                       "operating_point": r.report.get("operating_point")} for r in results}
-    drawn = kernel_figure(results, out)
-    log_status("comparison", Status.since(t0, "reused" if drawn[1] else "computed",
-                                          "from the designs' stores"))
+    drawn = [d for stage in registry.stages() for d in stage.figures(results, out)]
+    log_status("comparison", Status.since(t0, "reused" if drawn and all(d[1] for d in drawn)
+                                          else "computed", "from the designs' stores"))
     return ours

@@ -37,13 +37,13 @@ from pipeline.cluster import lazy_client
 from pipeline.derived import Status, ensure
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan, RunSpec, resolution_specs
+from pipeline.progress import show_progress
 from pipeline.schema import PSOConfig
 from pipeline.stages import pso as swarm
 from pipeline.stages import report_text
 from pipeline.transition_store import (
     compute_transition_stores,
     plan_transition_stores,
-    show_progress,
 )
 from pipeline.viable_store import ViableStage
 
@@ -82,7 +82,7 @@ def hypervolumes(specs: list[RunSpec],
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
         compute_transition_stores(unique, specs[0].context.cluster, False, client)
-        out = [ensure(ViableStage(MapBlocks.of(spec, plan.ref, client)),
+        out = [ensure(ViableStage(MapBlocks(plan.ref, spec.grid, spec.blocks.points, client)),
                       spec.stores)[0].hypervolume
                for spec, plan in ((s, plans.of(s)) for s in specs)]
     return out, {"stores": len(unique), "reused": reused}

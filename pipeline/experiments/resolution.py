@@ -27,7 +27,7 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
     stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
     for label, g, spec in plan.resolution:
         viable, _ = ensure(ViableStage(
-            MapBlocks.of(spec, plans.of(spec).ref, client)),
+            MapBlocks(plans.of(spec).ref, spec.grid, spec.blocks.points, client)),
             spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url

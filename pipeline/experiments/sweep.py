@@ -13,13 +13,15 @@ from typing import Any
 
 from tqdm import tqdm
 
+from pipeline import registry
 from pipeline.analysis import StageInputs
-from pipeline.derived import Status, ensure, log_status, stage_ref
+from pipeline.derived import Status, ensure, log_status
 from pipeline.map_blocks import MapBlocks
 from pipeline.plan import Plan
+from pipeline.progress import show_progress
 from pipeline.robust_store import RobustLevelStage, RobustResults, SetSource
-from pipeline.run_figures import stepdown_figure, stepdown_stochastic_figure
-from pipeline.transition_store import TransitionPlans, show_progress
+from pipeline.run_figures import stepdown_figure
+from pipeline.transition_store import TransitionPlans
 from pipeline.viable_store import ViableStage
 
 
@@ -28,31 +30,29 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
     """S_V and S_R (at sweep.eta, sweep.mode) of the sweep model at every energy."""
     t0 = time.perf_counter()
     sweep = plan.sweep_config
-    stochastic = next((s for s in plan.stages if s.label == "stochastic"), None)
+    first = plan.sweep[0]
+    # the registered stages that add to each energy's row (the stochastic view)
+    views = [s for s in registry.stages()
+             if s.sweeps and s.applies(first, first.stage_settings(s.name))]
     rows, reused = [], 0
     bar = tqdm(plan.sweep, desc="sweep", unit="energy", file=sys.stderr,
                disable=not show_progress(plan.context.progress))
     for spec in bar:
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
-        blocks = MapBlocks.of(spec, transition_plan.ref, client)
+        blocks = MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client)
         viable, v_status = ensure(ViableStage(blocks), spec.stores)
         level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sweep.mode,
                                                   (sweep.eta,)), spec.stores)
         s_v, s_r = viable.s_v, level.s_r
         cached = not transition_plan.todo and v_status.action == r_status.action == "reused"
         extra = {}
-        if stochastic is not None:  # the stochastic view of the same energy
-            inputs = StageInputs(spec, spec.grid, transition_plan.ref, blocks, viable,
-                                 RobustResults([], {}, {(sweep.mode, sweep.eta): level},
-                                               r_status))
-            stage = stochastic.target(inputs, **stochastic.params)
-            result, st_status = ensure(stage, spec.stores)
+        inputs = StageInputs(spec, spec.grid, transition_plan.ref, blocks, viable,
+                             RobustResults([], {}, {(sweep.mode, sweep.eta): level}, r_status),
+                             client)
+        for view in views:
+            extra[view.name], st_status = view.sweep(inputs, spec.stage_settings(view.name))
             cached = cached and st_status.action == "reused"
-            summary = stage.summary(result)
-            extra = {"stochastic": {"store": stage_ref(stage, spec.stores).url,
-                                    "best": [row["best"] for row in summary["levels"]],
-                                    "levels": [row["level"] for row in summary["levels"]]}}
         reused += cached
         rows.append({"energy_J": spec.params.energy, "S_N": viable.s_n.tolist(), **extra,
                      "S_V": s_v.tolist(), "S_R": s_r.tolist(),
@@ -61,8 +61,8 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
                      "store": transition_plan.ref.url})
     rows.sort(key=lambda r: r["energy_J"])
     stepdown_figure(list(plan.sweep), rows, sweep, out)
-    if stochastic is not None:
-        stepdown_stochastic_figure(list(plan.sweep), rows, sweep, out)
+    for view in views:
+        view.sweep_figures(list(plan.sweep), rows, sweep, out)
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
                           f"{len(rows)} energies, {reused} fully cached; figure drawn")
     log_status("sweep", status, plan.sweep[0].model)

@@ -12,8 +12,8 @@ from matplotlib.patches import Patch
 from models.base import INFEASIBLE, OK
 from pipeline import labels
 from pipeline.stages import figure_style
-from pipeline.stages.bifurcation import FixedPoints, limit_cycle_branches
-from pipeline.stages.bifurcation_figure import draw_branches
+from pipeline.stages.bifurcation.algorithm import FixedPoints, limit_cycle_branches
+from pipeline.stages.bifurcation.figure import draw_branches
 from pipeline.stages.grid import Grid
 
 FAIL_GRAY = "0.62"

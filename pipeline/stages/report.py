@@ -3,6 +3,7 @@ Markdown."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -111,8 +112,10 @@ def pair_ours(ours: dict[str, Any], label: str) -> dict[str, Any]:
 
 # ---- report.md: one model
 
-def markdown(report: dict[str, Any], where: Path | None = None) -> str:
-    """report.md of one model (``where``: its directory, for the links to REPRODUCTION.md)."""
+def markdown(report: dict[str, Any], where: Path | None = None,
+             stages: Sequence[Any] = ()) -> str:
+    """report.md of one model (``where``: its directory, for the links to REPRODUCTION.md;
+    ``stages``: the registered stages, each writing its own sections)."""
     ref = rt.Reproduction(where)
     c, f = report["counts"], report["fractions"]
     axes = " x ".join(f"{n} {k}" for k, n in report["grid"].items())
@@ -135,20 +138,15 @@ def markdown(report: dict[str, Any], where: Path | None = None) -> str:
     if report.get("diagnostics"):
         lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
         lines += diagnostics_markdown(report["diagnostics"])
-    added = {k: v for k, v in (report.get("stage_results") or {}).items()
-             if k != "stochastic"}
+    added = report.get("stage_results") or {}
     if added:  # the stages a run adds (stages.<label>): their summaries
         lines += ["", "## Added stages", ""] + [
             f"* {label}: {rt.value(summary)}" for label, summary in added.items()]
-    if "stochastic" in (report.get("stage_results") or {}):
-        lines += stochastic_markdown({"": report})
-    if report.get("operating_point"):
-        lines += operating_point_markdown({"": report})
     lines += robust_markdown({"": report})
-    if report.get("bifurcation"):
-        lines += bifurcation_markdown({"": report}, ref)
+    for stage in stages:
+        lines += stage.markdown({"": report}, where)
     if report.get("sweep"):
-        lines += ["", sweep_markdown(report["sweep"], report["counts"]["S"], ref)]
+        lines += ["", sweep_markdown(report["sweep"], report["counts"]["S"], ref, stages)]
     if report.get("resolution"):
         lines += ["", resolution_markdown(report["resolution"], len(report["grid"]))]
     if report.get("switch_study"):
@@ -194,18 +192,13 @@ def diagnostics_markdown(diag: dict[str, dict[str, Any]], sets: tuple[str, ...] 
     return lines
 
 
-def _labelled(reports: dict[str, dict[str, Any]]) -> tuple[str, str]:
-    """A table's first column per model: none for one model's report (label "")."""
-    return ("| model ", "| --- ") if any(reports) else ("", "")
-
-
 def robust_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     """The robust sets per model, mode and noise level (requested and applied on the grid)
     and each mode's noise threshold; ``reports`` by label ("" for a model's own report)."""
     rows = [(label, r) for label, rep in reports.items() for r in rep.get("robust") or []]
     if not rows:
         return []
-    head, rule = _labelled(reports)
+    head, rule = rt.model_column(reports)
     lines = ["", "## Robust sets (paper §IV-A; the noise applied is a whole number of action "
              "nodes per side)", "", head + "| mode | noise requested | noise applied | Q_R | "
              "Q_R/Q | S_R | S_R/S |", rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
@@ -271,132 +264,8 @@ def _nodes(n: int) -> str:
     return f"{n} node" + ("" if n == 1 else "s")
 
 
-def bifurcation_markdown(reports: dict[str, dict[str, Any]], ref: rt.Reproduction
-                         ) -> list[str]:
-    """The passive map's fixed points and their stability, per model."""
-    lines = ["", "## Bifurcation (paper §II-B, Fig. 2)", ""]
-    for label, rep in reports.items():
-        b = rep.get("bifurcation")
-        if not b:
-            continue
-        lo, hi = b["stable_action_range"] or (None, None)
-        a, s = b["action"], b["state"]
-        residual = b.get("max_residual")
-        text = (f"{b['fixed_points']} fixed points, {b['stable_fixed_points']} stable"
-                + (f", stable for {a['name']} from {rt.quantity(lo, a['unit'])} to "
-                   f"{rt.quantity(hi, a['unit'])}" if lo is not None else "")
-                + (f"; largest residual |P({s['name']}*) - {s['name']}*| {rt.num(residual, 2)}"
-                   if residual is not None else "")
-                + "".join(f"; fold (saddle-node) at {a['name']} {rt.quantity(x, a['unit'], 6)}, "
-                          f"{s['name']} {rt.quantity(y, s['unit'], 6)}"
-                          for x, y in b.get("folds", [])))
-        lines.append(f"* {label}: {text}" if label else text)
-    lines += ["", "The paper shows the range of passively stable limit cycles as a figure, "
-              f"without numbers; our ranges at the paper's grid are in {ref(rt.AT_800)}."]
-    return lines
-
-
-def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
-    """Expected steps before a fall per model and noise level, beside the worst-case sets:
-    the states that never fall (N) against S_R of the invariant mode at the same level."""
-    head, rule = _labelled(reports)
-    differ: list[str] = []
-    horizon = None
-    lines = ["", "## Stochastic robustness (beyond the paper; docs/method.md, 'Stochastic "
-             "robustness')", "", "Expected steps before a fall under random action noise, "
-             "maximised over policies (fig_stochastic.png); values at or beyond the horizon are "
-             "shown as the horizon (capped: the states where that happens; their expectation "
-             "is infinite when they are in N or reach it, else merely large). N: the states "
-             "that never fall. The noise applied is a whole number of action nodes (uniform). "
-             "The limit-cycle policy takes "
-             "at each state the action whose nominal step returns closest to it (it ignores "
-             "the noise).", "",
-             head + "| noise | level applied (asked) | N | S_R (invariant, same level) | "
-             "reach N | capped | best over S_V | median over S_V | limit-cycle policy: best, "
-             "median | policy iterations |",
-             rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for label, rep in reports.items():
-        st = (rep.get("stage_results") or {}).get("stochastic")
-        if not st:
-            continue
-        horizon = st["horizon"]
-        s_r = {(r["eta"],) if "half_width" in r else tuple(r["eta"]): r["S_R"]
-               for r in rep.get("robust") or [] if r["mode"] == "invariant"}
-        for row in st["levels"]:
-            level = row["level"]
-            same = s_r.get(tuple(level)) if row["noise"] == "uniform" else None
-            first = f"| {label} " if label else ""
-            if same is not None and same != row["never_fails"]:
-                differ.append(f"{label or 'this model'} at {level[0]:g}")
-            asked = ", ".join(f"{v:g}" for v in level)
-            applied = ", ".join(rt.num(v, 4) for v in row.get("applied", level))
-            shown = asked if applied == asked else f"{applied} ({asked})"
-            lines.append(f"{first}| {row['noise']} | {shown} | "
-                         f"{row['never_fails']} | {'-' if same is None else same} | "
-                         f"{row['reaches_safe']} | {row['capped']} | "
-                         f"{rt.num(row['best'], 4)} | "
-                         f"{rt.num(row['median_over_S_V'], 4)} | "
-                         f"{rt.num(row.get('limit_cycle_best'), 4)}, "
-                         f"{rt.num(row.get('limit_cycle_median'), 4)} | {row['iterations']} |")
-    agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
-             else "they agree at every level computed in both")
-    ranked = _stochastic_ranking(reports)
-    if ranked:
-        lines += ["", ranked]
-    for label, rep in reports.items():
-        st = (rep.get("stage_results") or {}).get("stochastic")
-        if not st:
-            continue
-        checks = [m for m in (row.get("metastable") for row in st["levels"]) if m]
-        worst = max((abs(m["mean_from_qsd"] / m["geometric"] - 1) for m in checks
-                     if m["geometric"] > 0), default=None)
-        lines += ["", f"{label + ': ' if label else ''}viability measure S_M (share of viable "
-                  f"actions) median over S_V {rt.frac(st.get('S_M_median_over_S_V', 0.0))}; "
-                  f"at most {rt.num(st.get('capture_depth_max_outside_S_V', 0.0))} non-failing "
-                  f"steps remain from a state outside S_V ({label + '/' if label else ''}"
-                  "fig_measure.png)"
-                  + (f"; metastable check at {len(checks)} levels: started in the "
-                     "quasi-stationary distribution, the expected steps equal "
-                     f"lambda / (1 - lambda) to {rt.num(worst, 2)} (relative)"
-                     if worst is not None else "") + "."]
-    lines += ["", f"Horizon {rt.num(horizon)} steps. For uniform noise the never-failing states "
-              f"are S_R of the invariant mode for the same box (the chain's support is the "
-              f"conservative lookup's): {agree}."]
-    return lines
-
-
-def _stochastic_ranking(reports: dict[str, dict[str, Any]]) -> str:
-    """Whether the best expected steps rank the models as |Q_V| / |Q| does, level by level
-    (a tie at the horizon, or where both fall at once, ranks neither)."""
-    labelled = {k: r for k, r in reports.items()
-                if k and "stochastic" in (r.get("stage_results") or {})}
-    if len(labelled) < 2:
-        return ""
-    by_volume = sorted(labelled, key=lambda k: -labelled[k]["hypervolume"])
-    levels = labelled[by_volume[0]]["stage_results"]["stochastic"]["levels"]
-    same, other, tied = [], [], []
-    for i, row in enumerate(levels):
-        best = {k: r["stage_results"]["stochastic"]["levels"][i]["best"]
-                for k, r in labelled.items()}
-        ordered = [best[k] for k in by_volume]
-        name = ", ".join(f"{v:g}" for v in row["level"])
-        name = f"({name})" if len(row["level"]) > 1 else name
-        if len(set(ordered)) < len(ordered):
-            tied.append(name)
-        elif all(a > b for a, b in zip(ordered, ordered[1:], strict=False)):
-            same.append(name)
-        else:
-            other.append(name)
-    text = (f"Ranked by |Q_V| / |Q|: {' > '.join(by_volume)}. The best expected steps rank "
-            f"them the same way at {', '.join(same) or 'no level'}")
-    if other:
-        text += f", differently at {', '.join(other)}"
-    if tied:
-        text += f"; tied at {', '.join(tied)} (both at the horizon, or both falling at once)"
-    return text + "."
-
-
-def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction) -> str:
+def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction,
+                   stages: Sequence[Any] = ()) -> str:
     """The energy sweep: S_V and S_R at every energy."""
     lines = ["## Energy sweep (paper §IV-C, Fig. 7)", "",
              f"{sweep['model']}, S_R in {sweep['mode']} mode at eta = "
@@ -405,14 +274,9 @@ def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction) -> 
              "| energy [J] | S_N | S_V | S_R |", "| ---: | ---: | ---: | ---: |"]
     lines += [f"| {lv['energy_J']:g} | {lv.get('S_N_count', '-')} | {lv['S_V_count']} | "
               f"{lv['S_R_count']} |" for lv in sweep["levels"]]
-    if all("stochastic" in lv for lv in sweep["levels"]):
-        levels = [lv[0] for lv in sweep["levels"][0]["stochastic"]["levels"]]
-        lines += ["", "Stochastic view (fig_stepdown_stochastic.png): the best expected steps "
-                  "before a fall over S_V at each energy and noise level:", "",
-                  "| energy [J] | " + " | ".join(f"{e:g}" for e in levels) + " |",
-                  "| ---: | " + " | ".join("---:" for _ in levels) + " |"]
-        lines += [f"| {lv['energy_J']:g} | " + " | ".join(
-            rt.num(b, 4) for b in lv["stochastic"]["best"]) + " |" for lv in sweep["levels"]]
+    for stage in stages:  # what the stages add to each energy
+        if stage.sweeps:
+            lines += stage.sweep_markdown(sweep)
     lines += ["", "The paper gives the sweep as a figure, without numbers to set beside these; "
               f"where our S_V differs from its smooth boundary at high energy: {ref(rt.SWEEP)}."]
     return "\n".join(lines)
@@ -643,7 +507,8 @@ PAPER_ROWS = {"Q_R_empty_above_deg": _threshold_row, "S_V_equal": _s_v_equal_row
 
 # ---- report.md of a comparison
 
-def comparison_markdown(rep: dict[str, Any], where: Path | None = None) -> str:
+def comparison_markdown(rep: dict[str, Any], where: Path | None = None,
+                        stages: Sequence[Any] = ()) -> str:
     """The comparison report: the published values beside ours, the models' sets side by side,
     the experiments' sections, and where each model's own report is."""
     ref = rt.Reproduction(where)
@@ -660,15 +525,12 @@ def comparison_markdown(rep: dict[str, Any], where: Path | None = None) -> str:
         lines += ["", viable_markdown(reports)]
     else:
         lines.append(kernel_markdown_table(rep["comparison"], reports, ref))
-    lines += operating_point_markdown(reports)
     lines += robust_markdown(reports)
-    if any(r.get("bifurcation") for r in reports.values()):
-        lines += bifurcation_markdown(reports, ref)
-    if any("stochastic" in (r.get("stage_results") or {}) for r in reports.values()):
-        lines += stochastic_markdown(reports)
+    for stage in stages:
+        lines += stage.markdown(reports, where)
     if "sweep" in rep:
         states = reports.get(rep["sweep"]["model"], reports[models[0]])["counts"]["S"]
-        lines += ["", sweep_markdown(rep["sweep"], states, ref)]
+        lines += ["", sweep_markdown(rep["sweep"], states, ref, stages)]
     if "pso" in rep:
         lines += ["", pso_markdown(rep["pso"], rep["control"], rep["comparison"], reports, ref)]
     if "resolution" in rep:

@@ -108,6 +108,12 @@ def grid_of_points(points: int, dims: int) -> str:
     return f"{root}^{dims}" if root ** dims == points else f"{points} points"
 
 
+def model_column(reports: Mapping[str, Any]) -> tuple[str, str]:
+    """A table's first column per model (head, rule): none for one model's report (its
+    label is "")."""
+    return ("| model ", "| --- ") if any(reports) else ("", "")
+
+
 def row(*cells: str) -> str:
     """A Markdown table row; a "|" inside a cell (|S_V|) is escaped, not a column break."""
     return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"

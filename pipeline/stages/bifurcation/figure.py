@@ -1,6 +1,6 @@
 """The bifurcation diagram (paper Fig. bifurcation): fixed points of a 1-D apex map over its
 action, stable solid and unstable dashed, over the failing and infeasible pixels and the
-basins of attraction of :mod:`pipeline.stages.bifurcation`.
+basins of attraction of :mod:`pipeline.stages.bifurcation.algorithm`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from matplotlib.patches import Patch, Rectangle
 from models.base import DEG, INFEASIBLE, OK, Axis
 from pipeline import labels
 from pipeline.stages import figure_style
-from pipeline.stages.bifurcation import (
+from pipeline.stages.bifurcation.algorithm import (
     FixedPoints,
     FoldJoin,
     limit_cycle_branches,

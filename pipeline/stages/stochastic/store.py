@@ -1,9 +1,8 @@
 """The stochastic-robustness store: expected steps before a fall under random action noise,
 per noise level, from a complete transition store (beyond the paper: docs/method.md,
-'Stochastic robustness'; :mod:`pipeline.stages.markov`, :mod:`pipeline.stages.mfpt`).
+'Stochastic robustness'; the chain and the expected steps: :mod:`.markov`, :mod:`.mfpt`).
 
-Added to a run by ``stochastic.enabled=true`` (``conf/stochastic/default.yaml``), as a stage
-of the same contract as a user's own (:class:`pipeline.analysis.StageInputs`). Noise levels
+Added to a run by ``stochastic.enabled=true`` (``conf/stochastic/default.yaml``). Noise levels
 are in the action axes' config units: for ``uniform`` the half-width of the noise box (the
 nodes within it, as the robust sets count them), for ``gaussian`` the standard deviation; a
 number applies to a single action axis, a list gives one value per action axis.
@@ -23,10 +22,10 @@ from tqdm import tqdm
 from pipeline import cache, labels
 from pipeline.cache import ArraySpec, StoreRef
 from pipeline.derived import Inputs
-from pipeline.schema import ConfigError
-from pipeline.stages import markov, measure, mfpt
+from pipeline.errors import ConfigError
+from pipeline.progress import show_progress
 from pipeline.stages.robust import half_widths
-from pipeline.transition_store import show_progress
+from pipeline.stages.stochastic import markov, measure, mfpt
 
 NOISES = ("uniform", "gaussian")
 ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",

@@ -27,7 +27,7 @@ from matplotlib.ticker import MaxNLocator
 
 from models.base import Axis
 from pipeline.stages.lookup import in_set, successor_corners
-from pipeline.stages.operating_point import OperatingPoint
+from pipeline.stages.operating_point.algorithm import OperatingPoint
 
 # the paper's colours: noisy actions within eta orange, between eta and 2 eta blue, the limit
 # cycle (operating point and its action) a red triangle (Okabe-Ito orange and blue: apart for

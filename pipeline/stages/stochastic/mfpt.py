@@ -1,6 +1,6 @@
 """Expected steps before a fall (mean first-passage time to failure, MFPT) on the grid's
-Markov chain (:mod:`pipeline.stages.markov`), policy-free and for a given policy (beyond the
-paper: docs/method.md, 'Stochastic robustness').
+Markov chain (:mod:`pipeline.stages.stochastic.markov`), policy-free and for a given
+policy (beyond the paper: docs/method.md, 'Stochastic robustness').
 
 With T the number of steps taken before the first fall,
 
@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from pipeline.stages.markov import (
+from pipeline.stages.stochastic.markov import (
     GridChain,
     NoiseKernel,
     lands_in,
