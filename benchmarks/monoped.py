@@ -32,9 +32,9 @@ import numpy as np  # noqa: E402
 
 from models import monoped  # noqa: E402
 from models.base import DEG  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
-from pipeline.stages.lookup import successor_corners  # noqa: E402
-from pipeline.stages.viable import viable_sets  # noqa: E402
+from pipeline.algorithms.grid import Grid  # noqa: E402
+from pipeline.algorithms.lookup import successor_corners  # noqa: E402
+from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 DESIGNS = {"baseline [8, 0, 0, 0]e3": (8000.0, 0.0, 0.0, 0.0),
            "paper optimum [8.1, 5.0, 0.9, -0.5]e3": (8100.0, 5000.0, 900.0, -500.0)}

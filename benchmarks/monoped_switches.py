@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from models import monoped  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
-from pipeline.stages.lookup import successor_corners  # noqa: E402
-from pipeline.stages.viable import viable_sets  # noqa: E402
+from pipeline.algorithms.grid import Grid  # noqa: E402
+from pipeline.algorithms.lookup import successor_corners  # noqa: E402
+from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 DESIGNS = {"baseline": (8000.0, 0.0, 0.0, 0.0), "optimum": (8100.0, 5000.0, 900.0, -500.0)}
 SPLITS = {"20^4": (20, 20, 20, 20), "10x10x40x40": (10, 10, 40, 40)}

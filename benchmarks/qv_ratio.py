@@ -27,9 +27,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import nslip, slip  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
-from pipeline.stages.lookup import successor_corners  # noqa: E402
-from pipeline.stages.viable import viable_sets  # noqa: E402
+from pipeline.algorithms.grid import Grid  # noqa: E402
+from pipeline.algorithms.lookup import successor_corners  # noqa: E402
+from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 PAPER_RATIO = 1.36
 C0 = nslip.Params().stiffness  # 704 Nm/rad

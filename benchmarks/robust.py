@@ -4,7 +4,7 @@ thresholds at 800 x 800 in <= 3 s), per model, two ways side by side in one run:
 * fixed points: each noise level its own greatest fixed point from Q_V, each threshold by
   bisection over multiples of the spacing (docs/method.md, 'Robustness margin and noise
   threshold'; one fixed point a step);
-* margin: one robustness-margin fixed point per mode (:mod:`pipeline.stages.margin`), then
+* margin: one robustness-margin fixed point per mode (:mod:`pipeline.stages.robust.margin`), then
   every level in one pass and the threshold as its maximum (what the pipeline does).
 
 Both must give the same sets and thresholds (checked here). Run:
@@ -26,12 +26,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import nslip, slip  # noqa: E402
-from pipeline.stages.blocks import LocalExecutor  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
-from pipeline.stages.lookup import successor_corners  # noqa: E402
-from pipeline.stages.margin import margin_blocks, robust_from_margin  # noqa: E402
-from pipeline.stages.robust import MODES, half_widths, robust_sets  # noqa: E402
-from pipeline.stages.viable import viable_sets  # noqa: E402
+from pipeline.algorithms.blocks import LocalExecutor  # noqa: E402
+from pipeline.algorithms.grid import Grid  # noqa: E402
+from pipeline.algorithms.lookup import successor_corners  # noqa: E402
+from pipeline.stages.robust.algorithm import MODES, half_widths, robust_sets  # noqa: E402
+from pipeline.stages.robust.margin import margin_blocks, robust_from_margin  # noqa: E402
+from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 ETAS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)
 

@@ -23,11 +23,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import nslip, slip  # noqa: E402
-from pipeline.stages.grid import Grid  # noqa: E402
-from pipeline.stages.lookup import successor_corners  # noqa: E402
-from pipeline.stages.robust import half_widths, robust_sets  # noqa: E402
+from pipeline.algorithms.grid import Grid  # noqa: E402
+from pipeline.algorithms.lookup import successor_corners  # noqa: E402
+from pipeline.stages.robust.algorithm import half_widths, robust_sets  # noqa: E402
 from pipeline.stages.stochastic import markov, mfpt  # noqa: E402
-from pipeline.stages.viable import viable_sets  # noqa: E402
+from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 ETAS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)
 

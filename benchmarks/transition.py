@@ -91,9 +91,9 @@ def pipeline_wall(grid: int) -> list[str]:
 
 
 def viable_time(grid: int) -> list[str]:
-    from pipeline.stages.grid import Grid
-    from pipeline.stages.lookup import successor_corners
-    from pipeline.stages.viable import viable_sets
+    from pipeline.algorithms.grid import Grid
+    from pipeline.algorithms.lookup import successor_corners
+    from pipeline.stages.viable.algorithm import viable_sets
 
     axes = tuple(a.__class__(**{**a.__dict__, "n": grid}) for a in nslip.AXES)
     g = Grid(axes)

@@ -1,11 +1,11 @@
 """``python -m pipeline``: the Hydra entry point, a thin shell around :func:`pipeline.run.run`.
 
 Configuration errors, whether Hydra finds them while composing (unknown model, misspelled
-key, wrong type) or :func:`pipeline.plan.resolve` does (bad values), end the program with
+key, wrong type) or :func:`pipeline.engine.plan.resolve` does (bad values), end the program with
 one line on stderr and exit status 2, before anything is computed.
 
 ``python -m pipeline verify [store.root=URL]`` reads every chunk of every store under the root
-and checks its checksum (see :mod:`pipeline.cache`); it prints one line per store and exits
+and checks its checksum (see :mod:`pipeline.stores.cache`); it prints one line per store and exits
 1 if any store is corrupt (the next run recomputes what is damaged), 0 otherwise.
 """
 
@@ -24,11 +24,11 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.cache import DiskFull, probe_writable
-from pipeline.checks import refuse_credentials, store_root
-from pipeline.cluster import check_scheduler
-from pipeline.config_dir import config_dir
-from pipeline.schema import ConfigError, StoreConfig, register
+from pipeline.config.config_dir import config_dir
+from pipeline.config.schema import ConfigError, StoreConfig, register
+from pipeline.engine.checks import refuse_credentials, store_root
+from pipeline.execution.cluster import check_scheduler
+from pipeline.stores.files import DiskFull, probe_writable
 
 register()
 matplotlib.use("Agg")  # the command line writes figures to files, never to a screen
@@ -56,7 +56,7 @@ def main(cfg: DictConfig) -> None:
 
 def os_error_line(exc: OSError) -> str:
     """What the file system refused, in one line (a full disk during a run: where, the free
-    space of store.root and what the run's stores take, :class:`pipeline.cache.DiskFull`)."""
+    space of store.root and what the run's stores take, :class:`pipeline.stores.files.DiskFull`)."""
     if isinstance(exc, DiskFull):
         return exc.strerror
     where = f" ({exc.filename})" if exc.filename else ""
@@ -97,8 +97,8 @@ def verify(args: list[str]) -> int:
 def _verify(args: list[str]) -> int:
     import fsspec
 
-    from pipeline import cache
-    from pipeline.transition_store import ALL, corrupt_chunks
+    from pipeline.stages.transition.store import ALL, corrupt_chunks
+    from pipeline.stores import cache
 
     root = StoreConfig().root
     for arg in args:
@@ -142,20 +142,20 @@ def _verify(args: list[str]) -> int:
             print(f"ok          {url}")
     print(f"{sum(counts.values())} stores: {counts['ok']} ok, {counts['corrupt']} corrupt, "
           f"{counts['incomplete']} incomplete")
-    files = _verify_files(fs, path, root)
-    print(f"{files['ok'] + files['corrupt']} files (figures, checkpoints): {files['ok']} ok, "
-          f"{files['corrupt']} corrupt")
-    return 1 if counts["corrupt"] or files["corrupt"] else 0
+    checked = _verify_files(fs, path, root)
+    print(f"{checked['ok'] + checked['corrupt']} files (figures, checkpoints): "
+          f"{checked['ok']} ok, {checked['corrupt']} corrupt")
+    return 1 if counts["corrupt"] or checked["corrupt"] else 0
 
 
 def _verify_files(fs: object, path: str, root: str) -> dict[str, int]:
     """Check the cached figures (against their digests) and the PSO checkpoints."""
-    from pipeline import cache
     from pipeline.experiments.optimize import checkpoint_damage
+    from pipeline.stores import files
 
     counts = {"ok": 0, "corrupt": 0}
     base = path.rstrip("/")
-    found = [(f, cache.file_damage) for f in sorted(fs.glob(f"{base}/figures/*"))
+    found = [(f, files.file_damage) for f in sorted(fs.glob(f"{base}/figures/*"))
              if not f.endswith((".sha256", ".partial"))]
     found += [(f, checkpoint_damage) for f in sorted(fs.glob(f"{base}/pso/*.json"))]
     for file, damage in found:
@@ -177,7 +177,7 @@ def check_multirun(args: list[str]) -> str | None:
     from hydra import compose, initialize_config_dir
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from pipeline.plan import resolve_plan
+    from pipeline.engine.plan import resolve_plan
 
     given = [a for a in args if not a.startswith("-")]
     try:
@@ -227,8 +227,8 @@ def help_text() -> str:
     default (from the schemas), and the verify subcommand."""
     import dataclasses
 
-    from pipeline import model_registry
-    from pipeline.schema import Config, model_schema
+    from pipeline.config import model_registry
+    from pipeline.config.schema import Config, model_schema
 
     conf = config_dir()
     groups = sorted(d.name for d in conf.iterdir() if d.is_dir())
@@ -267,7 +267,7 @@ def help_text() -> str:
 
 
 def cli() -> None:
-    from pipeline.model_registry import add_model_dirs, search_path_dirs
+    from pipeline.config.model_registry import add_model_dirs, search_path_dirs
 
     add_model_dirs(search_path_dirs(sys.argv[1:]))  # a model's module beside its YAML
     refused = refuse_credentials(sys.argv[1:]) or refuse_null_groups(sys.argv[1:])

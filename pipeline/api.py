@@ -40,8 +40,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import xarray as xr
 
-from pipeline import cache
-from pipeline.config_dir import config_dir
+from pipeline.config.config_dir import config_dir
+from pipeline.stores import cache
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -185,8 +185,8 @@ class Results:
     def chain(self) -> Any:
         """The grid's Markov chain (:class:`pipeline.stages.stochastic.markov.GridChain`) as the
         stochastic stage stored it (``stochastic.enabled=true``)."""
-        from pipeline import cache
         from pipeline.stages.stochastic import markov
+        from pipeline.stores import cache
 
         g = cache.open_group(self.report["stores"]["stochastic"])
         shapes = g.attrs["chain"]
@@ -300,12 +300,12 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
     them are importable (here and in the workers this call starts)."""
     from hydra import compose, initialize_config_dir
 
-    from pipeline.cache import probe_writable
-    from pipeline.checks import refuse_credentials
-    from pipeline.checks import store_root as normalized_root
-    from pipeline.cluster import check_scheduler
+    from pipeline.config.schema import ConfigError, register
+    from pipeline.engine.checks import refuse_credentials
+    from pipeline.engine.checks import store_root as normalized_root
+    from pipeline.execution.cluster import check_scheduler
     from pipeline.run import run
-    from pipeline.schema import ConfigError, register
+    from pipeline.stores.files import probe_writable
 
     args = [f"model={model}"]
     if grid is not None:
@@ -313,7 +313,7 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
     if store_root is not None:
         args.append(f"store.root={os.fspath(store_root)}")
     if config_dirs:
-        from pipeline.model_registry import add_model_dirs
+        from pipeline.config.model_registry import add_model_dirs
 
         resolved = [str(Path(d).resolve()) for d in config_dirs]
         add_model_dirs(resolved)  # a model's module may sit beside its YAML

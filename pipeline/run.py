@@ -1,5 +1,5 @@
 """One invocation, wired: [optimization ->] transition maps (all in one Dask graph) -> per
-model: its analysis (:mod:`pipeline.analysis`) and figures -> the experiments the config adds
+model: its analysis (:mod:`pipeline.engine.analysis`) and figures -> the experiments the config adds
 (:mod:`pipeline.experiments`) -> report.json and report.md.
 
 ``run(cfg)`` is what ``python -m pipeline`` calls and what tests call directly.
@@ -19,24 +19,26 @@ from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig
 
-from pipeline import cache, registry
-from pipeline.analysis import ModelResult, analyse_model
-from pipeline.cluster import lazy_client
-from pipeline.derived import log_status
+from pipeline.config import registry
+from pipeline.engine.analysis import analyse_model
+from pipeline.engine.plan import Plan, resolve_plan
+from pipeline.engine.run_figures import model_figures, pso_figure
+from pipeline.execution.cluster import lazy_client
+from pipeline.execution.progress import show_progress
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
 from pipeline.experiments.resolution import resolution_study
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
-from pipeline.plan import Plan, resolve_plan
-from pipeline.progress import show_progress
-from pipeline.run_figures import model_figures, pso_figure
-from pipeline.stages import report
-from pipeline.transition_store import (
+from pipeline.report import comparison, measures, model
+from pipeline.stages.model_run import ModelResult
+from pipeline.stages.transition.store import (
     TransitionPlans,
     compute_transition_stores,
     plan_transition_stores,
 )
+from pipeline.stores import files
+from pipeline.stores.derived import log_status
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -71,7 +73,7 @@ def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = No
             return _run(plan, out, t_start, get)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
-            raise cache.DiskFull(exc, plan.context.store_root, plan.store_bytes()) from exc
+            raise files.DiskFull(exc, plan.context.store_root, plan.store_bytes()) from exc
         raise
 
 
@@ -112,7 +114,7 @@ def _run(plan: Plan, out: Path, t_start: float,
     rep["comparison"], rep["paper"] = comparison_section(results, out)
     for r in results:  # each in its own directory, with what the comparison adds to it
         if "S_V_equal" in rep["comparison"]:  # two 1-D-state models: the pair's values
-            r.report["paper"]["ours"].update(report.pair_ours(rep["comparison"], r.label))
+            r.report["paper"]["ours"].update(measures.pair_ours(rep["comparison"], r.label))
         write_report(r.report, out / r.label, t_start)
     rep.update(sections)
     if optimization is not None:
@@ -120,7 +122,7 @@ def _run(plan: Plan, out: Path, t_start: float,
         rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
         rep["pso"]["figure"] = pso_figure(first, optimization, out)
     write_report(rep, out, t_start, markdown=False)
-    (out / "report.md").write_text(report.comparison_markdown(rep, out, registry.stages()))
+    (out / "report.md").write_text(comparison.comparison_markdown(rep, out, registry.stages()))
     return rep
 
 
@@ -146,5 +148,5 @@ def write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool 
     rep["driver_peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:
-        (out / "report.md").write_text(report.markdown(rep, out, registry.stages()))
+        (out / "report.md").write_text(model.markdown(rep, out, registry.stages()))
     log.info("report: %s (%.2f s)", os.fspath(out / "report.json"), rep["timings_s"]["total"])

@@ -15,8 +15,8 @@ import matplotlib
 import pytest
 from hydra import compose, initialize_config_dir
 
-from pipeline import model_registry
-from pipeline.schema import register
+from pipeline.config import model_registry
+from pipeline.config.schema import register
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"

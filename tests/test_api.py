@@ -1,4 +1,4 @@
-"""The Python API (pipeline.api, pipeline.plotting): the same stages, cache and keys as the
+"""The Python API (pipeline.api, pipeline.figures.plotting): the same stages, cache and keys as the
 command line, results as labelled xarray objects, a plain script without a ``__main__``
 guard, an existing Dask client, and plots drawn from the stores."""
 
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline import cache
 from pipeline.api import Results, compute, open_results, open_store
+from pipeline.stores import cache
 from tests.conftest import ROOT, run_cli
 
 matplotlib.use("Agg")
@@ -125,7 +125,7 @@ def test_an_existing_client_is_used_and_left_open(tmp_path):
 def test_plots_draw_the_stored_sets(cli_run):
     import matplotlib.pyplot as plt
 
-    from pipeline.plotting import (
+    from pipeline.figures.plotting import (
         plot_margin,
         plot_robust_set,
         plot_set_sizes,

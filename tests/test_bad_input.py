@@ -237,8 +237,8 @@ def test_a_scheduler_address_held_by_another_server_fails_in_seconds(tmp_path):
 
 
 def test_figure_noise_levels_must_be_configured_levels(make_cfg):
-    from pipeline.plan import resolve
-    from pipeline.schema import ConfigError
+    from pipeline.config.schema import ConfigError
+    from pipeline.engine.plan import resolve
 
     with pytest.raises(ConfigError, match=r"figures.noise_levels: 3.0 is not one of"):
         resolve(make_cfg("model=slip", "grid=10", "figures.noise_levels=[3]"))

@@ -10,12 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from matplotlib.figure import Figure
 
-from pipeline.stages.bifurcation.algorithm import (
-    FixedPoints,
-    basins,
-    fixed_points,
-    stable_alpha_range,
-)
+from pipeline.stages.bifurcation.algorithm import FixedPoints, fixed_points
+from pipeline.stages.bifurcation.basins import basins
+from pipeline.stages.bifurcation.branches import stable_alpha_range
 from pipeline.stages.bifurcation.figure import bifurcation_figure
 
 S = np.linspace(0.0, 1.0, 101)  # spacing 0.01
@@ -217,7 +214,7 @@ def test_figure_draws_solid_and_dashed_branches(cubic):
 @pytest.fixture(scope="module")
 def slip_map():
     from models import slip
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
 
     n = 120
     axes = tuple(dataclasses.replace(a, n=n) for a in slip.AXES)
@@ -336,8 +333,8 @@ def test_column_blocks_tile_the_columns_in_whole_strides(n_s, n_a, points, strid
     number of figure strides, of whole chunks where the chunk is a multiple of the stride,
     and never much wider than the budget asks (or one chunk)."""
     from models import slip
+    from pipeline.algorithms.grid import Grid
     from pipeline.stages.bifurcation.store import BIFURCATION_SPLIT, column_blocks
-    from pipeline.stages.grid import Grid
 
     grid = Grid((dataclasses.replace(slip.AXES[0], n=n_s), dataclasses.replace(slip.AXES[1],
                                                                                 n=n_a)))

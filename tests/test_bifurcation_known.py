@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 
 from models.base import FALL, OK
-from pipeline.stages.bifurcation.algorithm import basins, fixed_points, limit_cycle_branches
+from pipeline.stages.bifurcation.algorithm import fixed_points
+from pipeline.stages.bifurcation.basins import basins
+from pipeline.stages.bifurcation.branches import limit_cycle_branches
 from pipeline.stages.bifurcation.figure import draw_branches
 
 C, W, EPS = 60.5 / 199, 0.4, 1e-3  # C: the middle of a cell of the 200-row grid
@@ -159,7 +161,7 @@ def test_basin_is_the_closed_form_interval(toy_map):
 
 def slip_grid(n_s, n_alpha):
     from models import slip
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
 
     axes = (dataclasses.replace(slip.AXES[0], n=n_s), dataclasses.replace(slip.AXES[1], n=n_alpha))
     params = slip.Params()

@@ -1,4 +1,4 @@
-"""The block engine (pipeline/stages/blocks.py): row blocks tile the grid; the sets computed
+"""The block engine (pipeline/algorithms/blocks.py): row blocks tile the grid; the sets computed
 block by block equal the one-block (in-memory) sets on random maps with 1-D and 2-D states
 and 1 and 2 action axes; a warm start gives the same greatest fixed point as a cold one;
 and the pipeline on many blocks (Dask executor) writes bit-identical stores."""
@@ -15,16 +15,16 @@ import zarr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.stages.blocks import LocalExecutor, row_blocks, state_set
-from pipeline.stages.grid import Grid, decimated, strides
-from pipeline.stages.margin import (
+from pipeline.algorithms.blocks import LocalExecutor, row_blocks, state_set
+from pipeline.algorithms.grid import Grid, decimated, strides
+from pipeline.stages.robust.algorithm import robust_blocks, robust_sets
+from pipeline.stages.robust.margin import (
     erosion_depth,
     margin_blocks,
     noise_threshold,
     robust_from_margin,
 )
-from pipeline.stages.robust import robust_blocks, robust_sets
-from pipeline.stages.viable import viable_blocks, viable_sets
+from pipeline.stages.viable.algorithm import viable_blocks, viable_sets
 
 EX = LocalExecutor()
 ONE12, ONE10 = [slice(0, 12)], [slice(0, 10)]  # one block of the random maps below
@@ -131,7 +131,7 @@ def test_threshold_of_a_whole_ok_row_is_the_widest_box():
 
 
 def test_pair_groups_hold_at_most_the_budget():
-    from pipeline.stages.margin import pair_groups
+    from pipeline.stages.robust.margin import pair_groups
 
     rows = [slice(i, i + 2) for i in range(0, 10, 2)]
     per_state = np.array([3, 3, 0, 1, 5, 5, 2, 2, 9, 0])  # 6, 1, 10, 4, 9 per block

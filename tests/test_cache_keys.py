@@ -32,16 +32,21 @@ from hypothesis import strategies as st
 from omegaconf import Container, DictConfig, OmegaConf
 
 from models import monoped, nslip, slip
-from pipeline import cache, figure_cache, robust_store, transition_store, viable_store
+from pipeline.algorithms.grid import Grid
+from pipeline.config.schema import register
+from pipeline.engine.plan import resolve_plan
 from pipeline.experiments import optimize
-from pipeline.plan import resolve_plan
-from pipeline.robust_store import robust_ref, threshold_ref
-from pipeline.schema import register
+from pipeline.figures import cache as figure_cache
 from pipeline.stages.bifurcation import algorithm as bifurcation
-from pipeline.stages.grid import Grid
 from pipeline.stages.operating_point import figure as kernel_figure
-from pipeline.transition_store import transition_ref
-from pipeline.viable_store import viable_ref
+from pipeline.stages.operating_point.config import applies_to
+from pipeline.stages.robust import store as robust_store
+from pipeline.stages.robust.store import robust_ref, threshold_ref
+from pipeline.stages.transition import store as transition_store
+from pipeline.stages.transition.store import transition_ref
+from pipeline.stages.viable import store as viable_store
+from pipeline.stages.viable.store import viable_ref
+from pipeline.stores import cache
 from tests.conftest import model_version
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -180,7 +185,8 @@ def keys(cfg: DictConfig) -> Keys:
     threshold = ({m: threshold_ref(spec.stores, v, t, m).key
                   for m in spec.robust.modes} if spec.robust.threshold else {})
     # the figures' inputs as pipeline/run.py builds them
-    if spec.operating_point is None:
+    op = spec.stage_settings("operating_point")
+    if not (op.enabled and applies_to(spec.grid)):
         figs = {spec.dynamics.transition_figure: {"transition": t.url, "outline": None,
                                                   "bifurcation": bifurcation.VERSION},
                 "fig:bifurcation": {"transition": t.url, "bifurcation": bifurcation.VERSION}}
@@ -191,7 +197,7 @@ def keys(cfg: DictConfig) -> Keys:
     else:
         figs = {"fig:monokernel": {
             "designs": [{"label": spec.model, "viable": v.url,
-                         "operating_point": vars(spec.operating_point),
+                         "operating_point": vars(op),
                          "tol": spec.transition.tol}],
             "drawing": kernel_figure.DRAWING}}
     figures = {label: figure_key(spec, label, inputs) for label, inputs in figs.items()}
@@ -510,7 +516,7 @@ def test_noncontent_settings_change_no_store_key(model, data, root, base, base_k
     the same grid coordinates whatever the chunk, so the map's content does not depend on it
     (docs/user-guide.md, 'Outputs': keyed by exactly what determines the content); a
     complete store is reused whatever chunking it was written with, and an incomplete one with
-    other chunking is started over (pipeline/transition_store.py plan_transition_store)."""
+    other chunking is started over (pipeline/stages/transition/store.py plan_transition_store)."""
     drawn = data.draw(noncontent_overrides(model, root), label="overrides")
     new = keys_with(base[model], *(f"{k}={v}" for k, v in drawn.items()))
     old = base_keys[model]

@@ -4,7 +4,7 @@ that survives a worker SIGKILLed mid-stage.
 
 What a cluster needs for ``python -m pipeline ... cluster.address=tcp://HOST:PORT``:
 
-* the project importable by every worker, because the tasks call ``pipeline.transition_store.
+* the project importable by every worker, because the tasks call ``pipeline.stages.transition.store.
   write_chunk``, which imports ``models.<name>``: install it into the workers' environment
   (``pip install -e .`` from a checkout, or ``pip install .``), or put the repository root on
   the workers' ``PYTHONPATH`` (what these tests do);
@@ -38,7 +38,7 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline.transition_store import PROGRESS
+from pipeline.stages.transition.store import PROGRESS
 from tests.conftest import ROOT
 
 DASK = Path(sys.executable).with_name("dask")
@@ -261,8 +261,8 @@ def test_a_worker_killed_mid_stage_is_replaced_and_the_result_is_identical(tmp_p
 def test_the_embedded_dashboard_listens_on_this_machine_only():
     """``dashboard_address=":0"`` (distributed's usual) serves every interface; the default
     keeps it on the loopback, and the key can open it."""
-    from pipeline.cluster import dask_client
-    from pipeline.schema import ClusterConfig
+    from pipeline.config.schema import ClusterConfig
+    from pipeline.execution.cluster import dask_client
 
     def bound(cfg: ClusterConfig) -> set[str]:
         with dask_client(cfg) as client:
@@ -302,7 +302,7 @@ def test_large_block_arguments_reach_every_map(processes):
     its name, and the second map's tasks collided with the first's in the scheduler."""
     from distributed import Client, LocalCluster
 
-    from pipeline.map_blocks import LARGE_ARGUMENT, DaskExecutor
+    from pipeline.execution.map_blocks import LARGE_ARGUMENT, DaskExecutor
 
     values = [np.linspace(0.0, 1.0, 16000)]
     assert values[0].nbytes > LARGE_ARGUMENT
@@ -322,7 +322,7 @@ def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
     import threading
     import time
 
-    from pipeline.threads import thread_pool
+    from pipeline.execution.threads import thread_pool
 
     release, started = threading.Event(), threading.Event()
 
@@ -348,8 +348,8 @@ def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
 
 def test_the_lazy_client_cannot_be_opened_after_its_run():
     """A driver thread a failed run left behind must not start a cluster nobody closes."""
-    from pipeline.cluster import lazy_client
-    from pipeline.schema import ClusterConfig
+    from pipeline.config.schema import ClusterConfig
+    from pipeline.execution.cluster import lazy_client
 
     with lazy_client(ClusterConfig(processes=False, n_workers=1)) as get:
         pass  # nothing asked for it: no cluster started

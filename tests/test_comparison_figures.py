@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from pipeline.stages.comparison_figures import (
+from pipeline.figures.comparison import (
     cell_edges,
     noise_title,
     robust_noise_levels_figure,
@@ -115,7 +115,7 @@ def report_rows() -> dict[str, list[dict]]:
 
 def test_setsize_curve_from_the_margin_is_exact_at_every_level():
     """K(s) = [-1, 0, 2, 2, 5]: S_R at m nodes = {K >= m}: 4, 3, 3, 1, 1, 1, then empty at 6."""
-    from pipeline.stages.comparison_figures import setsize_curve
+    from pipeline.figures.comparison import setsize_curve
 
     x, y = setsize_curve(np.array([-1, 0, 2, 2, 5]), 2.5)
     np.testing.assert_allclose(x, 2.5 * np.arange(7))
@@ -227,7 +227,7 @@ def test_stepdown_rejects_wrong_shapes():
 
 
 def test_noise_panels_are_titled_with_the_applied_noise():
-    from pipeline.stages.comparison_figures import noise_title
+    from pipeline.figures.comparison import noise_title
 
     assert noise_title(5.0) == "η = ±5°" and noise_title(5.0, 5.0) == "η = ±5°"
     assert noise_title(2.5, 2.4) == "η = ±2.40°\n(2.5° asked)"
@@ -238,7 +238,7 @@ def test_drawn_levels_end_at_the_first_empty_one():
     empty panels (one_step SLIP drew 4 empty of 9 beside NSLIP, invariant 7 of 9)."""
     from types import SimpleNamespace
 
-    from pipeline.run_figures import drawn_levels
+    from pipeline.engine.run_figures import drawn_levels
 
     def result(label, sizes):
         rows = [{"mode": "invariant", "eta": e, "half_width": 1, "S_R": n}
@@ -262,8 +262,8 @@ def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
     from matplotlib.contour import ContourSet
 
     from models.base import Axis
-    from pipeline.stages.figures import transition_map_figure
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
+    from pipeline.stages.transition.figure import transition_map_figure
 
     grid = Grid((Axis("s", "state", "1", 0.0, 1.0, 6), Axis("alpha", "action", "deg", 0, 50, 5)))
     outcome = np.zeros(grid.shape, np.int8)
@@ -287,7 +287,7 @@ def test_pso_figure_is_colour_safe_typeset_and_keeps_legends_off_the_data():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import to_hex
 
-    from pipeline.stages.pso_figure import PALETTE, pso_figure, symbol
+    from pipeline.figures.pso import PALETTE, pso_figure, symbol
 
     assert symbol("k_v") == "$k_{v}$" and symbol("k11") == "$k_{11}$"
     assert symbol("kij") == "$k_{ij}$"

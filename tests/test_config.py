@@ -8,9 +8,9 @@ import re
 import pytest
 from hydra.errors import ConfigCompositionException
 
-from pipeline import cache
-from pipeline.plan import resolve, resolve_plan
-from pipeline.schema import ConfigError
+from pipeline.config.schema import ConfigError
+from pipeline.engine.plan import resolve, resolve_plan
+from pipeline.stores import files
 from tests.conftest import run_cli
 
 BAD = [
@@ -123,9 +123,9 @@ def test_unwritable_store_root_is_found_by_the_probe(tmp_path):
     """The command line probes the store root before it runs (test_bad_input: the message)."""
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    why = cache.probe_writable(str(blocker / "cache"))
+    why = files.probe_writable(str(blocker / "cache"))
     assert why is not None and why.startswith(("NotADirectoryError", "FileExistsError"))
-    assert cache.probe_writable(str(tmp_path / "fine" / "cache")) is None
+    assert files.probe_writable(str(tmp_path / "fine" / "cache")) is None
     assert list((tmp_path / "fine" / "cache").iterdir()) == []  # the marker is removed
 
 
@@ -180,7 +180,7 @@ def test_absurd_grid_is_refused(make_cfg):
 def test_help_lists_every_group_option_and_key_and_verify(tmp_path):
     """--help shows the config groups with their options (no schema entries), every key of
     the schemas with its default, each model's keys, the stage chain and verify."""
-    from pipeline.config_dir import config_dir
+    from pipeline.config.config_dir import config_dir
 
     r = run_cli("--help", cwd=tmp_path)
     assert r.returncode == 0, r.stderr

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline import cache
 from pipeline.run import run
+from pipeline.stores import cache, files
 from tests.conftest import run_cli
 
 ARGS = ("model=slip", "grid=40", "transition.chunk_points=400", "robust.eta_deg=[2.5]",
@@ -219,7 +219,6 @@ def test_a_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
 
     from fsspec.implementations.local import LocalFileSystem
 
-    from pipeline import cache
     from pipeline.experiments.optimize import save_checkpoint
 
     real = LocalFileSystem.pipe_file
@@ -230,7 +229,7 @@ def test_a_full_disk_leaves_no_partial_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(LocalFileSystem, "pipe_file", full)
     with pytest.raises(OSError, match="No space"):
-        cache.write_checked(str(tmp_path / "figures" / "fig-0.png"), b"x" * 1000)
+        files.write_checked(str(tmp_path / "figures" / "fig-0.png"), b"x" * 1000)
     with pytest.raises(OSError, match="No space"):
         save_checkpoint(str(tmp_path / "pso" / "m-0.json"), {"swarm": {}})
     assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == []

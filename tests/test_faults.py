@@ -2,7 +2,7 @@
 one config on one cache at once; both end with an uninterrupted run's stores, bit for bit.
 
 Concurrent runs, the design: a per-store lock plus idempotent chunk writes.
-``cache.store_lock`` is an ``flock`` on ``<root>/.locks/<stage>-<store>.lock`` (outside the
+``locks.store_lock`` is an ``flock`` on ``<root>/.locks/<stage>-<store>.lock`` (outside the
 store, so replacing the store keeps it; the kernel drops it when its holder dies, so a
 killed run leaves no stale lock). Every write of a store's root ``zarr.json`` is under it:
 
@@ -60,8 +60,8 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline import cache
-from pipeline.transition_store import PROGRESS, corrupt_chunks
+from pipeline.stages.transition.store import PROGRESS, corrupt_chunks
+from pipeline.stores import cache, files, locks
 from tests.conftest import ROOT, run_cli
 
 # ~10-20 s uninterrupted on 2 busy cores: startup, 64 chunks, 8 derived stores, 5 figures
@@ -379,7 +379,7 @@ def test_sigkill_at_random_moments_then_resume_is_bit_identical(tmp_path, refere
     figures = sorted(p.name for p in (root / "figures").iterdir() if p.suffix == ".png")
     assert figures == sorted(p.name for p in (ref_root / "figures").iterdir()
                              if p.suffix == ".png")
-    assert all(cache.read_checked(str(root / "figures" / name)) is not None
+    assert all(files.read_checked(str(root / "figures" / name)) is not None
                for name in figures)
 
 
@@ -500,7 +500,7 @@ def _force_beside_normal(tmp_path: Path, reference, n_force: int) -> None:
                    for name in ("transition", "viable", "robust")), (rep["stages"], text[-3000:])
         _same_results(rep, root, ref_report, ref_root)
     _assert_valid_root(root)
-    assert not list(root.glob(f"*/*{cache.STAGING}*")), "staging debris left"
+    assert not list(root.glob(f"*/*{locks.STAGING}*")), "staging debris left"
     assert sorted(_stores(root)) == sorted(_stores(ref_root))
     for rel, store in _stores(root).items():
         _assert_same_store(store, root, _stores(ref_root)[rel], ref_root)
@@ -527,9 +527,9 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     cleans up."""
     from fsspec.implementations.local import LocalFileSystem
 
-    from pipeline.plan import resolve
+    from pipeline.engine.plan import resolve
     from pipeline.run import run
-    from pipeline.transition_store import transition_ref
+    from pipeline.stages.transition.store import transition_ref
 
     tiny = ("model=slip", "grid=20", "transition.chunk_points=100", "robust.eta_deg=[5]",
             "figures.dpi=20")
@@ -572,11 +572,11 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
         with pytest.raises(Killed):
             run(make_cfg(*tiny, "force=true"), out_dir=tmp_path / "run2")
         monkeypatch.undo()
-        for fd in cache._staging_locks.values():  # what the kernel does when a run dies
+        for fd in locks._staging_locks.values():  # what the kernel does when a run dies
             os.close(fd)
-        cache._staging_locks.clear()
+        locks._staging_locks.clear()
         assert cache.is_usable(url)  # the replacement, swapped in before the removal
-        debris = list(store.parent.glob(f"{store.name}{cache.STAGING}*"))
+        debris = list(store.parent.glob(f"{store.name}{locks.STAGING}*"))
         assert len(debris) == 1 and not cache.exists(str(debris[0]))  # half removed
     if moment == "first write":
         assert not cache.exists(url) and store.is_dir()  # debris: no zarr.json
@@ -584,7 +584,7 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     status = rep["stages"]["transition"]
     if moment == "removal":
         assert status["chunks_computed"] == 0, status
-        assert not list(store.parent.glob(f"*{cache.STAGING}*"))
+        assert not list(store.parent.glob(f"*{locks.STAGING}*"))
     elif moment == "finalization":
         assert status["chunks_computed"] == 0, status
         assert chunks == {p: (p.stat().st_mtime_ns, p.read_bytes())

@@ -14,17 +14,18 @@ from matplotlib.figure import Figure
 from matplotlib.text import Text
 
 from models.base import Axis
-from pipeline.stages import figure_style
-from pipeline.stages.bifurcation.algorithm import basins, fixed_points
-from pipeline.stages.bifurcation.figure import bifurcation_figure
-from pipeline.stages.comparison_figures import (
+from pipeline.algorithms.grid import Grid
+from pipeline.figures import style as figure_style
+from pipeline.figures.comparison import (
     robust_noise_levels_figure,
     setsize_figure,
     stepdown_figure,
 )
-from pipeline.stages.figures import transition_map_figure
-from pipeline.stages.grid import Grid
-from pipeline.stages.pso_figure import pso_figure
+from pipeline.figures.pso import pso_figure
+from pipeline.stages.bifurcation.algorithm import fixed_points
+from pipeline.stages.bifurcation.basins import basins
+from pipeline.stages.bifurcation.figure import bifurcation_figure
+from pipeline.stages.transition.figure import transition_map_figure
 from tests.test_bifurcation import A, S, cached, cubic_step
 from tests.test_comparison_figures import ALPHA, noise_sets, sweep
 from tests.test_comparison_figures import S as S_NODES

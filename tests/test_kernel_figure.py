@@ -15,7 +15,7 @@ from matplotlib.colors import to_hex
 from matplotlib.lines import Line2D
 
 from models.base import DEG, Axis
-from pipeline.stages import figure_style
+from pipeline.figures import style as figure_style
 from pipeline.stages.operating_point import figure as kf
 from pipeline.stages.operating_point.algorithm import FixedPointAction, OperatingPoint
 

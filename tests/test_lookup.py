@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pipeline.stages.lookup import in_set, successor_corners
+from pipeline.algorithms.lookup import in_set, successor_corners
 
 S = np.linspace(0.0, 1.0, 5)  # nodes 0, .25, .5, .75, 1
 

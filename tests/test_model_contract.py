@@ -13,7 +13,7 @@ import pytest
 
 from models import slip
 from models.base import OUTCOME_NAMES, Axis, Model, ModelContractError, check_model
-from pipeline import model_registry
+from pipeline.config import model_registry
 
 PIPELINE = Path(__file__).resolve().parents[1] / "pipeline"
 

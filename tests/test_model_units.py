@@ -22,7 +22,7 @@ FOREIGN = re.compile(r"\\alpha|α|°|\bdeg\b|angle of attack|s_k|s_\{k\+1\}|\$s\
 def thrust_run(tmp_path_factory):
     """One run of every stage a 1-D state and one action get, with the figures' texts as
     drawn (each figure's every text, tick labels included)."""
-    import pipeline.stages.figures as drawing
+    import pipeline.figures.cache as drawing
 
     tmp = tmp_path_factory.mktemp("thrust")
     drawn: dict[str, list[str]] = {}
@@ -93,8 +93,8 @@ def test_the_report_speaks_the_models_names_and_units(thrust_run):
 def test_degrees_are_refused_for_an_action_that_is_not_an_angle(tmp_path, monkeypatch):
     from hydra import compose, initialize_config_dir
 
-    from pipeline.plan import resolve_plan
-    from pipeline.schema import ConfigError
+    from pipeline.config.schema import ConfigError
+    from pipeline.engine.plan import resolve_plan
     from tests.conftest import CONF
 
     monkeypatch.syspath_prepend(str(HOME))
@@ -109,7 +109,7 @@ def test_degrees_are_refused_for_an_action_that_is_not_an_angle(tmp_path, monkey
 
 
 def test_the_degrees_name_still_works_for_an_angle(make_cfg):
-    from pipeline.plan import resolve_plan
+    from pipeline.engine.plan import resolve_plan
 
     spec = resolve_plan(make_cfg("model=slip", "grid=5", "robust.eta_deg=[2.5,5]")).main[0]
     assert spec.robust.eta == [2.5, 5.0] and spec.robust.eta_deg is None

@@ -279,9 +279,9 @@ def test_friction_changes_the_outcome_exactly_where_the_loaded_ratio_exceeds_mu(
 
 
 def test_friction_limit_of_one_leaves_a_viable_baseline():
-    from pipeline.stages.grid import Grid
-    from pipeline.stages.lookup import successor_corners
-    from pipeline.stages.viable import viable_sets
+    from pipeline.algorithms.grid import Grid
+    from pipeline.algorithms.lookup import successor_corners
+    from pipeline.stages.viable.algorithm import viable_sets
 
     axes = tuple(dataclasses.replace(a, n=10) for a in mp.AXES)
     grid = Grid(axes)
@@ -311,7 +311,7 @@ def test_flight_control_readings_track_as_measured():
     """Touchdown-angle error over the feasible points of a 10^4 grid: computed torque tracks
     the action (median below 1 deg), the PD reading in Nm/rad does not (several deg)."""
     axes = tuple(dataclasses.replace(a, n=10) for a in mp.AXES)
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
 
     pts = Grid(axes).points(tuple(slice(None) for _ in axes))
     med = {}

@@ -38,8 +38,8 @@ import s3fs  # noqa: E402
 import xarray as xr  # noqa: E402
 import zarr  # noqa: E402
 
-from pipeline import cache  # noqa: E402
-from pipeline.transition_store import PROGRESS  # noqa: E402
+from pipeline.stages.transition.store import PROGRESS  # noqa: E402
+from pipeline.stores import cache, files  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 BUCKET = "viability-test"
@@ -135,14 +135,14 @@ def test_zarr_reaches_the_endpoint_through_fsspec_config(s3, monkeypatch):
     the store root probe and the cache helpers; the probe leaves nothing behind."""
     import fsspec
 
-    from pipeline import cache
+    from pipeline.stores import cache
 
     for name, value in _s3_env(s3.endpoint).items():
         if name.startswith("AWS_"):
             monkeypatch.setenv(name, value)
     monkeypatch.setitem(fsspec.config.conf, "s3", {"endpoint_url": s3.endpoint})
     root = s3.url("unit")
-    assert cache.probe_writable(root) is None  # writable: no reason against it
+    assert files.probe_writable(root) is None  # writable: no reason against it
     ref = cache.store_ref(root, "viable", "slip", "0123456789abcdef0123")
     cache.write_arrays(ref, {"s": (["s"], np.linspace(0, 1, 5), {})},
                        {"Q_V": (["s"], np.array([0, 1, 1, 0, 1], bool), {})}, {"model": "slip"})

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from models import monoped
+from pipeline.algorithms import pso as swarm
+from pipeline.config.schema import ConfigError
+from pipeline.engine.plan import resolve_plan
 from pipeline.experiments import optimize
-from pipeline.plan import resolve_plan
-from pipeline.schema import ConfigError
-from pipeline.stages import pso as swarm
 from tests.conftest import ROOT, run_cli
 
 TINY = ["+experiment=optimize", "grid=6", "pso.grid=6", "pso.particles=4", "pso.max_iter=5",

@@ -12,9 +12,9 @@ import pytest
 import zarr
 from hydra import compose, initialize_config_dir
 
-from pipeline.plan import resolve
+from pipeline.config.schema import ConfigError
+from pipeline.engine.plan import resolve
 from pipeline.run import run
-from pipeline.schema import ConfigError
 from tests.conftest import CONF, run_cli
 
 #: a 1-D hopping map: s' = s + a - 1/2 (apex height s, energy input a); below 0 it falls,

@@ -11,11 +11,11 @@ import xarray as xr
 import zarr
 
 from models import monoped
-from pipeline import cache
-from pipeline.plan import resolve
+from pipeline.engine.plan import resolve
+from pipeline.report.text import num
 from pipeline.run import run
-from pipeline.stages.report_text import num
-from pipeline.transition_store import PROGRESS, transition_ref
+from pipeline.stages.transition.store import PROGRESS, transition_ref
+from pipeline.stores import cache
 from tests.conftest import model_version, run_cli
 
 REPORT_KEYS = {"model", "grid", "energy_J", "stores", "counts", "robust", "thresholds",
@@ -154,8 +154,8 @@ def test_store_killed_while_its_template_was_written_starts_over(make_cfg, tmp_p
 
 
 def test_downstream_refuses_incomplete_store(make_cfg, tmp_path):
-    from pipeline.map_blocks import MapBlocks
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
+    from pipeline.execution.map_blocks import MapBlocks
 
     cfg = make_cfg("model=slip", "grid=20")
     spec = resolve(cfg)
@@ -246,7 +246,7 @@ def test_existing_scheduler_is_used_and_no_local_cluster_started(tmp_path):
 def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch, setting, tty, ci, expected):
     import sys
 
-    from pipeline.progress import show_progress
+    from pipeline.execution.progress import show_progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
     if ci is None:
@@ -313,9 +313,9 @@ def test_mixed_boxes_in_one_run_equal_each_box_alone(make_cfg, tmp_path):
     fixed points warm-started from a box they contain (here a chain: (0, 1) -> (0, 2) ->
     (0, 3), and (1, 2) from (1, 1) or (0, 2)): every Q_R equals the box's own greatest fixed
     point from Q_V, computed here in memory."""
-    from pipeline.map_blocks import read_corners
-    from pipeline.stages.blocks import LocalExecutor
-    from pipeline.stages.robust import robust_blocks
+    from pipeline.algorithms.blocks import LocalExecutor
+    from pipeline.execution.map_blocks import read_corners
+    from pipeline.stages.robust.algorithm import robust_blocks
 
     boxes = [[5, 0.12], [0, 0.12], [0, 0.23], [5, 0.23], [0, 0.34]]
     cfg = make_cfg("model=monoped", "grid=10", "model.stiffness=[8100,5000,900,-500]",
@@ -490,8 +490,8 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
     report.md (it failed formatting None)."""
     import copy
 
-    from pipeline import registry
-    from pipeline.stages.report import markdown
+    from pipeline.config import registry
+    from pipeline.report.model import markdown
 
     rep = copy.deepcopy(slip_run[1])
     rep["bifurcation"] = {"stable_action_range": None, "fixed_points": 0,

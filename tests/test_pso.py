@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.stages.pso import (
+from pipeline.algorithms.pso import (
     C1,
     C2,
     CHI,

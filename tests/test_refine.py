@@ -1,4 +1,4 @@
-"""Edge refinement (pipeline.stages.refine): the pieces on problems with known answers, and
+"""Edge refinement (``stages/transition/refine``): the pieces on problems with known answers, and
 the refined map's sets against the dense map's on random smooth maps, thin slivers included."""
 
 from __future__ import annotations
@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.margin import margin_blocks
-from pipeline.stages.refine import (
+from pipeline.algorithms.blocks import LocalExecutor
+from pipeline.algorithms.lookup import successor_corners
+from pipeline.stages.robust.algorithm import MODES
+from pipeline.stages.robust.margin import margin_blocks
+from pipeline.stages.transition.refine import (
     RefineSettings,
     _own_points,
     _refine_blocks,
@@ -22,8 +23,7 @@ from pipeline.stages.refine import (
     lattice,
     refine_map,
 )
-from pipeline.stages.robust import MODES
-from pipeline.stages.viable import viable_sets
+from pipeline.stages.viable.algorithm import viable_sets
 
 
 def test_lattice_and_blocks_tile_the_grid():

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline import cache
-from pipeline.checks import ConfigError
-from pipeline.map_blocks import read_corners
+from pipeline.engine.checks import ConfigError
+from pipeline.execution.map_blocks import read_corners
 from pipeline.run import run
-from pipeline.transition_store import PROGRESS
+from pipeline.stages.transition.store import PROGRESS
+from pipeline.stores import cache
 
 
 def same_results(refined: dict, dense: dict) -> None:
@@ -157,9 +157,9 @@ def test_the_default_refines_grids_of_1600_nodes_per_axis_and_no_smaller(make_cf
     or 0 wins at any grid (the key follows what is computed, not how it was asked for)."""
     import dataclasses
 
-    from pipeline.plan import resolve_plan
-    from pipeline.stages.refine import AUTO_K, AUTO_MIN_NODES
-    from pipeline.transition_store import refine_settings, transition_ref
+    from pipeline.engine.plan import resolve_plan
+    from pipeline.stages.transition.refine import AUTO_K, AUTO_MIN_NODES
+    from pipeline.stages.transition.store import refine_settings, transition_ref
 
     auto = resolve_plan(make_cfg("model=nslip", "grid=800")).main[0]
     dense = resolve_plan(make_cfg("model=nslip", "grid=800", "transition.refine=0")).main[0]

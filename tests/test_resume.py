@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.transition_store import PROGRESS
+from pipeline.stages.transition.store import PROGRESS
 from tests.conftest import ROOT, run_cli
 
 ARGS = ["model=nslip", "grid=200", "cluster.n_workers=1"]

@@ -10,12 +10,12 @@ import itertools
 import numpy as np
 import pytest
 
-from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.grid import Grid
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.margin import margin_blocks, noise_threshold, robust_from_margin
-from pipeline.stages.robust import half_widths, robust_sets
-from pipeline.stages.viable import viable_sets
+from pipeline.algorithms.blocks import LocalExecutor
+from pipeline.algorithms.grid import Grid
+from pipeline.algorithms.lookup import successor_corners
+from pipeline.stages.robust.algorithm import half_widths, robust_sets
+from pipeline.stages.robust.margin import margin_blocks, noise_threshold, robust_from_margin
+from pipeline.stages.viable.algorithm import viable_sets
 
 
 def on_nodes(successor_index, n_states):

@@ -1,4 +1,4 @@
-"""The stage contract (pipeline.derived): a toy stage of a few lines is keyed, computed,
+"""The stage contract (pipeline.stores.derived): a toy stage of a few lines is keyed, computed,
 written, reused, forced and recovered by the one driver, exactly like the pipeline's own."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import zarr
 
-from pipeline import cache
-from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Inputs, Status, StoreContext, ensure, stage_ref
 from pipeline.run import run
+from pipeline.stores import cache
+from pipeline.stores.cache import ArraySpec, StoreRef
+from pipeline.stores.derived import Inputs, Status, StoreContext, ensure, stage_ref
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,9 +122,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pipeline import cache
-from pipeline.cache import ArraySpec
-from pipeline.derived import Inputs
+from pipeline.stores import cache
+from pipeline.stores.cache import ArraySpec
+from pipeline.stores.derived import Inputs
 
 
 class ViableActionHistogram:
@@ -186,13 +186,13 @@ def test_a_stage_of_ones_own_runs_per_model_and_is_cached(make_cfg, tmp_path, mo
 
 
 def test_a_stage_that_breaks_the_contract_is_refused_before_running(make_cfg):
-    from pipeline.plan import resolve_plan
-    from pipeline.schema import ConfigError
+    from pipeline.config.schema import ConfigError
+    from pipeline.engine.plan import resolve_plan
 
-    with pytest.raises(ConfigError, match="stages.bad.target: 'pipeline.cache:StoreRef' does "
-                                          "not keep the stage contract"):
+    with pytest.raises(ConfigError, match="stages.bad.target: 'pipeline.stores.cache:StoreRef' "
+                                          "does not keep the stage contract"):
         resolve_plan(make_cfg("model=slip", "grid=5",
-                              "+stages.bad={target: 'pipeline.cache:StoreRef'}"))
+                              "+stages.bad={target: 'pipeline.stores.cache:StoreRef'}"))
     with pytest.raises(ConfigError, match="stages.gone.target: cannot import"):
         resolve_plan(make_cfg("model=slip", "grid=5", "+stages.gone={target: 'nope:Nope'}"))
 
@@ -200,8 +200,8 @@ def test_a_stage_that_breaks_the_contract_is_refused_before_running(make_cfg):
 def test_a_transition_store_reports_its_own_time_not_the_shared_graphs():
     """Reused: the time its planning took (the shared graph of other stores is not its time);
     computed in a graph with others: that graph's time, and a why that says it is shared."""
-    from pipeline.cache import StoreRef
-    from pipeline.transition_store import TransitionPlan
+    from pipeline.stages.transition.store import TransitionPlan
+    from pipeline.stores.cache import StoreRef
 
     ref = StoreRef("transition", "k", "/x")
     reused = TransitionPlan(ref, None, (), 8, "complete store with this key", plan_seconds=0.2)
@@ -272,7 +272,7 @@ def test_the_key_covers_each_input_not_covered_by_another(at):
     squares = stage_ref(Squares(5, []), at)
     total = stage_ref(Sum(squares), at)
     assert squares.key in total.covers
-    from pipeline.derived import input_content
+    from pipeline.stores.derived import input_content
 
     assert input_content(Inputs({"sum": total, "squares": squares})) == {"sum": total.key}
     assert input_content(Inputs({"sum": total, "other": stage_ref(Squares(6, []), at)})) == {
@@ -310,7 +310,7 @@ def test_a_built_in_stage_is_its_folder_and_one_registry_line():
     import re
     from pathlib import Path
 
-    from pipeline import registry
+    from pipeline.config import registry
 
     root = Path(__file__).resolve().parents[1] / "pipeline"
     folder = root / "stages" / "stochastic"
@@ -318,7 +318,7 @@ def test_a_built_in_stage_is_its_folder_and_one_registry_line():
                        if folder not in p.parents
                        and re.search(r"stages\.stochastic|stages import stochastic",
                                      p.read_text()))
-    assert importing == ["api.py", "registry.py"], importing
+    assert importing == ["api.py", "config/registry.py"], importing
     assert registry.STAGES.count("pipeline.stages.stochastic") == 1
     members = ("name", "background", "sweeps", "applies", "check", "run", "section", "stores",
                "markdown", "figures")

@@ -8,10 +8,10 @@ import pytest
 
 from models import slip
 from models.base import DEG
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.robust import robust_sets
+from pipeline.algorithms.lookup import successor_corners
+from pipeline.stages.robust.algorithm import robust_sets
 from pipeline.stages.stochastic import markov, mfpt
-from pipeline.stages.viable import viable_sets
+from pipeline.stages.viable.algorithm import viable_sets
 
 
 def walk_map(n: int, k_actions: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -125,8 +125,8 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     invariant mode at the same eta."""
     import xarray as xr
 
-    from pipeline import cache
     from pipeline.run import run
+    from pipeline.stores import cache
 
     levels = "[0.0,2.5,5.0,7.5]"
     cfg = make_cfg("model=slip", "grid=60", f"robust.eta_deg={levels}",

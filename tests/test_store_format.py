@@ -14,10 +14,10 @@ import pytest
 import xarray as xr
 import zarr
 
-from pipeline import cache
 from pipeline.api import open_store
 from pipeline.run import run
-from pipeline.transition_store import PROGRESS
+from pipeline.stages.transition.store import PROGRESS
+from pipeline.stores import cache
 from tests.conftest import run_cli
 
 SLIP = ("model=slip", "grid=12", "robust.eta_deg=[0,10]", "transition.chunk_points=40",

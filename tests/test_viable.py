@@ -4,8 +4,8 @@ real maps."""
 import numpy as np
 import pytest
 
-from pipeline.stages.lookup import successor_corners
-from pipeline.stages.viable import project, viable_sets
+from pipeline.algorithms.lookup import successor_corners
+from pipeline.stages.viable.algorithm import project, viable_sets
 
 S = np.linspace(0.0, 1.0, 11)
 
@@ -55,7 +55,7 @@ def test_between_nodes_needs_both_neighbours():
 @pytest.mark.parametrize("model", ["slip", "nslip"])
 def test_fixed_point_properties_on_real_map(model):
     from models import nslip, slip
-    from pipeline.stages.grid import Grid
+    from pipeline.algorithms.grid import Grid
 
     module = {"slip": slip, "nslip": nslip}[model]
     axes = tuple(a.__class__(**{**a.__dict__, "n": 60}) for a in module.AXES)

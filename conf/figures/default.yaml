@@ -3,7 +3,7 @@
 # Matplotlib style over it), max_pixels (1000: maps with more nodes per axis
 # are drawn from every k-th node, k = ceil(n / max_pixels)), noise_levels ([]: the levels of
 # fig:robustNoiseLevels where some S_R is not empty, and the first where all are; or a list
-# taken from robust.eta). Defaults: pipeline/schema.py
+# taken from robust.eta). Defaults: pipeline/config/schema.py
 defaults:
   - figures_schema
   - _self_

@@ -1,5 +1,5 @@
 # The monoped's noise: one box over both action axes, alpha +-5 deg and lambda +-0.1 (no
-# single-angle levels); modes and threshold as in pipeline/schema.py (RobustConfig)
+# single-angle levels); modes and threshold as in pipeline/config/schema.py (RobustConfig)
 defaults:
   - robust_schema
   - _self_

@@ -4,7 +4,7 @@
 # refinement where the outcome changes, every filled successor pinned to the dense one's
 # cell, so every set is the dense grid's; docs/method.md, 'Edge refinement'),
 # refine_safety, refine_max_error.
-# Defaults: pipeline/schema.py (TransitionConfig)
+# Defaults: pipeline/config/schema.py (TransitionConfig)
 defaults:
   - transition_schema
   - _self_

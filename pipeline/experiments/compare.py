@@ -9,11 +9,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pipeline import registry
-from pipeline.analysis import ModelResult
-from pipeline.derived import Status, log_status
-from pipeline.run_figures import robust_figures, transition_figure
-from pipeline.stages import comparison
+from pipeline.algorithms import comparison
+from pipeline.config import registry
+from pipeline.engine.run_figures import robust_figures, transition_figure
+from pipeline.stages.model_run import ModelResult
+from pipeline.stores.derived import Status, log_status
 
 
 def comparison_section(results: list[ModelResult], out: Path) -> tuple[dict[str, Any],

@@ -2,7 +2,7 @@
 
 Maximize the fitness h(k) = |Q_V(k)| / |Q| (the Q_V hypervolume on the ``pso.grid`` grid)
 over the box of a vector model parameter k (the monoped's [k_v, k11, k22, kij]) with the
-particle swarm of :mod:`pipeline.stages.pso`. Each iteration evaluates all particles as one
+particle swarm of :mod:`pipeline.algorithms.pso`. Each iteration evaluates all particles as one
 Dask graph: every particle's transition map is an ordinary cached transition store keyed by
 its parameters (fanned out in chunks like any other), so a re-evaluated point costs nothing.
 A K that is not positive definite gets fitness 0 without simulation. The swarm (positions,
@@ -32,20 +32,22 @@ import fsspec
 import numpy as np
 from tqdm import tqdm
 
-from pipeline import cache, transition_store
-from pipeline.cluster import lazy_client
-from pipeline.derived import Status, ensure
-from pipeline.map_blocks import MapBlocks
-from pipeline.plan import Plan, RunSpec, resolution_specs
-from pipeline.progress import show_progress
-from pipeline.schema import PSOConfig
-from pipeline.stages import pso as swarm
-from pipeline.stages import report_text
-from pipeline.transition_store import (
+from pipeline.algorithms import pso as swarm
+from pipeline.config.schema import PSOConfig
+from pipeline.config.spec import RunSpec
+from pipeline.engine.plan import Plan, resolution_specs
+from pipeline.execution.cluster import lazy_client
+from pipeline.execution.map_blocks import MapBlocks
+from pipeline.execution.progress import show_progress
+from pipeline.report import text as report_text
+from pipeline.stages.transition import store as transition_store
+from pipeline.stages.transition.store import (
     compute_transition_stores,
     plan_transition_stores,
 )
-from pipeline.viable_store import ViableStage
+from pipeline.stages.viable.store import ViableStage
+from pipeline.stores import cache
+from pipeline.stores.derived import Status, ensure
 
 log = logging.getLogger("pipeline")
 

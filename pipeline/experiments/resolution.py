@@ -8,12 +8,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from pipeline.analysis import ModelResult
-from pipeline.derived import Status, ensure, log_status
-from pipeline.map_blocks import MapBlocks
-from pipeline.plan import Plan
-from pipeline.transition_store import TransitionPlans
-from pipeline.viable_store import ViableStage
+from pipeline.engine.plan import Plan
+from pipeline.execution.map_blocks import MapBlocks
+from pipeline.stages.model_run import ModelResult
+from pipeline.stages.transition.store import TransitionPlans
+from pipeline.stages.viable.store import ViableStage
+from pipeline.stores.derived import Status, ensure, log_status
 
 
 def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,

@@ -13,16 +13,16 @@ from typing import Any
 
 from tqdm import tqdm
 
-from pipeline import registry
-from pipeline.analysis import StageInputs
-from pipeline.derived import Status, ensure, log_status
-from pipeline.map_blocks import MapBlocks
-from pipeline.plan import Plan
-from pipeline.progress import show_progress
-from pipeline.robust_store import RobustLevelStage, RobustResults, SetSource
-from pipeline.run_figures import stepdown_figure
-from pipeline.transition_store import TransitionPlans
-from pipeline.viable_store import ViableStage
+from pipeline.config import registry
+from pipeline.engine.plan import Plan
+from pipeline.engine.run_figures import stepdown_figure
+from pipeline.execution.map_blocks import MapBlocks
+from pipeline.execution.progress import show_progress
+from pipeline.stages.model_run import StageInputs
+from pipeline.stages.robust.store import RobustLevelStage, RobustResults, SetSource
+from pipeline.stages.transition.store import TransitionPlans
+from pipeline.stages.viable.store import ViableStage
+from pipeline.stores.derived import Status, ensure, log_status
 
 
 def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,

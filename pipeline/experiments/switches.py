@@ -11,14 +11,15 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import cache
-from pipeline.analysis import ModelResult
-from pipeline.cache import StoreRef
-from pipeline.derived import Status, ensure, log_status
-from pipeline.map_blocks import MapBlocks
-from pipeline.plan import Plan, RunSpec
-from pipeline.transition_store import TransitionPlans
-from pipeline.viable_store import ViableResult, ViableStage
+from pipeline.config.spec import RunSpec
+from pipeline.engine.plan import Plan
+from pipeline.execution.map_blocks import MapBlocks
+from pipeline.stages.model_run import ModelResult
+from pipeline.stages.transition.store import TransitionPlans
+from pipeline.stages.viable.store import ViableResult, ViableStage
+from pipeline.stores import cache
+from pipeline.stores.cache import StoreRef
+from pipeline.stores.derived import Status, ensure, log_status
 
 
 def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,

@@ -12,14 +12,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
 from models.base import DEG, INFEASIBLE, OK, Axis
-from pipeline import labels
-from pipeline.stages import figure_style
-from pipeline.stages.bifurcation.algorithm import (
-    FixedPoints,
-    FoldJoin,
-    limit_cycle_branches,
-    stability_runs,
-)
+from pipeline.figures import labels
+from pipeline.figures import style as figure_style
+from pipeline.stages.bifurcation.algorithm import FixedPoints
+from pipeline.stages.bifurcation.branches import FoldJoin, limit_cycle_branches, stability_runs
 
 INFEASIBLE_GRAY = "0.15"
 

@@ -11,19 +11,21 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline import figure_cache, labels
-from pipeline.derived import Status, ensure, stage_ref
-from pipeline.map_blocks import read_decimated
-from pipeline.stages import report_text as rt
+from pipeline.algorithms.grid import decimated, strides
+from pipeline.execution.map_blocks import read_decimated
+from pipeline.figures import cache as figure_cache
+from pipeline.figures import labels
+from pipeline.report import text as rt
 from pipeline.stages.bifurcation import algorithm as bifurcation
+from pipeline.stages.bifurcation import branches
 from pipeline.stages.bifurcation import figure as drawing
 from pipeline.stages.bifurcation.config import BifurcationConfig
 from pipeline.stages.bifurcation.store import Bifurcation, BifurcationStage
-from pipeline.stages.grid import decimated, strides
+from pipeline.stores.derived import Status, ensure, stage_ref
 
 if TYPE_CHECKING:
-    from pipeline.analysis import ModelResult, StageInputs
-    from pipeline.plan import RunSpec
+    from pipeline.config.spec import RunSpec
+    from pipeline.stages.model_run import ModelResult, StageInputs
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class BifurcationRun:
 
 
 class BifurcationEntry:
-    """The stage entry of :mod:`pipeline.registry`."""
+    """The stage entry of :mod:`pipeline.config.registry`."""
 
     name = "bifurcation"
     sweeps = False  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)
@@ -92,7 +94,7 @@ def summary(r: Bifurcation, spec: RunSpec) -> dict[str, Any]:
     axes' config units, the basins' size on the figure grid (where they are computed)."""
     fp = r.fixed
     state, action = spec.grid.axes
-    stable = bifurcation.stable_alpha_range(fp, 1 / action.si_scale)
+    stable = branches.stable_alpha_range(fp, 1 / action.si_scale)
     return {"state": {"name": state.name, "unit": state.unit},
             "action": {"name": action.name, "unit": action.unit},
             "stable_action_range": list(stable) if stable else None,

@@ -18,16 +18,17 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import zarr
 
-from pipeline import cache
-from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Inputs
-from pipeline.map_blocks import DaskExecutor
+from pipeline.algorithms.blocks import LocalExecutor
+from pipeline.algorithms.grid import Grid
+from pipeline.execution.map_blocks import DaskExecutor
 from pipeline.stages.bifurcation import algorithm as bifurcation
-from pipeline.stages.blocks import LocalExecutor
-from pipeline.stages.grid import Grid
+from pipeline.stages.bifurcation import basins, branches
+from pipeline.stores import cache
+from pipeline.stores.cache import ArraySpec, StoreRef
+from pipeline.stores.derived import Inputs
 
 if TYPE_CHECKING:
-    from pipeline.plan import RunSpec
+    from pipeline.config.spec import RunSpec
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,7 @@ def column_basins(cols: slice, url: str, spec: RunSpec, fp: bifurcation.FixedPoi
     states: each runs on the whole map, so they are the full grid's basins there; a grid of
     more than ``figures.max_pixels`` nodes per axis costs what the figure's grid does)."""
     grid, group = spec.grid, cache.open_group(url)
-    local = bifurcation.basins(grid.axes[0].si_values(), group["outcome"][:, cols],
+    local = basins.basins(grid.axes[0].si_values(), group["outcome"][:, cols],
                                group["next_state"][:, cols], fp, step=ModelStep(spec),
                                alpha_values=grid.axes[1].si_values()[cols],
                                first_column=cols.start, every=(steps[0], steps[1]))
@@ -115,7 +116,7 @@ class BifurcationStage:
         ex = LocalExecutor() if len(blocks) == 1 else DaskExecutor(self.client(), priority=-1)
         parts = ex.gather(ex.map(column_fixed_points, blocks, url=url, spec=spec))
         # folds may lie between two blocks: located on the whole (a few hundred model steps)
-        fp = bifurcation.complete_folds(ModelStep(spec), bifurcation.concatenate(
+        fp = bifurcation.complete_folds(ModelStep(spec), branches.concatenate(
             [(cols.start, part) for cols, part in zip(blocks, parts, strict=True)]),
             grid.axes[1].si_values())
         basins = ex.gather(ex.map(column_basins, blocks, url=url, spec=spec, fp=fp,

@@ -26,7 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
 from models.base import Axis
-from pipeline.stages.lookup import in_set, successor_corners
+from pipeline.algorithms.lookup import in_set, successor_corners
 from pipeline.stages.operating_point.algorithm import OperatingPoint
 
 # the paper's colours: noisy actions within eta orange, between eta and 2 eta blue, the limit
@@ -73,7 +73,7 @@ def reached_intensity(next_state: np.ndarray, outcome: np.ndarray,
                       viable_fraction: np.ndarray, state_axes: tuple[Axis, ...]) -> np.ndarray:
     """The intensity (viable portion of the action space) of the state each action reaches.
 
-    Read as conservatively as membership in a set (:mod:`pipeline.stages.lookup`): the least
+    Read as conservatively as membership in a set (:mod:`pipeline.algorithms.lookup`): the least
     over the corners of the grid cell the successor lies in, so it is > 0 exactly where the
     successor is in S_V; 0 where the step fails or leaves the grid."""
     corners = successor_corners(next_state, [a.si_values() for a in state_axes])

@@ -12,18 +12,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline import figure_cache
-from pipeline.derived import Status, ensure, stage_ref
-from pipeline.stages import report
-from pipeline.stages.lookup import in_set, successor_corners
+from pipeline.algorithms.lookup import in_set, successor_corners
+from pipeline.figures import cache as figure_cache
 from pipeline.stages.operating_point import figure as drawing
+from pipeline.stages.operating_point import report
 from pipeline.stages.operating_point.algorithm import OperatingPoint
-from pipeline.stages.operating_point.config import OperatingPointConfig
+from pipeline.stages.operating_point.config import OperatingPointConfig, applies_to, check
 from pipeline.stages.operating_point.store import OperatingPointStage
+from pipeline.stores.derived import Status, ensure, stage_ref
 
 if TYPE_CHECKING:
-    from pipeline.analysis import ModelResult, StageInputs
-    from pipeline.plan import RunSpec
+    from pipeline.config.spec import RunSpec
+    from pipeline.stages.model_run import ModelResult, StageInputs
 
 
 @dataclass(frozen=True)
@@ -36,17 +36,17 @@ class OperatingPointRun:
 
 
 class OperatingPointEntry:
-    """The stage entry of :mod:`pipeline.registry`."""
+    """The stage entry of :mod:`pipeline.config.registry`."""
 
     name = "operating_point"
     sweeps = False  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)
     background = False
 
     def applies(self, spec: RunSpec, settings: OperatingPointConfig) -> bool:
-        return spec.operating_point is not None  # checked: the grid's shape and the switch
+        return settings.enabled and applies_to(spec.grid)
 
     def check(self, spec: RunSpec, settings: OperatingPointConfig) -> None:
-        return None  # pipeline.checks.checked_operating_point, when the plan is resolved
+        check(settings, spec.grid)
 
     def run(self, inputs: StageInputs, settings: OperatingPointConfig
             ) -> tuple[OperatingPointRun, Status]:
@@ -87,7 +87,8 @@ def summary(op: OperatingPoint, spec: RunSpec, s_v: np.ndarray) -> dict[str, Any
         rows[name] = {"samples": n, "ok": int((op.sample_outcome[pick] == 0).sum()),
                       "successor_in_S_V": int(in_sv[pick].sum())}
     found = bool(np.all(np.isfinite(op.fixed.action)))
-    return {"state": list(spec.operating_point.state), "eta": list(spec.operating_point.eta),
+    settings = spec.stage_settings("operating_point")
+    return {"state": list(settings.state), "eta": list(settings.eta),
             "state_axes": [a.name for a in grid.state_axes],
             "state_units": [a.unit for a in grid.state_axes],
             "fixed_action": [float(v) for v in op.fixed.action / to_cfg] if found else None,
@@ -113,14 +114,14 @@ def kernel_figure(results: Sequence[ModelResult], out: Path) -> tuple[list[str],
             title(r), r.grid.state_axes, r.grid.action_axes,
             r.viable.viable_actions / np.prod([a.n for a in r.grid.action_axes]),
             r.viable.s_v, r.stages["operating_point"].op,
-            np.array([v * a.si_scale for v, a in zip(r.spec.operating_point.eta,
+            np.array([v * a.si_scale for v, a in zip(r.spec.stage_settings("operating_point").eta,
                                                       r.grid.action_axes, strict=True)]))
             for r in results], width=width)
 
     # the drawing's version (the printed width and style are in every figure's key)
     inputs = {"designs": [{"label": r.label, "viable": r.report["stores"]["viable"],
                            "operating_point": {k: v for k, v in
-                                               asdict(r.spec.operating_point).items()
+                                               asdict(r.spec.stage_settings("operating_point")).items()
                                                if k != "enabled"},
                            "tol": r.spec.transition.tol} for r in results],
               "drawing": drawing.DRAWING}

@@ -12,17 +12,17 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import zarr
 
-from pipeline import cache
-from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Inputs
 from pipeline.stages.operating_point.algorithm import (
     FixedPointAction,
     OperatingPoint,
     operating_point,
 )
+from pipeline.stores import cache
+from pipeline.stores.cache import ArraySpec, StoreRef
+from pipeline.stores.derived import Inputs
 
 if TYPE_CHECKING:
-    from pipeline.plan import RunSpec
+    from pipeline.config.spec import RunSpec
 
 #: the arrays of an OperatingPoint (its inset action vectors are stored one per axis)
 ARRAYS = ("state", "inset_next", "inset_outcome", "samples", "ring", "sample_next",
@@ -40,12 +40,13 @@ class OperatingPointStage:
     version: ClassVar[str] = "1"
 
     def inputs(self) -> Inputs:
-        settings = {k: v for k, v in asdict(self.spec.operating_point).items()
+        settings = {k: v for k, v in asdict(self.spec.stage_settings("operating_point")).items()
                     if k != "enabled"}
         return Inputs({"transition": self.transition}, settings)
 
     def compute(self, ref: StoreRef) -> OperatingPoint:
-        spec, cfg = self.spec, self.spec.operating_point
+        spec = self.spec
+        cfg = spec.stage_settings("operating_point")
         grid = spec.grid
         state = np.array([v * a.si_scale for v, a in zip(cfg.state, grid.state_axes,
                                                           strict=True)])

@@ -19,9 +19,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from models.base import Axis
-from pipeline import labels
-from pipeline.stages import figure_style
-from pipeline.stages.comparison_figures import model_color, model_name
+from pipeline.figures import labels
+from pipeline.figures import style as figure_style
+from pipeline.figures.comparison import model_color, model_name
 
 
 @dataclass(frozen=True)
@@ -158,7 +158,7 @@ def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray
     falls)."""
     from matplotlib.colors import LogNorm
 
-    from pipeline.stages.comparison_figures import cell_edges
+    from pipeline.figures.comparison import cell_edges
 
     energies = np.asarray(energies_J, float)
     order = np.argsort(energies, kind="stable")

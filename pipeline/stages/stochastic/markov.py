@@ -40,7 +40,7 @@ import scipy.sparse
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
 from scipy.signal import fftconvolve
 
-from pipeline.stages.lookup import NODE_TOLERANCE, successor_corners
+from pipeline.algorithms.lookup import NODE_TOLERANCE, successor_corners
 
 FFT_TAPS = 64  #: kernels wider than this are applied by FFT
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.stages.lookup import in_set
+from pipeline.algorithms.lookup import in_set
 from pipeline.stages.stochastic.markov import GridChain, lands_in, least_over_cell
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.stages import report_text as rt
+from pipeline.report import text as rt
 
 
 def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:

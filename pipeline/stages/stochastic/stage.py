@@ -13,17 +13,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline import cache, figure_cache
-from pipeline.derived import Status, ensure, stage_ref
+from pipeline.figures import cache as figure_cache
 from pipeline.stages.stochastic import figure as drawing
 from pipeline.stages.stochastic import report
 from pipeline.stages.stochastic.config import StochasticConfig
 from pipeline.stages.stochastic.store import StochasticResult, StochasticStage
+from pipeline.stores import cache
+from pipeline.stores.derived import Status, ensure, stage_ref
 
 if TYPE_CHECKING:
-    from pipeline.analysis import ModelResult, StageInputs
-    from pipeline.plan import RunSpec
-    from pipeline.schema import SweepConfig
+    from pipeline.config.schema import SweepConfig
+    from pipeline.config.spec import RunSpec
+    from pipeline.stages.model_run import ModelResult, StageInputs
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class StochasticRun:
 
 
 class Stochastic:
-    """The stage entry of :mod:`pipeline.registry`."""
+    """The stage entry of :mod:`pipeline.config.registry`."""
 
     name = "stochastic"
     sweeps = True  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)

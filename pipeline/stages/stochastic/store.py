@@ -19,13 +19,14 @@ import numpy as np
 import zarr
 from tqdm import tqdm
 
-from pipeline import cache, labels
-from pipeline.cache import ArraySpec, StoreRef
-from pipeline.derived import Inputs
-from pipeline.errors import ConfigError
-from pipeline.progress import show_progress
-from pipeline.stages.robust import half_widths
+from pipeline.config.errors import ConfigError
+from pipeline.execution.progress import show_progress
+from pipeline.figures import labels
+from pipeline.stages.robust.algorithm import half_widths
 from pipeline.stages.stochastic import markov, measure, mfpt
+from pipeline.stores import cache
+from pipeline.stores.cache import ArraySpec, StoreRef
+from pipeline.stores.derived import Inputs
 
 NOISES = ("uniform", "gaussian")
 ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",

@@ -1,0 +1,129 @@
+"""The experiments' sections of report.md: the energy sweep, the optimization, the resolution
+study and the switch study."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from pipeline.report import text as rt
+
+
+def sweep_markdown(sweep: dict[str, Any], states: int, ref: rt.Reproduction,
+                   stages: Sequence[Any] = ()) -> str:
+    """The energy sweep: S_V and S_R at every energy."""
+    lines = ["## Energy sweep (paper §IV-C, Fig. 7)", "",
+             f"{sweep['model']}, S_R in {sweep['mode']} mode at eta = "
+             f"{rt.asked(sweep['eta'], sweep.get('unit'))}, "
+             f"{len(sweep['levels'])} energies, of |S| = {states} states (fig_stepdown.png):", "",
+             "| energy [J] | S_N | S_V | S_R |", "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {lv['energy_J']:g} | {lv.get('S_N_count', '-')} | {lv['S_V_count']} | "
+              f"{lv['S_R_count']} |" for lv in sweep["levels"]]
+    for stage in stages:  # what the stages add to each energy
+        if stage.sweeps:
+            lines += stage.sweep_markdown(sweep)
+    lines += ["", "The paper gives the sweep as a figure, without numbers to set beside these; "
+              f"where our S_V differs from its smooth boundary at high energy: {ref(rt.SWEEP)}."]
+    return "\n".join(lines)
+
+
+def pso_markdown(p: dict[str, Any], control: dict[str, Any],
+                 analysed: dict[str, Any] | None = None,
+                 reports: dict[str, dict[str, Any]] | None = None,
+                 ref: rt.Reproduction | None = None) -> str:
+    """The optimization: result, course, and the linear-spring control experiment, every
+    hypervolume with the grid it was computed on (the swarm's and the control experiment's:
+    the fitness grid; the designs analysed afterwards: the run's grid)."""
+    ref = ref or rt.Reproduction()
+    fit = rt.grid(p["grid"])
+    control_grid = rt.grid(control.get("grid") or p["grid"])
+    bound = [k for k, v in p["on_bound"].items() if v]
+    best = ", ".join(f"{k} = {rt.parameter(v)}" for k, v in zip(p["box"], p["best_params"],
+                                                                  strict=True))
+    lines: list[str] = ["## Optimization (PSO, paper §V-C)", "",
+             f"{p['particles']} particles, seed {p['seed']}, fitness: the hypervolume on the "
+             f"{fit} grid; {p['iterations']} iterations, "
+             + ("converged (variance of the current fitness < "
+                f"{p['tol']:g})" if p["converged"] else f"stopped at max_iter = {p['max_iter']}")
+             + f"; wall {p['wall_s'] / 60:.1f} min, {p['evaluations']} evaluations "
+             f"({p['simulated']} maps simulated, {p['reused']} reused, "
+             f"{p['skipped_not_positive_definite']} not positive definite)", "",
+             f"Best parameters {best}, fitness {rt.frac(p['best_fitness'])} on {fit}; on a bound "
+             f"of the box: {', '.join(bound) if bound else 'none'}.", "",
+             f"| iteration | best ({fit}) | mean ({fit}) | variance |",
+             "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r['iteration']} | {rt.frac(r['best'])} | {rt.frac(r['mean'])} | "
+              f"{r['variance']:.2e} |" for r in p["history"]]
+    analysed = analysed or {}
+    grids = {rt.grid(r["grid"]) for r in (reports or {}).values()}
+    design_grid = next(iter(grids)) if len(grids) == 1 else "the run's grid"
+    lines += ["", "### Control: nonlinear compliance or a stiffer leg?", "",
+              f"Hypervolumes on the {control_grid} fitness grid, as the swarm's; the designs "
+              f"analysed above are on {design_grid} (the last column).", "",
+              f"| design | stiffness (k_v, k11, k22, kij) | hypervolume ({control_grid}) | k_eq "
+              f"[N/m] | linear spring k_eq, 0, 0, 0 ({control_grid}) | hypervolume "
+              f"({design_grid}) |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for label, d in control["designs"].items():
+        k_eq = "-" if d["k_eq"] is None else f"{d['k_eq']:.0f}"
+        there = (analysed.get(label) or {}).get("hypervolume")
+        lines.append(f"| {label} | {rt.vector(d['params'])} | {rt.frac(d['hypervolume'])} | "
+                     f"{k_eq} | {rt.frac(d['linear_equivalent_hypervolume'])} | "
+                     f"{rt.frac(there)} |")
+    lines += ["", f"Linear springs (k_v, 0, 0, 0) on the {control_grid} fitness grid: " + ", ".join(
+        f"k_v = {r['k_v']:.0f} N/m: {rt.frac(r['hypervolume'])}"
+        for r in control["linear_sweep"]), "", control["finding"], "",
+              f"The paper has no control experiment; ours at 20^4: {ref(rt.OPTIMIZATION)}."]
+    return "\n".join(lines)
+
+
+def resolution_markdown(study: dict[str, Any], dims: int) -> str:
+    """The resolution study as a table: hypervolume per grid (rows) and design (columns)."""
+    labels = list(study["hypervolume"])
+    lines = ["## Resolution study (hypervolume |Q_V| / |Q|)", "",
+             "| grid | " + " | ".join(labels) + " |", "| ---: |" + " ---: |" * len(labels)]
+    for i, g in enumerate(study["grids"]):
+        lines.append(f"| {rt.grid([g] * dims)} | " + " | ".join(
+            rt.frac(study["hypervolume"][lab][i]) for lab in labels) + " |")
+    lines += ["", "The lookup is conservative: a coarser grid makes Q_V smaller, and the "
+              "hypervolume grows toward its converged value as the grid is refined (paper §V-C)."]
+    return "\n".join(lines)
+
+
+def switch_markdown(study: dict[str, Any], ref: rt.Reproduction | None = None) -> str:
+    """The switch study: per variant, its grid, each design's hypervolume, the ratio to the
+    first and the outcome fractions."""
+    ref = ref or rt.Reproduction()
+    labels = list(study["rows"]["default"])
+    outcomes = list(next(iter(study["rows"]["default"].values()))["outcomes"])
+    lines = ["## Switch study (every design under each modelling reading)", "",
+             "| variant | change | grid | " + " | ".join(f"{lab} hypervolume" for lab in labels)
+             + f" | ratio to {study['ratio_to']} | " + " | ".join(
+                 f"{lab} {'/'.join(outcomes)}" for lab in labels) + " |",
+             "| --- | --- | --- |" + " ---: |" * (2 * len(labels) + 1)]
+    for variant, by in study["rows"].items():
+        change = study["variants"].get(variant) or {}
+        text = "; ".join(f"{k}: {rt.value(v)}" for part in change.values()
+                         for k, v in (part or {}).items()) or "-"
+        shape = rt.grid(by[labels[0]]["grid"]) if "grid" in by[labels[0]] else "-"
+        ratio = [by[lab]["ratio"] for lab in labels[1:]]
+        lines.append(f"| {variant} | {text} | {shape} | " + " | ".join(
+            rt.frac(by[lab]["hypervolume"]) for lab in labels) + " | " + ", ".join(
+            "-" if r is None else f"{r:.2f}" for r in ratio) + " | " + " | ".join(
+            "/".join(f"{by[lab]['outcomes'][o]:.3f}" for o in outcomes) for lab in labels) + " |")
+    coded = sorted({name for by in study["rows"].values() for row in by.values()
+                    for name in row["codes"]})
+    for name in coded:  # e.g. the monoped's failure causes
+        kinds = sorted({c for by in study["rows"].values() for row in by.values()
+                        for c in row["codes"].get(name, {})})
+        lines += ["", f"{name} (share of all points):", "",
+                  "| variant | design | " + " | ".join(kinds) + " |",
+                  "| --- | --- |" + " ---: |" * len(kinds)]
+        for variant, by in study["rows"].items():
+            for lab, row in by.items():
+                shares = row["codes"].get(name, {})
+                lines.append(f"| {variant} | {lab} | " + " | ".join(
+                    f"{shares.get(c, 0.0):.3f}" for c in kinds) + " |")
+    lines += ["", f"Ratio: each design's hypervolume over {study['ratio_to']}'s under the same "
+              "reading (- where that is 0). What each reading does to the paper's designs, on "
+              f"20^4: {ref(rt.READINGS)}."]
+    return "\n".join(lines)

@@ -1,0 +1,93 @@
+"""report.md of one model: its sets, stages, diagnostics and the sections of its stages and
+experiments."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pipeline.report import text as rt
+from pipeline.report.experiments import resolution_markdown, sweep_markdown, switch_markdown
+from pipeline.report.paper import beside_the_paper_markdown
+from pipeline.report.robust import robust_markdown
+
+
+def markdown(report: dict[str, Any], where: Path | None = None,
+             stages: Sequence[Any] = ()) -> str:
+    """report.md of one model (``where``: its directory, for the links to REPRODUCTION.md;
+    ``stages``: the registered stages, each writing its own sections)."""
+    ref = rt.Reproduction(where)
+    c, f = report["counts"], report["fractions"]
+    axes = " x ".join(f"{n} {k}" for k, n in report["grid"].items())
+    energy = f"; energy {report['energy_J']:g} J" if "energy_J" in report else ""
+    lines = [f"# {report['model']}: viable sets", "",
+             f"Grid: {axes} ({rt.grid(report['grid'])} points){energy}", "",
+             "| set | points | fraction |", "| --- | ---: | ---: |"]
+    for key, share in (("Q_feas", "Q_feas/Q"), ("Q_N", "Q_N/Q"), ("Q_V", "Q_V/Q"),
+                       ("S_N", "S_N/S"), ("S_V", "S_V/S")):
+        lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} |")
+    lines += ["", f"|Q| = {c['Q']}, |S| = {c['S']}; hypervolume |Q_V|/|Q| = "
+              f"{rt.frac(report['hypervolume'])}", "", "Outcomes: " + ", ".join(
+                  f"{k} {v:.3f}" for k, v in report["outcomes"].items()), "",
+              "## Stages", "", "| stage | action | seconds | why |", "| --- | --- | ---: | --- |"]
+    for stage, st in report["stages"].items():
+        lines.append(f"| {stage} | {st['action']} | {rt.seconds(st['seconds'])} | {st['why']} |")
+    if report.get("switches"):
+        lines += ["", "## Model switches", "", ", ".join(
+            f"{k} = {rt.value(v)}" for k, v in report["switches"].items())]
+    if report.get("diagnostics"):
+        lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
+        lines += diagnostics_markdown(report["diagnostics"])
+    added = report.get("stage_results") or {}
+    if added:  # the stages a run adds (stages.<label>): their summaries
+        lines += ["", "## Added stages", ""] + [
+            f"* {label}: {rt.value(summary)}" for label, summary in added.items()]
+    lines += robust_markdown({"": report})
+    for stage in stages:
+        lines += stage.markdown({"": report}, where)
+    if report.get("sweep"):
+        lines += ["", sweep_markdown(report["sweep"], report["counts"]["S"], ref, stages)]
+    if report.get("resolution"):
+        lines += ["", resolution_markdown(report["resolution"], len(report["grid"]))]
+    if report.get("switch_study"):
+        lines += ["", switch_markdown(report["switch_study"], ref)]
+    lines += beside_the_paper_markdown(report, ref)
+    lines += ["", "## Stores", ""] + [f"* {k}: `{v}`" for k, v in report["stores"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def diagnostics_markdown(diag: dict[str, dict[str, Any]], sets: tuple[str, ...] = ("ok", "Q_V")
+                         ) -> list[str]:
+    """The diagnostics as Markdown lines: a table of the continuous ones, the codes' shares."""
+    lines = ["| diagnostic | unit | " + " | ".join(
+        f"{s} median | {s} max" for s in sets) + " | above tolerance (all) |",
+        "| --- | --- |" + " ---: | ---: |" * len(sets) + " ---: |"]
+    for name, d in diag.items():
+        if d["unit"] == "code":
+            continue
+        if d["unit"] == "flag":  # the share flagged, under each set's "median" column
+            lines.append(f"| {name} | share flagged | " + " | ".join(
+                f"{rt.num(d.get(s, {}).get('share'))} | -" for s in sets) + " | - |")
+            continue
+        cells = []
+        for s in sets:
+            row = d.get(s, {})
+            cells += [rt.num(row.get("median_abs")), rt.num(row.get("max_abs"))]
+        above = d.get("all", {}).get("above_tolerance")
+        tol = "-" if above is None else (
+            f"{above:.3f} (> {rt.quantity(d['tolerance'], d['unit'], 3)})")
+        lines.append(f"| {name} | {rt.unit_column(d['unit'])} | " + " | ".join(cells)
+                     + f" | {tol} |")
+    for name, d in diag.items():
+        if d["unit"] == "code":
+            shares = d.get("all", {})
+            lines += ["", f"{name} (share of all points): " + ", ".join(
+                f"{k} {v:.3f}" for k, v in sorted(shares.items(), key=lambda kv: -kv[1]))]
+        for key, rows in d.items():
+            if key.startswith("by_"):
+                axis = key[3:]
+                lines += ["", f"{name} by {axis}: " + ", ".join(
+                    f"{rt.num(r[axis])}: median {rt.num(r['median_abs'])}, "
+                    f"{rt.num(r['above_tolerance'])} above" for r in rows)]
+    return lines
