@@ -29,6 +29,7 @@ reads metadata only, arrays load on first use (dask-backed).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -129,7 +130,10 @@ class Results:
     ``robust`` is keyed ``(mode, eta)``: ``eta`` the noise level in the action axis' config
     unit for one action axis (as configured, e.g. ``("one_step", 5.0)``: degrees of alpha),
     a tuple of half-widths in the action axes' config units for a noise box (e.g.
-    ``("invariant", (5.0, 0.1))``)."""
+    ``("invariant", (5.0, 0.1))``).
+
+    The registered stages add their own methods (their entry's ``methods``): the stochastic
+    stage's ``chain()`` and ``expected_steps(policy, level, noise)``."""
 
     report: dict[str, Any]  #: the model's report.json
     run_dir: Path | None = None  #: where report.json, report.md and the figures are
@@ -182,68 +186,22 @@ class Results:
         """Expected steps before a fall per noise level (``stochastic.enabled=true``)."""
         return self._store("stochastic")
 
-    def chain(self) -> Any:
-        """The grid's Markov chain (:class:`pipeline.stages.stochastic.markov.GridChain`) as the
-        stochastic stage stored it (``stochastic.enabled=true``)."""
-        from pipeline.stages.stochastic import markov
-        from pipeline.stores import cache
-
-        g = cache.open_group(self.report["stores"]["stochastic"])
-        shapes = g.attrs["chain"]
-        parts = [g[f"{markov.CHAIN_GROUP}/{n}"][...] if f"{markov.CHAIN_GROUP}/{n}" in g
-                 else np.zeros(0) for n in ("data", "indices", "indptr")]
-        return markov.chain_from_csr(shapes["state_shape"], shapes["action_shape"], *parts)
-
-    def expected_steps(self, policy: Any, level: float | Sequence[float],
-                       noise: str = "uniform") -> xr.DataArray:
-        """E[steps before a fall] from every state node under ``policy`` and one noise
-        ``level`` (half-width of the box for ``uniform``, standard deviation for
-        ``gaussian``; in the action axes' config units, as ``stochastic.levels``), on this
-        run's transition map (docs/method.md, 'Stochastic robustness'; inf where the policy
-        may never fall).
-
-        ``policy``: a flat action index per state node (an array of the state grid's shape,
-        e.g. ``results.stochastic.policy[i]``), or a callable from the state nodes (n, d), in
-        the state axes' config units, to actions (n, m) in the action axes' config units,
-        taken at the nearest action node."""
-        from pipeline.stages.stochastic import markov, mfpt
-
-        ds = self.transition
-        axes = self.report["axes"]
-        names = list(self.report["grid"])
-        n_state = ds.next_state.shape[-1]
-        state, action = names[:n_state], names[n_state:]
-        chain = markov.grid_chain(ds.outcome.values, ds.next_state.values,
-                                  [ds[a].values for a in state])
-        spacing = [(axes[a]["hi"] - axes[a]["lo"]) / (axes[a]["n"] - 1) for a in action]
-        levels = [float(level)] * len(action) if np.isscalar(level) else list(level)
-        if noise == "uniform":
-            kernel = markov.uniform_kernel([int(np.floor(v / d + 1e-9))
-                                            for v, d in zip(levels, spacing, strict=True)])
-        else:
-            kernel = markov.gaussian_kernel([v / d for v, d in zip(levels, spacing,
-                                                                   strict=True)])
-        if callable(policy):
-            nodes = np.stack([m.ravel() for m in np.meshgrid(
-                *[np.linspace(axes[a]["lo"], axes[a]["hi"], axes[a]["n"]) for a in state],
-                indexing="ij")], axis=1)
-            acts = np.asarray(policy(nodes), float).reshape(len(nodes), len(action))
-            index = [np.clip(np.rint((acts[:, j] - axes[a]["lo"]) / d), 0, axes[a]["n"] - 1)
-                     .astype(np.int64) for j, (a, d) in enumerate(zip(action, spacing,
-                                                                      strict=True))]
-            flat = np.ravel_multi_index(index, tuple(axes[a]["n"] for a in action))
-        else:
-            flat = np.asarray(policy).ravel()
-        steps = mfpt.policy_mfpt(chain, kernel, flat)
-        return xr.DataArray(steps, coords={a: ds[a] for a in state}, dims=state,
-                            name="expected_steps", attrs={
-                                "long_name": "expected steps before a fall", "units": "steps",
-                                "noise": noise, "level": levels})
-
     def robust_table(self) -> list[dict[str, Any]]:
         """One row per (mode, eta): the sizes of Q_R and S_R and their fractions."""
         return [{k: v for k, v in row.items() if k != "store"}
                 for row in self.report.get("robust", [])]
+
+    def __getattr__(self, name: str) -> Any:
+        """A method a registered stage adds (its ``methods``: e.g. the stochastic stage's
+        ``chain()`` and ``expected_steps(policy, level, noise)``), bound to these results."""
+        if name.startswith("_"):
+            raise AttributeError(name)
+        from pipeline.config import registry
+
+        for stage in registry.stages():
+            if name in stage.methods:
+                return functools.partial(stage.methods[name], self)
+        raise AttributeError(f"{type(self).__name__!r} has no attribute {name!r}")
 
     def _store(self, name: str) -> xr.Dataset:
         if name not in self._cache:

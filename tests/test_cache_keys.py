@@ -365,8 +365,8 @@ def _of_kind(name: str, kind: str) -> bool:
 
 
 DOWNSTREAM = {  # (module, attribute) -> what depends on it (figures hash their inputs' URLs)
-    (transition_store, "VERSION"): ("transition", "viable", "robust", "threshold", "fig",
-                                    "pso"),
+    (transition_store.TransitionStage, "version"): ("transition", "viable", "robust",
+                                                    "threshold", "fig", "pso"),
     (viable_store.ViableStage, "version"): ("viable", "robust", "threshold",
                                             "fig:robustNoiseLevels", "fig:monokernel", "pso"),
     (robust_store.RobustLevelStage, "version"): ("robust", "fig:robustNoiseLevels"),
@@ -395,7 +395,7 @@ def test_version_bump_changes_the_stage_and_downstream_only(model, module, attr,
     assert every_key(new).keys() == every_key(old).keys()
 
 
-@pytest.mark.parametrize(("module", "attr"), [(transition_store, "VERSION"),
+@pytest.mark.parametrize(("module", "attr"), [(transition_store.TransitionStage, "version"),
                                               (viable_store.ViableStage, "version")])
 def test_pso_checkpoint_follows_the_fitness_stages(module, attr, base, base_keys):
     with mock.patch.object(module, attr, "bumped"):

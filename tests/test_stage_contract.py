@@ -204,10 +204,12 @@ def test_a_transition_store_reports_its_own_time_not_the_shared_graphs():
     from pipeline.stores.cache import StoreRef
 
     ref = StoreRef("transition", "k", "/x")
-    reused = TransitionPlan(ref, None, (), 8, "complete store with this key", plan_seconds=0.2)
+    reused = TransitionPlan(None, ref, ref.url, None, None, (), 8,
+                            "complete store with this key", plan_seconds=0.2)
     st = reused.status(377.0, n_computed=2)
     assert (st.action, st.seconds, st.chunks_computed) == ("reused", 0.2, 0)
-    computed = TransitionPlan(ref, None, ((0,), (1,)), 8, "no store with this key", 0.1)
+    computed = TransitionPlan(None, ref, ref.url, None, None, ((0,), (1,)), 8,
+                              "no store with this key", 0.1)
     st = computed.status(30.0, n_computed=3)
     assert st.action == "computed" and st.seconds == pytest.approx(30.1)
     assert st.why.endswith("in one graph with 2 other stores, its time shared")
@@ -305,8 +307,8 @@ def test_the_stochastic_key_covers_the_robust_sets_it_reads(make_cfg, tmp_path):
 def test_a_built_in_stage_is_its_folder_and_one_registry_line():
     """The stochastic stage lives in pipeline/stages/stochastic/ (algorithm, store, report
     section, figures, config, entry): no module of the pipeline outside that folder imports
-    it but the public API's helpers (Results.chain, Results.expected_steps), and the
-    registry names it once. Every registered stage keeps the ModelStage protocol."""
+    it (its Results.chain and Results.expected_steps come through its entry's ``methods``), and
+    the registry names it once. Every registered stage keeps the ModelStage protocol."""
     import re
     from pathlib import Path
 
@@ -318,10 +320,10 @@ def test_a_built_in_stage_is_its_folder_and_one_registry_line():
                        if folder not in p.parents
                        and re.search(r"stages\.stochastic|stages import stochastic",
                                      p.read_text()))
-    assert importing == ["api.py", "config/registry.py"], importing
+    assert importing == ["config/registry.py"], importing
     assert registry.STAGES.count("pipeline.stages.stochastic") == 1
-    members = ("name", "background", "sweeps", "applies", "check", "run", "section", "stores",
-               "markdown", "figures")
+    members = ("name", "background", "sweeps", "methods", "applies", "check", "run", "section",
+               "stores", "markdown", "figures")
     for stage in registry.stages():
         missing = [m for m in members if not hasattr(stage, m)]
         assert not missing, f"{stage.name}: {missing}"

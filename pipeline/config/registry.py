@@ -41,6 +41,8 @@ class ModelStage(Protocol):
     #: adds to each energy of a sweep: then it has ``sweep(inputs, settings) -> (row part,
     #: Status)``, ``sweep_figures(specs, rows, sweep, out)``, ``sweep_markdown(sweep)``
     sweeps: bool
+    #: methods it adds to :class:`pipeline.api.Results`, by name: ``f(results, *args)``
+    methods: dict[str, Any]
 
     def applies(self, spec: Any, settings: Any) -> bool:
         """Whether it runs for this model (its switch and the grid's shape)."""

@@ -12,6 +12,7 @@ from typing import Any
 from pipeline.algorithms import comparison
 from pipeline.config import registry
 from pipeline.engine.run_figures import robust_figures, transition_figure
+from pipeline.report import measures
 from pipeline.stages.model_run import ModelResult
 from pipeline.stores.derived import Status, log_status
 
@@ -19,7 +20,7 @@ from pipeline.stores.derived import Status, log_status
 def comparison_section(results: list[ModelResult], out: Path) -> tuple[dict[str, Any],
                                                                         dict[str, Any]]:
     """The report's ``comparison`` and ``paper`` entries for the main models."""
-    published = {r.label: r.report["paper"]["published"] for r in results}
+    published = {r.label: _published(r) for r in results}
     if all(r.grid.n_state == 1 for r in results):
         ours = compare_pair(results, out)
         return ours, {"published": comparison.published_pair(published), "ours": ours}
@@ -54,13 +55,25 @@ def compare_designs(results: list[ModelResult], out: Path) -> dict[str, Any]:
     """Designs of a 2-D-state model side by side: hypervolumes beside the published ones,
     and fig:monokernel with the designs side by side."""
     t0 = time.perf_counter()
-    ours = {r.label: {"hypervolume": r.report["hypervolume"],
-                      "published_hypervolume": r.report["paper"]["published"].get("hypervolume"),
-                      "grid_points": r.report["counts"]["Q"],
-                      "S_V/S": r.report["fractions"]["S_V/S"],
+    ours = {r.label: {"hypervolume": r.viable.hypervolume,
+                      "published_hypervolume": _published(r).get("hypervolume"),
+                      "grid_points": r.viable.counts["Q"],
+                      "S_V/S": measures.fractions(r.viable.counts)["S_V/S"],
                       "design": r.spec.design,
-                      "operating_point": r.report.get("operating_point")} for r in results}
+                      "operating_point": _section(r, "operating_point")} for r in results}
     drawn = [d for stage in registry.stages() for d in stage.figures(results, out)]
     log_status("comparison", Status.since(t0, "reused" if drawn and all(d[1] for d in drawn)
                                           else "computed", "from the designs' stores"))
     return ours
+
+
+def _published(r: ModelResult) -> dict[str, Any]:
+    """The paper's values for this model (empty: none)."""
+    return r.spec.dynamics.published(r.spec.params)
+
+
+def _section(r: ModelResult, name: str) -> dict[str, Any] | None:
+    """The report section of the registered stage ``name`` (None: it did not run)."""
+    run = r.stages.get(name)
+    return None if run is None else next(s for s in registry.stages() if s.name == name
+                                         ).section(run)

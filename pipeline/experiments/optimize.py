@@ -40,8 +40,8 @@ from pipeline.execution.cluster import lazy_client
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.execution.progress import show_progress
 from pipeline.report import text as report_text
-from pipeline.stages.transition import store as transition_store
 from pipeline.stages.transition.store import (
+    TransitionStage,
     compute_transition_stores,
     plan_transition_stores,
 )
@@ -96,7 +96,7 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
     by max_iter (a larger max_iter continues the same swarm)."""
     params = {k: v for k, v in vars(spec.params).items() if k != pso.parameter}
     content = {"model": spec.model, "model_version": spec.dynamics.version,
-               "fitness_versions": [transition_store.VERSION, ViableStage.version],
+               "fitness_versions": [TransitionStage.version, ViableStage.version],
                "params": params,
                "axes": [{k: v for k, v in dataclasses.asdict(a).items()
                          if k not in ("long_name", "symbol")} for a in spec.axes],  # labels

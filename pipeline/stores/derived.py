@@ -8,9 +8,9 @@ store. :func:`ensure` does everything else, the same way for every stage: the ke
 from the declared inputs, :func:`input_content`: never written by hand), reuse of a usable
 store, compute, write (locked, the completion flag last), and one :class:`Status`. While
 the stage computes, writes or reads, opening a store it did not declare is an error
-(:class:`pipeline.stores.cache.UndeclaredInput`), so its key covers everything it read. The
-chunked, resumable transition store is its own driver (:mod:`pipeline.stages.transition.store`)
-and reports the same :class:`Status`.
+(:class:`pipeline.stores.cache.UndeclaredInput`), so its key covers everything it read. A store
+filled chunk by chunk (the transition map) keeps the chunked mode of the same contract
+(:mod:`pipeline.stores.chunked`): the key derived the same way, the same :class:`Status`.
 """
 
 from __future__ import annotations

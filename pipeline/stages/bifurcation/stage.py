@@ -51,6 +51,7 @@ class BifurcationEntry:
     name = "bifurcation"
     sweeps = False  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)
     background = True  # needs the transition map only: runs beside the set stages
+    methods: dict[str, Any] = {}  # adds none to pipeline.api.Results
 
     def applies(self, spec: RunSpec, settings: BifurcationConfig) -> bool:
         return settings.enabled and spec.grid.n_state == 1 and len(spec.grid.axes) == 2

@@ -41,6 +41,7 @@ class OperatingPointEntry:
     name = "operating_point"
     sweeps = False  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)
     background = False
+    methods: dict[str, Any] = {}  # adds none to pipeline.api.Results
 
     def applies(self, spec: RunSpec, settings: OperatingPointConfig) -> bool:
         return settings.enabled and applies_to(spec.grid)
@@ -107,7 +108,7 @@ def kernel_figure(results: Sequence[ModelResult], out: Path) -> tuple[list[str],
         design = (f" [{', '.join(f'{v / 1e3:g}' for v in d['value'])}]" + r"$\cdot 10^3$"
                   if d else "")
         shape = r"$\times$".join(str(a.n) for a in r.grid.axes)
-        return f"{r.label}{design}\nhypervolume {r.report['hypervolume']:.3f} ({shape})"
+        return f"{r.label}{design}\nhypervolume {r.viable.hypervolume:.3f} ({shape})"
 
     def draw(width: float):
         return drawing.monokernel_figure([drawing.KernelPanel(
@@ -119,7 +120,7 @@ def kernel_figure(results: Sequence[ModelResult], out: Path) -> tuple[list[str],
             for r in results], width=width)
 
     # the drawing's version (the printed width and style are in every figure's key)
-    inputs = {"designs": [{"label": r.label, "viable": r.report["stores"]["viable"],
+    inputs = {"designs": [{"label": r.label, "viable": r.viable.ref.url,
                            "operating_point": {k: v for k, v in
                                                asdict(r.spec.stage_settings("operating_point")).items()
                                                if k != "enabled"},

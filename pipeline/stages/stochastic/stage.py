@@ -16,6 +16,7 @@ import numpy as np
 from pipeline.figures import cache as figure_cache
 from pipeline.stages.stochastic import figure as drawing
 from pipeline.stages.stochastic import report
+from pipeline.stages.stochastic import results as results_api
 from pipeline.stages.stochastic.config import StochasticConfig
 from pipeline.stages.stochastic.store import StochasticResult, StochasticStage
 from pipeline.stores import cache
@@ -42,6 +43,9 @@ class Stochastic:
     name = "stochastic"
     sweeps = True  # adds to each energy of a sweep (sweep, sweep_figures, sweep_markdown)
     background = False
+    #: what it adds to pipeline.api.Results (bound to the results)
+    methods: dict[str, Any] = {"chain": results_api.chain,
+                               "expected_steps": results_api.expected_steps}
 
     def applies(self, spec: RunSpec, settings: StochasticConfig) -> bool:
         return settings.enabled
@@ -114,7 +118,7 @@ def stochastic_figure(results: Sequence[ModelResult], out: Path) -> tuple[list[s
         panels = []
         for r, run in zip(results, runs, strict=True):
             state = r.grid.state_axes
-            threshold = (r.report.get("thresholds") or {}).get("invariant") or {}
+            threshold = r.robust.thresholds.get("invariant") or {}
             panels.append(drawing.StochasticPanel(
                 r.label, [row.get("applied", row["level"])[0] for row in run.summary["levels"]],
                 cache.open_group(run.store)["expected_steps"][...],
@@ -126,7 +130,7 @@ def stochastic_figure(results: Sequence[ModelResult], out: Path) -> tuple[list[s
             state_axis=results[0].grid.state_axes[0])
 
     inputs = {r.label: {"store": run.store,
-                        "threshold": (r.report.get("thresholds") or {}).get("invariant")}
+                        "threshold": r.robust.thresholds.get("invariant")}
               for r, run in zip(results, runs, strict=True)}
     return figure_cache.cached_figure(results[0].spec.context, out, "fig:stochastic", inputs,
                                       draw)

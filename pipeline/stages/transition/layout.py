@@ -22,8 +22,7 @@ from pipeline.figures import labels
 from pipeline.stages.transition.algorithm import simulate_chunk
 from pipeline.stores import cache
 from pipeline.stores.cache import ArraySpec
-
-PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
+from pipeline.stores.chunked import PROGRESS
 
 # each chain ends with the crc32c checksum, so a damaged chunk is detected, never read as data
 FLOAT_CODEC = (ZstdCodec(level=3), cache.CHECKSUM)
