@@ -17,8 +17,10 @@ batch of Q-space points. A model module ``models.<name>`` defines ``MODEL = Mode
   the ``energy`` parameter an energy sweep varies, the vector ``design`` parameter an
   optimization varies, modelling ``switches``, and the paper's ``published`` values.
 
-:func:`check_model` verifies a declaration once, when the models are discovered; the pipeline
-reads nothing else of a model module. Models are pure numerical kernels: no I/O, no
+:func:`check_model` verifies a declaration once, when the models are discovered, and
+:func:`output_problem` every batch the kernel returns (a code it did not declare, an integer
+wider than int8, an ok step without a finite next state); the pipeline reads nothing else of a
+model module. Models are pure numerical kernels: no I/O, no
 configuration objects, no parallelism.
 """
 
@@ -118,6 +120,44 @@ class Model:
 
 class ModelContractError(TypeError):
     """A model module whose declaration breaks the contract; the message says where."""
+
+
+class KernelOutputError(RuntimeError):
+    """A batch of a model's step that breaks the kernel contract; the message (one line)
+    names the model, what is wrong and a point where it is."""
+
+
+def output_problem(model: Model, points: np.ndarray, next_state: Any, outcome: Any
+                   ) -> str | None:
+    """What breaks the kernel contract in one batch of ``model.step`` (None: nothing):
+    ``outcome`` (N,) integer codes of ``outcome_names`` (an undeclared code, or one wider
+    than int8, would be stored as another), ``next_state`` (N, n_state) float, finite where
+    the outcome is ok (a step that reaches the next apex lands somewhere)."""
+    n, n_state = len(points), sum(a.role == "state" for a in model.axes)
+    outcome, next_state = np.asarray(outcome), np.asarray(next_state)
+    if outcome.shape != (n,) or outcome.dtype.kind not in "iu":
+        return f"outcome must be ({n},) integer codes, got {outcome.dtype} {outcome.shape}"
+    if next_state.shape != (n, n_state) or next_state.dtype.kind != "f":
+        return (f"next_state must be ({n}, {n_state}) float, got {next_state.dtype} "
+                f"{next_state.shape}")
+    unknown = ~np.isin(outcome, np.fromiter(model.outcome_names, np.int64))
+    if unknown.any():
+        i = int(np.argmax(unknown))
+        return (f"outcome code {int(outcome[i])} at the point {_point(model, points[i])} is "
+                f"not among its outcome_names {dict(model.outcome_names)}")
+    landed = np.isfinite(next_state).all(axis=1)
+    lost = (outcome == OK) & ~landed
+    if lost.any():
+        i = int(np.argmax(lost))
+        return (f"outcome ok at the point {_point(model, points[i])} but next_state "
+                f"{next_state[i].tolist()} is not finite")
+    return None
+
+
+def _point(model: Model, point: np.ndarray) -> str:
+    """A Q-space point (SI) in the model's config units, named by its axes."""
+    return "(" + ", ".join(f"{a.name}={v / a.si_scale:.6g} {a.unit}".rstrip()
+                           for a, v in zip(model.axes, point, strict=True)) + ")"
 
 
 def check_model(model: Any, where: str) -> Model:

@@ -24,6 +24,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
+from models.base import KernelOutputError
 from pipeline.config.config_dir import config_dir
 from pipeline.config.schema import ConfigError, StoreConfig, register
 from pipeline.engine.checks import refuse_credentials, store_root
@@ -51,6 +52,9 @@ def main(cfg: DictConfig) -> None:
         sys.exit(2)
     except OSError as exc:  # the file system refused (a full disk): the same, exit 1
         print(f"error: {os_error_line(exc)}", file=sys.stderr)
+        sys.exit(1)
+    except KernelOutputError as exc:  # a model's step broke the kernel contract on a worker
+        print(f"error: {exc}", file=sys.stderr)
         sys.exit(1)
 
 
@@ -97,7 +101,7 @@ def verify(args: list[str]) -> int:
 def _verify(args: list[str]) -> int:
     import fsspec
 
-    from pipeline.stages.transition.store import ALL, corrupt_chunks
+    from pipeline.stages.transition.store import ALL, PROGRESS, corrupt_chunks
     from pipeline.stores import cache
 
     root = StoreConfig().root
@@ -129,8 +133,9 @@ def _verify(args: list[str]) -> int:
             continue
         if url.rstrip("/").split("/")[-2] == "transition":
             damaged = corrupt_chunks(url)
-            bad = ["the template (coordinates, flags or metadata)"] if damaged is ALL else [
-                f"chunk {list(i)}" for i in sorted(damaged)]
+            bad = [f"chunk {list(i)}" for i in sorted(damaged)] if damaged is not ALL else [
+                f"the template: {name}: {why}" for name, i, why in cache.verify_group(url)
+                if i == () or name == PROGRESS] or ["the template (coordinates or flags)"]
         else:
             bad = [f"{name} chunk {list(i)}: {why}" for name, i, why in cache.verify_group(url)]
         if bad:

@@ -347,3 +347,45 @@ def test_the_stochastic_figures_draw_their_data():
     fig = stepdown_stochastic_figure(energies, s, grid_v, 1e4, 7.5, "uniform", "nslip")
     cells = fig.axes[0].collections[0].get_array()
     np.testing.assert_allclose(np.ma.filled(cells, np.nan).reshape(30, 3), grid_v.T)
+
+
+def test_a_missing_chain_is_damage_not_an_empty_chain(tmp_path):
+    """markov/ deleted from a complete stochastic store: verify names the store, and
+    Results.chain() raises instead of returning an empty chain (whose expected steps would be
+    0 everywhere)."""
+    import shutil
+
+    from pipeline import api
+    from tests.conftest import run_cli
+
+    r = api.compute("slip", grid=16, overrides=["stochastic.enabled=true",
+                                                "stochastic.levels=[7.5]",
+                                                "robust.eta_deg=[7.5]", "progress=false"],
+                    store_root=str(tmp_path / "cache"), out_dir=tmp_path / "run")
+    assert r.chain().L.nnz > 0
+    shutil.rmtree(f"{r.report['stores']['stochastic']}/{markov.CHAIN_GROUP}")
+    fresh = api.open_results(tmp_path / "run")
+    with pytest.raises(ValueError, match="its chain .* cannot be read"):
+        fresh.chain()
+    check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert check.returncode == 1 and "CORRUPT" in check.stdout and "stochastic" in \
+        next(ln for ln in check.stdout.splitlines() if "CORRUPT" in ln), check.stdout
+
+
+@pytest.mark.parametrize(("override", "said"), [
+    ("stochastic.levels=[5,5]", "stochastic.levels: (5.0,) given twice"),
+    ("stochastic.levels=[1000]", "stochastic.levels: a noise box of +-1000 is wider than"),
+    ("stochastic.noise=gaussian stochastic.levels=[1e5]",
+     "stochastic.levels: a standard deviation of 100000 is wider than"),
+    ("stochastic.horizon=1e300", "stochastic.horizon: must be in [1, 1e+12]"),
+])
+def test_stochastic_inputs_that_cost_the_machine_are_refused_first(make_cfg, override, said):
+    """Refused when the plan is resolved (exit 2 from the CLI), before any store: a level
+    given twice, noise wider than the action range, a horizon beyond any run."""
+    from pipeline.config.errors import ConfigError
+    from pipeline.engine.plan import resolve_plan
+
+    with pytest.raises(ConfigError) as caught:
+        resolve_plan(make_cfg("model=slip", "grid=8", "stochastic.enabled=true",
+                              *override.split()))
+    assert str(caught.value).startswith(said), str(caught.value)

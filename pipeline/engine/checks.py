@@ -184,7 +184,8 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
 
 
 def checked_figures(cfg: DictConfig) -> FiguresConfig:
-    import matplotlib.style  # here: the other checks do not need Matplotlib
+    import matplotlib  # here: the other checks do not need Matplotlib
+    import matplotlib.style
 
     from pipeline.figures import style as figure_style
 
@@ -201,6 +202,14 @@ def checked_figures(cfg: DictConfig) -> FiguresConfig:
         raise ConfigError(f"figures.style: 'paper', a Matplotlib style (e.g. "
                           f"{', '.join(sorted(matplotlib.style.available)[:3])}) or a "
                           f".mplstyle file (got '{figures.style}')")
+    if figures.style.endswith(".mplstyle"):  # read now, not after every stage has run
+        path = os.path.abspath(figures.style)
+        try:
+            matplotlib.rc_params_from_file(path, use_default_template=False)
+        except Exception as exc:
+            raise ConfigError(f"figures.style: cannot read the style file '{figures.style}' "
+                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+        figures.style = path
     levels = OmegaConf.select(cfg, "robust.eta_deg", default=None)
     if levels is None:
         levels = OmegaConf.select(cfg, "robust.eta", default=[]) or []

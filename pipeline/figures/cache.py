@@ -52,7 +52,8 @@ def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
                                            "max_pixels": settings.max_pixels,
                                            "width": figure_style.width_inches(settings.width,
                                                                               label),
-                                           "style": settings.style})
+                                           "style": figure_style.style_identity(
+                                               settings.style)})
     name = label.replace(":", "_")
     cached = {ext: f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
     targets = {ext: out / f"{name}.{ext}" for ext in fmt}

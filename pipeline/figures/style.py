@@ -10,9 +10,11 @@ width); ``figures.style`` is ``paper`` (the settings below) or a Matplotlib styl
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import matplotlib as mpl
 import matplotlib.style
@@ -62,3 +64,11 @@ def figure_style(style: str = "paper") -> Iterator[None]:
         else:
             with matplotlib.style.context(style):
                 yield
+
+
+def style_identity(style: str) -> str:
+    """What a figure's key covers of ``figures.style``: its name, or the contents of a style
+    file (an edited file redraws every figure; the same file elsewhere does not)."""
+    if not style.endswith(".mplstyle"):
+        return style
+    return "mplstyle sha256:" + hashlib.sha256(Path(style).read_bytes()).hexdigest()

@@ -169,19 +169,31 @@ def is_complete(url: str) -> bool:
     return bool(read_attrs(url).get("complete", False))
 
 
-def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
-    """(array, chunk index, reason) of everything damaged in the store at ``url``: undecodable
-    metadata, an array it lists but lacks (index ``()``), a missing chunk file, a checksum
-    mismatch (bit flip) or a truncated chunk."""
+def verify_group(url: str, only: str | None = None) -> list[tuple[str, tuple[int, ...], str]]:
+    """(array, chunk index, reason) of everything damaged in the store at ``url`` (or, with
+    ``only``, below that member: e.g. a subgroup): undecodable metadata (the root's, or an
+    array's or subgroup's own ``zarr.json`` behind the root's consolidated copy), a store that
+    is not the one its path names (``<identity>``), an array it lists but lacks (index
+    ``()``), a missing chunk file, a checksum mismatch (bit flip) or a truncated chunk."""
     try:
         group = open_group(url)
         arrays = all_arrays(group)
+        members = sorted(group.members(max_depth=None))
+        if only is not None:
+            def inside(name: str) -> bool:
+                return name == only or name.startswith(f"{only}/")
+            arrays = [(n, a) for n, a in arrays if inside(n)]
+            members = [(n, m) for n, m in members if inside(n)]
         expected = list(group.attrs.get("arrays", ()))
+        identity = identity_damage(url, group.attrs.asdict())
     except Exception as exc:  # the metadata itself is damaged
         return [("<metadata>", (), f"{type(exc).__name__}: {exc}".splitlines()[0])]
-    bad = [(name, (), "missing array") for name in expected
-           if name not in {n for n, _ in arrays}]
+    bad = [] if identity is None else [("<identity>", (), identity)]
+    bad += [(name, (), "missing array") for name in expected
+            if name not in {n for n, _ in arrays} and (only is None or name.startswith(only))]
     fs, path = fsspec.core.url_to_fs(url)
+    bad += [(name, (), why) for name, node in members
+            if (why := _own_metadata_damage(fs, f"{path.rstrip('/')}/{name}", node))]
     for name, arr in arrays:
         stored = _stored_keys(fs, f"{path.rstrip('/')}/{name}")
         for index in itertools.product(*(range(n) for n in arr.cdata_shape)):
@@ -193,6 +205,40 @@ def verify_group(url: str) -> list[tuple[str, tuple[int, ...], str]]:
             except Exception as exc:  # whatever the codec raises, the chunk is unusable
                 bad.append((name, index, f"{type(exc).__name__}: {exc}".splitlines()[0]))
     return bad
+
+
+def identity_damage(url: str, attrs: dict[str, Any]) -> str | None:
+    """Why the store at ``url`` is not the one its path names (``<stage>/<model>-<key>.zarr``):
+    its recorded stage or key differ (a store copied or moved under another key); None if it
+    is, or if ``url`` is no such path (a replacement being written beside its store)."""
+    parts = url.rstrip("/").rsplit("/", 2)
+    name = parts[-1]
+    if len(parts) < 3 or not name.endswith(".zarr") or "-" not in name:
+        return None
+    stage, key = parts[-2], name.removesuffix(".zarr").rsplit("-", 1)[1]
+    if attrs.get("stage") == stage and attrs.get("key") == key:
+        return None
+    return (f"its attributes name stage {attrs.get('stage')!r} and key {attrs.get('key')!r}, "
+            f"its path stage {stage!r} and key {key!r}: a store copied under another key")
+
+
+#: what an array's own zarr.json must agree on with the root's consolidated copy
+_METADATA_FIELDS = ("node_type", "shape", "data_type", "chunk_grid")
+
+
+def _own_metadata_damage(fs: Any, path: str, node: zarr.Array | zarr.Group) -> str | None:
+    """Why the ``zarr.json`` of an array or subgroup at ``path`` cannot be used: unreadable, or
+    not what the root's consolidated metadata says it is (None: it can)."""
+    try:
+        own = json.loads(fs.cat_file(f"{path}/zarr.json"))
+    except Exception as exc:  # missing, truncated, emptied
+        return f"its own metadata: {type(exc).__name__}: {exc}".splitlines()[0]
+    recorded = node.metadata.to_dict()
+    for key in _METADATA_FIELDS:
+        if key in recorded and json.loads(json.dumps(recorded[key], default=str)) != own.get(
+                key):
+            return f"its own metadata: {key} differs from the store's consolidated metadata"
+    return None
 
 
 def all_arrays(group: zarr.Group) -> list[tuple[str, zarr.Array]]:

@@ -74,10 +74,10 @@ class ChunkedStage(Protocol):
         chunked array: damage there is the template's)."""
 
     @staticmethod
-    def lost_chunks(url: str, known: set[Chunk]) -> set[Chunk]:
-        """Chunks not in ``known`` (damaged already: not read again) whose data are not there
-        although their checksums hold (e.g. a deleted chunk file that reads back as the fill
-        value)."""
+    def invalid_chunks(url: str, known: set[Chunk]) -> set[Chunk]:
+        """Chunks not in ``known`` (damaged already: not read again) whose checksums hold but
+        whose data break the stage's own invariants (e.g. a deleted chunk file read back as
+        the fill value, a chunk copied from another place)."""
 
 
 @dataclass(frozen=True)
@@ -215,7 +215,7 @@ def damaged_chunks(stage: ChunkedStage | type, url: str) -> set[Chunk] | Any:
         if chunk is None:
             return ALL
         out.add(chunk)
-    return out | stage.lost_chunks(url, out)
+    return out | stage.invalid_chunks(url, out)
 
 
 def finish(planned: ChunkedPlan, results: list[Any], seconds: float) -> None:

@@ -137,8 +137,9 @@ class Stage(Protocol[R]):
 
 def inputs_ref(name: str, version: str, inputs: Inputs, at: StoreContext) -> StoreRef:
     """The store of stage ``name`` (at ``version``) that reads ``inputs``."""
-    key = cache.store_key(name, version, input_content(inputs))
-    return cache.store_ref(at.root, name, at.model, key, input_covers(inputs))
+    content, covers = input_content(inputs), input_covers(inputs)
+    return cache.store_ref(at.root, name, at.model, cache.store_key(name, version, content),
+                           covers)
 
 
 def stage_ref(stage: Stage[Any], at: StoreContext) -> StoreRef:

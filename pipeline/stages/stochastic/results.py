@@ -19,10 +19,16 @@ if TYPE_CHECKING:
 def chain(results: Results) -> Any:
     """The grid's Markov chain (:class:`pipeline.stages.stochastic.markov.GridChain`) as the
     stochastic stage stored it (``stochastic.enabled=true``)."""
-    g = cache.open_group(results.report["stores"]["stochastic"])
+    url = results.report["stores"]["stochastic"]
+    g = cache.open_group(url)
     shapes = g.attrs["chain"]
-    parts = [g[f"{markov.CHAIN_GROUP}/{n}"][...] if f"{markov.CHAIN_GROUP}/{n}" in g
-             else np.zeros(0) for n in ("data", "indices", "indptr")]
+    damage = cache.verify_group(url, only=markov.CHAIN_GROUP)
+    if damage:  # a damaged store: never an empty chain
+        name, index, why = damage[0]
+        raise ValueError(f"stochastic store {url}: its chain ({markov.CHAIN_GROUP}/) cannot be "
+                         f"read ({name} {list(index)}: {why}); python -m pipeline verify names "
+                         "the damage, the next run recomputes the store")
+    parts = [g[f"{markov.CHAIN_GROUP}/{n}"][...] for n in ("data", "indices", "indptr")]
     return markov.chain_from_csr(shapes["state_shape"], shapes["action_shape"], *parts)
 
 

@@ -52,7 +52,7 @@ class Stochastic:
 
     def check(self, spec: RunSpec, settings: StochasticConfig) -> None:
         StochasticStage.checked(settings.noise, settings.levels, settings.horizon,
-                                len(spec.grid.action_axes))
+                                spec.grid.action_axes)
 
     def _stage(self, inputs: StageInputs, settings: StochasticConfig) -> StochasticStage:
         return StochasticStage(inputs, settings.noise, settings.levels, settings.horizon)

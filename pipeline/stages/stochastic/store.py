@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -19,6 +20,7 @@ import numpy as np
 import zarr
 from tqdm import tqdm
 
+from models.base import Axis
 from pipeline.config.errors import ConfigError
 from pipeline.execution.progress import show_progress
 from pipeline.figures import labels
@@ -29,6 +31,9 @@ from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.derived import Inputs
 
 NOISES = ("uniform", "gaussian")
+#: the longest horizon: more steps than any run of a robot is a typo (1e300 overflows the
+#: figures' log axes)
+MAX_HORIZON = 1e12
 ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",
                              "steps"),
           "capped": ("bool", "expected steps >= the horizon (inf included)", "1"),
@@ -76,7 +81,7 @@ class StochasticStage:
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
         actions = inputs.grid.action_axes
-        self.levels = self.checked(noise, levels or [], horizon, len(actions))
+        self.levels = self.checked(noise, levels or [], horizon, actions)
         self.upstream, self.noise, self.horizon = inputs, noise, float(horizon)
         spacing = tuple(a.spacing for a in actions)
         if noise == "uniform":
@@ -87,16 +92,32 @@ class StochasticStage:
                                for level in self.levels)
 
     @classmethod
-    def checked(cls, noise: str, levels: list[Any], horizon: float, n_actions: int
+    def checked(cls, noise: str, levels: list[Any], horizon: float, actions: Sequence[Axis]
                 ) -> tuple[tuple[float, ...], ...]:
-        """The levels per action axis, or a ConfigError naming the key that cannot work."""
+        """The levels per action axis, or a ConfigError naming the key that cannot work: each
+        level once, and no noise wider than the action range (a uniform box of 2 eta, a
+        Gaussian's standard deviation), as the robust sets' noise boxes."""
         if noise not in NOISES:
             raise ConfigError(f"stochastic.noise: one of {', '.join(NOISES)} (got '{noise}')")
         if not levels:
             raise ConfigError("stochastic.levels: give at least one noise level")
-        if not (math.isfinite(horizon) and horizon >= 1):
-            raise ConfigError(f"stochastic.horizon: must be >= 1 (got {horizon})")
-        return tuple(cls._level(v, n_actions) for v in levels)
+        if not (math.isfinite(horizon) and 1 <= horizon <= MAX_HORIZON):
+            raise ConfigError(f"stochastic.horizon: must be in [1, {MAX_HORIZON:g}] (got "
+                              f"{horizon})")
+        out = tuple(cls._level(v, len(actions)) for v in levels)
+        twice = sorted({v for v in out if out.count(v) > 1})
+        if twice:
+            raise ConfigError(f"stochastic.levels: {', '.join(map(str, twice))} given twice "
+                              "(each level once)")
+        for level in out:
+            for v, axis in zip(level, actions, strict=True):
+                wide = 2 * v if noise == "uniform" else v
+                if wide > axis.hi - axis.lo:
+                    what = f"a noise box of +-{v:g}" if noise == "uniform" else \
+                        f"a standard deviation of {v:g}"
+                    raise ConfigError(f"stochastic.levels: {what} is wider than the "
+                                      f"{axis.name} range [{axis.lo:g}, {axis.hi:g}]")
+        return out
 
     @staticmethod
     def _level(value: Any, n_actions: int) -> tuple[float, ...]:

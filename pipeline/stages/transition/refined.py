@@ -23,6 +23,7 @@ import numpy as np
 from pipeline.algorithms.grid import Grid, chunk_indices, chunk_region
 from pipeline.config import model_registry
 from pipeline.figures import labels
+from pipeline.stages.transition.algorithm import step_checked
 from pipeline.stages.transition.layout import FLOAT_CODEC, INT8_CODEC, PROGRESS, TransitionJob
 from pipeline.stages.transition.refine import VERSION as REFINE_VERSION
 from pipeline.stages.transition.refine import RefineSettings, refine_region
@@ -80,13 +81,10 @@ class _Simulator:
         index = np.unravel_index(flat, self.shape)
         points = np.stack([a.si_values()[r.start + i] for a, r, i in
                            zip(self.job.grid.axes, self.box, index, strict=True)], axis=1)
-        if self.model.step_diagnostics is not None:
-            next_state, outcome, diags = self.model.step_diagnostics(self.job.params, points,
-                                                                     self.job.tol)
-            for k, v in diags.items():
-                self.diags[k].ravel()[flat] = v
-        else:
-            next_state, outcome = self.model.step(self.job.params, points, self.job.tol)
+        next_state, outcome, diags = step_checked(self.model, self.job.params, points,
+                                                  self.job.tol)
+        for k, v in diags.items():
+            self.diags[k].ravel()[flat] = v
         return next_state, outcome
 
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from models.base import OK
 from pipeline.config.schema import ClusterConfig
 from pipeline.config.spec import RunSpec
 from pipeline.execution import fan_out
@@ -128,11 +129,21 @@ class TransitionStage:
         return index[:-1] if name in COMPONENTS else index
 
     @staticmethod
-    def lost_chunks(url: str, known: set[Chunk]) -> set[Chunk]:
-        """Outcome chunks still holding the fill value -1: a deleted chunk file."""
-        outcome = cache.open_group(url)["outcome"]
-        return {index for index in itertools.product(*(range(n) for n in outcome.cdata_shape))
-                if index not in known and np.any(outcome.blocks[index] == -1)}
+    def invalid_chunks(url: str, known: set[Chunk]) -> set[Chunk]:
+        """Chunks whose outcome still holds the fill value -1 (a deleted chunk file), or whose
+        next state is not finite exactly where the outcome is ok (a chunk that is not this
+        place's: copied from another chunk or store)."""
+        group = cache.open_group(url)
+        outcome, next_state = group["outcome"], group["next_state"]
+        bad = set()
+        for index in itertools.product(*(range(n) for n in outcome.cdata_shape)):
+            if index in known:
+                continue
+            codes = outcome.blocks[index]
+            finite = np.isfinite(next_state.blocks[(*index, 0)]).all(axis=-1)
+            if np.any(codes == -1) or not np.array_equal(finite, codes == OK):
+                bad.add(index)
+        return bad
 
 
 def transition_ref(spec: RunSpec) -> StoreRef:
