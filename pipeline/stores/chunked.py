@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
+import numpy as np
 from zarr.errors import ContainsGroupError
 
 from pipeline.algorithms.grid import chunk_indices
@@ -164,7 +165,7 @@ def _plan(stage: ChunkedStage, ref: StoreRef, at: StoreContext) -> ChunkedPlan:
     elif tuple(attrs.get("chunk", ())) != chunk:
         why = "incomplete store with other chunking; starting over"
     else:
-        why = None
+        why = _resume_damage(stage, ref.url)
     target = ref
     if why is not None:
         if attrs.get("complete"):  # force=true (or damage): other runs may be reading it, so
@@ -185,6 +186,33 @@ def _plan(stage: ChunkedStage, ref: StoreRef, at: StoreContext) -> ChunkedPlan:
         why = f"resumed an incomplete store: {len(todo)} of {done.size} chunks missing"
     task, job = stage.job(target.url, chunk)
     return ChunkedPlan(stage, ref, target.url, task, job, todo, int(done.size), why)
+
+
+def _resume_damage(stage: ChunkedStage, url: str) -> str | None:
+    """Check an incomplete store before resuming it: why it must start over (damaged
+    metadata, template or flags), or None after unsetting the flag of every flagged chunk
+    whose data are damaged (so it is computed again, never marked complete unread). A chunk
+    not yet written is no damage here: its files are missing and its flag unset."""
+    bad = cache.verify_group(url)
+    template = [(name, why) for name, index, why in bad
+                if index == () or name == "<metadata>"
+                or (name == PROGRESS and why != "missing chunk file")
+                or (name != PROGRESS and stage.chunk_of(name, index) is None)]
+    if template:
+        name, why = template[0]
+        return f"the incomplete store is damaged ({name}: {why}); starting over"
+    group = cache.open_group(url, mode="r+")
+    done = group[PROGRESS][...]
+    written = {c for c in np.ndindex(done.shape) if done[c]}
+    damaged = {stage.chunk_of(name, index) for name, index, _ in bad
+               if name != PROGRESS} & written
+    damaged |= stage.invalid_chunks(url, damaged | (set(np.ndindex(done.shape)) - written))
+    for index in damaged:
+        group[PROGRESS][index] = 0
+    if damaged:
+        log.warning("%s store %s: %d written chunks damaged; computing them again",
+                    stage.name, url, len(damaged))
+    return None
 
 
 def _create(stage: ChunkedStage, ref: StoreRef, chunk: tuple[int, ...], at: StoreContext,

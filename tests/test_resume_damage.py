@@ -1,0 +1,62 @@
+"""Damage inside an incomplete (killed) transition store never wedges it: the resume checks
+the store first — a damaged flag or template starts it over, a flagged chunk whose data are
+damaged is computed again — and the run ends bit-identical to an uninterrupted one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from pipeline.run import run
+from pipeline.stores import cache
+from pipeline.stores.chunked import PROGRESS
+
+ARGS = ("model=slip", "grid=24", "transition.chunk_points=100", "robust.eta_deg=[2.5]",
+        "robust.threshold=false", "bifurcation.enabled=false")
+
+
+def _arrays(url: str) -> dict[str, np.ndarray]:
+    return {n: a[...] for n, a in cache.all_arrays(zarr.open_group(url, mode="r"))}
+
+
+def _killed(url: str, unset: int) -> list[tuple[int, ...]]:
+    """The complete store as a killed run leaves it: not complete, the last ``unset`` chunks'
+    flags and data files gone; returns the chunks still flagged."""
+    group = zarr.open_group(url, mode="r+")
+    group.attrs["complete"] = False
+    flags = group[PROGRESS]
+    chunks = list(np.ndindex(flags.shape))
+    for index in chunks[-unset:]:
+        for name in ("next_state", "outcome"):
+            key = "/".join(map(str, index + ((0,) if name == "next_state" else ())))
+            (Path(url) / name / "c" / key).unlink()
+        (Path(url) / PROGRESS / "c" / "/".join(map(str, index))).unlink()
+    return chunks[:-unset]
+
+
+@pytest.mark.parametrize("damage", ["flag", "data"])
+def test_damage_in_a_killed_store_is_repaired_by_the_resume(make_cfg, tmp_path, damage):
+    rep = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    url = rep["stores"]["transition"]
+    before = {k: _arrays(v) for k, v in rep["stores"].items()}
+    flagged = _killed(url, unset=2)
+    victim = flagged[1]
+    if damage == "flag":  # a truncated flag chunk: it failed its checksum on every rerun
+        path = Path(url) / PROGRESS / "c" / "/".join(map(str, victim))
+    else:  # a truncated data chunk under a set flag: it was marked complete unread
+        path = Path(url) / "outcome" / "c" / "/".join(map(str, victim))
+    path.write_bytes(path.read_bytes()[:5])
+    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    st = again["stages"]["transition"]
+    assert st["action"] == "computed", st
+    if damage == "flag":
+        assert "starting over" in st["why"], st
+    else:
+        assert st["chunks_computed"] == 3, st  # the 2 missing and the damaged one
+    for name, values in before["transition"].items():
+        np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
+    assert again["counts"] == rep["counts"]
+    assert cache.verify_group(url) == [] and cache.is_complete(url)
