@@ -4,7 +4,7 @@ stored Markov chain of the grid, and the expected steps of any policy under one 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -12,8 +12,8 @@ import xarray as xr
 from pipeline.stages.stochastic import markov, mfpt
 from pipeline.stores import cache
 
-if TYPE_CHECKING:
-    from pipeline.api import Results
+#: ``results`` below is a :class:`pipeline.api.Results` (this module sits below the API)
+Results = Any
 
 
 def chain(results: Results) -> Any:
