@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -143,21 +143,22 @@ def output_problem(model: Model, points: np.ndarray, next_state: Any, outcome: A
     unknown = ~np.isin(outcome, np.fromiter(model.outcome_names, np.int64))
     if unknown.any():
         i = int(np.argmax(unknown))
-        return (f"outcome code {int(outcome[i])} at the point {_point(model, points[i])} is "
-                f"not among its outcome_names {dict(model.outcome_names)}")
+        return (f"outcome code {int(outcome[i])} at the point "
+                f"{point_text(model.axes, points[i])} is not among its outcome_names "
+                f"{dict(model.outcome_names)}")
     landed = np.isfinite(next_state).all(axis=1)
     lost = (outcome == OK) & ~landed
     if lost.any():
         i = int(np.argmax(lost))
-        return (f"outcome ok at the point {_point(model, points[i])} but next_state "
+        return (f"outcome ok at the point {point_text(model.axes, points[i])} but next_state "
                 f"{next_state[i].tolist()} is not finite")
     return None
 
 
-def _point(model: Model, point: np.ndarray) -> str:
-    """A Q-space point (SI) in the model's config units, named by its axes."""
+def point_text(axes: Sequence[Axis], point: np.ndarray) -> str:
+    """A Q-space point (SI) in the axes' config units, named by the axes."""
     return "(" + ", ".join(f"{a.name}={v / a.si_scale:.6g} {a.unit}".rstrip()
-                           for a, v in zip(model.axes, point, strict=True)) + ")"
+                           for a, v in zip(axes, point, strict=True)) + ")"
 
 
 def check_model(model: Any, where: str) -> Model:

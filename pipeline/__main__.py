@@ -29,6 +29,7 @@ from pipeline.config.config_dir import config_dir
 from pipeline.config.schema import ConfigError, StoreConfig, register
 from pipeline.engine.checks import refuse_credentials, store_root
 from pipeline.execution.cluster import check_scheduler
+from pipeline.execution.fan_out import StuckTask
 from pipeline.stores.files import DiskFull, probe_writable
 
 register()
@@ -53,7 +54,8 @@ def main(cfg: DictConfig) -> None:
     except OSError as exc:  # the file system refused (a full disk): the same, exit 1
         print(f"error: {os_error_line(exc)}", file=sys.stderr)
         sys.exit(1)
-    except KernelOutputError as exc:  # a model's step broke the kernel contract on a worker
+    except (KernelOutputError, StuckTask) as exc:  # a model's step broke the kernel
+        # contract on a worker, or never returned
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(1)
 
@@ -101,8 +103,9 @@ def verify(args: list[str]) -> int:
 def _verify(args: list[str]) -> int:
     import fsspec
 
-    from pipeline.stages.transition.store import ALL, PROGRESS, corrupt_chunks
+    from pipeline.stages.transition.store import ALL, PROGRESS, TransitionStage, corrupt_chunks
     from pipeline.stores import cache
+    from pipeline.stores.chunked import resume_damage
 
     root = StoreConfig().root
     for arg in args:
@@ -122,14 +125,27 @@ def _verify(args: list[str]) -> int:
     counts = {"ok": 0, "corrupt": 0, "incomplete": 0}
     for store in sorted(fs.glob(f"{path.rstrip('/')}/*/*.zarr")):
         url = fs.unstrip_protocol(store) if "://" in root else store
-        damage = cache.metadata_damage(url) if cache.exists(url) else None
+        damage = cache.metadata_damage(url) if cache.exists(url) else (
+            "no root zarr.json: deleted, or left by a run killed while creating or removing "
+            "the store")
         if damage is not None:
             counts["corrupt"] += 1
             print(f"CORRUPT     {url}: unreadable metadata ({damage}); the next run replaces it")
             continue
         if not cache.is_complete(url):
-            counts["incomplete"] += 1
-            print(f"incomplete  {url} (killed or still running: the next run resumes it)")
+            why, damaged = (None, set())
+            if url.rstrip("/").split("/")[-2] == "transition" and \
+                    cache.read_attrs(url).get("template_complete"):
+                why, damaged = resume_damage(TransitionStage, url)
+            if why is None and not damaged:
+                counts["incomplete"] += 1
+                print(f"incomplete  {url} (killed or still running: the next run resumes it)")
+                continue
+            counts["corrupt"] += 1
+            what = why or (f"{len(damaged)} written chunks damaged "
+                           f"({', '.join(str(list(c)) for c in sorted(damaged)[:3])}); the "
+                           "next run computes them again")
+            print(f"CORRUPT     {url}: incomplete, and {what}")
             continue
         if url.rstrip("/").split("/")[-2] == "transition":
             damaged = corrupt_chunks(url)
@@ -162,6 +178,9 @@ def _verify_files(fs: object, path: str, root: str) -> dict[str, int]:
     base = path.rstrip("/")
     found = [(f, files.file_damage) for f in sorted(fs.glob(f"{base}/figures/*"))
              if not f.endswith((".sha256", ".partial"))]
+    found += [(f.removesuffix(".sha256"), files.file_damage)  # a digest without its figure
+              for f in sorted(fs.glob(f"{base}/figures/*.sha256"))
+              if not fs.exists(f.removesuffix(".sha256"))]
     found += [(f, checkpoint_damage) for f in sorted(fs.glob(f"{base}/pso/*.json"))]
     for file, damage in found:
         url = fs.unstrip_protocol(file) if "://" in root else file

@@ -20,11 +20,10 @@ from typing import TYPE_CHECKING, Any
 from omegaconf import DictConfig
 
 from pipeline.config import registry
-from pipeline.engine.analysis import analyse_model
+from pipeline.engine.analysis import analyse_model, log_status
 from pipeline.engine.plan import Plan, resolve_plan
 from pipeline.engine.run_figures import model_figures, pso_figure
 from pipeline.execution.cluster import lazy_client
-from pipeline.execution.progress import show_progress
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
 from pipeline.experiments.resolution import resolution_study
@@ -38,7 +37,6 @@ from pipeline.stages.transition.store import (
     plan_transition_stores,
 )
 from pipeline.stores import files
-from pipeline.stores.derived import log_status
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -87,8 +85,8 @@ def _run(plan: Plan, out: Path, t_start: float,
     plans = plan_transition_stores(plan.all)
     first = plan.main[0]
     t0 = time.perf_counter()  # the graph of every store that lacks chunks (planned above)
-    compute_transition_stores(list(plans.values()), plan.context.cluster,
-                              show_progress(plan.context.progress), client)
+    compute_transition_stores(list(plans.values()), client, plan.context.progress,
+                              plan.context.cluster.task_timeout_s)
     seconds = time.perf_counter() - t0
 
     compare = len(plan.main) > 1

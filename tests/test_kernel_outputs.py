@@ -82,3 +82,26 @@ def test_a_failed_steps_finite_next_state_is_dropped(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     check = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path, extra_path=home)
     assert check.returncode == 0 and "0 corrupt" in check.stdout, check.stdout
+
+
+def test_a_kernel_that_never_returns_ends_the_run_in_one_line(tmp_path):
+    """A step stuck in a loop away from the startup's points: past cluster.task_timeout_s the
+    run ends (exit 1) with one line naming the model and the stuck chunk's place."""
+    home = _model_dir(tmp_path, "if mid.any():\n        import time\n        time.sleep(1e6)\n"
+                      "    code = code.astype(np.int8)", False)
+    proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=bad_hop",
+                   f"store.root={tmp_path / 'cache'}", "cluster.n_workers=1", "progress=false",
+                   "robust.eta=[0.05]", "cluster.task_timeout_s=3", cwd=tmp_path,
+                   extra_path=home, timeout=120)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1, proc.stderr[-3000:]
+    assert "task_timeout_s=3" in errors[0] and "model bad_hop, chunk [0, 0]" in errors[0] \
+        and "(h=0.3 m, u=0 m/s^2)" in errors[0], errors
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+
+
+def test_the_task_timeout_is_checked(tmp_path):
+    proc = run_cli("model=slip", "grid=4", "cluster.task_timeout_s=0",
+                   f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert proc.returncode == 2 and "cluster.task_timeout_s" in proc.stderr, proc.stderr

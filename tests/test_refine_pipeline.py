@@ -98,6 +98,7 @@ def test_a_killed_refinement_redoes_only_its_unflagged_chunks(make_cfg, tmp_path
            "transition.refine=8")
     first = run(make_cfg(*cfg), out_dir=tmp_path / "first")
     url = first["stores"]["transition"]
+    clean = cache.open_group(url).attrs["refinement"]
     names = ("next_state", "outcome", "simulated", "fill_error")
     saved = {k: cache.open_group(url)[k][...] for k in names}
     # a run killed midway: not complete, half of the chunks never written
@@ -114,7 +115,10 @@ def test_a_killed_refinement_redoes_only_its_unflagged_chunks(make_cfg, tmp_path
     resumed = run(make_cfg(*cfg), out_dir=tmp_path / "resumed")
     assert resumed["stages"]["transition"]["action"] == "computed"
     stats = cache.open_group(url).attrs["refinement"]
-    assert stats["chunks_refined"] == len(lost) < stats["chunks"]
+    # the attribute describes the whole store, not only the chunks this run redid
+    assert stats["chunks_refined_by_this_run"] == len(lost) < stats["chunks"]
+    for key in ("simulated", "simulated_by_phase", "chunks_refined", "levels", "final_blocks"):
+        assert stats[key] == clean[key], key
     for k, v in saved.items():
         assert np.array_equal(cache.open_group(url)[k][...], v, equal_nan=True), k
     same_results(resumed, first)

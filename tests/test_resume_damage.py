@@ -60,3 +60,27 @@ def test_damage_in_a_killed_store_is_repaired_by_the_resume(make_cfg, tmp_path, 
         np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
     assert again["counts"] == rep["counts"]
     assert cache.verify_group(url) == [] and cache.is_complete(url)
+
+
+@pytest.mark.parametrize("damage", [None, "flag", "data"])
+def test_verify_names_the_damage_inside_a_killed_store(make_cfg, tmp_path, damage):
+    """A killed store is "incomplete" (exit 0); damage in what it has written is CORRUPT."""
+    from tests.conftest import run_cli
+
+    rep = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    url = rep["stores"]["transition"]
+    victim = _killed(url, unset=2)[1]
+    where = {"flag": PROGRESS, "data": "outcome"}.get(damage)
+    if where is not None:
+        path = Path(url) / where / "c" / "/".join(map(str, victim))
+        path.write_bytes(path.read_bytes()[:5])
+    proc = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    line = next(ln for ln in proc.stdout.splitlines() if "/transition/" in ln)
+    if damage is None:
+        assert proc.returncode == 0 and line.startswith("incomplete"), proc.stdout
+    elif damage == "flag":
+        assert proc.returncode == 1 and "incomplete, and the incomplete store is damaged" \
+            in line and "starting over" in line, line
+    else:
+        assert proc.returncode == 1 and f"1 written chunks damaged ({list(victim)})" in line, \
+            line

@@ -56,7 +56,7 @@ def at(tmp_path) -> StoreContext:
 def test_a_toy_stage_is_computed_once_then_reused(at):
     calls: list[int] = []
     y, status = ensure(Squares(10, calls), at)
-    assert status.action == "computed" and status.why == "no complete store with this key"
+    assert status.action == "computed" and status.why == "no store with this key"
     assert y.tolist() == [i * i for i in range(10)]
     again, status = ensure(Squares(10, calls), at)
     assert status.action == "reused" and len(calls) == 1

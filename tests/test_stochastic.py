@@ -3,6 +3,8 @@ markov, mfpt): closed forms, the link to the paper's robust sets, optimality."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -389,3 +391,81 @@ def test_stochastic_inputs_that_cost_the_machine_are_refused_first(make_cfg, ove
         resolve_plan(make_cfg("model=slip", "grid=8", "stochastic.enabled=true",
                               *override.split()))
     assert str(caught.value).startswith(said), str(caught.value)
+
+
+def test_levels_that_reuse_a_store_are_reported_as_asked_and_applied(make_cfg, tmp_path):
+    """[2.6, 5.1] snaps to the nodes of [2.5, 5]: the store is reused, and this run's report
+    says what it asked (2.6, 5.1) beside what was applied, never the other run's levels."""
+    from pipeline.run import run
+
+    base = ("model=slip", "grid=24", "robust.eta_deg=[2.5,5]", "stochastic.enabled=true",
+            "bifurcation.enabled=false")
+    first = run(make_cfg(*base, "stochastic.levels=[2.5,5]"), out_dir=tmp_path / "a")
+    again = run(make_cfg(*base, "stochastic.levels=[2.6,5.1]"), out_dir=tmp_path / "b")
+    assert again["stages"]["stochastic"]["action"] == "reused"
+    rows = again["stochastic"]["levels"]
+    assert [r["level"] for r in rows] == [[2.6], [5.1]]
+    assert [r["applied"] for r in rows] == [r["applied"] for r in
+                                            first["stochastic"]["levels"]]
+    assert rows[0]["applied"][0] != 2.6
+    markdown = (tmp_path / "b" / "report.md").read_text()
+    assert "(2.6)" in markdown and "(5.1)" in markdown, markdown
+
+
+def test_a_summary_of_equal_values_draws_without_a_warning():
+    """Every level's best at the horizon (a flat line): no singular-limits warning."""
+    import warnings
+
+    from pipeline.stages.stochastic.figure import StochasticPanel, stochastic_figure
+
+    s = np.linspace(0, 1, 10)
+    value = np.full((2, 10), 1e4)
+    panel = StochasticPanel("nslip", [2.5, 5.0], value, None, s > 0.2, 1e4, None, None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = stochastic_figure([panel], "uniform")
+    assert fig.axes[-1].get_ylim() == pytest.approx((0.5, 2e4))
+
+
+@pytest.mark.parametrize(("noise", "level"), [("uniform", 5.0), ("gaussian", 2.5),
+                                               ("gaussian", 40.0)])
+def test_the_memory_estimate_is_what_the_stage_allocates(noise, level):
+    """The estimate against the peak traced (numpy, scipy) of the chain and a solve on SLIP
+    at 300 x 300, a Gaussian four axis lengths wide among them: within 25 %."""
+    import tracemalloc
+
+    from pipeline.algorithms.grid import Grid
+    from pipeline.stages.robust.algorithm import half_widths
+    from pipeline.stages.stochastic import markov, mfpt
+    from pipeline.stages.stochastic.store import StochasticStage
+
+    n = 300
+    grid = Grid(tuple(dataclasses.replace(a, n=n) for a in slip.AXES))
+    nxt, out = slip.step(slip.Params(), grid.points((slice(None), slice(None))))
+    outcome, next_state = out.reshape(n, n), nxt.reshape(n, n, 1)
+    spacing = grid.action_axes[0].spacing
+    kernel = (markov.uniform_kernel(half_widths((level,), (spacing,))) if noise == "uniform"
+              else markov.gaussian_kernel([level / spacing]))
+    values = [a.si_values() for a in grid.state_axes]
+    tracemalloc.start()
+    chain = markov.grid_chain(outcome, next_state, values)
+    mfpt.expected_steps(chain, kernel)
+    mfpt.limit_cycle_policy(chain, next_state, values)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    estimate = StochasticStage.memory_bytes(grid.state_shape, grid.action_axes, noise,
+                                            [(level,)])
+    assert 0.75 < peak / estimate < 1.25, (peak, estimate)
+
+
+def test_a_stochastic_stage_beyond_the_machines_memory_is_refused_first(make_cfg):
+    from pipeline.config.errors import ConfigError
+    from pipeline.engine.plan import resolve_plan
+
+    with pytest.raises(ConfigError) as caught:  # 4e8 pairs: about 30 GiB
+        resolve_plan(make_cfg("model=slip", "grid=20000", "stochastic.enabled=true",
+                              "stochastic.levels=[5]"))
+    said = str(caught.value)
+    assert said.startswith("stochastic.levels: the stochastic stage on 400,000,000") \
+        and "GiB of memory (estimated)" in said and "available" in said, said
+

@@ -111,3 +111,28 @@ def test_a_chunk_copied_to_another_place_in_the_map_is_found(make_cfg, tmp_path)
     for name, values in before.items():
         np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
     assert again["counts"] == rep["counts"]
+
+
+def test_a_refined_map_copied_over_the_dense_one_is_redone_in_the_dense_chunks(make_cfg,
+                                                                                tmp_path):
+    """The damaged store's own attributes (its chunking among them) are not trusted: the
+    replacement has the dense map's chunks and flags, as a clean run writes them."""
+    dense = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    refined = run(make_cfg(*ARGS, "transition.refine=4"), out_dir=tmp_path / "r")
+    url = dense["stores"]["transition"]
+    before = _arrays(url)
+    shutil.rmtree(url)
+    shutil.copytree(refined["stores"]["transition"], url)
+    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    assert again["stages"]["transition"]["action"] == "computed"
+    after = _arrays(url)
+    assert sorted(after) == sorted(before)
+    for name, values in before.items():
+        np.testing.assert_array_equal(after[name], values, err_msg=name)
+
+
+def test_a_store_without_its_root_metadata_is_reported(make_cfg, tmp_path):
+    rep = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    (_local(rep["stores"]["viable"]) / "zarr.json").unlink()
+    code, text = _verify(tmp_path)
+    assert code == 1 and "CORRUPT" in text and "no root zarr.json" in text, text

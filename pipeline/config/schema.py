@@ -40,6 +40,9 @@ class ClusterConfig:
     # embedded cluster: where its dashboard listens; 127.0.0.1:0 = this machine only, any free
     # port (":0" would serve it on every interface)
     dashboard_address: str = "127.0.0.1:0"
+    # a chunk task running longer than this ends the run, naming the model and the chunk (a
+    # kernel stuck in a loop would hang it forever); null: no limit
+    task_timeout_s: float | None = 3600.0
 
 
 @dataclass

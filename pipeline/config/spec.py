@@ -30,7 +30,7 @@ class RunContext:
     cluster: ClusterConfig
     figures: FiguresConfig
     force: bool  # recompute every store, even complete ones
-    progress: bool | None  # a progress bar (None: when stderr is a terminal and not under CI)
+    progress: bool  # progress bars (resolved: by default when stderr is a terminal, not CI)
     #: the resolved config as JSON: recorded in every store (provenance, not content)
     provenance: str = "{}"
 

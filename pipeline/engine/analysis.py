@@ -8,6 +8,7 @@ report, serialised from the typed results.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
@@ -25,7 +26,9 @@ from pipeline.stages.robust.store import SetSource, robust_sets
 from pipeline.stages.viable.store import ViableStage
 from pipeline.stores import cache
 from pipeline.stores.cache import StoreRef
-from pipeline.stores.derived import Status, ensure, log_status, stage_ref
+from pipeline.stores.derived import Status, ensure, stage_ref
+
+log = logging.getLogger("pipeline")
 
 
 def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
@@ -129,3 +132,13 @@ def diagnostics_section(r: ModelResult) -> dict[str, Any]:
         {name: group[f"diag_{name}"][...] for name in model.diagnostics}, model.diagnostics,
         masks, model.diagnostic_codes, model.diagnostic_tolerances,
         (first.name, first.values()))
+
+
+def log_status(stage: str, status: Status, model: str = "") -> None:
+    """One line in the run's log: what a stage did, why, and how long it took."""
+    extra = ""
+    if status.chunks_total:
+        extra = f", {status.chunks_computed}/{status.chunks_total} chunks"
+    where = f" [{model}]" if model else ""
+    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status.action, status.seconds,
+             status.why, extra)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import math
 import os
 import re
@@ -32,6 +33,8 @@ from pipeline.config.schema import (
     TransitionConfig,
     model_schema,
 )
+from pipeline.config.spec import RunContext, RunSpec
+from pipeline.execution.progress import show_progress
 
 #: the smallest integrator tolerance: from 1e-14 down the SLIP / NSLIP maps agree with each
 #: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
@@ -180,6 +183,10 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
     if cluster.address is not None and cluster.address.split("://", 1)[0] not in ("tcp", "tls"):
         raise ConfigError(f"cluster.address: a scheduler is reached over tcp:// or tls:// (got "
                           f"'{cluster.address}')")
+    timeout = cluster.task_timeout_s
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise ConfigError(f"cluster.task_timeout_s: must be > 0 seconds, or null for no limit "
+                          f"(got {timeout})")
     return cluster
 
 
@@ -396,3 +403,26 @@ def refuse_credentials(args: list[str]) -> str | None:
             return (f"{key}: credentials in a URL are refused ({shown}); give them in the "
                     "environment (e.g. AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)")
     return None
+
+
+def checked_spec(cfg: DictConfig) -> RunSpec:
+    """One model's run, checked and frozen: the model, its axes and parameters, where and how
+    it runs, the transition map's and the sets' settings, the stages' own settings (the
+    stages' own checks and the memory they need come after, with the stages)."""
+    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
+    model = checked_model(name, module)
+    cfg = typed_model(cfg, model)
+    axes = checked_axes(cfg, model)
+    context = RunContext(store_root(cfg.store.root), checked_cluster(cfg), checked_figures(cfg),
+                         bool(cfg.force), show_progress(cfg.progress), provenance(cfg))
+    params, transition = checked_params(cfg, model), checked_transition(cfg)
+    if module is not None:  # a model of one's own: its kernel tried once, before any store
+        checked_step(model, params, axes, transition.tol, module)
+    return RunSpec(name, params, axes, transition, checked_robust(cfg, list(axes)),
+                   checked_blocks(cfg), module, context, stage_settings(cfg))
+
+
+def provenance(cfg: DictConfig) -> str:
+    """The resolved config as canonical JSON (Hydra's own node left out)."""
+    node = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    return json.dumps(OmegaConf.to_container(node, resolve=True), sort_keys=True, default=str)

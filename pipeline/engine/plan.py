@@ -6,7 +6,6 @@ resolution study's grids, the switch study's variants and the optimization's fit
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -38,28 +37,32 @@ def resolve(cfg: DictConfig) -> RunSpec:
 
 
 def _resolve(cfg: DictConfig) -> RunSpec:
-    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
-    model = checks.checked_model(name, module)
-    cfg = checks.typed_model(cfg, model)
-    axes = checks.checked_axes(cfg, model)
-    context = RunContext(checks.store_root(cfg.store.root), checks.checked_cluster(cfg),
-                         checks.checked_figures(cfg), bool(cfg.force), cfg.progress,
-                         provenance(cfg))
-    params, transition = checks.checked_params(cfg, model), checks.checked_transition(cfg)
-    if module is not None:  # a model of one's own: its kernel tried once, before any store
-        checks.checked_step(model, params, axes, transition.tol, module)
-    spec = RunSpec(name, params, axes, transition, checks.checked_robust(cfg, list(axes)),
-                   checks.checked_blocks(cfg), module, context, checks.stage_settings(cfg))
+    spec = checks.checked_spec(cfg)
+    _check_task_memory(spec)
     for stage in registry.stages():
         if stage.applies(spec, spec.stage_settings(stage.name)):
             stage.check(spec, spec.stage_settings(stage.name))
     return spec
 
 
-def provenance(cfg: DictConfig) -> str:
-    """The resolved config as canonical JSON (Hydra's own node left out)."""
-    node = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
-    return json.dumps(OmegaConf.to_container(node, resolve=True), sort_keys=True, default=str)
+def _check_task_memory(spec: RunSpec) -> None:
+    """Refuse chunks whose tasks, as many at once as the embedded cluster runs, would need
+    more memory than this machine has available (an existing cluster's workers manage
+    their own)."""
+    from dask.system import CPU_COUNT
+
+    from pipeline.execution import memory
+    from pipeline.stages.transition.store import TransitionStage
+
+    cluster = spec.context.cluster
+    if cluster.address is not None:
+        return
+    stage = TransitionStage(spec)
+    tasks = cluster.n_workers or CPU_COUNT
+    memory.refuse_above_available(
+        "transition.chunk_points", f"{tasks} chunk tasks at once of "
+        f"{math.prod(stage.chunk_shape()):,} points each", tasks * stage.task_memory_bytes(),
+        "smaller chunks (transition.chunk_points) or fewer workers (cluster.n_workers) need less")
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,11 @@ from typing import Any
 
 from pipeline.algorithms import comparison
 from pipeline.config import registry
+from pipeline.engine.analysis import log_status
 from pipeline.engine.run_figures import robust_figures, transition_figure
 from pipeline.report import measures
 from pipeline.stages.model_run import ModelResult
-from pipeline.stores.derived import Status, log_status
+from pipeline.stores.derived import Status
 
 
 def comparison_section(results: list[ModelResult], out: Path) -> tuple[dict[str, Any],

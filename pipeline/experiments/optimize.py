@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import logging
 import sys
@@ -38,7 +37,6 @@ from pipeline.config.spec import RunSpec
 from pipeline.engine.plan import Plan, resolution_specs
 from pipeline.execution.cluster import lazy_client
 from pipeline.execution.map_blocks import MapBlocks
-from pipeline.execution.progress import show_progress
 from pipeline.report import text as report_text
 from pipeline.stages.transition.store import (
     TransitionStage,
@@ -46,7 +44,7 @@ from pipeline.stages.transition.store import (
     plan_transition_stores,
 )
 from pipeline.stages.viable.store import ViableStage
-from pipeline.stores import cache
+from pipeline.stores import cache, files
 from pipeline.stores.derived import Status, ensure
 
 log = logging.getLogger("pipeline")
@@ -83,7 +81,8 @@ def hypervolumes(specs: list[RunSpec],
     with contextlib.ExitStack() as stack:
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
-        compute_transition_stores(unique, specs[0].context.cluster, False, client)
+        compute_transition_stores(unique, client, False,
+                                  specs[0].context.cluster.task_timeout_s)
         out = [ensure(ViableStage(MapBlocks(plan.ref, spec.grid, spec.blocks.points, client)),
                       spec.stores)[0].hypervolume
                for spec, plan in ((s, plans.of(s)) for s in specs)]
@@ -124,8 +123,9 @@ def checkpoint_damage(url: str) -> str | None:
     """Why the checkpoint at ``url`` cannot be resumed from (None: it is whole)."""
     fs, path = fsspec.core.url_to_fs(url)
     digest, _, body = fs.cat_file(path).partition(b"\n")
-    if hashlib.sha256(body).hexdigest().encode() != digest:
-        return f"its SHA-256 does not match ({len(body)} bytes: truncated or altered)"
+    if files.bound_digest(path, body) != digest:
+        return (f"its SHA-256 does not match ({len(body)} bytes: truncated, altered, or "
+                "copied from another key)")
     return None
 
 
@@ -136,7 +136,7 @@ def save_checkpoint(url: str, payload: dict[str, Any]) -> None:
     fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
     body = json.dumps(payload, allow_nan=False).encode()
     try:
-        fs.pipe_file(f"{path}.partial", hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+        fs.pipe_file(f"{path}.partial", files.bound_digest(path, body) + b"\n" + body)
         fs.mv(f"{path}.partial", path)
     except BaseException:  # a full disk, a kill: no debris, the previous checkpoint kept
         with contextlib.suppress(Exception):
@@ -167,7 +167,7 @@ def optimize(fit: RunSpec, pso: PSOConfig,
             client = stack.enter_context(lazy_client(fit.context.cluster))
         bar = stack.enter_context(tqdm(total=pso.max_iter, initial=resumed_at, unit="iteration",
                                        desc="pso", file=sys.stderr,
-                                       disable=not show_progress(fit.context.progress)))
+                                       disable=not fit.context.progress))
 
         def objective(positions: np.ndarray) -> np.ndarray:
             designs = [with_parameter(fit, pso.parameter, x) for x in positions]

@@ -8,12 +8,13 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.stages.model_run import ModelResult
 from pipeline.stages.transition.store import TransitionPlans
 from pipeline.stages.viable.store import ViableStage
-from pipeline.stores.derived import Status, ensure, log_status
+from pipeline.stores.derived import Status, ensure
 
 
 def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,

@@ -14,15 +14,15 @@ from typing import Any
 from tqdm import tqdm
 
 from pipeline.config import registry
+from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.engine.run_figures import stepdown_figure
 from pipeline.execution.map_blocks import MapBlocks
-from pipeline.execution.progress import show_progress
 from pipeline.stages.model_run import StageInputs
 from pipeline.stages.robust.store import RobustLevelStage, RobustResults, SetSource
 from pipeline.stages.transition.store import TransitionPlans
 from pipeline.stages.viable.store import ViableStage
-from pipeline.stores.derived import Status, ensure, log_status
+from pipeline.stores.derived import Status, ensure
 
 
 def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
@@ -36,7 +36,7 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
              if s.sweeps and s.applies(first, first.stage_settings(s.name))]
     rows, reused = [], 0
     bar = tqdm(plan.sweep, desc="sweep", unit="energy", file=sys.stderr,
-               disable=not show_progress(plan.context.progress))
+               disable=not plan.context.progress)
     for spec in bar:
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config.spec import RunSpec
+from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.stages.model_run import ModelResult
@@ -19,7 +20,7 @@ from pipeline.stages.transition.store import TransitionPlans
 from pipeline.stages.viable.store import ViableResult, ViableStage
 from pipeline.stores import cache
 from pipeline.stores.cache import StoreRef
-from pipeline.stores.derived import Status, ensure, log_status
+from pipeline.stores.derived import Status, ensure
 
 
 def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,

@@ -37,6 +37,7 @@ import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
 
+from pipeline.stores import manifest
 from pipeline.stores.files import remove
 from pipeline.stores.locks import remove_stale_staging, staging_url, store_lock, swap_in
 
@@ -186,6 +187,7 @@ def verify_group(url: str, only: str | None = None) -> list[tuple[str, tuple[int
             members = [(n, m) for n, m in members if inside(n)]
         expected = list(group.attrs.get("arrays", ()))
         identity = identity_damage(url, group.attrs.asdict())
+        complete = bool(group.attrs.get("complete", False))
     except Exception as exc:  # the metadata itself is damaged
         return [("<metadata>", (), f"{type(exc).__name__}: {exc}".splitlines()[0])]
     bad = [] if identity is None else [("<identity>", (), identity)]
@@ -194,6 +196,18 @@ def verify_group(url: str, only: str | None = None) -> list[tuple[str, tuple[int
     fs, path = fsspec.core.url_to_fs(url)
     bad += [(name, (), why) for name, node in members
             if (why := _own_metadata_damage(fs, f"{path.rstrip('/')}/{name}", node))]
+    if complete:  # bound: every chunk's bytes against the digest of its place
+        return bad + manifest.damage(url, group, arrays)
+    return bad + decode_damage(url, arrays)
+
+
+def decode_damage(url: str, arrays: list[tuple[str, zarr.Array]]
+                  ) -> list[tuple[str, tuple[int, ...], str]]:
+    """(array, chunk index, reason) of every chunk of ``arrays`` (of the store at ``url``)
+    that is missing or does not decode (its checksum): what an unbound store can be checked
+    for."""
+    fs, path = fsspec.core.url_to_fs(url)
+    bad = []
     for name, arr in arrays:
         stored = _stored_keys(fs, f"{path.rstrip('/')}/{name}")
         for index in itertools.product(*(range(n) for n in arr.cdata_shape)):
@@ -252,15 +266,30 @@ def _stored_keys(fs: Any, prefix: str) -> set[str]:
     return {p[len(prefix) + 1:] for p in fs.find(prefix)}
 
 
-def is_usable(url: str) -> bool:
-    """Complete, and every chunk reads back (checksums verified); logs what is corrupt."""
-    if not is_complete(url):
-        return False
+def unusable(url: str) -> str | None:
+    """Why the store at ``url`` cannot be reused (None: complete, and every chunk is the one
+    bound to its place); logs what is damaged."""
+    if not exists(url):
+        return "no store with this key"
+    attrs = read_attrs(url)
+    if not attrs:
+        return "a store with this key whose root metadata is damaged"
+    if not attrs.get("complete"):
+        return "an incomplete store with this key (a run was killed while writing it)"
     bad = verify_group(url)
     for name, index, reason in bad[:5]:
-        log.warning("corrupt chunk %s%s in %s (%s): recomputing", name, list(index), url,
-                    reason)
-    return not bad
+        log.warning("damaged %s%s in %s (%s): recomputing", name, list(index), url, reason)
+    if not bad:
+        return None
+    name, index, reason = bad[0]
+    where = f"{name}{list(index) if index else ''}"
+    return (f"a damaged store with this key ({len(bad)} damaged: {where}: {reason}"
+            f"{'; ...' if len(bad) > 1 else ''})")
+
+
+def is_usable(url: str) -> bool:
+    """Complete, and every chunk is the one bound to its place; logs what is damaged."""
+    return unusable(url) is None
 
 
 def occupied(url: str) -> bool:
@@ -303,7 +332,9 @@ warnings.filterwarnings("ignore", message="Consolidated metadata", category=User
 
 
 def _consolidate_and_flag(url: str) -> None:
+    manifest.unbind(url)  # a repaired store's former manifest (zarr would list it)
     zarr.consolidate_metadata(url, zarr_format=3)
+    manifest.bind(url)
     open_group(url, mode="r+").attrs["complete"] = True
 
 

@@ -70,6 +70,10 @@ class ChunkedStage(Protocol):
         before the store is marked complete."""
 
     @staticmethod
+    def describe(job: Any, chunk: Chunk) -> str:
+        """The chunk for a person: the model, its index and where it lies (its first point)."""
+
+    @staticmethod
     def chunk_of(name: str, index: tuple[int, ...]) -> Chunk | None:
         """The chunk that array chunk ``index`` of array ``name`` belongs to (None: not a
         chunked array: damage there is the template's)."""
@@ -153,7 +157,8 @@ def _plan(stage: ChunkedStage, ref: StoreRef, at: StoreContext) -> ChunkedPlan:
                         stage.name, ref.url, len(corrupt))
             return ChunkedPlan(stage, ref, ref.url, task, job, tuple(sorted(corrupt)), total,
                                f"recomputing {len(corrupt)} corrupt chunks (checksums)")
-        damaged = True  # coordinates, flags or metadata: start over
+        damaged = True  # coordinates, flags or metadata: start over, in this run's chunks
+        chunk = stage.chunk_shape()  # (the damaged store's own attributes are not trusted)
     if at.force:
         why = "force=true"
     elif not attrs:
@@ -191,8 +196,24 @@ def _plan(stage: ChunkedStage, ref: StoreRef, at: StoreContext) -> ChunkedPlan:
 def _resume_damage(stage: ChunkedStage, url: str) -> str | None:
     """Check an incomplete store before resuming it: why it must start over (damaged
     metadata, template or flags), or None after unsetting the flag of every flagged chunk
-    whose data are damaged (so it is computed again, never marked complete unread). A chunk
-    not yet written is no damage here: its files are missing and its flag unset."""
+    whose data are damaged (so it is computed again, never marked complete unread)."""
+    why, damaged = resume_damage(stage, url)
+    if why is not None:
+        return why
+    group = cache.open_group(url, mode="r+")
+    for index in damaged:
+        group[PROGRESS][index] = 0
+    if damaged:
+        log.warning("%s store %s: %d written chunks damaged; computing them again",
+                    stage.name, url, len(damaged))
+    return None
+
+
+def resume_damage(stage: ChunkedStage | type, url: str) -> tuple[str | None, set[Chunk]]:
+    """What is damaged in an incomplete store (read only): why it must start over (None: it
+    can be resumed), and the written (flagged) chunks whose data are damaged (checksums, the
+    stage's invariants). A chunk not yet written is no damage: its files are missing and its
+    flag unset."""
     bad = cache.verify_group(url)
     template = [(name, why) for name, index, why in bad
                 if index == () or name == "<metadata>"
@@ -200,19 +221,13 @@ def _resume_damage(stage: ChunkedStage, url: str) -> str | None:
                 or (name != PROGRESS and stage.chunk_of(name, index) is None)]
     if template:
         name, why = template[0]
-        return f"the incomplete store is damaged ({name}: {why}); starting over"
-    group = cache.open_group(url, mode="r+")
-    done = group[PROGRESS][...]
+        return f"the incomplete store is damaged ({name}: {why}); starting over", set()
+    done = cache.open_group(url)[PROGRESS][...]
     written = {c for c in np.ndindex(done.shape) if done[c]}
     damaged = {stage.chunk_of(name, index) for name, index, _ in bad
                if name != PROGRESS} & written
     damaged |= stage.invalid_chunks(url, damaged | (set(np.ndindex(done.shape)) - written))
-    for index in damaged:
-        group[PROGRESS][index] = 0
-    if damaged:
-        log.warning("%s store %s: %d written chunks damaged; computing them again",
-                    stage.name, url, len(damaged))
-    return None
+    return None, damaged
 
 
 def _create(stage: ChunkedStage, ref: StoreRef, chunk: tuple[int, ...], at: StoreContext,
@@ -234,7 +249,8 @@ def _create(stage: ChunkedStage, ref: StoreRef, chunk: tuple[int, ...], at: Stor
 
 
 def damaged_chunks(stage: ChunkedStage | type, url: str) -> set[Chunk] | Any:
-    """The chunks (on the flags' grid) whose data fail their checksum or were lost, or
+    """The chunks (on the flags' grid) whose data are not those bound to their place (a
+    complete store) or fail their checksum or the stage's invariants (an incomplete one), or
     :data:`ALL` if coordinates, flags, metadata or a whole array are damaged."""
     out: set[Chunk] = set()
     for name, index, _ in cache.verify_group(url):
@@ -243,13 +259,20 @@ def damaged_chunks(stage: ChunkedStage | type, url: str) -> set[Chunk] | Any:
         if chunk is None:
             return ALL
         out.add(chunk)
+    if cache.is_complete(url):  # bound when completed, its invariants checked before
+        return out
     return out | stage.invalid_chunks(url, out)
 
 
 def finish(planned: ChunkedPlan, results: list[Any], seconds: float) -> None:
     """After this run's tasks of the store are in: the stage's last word, then the store
-    marked complete (every flag set, checked) and a replacement swapped in."""
-    planned.stage.finish(planned.job, results, planned.total, seconds)
+    marked complete (every flag set, checked) and a replacement swapped in.
+
+    The last word is written under the store's lock, and never to a store that another run
+    (of the same config) has completed meanwhile: that store is bound as it is."""
+    with locks.store_lock(planned.url):
+        if not cache.is_complete(planned.url):
+            planned.stage.finish(planned.job, results, planned.total, seconds)
     complete_flagged(planned)
 
 

@@ -16,7 +16,6 @@ filled chunk by chunk (the transition map) keeps the chunked mode of the same co
 from __future__ import annotations
 
 import json
-import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -28,8 +27,6 @@ from pipeline.stores import cache
 from pipeline.stores.cache import ArraySpec, StoreRef
 
 R = TypeVar("R")
-
-log = logging.getLogger("pipeline")
 
 
 @dataclass(frozen=True)
@@ -155,11 +152,11 @@ def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
     inputs = stage.inputs()
     ref = inputs_ref(stage.name, stage.version, inputs, at)
     reads = cache.declared_reads(stage.name, [r.url for r in inputs.refs()] + [ref.url])
-    if not at.force and cache.is_usable(ref.url):
+    why = "force=true" if at.force else cache.unusable(ref.url)
+    if why is None:
         with reads:
             result = stage.read(ref)
         return result, Status.since(t0, "reused", "complete store with this key")
-    why = "force=true" if at.force else "no complete store with this key"
     with reads:
         result = stage.compute(ref)
         arrays, attrs = stage.layout(result)
@@ -182,13 +179,3 @@ def _flat(inputs: Inputs) -> dict[str, StoreRef]:
         else:
             out.update({f"{name}/{k}": r for k, r in value.items()})
     return out
-
-
-def log_status(stage: str, status: Status, model: str = "") -> None:
-    """One line in the run's log: what a stage did, why, and how long it took."""
-    extra = ""
-    if status.chunks_total:
-        extra = f", {status.chunks_computed}/{status.chunks_total} chunks"
-    where = f" [{model}]" if model else ""
-    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status.action, status.seconds,
-             status.why, extra)

@@ -95,14 +95,20 @@ def probe_writable(root: str, timeout: float = STORE_PROBE_TIMEOUT_S) -> str | N
     return None if exc is None else f"{type(exc).__name__}: {exc}"
 
 
+def bound_digest(url: str, data: bytes) -> bytes:
+    """SHA-256 of the file's name (its key) and its bytes, hex: a whole file copied under
+    another key, its digest with it, does not match its new name."""
+    name = url.rstrip("/").rsplit("/", 1)[-1]
+    return hashlib.sha256(name.encode() + b"\0" + data).hexdigest().encode()
+
+
 def write_checked(url: str, data: bytes) -> None:
-    """Write a file of the cache whole, with its SHA-256 beside it (``<url>.sha256``): each is
-    written to a unique partial name and renamed, the digest last, so a file without a
-    matching digest is never taken for a finished one."""
+    """Write a file of the cache whole, with its digest beside it (``<url>.sha256``,
+    :func:`bound_digest`): each is written to a unique partial name and renamed, the digest
+    last, so a file without a matching digest is never taken for a finished one."""
     fs, path = fsspec.core.url_to_fs(url)
     fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
-    for target, blob in ((path, data), (f"{path}.sha256",
-                                        hashlib.sha256(data).hexdigest().encode())):
+    for target, blob in ((path, data), (f"{path}.sha256", bound_digest(path, data))):
         partial = f"{target}.{uuid.uuid4().hex}.partial"  # unique: concurrent runs may write it
         try:
             fs.pipe_file(partial, blob)
@@ -132,11 +138,12 @@ def _checked(url: str) -> tuple[bytes | None, str | None]:
     """The file's bytes if whole (read once), else None and why not."""
     fs, path = fsspec.core.url_to_fs(url)
     if not fs.exists(path):
-        return None, "missing"
+        return None, ("missing (its digest is there: deleted)" if fs.exists(f"{path}.sha256")
+                      else "missing")
     if not fs.exists(f"{path}.sha256"):
         return None, "no digest beside it (killed while written, or written by an older version)"
     data = fs.cat_file(path)
-    if hashlib.sha256(data).hexdigest().encode() != fs.cat_file(f"{path}.sha256").strip():
-        return None, (f"its SHA-256 does not match its digest ({len(data)} bytes: truncated or "
-                      "altered)")
+    if bound_digest(path, data) != fs.cat_file(f"{path}.sha256").strip():
+        return None, (f"its SHA-256 does not match its digest ({len(data)} bytes: truncated, "
+                      "altered, or copied from another key)")
     return data, None

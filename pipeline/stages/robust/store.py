@@ -27,7 +27,6 @@ from pipeline.algorithms.blocks import total
 from pipeline.algorithms.grid import Grid
 from pipeline.config.spec import RunSpec
 from pipeline.execution.map_blocks import MapBlocks
-from pipeline.execution.progress import show_progress
 from pipeline.execution.threads import thread_pool
 from pipeline.figures import labels
 from pipeline.stages.robust.algorithm import Mode, half_widths, robust_blocks
@@ -340,7 +339,7 @@ def robust_sets(spec: RunSpec, source: SetSource) -> RobustResults:
     if boxes or spec.robust.threshold:
         _ = source.q_v  # the blocks' corners and Q_V made once, before the threads
     bar = tqdm(total=len(modes) * (len(boxes) + 1), desc="robust sets", unit="store",
-               file=sys.stderr, disable=not show_progress(spec.context.progress))
+               file=sys.stderr, disable=not spec.context.progress)
     with bar, thread_pool(len(modes)) as pool:
         per_mode = list(pool.map(lambda mode: _mode_sets(spec, source, mode, boxes, even,
                                                          bar), modes))

@@ -69,8 +69,8 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
             ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
                     label=f"{level:g}{shown_unit}")
         ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")  # at or beyond the horizon
-        ax.set_yscale("log")
         ax.set_ylim(0.5, top * 2)
+        ax.set_yscale("log")
         ax.set_xlabel(labels.axis_label(state_axis))
         ax.set_ylabel("expected steps before a fall")
         ax.set_title(f"{model_name(p.label)}: $V(s)$ per noise {kind}")
@@ -94,8 +94,8 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
     summary.axhline(top, color="0.3", lw=0.7, ls=":")
     handles.append(Line2D([], [], color="0.3", lw=0.7, ls=":",
                           label=f"horizon {top:g} steps (at or beyond it)"))
+    summary.set_ylim(0.5, top * 2)  # first: flat data autoscale to one value, singular in log
     summary.set_yscale("log")
-    summary.set_ylim(0.5, top * 2)
     if len({lv for p in panels for lv in p.levels}) == 1:  # one level: room around it
         only = panels[0].levels[0]
         summary.set_xlim(only - 1.0, only + 1.0)

@@ -6,6 +6,7 @@ axis) and, in an energy sweep, fig:stepdown_stochastic.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pipeline.execution import memory
 from pipeline.figures import cache as figure_cache
 from pipeline.stages.stochastic import figure as drawing
 from pipeline.stages.stochastic import report
@@ -51,8 +53,15 @@ class Stochastic:
         return settings.enabled
 
     def check(self, spec: RunSpec, settings: StochasticConfig) -> None:
-        StochasticStage.checked(settings.noise, settings.levels, settings.horizon,
-                                spec.grid.action_axes)
+        actions = spec.grid.action_axes
+        levels = StochasticStage.checked(settings.noise, settings.levels, settings.horizon,
+                                         actions)
+        need = StochasticStage.memory_bytes(spec.grid.state_shape, actions, settings.noise,
+                                            levels)
+        memory.refuse_above_available(
+            "stochastic.levels", f"the stochastic stage on {math.prod(spec.grid.shape):,} "
+            f"state-action pairs with {settings.noise} noise {settings.levels}", need,
+            "a smaller grid or narrower noise needs less")
 
     def _stage(self, inputs: StageInputs, settings: StochasticConfig) -> StochasticStage:
         return StochasticStage(inputs, settings.noise, settings.levels, settings.horizon)

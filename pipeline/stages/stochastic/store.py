@@ -22,7 +22,6 @@ from tqdm import tqdm
 
 from models.base import Axis
 from pipeline.config.errors import ConfigError
-from pipeline.execution.progress import show_progress
 from pipeline.figures import labels
 from pipeline.stages.robust.algorithm import half_widths
 from pipeline.stages.stochastic import markov, measure, mfpt
@@ -34,6 +33,11 @@ NOISES = ("uniform", "gaussian")
 #: the longest horizon: more steps than any run of a robot is a typo (1e300 overflows the
 #: figures' log axes)
 MAX_HORIZON = 1e12
+#: the stage's memory per state-action pair beyond the chain's entries, and per axis length
+#: of a noise kernel wider than its axis (measured: 81 B per pair on SLIP, 208 B with a
+#: Gaussian kernel four axis lengths wide)
+PAIR_BYTES = 57
+FFT_PAIR_BYTES = 42
 ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at the horizon",
                              "steps"),
           "capped": ("bool", "expected steps >= the horizon (inf included)", "1"),
@@ -120,6 +124,26 @@ class StochasticStage:
         return out
 
     @staticmethod
+    def memory_bytes(state_shape: Sequence[int], actions: Sequence[Axis], noise: str,
+                     levels: Sequence[tuple[float, ...]]) -> int:
+        """The stage's peak memory on the driver, estimated: per state-action pair, the
+        chain's entries (12 bytes for each of the 2^d corners of a cell) and the solves'
+        arrays (:data:`PAIR_BYTES`), and, for a noise kernel wider than its action axis
+        (applied by FFT), :data:`FFT_PAIR_BYTES` per axis length of excess; measured on SLIP
+        with ``tracemalloc`` (BENCHMARKS.md, 'Stochastic stage memory')."""
+        pairs = math.prod(state_shape) * math.prod(a.n for a in actions)
+        spacing = [a.spacing for a in actions]
+        excess = 0.0
+        for level in levels:
+            kernel = (markov.uniform_kernel(half_widths(level, spacing)) if noise == "uniform"
+                      else markov.gaussian_kernel([v / d for v, d in zip(level, spacing,
+                                                                           strict=True)]))
+            excess = max(excess, sum(max(0, len(w) - a.n) / a.n
+                                     for w, a in zip(kernel.weights, actions, strict=True)))
+        per_pair = 12 * 2 ** len(state_shape) + PAIR_BYTES + FFT_PAIR_BYTES * excess
+        return int(pairs * per_pair)
+
+    @staticmethod
     def _level(value: Any, n_actions: int) -> tuple[float, ...]:
         if not isinstance(value, list | tuple) and n_actions > 1:
             raise ConfigError(f"stochastic.levels: {value} is one number for {n_actions} "
@@ -166,7 +190,7 @@ class StochasticStage:
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
         results, limit_cycle, meta = [], [], []
         bar = tqdm(self.nodes, desc="stochastic", unit="level", file=sys.stderr,
-                   disable=not show_progress(self.upstream.spec.context.progress))
+                   disable=not self.upstream.spec.context.progress)
         for n in bar:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
@@ -264,7 +288,8 @@ class StochasticStage:
         """Per level: |N|, |A|, and the expected steps over S_V (finite part, capped)."""
         s_v = np.asarray(self.upstream.viable.s_v, bool)
         rows = []
-        for level, nodes, x, naive, meta in zip(r.levels, r.nodes, r.results,
+        # the levels asked by this run (a store is shared by every level of the same nodes)
+        for level, nodes, x, naive, meta in zip(self.levels, r.nodes, r.results,
                                                 r.limit_cycle, r.metastable, strict=True):
             on = x.value[s_v]
             finite = on[~x.reaches_safe[s_v]]

@@ -46,11 +46,37 @@ def refined_chunk(grid: Grid, target_points: int, k: int) -> tuple[int, ...]:
     return tuple(min(n, math.ceil(c / k) * k) for c, n in zip(chunk, grid.shape, strict=True))
 
 
+STATS = "_progress/refine_stats"  #: per chunk: its refinement's counts (STAT_FIELDS)
+
+
+def stat_fields(k: int) -> list[str]:
+    """The counts a chunk's refinement keeps: simulations per phase (the lattice, each
+    level of halving, the cells crossed), then its levels and its final blocks."""
+    return ["lattice", *[f"level {i}" for i in range(1, k.bit_length() + 1)], "cell",
+            "levels", "final_blocks"]
+
+
+def stat_row(stats: dict[str, Any], fields: list[str]) -> np.ndarray:
+    phases = stats["simulated_by_phase"]
+    unknown = set(phases) - set(fields)
+    if unknown:
+        raise ValueError(f"refinement phases {sorted(unknown)} not among {fields}")
+    return np.array([phases.get(f, 0) for f in fields[:-2]]
+                    + [stats["levels"], stats["final_blocks"]], dtype=np.int64)
+
+
 def refined_arrays(grid: Grid, chunk: tuple[int, ...], state_dim: str,
-                   names: list[str]) -> dict[str, ArraySpec]:
-    """The two arrays a refined store has beyond a dense one."""
+                   names: list[str], k: int) -> dict[str, ArraySpec]:
+    """The arrays a refined store has beyond a dense one."""
     units = [a.si_unit for a in grid.state_axes]
+    blocks = tuple(math.ceil(n / c) for n, c in zip(grid.shape, chunk, strict=True))
+    fields = stat_fields(k)
     return {
+        STATS: ArraySpec([*(f"chunk_{n}" for n in names), "refine_stat"], (*blocks, len(fields)),
+                         "int64", (*(1,) * len(blocks), len(fields)), fill_value=-1,
+                         attrs={
+            "long_name": "refinement counts of each chunk", "units": labels.DIMENSIONLESS,
+            "fields": fields}),
         "simulated": ArraySpec(names, grid.shape, "int8", chunk, fill_value=0,
                                compressors=INT8_CODEC, attrs={
             "long_name": "simulated (1) or filled (0)", "units": labels.DIMENSIONLESS,
@@ -107,6 +133,7 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
     for k, v in simulate.diags.items():
         group[f"diag_{k}"][region] = v[own]
     group["simulated"][region] = refined.simulated[own].astype(np.int8)
+    group[STATS][index] = stat_row(refined.stats, stat_fields(job.fill.settings.k))
     group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
     return refined.stats
 
@@ -126,7 +153,8 @@ class RefinedFill:
         return refined_chunk(grid, target_points, self.settings.k)
 
     def arrays(self, grid: Grid, chunk: tuple[int, ...]) -> dict[str, ArraySpec]:
-        return refined_arrays(grid, chunk, labels.STATE_DIM, list(grid.names))
+        return refined_arrays(grid, chunk, labels.STATE_DIM, list(grid.names),
+                              self.settings.k)
 
     @property
     def task(self) -> Callable[[tuple[int, ...], TransitionJob], Any]:
@@ -134,21 +162,26 @@ class RefinedFill:
 
     def finish(self, job: TransitionJob, results: list[dict[str, Any]], chunks: int,
                seconds: float) -> None:
-        """The store's ``refinement`` attribute: what was simulated, by phase."""
-        counts: dict[str, int] = {}
-        for stats in results:
-            for phase, n in stats["simulated_by_phase"].items():
-                counts[phase] = counts.get(phase, 0) + n
+        """The store's ``refinement`` attribute: what was simulated, by phase, over every
+        chunk (those of earlier runs of a resumed or repaired store too)."""
         points = math.prod(job.grid.shape)
-        flags = cache.open_group(job.url)["simulated"]  # chunk by chunk: bounded memory
+        group = cache.open_group(job.url)
+        flags = group["simulated"]  # chunk by chunk: bounded memory
         simulated = int(sum(np.count_nonzero(flags.blocks[i])
                             for i in chunk_indices(job.grid.shape, job.chunk)))
+        fields = list(group[STATS].attrs["fields"])
+        rows = group[STATS][...].reshape(-1, len(fields))
+        if (rows < 0).any():
+            raise RuntimeError(f"{job.url}: a chunk's refinement counts are missing")
+        total = dict(zip(fields, rows.sum(axis=0).tolist(), strict=True))
+        counts = {f: total[f] for f in fields[:-2] if total[f]}
         stats = {"points": points, "simulated": simulated,
                  "fraction_simulated": simulated / points,
                  # simulations per phase, the lines two chunks share counted twice
-                 "simulated_by_phase": counts, "chunks_refined": len(results),
-                 "chunks": chunks, "levels": max((r["levels"] for r in results), default=0),
-                 "final_blocks": sum(r["final_blocks"] for r in results),
+                 "simulated_by_phase": counts, "chunks_refined": len(rows),
+                 "chunks_refined_by_this_run": len(results),
+                 "chunks": chunks, "levels": int(rows[:, -2].max(initial=0)),
+                 "final_blocks": total["final_blocks"],
                  "seconds": round(seconds, 3)}
         cache.open_group(job.url, mode="r+").attrs["refinement"] = stats
         log.info("transition store %s: refined, %.2f %% of %d points simulated", job.url,

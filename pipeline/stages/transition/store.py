@@ -12,19 +12,20 @@ exactly its own region, then its flag. The flags are bookkeeping, in a subgroup:
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from models.base import OK
-from pipeline.config.schema import ClusterConfig
+from models.base import OK, point_text
+from pipeline.algorithms.grid import chunk_region
 from pipeline.config.spec import RunSpec
 from pipeline.execution import fan_out
 from pipeline.stages.transition.layout import DenseFill, Fill, TransitionJob, dense_arrays
 from pipeline.stages.transition.refine import RefineSettings, auto_k
-from pipeline.stages.transition.refined import RefinedFill
+from pipeline.stages.transition.refined import STATS, RefinedFill
 from pipeline.stores import cache, chunked
 from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.chunked import ALL, PROGRESS, Chunk, ChunkedPlan
@@ -39,8 +40,8 @@ __all__ = ["ALL", "PROGRESS", "TransitionPlan", "TransitionStage", "compute_tran
 
 #: the arrays filled chunk by chunk; those with a trailing component axis (next_state's
 #: state components, a refined map's per-component fill error) have it in one chunk
-CHUNKED = ("next_state", "outcome", "simulated", "fill_error")
-COMPONENTS = ("next_state", "fill_error")
+CHUNKED = ("next_state", "outcome", "simulated", "fill_error", STATS)
+COMPONENTS = ("next_state", "fill_error", STATS)  #: one chunk along a last axis
 
 TransitionPlan = ChunkedPlan  #: a transition store's plan (the engine's)
 
@@ -90,8 +91,9 @@ class TransitionStage:
     #: bumped when the meaning or format of the stored map changes (2: checksums; 3: the
     #: outcome array's ``codes`` are the model's own outcome names; 4: self-describing for a
     #: plain xr.open_zarr: the flags moved to _progress/, string units and a long_name on
-    #: every array, the state_dim and <angle>_deg coordinates)
-    version: ClassVar[str] = "4"
+    #: every array, the state_dim and <angle>_deg coordinates; 5: a refined store keeps
+    #: each chunk's refinement counts in _progress/refine_stats)
+    version: ClassVar[str] = "5"
 
     def inputs(self) -> Inputs:
         return Inputs({}, transition_content(self.spec))
@@ -102,6 +104,18 @@ class TransitionStage:
 
     def chunk_shape(self) -> tuple[int, ...]:
         return fill_of(self.spec).chunk_shape(self.spec.grid, self.spec.transition.chunk_points)
+
+    def task_memory_bytes(self) -> int:
+        """One chunk task's peak memory, estimated per point of its chunk: 8 bytes for each
+        coordinate, twice for each state (the kernel's successor and the map's), once for
+        each diagnostic, 9 for the outcome (tracemalloc: 41 B per point on SLIP, 162 on the
+        monoped); a refined chunk's flags and error bounds besides."""
+        grid, refined = self.spec.grid, fill_of(self.spec).content() is not None
+        per_point = 8 * (len(grid.axes) + 2 * grid.n_state
+                         + len(self.spec.dynamics.diagnostics)) + 9
+        if refined:
+            per_point += 12 * grid.n_state + 2
+        return math.prod(self.chunk_shape()) * per_point
 
     def template(self, chunk: tuple[int, ...]) -> tuple[dict[str, tuple[ArraySpec, Any]],
                                                          dict[str, Any]]:
@@ -121,6 +135,13 @@ class TransitionStage:
     def finish(self, job: TransitionJob, results: list[Any], chunks: int,
                seconds: float) -> None:
         job.fill.finish(job, results, chunks, seconds)
+
+    @staticmethod
+    def describe(job: TransitionJob, chunk: Chunk) -> str:
+        region = chunk_region(chunk, job.grid.shape, job.chunk)
+        first = job.grid.points(tuple(slice(r.start, r.start + 1) for r in region))[0]
+        return (f"model {job.model}, chunk {list(chunk)} from the point "
+                f"{point_text(job.grid.axes, first)}")
 
     @staticmethod
     def chunk_of(name: str, index: tuple[int, ...]) -> Chunk | None:
@@ -182,9 +203,8 @@ def corrupt_chunks(url: str) -> set[Chunk] | Any:
     return chunked.damaged_chunks(TransitionStage, url)
 
 
-def compute_transition_stores(plans: list[ChunkedPlan], cluster: ClusterConfig,
-                              progress: bool, client: Callable[[], Client] | None = None
-                              ) -> None:
+def compute_transition_stores(plans: list[ChunkedPlan], client: Callable[[], Client],
+                              progress: bool, task_timeout_s: float | None) -> None:
     """Compute what the plans lack, all in one Dask graph
     (:func:`pipeline.execution.fan_out.compute`)."""
-    fan_out.compute(plans, cluster, progress, client)
+    fan_out.compute(plans, client, progress, task_timeout_s)
