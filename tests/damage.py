@@ -70,10 +70,14 @@ class Finding:
 
     @property
     def ok(self) -> bool:
-        # a deleted checkpoint leaves no trace to find: it is an optimization not yet run;
-        # damage inside a killed store may hit a chunk not yet written (no damage then)
+        # a deleted checkpoint leaves no trace to find: it is an optimization not yet run
+        # a killed store's former manifest is not read (it is bound anew when completed), and
+        # its deleted flag is a kill between a chunk's data and its flag: redone, no damage
+        killed = f"{self.killed}/" if self.killed else "//"
         traceless = (self.damage.kind == "delete" and self.damage.target.startswith("pso/")) \
-            or (self.killed and self.damage.target.startswith(self.killed))
+            or self.damage.target == f"{killed}manifest.json" or (
+                self.damage.kind == "delete"
+                and self.damage.target.startswith(f"{killed}_progress/chunk_complete/c/"))
         return (self.verify_found or traceless) and self.answer in (
             "identical", "refused, then identical")
 
@@ -112,8 +116,9 @@ def _edit_value(rng: np.random.Generator, value: Any) -> Any:
     return "edited"
 
 
-def _damage(kind: str, rng: np.random.Generator, root: Path) -> Damage | None:
-    files = _files(root)
+def _damage(kind: str, rng: np.random.Generator, root: Path, within: Path | None = None
+            ) -> Damage | None:
+    files = _files(within or root)
     pick = files[rng.integers(len(files))]
     rel = str(pick.relative_to(root))
     if kind == "delete":
@@ -135,10 +140,12 @@ def _damage(kind: str, rng: np.random.Generator, root: Path) -> Damage | None:
         data[at] ^= 1 << int(rng.integers(8))
         pick.write_bytes(bytes(data))
         return Damage(kind, rel, f"byte {at}")
-    chunks = _chunks(root)
+    chunks = {k: v for k, v in _chunks(root).items() if within is None or k[0] == within}
     if kind == "swap_chunks":
         groups = [(k, v) for k, v in chunks.items()
                   if len({p.read_bytes() for p in v}) > 1]
+        if not groups:
+            return None
         (store, array), paths = groups[rng.integers(len(groups))]
         a, b = rng.choice(len(paths), 2, replace=False)
         while paths[a].read_bytes() == paths[b].read_bytes():
@@ -150,8 +157,10 @@ def _damage(kind: str, rng: np.random.Generator, root: Path) -> Damage | None:
         return Damage(kind, str(pa.relative_to(root)), f"with {pb.relative_to(store)}")
     if kind == "copy_chunk":
         keys = list(chunks)
+        if not keys:
+            return None
         dst_key = keys[rng.integers(len(keys))]
-        others = [k for k in keys if k != dst_key]
+        others = [k for k in _chunks(root) if k != dst_key]
         src_key = others[rng.integers(len(others))]
         dst = chunks[dst_key][rng.integers(len(chunks[dst_key]))]
         src = chunks[src_key][rng.integers(len(chunks[src_key]))]
@@ -197,9 +206,12 @@ def _damage(kind: str, rng: np.random.Generator, root: Path) -> Damage | None:
         return Damage(kind, str(meta.relative_to(root)), f"{name} edited")
     if kind == "copy_store":
         stages = [d for d in sorted(root.iterdir()) if len(list(d.glob("*.zarr"))) > 1]
-        stage = stages[rng.integers(len(stages))]
+        stage = within.parent if within else stages[rng.integers(len(stages))]
         stores = sorted(stage.glob("*.zarr"))
         a, b = rng.choice(len(stores), 2, replace=False)
+        if within:  # another store over this one
+            b = stores.index(within)
+            a = (b + 1 + int(rng.integers(len(stores) - 1))) % len(stores)
         shutil.rmtree(stores[b])
         shutil.copytree(stores[a], stores[b])
         return Damage(kind, str(stores[b].relative_to(root)), f"from {stores[a].name}")
@@ -207,15 +219,16 @@ def _damage(kind: str, rng: np.random.Generator, root: Path) -> Damage | None:
 
 
 def kill(seed: int, root: Path) -> str:
-    """Leave one transition store as a run killed while filling it leaves it: not complete,
-    its manifest gone, a random half of its chunks unflagged and their files deleted;
-    returns its path (relative to ``root``)."""
+    """Leave one transition store as a run killed while filling (or repairing) it leaves it:
+    not complete, a random half of its chunks unflagged and their files deleted, its former
+    manifest kept or gone; returns its path (relative to ``root``)."""
     rng = np.random.default_rng(seed)
     stores = sorted(root.glob("transition/*.zarr"))
     store = stores[rng.integers(len(stores))]
     group = zarr.open_group(str(store), mode="r+")
     group.attrs["complete"] = False
-    (store / "manifest.json").unlink()
+    if rng.random() < 0.5:
+        (store / "manifest.json").unlink()
     flags = group["_progress/chunk_complete"]
     chunks = list(np.ndindex(flags.shape))
     for i in rng.choice(len(chunks), len(chunks) // 2, replace=False):
@@ -230,11 +243,13 @@ def kill(seed: int, root: Path) -> str:
     return str(store.relative_to(root))
 
 
-def damage(kind: str, seed: int, root: Path) -> Damage:
-    """Apply one draw of ``kind`` to the cache at ``root``."""
+def damage(kind: str, seed: int, root: Path, within: str = "") -> Damage:
+    """Apply one draw of ``kind`` to the cache at ``root`` (to its store ``within``, if given:
+    a copy_store then copies another store over it)."""
     rng = np.random.default_rng(seed)
-    for _ in range(100):
-        found = _damage(kind, rng, root)
+    for attempt in range(100):  # (within a store without a target: anywhere)
+        where = root / within if within and attempt < 50 else None
+        found = _damage(kind, rng, root, where)
         if found is not None:
             return found
     raise RuntimeError(f"no target for {kind} in {root}")
@@ -339,7 +354,8 @@ def draw(clean: CleanCache, kind: str, seed: int, work: Path, killed: bool = Fal
     root = work / "cache"
     shutil.copytree(clean.root, root)
     victim = kill(seed, root) if killed else ""
-    hurt = damage(kind, seed, root)
+    inside = killed and seed % 2 == 0  # half of the killed draws damage the killed store
+    hurt = damage(kind, seed, root, victim if inside else "")
     found = _draw(clean, hurt, root, work)
     return dataclasses.replace(found, killed=victim)
 
@@ -380,8 +396,9 @@ def _draw(clean: CleanCache, hurt: Damage, root: Path, work: Path) -> Finding:
 
 def draws(n: int, seed: int) -> list[tuple[str, int, bool]]:
     """Draw i: kind i mod 9 (every kind as often as the others), its own seed, and every
-    fourth with a transition store killed first (4 and 9 coprime: every kind both ways)."""
-    return [(KINDS[i % len(KINDS)], seed * 100_003 + i, i % 4 == 3) for i in range(n)]
+    second round of the kinds with a transition store killed first (every kind both ways)."""
+    return [(KINDS[i % len(KINDS)], seed * 100_003 + i, (i // len(KINDS)) % 2 == 1)
+            for i in range(n)]
 
 
 def table(findings: list[Finding]) -> str:

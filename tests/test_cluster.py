@@ -355,3 +355,45 @@ def test_the_lazy_client_cannot_be_opened_after_its_run():
         pass  # nothing asked for it: no cluster started
     with pytest.raises(RuntimeError, match="closed"):
         get()
+
+
+def test_closing_the_embedded_cluster_with_a_busy_worker_prints_no_warning(caplog):
+    """A worker still in a task when the run ends is killed by its nanny after 4 s: no
+    "still alive ... killing" warning after the run's report (the results are in)."""
+    import logging
+    import time
+
+    from pipeline.config.schema import ClusterConfig
+    from pipeline.execution.cluster import dask_client
+
+    with caplog.at_level(logging.WARNING, logger="distributed"):
+        with dask_client(ClusterConfig(n_workers=1)) as client:
+            busy = client.submit(time.sleep, 30, pure=False)
+            deadline = time.monotonic() + 20
+            while not client.processing().get(next(iter(client.processing()), ""), []) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.1)
+            del busy
+    said = [r.getMessage() for r in caplog.records if "still alive" in r.getMessage()]
+    assert not said, said
+
+
+def test_a_chunk_task_beyond_a_workers_memory_is_refused_before_it_runs(make_cfg, tmp_path):
+    """One chunk of the whole grid, estimated at twice this machine's memory: refused with
+    one line naming transition.chunk_points, the estimate and what a worker thread has."""
+    import math
+
+    import psutil
+
+    from pipeline.config.errors import ConfigError
+    from pipeline.run import run
+
+    points = 2 * psutil.virtual_memory().total / 41  # SLIP: 41 bytes a point
+    n = math.ceil(math.sqrt(points))
+    cfg = make_cfg("model=slip", f"grid={n}", f"transition.chunk_points={n * n}",
+                   "transition.refine=0", "robust.eta_deg=[2.5]", "bifurcation.enabled=false")
+    with pytest.raises(ConfigError) as caught:
+        run(cfg, out_dir=tmp_path / "run")
+    said = str(caught.value)
+    assert said.startswith("transition.chunk_points: a transition chunk task needs about ") \
+        and "a worker thread has" in said and "\n" not in said, said

@@ -216,16 +216,3 @@ def test_progress_bars_on_every_long_stage(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     for bar in ("transition (", "robust sets:", "sweep:", "stochastic:"):
         assert bar in r.stderr, (bar, r.stderr[-2000:])
-
-
-def test_chunks_beyond_the_machines_memory_are_refused_first(make_cfg):
-    """One chunk of 4e8 points (about 16 GB a task, two at once): refused, naming the key."""
-    from pipeline.config.errors import ConfigError
-    from pipeline.engine.plan import resolve_plan
-
-    with pytest.raises(ConfigError) as caught:
-        resolve_plan(make_cfg("model=slip", "grid=20000", "transition.chunk_points=400000000",
-                              "cluster.n_workers=2", "transition.refine=0"))
-    said = str(caught.value)
-    assert said.startswith("transition.chunk_points: 2 chunk tasks at once of 400,000,000 "
-                           "points each needs about") and "transition.chunk_points" in said, said

@@ -43,6 +43,8 @@ YAML = ("name: bad_hop\nmodule: bad_hop\naxes:\n  h: {lo: 0.3, hi: 2.25, n: 40}\
 CASES = {
     "undeclared": ("code = np.where(mid, 5, code).astype(np.int8)", False,
                    "outcome code 5 at the point (h=1.0"),
+    "fill_value": ("code = np.where(mid, -1, code).astype(np.int8)", False,
+                   "outcome code -1 at the point (h=1.0"),
     "wider_than_int8": ("code = np.where(mid, 258, code).astype(np.int64)", False,
                         "outcome code 258 at the point (h=1.0"),
     "ok_without_apex": ("h = np.where(mid & (code == 0), np.nan, h)\n"
@@ -105,3 +107,19 @@ def test_the_task_timeout_is_checked(tmp_path):
     proc = run_cli("model=slip", "grid=4", "cluster.task_timeout_s=0",
                    f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
     assert proc.returncode == 2 and "cluster.task_timeout_s" in proc.stderr, proc.stderr
+
+
+def test_the_stuck_chunk_is_the_one_that_never_returns_among_many(tmp_path):
+    """Many chunks, one stuck (queued tasks are not running: their clocks start when they
+    start): the one line names the stuck chunk's own first point."""
+    home = _model_dir(tmp_path, "if mid.any():\n        import time\n        time.sleep(1e6)\n"
+                      "    code = code.astype(np.int8)", False)
+    proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=bad_hop",
+                   f"store.root={tmp_path / 'cache'}", "cluster.n_workers=1", "progress=false",
+                   "robust.eta=[0.05]", "cluster.task_timeout_s=4",
+                   "transition.chunk_points=17", "transition.refine=0", cwd=tmp_path,
+                   extra_path=home, timeout=180)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "model bad_hop, chunk [" in errors[0], proc.stderr[-3000:]
+    assert "from the point (h=1.0" in errors[0], errors  # the row of h in (1.0, 1.1)

@@ -98,11 +98,15 @@ def test_an_edited_attribute_is_found(toy, where):
 
 
 def test_the_completion_flag_is_outside_the_metadata_digest(toy):
-    """Completing a store again (a repair) rewrites the flag only: still bound."""
+    """The flag is written after the manifest (and cleared by a repair): flipping it, with no
+    new binding, leaves the store bound; any other attribute does not."""
     url, _ = toy
-    cache.open_group(url, mode="r+").attrs["complete"] = False
-    cache.mark_complete(url)
+    group = zarr.open_group(url, mode="r+")
+    group.attrs["complete"] = False
+    group.attrs["complete"] = True  # (zarr rewrites the root zarr.json each time)
     assert cache.verify_group(url) == []
+    group.attrs["model"] = "other"
+    assert [n for n, _, _ in cache.verify_group(url)] == ["<metadata>"]
 
 
 @pytest.mark.parametrize("damage", ["delete", "truncate", "key"])

@@ -84,3 +84,41 @@ def test_verify_names_the_damage_inside_a_killed_store(make_cfg, tmp_path, damag
     else:
         assert proc.returncode == 1 and f"1 written chunks damaged ({list(victim)})" in line, \
             line
+
+
+@pytest.mark.parametrize("manifest_kept", [True, False])
+def test_chunks_moved_inside_a_killed_store_are_not_resumed_as_data(make_cfg, tmp_path,
+                                                                    manifest_kept):
+    """Two written chunks of a killed store swapped (outcome and next_state alike: every
+    checksum and the map's invariant hold): each task sealed its chunk's files to its place,
+    so the resume finds both, recomputes them, and verify names them first."""
+    import shutil
+
+    from tests.conftest import run_cli
+
+    rep = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    url = rep["stores"]["transition"]
+    before = {k: _arrays(v) for k, v in rep["stores"].items()}
+    flagged = _killed(url, unset=2)
+    if not manifest_kept:
+        (Path(url) / "manifest.json").unlink()
+    outcome = zarr.open_group(url, mode="r")["outcome"]
+    a, b = next((a, b) for a in flagged for b in flagged if a < b
+                and outcome.blocks[a].shape == outcome.blocks[b].shape
+                and not np.array_equal(outcome.blocks[a], outcome.blocks[b]))
+    for name, tail in (("outcome", ()), ("next_state", (0,))):
+        pa = Path(url, name, "c", *map(str, (*a, *tail)))
+        pb = Path(url, name, "c", *map(str, (*b, *tail)))
+        tmp = tmp_path / "swap"
+        shutil.copyfile(pa, tmp)
+        shutil.copyfile(pb, pa)
+        shutil.copyfile(tmp, pb)
+    proc = run_cli("verify", f"store.root={tmp_path / 'cache'}", cwd=tmp_path)
+    assert proc.returncode == 1 and "2 written chunks damaged" in proc.stdout, proc.stdout
+    for name in ("viable",):
+        shutil.rmtree(rep["stores"][name])
+    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    assert again["stages"]["transition"]["chunks_computed"] == 4  # 2 missing, 2 moved
+    for name, values in before["transition"].items():
+        np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
+    assert again["counts"] == rep["counts"]

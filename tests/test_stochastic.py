@@ -458,14 +458,19 @@ def test_the_memory_estimate_is_what_the_stage_allocates(noise, level):
     assert 0.75 < peak / estimate < 1.25, (peak, estimate)
 
 
-def test_a_stochastic_stage_beyond_the_machines_memory_is_refused_first(make_cfg):
+def test_a_stochastic_stage_beyond_the_machines_memory_is_refused_first(make_cfg,
+                                                                        monkeypatch):
+    """4e8 pairs, about 30 GiB, on a machine with 8 GiB available: refused, with both."""
     from pipeline.config.errors import ConfigError
     from pipeline.engine.plan import resolve_plan
+    from pipeline.execution import memory
 
-    with pytest.raises(ConfigError) as caught:  # 4e8 pairs: about 30 GiB
+    monkeypatch.setattr(memory, "available_bytes", lambda: 8 * 2**30)
+    with pytest.raises(ConfigError) as caught:
         resolve_plan(make_cfg("model=slip", "grid=20000", "stochastic.enabled=true",
-                              "stochastic.levels=[5]"))
+                              "stochastic.levels=[5]", "transition.chunk_points=16384"))
     said = str(caught.value)
     assert said.startswith("stochastic.levels: the stochastic stage on 400,000,000") \
-        and "GiB of memory (estimated)" in said and "available" in said, said
+        and "needs about 30." in said and "GiB of memory (estimated)" in said \
+        and "8.0 GiB this machine has available" in said, said
 

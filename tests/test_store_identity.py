@@ -136,3 +136,20 @@ def test_a_store_without_its_root_metadata_is_reported(make_cfg, tmp_path):
     (_local(rep["stores"]["viable"]) / "zarr.json").unlink()
     code, text = _verify(tmp_path)
     assert code == 1 and "CORRUPT" in text and "no root zarr.json" in text, text
+
+
+def test_a_map_of_another_shape_copied_over_this_one_is_redone(make_cfg, tmp_path):
+    """A 4-D monoped map copied where the 2-D SLIP map belongs (its chunking has four axes):
+    the run starts the store over (found by the fuzzer: it crashed on the foreign chunking)."""
+    slip = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
+    mono = run(make_cfg("model=monoped", "grid=4", "robust.threshold=false",
+                        "robust.boxes=[[2.5,0.05]]", "robust.eta=[]"), out_dir=tmp_path / "m")
+    url = slip["stores"]["transition"]
+    before = _arrays(url)
+    shutil.rmtree(url)
+    shutil.copytree(mono["stores"]["transition"], url)
+    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    assert again["stages"]["transition"]["action"] == "computed"
+    for name, values in before.items():
+        np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
+    assert again["counts"] == slip["counts"]

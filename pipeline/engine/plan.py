@@ -38,31 +38,10 @@ def resolve(cfg: DictConfig) -> RunSpec:
 
 def _resolve(cfg: DictConfig) -> RunSpec:
     spec = checks.checked_spec(cfg)
-    _check_task_memory(spec)
     for stage in registry.stages():
         if stage.applies(spec, spec.stage_settings(stage.name)):
             stage.check(spec, spec.stage_settings(stage.name))
     return spec
-
-
-def _check_task_memory(spec: RunSpec) -> None:
-    """Refuse chunks whose tasks, as many at once as the embedded cluster runs, would need
-    more memory than this machine has available (an existing cluster's workers manage
-    their own)."""
-    from dask.system import CPU_COUNT
-
-    from pipeline.execution import memory
-    from pipeline.stages.transition.store import TransitionStage
-
-    cluster = spec.context.cluster
-    if cluster.address is not None:
-        return
-    stage = TransitionStage(spec)
-    tasks = cluster.n_workers or CPU_COUNT
-    memory.refuse_above_available(
-        "transition.chunk_points", f"{tasks} chunk tasks at once of "
-        f"{math.prod(stage.chunk_shape()):,} points each", tasks * stage.task_memory_bytes(),
-        "smaller chunks (transition.chunk_points) or fewer workers (cluster.n_workers) need less")
 
 
 @dataclass(frozen=True)

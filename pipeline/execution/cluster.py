@@ -75,8 +75,16 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     try:
         yield client
     finally:
-        client.close()
-        cluster.close()
+        # a worker still busy when the run ends (a cancelled task, a loaded host) is killed
+        # by its nanny after 4 s with a warning: the run's results are in, it is not news
+        nanny = logging.getLogger("distributed.nanny")
+        level = nanny.level
+        nanny.setLevel(logging.ERROR)
+        try:
+            client.close()
+            cluster.close()
+        finally:
+            nanny.setLevel(level)
 
 
 @contextmanager

@@ -11,8 +11,10 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
+from pipeline.config.errors import ConfigError
 from pipeline.stores import cache, chunked
 from pipeline.stores.chunked import ChunkedPlan
+from pipeline.stores.files import size_text
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -22,21 +24,28 @@ class StuckTask(RuntimeError):
     """A chunk task ran longer than ``cluster.task_timeout_s``."""
 
 
+def _executing(dask_worker: Any) -> list[str]:
+    """The keys of the tasks a worker is running now (not those queued on it)."""
+    return [str(ts.key) for ts in dask_worker.state.executing]
+
+
 class _Watch:
-    """When each unfinished task was first seen running (the scheduler's ``processing``):
-    one running past the timeout is stuck."""
+    """When each task was first seen executing on a worker: one executing past the timeout
+    is stuck."""
 
     def __init__(self, client: Client, timeout: float | None) -> None:
         self.client, self.timeout = client, timeout
         self.poll = None if timeout is None else min(2.0, max(timeout / 10, 0.05))
         self.since: dict[str, float] = {}
+        self.checked = time.monotonic()
 
     def stuck(self) -> str | None:
-        """The key of a task running past the timeout, if any."""
-        if self.timeout is None:
-            return None
+        """The key of a task executing past the timeout, if any (asked every ``poll``)."""
         now = time.monotonic()
-        running = {k for keys in self.client.processing().values() for k in keys}
+        if self.timeout is None or now - self.checked < self.poll:
+            return None
+        self.checked = now
+        running = {k for keys in self.client.run(_executing).values() for k in keys}
         self.since = {k: self.since.get(k, now) for k in running}
         return next((k for k, t in self.since.items() if now - t > self.timeout), None)
 
@@ -44,37 +53,38 @@ class _Watch:
 def fan_out(plans: Sequence[ChunkedPlan], client: Client, progress: bool,
             task_timeout_s: float | None = None) -> None:
     """Map every plan's task over its missing chunks on ``client`` at once (one graph); finish
-    each store as soon as all its chunks are in. A task running past ``task_timeout_s`` ends
-    it (:class:`StuckTask`, naming the stage, the chunk and where it lies)."""
-    from distributed import wait
+    each store as soon as all its chunks are in. A task executing past ``task_timeout_s``
+    ends it (:class:`StuckTask`, naming the stage, the chunk and where it lies)."""
+    from distributed import as_completed
 
     t0 = time.perf_counter()
     pending = {p.ref.url: len(p.todo) for p in plans}
     by_url = {p.ref.url: p for p in plans}
     results: dict[str, list[Any]] = {p.ref.url: [] for p in plans}
-    remaining, owner = set(), {}
+    futures, owner = [], {}
     for plan in plans:
         submitted = client.map(plan.task, list(plan.todo), job=plan.job, pure=False)
-        remaining.update(submitted)
+        futures += submitted
         owner.update({f.key: (plan.ref.url, chunk) for f, chunk in zip(submitted, plan.todo,
                                                                         strict=True)})
     total = sum(p.total for p in plans)
     names = sorted({p.stage.name for p in plans})
-    bar = tqdm(total=total, initial=total - len(remaining), unit="chunk",
+    bar = tqdm(total=total, initial=total - len(futures), unit="chunk",
                disable=not progress, desc=f"{', '.join(names)} ({len(plans)} stores)",
                file=sys.stderr)
+    completed = as_completed(futures)
+    # hold no finished future: a lost worker's finished chunks must not be recomputed (the
+    # scheduler reruns lost results that a client still references)
+    unfinished = {f.key: f for f in futures}
+    futures.clear()
     watch = _Watch(client, task_timeout_s)
-    # only unfinished futures are held: a lost worker's finished chunks must not be
-    # recomputed (the scheduler reruns lost results that a client still references)
-    while remaining:
-        try:
-            done, remaining = wait(remaining, timeout=watch.poll,
-                                   return_when="FIRST_COMPLETED")
-        except TimeoutError:
-            done = set()
-        key = watch.stuck() if remaining else None
+    while not completed.is_empty():
+        done = completed.next_batch(block=watch.timeout is None)
+        if not done:
+            time.sleep(0.02)
+        key = watch.stuck()
         if key is not None:
-            client.cancel(list(remaining))
+            client.cancel(list(unfinished.values()))
             bar.close()
             url, chunk = owner[key]
             plan = by_url[url]
@@ -85,6 +95,7 @@ def fan_out(plans: Sequence[ChunkedPlan], client: Client, progress: bool,
         for future in done:
             url, _ = owner[future.key]
             results[url].append(future.result())  # re-raises a worker's error here
+            unfinished.pop(future.key, None)
             future.release()
             bar.update(1)
             pending[url] -= 1
@@ -100,6 +111,28 @@ def compute(plans: Sequence[ChunkedPlan], client: Callable[[], Client], progress
     todo = [p for p in plans if p.todo]
     for plan in plans:
         if not plan.todo and not cache.is_complete(plan.ref.url):
-            chunked.complete_flagged(plan)  # killed after its last chunk, before completion
+            chunked.finish(plan, [], 0.0)  # killed after its last chunk, before completion
     if todo:
-        fan_out(todo, client(), progress, task_timeout_s)
+        opened = client()
+        refuse_beyond_workers(todo, opened)
+        fan_out(todo, opened, progress, task_timeout_s)
+
+
+def refuse_beyond_workers(plans: Sequence[ChunkedPlan], client: Client) -> None:
+    """Raise ConfigError (before any task runs) if a plan's chunk task would need more
+    memory than a worker thread has: its worker's ``memory_limit`` over its threads (one
+    task each)."""
+    workers = client.scheduler_info().get("workers", {}).values()
+    limits = [w["memory_limit"] / max(1, w.get("nthreads", 1)) for w in workers
+              if w.get("memory_limit")]
+    if not limits:  # no limit set on any worker
+        return
+    have = min(limits)
+    for plan in plans:
+        need = plan.stage.task_memory_bytes()
+        if need > have:
+            raise ConfigError(
+                f"{plan.stage.chunk_key}: a {plan.stage.name} chunk task needs about "
+                f"{size_text(need)} of memory (estimated), more than the "
+                f"{size_text(have)} a worker thread has (its memory_limit over its "
+                "threads); smaller chunks need less")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import psutil
 
 from pipeline.config.errors import ConfigError
+from pipeline.stores.files import size_text
 
 
 def available_bytes() -> int:
@@ -18,6 +19,7 @@ def refuse_above_available(key: str, what: str, need: int, advice: str) -> None:
     ``need`` bytes exceed what this machine has available."""
     have = available_bytes()
     if need > have:
-        raise ConfigError(f"{key}: {what} needs about {need / 2**30:.1f} GiB of memory "
-                          f"(estimated), more than the {have / 2**30:.1f} GiB this machine "
-                          f"has available; {advice}")
+        raise ConfigError(f"{key}: {what} needs about {size_text(need)} of memory "
+                          f"(estimated), more than the {size_text(have)} this machine has "
+                          f"available; {advice}")
+

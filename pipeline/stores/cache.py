@@ -236,10 +236,6 @@ def identity_damage(url: str, attrs: dict[str, Any]) -> str | None:
             f"its path stage {stage!r} and key {key!r}: a store copied under another key")
 
 
-#: what an array's own zarr.json must agree on with the root's consolidated copy
-_METADATA_FIELDS = ("node_type", "shape", "data_type", "chunk_grid")
-
-
 def _own_metadata_damage(fs: Any, path: str, node: zarr.Array | zarr.Group) -> str | None:
     """Why the ``zarr.json`` of an array or subgroup at ``path`` cannot be used: unreadable, or
     not what the root's consolidated metadata says it is (None: it can)."""
@@ -247,11 +243,15 @@ def _own_metadata_damage(fs: Any, path: str, node: zarr.Array | zarr.Group) -> s
         own = json.loads(fs.cat_file(f"{path}/zarr.json"))
     except Exception as exc:  # missing, truncated, emptied
         return f"its own metadata: {type(exc).__name__}: {exc}".splitlines()[0]
-    recorded = node.metadata.to_dict()
-    for key in _METADATA_FIELDS:
-        if key in recorded and json.loads(json.dumps(recorded[key], default=str)) != own.get(
-                key):
-            return f"its own metadata: {key} differs from the store's consolidated metadata"
+    recorded = json.loads(json.dumps(node.metadata.to_dict(), default=str))
+    for doc in (own, recorded):  # a subgroup's copy holds its members': compared as theirs
+        if isinstance(doc, dict):
+            doc.pop("consolidated_metadata", None)
+    if own != recorded:
+        what = sorted(k for k in set(own) | set(recorded) if own.get(k) != recorded.get(k)) \
+            if isinstance(own, dict) else ["its type"]
+        return (f"its own metadata: {', '.join(what)} differs from the store's consolidated "
+                "metadata")
     return None
 
 

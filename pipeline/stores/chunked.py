@@ -27,13 +27,17 @@ import numpy as np
 from zarr.errors import ContainsGroupError
 
 from pipeline.algorithms.grid import chunk_indices
-from pipeline.stores import cache, locks
+from pipeline.stores import cache, locks, manifest
 from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.derived import Inputs, Status, StoreContext, inputs_ref
 
 log = logging.getLogger("pipeline")
 
 PROGRESS = "_progress/chunk_complete"  #: one flag per chunk, set after the chunk's data
+#: per chunk, the digest of each chunked array's chunk (``chunked_arrays``), bound to its
+#: place (:func:`pipeline.stores.manifest.chunk_digest`): written by the chunk's task before
+#: its flag, so a killed store's written chunks are checked against their places on resume
+DIGESTS = "_progress/chunk_digest"
 
 ALL: Any = object()  #: :func:`damaged_chunks`' answer when the whole store is unusable
 
@@ -68,6 +72,12 @@ class ChunkedStage(Protocol):
     def finish(self, job: Any, results: list[Any], chunks: int, seconds: float) -> None:
         """After the tasks of this run's chunks are in (their results): the stage's last word
         before the store is marked complete."""
+
+    #: the key that sets its chunks' size (named when a chunk task would not fit a worker)
+    chunk_key: ClassVar[str]
+
+    def task_memory_bytes(self) -> int:
+        """One chunk task's peak memory, estimated."""
 
     @staticmethod
     def describe(job: Any, chunk: Chunk) -> str:
@@ -139,26 +149,25 @@ def _plan(stage: ChunkedStage, ref: StoreRef, at: StoreContext) -> ChunkedPlan:
     chunk = stage.chunk_shape()
     locks.remove_stale_staging(ref.url)  # a killed force=true run's replacement
     attrs = cache.read_attrs(ref.url)
-    damaged = False
-    if attrs.get("complete") and not at.force:
+    # a complete store's damage first: a damaged store's attributes (its chunking) lie
+    corrupt = damaged_chunks(stage, ref.url) if attrs.get("complete") and not at.force \
+        else None
+    damaged = corrupt is ALL  # coordinates, flags or metadata: start over, in this run's chunks
+    if corrupt is not None and not damaged:
         chunk = tuple(attrs["chunk"])
         task, job = stage.job(ref.url, chunk)
         total = len(chunk_indices(stage.shape, chunk))
-        corrupt = damaged_chunks(stage, ref.url)
         if not corrupt:
             return ChunkedPlan(stage, ref, ref.url, task, job, (), total,
                                "complete store with this key")
-        if corrupt is not ALL:  # recompute exactly the damaged chunks
-            group = cache.open_group(ref.url, mode="r+")
-            group.attrs["complete"] = False  # first: a kill from here on leaves it incomplete
-            for index in corrupt:
-                group[PROGRESS][index] = 0
-            log.warning("%s store %s: %d corrupt chunks (checksums); recomputing them",
-                        stage.name, ref.url, len(corrupt))
-            return ChunkedPlan(stage, ref, ref.url, task, job, tuple(sorted(corrupt)), total,
-                               f"recomputing {len(corrupt)} corrupt chunks (checksums)")
-        damaged = True  # coordinates, flags or metadata: start over, in this run's chunks
-        chunk = stage.chunk_shape()  # (the damaged store's own attributes are not trusted)
+        group = cache.open_group(ref.url, mode="r+")  # recompute exactly the damaged chunks
+        for index in corrupt:  # first: a kill from here on leaves them unflagged
+            group[PROGRESS][index] = 0
+        group.attrs["complete"] = False
+        log.warning("%s store %s: %d corrupt chunks (checksums); recomputing them",
+                    stage.name, ref.url, len(corrupt))
+        return ChunkedPlan(stage, ref, ref.url, task, job, tuple(sorted(corrupt)), total,
+                           f"recomputing {len(corrupt)} corrupt chunks (checksums)")
     if at.force:
         why = "force=true"
     elif not attrs:
@@ -218,14 +227,15 @@ def resume_damage(stage: ChunkedStage | type, url: str) -> tuple[str | None, set
     template = [(name, why) for name, index, why in bad
                 if index == () or name == "<metadata>"
                 or (name == PROGRESS and why != "missing chunk file")
-                or (name != PROGRESS and stage.chunk_of(name, index) is None)]
+                or (name != PROGRESS and _chunk_of(stage, name, index) is None)]
     if template:
         name, why = template[0]
         return f"the incomplete store is damaged ({name}: {why}); starting over", set()
     done = cache.open_group(url)[PROGRESS][...]
     written = {c for c in np.ndindex(done.shape) if done[c]}
-    damaged = {stage.chunk_of(name, index) for name, index, _ in bad
+    damaged = {_chunk_of(stage, name, index) for name, index, _ in bad
                if name != PROGRESS} & written
+    damaged |= _unsealed(url, written - damaged)  # valid chunks, but another place's
     damaged |= stage.invalid_chunks(url, damaged | (set(np.ndindex(done.shape)) - written))
     return None, damaged
 
@@ -241,11 +251,60 @@ def _create(stage: ChunkedStage, ref: StoreRef, chunk: tuple[int, ...], at: Stor
     for name, (_, values) in arrays.items():
         if values is not None:
             group[name][...] = values
+    chunked = sorted(n for n, (_, values) in arrays.items() if values is None and n != PROGRESS)
+    flags = arrays[PROGRESS][0]
+    cache.create_arrays(group, {DIGESTS: ArraySpec(
+        [*flags.dims, "chunked_array"], (*flags.shape, len(chunked)), "uint64",
+        (*(1,) * len(flags.shape), len(chunked)), fill_value=0,
+        attrs={"long_name": "digest of each chunked array's chunk, bound to its place",
+               "units": "1", "chunked_arrays": chunked})})
     group[PROGRESS.split("/")[0]].attrs["description"] = (
         "bookkeeping of the pipeline: chunk_complete[i] = 1 once chunk i of every array is "
-        "written (a killed run resumes the others)")
-    group.attrs["arrays"] = sorted(arrays)
+        "written (a killed run resumes the others); chunk_digest[i] binds those chunks to "
+        "their places")
+    group.attrs["arrays"] = sorted([*arrays, DIGESTS])
+    group.attrs["chunked_arrays"] = chunked
     group.attrs["template_complete"] = True
+
+
+def seal(url: str, index: Chunk) -> None:
+    """Bind chunk ``index``, just written by its task, to its place (the digests of its
+    arrays' chunks in :data:`DIGESTS`), then set its flag (a killed task leaves neither)."""
+    group = cache.open_group(url, mode="r+")
+    group[DIGESTS][index] = _chunk_digests(url, group, index)
+    group[PROGRESS][index] = 1
+
+
+def _chunk_digests(url: str, group: Any, index: Chunk) -> np.ndarray:
+    """The digests of chunk ``index``'s files, one per chunked array (0: a file missing)."""
+    key, names = str(group.attrs["key"]), list(group.attrs["chunked_arrays"])
+    files = []
+    for name in names:
+        arr = group[name]
+        files.append((name, arr.metadata.encode_chunk_key(
+            (*index, *(0,) * (arr.ndim - len(index))))))
+    return np.array([int(d, 16) if d else 0 for d in manifest.file_digests(url, key, files)],
+                    dtype=np.uint64)
+
+
+def _unsealed(url: str, chunks: set[Chunk]) -> set[Chunk]:
+    """Of the written ``chunks``, those whose files are not the ones their task sealed."""
+    group = cache.open_group(url)
+    out = set()
+    for index in chunks:
+        try:
+            sealed = group[DIGESTS][index]
+        except Exception:  # the digests' own chunk is damaged: redo the chunk
+            out.add(index)
+            continue
+        if not np.array_equal(sealed, _chunk_digests(url, group, index)) or not sealed.all():
+            out.add(index)
+    return out
+
+
+def _chunk_of(stage: ChunkedStage | type, name: str, index: tuple[int, ...]) -> Chunk | None:
+    """The chunk of array chunk ``index`` of ``name`` (the digests' too), None: not chunked."""
+    return index[:-1] if name == DIGESTS else stage.chunk_of(name, index)
 
 
 def damaged_chunks(stage: ChunkedStage | type, url: str) -> set[Chunk] | Any:
@@ -255,7 +314,7 @@ def damaged_chunks(stage: ChunkedStage | type, url: str) -> set[Chunk] | Any:
     out: set[Chunk] = set()
     for name, index, _ in cache.verify_group(url):
         chunk = None if index == () or name in ("<metadata>", PROGRESS) else \
-            stage.chunk_of(name, index)
+            _chunk_of(stage, name, index)
         if chunk is None:
             return ALL
         out.add(chunk)

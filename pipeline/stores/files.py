@@ -49,14 +49,15 @@ class DiskFull(OSError):
 
     def __init__(self, exc: OSError, root: str, needed: int) -> None:
         free = free_bytes(root)
-        have = f"{_size(free)} free" if free is not None else "free space unknown"
+        have = f"{size_text(free)} free" if free is not None else "free space unknown"
         super().__init__(errno.ENOSPC, (
             f"no space left on the device ({exc.filename or 'a worker'}): store.root={root} "
-            f"has {have}, this run's stores take up to {_size(needed)} uncompressed; free "
+            f"has {have}, this run's stores take up to {size_text(needed)} uncompressed; free "
             "space or point store.root elsewhere, then rerun to resume"))
 
 
-def _size(n: int) -> str:
+def size_text(n: float) -> str:
+    """Bytes for a person: 512 B, 3.1 MiB, 29.8 GiB."""
     for unit in ("B", "KiB", "MiB", "GiB"):
         if n < 1024 or unit == "GiB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"

@@ -17,6 +17,8 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import fsspec
@@ -26,8 +28,9 @@ import zarr
 
 MANIFEST = "manifest.json"
 FORMAT = 1
-#: chunks read per request (bounded memory, concurrent requests on object stores)
+#: chunks read per batch (bounded memory), by this many threads (object stores: concurrent)
 _BATCH = 64
+_THREADS = 8
 
 
 class BindError(RuntimeError):
@@ -62,14 +65,29 @@ def _chunk_keys(arr: zarr.Array) -> list[tuple[tuple[int, ...], str]]:
             for index in itertools.product(*(range(n) for n in arr.cdata_shape))]
 
 
-def _read(fs: Any, paths: list[str]) -> dict[str, bytes | Exception]:
-    out: dict[str, bytes | Exception] = {}
-    for start in range(0, len(paths), _BATCH):
-        batch = paths[start:start + _BATCH]
-        got = fs.cat(batch, on_error="return")
-        for p in batch:  # a file system may answer under its own normal form of the path
-            out[p] = got.get(p, got.get(fs._strip_protocol(p), FileNotFoundError(p)))
-    return out
+def _read(fs: Any, paths: list[str]) -> Iterator[tuple[str, bytes | None]]:
+    """(path, its bytes or None: missing or unreadable), a batch at a time (bounded memory);
+    each file read by name (no glob: a store root may hold ``[``, ``*``, ``?``)."""
+    def one(path: str) -> bytes | None:
+        try:
+            return fs.cat_file(path)
+        except Exception:
+            return None
+
+    with ThreadPoolExecutor(_THREADS) as pool:
+        for start in range(0, len(paths), _BATCH):
+            batch = paths[start:start + _BATCH]
+            yield from zip(batch, pool.map(one, batch), strict=True)
+
+
+def file_digests(url: str, key: str, files: list[tuple[str, str]]) -> list[str]:
+    """The digest of each (array, chunk key) file of the store at ``url`` under ``key``
+    ("" where the file is missing)."""
+    fs, path = fsspec.core.url_to_fs(url)
+    path = path.rstrip("/")
+    got = _read(fs, [f"{path}/{name}/{k}" for name, k in files])
+    return ["" if data is None else chunk_digest(key, name, k, data)
+            for (name, k), (_, data) in zip(files, got, strict=True)]
 
 
 def _crc_holds(data: bytes) -> bool:
@@ -91,9 +109,8 @@ def bind(url: str) -> None:
         keys = _chunk_keys(arr)
         got = _read(fs, [f"{path}/{name}/{k}" for _, k in keys])
         digests = {}
-        for index, k in keys:
-            data = got.get(f"{path}/{name}/{k}")
-            if not isinstance(data, bytes) or not _crc_holds(data):
+        for (index, k), (_, data) in zip(keys, got, strict=True):
+            if data is None or not _crc_holds(data):
                 raise BindError(f"{url}: chunk {list(index)} of {name} is missing or fails "
                                 "its checksum; the store cannot be completed")
             digests[k] = chunk_digest(key, name, k, data)
@@ -143,9 +160,8 @@ def damage(url: str, group: zarr.Group, arrays: list[tuple[str, zarr.Array]]
             continue
         keys = _chunk_keys(arr)
         got = _read(fs, [f"{path}/{name}/{k}" for _, k in keys])
-        for index, k in keys:
-            data = got.get(f"{path}/{name}/{k}")
-            if not isinstance(data, bytes):
+        for (index, k), (_, data) in zip(keys, got, strict=True):
+            if data is None:
                 bad.append((name, index, "missing chunk file"))
             elif bound[name].get(k) != chunk_digest(key, name, k, data):
                 bad.append((name, index, "not the chunk bound to this place (changed, moved, "

@@ -20,7 +20,7 @@ from pipeline.algorithms.grid import Grid, chunk_grid, chunk_region
 from pipeline.config import model_registry
 from pipeline.figures import labels
 from pipeline.stages.transition.algorithm import simulate_chunk
-from pipeline.stores import cache
+from pipeline.stores import cache, chunked
 from pipeline.stores.cache import ArraySpec
 from pipeline.stores.chunked import PROGRESS
 
@@ -76,7 +76,7 @@ def write_chunk(index: tuple[int, ...], job: TransitionJob) -> tuple[int, ...]:
     group["outcome"][region] = outcome
     for name, values in diags.items():
         group[f"diag_{name}"][region] = values
-    group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
+    chunked.seal(job.url, index)  # after the data: a killed task leaves no flag
     return index
 
 

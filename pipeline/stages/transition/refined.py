@@ -24,10 +24,10 @@ from pipeline.algorithms.grid import Grid, chunk_indices, chunk_region
 from pipeline.config import model_registry
 from pipeline.figures import labels
 from pipeline.stages.transition.algorithm import step_checked
-from pipeline.stages.transition.layout import FLOAT_CODEC, INT8_CODEC, PROGRESS, TransitionJob
+from pipeline.stages.transition.layout import FLOAT_CODEC, INT8_CODEC, TransitionJob
 from pipeline.stages.transition.refine import VERSION as REFINE_VERSION
 from pipeline.stages.transition.refine import RefineSettings, refine_region
-from pipeline.stores import cache
+from pipeline.stores import cache, chunked
 from pipeline.stores.cache import ArraySpec
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ def refine_chunk(index: tuple[int, ...], job: TransitionJob) -> dict[str, Any]:
         group[f"diag_{k}"][region] = v[own]
     group["simulated"][region] = refined.simulated[own].astype(np.int8)
     group[STATS][index] = stat_row(refined.stats, stat_fields(job.fill.settings.k))
-    group[PROGRESS][index] = 1  # after the data: a killed task leaves no flag
+    chunked.seal(job.url, index)  # after the data: a killed task leaves no flag
     return refined.stats
 
 

@@ -94,6 +94,7 @@ class TransitionStage:
     #: every array, the state_dim and <angle>_deg coordinates; 5: a refined store keeps
     #: each chunk's refinement counts in _progress/refine_stats)
     version: ClassVar[str] = "5"
+    chunk_key: ClassVar[str] = "transition.chunk_points"
 
     def inputs(self) -> Inputs:
         return Inputs({}, transition_content(self.spec))
