@@ -23,12 +23,9 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from pipeline.config.config_dir import config_dir  # noqa: E402
 from pipeline.config.schema import register  # noqa: E402
 from pipeline.engine.plan import resolve  # noqa: E402
+from pipeline.execution import fan_out  # noqa: E402
 from pipeline.execution.cluster import lazy_client  # noqa: E402
-from pipeline.stages.transition.store import (  # noqa: E402
-    TransitionStage,
-    compute_transition_stores,
-    plan_transition_store,
-)
+from pipeline.stages.transition.store import TransitionStage, plan_transition_stores  # noqa: E402
 from pipeline.stores import cache, manifest  # noqa: E402
 
 
@@ -57,10 +54,10 @@ def main() -> None:
                 f"model={args.model}", f"grid={args.grid}", f"transition.refine={args.refine}",
                 f"store.root={root}", "progress=false"])
         spec = resolve(cfg)
-        planned = plan_transition_store(spec)
+        (planned,) = plan_transition_stores([spec]).values()
         t0 = time.perf_counter()
         with lazy_client(spec.context.cluster) as client:
-            compute_transition_stores([planned], client, False, None)
+            fan_out.compute([planned], client, False, None)
         print(f"{args.model} {args.grid}^2 (refine={args.refine}): store computed in "
               f"{time.perf_counter() - t0:.1f} s (not timed below)")
         url = planned.ref.url

@@ -20,9 +20,10 @@ from typing import TYPE_CHECKING, Any
 from omegaconf import DictConfig
 
 from pipeline.config import registry
-from pipeline.engine.analysis import analyse_model, log_status
+from pipeline.engine.analysis import analyse_model
 from pipeline.engine.plan import Plan, resolve_plan
 from pipeline.engine.run_figures import model_figures, pso_figure
+from pipeline.execution import fan_out
 from pipeline.execution.cluster import lazy_client
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
@@ -30,12 +31,9 @@ from pipeline.experiments.resolution import resolution_study
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
 from pipeline.report import comparison, measures, model
+from pipeline.report.experiments import control_finding
 from pipeline.stages.model_run import ModelResult
-from pipeline.stages.transition.store import (
-    TransitionPlans,
-    compute_transition_stores,
-    plan_transition_stores,
-)
+from pipeline.stages.transition.store import TransitionPlans, plan_transition_stores
 from pipeline.stores import files
 
 if TYPE_CHECKING:
@@ -85,8 +83,8 @@ def _run(plan: Plan, out: Path, t_start: float,
     plans = plan_transition_stores(plan.all)
     first = plan.main[0]
     t0 = time.perf_counter()  # the graph of every store that lacks chunks (planned above)
-    compute_transition_stores(list(plans.values()), client, plan.context.progress,
-                              plan.context.cluster.task_timeout_s)
+    fan_out.compute(list(plans.values()), client, plan.context.progress,
+                    plan.context.cluster.task_timeout_s)
     seconds = time.perf_counter() - t0
 
     compare = len(plan.main) > 1
@@ -103,7 +101,7 @@ def _run(plan: Plan, out: Path, t_start: float,
         rep = results[0].report
         status = model_figures(results[0], out)
         rep["stages"]["figures"] = status.as_dict()
-        log_status("figures", status, plan.labels[0])
+        status.log("figures", plan.labels[0])
         rep.update(sections)
         write_report(rep, out, t_start)
         return rep
@@ -117,7 +115,9 @@ def _run(plan: Plan, out: Path, t_start: float,
     rep.update(sections)
     if optimization is not None:
         rep["experiment"] = "optimize"
-        rep["pso"], rep["control"] = optimization["pso"], optimization["control"]
+        rep["pso"], control = optimization["pso"], optimization["control"]
+        rep["control"] = {**control, "finding": control_finding(
+            control["designs"], control["best_linear"], control["grid"])}
         rep["pso"]["figure"] = pso_figure(first, optimization, out)
     write_report(rep, out, t_start, markdown=False)
     (out / "report.md").write_text(comparison.comparison_markdown(rep, out, registry.stages()))

@@ -516,7 +516,7 @@ def test_noncontent_settings_change_no_store_key(model, data, root, base, base_k
     the same grid coordinates whatever the chunk, so the map's content does not depend on it
     (docs/user-guide.md, 'Outputs': keyed by exactly what determines the content); a
     complete store is reused whatever chunking it was written with, and an incomplete one with
-    other chunking is started over (pipeline/stages/transition/store.py plan_transition_store)."""
+    other chunking is started over (pipeline/stages/transition/store.py plan_transition_stores)."""
     drawn = data.draw(noncontent_overrides(model, root), label="overrides")
     new = keys_with(base[model], *(f"{k}={v}" for k, v in drawn.items()))
     old = base_keys[model]

@@ -6,7 +6,7 @@ Concurrent runs, the design: a per-store lock plus idempotent chunk writes.
 store, so replacing the store keeps it; the kernel drops it when its holder dies, so a
 killed run leaves no stale lock). Every write of a store's root ``zarr.json`` is under it:
 
-* ``plan_transition_store`` (reuse / resume / start over, create the template). Unlocked,
+* ``plan_transition_stores`` (reuse / resume / start over, create the template). Unlocked,
   the second run found the first one's template half-built (no ``template_complete``), took
   it for a killed run's and removed it ("starting over") under the first run -- seen here
   as ``OSError: Directory not empty`` or ``KeyError: 'next_state'`` in 3 tries of 3. Locked,

@@ -19,6 +19,7 @@ from pipeline.algorithms import pso as swarm
 from pipeline.config.schema import ConfigError
 from pipeline.engine.plan import resolve_plan
 from pipeline.experiments import optimize
+from pipeline.report.experiments import control_finding
 from tests.conftest import ROOT, run_cli
 
 TINY = ["+experiment=optimize", "grid=6", "pso.grid=6", "pso.particles=4", "pso.max_iter=5",
@@ -53,19 +54,19 @@ def test_control_finding_says_what_the_numbers_say():
                                 "linear_equivalent_hypervolume": lin},
                 "baseline": {"hypervolume": 0.1}}
 
-    stiff = optimize.control_finding(designs(0.25, 0.245), {"k_v": 40000.0,
+    stiff = control_finding(designs(0.25, 0.245), {"k_v": 40000.0,
                                                             "hypervolume": 0.245})
     assert "recovers 97%" in stiff and "mostly stiffness" in stiff
-    nonlinear = optimize.control_finding(designs(0.25, 0.12), {"k_v": 40000.0,
+    nonlinear = control_finding(designs(0.25, 0.12), {"k_v": 40000.0,
                                                                "hypervolume": 0.12})
     assert "recovers 13%" in nonlinear and "mostly not stiffness" in nonlinear
-    assert "part of the gain" in optimize.control_finding(
+    assert "part of the gain" in control_finding(
         designs(0.25, 0.2), {"k_v": 40000.0, "hypervolume": 0.2})
     other = {**designs(0.25, 0.2), "paper": {"hypervolume": 0.2, "k_eq": 30000.0,
                                              "linear_equivalent_hypervolume": 0.19}}
-    assert "For paper (0.2000, k_eq = 30000 N/m)" in optimize.control_finding(
+    assert "For paper (0.2000, k_eq = 30000 N/m)" in control_finding(
         other, {"k_v": 40000.0, "hypervolume": 0.2}) and "reaches 0.1900, 90% of its gain" in (
-        optimize.control_finding(other, {"k_v": 40000.0, "hypervolume": 0.2}))
+        control_finding(other, {"k_v": 40000.0, "hypervolume": 0.2}))
 
 
 @pytest.mark.parametrize(("override", "message"), [
@@ -201,4 +202,5 @@ def test_a_swarm_that_finds_nothing_viable_never_simulates_its_best(make_cfg, mo
     assert "pso_optimum" not in out["designs"] and "pso_optimum" not in out["control"]["designs"]
     # only the given designs and the linear springs were simulated, no design of the box
     assert evaluated and not any(-5000 <= k[3] <= -4000 for k in evaluated)
-    assert "found no design" in out["control"]["finding"]
+    c = out["control"]
+    assert "found no design" in control_finding(c["designs"], c["best_linear"], c["grid"])

@@ -246,7 +246,7 @@ def test_existing_scheduler_is_used_and_no_local_cluster_started(tmp_path):
 def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch, setting, tty, ci, expected):
     import sys
 
-    from pipeline.execution.progress import show_progress
+    from pipeline.engine.checks import show_progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: tty, raising=False)
     if ci is None:

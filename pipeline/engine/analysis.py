@@ -8,7 +8,6 @@ report, serialised from the typed results.
 from __future__ import annotations
 
 import dataclasses
-import logging
 from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
@@ -28,8 +27,6 @@ from pipeline.stores import cache
 from pipeline.stores.cache import StoreRef
 from pipeline.stores.derived import Status, ensure, stage_ref
 
-log = logging.getLogger("pipeline")
-
 
 def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Status,
                   client: Callable[[], Any], extra: tuple[ExtraStage, ...] = ()
@@ -38,7 +35,7 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
     registered stage that needs the map only (the bifurcation) runs beside the set stages,
     in a thread of its own: its tasks fill the workers while the sets wait on the driver."""
     statuses: dict[str, Status] = {"transition": status}
-    log_status("transition", status, label)
+    status.log("transition", label)
     grid = spec.grid
     applied = [s for s in registry.stages() if s.applies(spec, spec.stage_settings(s.name))]
     early = StageInputs(spec, grid, transition, None, None, None, client)
@@ -49,10 +46,10 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
         # the map's blocks live (on the workers) until the added stages are done
         blocks = MapBlocks(transition, spec.grid, spec.blocks.points, client)
         viable, statuses["viable"] = ensure(ViableStage(blocks), spec.stores)
-        log_status("viable", statuses["viable"], label)
+        statuses["viable"].log("viable", label)
         robust = robust_sets(spec, SetSource(blocks, viable))
         statuses["robust"] = robust.status
-        log_status("robust", statuses["robust"], label)
+        statuses["robust"].log("robust", label)
         inputs = StageInputs(spec, grid, transition, blocks, viable, robust, client)
         results: dict[str, Any] = {}
         for stage in applied:
@@ -61,14 +58,14 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
             else:
                 results[stage.name], statuses[stage.name] = stage.run(
                     inputs, spec.stage_settings(stage.name))
-            log_status(stage.name, statuses[stage.name], label)
+            statuses[stage.name].log(stage.name, label)
         sections, added_stores = {}, {}
         for added in extra:
             stage = added.target(inputs, **added.params)
             value, statuses[added.label] = ensure(stage, spec.stores)
             sections[added.label] = stage.summary(value)
             added_stores[added.label] = stage_ref(stage, spec.stores).url
-            log_status(added.label, statuses[added.label], label)
+            statuses[added.label].log(added.label, label)
         viable = dataclasses.replace(viable, q_v=None)  # the map's blocks are released here
         del blocks, inputs
 
@@ -132,13 +129,3 @@ def diagnostics_section(r: ModelResult) -> dict[str, Any]:
         {name: group[f"diag_{name}"][...] for name in model.diagnostics}, model.diagnostics,
         masks, model.diagnostic_codes, model.diagnostic_tolerances,
         (first.name, first.values()))
-
-
-def log_status(stage: str, status: Status, model: str = "") -> None:
-    """One line in the run's log: what a stage did, why, and how long it took."""
-    extra = ""
-    if status.chunks_total:
-        extra = f", {status.chunks_computed}/{status.chunks_total} chunks"
-    where = f" [{model}]" if model else ""
-    log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, status.action, status.seconds,
-             status.why, extra)

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import re
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,7 +35,6 @@ from pipeline.config.schema import (
     model_schema,
 )
 from pipeline.config.spec import RunContext, RunSpec
-from pipeline.execution.progress import show_progress
 
 #: the smallest integrator tolerance: from 1e-14 down the SLIP / NSLIP maps agree with each
 #: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
@@ -44,18 +44,30 @@ MAX_DPI = 1200  #: a figure at more dots per inch is a typo (100000 allocates te
 MAX_POINTS = 4e9  # a grid larger than this is a typo, not a plan (800^4 would be 4e11)
 
 
-def checked_model(name: str, module: str | None) -> Model:
-    """The model a config names, checked against the model contract."""
+def checked_model(cfg: DictConfig) -> tuple[Model, DictConfig]:
+    """The model ``cfg`` names, checked against the model contract, and ``cfg`` with its model
+    config typed by the model's schema."""
+    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
     if module is None and name not in model_registry.discover():
         raise ConfigError(f"model: unknown model '{name}' (built in: "
                           f"{', '.join(sorted(model_registry.discover()))}; a model of your own "
                           "names its module with model.module)")
     try:
-        return model_registry.load(name, module)
+        model = model_registry.load(name, module)
     except ModuleNotFoundError as exc:
         raise ConfigError(f"model.module: cannot import '{module}' ({exc})") from None
     except ModelContractError as exc:
         raise ConfigError(f"model: {exc}") from None
+    schema = OmegaConf.get_type(cfg.model)
+    if schema is None or schema is dict:  # a model config of one's own names no schema:
+        cfg = cfg.copy()  # typed here (unknown keys and wrong types fail)
+        cfg.model = OmegaConf.merge(OmegaConf.structured(model_schema(model)), cfg.model)
+        schema = OmegaConf.get_type(cfg.model)
+    if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
+            f"{name}_model"):
+        raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
+                          f"choose the model with model={name}")
+    return model, cfg
 
 
 def checked_step(model: Model, params: Any, axes: tuple[Axis, ...], tol: float,
@@ -84,22 +96,6 @@ def checked_step(model: Model, params: Any, axes: tuple[Axis, ...], tol: float,
     if unknown:
         raise ConfigError(f"{where}: outcome codes {unknown} are not in the model's "
                           f"outcome_names {dict(model.outcome_names)}")
-
-
-def typed_model(cfg: DictConfig, model: Model) -> DictConfig:
-    """``cfg`` with its model config typed by the model's schema: a model config of one's own
-    names no schema, so it is merged into it here (unknown keys and wrong types fail)."""
-    name = model.name
-    schema = OmegaConf.get_type(cfg.model)
-    if schema is None or schema is dict:  # a model config of one's own: typed here
-        cfg = cfg.copy()
-        cfg.model = OmegaConf.merge(OmegaConf.structured(model_schema(model)), cfg.model)
-        schema = OmegaConf.get_type(cfg.model)
-    if schema is not None and schema.__name__.endswith("_model") and schema.__name__ != (
-            f"{name}_model"):
-        raise ConfigError(f"model.name: '{name}' does not match the selected model config; "
-                          f"choose the model with model={name}")
-    return cfg
 
 
 def checked_axes(cfg: DictConfig, model: Model) -> tuple[Axis, ...]:
@@ -306,8 +302,9 @@ def checked_robust(cfg: DictConfig, axes: list[Axis], levels: list[float] | None
     return robust
 
 
-def checked_pso(cfg: DictConfig, spec: Any) -> PSOConfig:
-    """The optimization's settings, checked against the model of ``spec`` (a RunSpec)."""
+def checked_pso(cfg: DictConfig, spec: RunSpec) -> tuple[PSOConfig, RunSpec]:
+    """The optimization's settings, checked against the model of ``spec``, and ``spec`` on
+    the PSO's fitness grid (:func:`fitness_spec`)."""
     pso = PSOConfig(**OmegaConf.to_container(cfg.pso, resolve=True))
     vectors = {f.name for f in dataclasses.fields(spec.params)
                if isinstance(getattr(spec.params, f.name), tuple)}
@@ -341,7 +338,19 @@ def checked_pso(cfg: DictConfig, spec: Any) -> PSOConfig:
     for kv in pso.linear_kv:
         if not (math.isfinite(kv) and kv > 0):
             raise ConfigError(f"pso.linear_kv: every stiffness must be finite and > 0 (got {kv})")
-    return pso
+    return pso, fitness_spec(spec, pso, dict(cfg.grid_split))
+
+
+def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:
+    """``spec`` on the PSO's fitness grid: ``pso.grid`` points per axis, unless ``grid_split``
+    sets the axis (e.g. the monoped's 10 x 10 x 40 x 40)."""
+    fit = spec.on_grid({a.name: split.get(a.name, pso.grid) for a in spec.axes})
+    n_points = math.prod(a.n for a in fit.axes)
+    if n_points > MAX_POINTS:
+        shape = " x ".join(str(a.n) for a in fit.axes)
+        raise ConfigError(f"pso.grid: the fitness grid {shape} = {n_points:.3g} points is more "
+                          f"than {MAX_POINTS:.0e}")
+    return fit
 
 
 @dataclass(frozen=True)
@@ -409,9 +418,8 @@ def checked_spec(cfg: DictConfig) -> RunSpec:
     """One model's run, checked and frozen: the model, its axes and parameters, where and how
     it runs, the transition map's and the sets' settings, the stages' own settings (the
     stages' own checks and the memory they need come after, with the stages)."""
-    name, module = cfg.model.name, OmegaConf.select(cfg, "model.module", default=None)
-    model = checked_model(name, module)
-    cfg = typed_model(cfg, model)
+    model, cfg = checked_model(cfg)
+    name, module = model.name, OmegaConf.select(cfg, "model.module", default=None)
     axes = checked_axes(cfg, model)
     context = RunContext(store_root(cfg.store.root), checked_cluster(cfg), checked_figures(cfg),
                          bool(cfg.force), show_progress(cfg.progress), provenance(cfg))
@@ -420,6 +428,13 @@ def checked_spec(cfg: DictConfig) -> RunSpec:
         checked_step(model, params, axes, transition.tol, module)
     return RunSpec(name, params, axes, transition, checked_robust(cfg, list(axes)),
                    checked_blocks(cfg), module, context, stage_settings(cfg))
+
+
+def show_progress(setting: bool | None) -> bool:
+    """A bar when asked, or by default when stderr is a terminal and not under CI."""
+    if setting is not None:
+        return setting
+    return sys.stderr.isatty() and not os.environ.get("CI")
 
 
 def provenance(cfg: DictConfig) -> str:

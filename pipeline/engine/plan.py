@@ -142,8 +142,7 @@ def resolve_plan(cfg: DictConfig) -> Plan:
         if check is not None:
             for spec in main:
                 check(**added.params, n_actions=len(spec.grid.action_axes))
-    pso = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else None
-    fitness = fitness_spec(main[0], pso, dict(cfg.grid_split)) if pso is not None else None
+    pso, fitness = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else (None, None)
     if pso is not None and (compare or sweep.enabled):
         raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
     if pso is not None and switches:
@@ -151,18 +150,6 @@ def resolve_plan(cfg: DictConfig) -> Plan:
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
                 fitness, tuple(switches), stages,
                 OmegaConf.to_container(cfg.switches.variants, resolve=True))
-
-
-def fitness_spec(spec: RunSpec, pso: PSOConfig, split: dict[str, int]) -> RunSpec:
-    """``spec`` on the PSO's fitness grid: ``pso.grid`` points per axis, unless ``grid_split``
-    sets the axis (e.g. the monoped's 10 x 10 x 40 x 40)."""
-    fit = spec.on_grid({a.name: split.get(a.name, pso.grid) for a in spec.axes})
-    n_points = math.prod(a.n for a in fit.axes)
-    if n_points > MAX_POINTS:
-        shape = " x ".join(str(a.n) for a in fit.axes)
-        raise ConfigError(f"pso.grid: the fitness grid {shape} = {n_points:.3g} points is more "
-                          f"than {MAX_POINTS:.0e}")
-    return fit
 
 
 def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:

@@ -11,7 +11,6 @@ from typing import Any
 
 from pipeline.algorithms import comparison
 from pipeline.config import registry
-from pipeline.engine.analysis import log_status
 from pipeline.engine.run_figures import robust_figures, transition_figure
 from pipeline.report import measures
 from pipeline.stages.model_run import ModelResult
@@ -48,7 +47,7 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
     robust_figures(results, out)
     for stage in registry.stages():
         stage.figures(results, out)
-    log_status("comparison", Status.since(t0, "computed", "from the models' stores"))
+    Status.since(t0, "computed", "from the models' stores").log("comparison")
     return ours
 
 
@@ -63,8 +62,8 @@ def compare_designs(results: list[ModelResult], out: Path) -> dict[str, Any]:
                       "design": r.spec.design,
                       "operating_point": _section(r, "operating_point")} for r in results}
     drawn = [d for stage in registry.stages() for d in stage.figures(results, out)]
-    log_status("comparison", Status.since(t0, "reused" if drawn and all(d[1] for d in drawn)
-                                          else "computed", "from the designs' stores"))
+    Status.since(t0, "reused" if drawn and all(d[1] for d in drawn) else "computed",
+                 "from the designs' stores").log("comparison")
     return ours
 
 

@@ -35,14 +35,10 @@ from pipeline.algorithms import pso as swarm
 from pipeline.config.schema import PSOConfig
 from pipeline.config.spec import RunSpec
 from pipeline.engine.plan import Plan, resolution_specs
+from pipeline.execution import fan_out
 from pipeline.execution.cluster import lazy_client
 from pipeline.execution.map_blocks import MapBlocks
-from pipeline.report import text as report_text
-from pipeline.stages.transition.store import (
-    TransitionStage,
-    compute_transition_stores,
-    plan_transition_stores,
-)
+from pipeline.stages.transition.store import TransitionStage, plan_transition_stores
 from pipeline.stages.viable.store import ViableStage
 from pipeline.stores import cache, files
 from pipeline.stores.derived import Status, ensure
@@ -81,8 +77,7 @@ def hypervolumes(specs: list[RunSpec],
     with contextlib.ExitStack() as stack:
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
-        compute_transition_stores(unique, client, False,
-                                  specs[0].context.cluster.task_timeout_s)
+        fan_out.compute(unique, client, False, specs[0].context.cluster.task_timeout_s)
         out = [ensure(ViableStage(MapBlocks(plan.ref, spec.grid, spec.blocks.points, client)),
                       spec.stores)[0].hypervolume
                for spec, plan in ((s, plans.of(s)) for s in specs)]
@@ -251,48 +246,7 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
     best_linear = max(sweep, key=lambda r: r["hypervolume"])
     grid = {a.name: a.n for a in fit.axes}
     return {"designs": designs, "linear_sweep": sweep, "best_linear": best_linear,
-            "grid": grid, "finding": control_finding(designs, best_linear, report_text.grid(grid))}
-
-
-def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float],
-                    grid: str = "fitness") -> str:
-    """What the numbers say, in one paragraph (computed from them, not written in advance),
-    every hypervolume on the fitness grid ``grid`` (e.g. "20^4")."""
-    if "pso_optimum" not in designs:
-        return ("The swarm found no design with a hypervolume above 0 (every particle scored "
-                "0), so there is no optimum to compare; the linear sweep and the given designs "
-                f"are above (on the {grid} grid, best linear spring "
-                f"{best_linear['hypervolume']:.4f} at k_v = {best_linear['k_v']:.0f} N/m).")
-    opt = designs["pso_optimum"]
-    lin = opt["linear_equivalent_hypervolume"]
-    base = designs.get("baseline", {}).get("hypervolume")
-    text = (f"On the {grid} grid, the PSO optimum reaches a hypervolume of "
-            f"{opt['hypervolume']:.4f}. Its "
-            f"small-deflection radial stiffness is k_eq = {opt['k_eq']:.0f} N/m; a purely "
-            f"linear virtual spring of that stiffness reaches {lin:.4f}, and the best linear "
-            f"spring of the sweep reaches {best_linear['hypervolume']:.4f} "
-            f"(k_v = {best_linear['k_v']:.0f} N/m).")
-    if base is not None and opt["hypervolume"] > base:
-        share = (best_linear["hypervolume"] - base) / (opt["hypervolume"] - base)
-        text += (f" Against the baseline ({base:.4f}), the best linear spring recovers "
-                 f"{100 * share:.0f}% of the optimum's gain")
-        if share >= 0.9:
-            text += ": the gain is mostly stiffness, not the nonlinear compliance."
-        elif share <= 0.5:
-            text += ("; the rest needs the joint-space term K, which a stiffer linear leg "
-                     "does not provide: the gain is mostly not stiffness.")
-        else:
-            text += ": stiffness explains part of the gain, the joint-space term K the rest."
-    for label, d in designs.items():  # the same question for every other design given
-        lin = d.get("linear_equivalent_hypervolume")
-        if label in ("pso_optimum", "baseline") or lin is None or base is None or not (
-                d["hypervolume"] > base):
-            continue
-        share = (lin - base) / (d["hypervolume"] - base)
-        text += (f" For {label} ({d['hypervolume']:.4f}, k_eq = {d['k_eq']:.0f} N/m) the "
-                 f"linear spring of the same stiffness reaches {lin:.4f}, {100 * share:.0f}% "
-                 "of its gain.")
-    return text
+            "grid": grid}
 
 
 def design_plan(plan: Plan, designs: dict[str, list[float]]) -> Plan:

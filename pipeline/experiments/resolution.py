@@ -8,7 +8,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.stages.model_run import ModelResult
@@ -32,8 +31,8 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
             spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url
-    status = Status.since(t0, "computed", f"{len(plan.resolution)} maps (cached stores)")
-    log_status("resolution", status)
+    status = Status.since(t0, "computed", f"{len(plan.resolution)} maps (cached stores)"
+                          ).log("resolution")
     return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
             "stores": {k: [v[g] for g in grids] for k, v in stores.items()},
             "status": status.as_dict()}

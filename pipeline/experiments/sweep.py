@@ -14,7 +14,6 @@ from typing import Any
 from tqdm import tqdm
 
 from pipeline.config import registry
-from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.engine.run_figures import stepdown_figure
 from pipeline.execution.map_blocks import MapBlocks
@@ -64,8 +63,8 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
     for view in views:
         view.sweep_figures(list(plan.sweep), rows, sweep, out)
     status = Status.since(t0, "reused" if reused == len(rows) else "computed",
-                          f"{len(rows)} energies, {reused} fully cached; figure drawn")
-    log_status("sweep", status, plan.sweep[0].model)
+                          f"{len(rows)} energies, {reused} fully cached; figure drawn"
+                          ).log("sweep", plan.sweep[0].model)
     return {"model": plan.sweep[0].model, "eta": sweep.eta,
             "unit": plan.sweep[0].grid.action_axes[0].unit, "mode": sweep.mode,
             "speeds_mps": sweep.speeds_mps, "levels": rows,

@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from pipeline.config.spec import RunSpec
-from pipeline.engine.analysis import log_status
 from pipeline.engine.plan import Plan
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.stages.model_run import ModelResult
@@ -43,8 +42,8 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
         base = by[first]["hypervolume"]
         for row in by.values():
             row["ratio"] = row["hypervolume"] / base if base else None
-    status = Status.since(t0, "computed", f"{len(plan.switches)} maps (cached stores)")
-    log_status("switches", status)
+    status = Status.since(t0, "computed", f"{len(plan.switches)} maps (cached stores)"
+                          ).log("switches")
     changes = plan.switch_variants
     return {"ratio_to": first, "variants": {"default": {}, **changes}, "rows": rows,
             "status": status.as_dict()}

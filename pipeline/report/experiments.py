@@ -127,3 +127,45 @@ def switch_markdown(study: dict[str, Any], ref: rt.Reproduction | None = None) -
               "reading (- where that is 0). What each reading does to the paper's designs, on "
               f"20^4: {ref(rt.READINGS)}."]
     return "\n".join(lines)
+
+
+def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, float],
+                    shape: dict[str, int] | None = None) -> str:
+    """What the control experiment's numbers say, in one paragraph (computed from them, not
+    written in advance), every hypervolume on the fitness grid of ``shape`` (axis -> nodes)."""
+    grid = "fitness" if shape is None else rt.grid(shape)
+    if "pso_optimum" not in designs:
+        return ("The swarm found no design with a hypervolume above 0 (every particle scored "
+                "0), so there is no optimum to compare; the linear sweep and the given designs "
+                f"are above (on the {grid} grid, best linear spring "
+                f"{best_linear['hypervolume']:.4f} at k_v = {best_linear['k_v']:.0f} N/m).")
+    opt = designs["pso_optimum"]
+    lin = opt["linear_equivalent_hypervolume"]
+    base = designs.get("baseline", {}).get("hypervolume")
+    text = (f"On the {grid} grid, the PSO optimum reaches a hypervolume of "
+            f"{opt['hypervolume']:.4f}. Its "
+            f"small-deflection radial stiffness is k_eq = {opt['k_eq']:.0f} N/m; a purely "
+            f"linear virtual spring of that stiffness reaches {lin:.4f}, and the best linear "
+            f"spring of the sweep reaches {best_linear['hypervolume']:.4f} "
+            f"(k_v = {best_linear['k_v']:.0f} N/m).")
+    if base is not None and opt["hypervolume"] > base:
+        share = (best_linear["hypervolume"] - base) / (opt["hypervolume"] - base)
+        text += (f" Against the baseline ({base:.4f}), the best linear spring recovers "
+                 f"{100 * share:.0f}% of the optimum's gain")
+        if share >= 0.9:
+            text += ": the gain is mostly stiffness, not the nonlinear compliance."
+        elif share <= 0.5:
+            text += ("; the rest needs the joint-space term K, which a stiffer linear leg "
+                     "does not provide: the gain is mostly not stiffness.")
+        else:
+            text += ": stiffness explains part of the gain, the joint-space term K the rest."
+    for label, d in designs.items():  # the same question for every other design given
+        lin = d.get("linear_equivalent_hypervolume")
+        if label in ("pso_optimum", "baseline") or lin is None or base is None or not (
+                d["hypervolume"] > base):
+            continue
+        share = (lin - base) / (d["hypervolume"] - base)
+        text += (f" For {label} ({d['hypervolume']:.4f}, k_eq = {d['k_eq']:.0f} N/m) the "
+                 f"linear spring of the same stiffness reaches {lin:.4f}, {100 * share:.0f}% "
+                 "of its gain.")
+    return text

@@ -16,6 +16,7 @@ filled chunk by chunk (the transition map) keeps the chunked mode of the same co
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -27,6 +28,7 @@ from pipeline.stores import cache
 from pipeline.stores.cache import ArraySpec, StoreRef
 
 R = TypeVar("R")
+log = logging.getLogger("pipeline")
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,16 @@ class Status:
     def since(cls, t0: float, action: str, why: str, **extra: Any) -> Status:
         """A status whose duration runs from ``t0`` (``time.perf_counter()``) to now."""
         return cls(action, why, time.perf_counter() - t0, **extra)
+
+    def log(self, stage: str, model: str = "") -> Status:
+        """One line in the run's log: what ``stage`` did (for ``model``), why, how long."""
+        extra = ""
+        if self.chunks_total:
+            extra = f", {self.chunks_computed}/{self.chunks_total} chunks"
+        where = f" [{model}]" if model else ""
+        log.info("stage %s%s: %s in %.2f s (%s%s)", stage, where, self.action, self.seconds,
+                 self.why, extra)
+        return self
 
     def as_dict(self) -> dict[str, Any]:
         """The report's form: the fields that are set."""
@@ -151,7 +163,8 @@ def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
     t0 = time.perf_counter()
     inputs = stage.inputs()
     ref = inputs_ref(stage.name, stage.version, inputs, at)
-    reads = cache.declared_reads(stage.name, [r.url for r in inputs.refs()] + [ref.url])
+    upstream = {k: r.url for k, r in _flat(inputs).items()}  # every store read, by name
+    reads = cache.declared_reads(stage.name, [*upstream.values(), ref.url])
     why = "force=true" if at.force else cache.unusable(ref.url)
     if why is None:
         with reads:
@@ -160,12 +173,11 @@ def ensure(stage: Stage[R], at: StoreContext) -> tuple[R, Status]:
     with reads:
         result = stage.compute(ref)
         arrays, attrs = stage.layout(result)
-    content = {"inputs": {k: r.url for k, r in _flat(inputs).items()}}
-    with cache.derived_store(ref, arrays, {"model": at.model, "upstream": content["inputs"],
+    with cache.derived_store(ref, arrays, {"model": at.model, "upstream": upstream,
                                            "config": at.config, **attrs}) as created:
         if created is not None:  # None: another run has just completed this very store
-            with cache.declared_reads(stage.name, [r.url for r in inputs.refs()]
-                                      + [ref.url, created[1].url]):
+            with cache.declared_reads(stage.name, [*upstream.values(), ref.url,
+                                                   created[1].url]):
                 stage.write(*created, result)  # the group and where it is (maybe beside ref)
     return result, Status.since(t0, "computed", why)
 

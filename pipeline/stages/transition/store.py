@@ -15,14 +15,13 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from models.base import OK, point_text
 from pipeline.algorithms.grid import chunk_region
 from pipeline.config.spec import RunSpec
-from pipeline.execution import fan_out
 from pipeline.stages.transition.layout import DenseFill, Fill, TransitionJob, dense_arrays
 from pipeline.stages.transition.refine import RefineSettings, auto_k
 from pipeline.stages.transition.refined import STATS, RefinedFill
@@ -31,12 +30,8 @@ from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.chunked import ALL, PROGRESS, Chunk, ChunkedPlan
 from pipeline.stores.derived import Inputs
 
-if TYPE_CHECKING:
-    from distributed import Client
-
-
-__all__ = ["ALL", "PROGRESS", "TransitionPlan", "TransitionStage", "compute_transition_stores",
-           "corrupt_chunks", "plan_transition_stores", "transition_ref"]
+__all__ = ["ALL", "PROGRESS", "TransitionPlan", "TransitionStage", "corrupt_chunks",
+           "plan_transition_stores", "transition_ref"]
 
 #: the arrays filled chunk by chunk; those with a trailing component axis (next_state's
 #: state components, a refined map's per-component fill error) have it in one chunk
@@ -186,15 +181,11 @@ def plan_transition_stores(specs: Sequence[RunSpec]) -> TransitionPlans:
     one store)."""
     plans = TransitionPlans()
     for spec in specs:
-        url = transition_ref(spec).url
+        stage = TransitionStage(spec)
+        url = chunked.chunked_ref(stage, spec.stores).url
         if url not in plans:
-            plans[url] = plan_transition_store(spec)
+            plans[url] = chunked.plan(stage, spec.stores)
     return plans
-
-
-def plan_transition_store(spec: RunSpec) -> ChunkedPlan:
-    """The plan of ``spec``'s transition store (:func:`pipeline.stores.chunked.plan`)."""
-    return chunked.plan(TransitionStage(spec), spec.stores)
 
 
 def corrupt_chunks(url: str) -> set[Chunk] | Any:
@@ -203,9 +194,3 @@ def corrupt_chunks(url: str) -> set[Chunk] | Any:
     coordinates, flags, metadata or a whole array are damaged."""
     return chunked.damaged_chunks(TransitionStage, url)
 
-
-def compute_transition_stores(plans: list[ChunkedPlan], client: Callable[[], Client],
-                              progress: bool, task_timeout_s: float | None) -> None:
-    """Compute what the plans lack, all in one Dask graph
-    (:func:`pipeline.execution.fan_out.compute`)."""
-    fan_out.compute(plans, client, progress, task_timeout_s)
