@@ -2,14 +2,17 @@
 hypervolume.
 
 1. Microseconds per apex-to-apex step per core (the points of the 20^4 grid that reach a next
-   apex), the default model and the earlier reading (``contact=bilateral_until_bottom
-   flight_control=pd``) timed side by side in this run, best of 5 alternating repetitions.
+   apex), the default model, the earlier reading (``contact=bilateral_until_bottom
+   flight_control=pd``) and the complete contact timed side by side in this run, best of 5
+   alternating repetitions.
 2. Touchdown-angle error over the 20^4 grid (every point that touches down) for both flight
    controllers, by apex height and flight time; the leg's deviation from its rest pose at the
    apex (the steps that reach one).
 3. Convergence: next states at DT and 2 DT against DT / 16 on a random sample of the grid.
-4. Hypervolume |Q_V| / |Q| of the paper's baseline [8, 0, 0, 0]e3 and optimum
-   [8.1, 5.0, 0.9, -0.5]e3 on grids 8, 12, 16, 20 (24 with --grids).
+4. What ends the steps of the 20^4 grid (failure causes), the default reading against the
+   complete contact (``contact=coulomb friction_mu=0.8``), per design.
+5. Hypervolume |Q_V| / |Q| of the paper's baseline [8, 0, 0, 0]e3 and optimum
+   [8.1, 5.0, 0.9, -0.5]e3 on grids 8, 12, 16, 20 (24 with --grids), both readings.
 
 Run: ``python benchmarks/monoped.py [--grids 8 12 16 20]``. numba's cache is pointed at a
 fresh directory first, so no stale kernel is timed.
@@ -39,6 +42,7 @@ from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 DESIGNS = {"baseline [8, 0, 0, 0]e3": (8000.0, 0.0, 0.0, 0.0),
            "paper optimum [8.1, 5.0, 0.9, -0.5]e3": (8100.0, 5000.0, 900.0, -500.0)}
 EARLIER = {"contact": "bilateral_until_bottom", "flight_control": "pd"}
+COULOMB = {"contact": "coulomb", "friction_mu": 0.8}  #: the complete contact
 
 
 def grid_points(n: int) -> tuple[Grid, np.ndarray]:
@@ -57,7 +61,9 @@ def hypervolume(params: monoped.Params, n: int) -> float:
 
 def speed(pts: np.ndarray) -> None:
     readings = {"default": monoped.Params(),
-                "earlier reading": dataclasses.replace(monoped.Params(), **EARLIER)}
+                "earlier reading": dataclasses.replace(monoped.Params(), **EARLIER),
+                "complete contact (coulomb, mu 0.8)":
+                    dataclasses.replace(monoped.Params(), **COULOMB)}
     ok = {k: pts[monoped.step(p, pts)[1] == 0] for k, p in readings.items()}
     best = dict.fromkeys(readings, np.inf)
     for _ in range(5):
@@ -71,7 +77,31 @@ def speed(pts: np.ndarray) -> None:
     for k in readings:
         print(f"| {k} | {len(ok[k])} | {best[k]:.1f} |")
     print(f"\nratio default / earlier reading: {best['default'] / best['earlier reading']:.2f}"
-          " (target: <= 120 us per step)\n")
+          " (target: <= 120 us per step); complete contact / default: "
+          f"{best['complete contact (coulomb, mu 0.8)'] / best['default']:.2f}\n")
+
+
+def causes(pts: np.ndarray) -> None:
+    """What ends the steps of the 20^4 grid, per design, under the default reading and the
+    complete contact."""
+    print("## What ends a step: share of the 20^4 grid, default vs complete contact\n")
+    rows = {}
+    for label, k in DESIGNS.items():
+        for reading, kw in (("default", {}), ("coulomb mu 0.8", COULOMB)):
+            p = dataclasses.replace(monoped.Params(), stiffness=k, **kw)
+            d = monoped.diagnostics(p, pts)
+            fc = d["failure_cause"].astype(int)
+            rows[label, reading] = {"ok": float(np.mean(d["outcome"] == 0)),
+                                    **{monoped.FAILURE_CAUSES[c]: float(np.mean(fc == c))
+                                       for c in np.unique(fc) if c},
+                                    "slid": float(np.mean(d["slide_distance"] > 0))}
+    names = sorted({n for r in rows.values() for n in r} - {"ok", "slid"})
+    print("| design | reading | ok | " + " | ".join(names) + " | feet that slid |")
+    print("| --- | --- |" + " ---: |" * (len(names) + 2))
+    for (label, reading), r in rows.items():
+        print(f"| {label} | {reading} | {r['ok']:.3f} | "
+              + " | ".join(f"{r.get(n, 0.0):.3f}" for n in names) + f" | {r['slid']:.3f} |")
+    print()
 
 
 def tracking(grid: Grid, pts: np.ndarray) -> None:
@@ -134,15 +164,18 @@ def main() -> None:
     monoped.step(monoped.Params(), np.array([[1.0, 1.0, 0.2, 1.5]]))  # compile
     grid, pts = grid_points(20)
     speed(pts)
+    causes(pts)
     tracking(grid, pts)
     convergence(pts)
     print("## Hypervolume by grid (default model)\n")
     print("| design | " + " | ".join(f"{n}^4" for n in grids) + " |")
     print("| --- |" + " ---: |" * len(grids))
     for label, k in DESIGNS.items():
-        params = dataclasses.replace(monoped.Params(), stiffness=k)
-        print(f"| {label} | " + " | ".join(f"{hypervolume(params, n):.4f}" for n in grids)
-              + " |", flush=True)
+        for reading, kw in (("", {}), (" (coulomb, mu 0.8)", COULOMB)):
+            params = dataclasses.replace(monoped.Params(), stiffness=k, **kw)
+            print(f"| {label}{reading} | "
+                  + " | ".join(f"{hypervolume(params, n):.4f}" for n in grids) + " |",
+                  flush=True)
     print("| paper (20^4) | 0.08 (baseline), 0.23 (optimum) |")
 
 

@@ -1,21 +1,23 @@
 """Every modelling reading of the monoped at once: the Q_V hypervolume of the paper's baseline
 [8, 0, 0, 0]e3 and optimum [8.1, 5.0, 0.9, -0.5]e3 for every combination of contact
-(unilateral, bilateral_until_bottom), friction limit (none, mu = 1.0, 0.6), flight control
-(computed_torque, pd) and grid split (20^4, 10 x 10 states x 40 x 40 actions): 24 readings x
-2 designs = 48 maps of 160,000 points, with the ratio optimum / baseline, the outcome
-fractions and the failure causes (REPRODUCTION.md's table).
+(unilateral, bilateral_until_bottom with friction limit none, mu = 1.0, 0.6; coulomb, the
+complete contact, with mu = 1.0, 0.8, 0.6), flight control (computed_torque, pd) and grid
+split (20^4, 10 x 10 states x 40 x 40 actions): 36 readings x 2 designs = 72 maps of 160,000
+points, with the ratio optimum / baseline, the outcome fractions and the failure causes
+(REPRODUCTION.md's table).
 
 ``python -m pipeline +experiment=monoped_paper`` runs the same readings one at a time from the
 default through the cached pipeline; this script computes the whole product in memory (the
 kernel on 2 threads, viable sets as the pipeline does) and prints Markdown.
 
-Run: ``python benchmarks/monoped_switches.py`` (about 6 min on 2 cores).
+Run: ``python benchmarks/monoped_switches.py [--contact coulomb]`` (about 9 min on 2 cores;
+``--contact`` keeps those contacts' readings only).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
-import itertools
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -32,8 +34,11 @@ from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 DESIGNS = {"baseline": (8000.0, 0.0, 0.0, 0.0), "optimum": (8100.0, 5000.0, 900.0, -500.0)}
 SPLITS = {"20^4": (20, 20, 20, 20), "10x10x40x40": (10, 10, 40, 40)}
-READINGS = list(itertools.product(monoped.CONTACTS, (None, 1.0, 0.6),
-                                  monoped.FLIGHT_CONTROLS, SPLITS))
+#: friction limits per contact: the complete contact (coulomb) needs a finite coefficient
+FRICTION = {"unilateral": (None, 1.0, 0.6), "bilateral_until_bottom": (None, 1.0, 0.6),
+            "coulomb": (1.0, 0.8, 0.6)}
+READINGS = [(c, mu, fc, s) for c in monoped.CONTACTS for mu in FRICTION[c]
+            for fc in monoped.FLIGHT_CONTROLS for s in SPLITS]
 
 
 def hypervolume(params: monoped.Params, counts: tuple[int, ...]):
@@ -53,6 +58,11 @@ def hypervolume(params: monoped.Params, counts: tuple[int, ...]):
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--contact", nargs="+", default=list(monoped.CONTACTS),
+                    choices=monoped.CONTACTS, help="only these contacts' readings")
+    contacts = ap.parse_args().contact
+    readings = [r for r in READINGS if r[0] in contacts]
     monoped.step(monoped.Params(), np.array([[1.0, 1.0, 0.2, 1.5]]))  # compile
     t0 = time.perf_counter()
     names = monoped.OUTCOME_NAMES
@@ -60,7 +70,7 @@ def main() -> None:
           "baseline " + "/".join(names.values()) + " | optimum " + "/".join(names.values())
           + " | largest failure causes (baseline; optimum) |")
     print("| --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | --- |")
-    for contact, mu, control, split in READINGS:
+    for contact, mu, control, split in readings:
         hv, fractions, causes = {}, {}, {}
         for label, k in DESIGNS.items():
             params = dataclasses.replace(monoped.Params(), stiffness=k, contact=contact,
@@ -76,7 +86,7 @@ def main() -> None:
               f"{hv['baseline']:.4f} | {hv['optimum']:.4f} | {ratio:.2f} | "
               f"{fractions['baseline']} | {fractions['optimum']} | "
               f"{causes['baseline']}; {causes['optimum']} |", flush=True)
-    print(f"\n{len(READINGS) * len(DESIGNS)} maps in {time.perf_counter() - t0:.0f} s; paper: "
+    print(f"\n{len(readings) * len(DESIGNS)} maps in {time.perf_counter() - t0:.0f} s; paper: "
           "0.08 (baseline), 0.23 (optimum), ratio 2.9 on a 160,000-point grid")
 
 

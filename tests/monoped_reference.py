@@ -103,10 +103,13 @@ class Step:
         return np.clip(self.raw_torque(z, phase, lam, rest), -self.lim, self.lim)
 
     def accel(self, z, phase, lam, rest):
-        """(qdd (4), f (2)) in this phase."""
+        """(qdd (4), f (2)) in this phase ("pinned_<flight phase>": that phase's torques with
+        the foot pinned)."""
+        pinned = phase.startswith("pinned_")
+        phase = phase.removeprefix("pinned_")
         M, h = self.M(z), self.h(z)
         rhs = np.concatenate([[0.0, 0.0], self.torque(z, phase, lam, rest)]) - h
-        if phase not in CONTACT:
+        if phase not in CONTACT and not pinned:
             return np.linalg.solve(M, rhs), np.zeros(2)
         J = self.J(z)
         jd = np.array(eom.foot_jdot_qd(z[2], z[3], z[6], z[7], self.P))
@@ -114,6 +117,26 @@ class Step:
         A[:4, :4], A[:4, 4:], A[4:, :4] = M, -J.T, J
         sol = np.linalg.solve(A, np.concatenate([rhs, -jd]))
         return sol[:4], sol[4:]
+
+    def contact_accel(self, z, torque_phase, lam, rest, slip=0, mu=math.inf):
+        """(qdd (4), f (2)) with the foot on the ground under the torques of ``torque_phase``
+        (a stance phase's, or a flight phase's: the flight controller holding it down): pinned
+        (slip 0, the KKT system above), or sliding along ``slip`` with f = (-slip mu, 1) f_n and
+        only its normal acceleration held at 0:
+
+            [[M, -J^T d], [J_y, 0]] [qdd; f_n] = [B^T tau - h; -(Jdot qd)_y]."""
+        if slip == 0:
+            return self.accel(z, STANCE1 if torque_phase not in (FLIGHT1, FLIGHT2)
+                              else "pinned_" + torque_phase, lam, rest)
+        M, h = self.M(z), self.h(z)
+        rhs = np.concatenate([[0.0, 0.0], self.torque(z, torque_phase, lam, rest)]) - h
+        J = self.J(z)
+        jd = np.array(eom.foot_jdot_qd(z[2], z[3], z[6], z[7], self.P))
+        d = np.array([-slip * mu, 1.0])
+        A = np.zeros((5, 5))
+        A[:4, :4], A[:4, 4], A[4, :4] = M, -(J.T @ d), J[1]
+        sol = np.linalg.solve(A, np.concatenate([rhs, [-jd[1]]]))
+        return sol[:4], d * sol[4]
 
     def foot_accel(self, z, phase, lam, rest):
         """Vertical acceleration of the (free) foot, (J qdd + Jdot qd)_y."""

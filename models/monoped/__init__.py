@@ -20,7 +20,11 @@ qd = [xdot, 0, 0, 0]:
    under the same stance torques ("air" phases) until the foot touches down again (a new
    impact), except after the bottom with the base rising, where f_y -> 0 is the liftoff.
    ``"bilateral_until_bottom"``: the contact holds any force until the bottom; liftoff when
-   f_y crosses 0 afterwards;
+   f_y crosses 0 afterwards. ``"coulomb"``: the complete point contact with Coulomb friction
+   (:mod:`models.monoped.contact`): the foot sticks, slides (f_x = -s mu f_y, s the slip's
+   sign) or separates, whichever mode is consistent, chosen at every touchdown, phase change
+   and mode switch; impacts are frictional (Routh); at liftoff the flight controller's
+   torques may hold the foot on the ground (phase ``LIFTING``) until its f_y reaches 0;
 4. flight 2: the flight controller tracks the alpha = 0 pose; apex when the base's ydot
    crosses to <= 0. The foot below the ground (the height where it left it, less
    :data:`FOOT_TOLERANCE`) is a fall.
@@ -30,7 +34,8 @@ Flight control: ``pd``, tau = kp (th_des - th) - kd thd (gains in Nm/rad, Nm s/r
 with the base free: tau = S qdd_des + h_l - A^T h_u / m, S = D - A^T A / m the Schur
 complement of M = [[m I, A], [A^T, D]]. Both saturate at the torque limit.
 
-Friction (``friction_mu``): the foot slips (a fall) when |f_x| > mu f_y while it is loaded,
+Friction (``friction_mu``; under ``"coulomb"`` the sliding contact's coefficient, and none
+of the following rules applies): the foot slips (a fall) when |f_x| > mu f_y while it is loaded,
 f_y >= ``friction_load`` x the robot's weight (unloading towards liftoff is not a slip), or
 when a touchdown impulse leaves the friction cone, |p_x| > mu p_y (the impulse is the most
 loaded moment of a contact). Under unilateral contact an impulse with p_y < 0 (the ground
@@ -108,6 +113,7 @@ from models.monoped.kernel import (
     GRAZE_REPEATS,
     GRAZE_TIME,
     KNEE_FLIP,
+    LIFTING,
     MAX_PHASE_TIME,
     MAX_STEPS,
     STANCE1,
@@ -167,7 +173,8 @@ __all__ = [
     "AIR1", "AIR2", "FLIGHT1", "FLIGHT2", "STANCE1", "STANCE2", "APEX_TOLERANCE", "AXES",
     "CONTACTS", "DIAGNOSTICS", "DIAGNOSTIC_CODES",
     "DIAGNOSTIC_TOLERANCES", "DT", "EVENTS", "FAILURE_CAUSES", "FLIGHT_CONTROLS",
-    "FOOT_TOLERANCE", "GRAZE_REPEATS", "GRAZE_TIME", "KNEES", "KNEE_FLIP", "MAX_PHASE_TIME",
+    "FOOT_TOLERANCE", "GRAZE_REPEATS", "GRAZE_TIME", "KNEES", "KNEE_FLIP", "LIFTING",
+    "MAX_PHASE_TIME",
     "MAX_STEPS", "MODEL", "NAME", "OUTCOME_NAMES", "PUBLISHED_HYPERVOLUME", "RESTS", "SWITCHES",
     "TRANSITION_FIGURE", "VERSION", "Constants", "Params", "apex_pose", "check", "constants",
     "diagnostics", "energy", "foot_jacobian", "foot_position", "impact", "integrate",

@@ -13,6 +13,7 @@ from models.monoped.api import _check_eom
 from models.monoped.kernel import (
     FLIGHT1,
     FLIGHT2,
+    _coulomb_impact_arr,
     _energy_arr,
     _ik,
     _impact_arr,
@@ -31,12 +32,15 @@ def apex_pose(params: Params) -> tuple[float, float]:
     return inverse_kinematics(params, params.rest_length, 0.0)
 
 def integrate(params: Params, z0, phase: int, duration: float, dt: float, lam: float = 1.0,
-              rest: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+              rest: tuple[float, float] | None = None, slip: int = 0
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Integrate one phase's dynamics for ``duration`` (no events, no failure checks).
 
     phase FLIGHT1/FLIGHT2: the flight controller to ``rest`` (default the alpha = 0 pose);
-    STANCE1/STANCE2: pinned foot, AIR1/AIR2: free foot, both with the stance torques of
-    thrust factor lam and rest configuration ``rest`` (default: the initial joint angles).
+    STANCE1/STANCE2: pinned foot (``slip`` +1 / -1: sliding forward / back on the ground with
+    f_x = -slip mu f_y, ``contact = "coulomb"``), AIR1/AIR2: free foot, both with the stance
+    torques of thrust factor lam and rest configuration ``rest`` (default: the initial joint
+    angles).
     Returns states (n+1, 8) and contact forces (n+1, 2)."""
     _check_eom()
     z0 = np.asarray(z0, dtype=np.float64)
@@ -46,14 +50,18 @@ def integrate(params: Params, z0, phase: int, duration: float, dt: float, lam: f
     out_z = np.empty((n + 1, 8))
     out_f = np.empty((n + 1, 2))
     integrate_fixed(constants(params), z0, int(phase), float(lam), float(rest[0]),
-                    float(rest[1]), duration / n, n, out_z, out_f)
+                    float(rest[1]), float(slip), duration / n, n, out_z, out_f)
     return out_z, out_f
 
 def impact(params: Params, z) -> tuple[np.ndarray, np.ndarray]:
-    """Plastic foot impact at state z (8,): post-impact state (8,) and impulse Lambda (2,)."""
-    out = np.empty(10)
-    _impact_arr(constants(params), np.asarray(z, dtype=np.float64), out)
-    return out[:8], out[8:]
+    """Plastic foot impact at state z (8,): post-impact state (8,) and impulse Lambda (2,);
+    with Coulomb friction (Routh's process) under ``contact = "coulomb"``, else sticking."""
+    out = np.empty(11)
+    if params.contact == "coulomb":
+        _coulomb_impact_arr(constants(params), np.asarray(z, dtype=np.float64), out)
+    else:
+        _impact_arr(constants(params), np.asarray(z, dtype=np.float64), out)
+    return out[:8], out[8:10]
 
 def energy(params: Params, zs) -> np.ndarray:
     """Kinetic + gravitational energy of states zs (..., 8)."""

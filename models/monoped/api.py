@@ -82,5 +82,7 @@ def trace(params: Params, point, tol: float = 1e-10, dt: float | None = None,
             ev["impulse"] = row[10:12].copy()
         if kind == "failure":
             ev["cause"] = FAILURE_CAUSES[int(row[10])]
+        if kind == "slip":
+            ev["slip"] = int(row[10])
         events.append(ev)
     return {"outcome": int(code), "events": events, **dict(zip(DIAGNOSTICS, d, strict=True))}

@@ -27,92 +27,23 @@ keeps v_t = 0, dP_t / dp = -w01 / w00, lies within the cone, else it slides back
 (s = sign(w01)) to the end. Kinetic energy never increases: dT = P . (v^- + v^+) / 2 <= 0.
 References: E. J. Routh, *Dynamics of a System of Rigid Bodies* (1905), §§ 180-183;
 W. J. Stronge, *Impact Mechanics* (2000), ch. 4 (the same in his energetic terms for e = 0).
+
+The compiled functions live in :mod:`models.monoped.kernel` (numba's on-disk cache is keyed by
+one file); the kernel's ``contact = "coulomb"`` reading uses them, and this module names them.
 """
 
 from __future__ import annotations
 
-import math
+from models.monoped.kernel import (
+    MODES,
+    PARADOX,
+    SEPARATE,
+    SLIDE_BACK,
+    SLIDE_FORWARD,
+    STICK,
+    contact_force,
+)
+from models.monoped.kernel import frictional_impact as impact
 
-from numba import njit
-
-SEPARATE, STICK, SLIDE_FORWARD, SLIDE_BACK, PARADOX = 0, 1, 2, 3, 4
-#: mode names, by code
-MODES = {SEPARATE: "separate", STICK: "stick", SLIDE_FORWARD: "slide forward",
-         SLIDE_BACK: "slide back", PARADOX: "contact paradox"}
-
-
-@njit(cache=True, nogil=True)
-def _slide_mode(s: float) -> int:
-    return SLIDE_FORWARD if s > 0 else SLIDE_BACK
-
-
-@njit(cache=True, nogil=True)
-def contact_force(a0t: float, a0n: float, w00: float, w01: float, w11: float, mu: float,
-                  v_t: float, slip_tol: float) -> tuple[int, float, float, bool]:
-    """(mode, f_t, f_n, ambiguous) of the contact with free acceleration a0 and slip velocity
-    v_t (|v_t| <= slip_tol: not sliding); ``ambiguous``: more than one mode was consistent."""
-    found = 0
-    mode, ft, fn = PARADOX, 0.0, 0.0
-    if abs(v_t) > slip_tol:  # sliding: its direction is its velocity's
-        s = 1.0 if v_t > 0 else -1.0
-        d = w11 - s * mu * w01
-        if d != 0.0 and -a0n / d > 0.0:
-            mode, ft, fn, found = _slide_mode(s), s * mu * a0n / d, -a0n / d, 1
-        if a0n >= 0.0:  # separating is consistent (too, where d < 0: Painleve)
-            if found == 0:
-                mode, ft, fn = SEPARATE, 0.0, 0.0
-            found += 1
-        return mode, ft, fn, found > 1
-    det = w00 * w11 - w01 * w01
-    st = -(w11 * a0t - w01 * a0n) / det
-    sn = -(w00 * a0n - w01 * a0t) / det
-    if sn > 0.0 and abs(st) <= mu * sn:
-        mode, ft, fn, found = STICK, st, sn, 1
-    for s in (1.0, -1.0):
-        d = w11 - s * mu * w01
-        if d == 0.0:
-            continue
-        fn_s = -a0n / d
-        at = a0t + (w01 - s * mu * w00) * fn_s
-        if fn_s > 0.0 and s * at > 0.0:
-            if found == 0:
-                mode, ft, fn = _slide_mode(s), -s * mu * fn_s, fn_s
-            found += 1
-    if a0n >= 0.0:
-        if found == 0:
-            mode, ft, fn = SEPARATE, 0.0, 0.0
-        found += 1
-    return mode, ft, fn, found > 1
-
-
-@njit(cache=True, nogil=True)
-def impact(v_t: float, v_n: float, w00: float, w01: float, w11: float, mu: float
-           ) -> tuple[int, float, float]:
-    """(mode after, P_t, P_n) of a plastic impact with Coulomb friction of a contact
-    approaching at (v_t, v_n < 0): STICK (it ends at rest), SLIDE_FORWARD / SLIDE_BACK (it
-    ends sliding that way), or PARADOX (the normal velocity cannot be brought to 0)."""
-    pt, pn = 0.0, 0.0
-    if v_t == 0.0:  # at rest tangentially: stick if the cone holds the impulse
-        s = 0.0
-    else:
-        s = 1.0 if v_t > 0 else -1.0
-    for _ in range(3):  # a slide, a stop, then a stick or a slide back
-        if s == 0.0:
-            r = -w01 / w00  # dP_t / dp that keeps v_t = 0
-            if abs(r) <= mu:
-                dn = w11 + w01 * r
-                dp = -v_n / dn
-                return STICK, pt + r * dp, pn + dp
-            s = 1.0 if w01 > 0 else -1.0  # slides back: its acceleration's direction
-        dn = w11 - s * mu * w01  # dv_n / dp while sliding
-        dt = w01 - s * mu * w00  # dv_t / dp while sliding
-        if dn <= 0.0:
-            return PARADOX, pt, pn
-        to_end = -v_n / dn
-        to_stop = -v_t / dt if dt != 0.0 and v_t != 0.0 else math.inf
-        if not 0.0 < to_stop < to_end:  # slides to the end of the compression
-            return _slide_mode(s), pt - s * mu * to_end, pn + to_end
-        pt, pn = pt - s * mu * to_stop, pn + to_stop
-        v_n += dn * to_stop
-        v_t, s = 0.0, 0.0
-    return PARADOX, pt, pn
+__all__ = ["MODES", "PARADOX", "SEPARATE", "SLIDE_BACK", "SLIDE_FORWARD", "STICK",
+           "contact_force", "impact"]

@@ -21,7 +21,7 @@ from models import dop853
 from models.base import DEG, FALL, INFEASIBLE, OK, REVERSAL
 from models.monoped import eom
 
-VERSION = "6"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "7"  # bump whenever results change: part of every monoped transition store's key
 
 #: per-point diagnostics the transition store keeps beside the map (name -> unit; "code":
 #: an integer code, named in FAILURE_CAUSES; "flag": 0 or 1)
@@ -29,8 +29,10 @@ DIAGNOSTICS = {
     "touchdown_angle_error": "rad",  # leg angle at the first touchdown minus alpha
     "touchdown_time": "s",  # flight 1's duration (the time the controller had to track)
     "max_friction_ratio": "1",  # largest |f_x / f_y| of the loaded pinned foot
+    "peak_load_friction_ratio": "1",  # |f_x / f_y| where f_y peaks (at the integration nodes)
     "max_impulse_ratio": "1",  # largest |p_x / p_y| of the touchdown impulses (inf: p_y <= 0)
     "min_normal_force": "N",  # smallest pinned f_y before the bottom (< 0: a pull, see below)
+    "slide_distance": "m",  # how far the foot slid on the ground (contact = coulomb)
     "contacts": "1",  # touchdowns in the step
     "apex_pose_error": "rad",  # max |joint angle - alpha = 0 pose| at the apex
     "apex_rate_error": "rad/s",  # max |joint rate| at the apex
@@ -44,10 +46,12 @@ DIAGNOSTICS = {
 FAILURE_CAUSES = {0: "none", 1: "reversal", 2: "body_ground", 3: "knee_ground", 4: "hip_low",
                   5: "knee_flip", 6: "no_flight", 7: "timeout", 8: "slip",
                   9: "pulling_impulse", 10: "max_contacts", 11: "contact_inconsistent",
-                  12: "foot_ground", 13: "liftoff_blocked", 14: "stalled"}
+                  12: "foot_ground", 13: "liftoff_blocked", 14: "stalled",
+                  15: "contact_paradox"}
 
 (_NONE, _C_REVERSAL, _C_BODY, _C_KNEE, _C_HIP, _C_FLIP, _C_NOFLIGHT, _C_TIMEOUT, _C_SLIP,
- _C_PULL, _C_CONTACTS, _C_INCONSISTENT, _C_FOOT, _C_LIFTOFF, _C_STALLED) = range(15)
+ _C_PULL, _C_CONTACTS, _C_INCONSISTENT, _C_FOOT, _C_LIFTOFF, _C_STALLED,
+ _C_PARADOX) = range(16)
 
 #: the apex deviation beyond which the leg has not settled (the ``apex_unsettled`` flag):
 #: joint angle [rad], joint rate [rad/s]
@@ -66,6 +70,10 @@ MAX_STEPS = 50_000
 #: event location for that joint for the rest of the phase: its torque is then clipped
 #: (mode 2), the same law without a located kink
 GRAZE_TIME, GRAZE_REPEATS = 1e-12, 3
+
+#: the coulomb contact's mode switched this many times in a row, each after less than
+#: GRAZE_TIME: no mode holds (a Painleve-type indeterminacy), ``contact_paradox``
+MAX_SWITCHES = 8
 
 #: the ground below a foot that left it: its height there, less this [m] (the pinned foot
 #: drifts by ~1e-12 m, and a foot that left the ground starts exactly on it)
@@ -103,17 +111,22 @@ class Constants(NamedTuple):
     rest: float  #: index into RESTS
     mu: float  #: friction limit (NaN: none)
     hip_fail: float  #: hip height at or below which stance falls
-    contact: float  #: index into CONTACTS
+    contact: float  #: index into CONTACTS (2: coulomb, the complete contact)
     flight_control: float  #: index into FLIGHT_CONTROLS
     max_contacts: float
     load: float  #: normal force above which the foot counts as loaded [N]
 
 
 # phases (U[0]); the air phases lie between a detachment and the next touchdown, before
-# (AIR1) and after (AIR2) the bottom
+# (AIR1) and after (AIR2) the bottom. U[7]: the foot's slip in stance under the coulomb contact
+# (0 stick, +1 / -1 sliding forward / back).
 FLIGHT1, STANCE1, STANCE2, FLIGHT2, AIR1, AIR2 = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
+#: coulomb contact only: the flight controller's torques after liftoff hold the foot on the
+#: ground (it sticks or slides) until its normal force reaches 0
+LIFTING = 6.0
 #: kinds of the events :func:`trace` reports
-EVENTS = {0: "touchdown", 1: "detach", 2: "bottom", 3: "liftoff", 4: "apex", 5: "failure"}
+EVENTS = {0: "touchdown", 1: "detach", 2: "bottom", 3: "liftoff", 4: "apex", 5: "failure",
+          6: "slip"}  #: slip: the coulomb contact's mode changed (a: the slip, 0 = stick)
 
 # ---------------------------------------------------------------------------------------------
 # DOP853 tableau (models.dop853); fixed step, 8th-order solution only.
@@ -191,6 +204,36 @@ def _raw_stance(z, C, lam, r0, r1, jl, dx, dy):
 
 
 @njit(cache=True, nogil=True)
+def _computed_torque(T, u0, u1):
+    """The joint torques that give joint accelerations u with the foot free:
+    tau = S u + h_l - A^T h_u / m (M, h in T)."""
+    m, a00, a01, a10, a11, d00, d01, d11 = T[0], T[2], T[3], T[5], T[6], T[7], T[8], T[9]
+    im = 1.0 / m
+    s00 = d00 - (a00 * a00 + a10 * a10) * im
+    s01 = d01 - (a00 * a01 + a10 * a11) * im
+    s11 = d11 - (a01 * a01 + a11 * a11) * im
+    return (s00 * u0 + s01 * u1 + T[12] - (a00 * T[10] + a10 * T[11]) * im,
+            s01 * u0 + s11 * u1 + T[13] - (a01 * T[10] + a11 * T[11]) * im)
+
+
+@njit(cache=True, nogil=True)
+def _flight_law(z, C, r0, r1):
+    """The flight controller's raw output to (r0, r1): torques (pd) or joint accelerations
+    (computed_torque)."""
+    return (C.kp_hip * (r0 - z[2]) - C.kd_hip * z[6], C.kp_knee * (r1 - z[3]) - C.kd_knee * z[7])
+
+
+@njit(cache=True, nogil=True)
+def _contact_law(z, C, U, T):
+    """Raw joint torques between touchdown and the foot's leaving the ground, from the stance
+    terms T: the stance controller's, or the flight controller's while lifting."""
+    if U[0] == LIFTING:
+        w0, w1 = _flight_law(z, C, U[2], U[3])
+        return _computed_torque(T, w0, w1) if C.flight_control == 1.0 else (w0, w1)
+    return _raw_stance(z, C, U[1], U[2], U[3], (T[14], T[15], T[16], T[17]), T[20], T[21])
+
+
+@njit(cache=True, nogil=True)
 def _free(z, T, w0, w1, s0, s1, lim, computed):
     """(dz/dt, f = 0, raw torques) with the foot free, from M and h in T (flight or stance
     terms) and raw torques w; ``computed``: w are joint accelerations, made torques by
@@ -202,10 +245,8 @@ def _free(z, T, w0, w1, s0, s1, lim, computed):
     s00 = d00 - (a00 * a00 + a10 * a10) * im
     s01 = d01 - (a00 * a01 + a10 * a11) * im
     s11 = d11 - (a01 * a01 + a11 * a11) * im
-    if computed:  # tau = S u + h_l - A^T h_u / m gives thdd = u
-        u0, u1 = w0, w1
-        w0 = s00 * u0 + s01 * u1 + T[12] - (a00 * T[10] + a10 * T[11]) * im
-        w1 = s01 * u0 + s11 * u1 + T[13] - (a01 * T[10] + a11 * T[11]) * im
+    if computed:
+        w0, w1 = _computed_torque(T, w0, w1)
     bl0 = _torque(w0, s0, lim) - T[12]
     bl1 = _torque(w1, s1, lim) - T[13]
     e0 = bl0 - (a00 * bu0 + a10 * bu1) * im
@@ -220,15 +261,18 @@ def _free(z, T, w0, w1, s0, s1, lim, computed):
 
 @njit(cache=True, nogil=True)
 def _deriv(z, C, U):
-    """(dz/dt (8), f (2), raw torques (2)) in mode U = (phase, lam, r0, r1, sat0, sat1, ground).
+    """(dz/dt (8), f (2), raw torques (2)) in mode U = (phase, lam, r0, r1, sat0, sat1, ground,
+    slip).
 
     Flight (phases 0, 3): the flight controller to (r0, r1), foot free. Air (4, 5): the stance
-    torques, foot free. Stance (1, 2): foot pinned, stance torques; the base is eliminated with
+    torques, foot free. Lifting (6): the flight controller's torques, the foot on the ground as
+    in stance. Stance (1, 2): foot pinned, stance torques; the base is eliminated with
     the constraint (base acceleration b = -J_l thdd - Jdot qd, J = [I, J_l]):
     (D - A^T J_l - J_l^T A + m J_l^T J_l) thdd = r_l - J_l^T r_u + (A^T - m J_l^T) Jdot qd,
-    f = m b + A thdd - r_u, with r = B^T tau - h."""
+    f = m b + A thdd - r_u, with r = B^T tau - h. Sliding (slip s = +-1): the foot held on the
+    ground only, f = (-s mu, 1) f_n (:func:`_slide`)."""
     P = C[:8]
-    phase, lam, r0, r1, s0, s1 = U[0], U[1], U[2], U[3], U[4], U[5]
+    phase, r0, r1, s0, s1 = U[0], U[2], U[3], U[4], U[5]
     lim = C.tau
     th, tk, thd, tkd = z[2], z[3], z[6], z[7]
     sn1 = math.sin(th)
@@ -242,9 +286,11 @@ def _deriv(z, C, U):
         return _free(z, T, w0, w1, s0, s1, lim, C.flight_control == 1.0)
     T = eom.stance_terms(sn1, cs1, sn12, cs12, thd, tkd, P)
     jl = (T[14], T[15], T[16], T[17])
-    w0, w1 = _raw_stance(z, C, lam, r0, r1, jl, T[20], T[21])
+    w0, w1 = _contact_law(z, C, U, T)
     if phase == AIR1 or phase == AIR2:
         return _free(z, T, w0, w1, s0, s1, lim, False)
+    if U[7] != 0.0:
+        return _slide(z, T, w0, w1, s0, s1, lim, U[7] * C.mu)
     m, a00, a01, a10, a11, d00, d01, d11 = T[0], T[2], T[3], T[5], T[6], T[7], T[8], T[9]
     j00, j01, j10, j11 = jl
     jd0, jd1 = T[18], T[19]
@@ -269,6 +315,58 @@ def _deriv(z, C, U):
     f0 = m * x0 + a00 * x2 + a01 * x3 - ru0
     f1 = m * x1 + a10 * x2 + a11 * x3 - ru1
     return (z[4], z[5], z[6], z[7], x0, x1, x2, x3), (f0, f1), (w0, w1)
+
+@njit(cache=True, nogil=True)
+def _schur(T, b0, b1, b2, b3):
+    """x = M^-1 b for M = [[m I, A], [A^T, D]] in the stance terms T (the Schur complement
+    S = D - A^T A / m: x_l = S^-1 (b_l - A^T b_u / m), x_u = (b_u - A x_l) / m)."""
+    m, a00, a01, a10, a11, d00, d01, d11 = T[0], T[2], T[3], T[5], T[6], T[7], T[8], T[9]
+    im = 1.0 / m
+    s00 = d00 - (a00 * a00 + a10 * a10) * im
+    s01 = d01 - (a00 * a01 + a10 * a11) * im
+    s11 = d11 - (a01 * a01 + a11 * a11) * im
+    e0 = b2 - (a00 * b0 + a10 * b1) * im
+    e1 = b3 - (a01 * b0 + a11 * b1) * im
+    det = s00 * s11 - s01 * s01
+    x2 = (s11 * e0 - s01 * e1) / det
+    x3 = (s00 * e1 - s01 * e0) / det
+    return (b0 - a00 * x2 - a01 * x3) * im, (b1 - a10 * x2 - a11 * x3) * im, x2, x3
+
+
+@njit(cache=True, nogil=True)
+def _slide(z, T, w0, w1, s0, s1, lim, smu):
+    """(dz/dt, f, raw torques) of a foot sliding on the ground (smu = s mu): the contact force
+    f = d f_n, d = (-s mu, 1), keeps the foot's normal acceleration 0,
+    f_n = -(J_y M^-1 r + Jdot_y qd) / (J_y M^-1 J^T d), qdd = M^-1 (r + J^T d f_n)."""
+    j00, j01, j10, j11 = T[14], T[15], T[16], T[17]
+    q0, q1, q2, q3 = _schur(T, -T[10], -T[11], _torque(w0, s0, lim) - T[12],
+                            _torque(w1, s1, lim) - T[13])
+    d0 = -smu
+    x0, x1, x2, x3 = _schur(T, d0, 1.0, j00 * d0 + j10, j01 * d0 + j11)
+    fn = -(q1 + j10 * q2 + j11 * q3 + T[19]) / (x1 + j10 * x2 + j11 * x3)
+    return ((z[4], z[5], z[6], z[7], q0 + x0 * fn, q1 + x1 * fn, q2 + x2 * fn, q3 + x3 * fn),
+            (d0 * fn, fn), (w0, w1))
+
+
+@njit(cache=True, nogil=True)
+def _contact_terms(z, C, U):
+    """(a0_t, a0_n, w00, w01, w11, v_t) of the foot on the ground in mode U's torques: its
+    acceleration without contact force a0 = J M^-1 r + Jdot qd, W = J M^-1 J^T, and its
+    slip velocity v_t = J_x qd."""
+    P = C[:8]
+    th, tk, thd, tkd = z[2], z[3], z[6], z[7]
+    T = eom.stance_terms(math.sin(th), math.cos(th), math.sin(th + tk), math.cos(th + tk),
+                         thd, tkd, P)
+    j00, j01, j10, j11 = T[14], T[15], T[16], T[17]
+    w0, w1 = _contact_law(z, C, U, T)
+    q0, q1, q2, q3 = _schur(T, -T[10], -T[11], _torque(w0, U[4], C.tau) - T[12],
+                            _torque(w1, U[5], C.tau) - T[13])
+    x0, x1, x2, x3 = _schur(T, 1.0, 0.0, j00, j01)
+    y0, y1, y2, y3 = _schur(T, 0.0, 1.0, j10, j11)
+    return (q0 + j00 * q2 + j01 * q3 + T[18], q1 + j10 * q2 + j11 * q3 + T[19],
+            x0 + j00 * x2 + j01 * x3, y0 + j00 * y2 + j01 * y3, y1 + j10 * y2 + j11 * y3,
+            z[4] + j00 * thd + j01 * tkd)
+
 
 @njit(cache=True, nogil=True, inline="always")
 def _axpy(z, c, k):
@@ -324,7 +422,9 @@ def _guards(z, f, w, C, U):
     switch. Failures: G_XDOT xdot (reversal if < 0), G_GROUND body (flight 1), body or foot
     (flight 2) or knee (stance, air) height, G_HIP hip height above hip_fail_height, G_FLIP
     th_K on the knee's side, G_FRICTION max(mu f_y - |f_x|, loaded - f_y) (stance; failures if
-    <= 0, except G_XDOT and G_FRICTION: < 0)."""
+    <= 0, except G_XDOT and G_FRICTION: < 0). Under the coulomb contact G_FRICTION switches
+    the contact's mode instead: mu f_y - |f_x| while the foot sticks, s v_t (its slip
+    velocity along its slip s) while it slides."""
     phase, s0, s1 = U[0], U[4], U[5]
     lim = C.tau
     big = 1e300
@@ -342,9 +442,16 @@ def _guards(z, f, w, C, U):
                 -z[5] if phase == AIR1 else big, z[4], ky, z[1] - C.hip_fail,
                 C.knee_sign * z[3], big)
     g0 = -z[5] if phase == STANCE1 else f[1]
-    aux = f[1] if phase == STANCE1 and C.contact == 0.0 else big
+    aux = f[1] if phase == STANCE1 and C.contact != 1.0 else (z[5] if phase == LIFTING else big)
     mu = C.mu
-    gf = max(mu * f[1] - abs(f[0]), C.load - f[1]) if mu == mu else big
+    if C.contact == 2.0:
+        if U[7] == 0.0:
+            gf = mu * f[1] - abs(f[0])
+        else:
+            J = eom.foot_jacobian(z[2], z[3], C[:8])
+            gf = U[7] * (J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7])
+    else:
+        gf = max(mu * f[1] - abs(f[0]), C.load - f[1]) if mu == mu else big
     return (g0, g1, g2, aux, z[4], ky, z[1] - C.hip_fail, C.knee_sign * z[3], gf)
 
 
@@ -518,6 +625,94 @@ def _impact(z, C):
              z[6] + u2 * p0 + v2 * p1, z[7] + u3 * p0 + v3 * p1), (p0, p1))
 
 
+# ---------------------------------------------------------------------------------------------
+# The planar point contact with Coulomb friction, in the contact's own coordinates (index 0
+# tangential, 1 normal): the stance modes and the frictional impact (the math and its
+# references: models.monoped.contact, which re-exports these).
+
+SEPARATE, STICK, SLIDE_FORWARD, SLIDE_BACK, PARADOX = 0, 1, 2, 3, 4
+#: mode names, by code
+MODES = {SEPARATE: "separate", STICK: "stick", SLIDE_FORWARD: "slide forward",
+         SLIDE_BACK: "slide back", PARADOX: "contact paradox"}
+
+
+@njit(cache=True, nogil=True)
+def _slide_mode(s: float) -> int:
+    return SLIDE_FORWARD if s > 0 else SLIDE_BACK
+
+
+@njit(cache=True, nogil=True)
+def contact_force(a0t: float, a0n: float, w00: float, w01: float, w11: float, mu: float,
+                  v_t: float, slip_tol: float) -> tuple[int, float, float, bool]:
+    """(mode, f_t, f_n, ambiguous) of the contact with free acceleration a0 and slip velocity
+    v_t (|v_t| <= slip_tol: not sliding); ``ambiguous``: more than one mode was consistent."""
+    found = 0
+    mode, ft, fn = PARADOX, 0.0, 0.0
+    if abs(v_t) > slip_tol:  # sliding: its direction is its velocity's
+        s = 1.0 if v_t > 0 else -1.0
+        d = w11 - s * mu * w01
+        if d != 0.0 and -a0n / d > 0.0:
+            mode, ft, fn, found = _slide_mode(s), s * mu * a0n / d, -a0n / d, 1
+        if a0n >= 0.0:  # separating is consistent (too, where d < 0: Painleve)
+            if found == 0:
+                mode, ft, fn = SEPARATE, 0.0, 0.0
+            found += 1
+        return mode, ft, fn, found > 1
+    det = w00 * w11 - w01 * w01
+    st = -(w11 * a0t - w01 * a0n) / det
+    sn = -(w00 * a0n - w01 * a0t) / det
+    if sn > 0.0 and abs(st) <= mu * sn:
+        mode, ft, fn, found = STICK, st, sn, 1
+    for s in (1.0, -1.0):
+        d = w11 - s * mu * w01
+        if d == 0.0:
+            continue
+        fn_s = -a0n / d
+        at = a0t + (w01 - s * mu * w00) * fn_s
+        if fn_s > 0.0 and s * at > 0.0:
+            if found == 0:
+                mode, ft, fn = _slide_mode(s), -s * mu * fn_s, fn_s
+            found += 1
+    if a0n >= 0.0:
+        if found == 0:
+            mode, ft, fn = SEPARATE, 0.0, 0.0
+        found += 1
+    return mode, ft, fn, found > 1
+
+
+@njit(cache=True, nogil=True)
+def frictional_impact(v_t: float, v_n: float, w00: float, w01: float, w11: float, mu: float
+           ) -> tuple[int, float, float]:
+    """(mode after, P_t, P_n) of a plastic impact with Coulomb friction of a contact
+    approaching at (v_t, v_n < 0): STICK (it ends at rest), SLIDE_FORWARD / SLIDE_BACK (it
+    ends sliding that way), or PARADOX (the normal velocity cannot be brought to 0)."""
+    pt, pn = 0.0, 0.0
+    if v_t == 0.0:  # at rest tangentially: stick if the cone holds the impulse
+        s = 0.0
+    else:
+        s = 1.0 if v_t > 0 else -1.0
+    for _ in range(3):  # a slide, a stop, then a stick or a slide back
+        if s == 0.0:
+            r = -w01 / w00  # dP_t / dp that keeps v_t = 0
+            if abs(r) <= mu:
+                dn = w11 + w01 * r
+                dp = -v_n / dn
+                return STICK, pt + r * dp, pn + dp
+            s = 1.0 if w01 > 0 else -1.0  # slides back: its acceleration's direction
+        dn = w11 - s * mu * w01  # dv_n / dp while sliding
+        dt = w01 - s * mu * w00  # dv_t / dp while sliding
+        if dn <= 0.0:
+            return PARADOX, pt, pn
+        to_end = -v_n / dn
+        to_stop = -v_t / dt if dt != 0.0 and v_t != 0.0 else math.inf
+        if not 0.0 < to_stop < to_end:  # slides to the end of the compression
+            return _slide_mode(s), pt - s * mu * to_end, pn + to_end
+        pt, pn = pt - s * mu * to_stop, pn + to_stop
+        v_n += dn * to_stop
+        v_t, s = 0.0, 0.0
+    return PARADOX, pt, pn
+
+
 @njit(cache=True, nogil=True)
 def _sat_mode(w, lim):
     return 0.0 if abs(w) < lim else (1.0 if w > 0.0 else -1.0)
@@ -526,10 +721,74 @@ def _sat_mode(w, lim):
 
 @njit(cache=True, nogil=True)
 def _enter(z, C, phase, lam, r0, r1, ground):
-    """Mode U of a phase starting at z (saturation modes from the raw torques there)."""
-    U = (phase, lam, r0, r1, 0.0, 0.0, ground)
+    """Mode U of a phase starting at z (saturation modes from the raw torques there; the foot
+    sticking)."""
+    U = (phase, lam, r0, r1, 0.0, 0.0, ground, 0.0)
     w = _deriv(z, C, U)[2]
-    return (phase, lam, r0, r1, _sat_mode(w[0], C.tau), _sat_mode(w[1], C.tau), ground)
+    return (phase, lam, r0, r1, _sat_mode(w[0], C.tau), _sat_mode(w[1], C.tau), ground, 0.0)
+
+
+SLIP_TOL = 1e-9  #: [m/s] a slip velocity at most this is rest (the mode is chosen from rest)
+SEPARATING, NO_MODE = 2.0, 3.0  #: :func:`_slip_of`'s codes besides a slip of 0, +1, -1
+
+
+@njit(cache=True, nogil=True)
+def _slip_of(z, C, U):
+    """The coulomb contact's consistent mode at z in U's torques (:func:`contact_force`): the
+    slip 0 (stick), +1 / -1 (sliding), SEPARATING, or NO_MODE (a Painleve case)."""
+    a0t, a0n, w00, w01, w11, vt = _contact_terms(z, C, U)
+    mode = contact_force(a0t, a0n, w00, w01, w11, C.mu, vt, SLIP_TOL)[0]
+    if mode == STICK:
+        return 0.0
+    if mode == SLIDE_FORWARD:
+        return 1.0
+    if mode == SLIDE_BACK:
+        return -1.0
+    return SEPARATING if mode == SEPARATE else NO_MODE
+
+
+@njit(cache=True, nogil=True)
+def _slip_event(z, C, U):
+    """The coulomb contact's next mode where G_FRICTION crossed (codes as :func:`_slip_of`).
+    Sliding, the slip stopped: the mode from rest (:func:`_slip_of`). Sticking, the force left
+    the cone: the foot slides against the stick force's tangential part, s = -sign(f_t), with
+    f_n = -a0_n / (w11 - s mu w01) > 0; else it separates if a0_n >= 0, and no mode is
+    consistent otherwise (choosing by the force's side, not by the sign of an acceleration
+    that is 0 at the switch, keeps the choice robust to rounding)."""
+    if U[7] != 0.0:
+        return _slip_of(z, C, _with_slip(U, 0.0))  # from rest
+    a0t, a0n, w00, w01, w11, vt = _contact_terms(z, C, U)
+    st = -(w11 * a0t - w01 * a0n) / (w00 * w11 - w01 * w01)  # the stick force's f_t
+    mu = C.mu
+    s = -1.0 if st > 0.0 else 1.0
+    d = w11 - s * mu * w01
+    if d > 0.0 and -a0n / d > 0.0:
+        return s
+    return SEPARATING if a0n >= 0.0 else NO_MODE
+
+
+@njit(cache=True, nogil=True)
+def _with_slip(U, slip):
+    return (U[0], U[1], U[2], U[3], U[4], U[5], U[6], slip)
+
+
+@njit(cache=True, nogil=True)
+def _coulomb_impact(z, C):
+    """Plastic impact of the foot with Coulomb friction (:func:`frictional_impact`): the
+    post-impact state, the impulse (2) and the mode it ends in."""
+    P = C[:8]
+    L = _chol(eom.mass_matrix(z[2], z[3], P))
+    J = eom.foot_jacobian(z[2], z[3], P)
+    u0, u1, u2, u3 = _csolve(L, J[0], J[1], J[2], J[3])
+    v0, v1, v2, v3 = _csolve(L, J[4], J[5], J[6], J[7])
+    w00 = J[0] * u0 + J[1] * u1 + J[2] * u2 + J[3] * u3
+    w01 = J[0] * v0 + J[1] * v1 + J[2] * v2 + J[3] * v3
+    w11 = J[4] * v0 + J[5] * v1 + J[6] * v2 + J[7] * v3
+    vt = J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7]
+    vn = J[4] * z[4] + J[5] * z[5] + J[6] * z[6] + J[7] * z[7]
+    mode, p0, p1 = frictional_impact(vt, vn, w00, w01, w11, C.mu)
+    return ((z[0], z[1], z[2], z[3], z[4] + u0 * p0 + v0 * p1, z[5] + u1 * p0 + v1 * p1,
+             z[6] + u2 * p0 + v2 * p1, z[7] + u3 * p0 + v3 * p1), (p0, p1), mode)
 
 
 _FAIL_CODE = (OK, OK, OK, OK, REVERSAL, FALL, FALL, KNEE_FLIP, FALL)
@@ -703,6 +962,24 @@ def _true_guard_min(z, k0, h, a, b, C, U, i):
 
 
 @njit(cache=True, nogil=True)
+def _force_dip(z, k0, z1, k1, h, ga, gm, gb, C, U, i):
+    """Fraction of the step where guard i (values ga, gm, gb at 0, 1/2, 1, not crossed at the
+    ends) dips across 0 and back, if the parabola through the three values dips below a
+    quarter of the smaller end's and the crossing is confirmed on the true step; else 2."""
+    if not (ga < 1e299) or _crossed(i, ga) or _crossed(i, gb):
+        return 2.0
+    A = 2.0 * (ga + gb - 2.0 * gm)
+    B = gb - ga - A
+    v = -B / (2.0 * A) if A > 0.0 else -1.0
+    if not (0.0 < v < 1.0 and ga + v * (B + A * v) < 0.25 * min(ga, gb)):
+        return 2.0
+    tg = _guard_min(z, k0, z1, k1, h, C, U, i)
+    if 0.0 < tg < 1.0 and not _crossed(i, _guard(_rk(z, k0, tg * h, C, U), C, U, i)):
+        tg = _true_guard_min(z, k0, h, max(0.0, tg - 0.05), min(1.0, tg + 0.05), C, U, i)
+    return tg if 0.0 < tg < 1.0 else 2.0
+
+
+@njit(cache=True, nogil=True)
 def _log_event(log, n, kind, t, z, a, b):
     """Row n of the event log (kind, t, z (8), a, b), if the log has it; returns n + 1."""
     if n < log.shape[0]:
@@ -734,12 +1011,14 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
     P = C[:8]
     l0, l1, l2, ks = C.l0, C.l1, C.l2, C.knee_sign
     unilateral = C.contact == 0.0
+    coulomb = C.contact == 2.0  # the complete contact: stick, slide or separate
     mu, loaded = C.mu, C.load
     td_err, td_t, fric, imp, fmin = nan, nan, nan, nan, nan
+    slid, peak, peak_ratio = 0.0, 0.0, nan
     contacts, torque, sat_t = 0, 0.0, 0.0
     if not y0 > l0:
-        return INFEASIBLE, nan, nan, (nan, nan, nan, nan, nan, 0.0, nan, nan, nan, nan, nan,
-                                      0.0)
+        return INFEASIBLE, nan, nan, (nan, nan, nan, nan, nan, nan, 0.0, 0.0, nan, nan, nan,
+                                      nan, nan, 0.0)
     p0, p1 = _ik(l0, 0.0, l1, l2, ks)  # the alpha = 0 pose
     r0, r1 = _ik(l0, alpha, l1, l2, ks)
     z = (0.0, y0, p0, p1, xd0, 0.0, 0.0, 0.0)
@@ -754,7 +1033,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
     G0 = _guards(z, f, w, C, U)
     fa = f  # the contact force at the step's start
     t_phase = 0.0
-    n_steps, grazes = 0, 0
+    n_steps, grazes, switches = 0, 0, 0
     while code < 0:
         n_steps += 1
         if n_steps > MAX_STEPS:
@@ -803,35 +1082,28 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 k1, f, w = _deriv(z1, C, U)
                 G1 = _guards(z1, f, w, C, U)
                 break
-        contact = U[0] == STANCE1 or U[0] == STANCE2
-        # The contact's f_y (stance 2's liftoff, stance 1's unilateral detachment) dipping to
-        # 0 and back inside the step, seen from its midpoint value: the parabola through the
-        # three values dips below a quarter of the smaller end's, so the interpolant's minimum
-        # is searched; if the guard is crossed there (on the true step), the step is retaken
-        # to end at it.
+        contact = U[0] == STANCE1 or U[0] == STANCE2 or U[0] == LIFTING
+        # The contact's f_y (stance 2's liftoff, stance 1's unilateral detachment) and, under
+        # the coulomb contact, its mode guard dipping to 0 and back inside the step, seen from
+        # their midpoint values: the parabola through the three values dips below a quarter of
+        # the smaller end's, so the interpolant's minimum is searched; if the guard is crossed
+        # there (on the true step), the step is retaken to end at the earliest such minimum.
         if contact:
-            i = G_PHASE if U[0] == STANCE2 else G_AUX
-            ga, gb = G0[i], G1[i]
-            if ga < 1e299 and not _crossed(i, ga) and not _crossed(i, gb):
-                gm = _guard(_hermite(z, k0, z1, k1, hs, 0.5), C, U, i)
-                A = 2.0 * (ga + gb - 2.0 * gm)
-                B = gb - ga - A
-                v = -B / (2.0 * A) if A > 0.0 else -1.0
-                if 0.0 < v < 1.0 and ga + v * (B + A * v) < 0.25 * min(ga, gb):
-                    tg = _guard_min(z, k0, z1, k1, hs, C, U, i)
-                    if 0.0 < tg < 1.0 and not _crossed(
-                            i, _guard(_rk(z, k0, tg * hs, C, U), C, U, i)):
-                        tg = _true_guard_min(z, k0, hs, max(0.0, tg - 0.05),
-                                             min(1.0, tg + 0.05), C, U, i)
-                    if 0.0 < tg < 1.0:
-                        hs = tg * hs
-                        z1 = _rk(z, k0, hs, C, U)
-                        k1, f, w = _deriv(z1, C, U)
-                        G1 = _guards(z1, f, w, C, U)
+            km, fm, wm = _deriv(_hermite(z, k0, z1, k1, hs, 0.5), C, U)
+            Gm = _guards(_hermite(z, k0, z1, k1, hs, 0.5), fm, wm, C, U)
+            tg = 2.0
+            for j in range(2 if coulomb else 1):
+                i = (G_AUX if U[0] == STANCE1 else G_PHASE) if j == 0 else G_FRICTION
+                tg = min(tg, _force_dip(z, k0, z1, k1, hs, G0[i], Gm[i], G1[i], C, U, i))
+            if 0.0 < tg < 1.0:
+                hs = tg * hs
+                z1 = _rk(z, k0, hs, C, U)
+                k1, f, w = _deriv(z1, C, U)
+                G1 = _guards(z1, f, w, C, U)
         # With a friction limit: the loaded ratio's maximum inside the step above mu while
         # neither end slips is a slip crossed and back; the step is retaken to end where the
         # friction guard is smallest (inside the slip, not at its edge).
-        if (contact and mu == mu and not _crossed(G_FRICTION, G0[G_FRICTION])
+        if (contact and mu == mu and not coulomb and not _crossed(G_FRICTION, G0[G_FRICTION])
                 and not _crossed(G_FRICTION, G1[G_FRICTION])):
             q, tq, _ = _ratio_max(z, k0, fa, z1, k1, f, hs, C, U, loaded,
                                   mu * (1.0 - 1e-2))
@@ -870,6 +1142,11 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             if U[0] == STANCE1:  # before the bottom: where a bilateral contact pulls
                 lo = min(fa[1], f[1], fym)
                 fmin = lo if fmin != fmin else min(fmin, lo)
+            if f[1] > peak:
+                peak, peak_ratio = f[1], abs(f[0] / f[1])
+        if contact and U[7] != 0.0:
+            slid += abs(eom.foot(z1[0], z1[1], z1[2], z1[3], P)[0]
+                        - eom.foot(z[0], z[1], z[2], z[3], P)[0])
         torque = max(torque, abs(w[0]), abs(w[1]))
         lim = C.tau
         if ((U[4] != 0.0 and (U[4] != 2.0 or abs(w[0]) >= lim))
@@ -877,7 +1154,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             sat_t += s
         t_phase += s
         t += s
-        if first >= G_XDOT:
+        if first >= G_XDOT and not (coulomb and first == G_FRICTION):
             code, cause, z = _FAIL_CODE[first], _cause(first, z1, C, U), z1
             break
         if t_phase > MAX_PHASE_TIME:
@@ -896,13 +1173,28 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             else:
                 s1 = 2.0 if grazes >= GRAZE_REPEATS else (
                     (1.0 if w[1] > 0.0 else -1.0) if s1 == 0.0 else 0.0)
-            U = (U[0], U[1], U[2], U[3], s0, s1, U[6])
+            U = (U[0], U[1], U[2], U[3], s0, s1, U[6], U[7])
             k0, f, w = _deriv(z, C, U)
             G0 = _guards(z, f, w, C, U)
             if not G0[first] > 0.0:  # the new mode's switch starts at |w| = lim exactly: the
                 G0 = _replace(G0, first, 1e-300)  # torque grazed the limit, may leave at once
             fa = f
             continue
+        touch, detach, lift = False, False, False
+        if first == G_FRICTION:  # coulomb: the foot starts or stops sliding
+            switches = switches + 1 if s < GRAZE_TIME else 0
+            slip = _slip_event(z, C, U)
+            if slip == NO_MODE or switches > MAX_SWITCHES:  # every mode is left at once
+                code, cause = FALL, _C_PARADOX
+                break
+            if slip != SEPARATING:
+                n_log = _log_event(log, n_log, 6.0, t, z, slip, 0.0)
+                U = _with_slip(U, slip)
+                k0, f, w = _deriv(z, C, U)
+                G0 = _guards(z, f, w, C, U)
+                G0 = _replace(G0, G_FRICTION, max(G0[G_FRICTION], 1e-300))  # starts at 0
+                fa = f
+                continue
         t_phase, grazes = 0.0, 0
         ph = U[0]
         if ph == FLIGHT2:  # apex
@@ -913,10 +1205,20 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             ape = max(abs(z[2] - p0), abs(z[3] - p1))
             are = max(abs(z[6]), abs(z[7]))
             unsettled = 1.0 if ape > APEX_TOLERANCE[0] or are > APEX_TOLERANCE[1] else 0.0
-            return OK, z[1], z[4], (td_err, td_t, fric, imp, fmin, float(contacts), ape, are,
-                                    unsettled, torque, sat_t, 0.0)
-        touch, detach, lift = False, False, False
-        if ph == FLIGHT1 or ph == AIR1 or ph == AIR2:
+            return OK, z[1], z[4], (td_err, td_t, fric, peak_ratio, imp, fmin, slid,
+                                    float(contacts), ape, are, unsettled, torque, sat_t, 0.0)
+        leave = False  # lifting: the foot leaves the ground under the flight controller
+        if ph == LIFTING:
+            if first == G_AUX:  # the base stopped rising, the foot still on the ground
+                code, cause = FALL, _C_NOFLIGHT
+                break
+            leave = True  # its f_y reached 0, or it separates where its slip ended
+        elif first == G_FRICTION:  # separating where the slip ended
+            if ph == STANCE2 and z[5] > 0.0:
+                lift = True
+            else:
+                detach = True
+        elif ph == FLIGHT1 or ph == AIR1 or ph == AIR2:
             if first == G_PHASE:
                 touch = True
             else:  # air 1's G_AUX: the bottom, with the foot in the air
@@ -928,7 +1230,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 phase, lam, bottom, from_bottom = STANCE2, lam_action, True, True
             else:  # G_AUX: f_y would turn negative
                 detach = True
-        elif unilateral and not z[5] > 0.0:  # stance 2, f_y reached 0 with the base not rising
+        elif not z[5] > 0.0 and (unilateral or coulomb):  # stance 2, f_y reached 0, base not rising
             detach = True
         else:
             lift = True
@@ -943,14 +1245,20 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 if contacts > C.max_contacts:
                     code, cause = FALL, _C_CONTACTS
                     break
-                z, pi = _impact(z, C)
+                if coulomb:
+                    z, pi, ended = _coulomb_impact(z, C)
+                else:
+                    z, pi = _impact(z, C)
                 n_log = _log_event(log, n_log, 0.0, t, z, pi[0], pi[1])
                 ratio = abs(pi[0] / pi[1]) if pi[1] > 0.0 else np.inf
                 imp = ratio if imp != imp else max(imp, ratio)
+                if coulomb and ended == PARADOX:
+                    code, cause = FALL, _C_PARADOX
+                    break
                 if unilateral and pi[1] < 0.0:
                     code, cause = FALL, _C_PULL
                     break
-                if mu == mu and not abs(pi[0]) <= mu * pi[1]:
+                if not coulomb and mu == mu and not abs(pi[0]) <= mu * pi[1]:
                     code, cause = FALL, _C_SLIP
                     break
                 if not touched:  # the rest configuration 'touchdown'
@@ -969,33 +1277,62 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 ground = min(0.0, eom.foot(z[0], z[1], z[2], z[3], P)[1]) - FOOT_TOLERANCE
                 U = _enter(z, C, FLIGHT2, 1.0, p0, p1, ground)
                 if not _foot_accel_y(z, C, U) > 0.0:  # the flight torques push it back down
-                    code, cause = FALL, _C_LIFTOFF
-                    break
+                    if not coulomb:
+                        code, cause = FALL, _C_LIFTOFF
+                        break
+                    phase = LIFTING  # the ground holds it: stick or slide
+                    U = _enter(z, C, LIFTING, 1.0, p0, p1, ground)
+            elif leave:
+                leave = False
+                n_log = _log_event(log, n_log, 1.0, t, z, 0.0, 0.0)
+                phase = FLIGHT2
+                ground = min(0.0, eom.foot(z[0], z[1], z[2], z[3], P)[1]) - FOOT_TOLERANCE
+                U = _enter(z, C, FLIGHT2, 1.0, p0, p1, ground)
             elif detach:
                 detach = False
                 n_log = _log_event(log, n_log, 1.0, t, z, 0.0, 0.0)
                 phase = AIR2 if bottom else AIR1
                 ground = min(0.0, eom.foot(z[0], z[1], z[2], z[3], P)[1]) - FOOT_TOLERANCE
                 U = _enter(z, C, phase, lam, r0, r1, ground)
-                if not _foot_accel_y(z, C, U) > 0.0:  # no consistent contact mode
+                if not coulomb and not _foot_accel_y(z, C, U) > 0.0:  # no consistent mode
                     code, cause = FALL, _C_INCONSISTENT
                     break
             else:
                 U = _enter(z, C, phase, lam, r0, r1, ground)
             k0, f, w = _deriv(z, C, U)
             G0 = _guards(z, f, w, C, U)
-            if phase == STANCE1 or phase == STANCE2:
-                if unilateral:
-                    if not f[1] > 0.0:  # cannot stay pinned
-                        if phase == STANCE1:  # the pull the pinned foot would have needed
-                            fmin = f[1] if fmin != fmin else min(fmin, f[1])
-                        if phase == STANCE2 and z[5] > 0.0 and not from_bottom:
-                            lift = True
-                        else:
-                            detach = True
+            if phase == STANCE1 or phase == STANCE2 or phase == LIFTING:
+                separates = False  # the foot leaves the ground here
+                if coulomb:
+                    slip = _slip_of(z, C, U)
+                    if slip == NO_MODE:
+                        code, cause = FALL, _C_PARADOX
+                        break
+                    separates = slip == SEPARATING
+                    if separates and phase == LIFTING:
+                        leave = True
                         continue
+                    if not separates:
+                        if slip != 0.0:
+                            n_log = _log_event(log, n_log, 6.0, t, z, slip, 0.0)
+                        U = _with_slip(U, slip)
+                        k0, f, w = _deriv(z, C, U)
+                        G0 = _guards(z, f, w, C, U)
+                        G0 = _replace(G0, G_FRICTION, max(G0[G_FRICTION], 1e-300))
+                        i = G_AUX if phase == STANCE1 else G_PHASE  # f_y: >= 0, as chosen
+                        G0 = _replace(G0, i, max(G0[i], 1e-300))
+                elif unilateral:
+                    separates = not f[1] > 0.0  # cannot stay pinned
                 elif phase == STANCE2 and not G0[G_PHASE] > 0.0:  # no pull at the bottom
                     lift = True
+                    continue
+                if separates:
+                    if phase == STANCE1 and not f[1] > 0.0:  # the pull the pinned foot needs
+                        fmin = f[1] if fmin != fmin else min(fmin, f[1])
+                    if phase == STANCE2 and z[5] > 0.0 and not from_bottom:
+                        lift = True
+                    else:
+                        detach = True
                     continue
             break
         if code >= 0:
@@ -1008,8 +1345,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         if code < 0 and not G0[G_PHASE] > 0.0:  # cannot happen (apex right at liftoff)
             code, cause = FALL, _C_NOFLIGHT
     n_log = _log_event(log, n_log, 5.0, t, z, float(cause), 0.0)
-    return code, nan, nan, (td_err, td_t, fric, imp, fmin, float(contacts), nan, nan, nan,
-                            torque, sat_t, float(cause))
+    return code, nan, nan, (td_err, td_t, fric, peak_ratio, imp, fmin, slid, float(contacts),
+                            nan, nan, nan, torque, sat_t, float(cause))
 
 
 @njit(cache=True, nogil=True)
@@ -1033,11 +1370,11 @@ def trace_step(C, pt, h, log):
 
 
 @njit(cache=True, nogil=True)
-def integrate_fixed(C, z0, phase, lam, r0, r1, h, n, out_z, out_f):
-    """n fixed steps of size h in one phase, no events (torques clipped): states (n+1, 8) and
-    forces (n+1, 2)."""
+def integrate_fixed(C, z0, phase, lam, r0, r1, slip, h, n, out_z, out_f):
+    """n fixed steps of size h in one phase (slip: the foot's in stance), no events (torques
+    clipped): states (n+1, 8) and forces (n+1, 2)."""
     z = (z0[0], z0[1], z0[2], z0[3], z0[4], z0[5], z0[6], z0[7])
-    U = (float(phase), lam, r0, r1, 2.0, 2.0, 0.0)
+    U = (float(phase), lam, r0, r1, 2.0, 2.0, 0.0, float(slip))
     for i in range(n + 1):
         k0, f, w = _deriv(z, C, U)
         for j in range(8):
@@ -1055,6 +1392,17 @@ def _impact_arr(C, z0, out):
         out[j] = zp[j]
     out[8] = p[0]
     out[9] = p[1]
+
+
+@njit(cache=True, nogil=True)
+def _coulomb_impact_arr(C, z0, out):
+    z = (z0[0], z0[1], z0[2], z0[3], z0[4], z0[5], z0[6], z0[7])
+    zp, p, mode = _coulomb_impact(z, C)
+    for j in range(8):
+        out[j] = zp[j]
+    out[8] = p[0]
+    out[9] = p[1]
+    out[10] = mode
 
 
 @njit(cache=True, nogil=True)

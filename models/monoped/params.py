@@ -25,7 +25,7 @@ KNEES = ("forward", "backward")
 
 RESTS = ("touchdown", "leg_length")
 
-CONTACTS = ("unilateral", "bilateral_until_bottom")
+CONTACTS = ("unilateral", "bilateral_until_bottom", "coulomb")
 
 FLIGHT_CONTROLS = ("pd", "computed_torque")
 
@@ -60,7 +60,7 @@ class Params:
     friction_mu: float | None = None  # switch: null = no friction limit (the paper)
     friction_load: float = 0.1  # the foot is loaded at f_y >= this x the robot's weight
     hip_fail_height: float = 0.2  # m: hip height in stance at or below which the step falls
-    contact: str = "unilateral"  # switch: unilateral | bilateral_until_bottom
+    contact: str = "unilateral"  # switch: unilateral | bilateral_until_bottom | coulomb
     max_contacts: int = 10  # more touchdowns than this in one step is a fall
     flight_control: str = "computed_torque"  # switch: computed_torque | pd
 
@@ -103,6 +103,9 @@ def check(params: Params) -> list[str]:
     mu = params.friction_mu
     if mu is not None and not (_finite(mu) and mu > 0):
         bad.append(f"model.friction_mu: must be null or finite and > 0 (got {mu})")
+    if params.contact == "coulomb" and mu is None:
+        bad.append("model.friction_mu: contact coulomb slides where the friction cone ends: "
+                   "give the foot's friction coefficient (e.g. 0.8)")
     n = params.max_contacts
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         bad.append(f"model.max_contacts: must be an integer >= 1 (got {n})")
