@@ -423,8 +423,8 @@ def _guards(z, f, w, C, U):
     (flight 2) or knee (stance, air) height, G_HIP hip height above hip_fail_height, G_FLIP
     th_K on the knee's side, G_FRICTION max(mu f_y - |f_x|, loaded - f_y) (stance; failures if
     <= 0, except G_XDOT and G_FRICTION: < 0). Under the coulomb contact G_FRICTION switches
-    the contact's mode instead: mu f_y - |f_x| while the foot sticks, s v_t (its slip
-    velocity along its slip s) while it slides."""
+    the contact's mode instead: mu f_y - |f_x| while the foot sticks, s v_t + SLIP_TOL / 2 (its
+    slip velocity along its slip s) while it slides."""
     phase, s0, s1 = U[0], U[4], U[5]
     lim = C.tau
     big = 1e300
@@ -449,7 +449,9 @@ def _guards(z, f, w, C, U):
             gf = mu * f[1] - abs(f[0])
         else:
             J = eom.foot_jacobian(z[2], z[3], C[:8])
-            gf = U[7] * (J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7])
+            # half SLIP_TOL past 0: a slide that starts from rest with a rounding-sized slip
+            # of the other sign does not stop at once; the stop's slip is still rest
+            gf = U[7] * (J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7]) + 0.5 * SLIP_TOL
     else:
         gf = max(mu * f[1] - abs(f[0]), C.load - f[1]) if mu == mu else big
     return (g0, g1, g2, aux, z[4], ky, z[1] - C.hip_fail, C.knee_sign * z[3], gf)
@@ -768,6 +770,35 @@ def _slip_event(z, C, U):
 
 
 @njit(cache=True, nogil=True)
+def _impulse_terms(z, C):
+    """(J, M^-1 J_x^T, M^-1 J_y^T, w00, w01, w11) of the foot at z: an impulse P on it changes
+    qd by M^-1 J^T P and its velocity by W P, W = J M^-1 J^T."""
+    P = C[:8]
+    L = _chol(eom.mass_matrix(z[2], z[3], P))
+    J = eom.foot_jacobian(z[2], z[3], P)
+    u = _csolve(L, J[0], J[1], J[2], J[3])
+    v = _csolve(L, J[4], J[5], J[6], J[7])
+    w00 = J[0] * u[0] + J[1] * u[1] + J[2] * u[2] + J[3] * u[3]
+    w01 = J[0] * v[0] + J[1] * v[1] + J[2] * v[2] + J[3] * v[3]
+    w11 = J[4] * v[0] + J[5] * v[1] + J[6] * v[2] + J[7] * v[3]
+    return J, u, v, w00, w01, w11
+
+
+@njit(cache=True, nogil=True)
+def _at_rest(z, C):
+    """z with the foot's slip velocity (at most SLIP_TOL, rounding) taken out by the
+    tangential impulse that keeps its normal velocity: P = W^-1 (-v_t, 0), qd += M^-1 J^T P.
+    A foot that sticks, or slides on from rest, starts from v_t = 0 exactly, so its mode
+    guard does not start on the wrong side of 0."""
+    J, (u0, u1, u2, u3), (v0, v1, v2, v3), w00, w01, w11 = _impulse_terms(z, C)
+    vt = J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7]
+    det = w00 * w11 - w01 * w01
+    p0, p1 = -w11 * vt / det, w01 * vt / det
+    return (z[0], z[1], z[2], z[3], z[4] + u0 * p0 + v0 * p1, z[5] + u1 * p0 + v1 * p1,
+            z[6] + u2 * p0 + v2 * p1, z[7] + u3 * p0 + v3 * p1)
+
+
+@njit(cache=True, nogil=True)
 def _with_slip(U, slip):
     return (U[0], U[1], U[2], U[3], U[4], U[5], U[6], slip)
 
@@ -776,14 +807,7 @@ def _with_slip(U, slip):
 def _coulomb_impact(z, C):
     """Plastic impact of the foot with Coulomb friction (:func:`frictional_impact`): the
     post-impact state, the impulse (2) and the mode it ends in."""
-    P = C[:8]
-    L = _chol(eom.mass_matrix(z[2], z[3], P))
-    J = eom.foot_jacobian(z[2], z[3], P)
-    u0, u1, u2, u3 = _csolve(L, J[0], J[1], J[2], J[3])
-    v0, v1, v2, v3 = _csolve(L, J[4], J[5], J[6], J[7])
-    w00 = J[0] * u0 + J[1] * u1 + J[2] * u2 + J[3] * u3
-    w01 = J[0] * v0 + J[1] * v1 + J[2] * v2 + J[3] * v3
-    w11 = J[4] * v0 + J[5] * v1 + J[6] * v2 + J[7] * v3
+    J, (u0, u1, u2, u3), (v0, v1, v2, v3), w00, w01, w11 = _impulse_terms(z, C)
     vt = J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7]
     vn = J[4] * z[4] + J[5] * z[5] + J[6] * z[6] + J[7] * z[7]
     mode, p0, p1 = frictional_impact(vt, vn, w00, w01, w11, C.mu)
@@ -1183,6 +1207,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         touch, detach, lift = False, False, False
         if first == G_FRICTION:  # coulomb: the foot starts or stops sliding
             switches = switches + 1 if s < GRAZE_TIME else 0
+            if U[7] != 0.0:  # the slide stopped: the next mode starts from rest
+                z = _at_rest(z, C)
             slip = _slip_event(z, C, U)
             if slip == NO_MODE or switches > MAX_SWITCHES:  # every mode is left at once
                 code, cause = FALL, _C_PARADOX
@@ -1304,6 +1330,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             if phase == STANCE1 or phase == STANCE2 or phase == LIFTING:
                 separates = False  # the foot leaves the ground here
                 if coulomb:
+                    if abs(_contact_terms(z, C, U)[5]) <= SLIP_TOL:
+                        z = _at_rest(z, C)
                     slip = _slip_of(z, C, U)
                     if slip == NO_MODE:
                         code, cause = FALL, _C_PARADOX
