@@ -113,19 +113,25 @@ def test_a_chunk_copied_to_another_place_in_the_map_is_found(make_cfg, tmp_path)
     assert again["counts"] == rep["counts"]
 
 
+def _copied_over_and_rerun(make_cfg, tmp_path, own: dict, foreign: dict):
+    """Copy ``foreign``'s transition store over ``own``'s and rerun ``own``'s config: (the
+    rerun's report, ``own``'s arrays before, after)."""
+    url = own["stores"]["transition"]
+    before = _arrays(url)
+    shutil.rmtree(url)
+    shutil.copytree(foreign["stores"]["transition"], url)
+    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    return again, before, _arrays(url)
+
+
 def test_a_refined_map_copied_over_the_dense_one_is_redone_in_the_dense_chunks(make_cfg,
                                                                                 tmp_path):
     """The damaged store's own attributes (its chunking among them) are not trusted: the
     replacement has the dense map's chunks and flags, as a clean run writes them."""
     dense = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
     refined = run(make_cfg(*ARGS, "transition.refine=4"), out_dir=tmp_path / "r")
-    url = dense["stores"]["transition"]
-    before = _arrays(url)
-    shutil.rmtree(url)
-    shutil.copytree(refined["stores"]["transition"], url)
-    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    again, before, after = _copied_over_and_rerun(make_cfg, tmp_path, dense, refined)
     assert again["stages"]["transition"]["action"] == "computed"
-    after = _arrays(url)
     assert sorted(after) == sorted(before)
     for name, values in before.items():
         np.testing.assert_array_equal(after[name], values, err_msg=name)
@@ -144,12 +150,8 @@ def test_a_map_of_another_shape_copied_over_this_one_is_redone(make_cfg, tmp_pat
     slip = run(make_cfg(*ARGS), out_dir=tmp_path / "a")
     mono = run(make_cfg("model=monoped", "grid=4", "robust.threshold=false",
                         "robust.boxes=[[2.5,0.05]]", "robust.eta=[]"), out_dir=tmp_path / "m")
-    url = slip["stores"]["transition"]
-    before = _arrays(url)
-    shutil.rmtree(url)
-    shutil.copytree(mono["stores"]["transition"], url)
-    again = run(make_cfg(*ARGS), out_dir=tmp_path / "b")
+    again, before, after = _copied_over_and_rerun(make_cfg, tmp_path, slip, mono)
     assert again["stages"]["transition"]["action"] == "computed"
     for name, values in before.items():
-        np.testing.assert_array_equal(_arrays(url)[name], values, err_msg=name)
+        np.testing.assert_array_equal(after[name], values, err_msg=name)
     assert again["counts"] == slip["counts"]

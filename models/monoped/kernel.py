@@ -281,8 +281,7 @@ def _deriv(z, C, U):
     cs12 = math.cos(th + tk)
     if phase == FLIGHT1 or phase == FLIGHT2:
         T = eom.flight_terms(sn1, cs1, sn12, cs12, thd, tkd, P)
-        w0 = C.kp_hip * (r0 - th) - C.kd_hip * thd
-        w1 = C.kp_knee * (r1 - tk) - C.kd_knee * tkd
+        w0, w1 = _flight_law(z, C, r0, r1)
         return _free(z, T, w0, w1, s0, s1, lim, C.flight_control == 1.0)
     T = eom.stance_terms(sn1, cs1, sn12, cs12, thd, tkd, P)
     jl = (T[14], T[15], T[16], T[17])
@@ -465,8 +464,7 @@ def _state_guards(z, C, U):
     phase, lam, r0, r1 = U[0], U[1], U[2], U[3]
     big = 1e300
     if (phase == FLIGHT1 or phase == FLIGHT2) and C.flight_control == 0.0:
-        w = (C.kp_hip * (r0 - z[2]) - C.kd_hip * z[6], C.kp_knee * (r1 - z[3]) - C.kd_knee * z[7])
-        return _guards(z, (0.0, 0.0), w, C, U)
+        return _guards(z, (0.0, 0.0), _flight_law(z, C, r0, r1), C, U)
     if phase != STANCE1 and phase != STANCE2:  # foot free: no force guards
         _, f, w = _deriv(z, C, U)
         return _guards(z, f, w, C, U)
