@@ -2,15 +2,16 @@
 hypervolume.
 
 1. Microseconds per apex-to-apex step per core (the points of the 20^4 grid that reach a next
-   apex), the default model, the earlier reading (``contact=bilateral_until_bottom
-   flight_control=pd``) and the complete contact timed side by side in this run, best of 5
-   alternating repetitions.
+   apex), the default model (the complete contact, mu 0.8), the no-slip reading
+   (``contact=unilateral friction_mu=null``, the default before model version 8) and the
+   earlier reading (``contact=bilateral_until_bottom flight_control=pd``) timed side by side
+   in this run, best of 5 alternating repetitions.
 2. Touchdown-angle error over the 20^4 grid (every point that touches down) for both flight
    controllers, by apex height and flight time; the leg's deviation from its rest pose at the
    apex (the steps that reach one).
 3. Convergence: next states at DT and 2 DT against DT / 16 on a random sample of the grid.
-4. What ends the steps of the 20^4 grid (failure causes), the default reading against the
-   complete contact (``contact=coulomb friction_mu=0.8``), per design.
+4. What ends the steps of the 20^4 grid (failure causes), the default (the complete contact)
+   against the no-slip reading, per design.
 5. Hypervolume |Q_V| / |Q| of the paper's baseline [8, 0, 0, 0]e3 and optimum
    [8.1, 5.0, 0.9, -0.5]e3 on grids 8, 12, 16, 20 (24 with --grids), both readings.
 
@@ -41,8 +42,8 @@ from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 DESIGNS = {"baseline [8, 0, 0, 0]e3": (8000.0, 0.0, 0.0, 0.0),
            "paper optimum [8.1, 5.0, 0.9, -0.5]e3": (8100.0, 5000.0, 900.0, -500.0)}
-EARLIER = {"contact": "bilateral_until_bottom", "flight_control": "pd"}
-COULOMB = {"contact": "coulomb", "friction_mu": 0.8}  #: the complete contact
+EARLIER = {"contact": "bilateral_until_bottom", "flight_control": "pd", "friction_mu": None}
+NO_SLIP = {"contact": "unilateral", "friction_mu": None}  #: the default before model version 8
 
 
 def grid_points(n: int) -> tuple[Grid, np.ndarray]:
@@ -60,10 +61,9 @@ def hypervolume(params: monoped.Params, n: int) -> float:
 
 
 def speed(pts: np.ndarray) -> None:
-    readings = {"default": monoped.Params(),
-                "earlier reading": dataclasses.replace(monoped.Params(), **EARLIER),
-                "complete contact (coulomb, mu 0.8)":
-                    dataclasses.replace(monoped.Params(), **COULOMB)}
+    readings = {"default (complete contact, mu 0.8)": monoped.Params(),
+                "no-slip unilateral": dataclasses.replace(monoped.Params(), **NO_SLIP),
+                "earlier reading": dataclasses.replace(monoped.Params(), **EARLIER)}
     ok = {k: pts[monoped.step(p, pts)[1] == 0] for k, p in readings.items()}
     best = dict.fromkeys(readings, np.inf)
     for _ in range(5):
@@ -76,18 +76,18 @@ def speed(pts: np.ndarray) -> None:
     print("| --- | ---: | ---: |")
     for k in readings:
         print(f"| {k} | {len(ok[k])} | {best[k]:.1f} |")
-    print(f"\nratio default / earlier reading: {best['default'] / best['earlier reading']:.2f}"
-          " (target: <= 120 us per step); complete contact / default: "
-          f"{best['complete contact (coulomb, mu 0.8)'] / best['default']:.2f}\n")
+    default = best["default (complete contact, mu 0.8)"]
+    print(f"\nratio default / no-slip unilateral: {default / best['no-slip unilateral']:.2f}; "
+          f"default / earlier reading: {default / best['earlier reading']:.2f}\n")
 
 
 def causes(pts: np.ndarray) -> None:
-    """What ends the steps of the 20^4 grid, per design, under the default reading and the
-    complete contact."""
-    print("## What ends a step: share of the 20^4 grid, default vs complete contact\n")
+    """What ends the steps of the 20^4 grid, per design, under the default (the complete
+    contact) and the no-slip reading."""
+    print("## What ends a step: share of the 20^4 grid, default vs no-slip reading\n")
     rows = {}
     for label, k in DESIGNS.items():
-        for reading, kw in (("default", {}), ("coulomb mu 0.8", COULOMB)):
+        for reading, kw in (("default", {}), ("no-slip unilateral", NO_SLIP)):
             p = dataclasses.replace(monoped.Params(), stiffness=k, **kw)
             d = monoped.diagnostics(p, pts)
             fc = d["failure_cause"].astype(int)
@@ -167,11 +167,11 @@ def main() -> None:
     causes(pts)
     tracking(grid, pts)
     convergence(pts)
-    print("## Hypervolume by grid (default model)\n")
+    print("## Hypervolume by grid\n")
     print("| design | " + " | ".join(f"{n}^4" for n in grids) + " |")
     print("| --- |" + " ---: |" * len(grids))
     for label, k in DESIGNS.items():
-        for reading, kw in (("", {}), (" (coulomb, mu 0.8)", COULOMB)):
+        for reading, kw in (("", {}), (" (no-slip unilateral)", NO_SLIP)):
             params = dataclasses.replace(monoped.Params(), stiffness=k, **kw)
             print(f"| {label}{reading} | "
                   + " | ".join(f"{hypervolume(params, n):.4f}" for n in grids) + " |",

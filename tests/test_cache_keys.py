@@ -592,7 +592,7 @@ SPELLINGS = {  # model -> the base config spelled otherwise (a fresh composition
               "model.rest_angle_deg=170", "model.axes.alpha.lo=-10"),
     "monoped": ("model=monoped", "grid=20", "model.axes.y.n=8", "model.axes.xdot.n=8",
                 "model.axes.alpha.n=8", "model.axes.lambda.n=8", "pso.enabled=true",
-                "pso.grid=6", "model.stiffness=[8000,0,0,0]", "model.friction_mu=null",
+                "pso.grid=6", "model.stiffness=[8000,0,0,0]", "model.friction_mu=0.80",
                 "pso.box.kij=[-2000,2000]", "robust.boxes=[[5,0.1]]"),
 }
 

@@ -94,12 +94,14 @@ def test_the_optimization_fitness_grid_follows_the_grid_split(make_cfg):
 
 def test_switch_study_plans_every_design_under_every_variant(make_cfg):
     plan = resolve_plan(make_cfg("+experiment=monoped_paper", "grid=4"))
-    assert len(plan.switches) == 2 * 6
+    assert len(plan.switches) == 2 * 8
     by = {(label, variant): spec for label, variant, spec in plan.switches}
     assert by[("optimum", "friction_0.6")].params.friction_mu == 0.6
     assert by[("optimum", "friction_0.6")].params.stiffness == (8100.0, 5000.0, 900.0, -500.0)
     assert by[("baseline", "earlier_reading")].params.contact == "bilateral_until_bottom"
     assert by[("baseline", "earlier_reading")].params.flight_control == "pd"
+    assert by[("baseline", "earlier_reading")].params.friction_mu is None
+    assert by[("baseline", "no_slide_limit")].params.max_slide is None
     assert [a.n for a in by[("baseline", "split_10x10x40x40")].axes] == [10, 10, 40, 40]
     assert [a.n for a in by[("baseline", "pd_flight_control")].axes] == [4, 4, 4, 4]
 

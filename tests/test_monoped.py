@@ -24,7 +24,7 @@ DATA = Path(__file__).resolve().parent / "data"
 OPTIMUM = (8100.0, 5000.0, 900.0, -500.0)  # the paper's optimized compliance
 V3_READING = {"contact": "bilateral_until_bottom", "flight_control": "pd"}
 
-P = mp.Params()
+P = mp.Params(contact="unilateral", friction_mu=None)  # the no-slip reading these tests pin
 PASSIVE = dataclasses.replace(P, hip_kp=0.0, hip_kd=0.0, knee_kp=0.0, knee_kd=0.0,
                               stiffness=(0.0, 0.0, 0.0, 0.0), flight_control="pd")
 SPRING_ONLY = dataclasses.replace(P, stiffness=(8000.0, 0.0, 0.0, 0.0))  # K = 0, k_v only
@@ -233,10 +233,11 @@ def test_a_step_that_detaches_at_the_impact_keeps_its_books():
 
 def test_bilateral_reading_reproduces_the_earlier_kernel():
     """``contact=bilateral_until_bottom flight_control=pd`` at the earlier step dt = 0.02 s is
-    the earlier kernel (v3, numbers pinned in tests/data): its next states bit for bit and its
-    outcomes, except where the flight-2 ground check (not made before) finds the foot below
-    the ground, and where v3 stayed in torque saturation after a torque grazed the limit (a
-    bug fixed since: 134 of the optimum's 160,000 points on 20^4, none of the baseline's)."""
+    the earlier kernel (v3, numbers pinned in tests/data): its next states to 1e-11 (bit for bit
+    until events were located to 1e-13 of a step instead of 1e-15) and its outcomes, except
+    where the flight-2 ground check (not made before) finds the foot below the ground, and where
+    v3 stayed in torque saturation after a torque grazed the limit (a bug fixed since: 134 of
+    the optimum's 160,000 points on 20^4, none of the baseline's)."""
     data = np.load(DATA / "monoped_v3.npz")
     for label, k in (("baseline", (8000.0, 0.0, 0.0, 0.0)), ("optimum", OPTIMUM)):
         params = dataclasses.replace(P, stiffness=k, **V3_READING)
@@ -247,7 +248,7 @@ def test_bilateral_reading_reproduces_the_earlier_kernel():
         assert np.all(old_c[new_check] == OK) and np.all(c[new_check] == FALL)
         same = (c == old_c) & (c == OK)
         ok = (c == OK) | (old_c == OK)
-        assert same.sum() > 250 and np.array_equal(ns[same], old_ns[same])
+        assert same.sum() > 250 and np.max(np.abs(ns[same] - old_ns[same])) < 1e-11
         changed = ~new_check & ((c != old_c) | (ok & ~same))
         assert not changed.any()  # (the grazing-saturation points are not in this sample)
     assert new_check.sum() > 0  # (the optimum's foot dips in flight 2)
@@ -445,7 +446,8 @@ def test_check():
     for key, bad_value in (("knee", "sideways"), ("rest", "nope"), ("friction_mu", -1.0),
                            ("rest_length", 1.2), ("base_mass", 0.0), ("contact", "sticky"),
                            ("flight_control", "pid"), ("max_contacts", 0),
-                           ("max_contacts", 2.5), ("friction_load", -0.1)):
+                           ("max_contacts", 2.5), ("friction_load", -0.1),
+                           ("max_slide", 0.0)):
         problems = mp.check(dataclasses.replace(P, **{key: bad_value}))
         assert len(problems) == 1 and problems[0].startswith(f"model.{key}:"), key
 

@@ -22,7 +22,10 @@ from models.monoped import eom
 from tests import monoped_reference as R
 
 MU = 0.8
-COULOMB = dataclasses.replace(M.Params(), contact="coulomb", friction_mu=MU)
+#: the no-slip reading whose rules the complete contact replaces (the default before model
+#: version 8), and the complete contact without the slide limit (the contact mechanics alone)
+NO_SLIP = M.Params(contact="unilateral", friction_mu=None)
+COULOMB = dataclasses.replace(M.Params(), contact="coulomb", friction_mu=MU, max_slide=None)
 CAUSE = {name: code for code, name in M.FAILURE_CAUSES.items()}
 #: the no-slip readings' contact rules that the complete contact replaces
 REPLACED = ("slip", "pulling_impulse", "contact_inconsistent", "liftoff_blocked")
@@ -152,7 +155,7 @@ def test_no_frictional_impact_gains_energy_and_each_leaves_the_foot_on_the_groun
     """The touchdowns of the no-slip reading, re-run as frictional impacts: kinetic energy
     never rises, the impulse lies in the cone with p_n >= 0, the foot's normal velocity is 0
     after it, and a sticking impact leaves its slip velocity 0."""
-    base = M.Params()
+    base = NO_SLIP
     n = 0
     for point in SAMPLE[::4]:
         for ev in M.trace(base, point)["events"]:
@@ -180,11 +183,11 @@ def test_the_issues_liftoff_is_held_by_the_ground_instead_of_a_fall():
     free foot accelerating into the ground under the flight controller; with the complete
     contact the ground holds the foot (stick or slide) until its normal force reaches 0."""
     point = (1.25, 2.0, math.radians(10), 1.2)
-    tr = M.trace(M.Params(), point)
+    tr = M.trace(NO_SLIP, point)
     assert tr["failure_cause"] == CAUSE["liftoff_blocked"]
-    ref = R.Step(M.Params())
+    ref = R.Step(NO_SLIP)
     z = tr["events"][-1]["z"]
-    assert ref.foot_accel(z, R.FLIGHT2, 1.0, M.apex_pose(M.Params())) < -100.0
+    assert ref.foot_accel(z, R.FLIGHT2, 1.0, M.apex_pose(NO_SLIP)) < -100.0
     evs = _walk(COULOMB, point)
     kinds = [e["kind"] for e in evs]
     lift = kinds.index("liftoff")
@@ -202,8 +205,8 @@ def test_the_issues_impulse_slip_becomes_a_slide_during_the_impact():
     (the impact ends sliding) instead of counting a fall."""
     v = [a.si_values() for a in M.AXES]
     point = (v[0][2], v[1][12], v[2][10], v[3][14])
-    assert M.trace(M.Params(), point)["outcome"] == 0
-    limited = M.trace(dataclasses.replace(M.Params(), friction_mu=1.0), point)
+    assert M.trace(NO_SLIP, point)["outcome"] == 0
+    limited = M.trace(dataclasses.replace(NO_SLIP, friction_mu=1.0), point)
     assert limited["outcome"] == FALL and limited["failure_cause"] == CAUSE["slip"]
     coulomb = dataclasses.replace(COULOMB, friction_mu=1.0)
     evs = M.trace(coulomb, point)["events"]
@@ -226,6 +229,46 @@ def test_the_complete_contact_has_no_rule_failures_and_few_paradoxes():
 
 
 def test_the_complete_contact_needs_a_friction_coefficient():
-    problems = M.check(dataclasses.replace(M.Params(), contact="coulomb"))
+    problems = M.check(dataclasses.replace(M.Params(), friction_mu=None))
     assert any("model.friction_mu" in p for p in problems)
     assert not M.check(COULOMB)
+
+
+def test_the_default_is_the_complete_contact_with_a_rubber_foot_and_a_slide_limit():
+    p = M.Params()
+    assert (p.contact, p.friction_mu, p.max_slide) == ("coulomb", 0.8, 0.1)
+    assert M.check(p) == []
+    for bad in (0.0, -0.1, math.inf):
+        problems = M.check(dataclasses.replace(p, max_slide=bad))
+        assert len(problems) == 1 and problems[0].startswith("model.max_slide:")
+
+
+def test_a_slide_longer_than_the_limit_is_a_fall_and_nothing_else_changes():
+    """max_slide decides exactly the steps whose foot slides farther than it: those fall
+    (``long_slide``), every other point keeps its outcome and next state bit for bit."""
+    pts = _grid(7)
+    free = M.diagnostics(COULOMB, pts)
+    ns_free, _ = M.step(COULOMB, pts)
+    for limit in (0.1, 0.02):
+        lim = dataclasses.replace(COULOMB, max_slide=limit)
+        d = M.diagnostics(lim, pts)
+        ns, _ = M.step(lim, pts)
+        far = free["slide_distance"] > limit
+        assert far.sum() > 5
+        assert np.all(d["outcome"][far] == FALL)
+        assert np.all(d["failure_cause"][far] == CAUSE["long_slide"])
+        assert np.all(d["slide_distance"][far] > limit)
+        near = ~far
+        assert np.array_equal(d["outcome"][near], free["outcome"][near])
+        assert np.array_equal(ns[near], ns_free[near], equal_nan=True)
+
+
+def test_a_leg_folded_at_an_interpolated_point_is_a_fall_not_a_division_by_zero():
+    """At twice the default step the paper optimum's step from this grid point checks a
+    Hermite-interpolated state whose knee is folded flat (foot at the hip, leg length 0): the
+    virtual leg's direction is undefined there, the stance law must not divide by it."""
+    v = [a.si_values() for a in M.AXES]
+    point = np.array([[v[0][15], v[1][13], v[2][14], v[3][15]]])
+    optimum = dataclasses.replace(M.Params(), stiffness=(8100.0, 5000.0, 900.0, -500.0))
+    _, code = M.step(optimum, point, dt=2 * M.DT)
+    assert code[0] == FALL

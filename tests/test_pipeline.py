@@ -381,10 +381,10 @@ def test_monoped_runs_through_the_pipeline(make_cfg, tmp_path):
         rep["outcomes"]["ok"] + rep["outcomes"]["infeasible"])
     assert d["apex_unsettled"]["ok"]["share"] == pytest.approx(
         ds["diag_apex_unsettled"].values[ok].mean())
-    assert rep["switches"]["contact"] == "unilateral"
+    assert rep["switches"]["contact"] == "coulomb" and rep["switches"]["max_slide"] == 0.1
     assert rep["switches"]["flight_control"] == "computed_torque"
     text = (tmp_path / "run" / "report.md").read_text()
-    assert "## Model switches" in text and "contact = unilateral" in text
+    assert "## Model switches" in text and "contact = coulomb" in text
     assert "| touchdown_angle_error | rad |" in text and "failure_cause (share" in text
     assert ds["lambda"].attrs["units"] == "1" and ds["alpha"].attrs["units"] == "rad"
     ok = ds["outcome"].values == 0
@@ -429,9 +429,9 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
     assert (out / "fig_monokernel.png").stat().st_size > 20_000
     # the switch study: both designs under each reading, the default row the main runs
     study = rep["switch_study"]
-    assert list(study["rows"]) == ["default", "bilateral_contact", "friction_1.0",
-                                   "friction_0.6", "pd_flight_control", "split_10x10x40x40",
-                                   "earlier_reading"]
+    assert list(study["rows"]) == ["default", "friction_1.0", "friction_0.6", "no_slide_limit",
+                                   "pd_flight_control", "split_10x10x40x40",
+                                   "no_slip_unilateral", "no_slip_bilateral", "earlier_reading"]
     rows = study["rows"]
     for label in ("baseline", "optimum"):
         assert rows["default"][label]["hypervolume"] == rep["comparison"][label]["hypervolume"]
@@ -440,13 +440,14 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
         for row in (r[label] for r in rows.values()):
             assert sum(row["outcomes"].values()) == pytest.approx(1.0)
             assert sum(row["codes"]["failure_cause"].values()) <= 1.0
-        # a friction limit only removes: no pair is more viable with mu = 0.6 than with 1.0
-        assert (rows["friction_0.6"][label]["outcomes"]["ok"]
-                <= rows["friction_1.0"][label]["outcomes"]["ok"]
-                <= rows["default"][label]["outcomes"]["ok"])
-        assert rows["friction_1.0"][label]["codes"]["failure_cause"]["slip"] > 0
-        assert "slip" not in rows["default"][label]["codes"]["failure_cause"]
-    assert rows["bilateral_contact"]["baseline"]["store"] != rows["default"]["baseline"]["store"]
+        # the slide limit only removes; the complete contact's rows have none of the no-slip
+        # readings' contact rules among their failure causes
+        assert (rows["default"][label]["outcomes"]["ok"]
+                <= rows["no_slide_limit"][label]["outcomes"]["ok"])
+        for name in ("default", "friction_1.0", "friction_0.6", "no_slide_limit"):
+            causes = rows[name][label]["codes"]["failure_cause"]
+            assert not {"slip", "pulling_impulse", "liftoff_blocked"} & set(causes), name
+    assert rows["no_slip_unilateral"]["baseline"]["store"] != rows["default"]["baseline"]["store"]
     hv = rows["split_10x10x40x40"]
     if hv["baseline"]["hypervolume"]:
         assert hv["optimum"]["ratio"] == pytest.approx(

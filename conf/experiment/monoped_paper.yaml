@@ -18,13 +18,15 @@ compare:
 resolution:
   grids: [8, 12, 16, 20, 24]
 switches:
-  variants:
-    bilateral_contact: {model: {contact: bilateral_until_bottom}}
+  variants:  # from the default (complete contact, mu 0.8, slides up to 0.1 m, computed torque)
     friction_1.0: {model: {friction_mu: 1.0}}
     friction_0.6: {model: {friction_mu: 0.6}}
+    no_slide_limit: {model: {max_slide: null}}
     pd_flight_control: {model: {flight_control: pd}}
     split_10x10x40x40: {grid_split: {y: 10, xdot: 10, alpha: 40, lambda: 40}}
-    earlier_reading: {model: {contact: bilateral_until_bottom, flight_control: pd}}
+    no_slip_unilateral: {model: {contact: unilateral, friction_mu: null}}
+    no_slip_bilateral: {model: {contact: bilateral_until_bottom, friction_mu: null}}
+    earlier_reading: {model: {contact: bilateral_until_bottom, friction_mu: null, flight_control: pd}}
 
 hydra:  # its own run directory (not the main model's)
   run:

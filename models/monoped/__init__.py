@@ -15,16 +15,19 @@ qd = [xdot, 0, 0, 0]:
 3. stance, foot pinned (f from J qdd + Jdot qd = 0), virtual-model torques
    tau = sat(lam (B J^T F_v - K dth)), F_v = -k_v (l - l0) e_r; lam = 1 until the base's
    ydot first reaches 0 (the bottom), then the action's lambda, latched.
-   ``contact = "unilateral"``: the foot stays pinned while f_y >= 0. Where the pinned solution
-   needs f_y < 0 (at an impact or at any time) the foot detaches and the leg moves freely
-   under the same stance torques ("air" phases) until the foot touches down again (a new
-   impact), except after the bottom with the base rising, where f_y -> 0 is the liftoff.
+   The default ``contact = "coulomb"`` (``friction_mu`` 0.8, ``max_slide`` 0.1 m) is the complete
+   contact below; the no-slip readings: ``"unilateral"``: the foot stays pinned while f_y >= 0.
+   Where the pinned solution needs f_y < 0 (at an impact or at any time) the foot detaches and
+   the leg moves freely under the same stance torques ("air" phases) until the foot touches down
+   again (a new impact), except after the bottom with the base rising, where f_y -> 0 is the
+   liftoff.
    ``"bilateral_until_bottom"``: the contact holds any force until the bottom; liftoff when
    f_y crosses 0 afterwards. ``"coulomb"``: the complete point contact with Coulomb friction
    (:mod:`models.monoped.contact`): the foot sticks, slides (f_x = -s mu f_y, s the slip's
    sign) or separates, whichever mode is consistent, chosen at every touchdown, phase change
    and mode switch; impacts are frictional (Routh); at liftoff the flight controller's
-   torques may hold the foot on the ground (phase ``LIFTING``) until its f_y reaches 0;
+   torques may hold the foot on the ground (phase ``LIFTING``) until its f_y reaches 0; a
+   foot that slides farther than ``max_slide`` in one step is a fall (``long_slide``);
 4. flight 2: the flight controller tracks the alpha = 0 pose; apex when the base's ydot
    crosses to <= 0. The foot below the ground (the height where it left it, less
    :data:`FOOT_TOLERANCE`) is a fall.
@@ -46,15 +49,18 @@ torques accelerate the foot back into the ground (the foot below the ground in f
 its first instant); more than ``max_contacts`` touchdowns in one step is
 a fall. :data:`FAILURE_CAUSES` names what ended a step.
 
-Integrator: fixed-step explicit Runge-Kutta of order 8 (the 12-stage 8th-order solution of
+Integrator: in computed-torque flight with both joints unsaturated the exact solution (each
+joint error a damped linear oscillator, the centre of mass in free fall); elsewhere
+fixed-step explicit Runge-Kutta of order 8 (the 12-stage 8th-order solution of
 Dormand & Prince's DOP853 tableau), step ``dt`` (default :data:`DT` = 0.0175 s: next states
 agree with dt / 16 to a median of 5e-9 on the 20^4 grid). Everything that
 switches the dynamics or ends the step is a *guard*, a function of the state that crosses 0
 (:func:`_guards`): the phase events, each joint's entry into / exit from torque saturation (so
 the saturation kink never falls inside a step), and the failures. A guard crossed at a step's
 end is located to the method's order: the step is re-taken with the size at which the guard
-of its end state is 0 (root on the step's Hermite interpolant, then Newton / secant steps on
-the true step), so events lie on the numerical solution itself; the earliest crossing wins.
+of its end state is 0, to 1e-13 of the step (root on the step's Hermite interpolant, then
+Newton steps on the true step with the guard's rate along the flow), so events lie on the
+numerical solution itself; the earliest crossing wins.
 Crossings that leave and re-enter within one step are caught by (a) the minimum of the
 Hermite interpolant of the position-like guards (foot, knee and hip heights, knee angle,
 xdot) when their rate changes sign inside the step, (b) the guards at 1/4, 1/2 and 3/4 of the

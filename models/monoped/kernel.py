@@ -21,7 +21,7 @@ from models import dop853
 from models.base import DEG, FALL, INFEASIBLE, OK, REVERSAL
 from models.monoped import eom
 
-VERSION = "7"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "8"  # bump whenever results change: part of every monoped transition store's key
 
 #: per-point diagnostics the transition store keeps beside the map (name -> unit; "code":
 #: an integer code, named in FAILURE_CAUSES; "flag": 0 or 1)
@@ -47,11 +47,11 @@ FAILURE_CAUSES = {0: "none", 1: "reversal", 2: "body_ground", 3: "knee_ground", 
                   5: "knee_flip", 6: "no_flight", 7: "timeout", 8: "slip",
                   9: "pulling_impulse", 10: "max_contacts", 11: "contact_inconsistent",
                   12: "foot_ground", 13: "liftoff_blocked", 14: "stalled",
-                  15: "contact_paradox"}
+                  15: "contact_paradox", 16: "long_slide"}
 
 (_NONE, _C_REVERSAL, _C_BODY, _C_KNEE, _C_HIP, _C_FLIP, _C_NOFLIGHT, _C_TIMEOUT, _C_SLIP,
  _C_PULL, _C_CONTACTS, _C_INCONSISTENT, _C_FOOT, _C_LIFTOFF, _C_STALLED,
- _C_PARADOX) = range(16)
+ _C_PARADOX, _C_LONG_SLIDE) = range(17)
 
 #: the apex deviation beyond which the leg has not settled (the ``apex_unsettled`` flag):
 #: joint angle [rad], joint rate [rad/s]
@@ -115,6 +115,7 @@ class Constants(NamedTuple):
     flight_control: float  #: index into FLIGHT_CONTROLS
     max_contacts: float
     load: float  #: normal force above which the foot counts as loaded [N]
+    max_slide: float  #: the longest slide of one step [m] (inf: no limit)
 
 
 # phases (U[0]); the air phases lie between a detachment and the next touchdown, before
@@ -190,7 +191,7 @@ def _raw_stance(z, C, lam, r0, r1, jl, dx, dy):
 
     jl = J[:, 2:] row by row, (dx, dy) = foot - hip."""
     leg = math.sqrt(dx * dx + dy * dy)
-    s = -C.k_v * (leg - C.l0) / leg
+    s = -C.k_v * (leg - C.l0) / leg if leg > 0.0 else 0.0  # (a folded leg: no direction)
     fvx = s * dx
     fvy = s * dy
     if C.rest == 1.0:
@@ -388,8 +389,61 @@ def _at(z, h, ks, cs):
 
 
 @njit(cache=True, nogil=True)
+def _joint_flow(e0, ed0, kp, kd, t):
+    """(e, ed)(t) of e'' = -kp e - kd e': exp(A t) = e^(-kd t / 2) (c I + s (A + kd I / 2)),
+    w^2 = kp - kd^2 / 4, c = cos(w t), s = sin(w t) / w (cosh, sinh for w^2 < 0; a series
+    near w^2 t^2 = 0)."""
+    w2 = kp - 0.25 * kd * kd
+    x = w2 * t * t
+    if abs(x) < 1e-2:
+        c = 1.0 - x / 2.0 * (1.0 - x / 12.0 * (1.0 - x / 30.0 * (1.0 - x / 56.0 * (
+            1.0 - x / 90.0))))
+        s = t * (1.0 - x / 6.0 * (1.0 - x / 20.0 * (1.0 - x / 42.0 * (1.0 - x / 72.0 * (
+            1.0 - x / 110.0)))))
+    elif w2 > 0.0:
+        w = math.sqrt(w2)
+        c, s = math.cos(w * t), math.sin(w * t) / w
+    else:
+        w = math.sqrt(-w2)
+        c, s = math.cosh(w * t), math.sinh(w * t) / w
+    d = math.exp(-0.5 * kd * t)
+    return (d * (c * e0 + s * (0.5 * kd * e0 + ed0)),
+            d * (c * ed0 - s * (kp * e0 + 0.5 * kd * ed0)))
+
+
+@njit(cache=True, nogil=True)
+def _com_offset(th, tk, thd, tkd, C):
+    """The centre of mass's position and velocity relative to the hip, (o, od)."""
+    m = C.base_mass + C.thigh_mass + C.shank_mass
+    a = (0.5 * C.thigh_mass + C.shank_mass) * C.l1 / m
+    b = 0.5 * C.shank_mass * C.l2 / m
+    s1, c1, s12, c12 = math.sin(th), math.cos(th), math.sin(th + tk), math.cos(th + tk)
+    return (a * s1 + b * s12, -a * c1 - b * c12,
+            a * c1 * thd + b * c12 * (thd + tkd), a * s1 * thd + b * s12 * (thd + tkd))
+
+
+@njit(cache=True, nogil=True)
+def _flight_flow(z, t, C, U):
+    """The exact flight of computed-torque control, both joints unsaturated: each joint error
+    e = th - r obeys e'' = -kp e - kd e' (:func:`_joint_flow`), and the centre of mass
+    falls freely, p_c(t) = p_c + v_c t - (0, g t^2 / 2); the hip is p_c less the offset."""
+    e0, ed0 = _joint_flow(z[2] - U[2], z[6], C.kp_hip, C.kd_hip, t)
+    e1, ed1 = _joint_flow(z[3] - U[3], z[7], C.kp_knee, C.kd_knee, t)
+    ox, oy, ovx, ovy = _com_offset(z[2], z[3], z[6], z[7], C)
+    th, tk = U[2] + e0, U[3] + e1
+    nx, ny, nvx, nvy = _com_offset(th, tk, ed0, ed1, C)
+    vcx, vcy = z[4] + ovx, z[5] + ovy  # the centre of mass's velocity at z
+    return (z[0] + ox + vcx * t - nx, z[1] + oy + (vcy - 0.5 * C.g * t) * t - ny, th, tk,
+            vcx - nvx, vcy - C.g * t - nvy, ed0, ed1)
+
+
+@njit(cache=True, nogil=True)
 def _rk(z, k0, h, C, U):
-    """One 8th-order step (DOP853's 12 stages) of size h from z, k0 = dz/dt at z."""
+    """One step of size h from z, k0 = dz/dt at z: exact in computed-torque flight with both
+    joints unsaturated (:func:`_flight_flow`), else one 8th-order step (DOP853's 12 stages)."""
+    if ((U[0] == FLIGHT1 or U[0] == FLIGHT2) and C.flight_control == 1.0 and U[4] == 0.0
+            and U[5] == 0.0):
+        return _flight_flow(z, h, C, U)
     k1 = _deriv(_at(z, h, (k0,), _AN[1]), C, U)[0]
     k2 = _deriv(_at(z, h, (k0, k1), _AN[2]), C, U)[0]
     k3 = _deriv(_at(z, h, (k0, k2), _AN[3]), C, U)[0]
@@ -539,22 +593,21 @@ def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
     """Step size s in (0, h] at which guard i of the step's end state crosses 0, and that state.
 
     g(0) = g0 is not crossed, g(h) = g1 is. The root is first found on the step's cubic
-    Hermite interpolant (one derivative evaluation per iteration), then on the true step
-    (one 8th-order step per iteration): Newton with the interpolant's slope, then secant
-    steps, inside a bracket that every evaluation narrows (regula falsi if a step leaves
-    it; bisection if 40 iterations did not converge). The returned s is the smallest
-    evaluated s on the crossed side, within ~1e-15 h of the root, so the event state lies on
-    the numerical solution itself."""
+    Hermite interpolant (one derivative evaluation per iteration, to 1e-9 of the step), then
+    on the true step (one step of the method per iteration): Newton with the guard's rate
+    along the flow at the step's end, dg/ds = grad g . f(z(s)) (a difference along f), aimed
+    half the tolerance past the root so that it lands on the crossed side, inside a bracket
+    that every evaluation narrows (regula falsi if a step leaves it; bisection if 40
+    iterations did not converge). The returned s is an evaluated s on the crossed side within
+    1e-13 h of the root, so the event state lies on the numerical solution itself."""
     # 1. the interpolant: Illinois on the fraction th
     lo, hi, glo, ghi = 0.0, 1.0, g0, g1
     side = 0
-    tp, gp, tq, gq = 0.0, g0, 1.0, g1  # the last two evaluations, for the slope
     for _ in range(60):
         th = hi - ghi * (hi - lo) / (ghi - glo)
         if not (lo < th < hi):
             th = 0.5 * (lo + hi)
         gs = _guard(_hermite(z, k0, z1, k1, h, th), C, U, i)
-        tp, gp, tq, gq = tq, gq, th, gs
         if not _crossed(i, gs):
             lo, glo = th, gs
             if side == -1:
@@ -565,14 +618,13 @@ def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
             if side == 1:
                 glo *= 0.5
             side = 1
-        if gs == 0.0 or hi - lo <= 1e-12:
+        if gs == 0.0 or hi - lo <= 1e-9:
             break
-    slope = (gq - gp) / ((tq - tp) * h) if tq != tp else (g1 - g0) / h
     # 2. the true step
+    s = th * h
     lo, hi, glo, ghi, zhi = 0.0, h, g0, g1, z1
-    s = tq * h
-    sp_, gsp = -1.0, 0.0
-    tol = 1e-15 * h
+    tol = 1e-13 * h
+    eps = 1e-7 * h
     for it in range(100):
         if it >= 40:  # not converged: a guard the interpolant misrepresents (e.g. a foot
             s = 0.5 * (lo + hi)  # that bounces by nanometres), so bisect the bracket
@@ -581,7 +633,8 @@ def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
             if not (lo < s < hi):
                 s = 0.5 * (lo + hi)
         zs = _rk(z, k0, s, C, U)
-        gs = _guard(zs, C, U, i)
+        d, f, w = _deriv(zs, C, U)
+        gs = _guards(zs, f, w, C, U)[i]
         if _crossed(i, gs):
             hi, ghi, zhi = s, gs, zs
         else:
@@ -590,16 +643,12 @@ def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
             break
         if it >= 40:
             continue
-        if it == 0:
-            s_new = s - gs / slope if slope != 0.0 else -1.0
-        else:
-            s_new = s - gs * (s - sp_) / (gs - gsp) if gs != gsp else -1.0
-        step = abs(s_new - s)
-        sp_, gsp = s, gs
-        if step <= tol:  # converged
+        rate = (_guard(_axpy(zs, eps, d), C, U, i) - gs) / eps
+        s_new = s - gs / rate + 0.5 * tol if rate != 0.0 else -1.0
+        if abs(s_new - s) <= tol:  # converged
             if hi == s:
                 break
-            s_new = s + 2.0 * tol  # on the uncrossed side: step just across
+            s_new = s + tol  # on the uncrossed side: step just across
         s = s_new
     return hi, zhi
 
@@ -1176,6 +1225,9 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             sat_t += s
         t_phase += s
         t += s
+        if slid > C.max_slide:  # a skid, not a step: it ends with the step that passed it
+            code, cause, z = FALL, _C_LONG_SLIDE, z1
+            break
         if first >= G_XDOT and not (coulomb and first == G_FRICTION):
             code, cause, z = _FAIL_CODE[first], _cause(first, z1, C, U), z1
             break

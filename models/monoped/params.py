@@ -25,13 +25,13 @@ KNEES = ("forward", "backward")
 
 RESTS = ("touchdown", "leg_length")
 
-CONTACTS = ("unilateral", "bilateral_until_bottom", "coulomb")
+CONTACTS = ("unilateral", "bilateral_until_bottom", "coulomb")  #: (kernel codes 0, 1, 2)
 
 FLIGHT_CONTROLS = ("pd", "computed_torque")
 
 #: the Params fields that switch between modelling readings (shown in every report)
-SWITCHES = ("contact", "friction_mu", "friction_load", "max_contacts", "flight_control",
-            "knee", "rest", "hip_fail_height")
+SWITCHES = ("contact", "friction_mu", "max_slide", "friction_load", "max_contacts",
+            "flight_control", "knee", "rest", "hip_fail_height")
 
 
 
@@ -57,10 +57,11 @@ class Params:
     stiffness: tuple[float, float, float, float] = (8000.0, 0.0, 0.0, 0.0)  # k_v, k11, k22, kij
     knee: str = "forward"  # switch: forward (th_K < 0, human-like) | backward
     rest: str = "touchdown"  # switch: rest configuration of the K term: touchdown | leg_length
-    friction_mu: float | None = None  # switch: null = no friction limit (the paper)
+    friction_mu: float | None = 0.8  # switch: the foot's friction; null: none (unilateral etc.)
+    max_slide: float | None = 0.1  # switch (coulomb): a longer slide in one step is a fall, m
     friction_load: float = 0.1  # the foot is loaded at f_y >= this x the robot's weight
     hip_fail_height: float = 0.2  # m: hip height in stance at or below which the step falls
-    contact: str = "unilateral"  # switch: unilateral | bilateral_until_bottom | coulomb
+    contact: str = "coulomb"  # switch: coulomb | unilateral | bilateral_until_bottom
     max_contacts: int = 10  # more touchdowns than this in one step is a fall
     flight_control: str = "computed_torque"  # switch: computed_torque | pd
 
@@ -105,7 +106,11 @@ def check(params: Params) -> list[str]:
         bad.append(f"model.friction_mu: must be null or finite and > 0 (got {mu})")
     if params.contact == "coulomb" and mu is None:
         bad.append("model.friction_mu: contact coulomb slides where the friction cone ends: "
-                   "give the foot's friction coefficient (e.g. 0.8)")
+                   "give the foot's friction coefficient (e.g. 0.8), or choose a no-slip "
+                   "reading (model.contact=unilateral or bilateral_until_bottom)")
+    ms = params.max_slide
+    if ms is not None and not (_finite(ms) and ms > 0):
+        bad.append(f"model.max_slide: must be null or finite and > 0 (got {ms})")
     n = params.max_contacts
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         bad.append(f"model.max_contacts: must be an integer >= 1 (got {n})")
@@ -133,4 +138,5 @@ def constants(params: Params) -> Constants:
             -1.0 if p.knee == "forward" else 1.0, float(RESTS.index(p.rest)), mu,
             float(p.hip_fail_height), float(CONTACTS.index(p.contact)),
             float(FLIGHT_CONTROLS.index(p.flight_control)), float(p.max_contacts),
-            float(p.friction_load) * weight(p))
+            float(p.friction_load) * weight(p),
+            math.inf if p.max_slide is None else float(p.max_slide))

@@ -171,14 +171,16 @@ def kernel_markdown_table(rows: dict[str, Any], reports: dict[str, dict[str, Any
     return "\n".join(lines)
 
 
-DEMANDS = {"max_friction_ratio": "friction \\|f_x/f_y\\|",
-           "max_impulse_ratio": "impulse \\|p_x/p_y\\|",
+DEMANDS = {"max_friction_ratio": "friction \\|f_x/f_y\\| (loaded edge)",
+           "peak_load_friction_ratio": "friction at peak load",
+           "max_impulse_ratio": "impulse \\|p_x/p_y\\|", "slide_distance": "slide [m]",
            "peak_torque_demand": "peak torque demand [Nm]", "saturated_time": "saturated [s]"}
 
 
 def demands_markdown(reports: dict[str, dict[str, Any]]) -> str:
     """What each design asks of the hardware over its viable pairs Q_V (the median and the
-    largest of the per-step diagnostics): the friction the foot needs and the torque."""
+    largest of the per-step diagnostics): the friction the foot needs (at the loaded edge of
+    stance and where its load peaks), how far it slides, and the torque."""
     rows = {label: r["diagnostics"] for label, r in reports.items()
             if all(k in r.get("diagnostics", {}) for k in DEMANDS)}
     if not rows:
