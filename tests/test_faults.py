@@ -442,6 +442,7 @@ def _normal_runs_during(proc: subprocess.Popen, root: Path, tmp_path: Path, tag:
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # about a minute: pytest -m soak (not in CI)
 def test_force_run_beside_normal_runs_of_the_same_config(tmp_path, reference):
     """A force=true run recomputes every store of a config while normal runs of that config
     read them, one after another, all the time: every normal run exits 0 and reuses every
@@ -595,7 +596,9 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     _assert_same_store(store, tmp_path / "cache", clean, tmp_path / "clean")
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(("sig", "code"), [
+    pytest.param(signal.SIGINT, 130, marks=pytest.mark.soak),  # Ctrl-C: under -m soak
+    (signal.SIGTERM, 143)])
 def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code):
     """Ctrl-C (SIGINT to the whole process group) or SIGTERM while the map is computed: one
     line, exit 130 / 143, the workers shut down with the driver; the rerun resumes."""

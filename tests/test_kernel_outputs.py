@@ -109,6 +109,7 @@ def test_the_task_timeout_is_checked(tmp_path):
     assert proc.returncode == 2 and "cluster.task_timeout_s" in proc.stderr, proc.stderr
 
 
+@pytest.mark.soak  # many chunks to wait through: pytest -m soak (not in CI)
 def test_the_stuck_chunk_is_the_one_that_never_returns_among_many(tmp_path):
     """Many chunks, one stuck (queued tasks are not running: their clocks start when they
     start): the one line names the stuck chunk's own first point."""

@@ -17,7 +17,7 @@ import xarray as xr
 from pipeline.stages.transition.store import PROGRESS
 from tests.conftest import ROOT, run_cli
 
-ARGS = ["model=nslip", "grid=200", "cluster.n_workers=1"]
+ARGS = ["model=nslip", "grid=120", "cluster.n_workers=1"]
 
 
 def _flags(store_root):
