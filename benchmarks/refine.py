@@ -45,7 +45,9 @@ def same_sets(a: dict, b: dict) -> bool:
     if (a["counts"], a["thresholds"], rows(a)) != (b["counts"], b["thresholds"],
                                                      rows(b)):
         return False
-    urls = [(a["stores"][k], u) for k, u in b["stores"].items() if k != "transition"]
+    # not the bifurcation's basins: they read the map's successor values (docs/method.md)
+    urls = [(a["stores"][k], u) for k, u in b["stores"].items()
+            if k not in ("transition", "bifurcation")]
     urls += [(ra["store"], rb["store"]) for ra, rb in zip(a["robust"], b["robust"],
                                                           strict=True)]
     for ua, ub in urls:

@@ -22,6 +22,8 @@ from pipeline.stages.transition.refine import (
     interpolate,
     lattice,
     refine_map,
+    trace,
+    trace_blocks,
 )
 from pipeline.stages.viable.algorithm import viable_sets
 
@@ -156,9 +158,10 @@ def test_without_step_3_the_lookups_differ():
         values = [toy.s]
         st = _State(np.full((N_S, N_A, 1), np.nan), np.full((N_S, N_A), -1, np.int8),
                     np.zeros((N_S, N_A), bool), toy.simulate)
-        blocks, _ = _refine_blocks(st, (N_S, N_A), np.array([toy.s[1]]),
-                                   RefineSettings(32, max_error=0.5))
+        blocks, traced, _ = _refine_blocks(st, (N_S, N_A), np.array([toy.s[1]]),
+                                           RefineSettings(32, max_error=0.5))
         bound = fill(st, (N_S, N_A), blocks)
+        trace_blocks(st, (N_S, N_A), *traced)
         wrong = np.any(corners_of(st.outcome, st.next_state, values)
                        != corners_of(toy.outcome, toy.next, values), axis=-1)
         assert wrong.any()
@@ -233,3 +236,70 @@ def test_a_successor_the_lookup_puts_on_a_node_is_never_filled():
     assert crossing_points(x, np.array([[e]]), np.arange(1), v).tolist() == [0]
     true = np.array([[1.0 - 5e-13]])  # a true successor inside the interval, "on" the node
     assert successor_corners(true, v).tolist() == [[16000, 16000]]
+
+
+# ---- four dimensions: the outcome's edges traced, not every mixed block split -------------
+
+class ToyMap4D:
+    """A smooth map of 2 states x 2 actions on n^4 nodes: ok inside a tilted ellipsoid shell
+    (an edge that is a 3-D surface), two kinds of failure on either side of a plane."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        self.values = [np.linspace(0, 1, n), np.linspace(0, 1, n)]
+        x = np.stack(np.meshgrid(*(np.linspace(0, 1, n),) * 4, indexing="ij"), axis=-1)
+        c, r = rng.uniform(0.4, 0.6, 4), rng.uniform(0.25, 0.4, 4)
+        rho = np.sqrt((((x - c) / r) ** 2).sum(-1))
+        ok = (rho > 0.45) & (rho < 1.0)
+        kind = np.where(x @ rng.normal(size=4) > 0, 2, 3)
+        self.outcome = np.where(ok, 0, kind).astype(np.int8)
+        w = rng.uniform(1, 3, 4)
+        nxt = np.stack([0.5 + 0.4 * np.sin(w[0] * x[..., 0] + w[1] * x[..., 2]),
+                        0.5 + 0.4 * np.cos(w[2] * x[..., 1] - w[3] * x[..., 3])], axis=-1)
+        self.next = np.where(ok[..., None], nxt, np.nan)
+
+    def simulate(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.next.reshape(-1, 2)[flat], self.outcome.ravel()[flat]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_4d_map_refined_has_the_dense_outcomes_and_lookups(seed):
+    toy = ToyMap4D(25, seed)
+    shape = toy.outcome.shape
+    refined = refine_map(shape, toy.values, toy.simulate, RefineSettings(8))
+    assert np.array_equal(refined.outcome, toy.outcome)
+    assert np.array_equal(corners_of(refined.outcome, refined.next_state, toy.values),
+                          corners_of(toy.outcome, toy.next, toy.values))
+    # the edges are traced: splitting every mixed block down to single cells simulated
+    # 0.26-0.52 of these grids (0.10-0.19 traced)
+    assert refined.stats["fraction_simulated"] < 0.25
+    assert refined.stats["simulated_by_phase"]["trace"] > 0
+
+
+def _ball_inside_failure(centre: tuple[int, int, int]):
+    """9^3 nodes, ok in a ball of radius sqrt(6) about ``centre``, all unknown but the faces."""
+    x = np.stack(np.meshgrid(*(np.arange(9),) * 3, indexing="ij"), axis=-1)
+    outcome = np.where(((x - np.array(centre)) ** 2).sum(-1) <= 6, 0, 2).astype(np.int8)
+    unknown = np.zeros(outcome.shape, bool)
+    unknown[1:-1, 1:-1, 1:-1] = True
+    st = _State(np.full((*outcome.shape, 1), np.nan),
+                np.where(unknown, -1, outcome).astype(np.int8), ~unknown,
+                lambda f: (np.zeros((len(f), 1)), outcome.ravel()[f]))
+    trace(st, unknown)
+    return st, outcome
+
+
+def test_tracing_follows_an_edge_from_the_border_and_fills_the_rest():
+    """A ball cut by a face: the trace follows its edge inward from the face; the failures
+    away from the edge take the outcome of their border unsimulated."""
+    st, outcome = _ball_inside_failure((4, 4, 1))
+    assert np.array_equal(st.outcome, outcome)
+    assert st.simulated[outcome == 0].all()  # an ok point is simulated (its successor)
+    assert not st.simulated.all()
+
+
+def test_an_island_that_touches_no_known_point_is_missed():
+    """What the refinement assumes (module doc): a ball inside the box, off its faces, is
+    filled with the border's outcome."""
+    st, outcome = _ball_inside_failure((4, 4, 4))
+    assert (outcome == 0).any() and not (st.outcome == 0).any()

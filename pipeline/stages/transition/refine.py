@@ -8,24 +8,31 @@ The dense map simulates P(s, a) at every grid point. The refined map simulates
    centre and the points a quarter of the way in from its corners);
 2. recursively, every block whose skeleton and probes do not share one outcome, or whose
    interpolation error bound exceeds ``max_error`` state spacings, split at its midpoints
-   (the children's new edges and probes simulated), down to blocks with no point left to
-   fill (:func:`refine_region`, which also fills);
-3. every filled point whose successor could lie in another cell of the state grid than the
+   (the children's new edges and probes simulated), down to ``trace_side``;
+3. in the mixed blocks left, the outcome's edges, traced (:func:`trace`): the unknown points
+   next to a change between known neighbours, along the edge, until nothing is new; then
+   each connected region of unknown points whose known neighbours share one
+   outcome takes it (its ok points are simulated), any other region is peeled;
+4. every filled point whose successor could lie in another cell of the state grid than the
    interpolated one: where its interval [x - e, x + e] holds a grid node on some state axis.
 
-A filled point carries its block's outcome and, where that is ok, the interpolated successor
-(a Coons patch from the block's four simulated edges in 2-D, multilinear from its corners
-otherwise) with the error bound e_j = safety max_c |P_j(c) - I_j(c)| + floor h_j per state
-axis j (c over the block's simulated probes, h_j the state spacing).
+A filled point of a final block carries its block's outcome and, where that is ok, the
+interpolated successor (a Coons patch from the block's four simulated edges in 2-D,
+multilinear from its corners otherwise) with the error bound e_j = safety max_c |P_j(c) -
+I_j(c)| + floor h_j per state axis j (c over the block's simulated probes, h_j the state
+spacing). Every kind of failure is an outcome of its own: where one kind meets another, a
+thin band of steps that succeed often lies between them (NSLIP's Q_N at 3000 J is one node
+wide there), so their edges are followed too.
 
-Exactness. After step 3 every filled successor's interval lies inside one open cell of the
+Exactness. After step 4 every filled successor's interval lies inside one open cell of the
 state grid (or wholly outside the grid), so the true successor has the same conservative
 lookup corners as the filled one: the successor corners of the refined map are the dense
 map's at every point, and so is every set computed from them (Q_V, S_V, every robust set of
 both modes, the margins, the thresholds), bit for bit, whatever the noise levels
 (docs/method.md, 'Edge refinement'). What is assumed: inside a final block every point has
-the outcome its edges and probes share (a feature of the outcome map found by no lattice
-line and no probe, e.g. an island smaller than a block, is missed), and the successor's
+the outcome its edges and probes share, and inside a traced region the outcome of its
+known border (a feature of the outcome map found by no lattice line, no probe and no
+traced edge, e.g. an island smaller than a block, is missed), and the successor's
 interpolation error is within the bound measured at the probes.
 """
 
@@ -33,17 +40,18 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numba
 import numpy as np
+from scipy import ndimage
 
 from pipeline.algorithms.lookup import NODE_TOLERANCE
 
-VERSION = "2"  #: bump when the refined map's content for the same settings changes (2: the
-# interval widened by the lookup's on-node tolerance)
+VERSION = "3"  #: bump when the refined map's content for the same settings changes (3: the
+# mixed blocks of trace_side traced, not split)
 NODE_SLACK = 1e-9  #: in spacings: an interval this close to a node counts as holding it
 
 #: ``transition.refine: null`` (the default): this k on grids with at least AUTO_MIN_NODES
@@ -74,6 +82,10 @@ class RefineSettings:
     safety: float = 2.0  #: error bound = safety x the error measured at a block's centre
     max_error: float = 0.05  #: split a block whose bound exceeds this many state spacings
     floor: float = 1e-3  #: the bound's floor, in state spacings (the integrator's noise)
+    #: a mixed block of at most this many spacings per axis is traced (step 3), not split:
+    #: its children's edges alone would hold a large share of it (4-D: 11 % of an 8-block,
+    #: 47 % of a 4-block; 2-D: 55 % of an 8-block); BENCHMARKS.md, 'Edge refinement in 4-D'
+    trace_side: int = 8
 
     def __post_init__(self) -> None:
         if self.k < 2 or self.k & (self.k - 1):
@@ -270,13 +282,16 @@ def _error_bound(st: _State, lo: np.ndarray, hi: np.ndarray, spacing: np.ndarray
 
 
 def _refine_blocks(st: _State, shape: tuple[int, ...], spacing: np.ndarray,
-                   settings: RefineSettings) -> tuple[_Blocks, int]:
-    """Steps 1 and 2: the final blocks (those with points to fill) and the levels taken."""
+                   settings: RefineSettings
+                   ) -> tuple[_Blocks, tuple[np.ndarray, np.ndarray], int]:
+    """Steps 1 and 2: the final blocks (those with points to fill), the mixed blocks left to
+    trace (lo, hi) and the levels taken."""
     lo, hi = coarse_blocks(shape, settings.k)
     st.ensure(np.r_[lattice_skeleton(shape, settings.k), _probe_flat(shape, lo, hi)],
               "lattice")
-    final = _Blocks(np.empty((0, len(shape)), np.int64), np.empty((0, len(shape)), np.int64),
-                    np.empty((0, len(spacing))))
+    empty = np.empty((0, len(shape)), np.int64)
+    final = _Blocks(empty, empty, np.empty((0, len(spacing))))
+    traced = (empty, empty)
     levels = 0
     while len(lo):
         levels += 1
@@ -292,10 +307,13 @@ def _refine_blocks(st: _State, shape: tuple[int, ...], spacing: np.ndarray,
         keep = done & fillable
         final = _Blocks(np.r_[final.lo, lo[keep]], np.r_[final.hi, hi[keep]],
                         np.r_[final.error, error[keep]])
-        split = ~done & fillable
+        small_block = np.max(hi - lo, axis=1) <= settings.trace_side
+        trace = ~done & fillable & small_block
+        traced = (np.r_[traced[0], lo[trace]], np.r_[traced[1], hi[trace]])
+        split = ~done & fillable & ~small_block
         lo, hi = children(lo[split], hi[split])
         st.ensure(np.r_[_edges(shape, lo, hi), _probe_flat(shape, lo, hi)], f"level {levels}")
-    return final, levels
+    return final, traced, levels
 
 
 def _edges(shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -367,6 +385,101 @@ def _fill_2d(values: np.ndarray, outcome: np.ndarray, simulated: np.ndarray, lo:
                     bound[i, j, c] = err[b, c]
 
 
+def _pairs(shape: tuple[int, ...], axis: int):
+    """The (here, there) slices of every pair of neighbours along ``axis``, both ways."""
+    lo = tuple(slice(0, -1) if i == axis else slice(None) for i in range(len(shape)))
+    hi = tuple(slice(1, None) if i == axis else slice(None) for i in range(len(shape)))
+    return (lo, hi), (hi, lo)
+
+
+def _next_to(mask: np.ndarray, axes: Iterable[int]) -> np.ndarray:
+    """Points with a neighbour in ``mask`` along one of ``axes``."""
+    out = np.zeros(mask.shape, dtype=bool)
+    for j in axes:
+        for here, there in _pairs(mask.shape, j):
+            out[here] |= mask[there]
+    return out
+
+
+def _beside_change(outcome: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Known points with a known axis neighbour of another outcome."""
+    out = np.zeros(outcome.shape, dtype=bool)
+    for j in range(outcome.ndim):
+        for here, there in _pairs(outcome.shape, j):
+            out[here] |= known[here] & known[there] & (outcome[here] != outcome[there])
+    return out
+
+
+def _along_the_edge(outcome: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Points next to a change of the outcome between known neighbours, across it: along
+    every axis but the change's own (where the outcome's edge continues)."""
+    out = np.zeros(outcome.shape, dtype=bool)
+    for j in range(outcome.ndim):
+        change = np.zeros(outcome.shape, dtype=bool)
+        for here, there in _pairs(outcome.shape, j):
+            change[here] |= known[here] & known[there] & (outcome[here] != outcome[there])
+        out |= _next_to(change, [i for i in range(outcome.ndim) if i != j])
+    return out
+
+
+def trace_blocks(st: _State, shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> None:
+    """:func:`trace` through the unsimulated points the blocks (lo, hi) own."""
+    if not len(lo):
+        return
+    owner, offset = _own_points(shape, lo, hi)
+    unknown = np.zeros(shape, dtype=bool)
+    unknown[tuple((lo[owner] + offset).T)] = True
+    trace(st, unknown & ~st.simulated)
+
+
+def trace(st: _State, unknown: np.ndarray) -> None:
+    """Step 3 on the points of ``unknown`` (bool, grid shape: the unsimulated points of the
+    mixed blocks left by step 2): follow the outcome's edges through them, then fill.
+
+    Repeated until nothing is new: the unknown points next to a change of the outcome
+    between known neighbours, along every axis but the change's own (where the edge
+    continues), are simulated; then each connected region of the unknown points (axis
+    neighbours) whose known neighbours share one outcome takes it, and of any other region
+    the points next to a known one are simulated. A filled ok point is simulated too (its
+    successor has no block to be interpolated from)."""
+    unknown = unknown.copy()
+    known = ~unknown
+    shape = unknown.shape
+
+    def simulate(mask: np.ndarray, phase: str) -> None:
+        st.ensure(np.flatnonzero(mask), phase)
+        unknown[mask] = False
+        known[mask] = True
+
+    while unknown.any():
+        new = _along_the_edge(st.outcome, known) & unknown
+        if new.any():
+            simulate(new, "trace")
+            continue
+        label, n = ndimage.label(unknown)
+        label = label.astype(np.int64)
+        pairs = [np.stack([label[here][unknown[here] & known[there]],
+                           st.outcome[there][unknown[here] & known[there]]], axis=1)
+                 for j in range(len(shape)) for here, there in _pairs(shape, j)]
+        found = np.unique(np.concatenate(pairs), axis=0)
+        codes = np.bincount(found[:, 0], minlength=n + 1)
+        single = codes == 1
+        single[0] = False
+        undecided = np.zeros(n + 1, dtype=bool)
+        undecided[1:] = ~single[1:]
+        new = undecided[label] & _next_to(known, range(len(shape))) & unknown
+        new |= undecided[label] & (codes[label] == 0)  # no known neighbour at all
+        if new.any():
+            simulate(new, "trace")
+            continue
+        code = np.zeros(n + 1, dtype=st.outcome.dtype)
+        code[found[:, 0]] = found[:, 1]
+        filled = unknown & single[label]
+        st.outcome[filled] = code[label[filled]]
+        unknown[filled] = False
+        simulate(filled & (st.outcome == 0), "trace ok")
+
+
 def crossing_points(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
                     state_values: list[np.ndarray]) -> np.ndarray:
     """The candidates (flat indices of filled ok points) whose interval x +- e holds a grid
@@ -392,7 +505,7 @@ def refine_region(shape: tuple[int, ...], state_values: list[np.ndarray], simula
                   settings: RefineSettings,
                   start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                   ) -> RefinedMap:
-    """Steps 1-3 of the module doc on a box of the grid (``shape``; the coarse lattice from
+    """Steps 1-4 of the module doc on a box of the grid (``shape``; the coarse lattice from
     its first node, so a box of whole coarse blocks refines exactly as the whole grid does
     there). ``start``: (next_state, outcome, simulated) of points simulated before."""
     d = len(state_values)
@@ -401,8 +514,9 @@ def refine_region(shape: tuple[int, ...], state_values: list[np.ndarray], simula
                  np.zeros(shape, dtype=bool))
     st = _State(*(np.array(a) for a in start), simulate=simulate)
     spacing = np.array([v[1] - v[0] for v in state_values])
-    blocks, levels = _refine_blocks(st, shape, spacing, settings)
+    blocks, traced, levels = _refine_blocks(st, shape, spacing, settings)
     bound = fill(st, shape, blocks)
+    trace_blocks(st, shape, *traced)
     filled_ok = np.flatnonzero(~st.simulated.ravel() & (st.outcome.ravel() == 0))
     st.ensure(crossing_points(st.next_state, bound, filled_ok, state_values), "cell")
     bound.reshape(-1, d)[st.simulated.ravel()] = 0

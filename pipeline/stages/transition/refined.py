@@ -51,9 +51,10 @@ STATS = "_progress/refine_stats"  #: per chunk: its refinement's counts (STAT_FI
 
 def stat_fields(k: int) -> list[str]:
     """The counts a chunk's refinement keeps: simulations per phase (the lattice, each
-    level of halving, the cells crossed), then its levels and its final blocks."""
-    return ["lattice", *[f"level {i}" for i in range(1, k.bit_length() + 1)], "cell",
-            "levels", "final_blocks"]
+    level of halving, the outcome's edges traced and the ok points filled beside them, the
+    cells crossed), then its levels and its final blocks."""
+    return ["lattice", *[f"level {i}" for i in range(1, k.bit_length() + 1)], "trace",
+            "trace ok", "cell", "levels", "final_blocks"]
 
 
 def stat_row(stats: dict[str, Any], fields: list[str]) -> np.ndarray:
