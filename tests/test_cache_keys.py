@@ -651,6 +651,10 @@ def test_derived_runs_share_the_direct_runs_stores(base):
         assert transition_ref(spec) == keys_with(base["nslip"], direct).transition
     (_, _, spec), = plan.resolution
     assert transition_ref(spec) == keys_with(base["nslip"], "grid=12").transition
+    with overridden(base["nslip"], "resolution.grids=[12]", "resolution.refine=4") as cfg:
+        (_, _, refined), = resolve_plan(cfg).resolution
+    assert transition_ref(refined) == keys_with(base["nslip"], "grid=12",
+                                                "transition.refine=4").transition
     mono = keys(base["monoped"])
     fit = optimize.with_parameter(mono.spec, "stiffness", [8100, 5000, 900, -500], grid=6)
     direct = keys_with(base["monoped"], "grid=6", "model.stiffness=[8100,5000,900,-500]")

@@ -115,6 +115,12 @@ def test_resolve_plan_rejects_bad_resolution_grids(make_cfg, grids, message):
         resolve_plan(make_cfg("model=monoped", "grid=4", f"resolution.grids={grids}"))
 
 
+def test_resolve_plan_rejects_a_resolution_refine_that_is_not_a_power_of_two(make_cfg):
+    with pytest.raises(ConfigError, match=re.escape("resolution.refine: must be null")):
+        resolve_plan(make_cfg("model=monoped", "grid=4", "resolution.grids=[4]",
+                              "resolution.refine=6"))
+
+
 @pytest.mark.parametrize(("overrides", "message"), BAD)
 def test_resolve_rejects(make_cfg, overrides, message):
     with pytest.raises(ConfigError, match=re.escape(message).replace(r"\.", ".")):

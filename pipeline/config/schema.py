@@ -93,6 +93,9 @@ class ResolutionConfig:
     """Resolution study: the hypervolume ``|Q_V| / |Q|`` of every main model at these grids."""
 
     grids: list[int] = field(default_factory=list)  # empty: no study
+    # the edge refinement of the study's maps (null: the run's transition.refine); its sets,
+    # and so the hypervolume, are the dense map's (docs/method.md, 'Edge refinement')
+    refine: int | None = None
 
 
 @dataclass

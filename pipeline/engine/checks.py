@@ -148,6 +148,14 @@ def checked_params(cfg: DictConfig, model: Model) -> Any:
     return params
 
 
+def checked_refine(key: str, k: int | None) -> int | None:
+    """A refinement's k: null (automatic), 0 (dense) or a power of two >= 2."""
+    if k is not None and k and (k < 2 or k & (k - 1)):
+        raise ConfigError(f"{key}: must be null (automatic), 0 (dense) or a power of two >= 2 "
+                          f"(got {k})")
+    return k
+
+
 def checked_transition(cfg: DictConfig) -> TransitionConfig:
     transition = TransitionConfig(**OmegaConf.to_container(cfg.transition, resolve=True))
     if transition.chunk_points < 1:
@@ -156,10 +164,7 @@ def checked_transition(cfg: DictConfig) -> TransitionConfig:
         raise ConfigError(f"transition.tol: must be in [{MIN_TOL:g}, 1e-3) (got "
                           f"{transition.tol}; below {MIN_TOL:g} double precision gains nothing "
                           "and the adaptive integrator slows by orders of magnitude, then fails)")
-    k = transition.refine
-    if k is not None and k and (k < 2 or k & (k - 1)):
-        raise ConfigError(f"transition.refine: must be null (automatic), 0 (dense) or a power "
-                          f"of two >= 2 (got {k})")
+    checked_refine("transition.refine", transition.refine)
     if not transition.refine_safety >= 1:
         raise ConfigError(f"transition.refine_safety: must be >= 1 (got "
                           f"{transition.refine_safety}; below 1 the bound is below the error "

@@ -22,7 +22,7 @@ from pipeline.config.schema import (
 )
 from pipeline.config.spec import RunContext, RunSpec
 from pipeline.engine import checks
-from pipeline.engine.checks import MAX_POINTS, ExtraStage
+from pipeline.engine.checks import MAX_POINTS, ExtraStage, checked_refine
 
 LABEL = re.compile(r"[A-Za-z0-9_.-]+")  #: what a model's label in compare.models may be
 
@@ -100,7 +100,8 @@ def resolve_plan(cfg: DictConfig) -> Plan:
         sub = cfg.copy()
         sub.model = models[name]
         main.append(resolve(sub))
-    resolution = resolution_specs(list(cfg.resolution.grids), labels, main)
+    refine = checked_refine("resolution.refine", cfg.resolution.refine)
+    resolution = resolution_specs(list(cfg.resolution.grids), labels, main, refine)
     switches = switch_specs(cfg, models)
     sweep = SweepConfig(**OmegaConf.to_container(cfg.sweep, resolve=True))
     variants: list[RunSpec] = []
@@ -184,9 +185,10 @@ def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str
     return out
 
 
-def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
-                     ) -> list[tuple[str, int, RunSpec]]:
-    """(label, grid, spec) of the resolution study: every main run at every grid."""
+def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec],
+                     refine: int | None = None) -> list[tuple[str, int, RunSpec]]:
+    """(label, grid, spec) of the resolution study: every main run at every grid (its map
+    refined with k = ``refine``; None: as the main run's)."""
     out = []
     for grid in grids:
         if not isinstance(grid, int) or grid < 2:
@@ -196,5 +198,8 @@ def resolution_specs(grids: list[int], labels: list[str], main: list[RunSpec]
             if math.prod(a.n for a in regridded.axes) > MAX_POINTS:
                 raise ConfigError(f"resolution.grids: grid {grid} has more than "
                                   f"{MAX_POINTS:.0e} points")
+            if refine is not None:
+                regridded = dataclasses.replace(regridded, transition=dataclasses.replace(
+                    regridded.transition, refine=refine))
             out.append((label, grid, regridded))
     return out

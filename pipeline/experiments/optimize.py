@@ -255,5 +255,7 @@ def design_plan(plan: Plan, designs: dict[str, list[float]]) -> Plan:
     base = plan.main[0]
     main = [with_parameter(base, plan.pso.parameter, v) for v in designs.values()]
     grids = sorted({g for _, g, _ in plan.resolution})
+    refine = plan.resolution[0][2].transition.refine if plan.resolution else None
     return dataclasses.replace(plan, main=tuple(main), labels=tuple(designs),
-                               resolution=tuple(resolution_specs(grids, list(designs), main)))
+                               resolution=tuple(resolution_specs(grids, list(designs), main,
+                                                                 refine)))

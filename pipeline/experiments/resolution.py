@@ -1,5 +1,6 @@
 """The resolution study: the hypervolume |Q_V| / |Q| of every main model at each grid of
-``resolution.grids`` (the conservative lookup converges from below as the grid is refined).
+``resolution.grids`` (the conservative lookup converges from below as the grid is refined),
+and its limit (:func:`pipeline.algorithms.extrapolation.grid_limit`).
 """
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from pipeline.algorithms.extrapolation import grid_limit
 from pipeline.engine.plan import Plan
 from pipeline.execution.map_blocks import MapBlocks
 from pipeline.stages.model_run import ModelResult
@@ -33,6 +35,8 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
         stores[label][g] = viable.ref.url
     status = Status.since(t0, "computed", f"{len(plan.resolution)} maps (cached stores)"
                           ).log("resolution")
-    return {"grids": grids, "hypervolume": {k: [v[g] for g in grids] for k, v in table.items()},
+    hv = {k: [v[g] for g in grids] for k, v in table.items()}
+    return {"grids": grids, "hypervolume": hv,
+            "limit": {k: grid_limit(grids, values) for k, values in hv.items()},
             "stores": {k: [v[g] for g in grids] for k, v in stores.items()},
             "status": status.as_dict()}

@@ -84,8 +84,24 @@ def resolution_markdown(study: dict[str, Any], dims: int) -> str:
     for i, g in enumerate(study["grids"]):
         lines.append(f"| {rt.grid([g] * dims)} | " + " | ".join(
             rt.frac(study["hypervolume"][lab][i]) for lab in labels) + " |")
+    limits = study.get("limit") or {}
+    if any(lim["limit"] is not None for lim in limits.values()):
+        def cell(lab: str, key: str) -> str:
+            value = limits[lab][key]
+            return "-" if value is None else rt.frac(value)
+        lines.append("| limit | " + " | ".join(cell(lab, "limit") for lab in labels) + " |")
+        lines.append("| error estimate | " + " | ".join(cell(lab, "error") for lab in labels)
+                     + " |")
     lines += ["", "The lookup is conservative: a coarser grid makes Q_V smaller, and the "
               "hypervolume grows toward its converged value as the grid is refined (paper §V-C)."]
+    if any(lim["limit"] is not None for lim in limits.values()):
+        lines += ["", "Limit: m(n) = m_inf - C n^-p through the three largest grids (Richardson); "
+                  "error estimate: its change from the three grids below. Each grid predicted "
+                  "from the three below it (predicted / measured): " + "; ".join(
+                      f"{lab} " + ", ".join(
+                          f"{g}: {rt.frac(r['predicted'])} / {rt.frac(r['measured'])}"
+                          for g, r in lim["predicted"].items()) + f" (p = {lim['p']:.2f})"
+                      for lab, lim in limits.items() if lim["limit"] is not None) + "."]
     return "\n".join(lines)
 
 
