@@ -53,7 +53,8 @@ def same_sets(a: dict, b: dict) -> bool:
     for ua, ub in urls:
         ga, gb = zarr.open_group(ua, mode="r"), zarr.open_group(ub, mode="r")
         for key in gb.array_keys():
-            if not np.array_equal(ga[key][...], gb[key][...]):
+            x, y = ga[key][...], gb[key][...]
+            if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f" == y.dtype.kind):
                 return False
     return True
 

@@ -47,3 +47,20 @@ def test_the_resolution_table_shows_the_limit_its_error_and_the_check():
     assert row == "| limit | 0.3000 | - |"  # b has no decelerating triple: no limit
     assert "| error estimate | 0.0000 | - |" in text
     assert "a 20: 0.2451 / 0.2451 (p = 1.20)" in text
+
+
+def test_the_designs_table_shows_each_limit_beside_the_grids_value():
+    from pipeline.report import text as rt
+    from pipeline.report.comparison import kernel_markdown_table
+
+    grids = [8, 12, 16, 20]
+    limits = {"a": grid_limit(grids, [0.3 - 2 * n ** -1.2 for n in grids]),
+              "b": grid_limit(grids, [0.0, 0.0, 0.01, 0.02])}
+    rows = {lab: {"design": None, "hypervolume": 0.1, "published_hypervolume": None,
+                  "S_V/S": 0.5} for lab in limits}
+    reports = {lab: {"grid": {"x": 20, "y": 20, "u": 20, "v": 20}, "paper": {}, "hypervolume": 0.1}
+               for lab in limits}
+    text = kernel_markdown_table(rows, reports, rt.Reproduction(None), limits)
+    assert "limit as the grid is refined (from 12^4, 16^4, 20^4)" in text
+    assert "| a | - | 0.1000 | 0.3000 ± 0.0000 |" in text
+    assert "| b | - | 0.1000 | - |" in text

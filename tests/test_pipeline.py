@@ -421,11 +421,15 @@ def test_monoped_paper_experiment_on_a_tiny_grid(make_cfg, tmp_path):
         assert op["residual"] < 1e-9
         assert op["noise"]["within_eta"]["samples"] == 5
         assert op["noise"]["eta_to_2eta"]["successor_in_S_V"] <= op["noise"]["eta_to_2eta"]["ok"]
-    # the resolution study: the same stores as the main runs at the main grid
+    # the resolution study: refined maps (resolution.refine=8), the main runs' Q_V
     res = rep["resolution"]
     assert res["grids"] == [4, 6]
     assert res["hypervolume"]["baseline"][1] == rep["comparison"]["baseline"]["hypervolume"]
-    assert res["stores"]["optimum"][1] == opt["stores"]["viable"]
+    assert res["stores"]["optimum"][1] != opt["stores"]["viable"]
+    assert np.array_equal(cache.open_group(res["stores"]["optimum"][1])["Q_V"][...],
+                          cache.open_group(opt["stores"]["viable"])["Q_V"][...])
+    assert set(res["limit"]) == {"baseline", "optimum"}  # two grids: no limit
+    assert res["limit"]["optimum"]["limit"] is None
     assert (out / "fig_monokernel.png").stat().st_size > 20_000
     # the switch study: both designs under each reading, the default row the main runs
     study = rep["switch_study"]

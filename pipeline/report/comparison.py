@@ -35,7 +35,8 @@ def comparison_markdown(rep: dict[str, Any], where: Path | None = None,
                                          reports, ref))
         lines += ["", viable_markdown(reports)]
     else:
-        lines.append(kernel_markdown_table(rep["comparison"], reports, ref))
+        lines.append(kernel_markdown_table(rep["comparison"], reports, ref,
+                                           (rep.get("resolution") or {}).get("limit") or {}))
     lines += robust_markdown(reports)
     for stage in stages:
         lines += stage.markdown(reports, where)
@@ -127,9 +128,11 @@ def _deg(value: float | None) -> str:
 
 
 def kernel_markdown_table(rows: dict[str, Any], reports: dict[str, dict[str, Any]],
-                          ref: rt.Reproduction) -> str:
+                          ref: rt.Reproduction, limits: dict[str, Any] | None = None) -> str:
     """Hypervolume per design beside the published value, each on the grid it was computed
-    on, and what the differences mean."""
+    on (and its limit as the grid is refined, where the resolution study has one), and what
+    the differences mean."""
+    limits = {k: v for k, v in (limits or {}).items() if v.get("limit") is not None}
     design = next((r["design"] for r in rows.values() if r["design"]), None)
     column = "parameters" if design is None else (
         f"{design['parameter']} ({', '.join(design['components'])})")
@@ -140,9 +143,15 @@ def kernel_markdown_table(rows: dict[str, Any], reports: dict[str, dict[str, Any
     dims = len(next(iter(reports.values()))["grid"])
     paper_grid = {rt.grid_of_points(p, dims) for p in papers.values() if p}
     paper_head = f" ({next(iter(paper_grid))})" if len(paper_grid) == 1 else ""
-    lines = [f"| design | {column} | hypervolume, ours{ours_grid} | paper{paper_head} | "
-             "\\|S_V\\|/\\|S\\| | fixed-point action at the operating point |",
-             "| --- | --- | ---: | ---: | ---: | --- |"]
+    limit_head = limit_cell = ""
+    if limits:
+        used = {tuple(v["from_grids"]) for v in limits.values()}
+        over = (f" (from {', '.join(rt.grid([g] * dims) for g in next(iter(used)))})"
+                if len(used) == 1 else "")
+        limit_head = f" limit as the grid is refined{over} |"
+    lines = [f"| design | {column} | hypervolume, ours{ours_grid} |{limit_head} "
+             f"paper{paper_head} | \\|S_V\\|/\\|S\\| | fixed-point action at the operating point |",
+             "| --- | --- | ---: |" + (" ---: |" if limits else "") + " ---: | ---: | --- |"]
     for label, r in rows.items():
         op = r.get("operating_point") or {}
         pub = r["published_hypervolume"]
@@ -156,8 +165,12 @@ def kernel_markdown_table(rows: dict[str, Any], reports: dict[str, dict[str, Any
         value = rt.vector(r["design"]["value"]) if r["design"] else "-"
         hv = rt.frac(r["hypervolume"]) + ("" if ours_grid else
                                           f" on {rt.grid(reports[label]['grid'])}")
-        lines.append(f"| {label} | {value} | {hv} | {rt.num(pub)} | {r['S_V/S']:.3f} | "
-                     f"{action} |")
+        if limits:
+            lim = limits.get(label)
+            limit_cell = (" - |" if lim is None else
+                          f" {rt.frac(lim['limit'])} ± {rt.frac(lim['error'] or 0.0)} |")
+        lines.append(f"| {label} | {value} | {hv} |{limit_cell} {rt.num(pub)} | "
+                     f"{r['S_V/S']:.3f} | {action} |")
     meanings = []
     for label in rows:
         row = hypervolume_row("hypervolume", rows[label]["published_hypervolume"], {},
