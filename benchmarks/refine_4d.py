@@ -59,9 +59,9 @@ def main() -> None:
     args = parser.parse_args()
     states = axes(args.grid)[:2]
     print("| design | grid | dense kernel s | ok share | k | trace_side | share simulated | "
-          "lattice | levels | trace | trace ok | cell | outcomes equal | lookups equal | "
-          "refine s |")
-    print("| --- | --- |" + " ---: |" * 11 + " --- | --- | ---: |")
+          "lattice | levels | trace | trace ok | cell | outcome codes that differ | "
+          "lookups equal | refine s |")
+    print("| --- | --- |" + " ---: |" * 10 + " ---: | --- | ---: |")
     for design in args.design:
         next_state, outcome, seconds = dense(args.grid, design)
         want = corners(outcome, next_state, states)
@@ -83,7 +83,7 @@ def main() -> None:
                   + " | ".join(f"{by.get(p, 0) / n:.3f}" for p in ("lattice",)) + " | "
                   f"{levels / n:.3f} | {by.get('trace', 0) / n:.3f} | "
                   f"{by.get('trace ok', 0) / n:.3f} | {by.get('cell', 0) / n:.3f} | "
-                  f"{int((r.outcome != outcome).sum())} differ | {'yes' if same else '**NO**'} | "
+                  f"{int((r.outcome != outcome).sum())} | {'yes' if same else '**NO**'} | "
                   f"{took:.1f} |", flush=True)
 
 
