@@ -78,7 +78,7 @@ def _run(plan: Plan, out: Path, t_start: float,
     optimization = None
     if plan.pso is not None:  # the designs to analyse are known once the swarm has finished
         optimization = optimize.optimize(plan.fitness, plan.pso, client)
-        plan = optimize.design_plan(plan, optimization["designs"])
+        plan = optimize.design_plan(plan, optimization["designs"], optimization["ranked"])
 
     plans = plan_transition_stores(plan.all)
     first = plan.main[0]

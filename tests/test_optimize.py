@@ -74,6 +74,7 @@ def test_control_finding_says_what_the_numbers_say():
     ("pso.box.kij=[2,-2]", "pso.box.kij: expected [lo, hi] with lo < hi"),
     ("pso.tol=-1", "pso.tol: must be finite and >= 0"),
     ("pso.grid=1", "pso.grid: must be >= 2"),
+    ("pso.ranked_designs=0", "pso.ranked_designs: must be >= 1"),
     ("pso.designs.baseline=[1,2]", "pso.designs.baseline: needs 4 values"),
     ("pso.linear_kv=[0]", "pso.linear_kv: every stiffness must be finite and > 0"),
     ("sweep.enabled=true", "sweep.energies_J: model 'monoped' has no energy parameter"),

@@ -14,6 +14,7 @@ from pipeline.algorithms.pso import (
     advance,
     initialize,
     on_bound,
+    ranked,
     run,
     tell,
 )
@@ -314,3 +315,13 @@ def test_bad_inputs_to_the_other_functions_raise_value_error():
         on_bound([0.5, 0.5], [0.0], [1.0])
     with pytest.raises(ValueError, match="shape"):
         run(sphere, [0.0], [1.0], state=initialize([0.0, 0.0], [1.0, 1.0], 3, 0))
+
+
+def test_ranked_gives_the_distinct_personal_bests_by_fitness():
+    state = initialize(np.zeros(2), np.ones(2), 5, 0)
+    state.best_positions = np.array([[0.1, 0.1], [0.5, 0.5], [0.1, 0.1], [0.9, 0.2], [0.3, 0.3]])
+    state.best_fitness = np.array([0.4, 0.7, 0.4, -np.inf, 0.7])
+    got = ranked(state, 4)
+    assert [f for _, f in got] == [0.7, 0.7, 0.4]  # the duplicate and the unevaluated dropped
+    assert [x.tolist() for x, _ in got] == [[0.5, 0.5], [0.3, 0.3], [0.1, 0.1]]  # ties: by index
+    assert len(ranked(state, 1)) == 1

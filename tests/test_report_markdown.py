@@ -180,3 +180,21 @@ def test_report_is_complete(variant):
             th = r["thresholds"]["invariant"]["last_nonempty"]
             assert f"{th:.2f}" in text, label
             assert "## Robust sets" in text and "## Bifurcation" in text
+
+
+def test_the_swarms_other_best_designs_are_in_the_resolution_study(variant):
+    """The particles' distinct personal bests after the optimum: each in the resolution study,
+    its hypervolume on the fitness grid its fitness (the same store)."""
+    name, rep, _ = variant
+    if name != "optimize":
+        pytest.skip("no optimization in this variant")
+    ranked = rep["pso"]["ranked"]
+    assert ranked[0]["label"] == "pso_optimum"
+    assert ranked[0]["params"] == rep["pso"]["best_params"]
+    fitness = [r["fitness"] for r in ranked]
+    assert fitness == sorted(fitness, reverse=True) and len(ranked) >= 2
+    study = rep["resolution"]
+    at_fit = study["grids"].index(5)
+    for row in ranked[1:]:
+        assert study["hypervolume"][row["label"]][at_fit] == row["fitness"]
+    assert "pso_2" not in rep["models"]  # the resolution study only

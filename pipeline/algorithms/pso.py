@@ -210,6 +210,20 @@ def run(objective: Objective, lo, hi, n_particles: int = 25, seed: int = 0, tol:
     return state
 
 
+def ranked(state: SwarmState, n: int) -> list[tuple[np.ndarray, float]]:
+    """The swarm's ``n`` best distinct designs: the particles' personal bests by fitness
+    (ties by particle), the first the global best; (position, fitness) each."""
+    order = np.lexsort((np.arange(len(state.best_fitness)), -state.best_fitness))
+    out: list[tuple[np.ndarray, float]] = []
+    for i in order:
+        x, f = state.best_positions[i], float(state.best_fitness[i])
+        if np.isfinite(f) and not any(np.array_equal(x, y) for y, _ in out):
+            out.append((x.copy(), f))
+        if len(out) == n:
+            break
+    return out
+
+
 def on_bound(position, lo, hi, rtol: float = 1e-9) -> list[bool]:
     """Per coordinate: does ``position`` lie on lo or hi (within rtol of the box width)?"""
     lo, hi = _box(lo, hi)

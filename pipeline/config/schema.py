@@ -115,6 +115,10 @@ class PSOConfig:
     grid: int = 20  # points per axis of the fitness grid (20: the paper's 160,000 points)
     tol: float = 1e-5  # stop when the variance of the particles' current fitness is below
     max_iter: int = 30
+    # the swarm's best distinct designs (personal bests) also in the resolution study
+    # (pso_2 .. pso_<n>; pso_optimum is the first): does the optimum of the fitness grid stay
+    # the best on finer grids?
+    ranked_designs: int = 5
     # designs to put beside the optimum (same grid): label -> parameter value
     designs: dict[str, list[float]] = field(default_factory=lambda: {
         "baseline": [8000.0, 0.0, 0.0, 0.0], "paper_optimum": [8100.0, 5000.0, 900.0, -500.0]})

@@ -326,7 +326,7 @@ def checked_pso(cfg: DictConfig, spec: RunSpec) -> tuple[PSOConfig, RunSpec]:
             raise ConfigError(f"pso.box.{name}: expected [lo, hi] with lo < hi, both finite "
                               f"(got {bounds})")
     for key, v, least in (("particles", pso.particles, 1), ("grid", pso.grid, 2),
-                          ("max_iter", pso.max_iter, 1)):
+                          ("max_iter", pso.max_iter, 1), ("ranked_designs", pso.ranked_designs, 1)):
         if v < least:
             raise ConfigError(f"pso.{key}: must be >= {least} (got {v})")
     if pso.seed < 0:

@@ -218,8 +218,16 @@ def optimize(fit: RunSpec, pso: PSOConfig,
         "checkpoint": url, "status": status.as_dict(), "best_simulable": best_simulable,
     }
     optimum = {"pso_optimum": best} if best_simulable else {}
+    runners_up = {f"pso_{i}": [float(v) for v in x]
+                  for i, (x, _) in enumerate(swarm.ranked(state, pso.ranked_designs), start=1)
+                  if i > 1 and simulable(with_parameter(fit, pso.parameter, x))}
+    report["ranked"] = [{"label": "pso_optimum" if i == 1 else f"pso_{i}",
+                         "params": [float(v) for v in x], "fitness": f}
+                        for i, (x, f) in enumerate(swarm.ranked(state, pso.ranked_designs),
+                                                   start=1)]
     return {"pso": report, "control": control,
-            "designs": {**{k: list(v) for k, v in pso.designs.items()}, **optimum}}
+            "designs": {**{k: list(v) for k, v in pso.designs.items()}, **optimum},
+            "ranked": runners_up if best_simulable else {}}
 
 
 def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
@@ -249,13 +257,18 @@ def control_experiment(fit: RunSpec, pso: PSOConfig, best: list[float] | None,
             "grid": grid}
 
 
-def design_plan(plan: Plan, designs: dict[str, list[float]]) -> Plan:
+def design_plan(plan: Plan, designs: dict[str, list[float]],
+                ranked: dict[str, list[float]] | None = None) -> Plan:
     """The plan of an optimization's second part: its designs side by side (and in the
-    resolution study), each the run's model with the optimized parameter set."""
+    resolution study, with the swarm's other best designs ``ranked``), each the run's model
+    with the optimized parameter set."""
     base = plan.main[0]
     main = [with_parameter(base, plan.pso.parameter, v) for v in designs.values()]
+    studied = {**designs, **(ranked or {})}
     grids = sorted({g for _, g, _ in plan.resolution})
     refine = plan.resolution[0][2].transition.refine if plan.resolution else None
     return dataclasses.replace(plan, main=tuple(main), labels=tuple(designs),
-                               resolution=tuple(resolution_specs(grids, list(designs), main,
-                                                                 refine)))
+                               resolution=tuple(resolution_specs(
+                                   grids, list(studied),
+                                   [with_parameter(base, plan.pso.parameter, v)
+                                    for v in studied.values()], refine)))

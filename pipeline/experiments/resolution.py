@@ -20,13 +20,14 @@ from pipeline.stores.derived import Status, ensure
 
 def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
                      client: Callable[[], Any]) -> dict[str, Any]:
-    """Hypervolume |Q_V| / |Q| of every main model at each grid of the study (paper §V-C: a
-    lower resolution is more conservative; the lookup converges from below as the grid is
-    refined)."""
+    """Hypervolume |Q_V| / |Q| of every main model (and of an optimization's other best
+    designs) at each grid of the study (paper §V-C: a lower resolution is more conservative;
+    the lookup converges from below as the grid is refined)."""
     t0 = time.perf_counter()
     grids = sorted({g for _, g, _ in plan.resolution})
-    table: dict[str, dict[int, float]] = {r.label: {} for r in results}
-    stores: dict[str, dict[int, str]] = {r.label: {} for r in results}
+    labels = dict.fromkeys([r.label for r in results] + [lab for lab, _, _ in plan.resolution])
+    table: dict[str, dict[int, float]] = {lab: {} for lab in labels}
+    stores: dict[str, dict[int, str]] = {lab: {} for lab in labels}
     for label, g, spec in plan.resolution:
         viable, _ = ensure(ViableStage(
             MapBlocks(plans.of(spec).ref, spec.grid, spec.blocks.points, client)),
