@@ -22,9 +22,9 @@ from pipeline.stages.transition.refine import (
     interpolate,
     lattice,
     refine_map,
-    trace,
     trace_blocks,
 )
+from pipeline.stages.transition.trace import trace
 from pipeline.stages.viable.algorithm import viable_sets
 
 
@@ -285,7 +285,7 @@ def _ball_inside_failure(centre: tuple[int, int, int]):
     st = _State(np.full((*outcome.shape, 1), np.nan),
                 np.where(unknown, -1, outcome).astype(np.int8), ~unknown,
                 lambda f: (np.zeros((len(f), 1)), outcome.ravel()[f]))
-    trace(st, unknown)
+    trace(st.outcome, unknown, st.ensure)
     return st, outcome
 
 

@@ -40,15 +40,15 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numba
 import numpy as np
-from scipy import ndimage
 
 from pipeline.algorithms.lookup import NODE_TOLERANCE
+from pipeline.stages.transition.trace import trace
 
 VERSION = "3"  #: bump when the refined map's content for the same settings changes (3: the
 # mixed blocks of trace_side traced, not split)
@@ -385,43 +385,6 @@ def _fill_2d(values: np.ndarray, outcome: np.ndarray, simulated: np.ndarray, lo:
                     bound[i, j, c] = err[b, c]
 
 
-def _pairs(shape: tuple[int, ...], axis: int):
-    """The (here, there) slices of every pair of neighbours along ``axis``, both ways."""
-    lo = tuple(slice(0, -1) if i == axis else slice(None) for i in range(len(shape)))
-    hi = tuple(slice(1, None) if i == axis else slice(None) for i in range(len(shape)))
-    return (lo, hi), (hi, lo)
-
-
-def _next_to(mask: np.ndarray, axes: Iterable[int]) -> np.ndarray:
-    """Points with a neighbour in ``mask`` along one of ``axes``."""
-    out = np.zeros(mask.shape, dtype=bool)
-    for j in axes:
-        for here, there in _pairs(mask.shape, j):
-            out[here] |= mask[there]
-    return out
-
-
-def _beside_change(outcome: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """Known points with a known axis neighbour of another outcome."""
-    out = np.zeros(outcome.shape, dtype=bool)
-    for j in range(outcome.ndim):
-        for here, there in _pairs(outcome.shape, j):
-            out[here] |= known[here] & known[there] & (outcome[here] != outcome[there])
-    return out
-
-
-def _along_the_edge(outcome: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """Points next to a change of the outcome between known neighbours, across it: along
-    every axis but the change's own (where the outcome's edge continues)."""
-    out = np.zeros(outcome.shape, dtype=bool)
-    for j in range(outcome.ndim):
-        change = np.zeros(outcome.shape, dtype=bool)
-        for here, there in _pairs(outcome.shape, j):
-            change[here] |= known[here] & known[there] & (outcome[here] != outcome[there])
-        out |= _next_to(change, [i for i in range(outcome.ndim) if i != j])
-    return out
-
-
 def trace_blocks(st: _State, shape: tuple[int, ...], lo: np.ndarray, hi: np.ndarray) -> None:
     """:func:`trace` through the unsimulated points the blocks (lo, hi) own."""
     if not len(lo):
@@ -429,55 +392,7 @@ def trace_blocks(st: _State, shape: tuple[int, ...], lo: np.ndarray, hi: np.ndar
     owner, offset = _own_points(shape, lo, hi)
     unknown = np.zeros(shape, dtype=bool)
     unknown[tuple((lo[owner] + offset).T)] = True
-    trace(st, unknown & ~st.simulated)
-
-
-def trace(st: _State, unknown: np.ndarray) -> None:
-    """Step 3 on the points of ``unknown`` (bool, grid shape: the unsimulated points of the
-    mixed blocks left by step 2): follow the outcome's edges through them, then fill.
-
-    Repeated until nothing is new: the unknown points next to a change of the outcome
-    between known neighbours, along every axis but the change's own (where the edge
-    continues), are simulated; then each connected region of the unknown points (axis
-    neighbours) whose known neighbours share one outcome takes it, and of any other region
-    the points next to a known one are simulated. A filled ok point is simulated too (its
-    successor has no block to be interpolated from)."""
-    unknown = unknown.copy()
-    known = ~unknown
-    shape = unknown.shape
-
-    def simulate(mask: np.ndarray, phase: str) -> None:
-        st.ensure(np.flatnonzero(mask), phase)
-        unknown[mask] = False
-        known[mask] = True
-
-    while unknown.any():
-        new = _along_the_edge(st.outcome, known) & unknown
-        if new.any():
-            simulate(new, "trace")
-            continue
-        label, n = ndimage.label(unknown)
-        label = label.astype(np.int64)
-        pairs = [np.stack([label[here][unknown[here] & known[there]],
-                           st.outcome[there][unknown[here] & known[there]]], axis=1)
-                 for j in range(len(shape)) for here, there in _pairs(shape, j)]
-        found = np.unique(np.concatenate(pairs), axis=0)
-        codes = np.bincount(found[:, 0], minlength=n + 1)
-        single = codes == 1
-        single[0] = False
-        undecided = np.zeros(n + 1, dtype=bool)
-        undecided[1:] = ~single[1:]
-        new = undecided[label] & _next_to(known, range(len(shape))) & unknown
-        new |= undecided[label] & (codes[label] == 0)  # no known neighbour at all
-        if new.any():
-            simulate(new, "trace")
-            continue
-        code = np.zeros(n + 1, dtype=st.outcome.dtype)
-        code[found[:, 0]] = found[:, 1]
-        filled = unknown & single[label]
-        st.outcome[filled] = code[label[filled]]
-        unknown[filled] = False
-        simulate(filled & (st.outcome == 0), "trace ok")
+    trace(st.outcome, unknown & ~st.simulated, st.ensure)
 
 
 def crossing_points(next_state: np.ndarray, bound: np.ndarray, candidates: np.ndarray,
