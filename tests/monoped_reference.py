@@ -371,10 +371,7 @@ class Step:
         res.events.append(("apex", t, z))
         if not z[4] > 0.0:
             return fail(REVERSAL, "reversal", t, z)
-        res.next_state = (z[1], z[4])
-        res.apex_pose_error = max(abs(z[2] - pose0[0]), abs(z[3] - pose0[1]))
-        res.apex_rate_error = max(abs(z[6]), abs(z[7]))
-        return res
+        return _at_apex(res, z, pose0)
 
     def _contact_diagnostics(self, res, phase, lam, rest, loaded):
         """Loaded |f_x / f_y| maximum and f_y minimum over the last contact segments."""
@@ -735,7 +732,12 @@ class CoulombStep(Step):
         event("apex", t, z)
         if not z[4] > 0.0:
             return fail(REVERSAL, "reversal", t, z)
-        res.next_state = (z[1], z[4])
-        res.apex_pose_error = max(abs(z[2] - pose0[0]), abs(z[3] - pose0[1]))
-        res.apex_rate_error = max(abs(z[6]), abs(z[7]))
-        return res
+        return _at_apex(res, z, pose0)
+
+
+def _at_apex(res, z, pose0):
+    """``res`` completed at the next apex ``z``: the next state and the pose's return errors."""
+    res.next_state = (z[1], z[4])
+    res.apex_pose_error = max(abs(z[2] - pose0[0]), abs(z[3] - pose0[1]))
+    res.apex_rate_error = max(abs(z[6]), abs(z[7]))
+    return res

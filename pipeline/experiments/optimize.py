@@ -218,13 +218,12 @@ def optimize(fit: RunSpec, pso: PSOConfig,
         "checkpoint": url, "status": status.as_dict(), "best_simulable": best_simulable,
     }
     optimum = {"pso_optimum": best} if best_simulable else {}
-    runners_up = {f"pso_{i}": [float(v) for v in x]
-                  for i, (x, _) in enumerate(swarm.ranked(state, pso.ranked_designs), start=1)
+    ranked = swarm.ranked(state, pso.ranked_designs)
+    runners_up = {f"pso_{i}": [float(v) for v in x] for i, (x, _) in enumerate(ranked, start=1)
                   if i > 1 and simulable(with_parameter(fit, pso.parameter, x))}
     report["ranked"] = [{"label": "pso_optimum" if i == 1 else f"pso_{i}",
                          "params": [float(v) for v in x], "fitness": f}
-                        for i, (x, f) in enumerate(swarm.ranked(state, pso.ranked_designs),
-                                                   start=1)]
+                        for i, (x, f) in enumerate(ranked, start=1)]
     return {"pso": report, "control": control,
             "designs": {**{k: list(v) for k, v in pso.designs.items()}, **optimum},
             "ranked": runners_up if best_simulable else {}}
