@@ -5,6 +5,7 @@ defaults:
   - transition: default
   - robust: default
   - sweep: default
+  - scan: default
   - stochastic: default
   - figures: default
   - blocks: default

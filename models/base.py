@@ -103,6 +103,8 @@ class Model:
                                ] | None = None
     diagnostic_codes: Mapping[str, Mapping[int, str]] = field(default_factory=dict)
     diagnostic_tolerances: Mapping[str, float] = field(default_factory=dict)
+    #: the params' config units by name (axis labels of a parameter scan; "" or absent: none)
+    param_units: Mapping[str, str] = field(default_factory=dict)
     switches: tuple[str, ...] = ()  #: params that choose a modelling reading (reported)
     energy: str | None = None  #: the float param an energy sweep varies (None: no sweep)
     design: str | None = None  #: the vector param an optimization varies (None: none)

@@ -71,5 +71,8 @@ def published(params: Params) -> dict[str, float | bool]:
     return {"Q_R_empty_above_deg": 20.00, **spring_mass.PUBLISHED_PAIR}
 
 
+PARAM_UNITS = {"gravity": "m/s^2", "mass": "kg", "rest_length": "m", "stiffness": "Nm/rad",
+               "rest_angle_deg": "deg", "energy": "J"}
+
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE, energy="energy",
-              published=published, color="tab:red")
+              published=published, color="tab:red", param_units=PARAM_UNITS)

@@ -71,5 +71,8 @@ def published(params: Params) -> dict[str, float | bool]:
     return {"Q_R_empty_above_deg": 10.75, **spring_mass.PUBLISHED_PAIR}
 
 
+PARAM_UNITS = {"gravity": "m/s^2", "mass": "kg", "rest_length": "m", "stiffness": "N/m",
+               "energy": "J"}
+
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE, energy="energy",
-              published=published, color="tab:blue")
+              published=published, color="tab:blue", param_units=PARAM_UNITS)

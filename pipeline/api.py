@@ -47,7 +47,8 @@ from pipeline.stores import cache
 if TYPE_CHECKING:
     from distributed import Client
 
-__all__ = ["Results", "compute", "open_results", "open_store"]
+__all__ = ["Multirun", "Results", "compute", "open_results", "open_store", "scan_dataset"]
+
 
 def open_store(url: str | os.PathLike[str]) -> xr.Dataset:
     """One complete store as a lazily loaded Dataset (coordinates in SI units, radians for
@@ -182,6 +183,13 @@ class Results:
         return dict(self.report["counts"])
 
     @property
+    def scan(self) -> xr.Dataset:
+        """The parameter scan (``scan.over``): every quantity over the swept keys."""
+        if not self.report.get("scan"):
+            raise KeyError("this run has no parameter scan (scan.over is empty)")
+        return scan_dataset(self.report["scan"])
+
+    @property
     def stochastic(self) -> xr.Dataset:
         """Expected steps before a fall per noise level (``stochastic.enabled=true``)."""
         return self._store("stochastic")
@@ -226,10 +234,120 @@ class Comparison(dict[str, Results]):
         self.run_dir = run_dir
 
 
-def open_results(path: str | os.PathLike[str]) -> Results | Comparison:
+#: a scan row's variables: name in the Dataset, key in the row, long name
+_SCAN_VARIABLES = (("Q_V", "Q_V", "|Q_V|, viable state-action pairs"),
+                   ("S_V", "S_V", "|S_V|, viable states"),
+                   ("Q_V_share", "Q_V/Q", "|Q_V| / |Q| (the hypervolume)"),
+                   ("S_V_share", "S_V/S", "|S_V| / |S|"),
+                   ("threshold_invariant", "threshold_invariant",
+                    "noise threshold, invariant mode (largest eta with S_R not empty)"),
+                   ("threshold_one_step", "threshold_one_step",
+                    "noise threshold, one-step mode (largest eta with S_R not empty)"))
+
+
+def scan_dataset(section: Mapping[str, Any]) -> xr.Dataset:
+    """A scan's rows (report.json's ``scan``, or a multirun's jobs) as a Dataset with the swept
+    keys as dimensions (NaN where a combination was not run); a quantity per noise level (the
+    stochastic stage's best expected steps) gets a ``<name>_level`` dimension."""
+    keys, values, rows = list(section["keys"]), section["values"], section["rows"]
+    shape = tuple(len(values[k]) for k in keys)
+    where = [tuple(list(values[k]).index(r["values"][k]) for k in keys) for r in rows]
+    full = len(set(where)) == int(np.prod(shape))
+    data: dict[str, Any] = {}
+    for name, column, long_name in _SCAN_VARIABLES:
+        grid = np.full(shape, np.nan)
+        for i, r in zip(where, rows, strict=True):
+            grid[i] = r[column]
+        counts = name in ("Q_V", "S_V")
+        unit = section.get("threshold_unit", "") if name.startswith("threshold") else "1"
+        data[name] = (keys, grid.astype(np.int64) if counts and full else grid,
+                      {"long_name": long_name, "units": unit})
+    levelled = [k for k, v in rows[0].items() if isinstance(v, dict)
+                and k not in ("values", "stores")]
+    coords: dict[str, Any] = {
+        k: (k, _coordinate(values[k]), {"units": (section.get("units") or {}).get(k, "")
+                                        or "1", "long_name": k}) for k in keys}
+    for name in levelled:
+        levels = list(rows[0][name])
+        grid = np.full((*shape, len(levels)), np.nan)
+        for i, r in zip(where, rows, strict=True):
+            grid[i] = [r[name].get(level, np.nan) for level in levels]
+        dim = f"{name}_level"
+        data[name] = ([*keys, dim], grid, {"long_name": name.replace("_", " "),
+                                           "units": "steps"})
+        coords[dim] = (dim, levels, {"units": section.get("threshold_unit", ""),
+                                     "long_name": "noise level"})
+    return xr.Dataset(data, coords=coords, attrs={"model": section.get("model", "")})
+
+
+def _coordinate(values: Sequence[Any]) -> np.ndarray:
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        return np.asarray(values, float)
+    return np.asarray([str(v) for v in values], dtype=object)
+
+
+class Multirun(dict[str, "Results | Comparison"]):
+    """The jobs of a Hydra multirun (``python -m pipeline -m ...``), by job directory name;
+    ``scan`` is their results over the overrides that differ between them, as a parameter
+    scan's Dataset (the swept keys as dimensions, ``model.`` left off a model key)."""
+
+    def __init__(self, jobs: dict[str, Results | Comparison], overrides: dict[str, dict[str, Any]],
+                 run_dir: Path) -> None:
+        super().__init__(jobs)
+        self.overrides = overrides  #: per job, its overrides (key -> value)
+        self.run_dir = run_dir
+
+    @property
+    def scan(self) -> xr.Dataset:
+        """Every single-model job's quantities over the swept overrides."""
+        from pipeline.experiments.scan import scan_row
+
+        single = {name: r for name, r in self.items() if isinstance(r, Results)}
+        if not single:
+            raise KeyError(f"{self.run_dir}: no job of a single model")
+        keys = [k for k in dict.fromkeys(k for o in self.overrides.values() for k in o)
+                if len({repr(self.overrides[j].get(k)) for j in single}) > 1]
+        names = {k: k.removeprefix("model.") for k in keys}
+        rows, values = [], {names[k]: [] for k in keys}
+        for job, r in single.items():
+            point = {names[k]: self.overrides[job].get(k) for k in keys}
+            for k, v in point.items():
+                if v not in values[k]:
+                    values[k].append(v)
+            rows.append(scan_row(point, r.report))
+        for k in values:  # numbers in order; words as they came
+            if all(isinstance(v, int | float) for v in values[k]):
+                values[k].sort()
+        first = next(iter(single.values())).report
+        unit = next((t["unit"] for t in (first.get("thresholds") or {}).values() if t), "")
+        return scan_dataset({"model": first["model"], "keys": list(values), "values": values,
+                             "rows": rows, "threshold_unit": unit, "units": {}})
+
+
+def open_multirun(path: Path) -> Multirun:
+    """A multirun's folder: every finished job (a subfolder with report.json) and its
+    overrides (from Hydra's ``.hydra/overrides.yaml`` in the job's folder)."""
+    import yaml
+
+    jobs, overrides = {}, {}
+    for sub in sorted(p for p in path.iterdir() if (p / "report.json").is_file()):
+        jobs[sub.name] = _results(json.loads((sub / "report.json").read_text()), sub)
+        listed = sub / ".hydra" / "overrides.yaml"
+        pairs = yaml.safe_load(listed.read_text()) if listed.is_file() else []
+        overrides[sub.name] = {
+            k.lstrip("+~"): yaml.safe_load(v) for k, _, v in (o.partition("=") for o in pairs)}
+    if not jobs:
+        raise FileNotFoundError(f"no finished job in {path} (no <job>/report.json)")
+    return Multirun(jobs, overrides, path)
+
+
+def open_results(path: str | os.PathLike[str]) -> Results | Comparison | Multirun:
     """A finished run, from its directory or its ``report.json``: :class:`Results` for one
-    model, a :class:`Comparison` (label -> Results) for a run of several."""
+    model, a :class:`Comparison` (label -> Results) for a run of several, a
+    :class:`Multirun` (job -> results) for a multirun's folder (``multirun.yaml`` in it)."""
     path = Path(path)
+    if path.is_dir() and (path / "multirun.yaml").is_file():
+        return open_multirun(path)
     report_file = path / "report.json" if path.is_dir() else path
     if not report_file.is_file():
         raise FileNotFoundError(f"no report.json at {path} (is this a finished run?)")

@@ -28,6 +28,7 @@ from pipeline.execution.cluster import lazy_client
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
 from pipeline.experiments.resolution import resolution_study
+from pipeline.experiments.scan import parameter_scan
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
 from pipeline.report import comparison, measures, model
@@ -96,7 +97,7 @@ def _run(plan: Plan, out: Path, t_start: float,
                                client, plan.stages)
         results.append(result)
 
-    sections = experiments(plan, results, plans, out, client)
+    sections = experiments(plan, results, plans, out, client, seconds)
     if not compare:
         rep = results[0].report
         status = model_figures(results[0], out)
@@ -125,8 +126,9 @@ def _run(plan: Plan, out: Path, t_start: float,
 
 
 def experiments(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
-                out: Path, client: Callable[[], Any]) -> dict[str, Any]:
-    """The report sections of the experiments the plan adds (sweep, resolution, switches)."""
+                out: Path, client: Callable[[], Any], seconds: float = 0.0) -> dict[str, Any]:
+    """The report sections of the experiments the plan adds (sweep, resolution, switches,
+    parameter scan; ``seconds``: the time of the run's one graph of transition maps)."""
     sections: dict[str, Any] = {}
     if plan.resolution:
         sections["resolution"] = resolution_study(plan, results, plans, client)
@@ -134,6 +136,8 @@ def experiments(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
         sections["switch_study"] = switch_study(plan, results, plans, client)
     if plan.sweep:
         sections["sweep"] = energy_sweep(plan, plans, out, client)
+    if plan.scan:
+        sections["scan"] = parameter_scan(plan, plans, out, client, seconds)
     return sections
 
 

@@ -165,6 +165,12 @@ def published(params: Params) -> dict:
     return {"hypervolume": None, "note": "the paper gives the hypervolume of "
             f"{[list(d) for d in PUBLISHED_HYPERVOLUME]} only"}
 
+#: the components of ``stiffness`` differ (k_v in N/m, k11 .. kij in Nm/rad): unlabelled
+PARAM_UNITS = {"gravity": "m/s^2", "base_mass": "kg", "thigh_length": "m", "thigh_mass": "kg",
+               "thigh_inertia": "kg m^2", "shank_length": "m", "shank_mass": "kg",
+               "shank_inertia": "kg m^2", "rest_length": "m", "torque_limit": "Nm",
+               "friction_mu": "1", "max_slide": "m", "hip_fail_height": "m"}
+
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE,
               outcome_names=OUTCOME_NAMES, diagnostics=DIAGNOSTICS,
               step_diagnostics=step_diagnostics, diagnostic_codes=DIAGNOSTIC_CODES,
@@ -172,7 +178,7 @@ MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE,
               design="stiffness", design_components=("k_v", "k11", "k22", "kij"),
               design_feasible=stiffness_positive_definite,
               radial_stiffness=radial_stiffness, published=published,
-              paper_measure="hypervolume")
+              paper_measure="hypervolume", param_units=PARAM_UNITS)
 
 
 __all__ = [

@@ -59,6 +59,10 @@ class ModelStage(Protocol):
     def stores(self, result: Any) -> dict[str, str]:
         """The stores it wrote or read back, by name (``report["stores"]``)."""
 
+    def scan_values(self, section: Mapping[str, Any]) -> dict[str, Any]:
+        """What it adds to a parameter scan's row, from its report section: name -> a number,
+        or name -> {level: number} (a quantity per noise level); {}: nothing."""
+
     def markdown(self, reports: Mapping[str, Mapping[str, Any]], where: Path | None
                  ) -> list[str]:
         """Its lines of report.md, from the reports of one model (label "") or of several."""

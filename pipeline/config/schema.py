@@ -89,6 +89,15 @@ class SweepConfig:
 
 
 @dataclass
+class ScanConfig:
+    """Parameter scan: the main model at every value of each key of ``over`` (the product
+    of their values for several keys), every point an ordinary cached run."""
+
+    # model key -> its values (a vector's component as key.i, e.g. stiffness.0); empty: none
+    over: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
 class ResolutionConfig:
     """Resolution study: the hypervolume ``|Q_V| / |Q|`` of every main model at these grids."""
 
@@ -180,6 +189,7 @@ class BaseConfig:
     transition: TransitionConfig = field(default_factory=TransitionConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
+    scan: ScanConfig = field(default_factory=ScanConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
     resolution: ResolutionConfig = field(default_factory=ResolutionConfig)
     switches: SwitchesConfig = field(default_factory=SwitchesConfig)
@@ -223,6 +233,7 @@ def register() -> None:
     cs.store(group="transition", name="transition_schema", node=TransitionConfig)
     cs.store(group="robust", name="robust_schema", node=RobustConfig)
     cs.store(group="sweep", name="sweep_schema", node=SweepConfig)
+    cs.store(group="scan", name="scan_schema", node=ScanConfig)
     for name, schema in registry.configs().items():
         cs.store(group=name, name=f"{name}_schema", node=schema)
     cs.store(group="figures", name="figures_schema", node=FiguresConfig)

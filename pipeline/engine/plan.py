@@ -6,6 +6,7 @@ resolution study's grids, the switch study's variants and the optimization's fit
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import re
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from pipeline.config.spec import RunContext, RunSpec
 from pipeline.engine import checks
 from pipeline.engine.checks import MAX_POINTS, ExtraStage, checked_refine
 
+_ABSENT = object()
 LABEL = re.compile(r"[A-Za-z0-9_.-]+")  #: what a model's label in compare.models may be
 
 
@@ -60,6 +62,9 @@ class Plan:
     stages: tuple[ExtraStage, ...] = ()  # the stages the run adds, per model
     #: the switch study's variants as configured: label -> its changes
     switch_variants: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: the parameter scan: its keys with their values, and per point (values, spec)
+    scan_axes: dict[str, tuple[Any, ...]] = dataclasses.field(default_factory=dict)
+    scan: tuple[tuple[tuple[Any, ...], RunSpec], ...] = ()
 
     @property
     def context(self) -> RunContext:
@@ -69,7 +74,8 @@ class Plan:
     @property
     def all(self) -> tuple[RunSpec, ...]:
         return (self.main + self.sweep + tuple(spec for _, _, spec in self.resolution)
-                + tuple(spec for _, _, spec in self.switches))
+                + tuple(spec for _, _, spec in self.switches)
+                + tuple(spec for _, spec in self.scan))
 
     def store_bytes(self) -> int:
         """An upper bound of what this invocation's stores take, uncompressed: per distinct
@@ -144,13 +150,72 @@ def resolve_plan(cfg: DictConfig) -> Plan:
             for spec in main:
                 check(**added.params, n_actions=len(spec.grid.action_axes))
     pso, fitness = checks.checked_pso(cfg, main[0]) if cfg.pso.enabled else (None, None)
+    scan_axes, scan = scan_specs(cfg)
+    if scan and (compare or pso is not None):
+        raise ConfigError("scan.over: a parameter scan varies one model (no compare.models, "
+                          "no optimization)")
     if pso is not None and (compare or sweep.enabled):
         raise ConfigError("pso.enabled: an optimization runs alone (no compare.models, no sweep)")
     if pso is not None and switches:
         raise ConfigError("switches.variants: an optimization runs alone (no switch study)")
     return Plan(tuple(main), tuple(labels), tuple(variants), sweep, tuple(resolution), pso,
                 fitness, tuple(switches), stages,
-                OmegaConf.to_container(cfg.switches.variants, resolve=True))
+                OmegaConf.to_container(cfg.switches.variants, resolve=True),
+                scan_axes, tuple(scan))
+
+
+def _flat(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested keys joined by '.' (``+scan.over.stiffness.0=[...]`` nests a vector's index)."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def scan_specs(cfg: DictConfig) -> tuple[dict[str, tuple[Any, ...]],
+                                         list[tuple[tuple[Any, ...], RunSpec]]]:
+    """The parameter scan's keys with their values, and (values, spec) of every point of their
+    product (the last key varying fastest), each checked like an ordinary run of the model
+    with those values (``model.<key>=<value>``)."""
+    over = _flat(OmegaConf.to_container(cfg.scan.over, resolve=True) or {})
+    axes: dict[str, tuple[Any, ...]] = {}
+    for key, values in over.items():
+        where = f"scan.over.{key}"
+        if key in ("name", "module") or key.split(".")[0] == "axes":
+            raise ConfigError(f"{where}: not a model parameter (a scan varies the model's "
+                              "parameters; the grid is resolution.grids' job)")
+        if OmegaConf.select(cfg.model, key, default=_ABSENT) is _ABSENT:
+            known = ", ".join(k for k in cfg.model if k not in ("name", "module", "axes"))
+            raise ConfigError(f"{where}: model '{cfg.model.name}' has no parameter '{key}' "
+                              f"(has: {known}; a vector's component as <key>.<index>)")
+        values = values if isinstance(values, list) else [values]
+        if not values:
+            raise ConfigError(f"{where}: no values; give at least one")
+        if not all(isinstance(v, int | float | str | bool) for v in values):
+            raise ConfigError(f"{where}: every value must be a number or a word (got "
+                              f"{values}; a vector's component as <key>.<index>)")
+        twice = sorted({str(v) for v in values if values.count(v) > 1})
+        if twice:
+            raise ConfigError(f"{where}: {', '.join(twice)} given twice (each value once)")
+        axes[key] = tuple(values)
+    points: list[tuple[tuple[Any, ...], RunSpec]] = []
+    for combo in itertools.product(*axes.values()) if axes else ():
+        sub = cfg.copy()
+        sub.scan.over = {}
+        try:
+            for key, value in zip(axes, combo, strict=True):
+                OmegaConf.update(sub.model, key, value, merge=False)
+        except OmegaConfBaseException as exc:
+            raise ConfigError(f"scan.over: {str(exc).splitlines()[0]}") from None
+        try:
+            points.append((combo, resolve(sub)))
+        except ConfigError as exc:
+            named = ", ".join(f"{k}={v}" for k, v in zip(axes, combo, strict=True))
+            raise ConfigError(f"scan.over ({named}): {exc}") from None
+    return axes, points
 
 
 def switch_specs(cfg: DictConfig, models: dict[str, Any]) -> list[tuple[str, str, RunSpec]]:

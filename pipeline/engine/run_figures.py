@@ -21,6 +21,7 @@ from pipeline.figures import cache as figure_cache
 from pipeline.figures import comparison as comparison_figures
 from pipeline.figures import labels
 from pipeline.figures import pso as pso_figures
+from pipeline.figures import scan as scan_figures
 from pipeline.stages.bifurcation import algorithm as bifurcation
 from pipeline.stages.model_run import ModelResult, figure_grid
 from pipeline.stages.robust.algorithm import half_widths
@@ -159,6 +160,17 @@ def stepdown_figure(specs: list[RunSpec], rows: list[dict[str, Any]], sweep: Swe
             * spec.axes[1].spacing,
             s_n=np.array([r["S_N"] for r in rows]) if all("S_N" in r for r in rows) else None,
             width=width, model_axes=(spec.axes[0], spec.axes[1])))
+
+
+def scan_figure(spec: RunSpec, section: dict[str, Any], out: Path) -> list[str] | None:
+    """fig:scan of a parameter scan over one or two keys (None: more keys, no figure)."""
+    if len(section["keys"]) > 2:
+        return None
+    inputs = {k: v for k, v in section.items() if k != "figure"}
+    paths, _ = figure_cache.cached_figure(
+        spec.context, out, "fig:scan", inputs,
+        lambda width: scan_figures.scan_figure(section, width))
+    return paths
 
 
 def pso_figure(spec: RunSpec, optimization: dict[str, Any], out: Path) -> list[str]:

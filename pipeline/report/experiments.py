@@ -185,3 +185,33 @@ def control_finding(designs: dict[str, dict[str, Any]], best_linear: dict[str, f
                  f"linear spring of the same stiffness reaches {lin:.4f}, {100 * share:.0f}% "
                  "of its gain.")
     return text
+
+
+def scan_markdown(scan: dict[str, Any]) -> str:
+    """The parameter scan: one row per point, the swept values first."""
+    keys, unit = scan["keys"], scan["threshold_unit"]
+    heads = [f"{k} [{rt.unit(scan['units'].get(k))}]" if rt.unit(scan["units"].get(k))
+             else k for k in keys]
+    levelled = [k for k, v in scan["rows"][0].items()
+                if isinstance(v, dict) and k not in ("values", "stores")]
+    extra = [(name, level) for name in levelled for level in scan["rows"][0][name]]
+    u = f" [{rt.unit(unit)}]" if rt.unit(unit) else ""
+    heads += ["Q_V", "Q_V/Q", "S_V", "S_V/S", f"threshold invariant{u}",
+              f"threshold one-step{u}"]
+    heads += [f"{name.replace('_', ' ')} (noise {level})" for name, level in extra]
+    shape = " x ".join(str(len(scan["values"][k])) for k in keys)
+    figure = ("fig_scan.png" if scan.get("figure") else
+              "no figure for more than two keys; the table and the API's Results.scan")
+    lines = ["## Parameter scan", "",
+             f"{scan['model']} at {len(scan['rows'])} parameter points ({shape}: "
+             f"{', '.join(keys)}), each an ordinary run with its own cached stores ({figure}). "
+             "The threshold is the largest noise level at which S_R is not empty ('-': empty "
+             "at every level computed).", "",
+             "| " + " | ".join(heads) + " |", "|" + " ---: |" * len(heads)]
+    for r in scan["rows"]:
+        cells = [rt.value(r["values"][k]) for k in keys]
+        cells += [str(r["Q_V"]), rt.frac(r["Q_V/Q"]), str(r["S_V"]), rt.frac(r["S_V/S"]),
+                  rt.num(r["threshold_invariant"], 4), rt.num(r["threshold_one_step"], 4)]
+        cells += [rt.num(r[name].get(level), 4) for name, level in extra]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -8,7 +8,12 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.report import text as rt
-from pipeline.report.experiments import resolution_markdown, sweep_markdown, switch_markdown
+from pipeline.report.experiments import (
+    resolution_markdown,
+    scan_markdown,
+    sweep_markdown,
+    switch_markdown,
+)
 from pipeline.report.paper import beside_the_paper_markdown
 from pipeline.report.robust import robust_markdown
 
@@ -50,6 +55,8 @@ def markdown(report: dict[str, Any], where: Path | None = None,
         lines += ["", sweep_markdown(report["sweep"], report["counts"]["S"], ref, stages)]
     if report.get("resolution"):
         lines += ["", resolution_markdown(report["resolution"], len(report["grid"]))]
+    if report.get("scan"):
+        lines += ["", scan_markdown(report["scan"])]
     if report.get("switch_study"):
         lines += ["", switch_markdown(report["switch_study"], ref)]
     lines += beside_the_paper_markdown(report, ref)

@@ -71,6 +71,9 @@ class BifurcationEntry:
     def section(self, run: BifurcationRun) -> dict[str, Any]:
         return run.summary
 
+    def scan_values(self, section: Mapping[str, Any]) -> dict[str, Any]:
+        return {}
+
     def stores(self, run: BifurcationRun) -> dict[str, str]:
         return {self.name: run.store}
 

@@ -60,6 +60,9 @@ class OperatingPointEntry:
     def section(self, run: OperatingPointRun) -> dict[str, Any]:
         return run.summary
 
+    def scan_values(self, section: Mapping[str, Any]) -> dict[str, Any]:
+        return {}
+
     def stores(self, run: OperatingPointRun) -> dict[str, str]:
         return {self.name: run.store}
 

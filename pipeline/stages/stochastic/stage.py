@@ -76,6 +76,11 @@ class Stochastic:
     def section(self, run: StochasticRun) -> dict[str, Any]:
         return run.summary
 
+    def scan_values(self, section: Mapping[str, Any]) -> dict[str, Any]:
+        """The best expected steps before a fall over S_V, per noise level."""
+        return {"best_expected_steps": {", ".join(f"{v:g}" for v in row["level"]): row["best"]
+                                        for row in section["levels"]}}
+
     def stores(self, run: StochasticRun) -> dict[str, str]:
         return {self.name: run.store}
 
