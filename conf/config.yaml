@@ -7,6 +7,7 @@ defaults:
   - sweep: default
   - scan: default
   - stochastic: default
+  - policy: default
   - figures: default
   - blocks: default
   - operating_point: default

@@ -190,6 +190,19 @@ class Results:
         return scan_dataset(self.report["scan"])
 
     @property
+    def policy(self) -> Any:
+        """The most robust policy (``policy.enabled=true``): the exported table with its
+        evaluator, :class:`pipeline.stages.policy.table.RobustPolicy` (``policy(states)`` ->
+        actions and guaranteed noise, SI)."""
+        from pipeline.stages.policy import table
+
+        path = (self.run_dir or Path(".")) / "robust_policy.npz"
+        if not path.is_file():
+            raise FileNotFoundError(f"no robust_policy.npz in {self.run_dir} (run with "
+                                    "policy.enabled=true)")
+        return table.load(str(path))
+
+    @property
     def stochastic(self) -> xr.Dataset:
         """Expected steps before a fall per noise level (``stochastic.enabled=true``)."""
         return self._store("stochastic")

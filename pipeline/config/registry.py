@@ -22,6 +22,7 @@ STAGES: tuple[str, ...] = (
     "pipeline.stages.bifurcation",
     "pipeline.stages.operating_point",
     "pipeline.stages.stochastic",
+    "pipeline.stages.policy",
 )
 
 

@@ -28,7 +28,8 @@ PAPER_WIDTH = {"fig:slipT": "text", "fig:rummelT": "text", "fig:robustNoiseLevel
                "fig:monokernel": "text", "fig:bifurcation": "column", "fig:setsize": "column",
                "fig:stepdown": "column", "fig:pso": "text",
                "fig:stochastic": "text", "fig:measure": "text",
-               "fig:stepdown_stochastic": "column", "fig:scan": "text"}
+               "fig:stepdown_stochastic": "column", "fig:scan": "text",
+               "fig:policy": "text"}
 WIDTHS = ("paper", "column", "text")
 
 # embedding TrueType in a PDF logs every font table pruned, at INFO, into the run's log
