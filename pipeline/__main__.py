@@ -90,8 +90,8 @@ def one_line(exc: BaseException) -> str:
 
 
 def verify(args: list[str]) -> int:
-    """Check every store under ``store.root`` (default ``outputs/cache``); 1 if any is corrupt,
-    2 if the root cannot be read."""
+    """Check every store under ``store.root`` (default: the user cache,
+    ``~/.cache/viability-sweeps``); 1 if any is corrupt, 2 if the root cannot be read."""
     try:
         return _verify(args)
     except Exception as exc:  # e.g. an object store without credentials: one line, not 60

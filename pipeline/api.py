@@ -381,7 +381,9 @@ def compute(model: str, grid: int | None = None, overrides: Sequence[str] = (), 
 
     ``grid``: nodes per axis (``grid=``); ``overrides``: further ``KEY=VALUE`` arguments, as
     on the command line (``"robust.eta=[2.5,5]"``, ``"+experiment=paper"``);
-    ``store_root``: the cache (default ``store.root`` of the config: ``outputs/cache``);
+    ``store_root``: the cache (default ``store.root`` of the config: the same default cache
+    as the command line's wherever it runs, ``$VIABILITY_SWEEPS_CACHE`` or
+    ``~/.cache/viability-sweeps``);
     ``client``: a Dask ``Client`` or scheduler address (default: embedded threads, see the
     module docstring); ``out_dir``: where report.json, report.md and the figures go (default
     ``outputs/api/<model>/<time>``); ``config_dirs``: directories added to Hydra's search

@@ -16,13 +16,22 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from pipeline.config import model_registry
-from pipeline.config.schema import register
+from pipeline.config.schema import CACHE_ENV, register
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
 register()
 matplotlib.use("Agg")  # figures are drawn to files, never to a screen
+
+
+@pytest.fixture(autouse=True)
+def default_cache(tmp_path, monkeypatch):
+    """The default store root (``$VIABILITY_SWEEPS_CACHE``) under each test's tmp_path, for
+    the test and the subprocesses it starts: no test writes into the user's cache."""
+    root = tmp_path / "default-cache"
+    monkeypatch.setenv(CACHE_ENV, str(root))
+    return root
 
 
 @pytest.fixture

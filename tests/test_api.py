@@ -160,3 +160,21 @@ def test_plots_draw_the_stored_sets(cli_run):
     with pytest.raises(ValueError, match="one state and one action axis"):
         plot_viable_set(res.viable.expand_dims(extra=2), ax=axs[1, 2])
     plt.close(fig)
+
+
+def test_the_default_cache_is_one_wherever_they_run(tmp_path, default_cache, monkeypatch):
+    """The command line in one directory and compute() from another, both without store.root:
+    one default cache ($VIABILITY_SWEEPS_CACHE here), so the second reuses every store."""
+    first, second = tmp_path / "a", tmp_path / "b"
+    first.mkdir()
+    second.mkdir()
+    args = ("model=slip", "grid=12", "robust.eta=[0,5]", "figures.dpi=20")
+    done = run_cli(*args, f"hydra.run.dir={first / 'run'}", cwd=first)
+    assert done.returncode == 0, done.stderr[-2000:]
+    monkeypatch.chdir(second)
+    again = compute("slip", grid=12, overrides=["robust.eta=[0,5]", "figures.dpi=20"],
+                    out_dir=second / "run")
+    assert again.report["stages"]["transition"]["action"] == "reused"
+    assert again.report["stores"]["transition"].startswith(str(default_cache))
+    assert not (first / "outputs" / "cache").exists()
+    assert not (second / "outputs" / "cache").exists()

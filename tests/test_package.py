@@ -76,7 +76,8 @@ def test_installed_wheel_runs_from_an_empty_directory(wheel, tmp_path):
         assert run.returncode == 0, run.stderr[-3000:]
         rep = json.loads((empty / f"run{i}" / "report.json").read_text())
         assert rep["counts"]["Q"] == 64
-        assert (empty / "outputs" / "cache" / "transition").is_dir()  # the default store root
+        default = Path(env["VIABILITY_SWEEPS_CACHE"])  # the default store root (conftest)
+        assert (default / "transition").is_dir() and not (empty / "outputs" / "cache").exists()
     help_ = subprocess.run([str(venv / "bin" / "viability-sweeps"), "--help"], cwd=empty,
                            env=env, capture_output=True, text=True, timeout=120)
     assert help_.returncode == 0 and "model" in help_.stdout

@@ -8,12 +8,13 @@ select and document, they do not repeat them. A model's schema is built from its
 from __future__ import annotations
 
 import dataclasses
+import os
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from models.base import Model
 from pipeline.config import model_registry, registry
@@ -27,9 +28,23 @@ class AxisConfig:
     n: int | None = None  # null: take the top-level `grid`
 
 
+CACHE_ENV = "VIABILITY_SWEEPS_CACHE"  #: the environment variable that moves the default cache
+
+
+def default_cache() -> str:
+    """The default ``store.root``, one for the command line and the API wherever they run:
+    $VIABILITY_SWEEPS_CACHE, else $XDG_CACHE_HOME/viability-sweeps (~/.cache/viability-sweeps)."""
+    chosen = os.environ.get(CACHE_ENV)
+    if chosen:
+        return chosen
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "viability-sweeps")
+
+
 @dataclass
 class StoreConfig:
-    root: str = "outputs/cache"  # local path or fsspec URL
+    # local path or fsspec URL; default: the user's cache directory (default_cache)
+    root: str = "${viability_cache:}"
 
 
 @dataclass
@@ -227,6 +242,7 @@ def model_schema(model: Model) -> type:
 
 def register() -> None:
     """Register the schemas: ``config_schema`` and ``<group>/<name>_schema`` per group."""
+    OmegaConf.register_new_resolver("viability_cache", default_cache, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
     cs.store(group="cluster", name="cluster_schema", node=ClusterConfig)

@@ -241,7 +241,8 @@ def store_root(root: str) -> str:
     """An absolute local path (``file://`` URLs too), or the URL as given; whether it is
     writable is probed by the command line (:func:`pipeline.stores.files.probe_writable`)."""
     if not root.strip():
-        raise ConfigError("store.root: empty; give a directory or a URL (default outputs/cache)")
+        raise ConfigError("store.root: empty; give a directory or a URL (default: the user "
+                          "cache, ~/.cache/viability-sweeps)")
     if root.startswith("memory://"):
         raise ConfigError("store.root: memory:// lives in one process only (the Dask workers "
                           "would not see it, and it is gone at exit); give a directory or URL")

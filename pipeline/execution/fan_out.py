@@ -4,14 +4,12 @@ all its chunks are in."""
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
-
 from pipeline.config.errors import ConfigError
+from pipeline.execution.progress import Progress
 from pipeline.stores import cache, chunked
 from pipeline.stores.chunked import ChunkedPlan
 from pipeline.stores.files import size_text
@@ -69,9 +67,8 @@ def fan_out(plans: Sequence[ChunkedPlan], client: Client, progress: bool,
                                                                         strict=True)})
     total = sum(p.total for p in plans)
     names = sorted({p.stage.name for p in plans})
-    bar = tqdm(total=total, initial=total - len(futures), unit="chunk",
-               disable=not progress, desc=f"{', '.join(names)} ({len(plans)} stores)",
-               file=sys.stderr)
+    bar = Progress(total, f"{', '.join(names)} ({len(plans)} stores)", progress, "chunk",
+                   initial=total - len(futures))
     completed = as_completed(futures)
     # hold no finished future: a lost worker's finished chunks must not be recomputed (the
     # scheduler reruns lost results that a client still references)

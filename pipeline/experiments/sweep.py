@@ -5,18 +5,16 @@ stores.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from pipeline.config import registry
 from pipeline.engine.plan import Plan
 from pipeline.engine.run_figures import stepdown_figure
 from pipeline.execution.map_blocks import MapBlocks
+from pipeline.execution.progress import Progress
 from pipeline.stages.model_run import StageInputs
 from pipeline.stages.robust.store import RobustLevelStage, RobustResults, SetSource
 from pipeline.stages.transition.store import TransitionPlans
@@ -34,9 +32,8 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
     views = [s for s in registry.stages()
              if s.sweeps and s.applies(first, first.stage_settings(s.name))]
     rows, reused = [], 0
-    bar = tqdm(plan.sweep, desc="sweep", unit="energy", file=sys.stderr,
-               disable=not plan.context.progress)
-    for spec in bar:
+    bar = Progress(len(plan.sweep), "sweep", plan.context.progress, "energy")
+    for spec in plan.sweep:
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
         blocks = MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client)
@@ -58,6 +55,8 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
                      "S_N_count": int(viable.s_n.sum()), "S_V_count": int(s_v.sum()),
                      "S_R_count": int(s_r.sum()),
                      "store": transition_plan.ref.url})
+        bar.update(1)
+    bar.close()
     rows.sort(key=lambda r: r["energy_J"])
     stepdown_figure(list(plan.sweep), rows, sweep, out)
     for view in views:

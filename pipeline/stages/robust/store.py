@@ -13,7 +13,6 @@ box computed before it that it contains (Q_R shrinks as the box grows).
 from __future__ import annotations
 
 import dataclasses
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,12 +20,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 import zarr
-from tqdm import tqdm
 
 from pipeline.algorithms.blocks import total
 from pipeline.algorithms.grid import Grid
 from pipeline.config.spec import RunSpec
 from pipeline.execution.map_blocks import MapBlocks
+from pipeline.execution.progress import Progress
 from pipeline.execution.threads import thread_pool
 from pipeline.figures import labels
 from pipeline.stages.robust.algorithm import Mode, half_widths, robust_blocks
@@ -306,7 +305,7 @@ def robust_levels(at: StoreContext, source: SetSource, mode: Mode,
 
 
 def _mode_sets(spec: RunSpec, source: SetSource, mode: Mode, boxes: list[tuple[float, ...]],
-               even: bool, bar: tqdm
+               even: bool, bar: Progress
                ) -> tuple[Margin | None, str | None, list[tuple[RobustLevel, Status]],
                           list[Status]]:
     """One mode: its margin (if the threshold or an even box needs it) and its levels."""
@@ -338,8 +337,8 @@ def robust_sets(spec: RunSpec, source: SetSource) -> RobustResults:
     modes = list(spec.robust.modes)
     if boxes or spec.robust.threshold:
         _ = source.q_v  # the blocks' corners and Q_V made once, before the threads
-    bar = tqdm(total=len(modes) * (len(boxes) + 1), desc="robust sets", unit="store",
-               file=sys.stderr, disable=not spec.context.progress)
+    bar = Progress(len(modes) * (len(boxes) + 1), "robust sets", spec.context.progress,
+                   "store")
     with bar, thread_pool(len(modes)) as pool:
         per_mode = list(pool.map(lambda mode: _mode_sets(spec, source, mode, boxes, even,
                                                          bar), modes))

@@ -11,17 +11,16 @@ number applies to a single action axis, a list gives one value per action axis.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import zarr
-from tqdm import tqdm
 
 from models.base import Axis
 from pipeline.config.errors import ConfigError
+from pipeline.execution.progress import Progress
 from pipeline.figures import labels
 from pipeline.stages.robust.algorithm import half_widths
 from pipeline.stages.stochastic import markov, measure, mfpt
@@ -189,9 +188,9 @@ class StochasticStage:
             ) if robust else np.zeros((0, *s_m.shape))
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
         results, limit_cycle, meta = [], [], []
-        bar = tqdm(self.nodes, desc="stochastic", unit="level", file=sys.stderr,
-                   disable=not self.upstream.spec.context.progress)
-        for n in bar:
+        bar = Progress(len(self.nodes), "stochastic", self.upstream.spec.context.progress,
+                       "level")
+        for n in self.nodes:
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
             best = results[-1]
@@ -203,6 +202,8 @@ class StochasticStage:
                         else None)
             limit_cycle.append(np.minimum(mfpt.policy_mfpt(chain, kernel, naive),
                                           self.horizon))
+            bar.update(1)
+        bar.close()
         return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle),
                                 np.asarray(s_m, float), depth, q_m, s_m_robust, names, chain,
                                 tuple(meta))
