@@ -31,7 +31,7 @@ from pipeline.experiments.resolution import resolution_study
 from pipeline.experiments.scan import parameter_scan
 from pipeline.experiments.sweep import energy_sweep
 from pipeline.experiments.switches import switch_study
-from pipeline.report import comparison, measures, model
+from pipeline.report import comparison, measures, model, standalone
 from pipeline.report.experiments import control_finding
 from pipeline.stages.model_run import ModelResult
 from pipeline.stages.transition.store import TransitionPlans, plan_transition_stores
@@ -122,6 +122,7 @@ def _run(plan: Plan, out: Path, t_start: float,
         rep["pso"]["figure"] = pso_figure(first, optimization, out)
     write_report(rep, out, t_start, markdown=False)
     (out / "report.md").write_text(comparison.comparison_markdown(rep, out, registry.stages()))
+    standalone.complete(out)
     return rep
 
 
@@ -151,4 +152,5 @@ def write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool 
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:
         (out / "report.md").write_text(model.markdown(rep, out, registry.stages()))
+        standalone.complete(out)
     log.info("report: %s (%.2f s)", os.fspath(out / "report.json"), rep["timings_s"]["total"])

@@ -41,6 +41,8 @@ def test_the_wheel_holds_the_configs_the_licence_and_the_console_script(wheel):
     assert "viability-sweeps = pipeline.__main__:cli" in zipfile.ZipFile(wheel).read(
         entry).decode()
     assert not [n for n in names if "__pycache__" in n or n.startswith("tests/")]
+    # the explanations a run's report cites travel with the package
+    assert {"pipeline/docs/REPRODUCTION.md", "pipeline/docs/method.md"} <= set(names)
 
 
 def test_installed_wheel_runs_from_an_empty_directory(wheel, tmp_path):
@@ -76,6 +78,8 @@ def test_installed_wheel_runs_from_an_empty_directory(wheel, tmp_path):
         assert run.returncode == 0, run.stderr[-3000:]
         rep = json.loads((empty / f"run{i}" / "report.json").read_text())
         assert rep["counts"]["Q"] == 64
+        cited = (empty / f"run{i}" / "explanations.md").read_text()  # from the package's copy
+        assert "## At the paper's grid (800 x 800)" in cited
         default = Path(env["VIABILITY_SWEEPS_CACHE"])  # the default store root (conftest)
         assert (default / "transition").is_dir() and not (empty / "outputs" / "cache").exists()
     help_ = subprocess.run([str(venv / "bin" / "viability-sweeps"), "--help"], cwd=empty,

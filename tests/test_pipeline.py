@@ -479,7 +479,14 @@ def test_report_md_holds_every_number_of_report_json(slip_run):
     sizes), each mode's threshold, the bifurcation, and each published value beside ours."""
     _, rep, tmp = slip_run
     text = (tmp / "run" / "report.md").read_text()
+    emptied = set()  # after a mode's first empty level, the rest are named in one line
     for row in rep["robust"]:
+        if row["Q_R"] == row["S_R"] == 0 and row["mode"] in emptied:
+            line = text.split("Empty at every larger level computed (not listed): ")[1]
+            assert f"{row['eta']:g}" in line.split(row["mode"] + ": ")[1].split(";")[0]
+            continue
+        if row["Q_R"] == row["S_R"] == 0:
+            emptied.add(row["mode"])
         assert (f"| {row['mode']} | {row['eta']:g} deg | {row['eta_applied']:.2f} deg | "
                 f"{row['Q_R']} | {row['Q_R/Q']:.4f} | {row['S_R']} | ") in text
     for mode, th in rep["thresholds"].items():
@@ -504,4 +511,5 @@ def test_report_md_of_a_map_without_fixed_points(slip_run):
                           "action": {"name": "alpha", "unit": "deg"},
                           "stable_fixed_points": 0, "max_residual": None, "basin_points": 0,
                           "basin_grid": [0, 0]}
-    assert "0 fixed points, 0 stable\n" in markdown(rep, stages=registry.stages())
+    assert ("0 fixed points of the passive map (P(s*, alpha) = s*, one per alpha node and "
+            "root), 0 of them stable\n") in markdown(rep, stages=registry.stages())

@@ -113,7 +113,8 @@ def pair_markdown_table(ours: dict[str, Any], models: list[str], published: dict
     rows.append(("S_R the same for both below [deg] (one_step)",
                  rt.num(published["S_R_equal_below_deg"], 3),
                  (f"equal up to {sr['equal_up_to']:g} deg" if sr["equal_up_to"] is not None
-                  else "equal at no level") + f"; states differing: {diff}",
+                  else "identical at no level computed (their S_V differ)")
+                 + f"; states differing: {diff}",
                  "Exact equality fails wherever S_V differs; below 5 deg the two S_R agree to "
                  "within a percent of the states and above it SLIP's shrinks faster, as "
                  f"published ({ref(rt.AT_800)})."))

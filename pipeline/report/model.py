@@ -17,6 +17,15 @@ from pipeline.report.experiments import (
 from pipeline.report.paper import beside_the_paper_markdown
 from pipeline.report.robust import robust_markdown
 
+#: what each set of the counts table is (paper §II-III)
+SET_MEANING = {
+    "Q_feas": "state-action pairs that are part of Q-space (outcome not infeasible)",
+    "Q_N": "non-failing pairs: the step reaches the next apex (outcome ok)",
+    "Q_V": "viable pairs: non-failing, the next apex in S_V (conservative lookup)",
+    "S_N": "states with at least one non-failing action",
+    "S_V": "the viability kernel: states with at least one viable action",
+}
+
 
 def markdown(report: dict[str, Any], where: Path | None = None,
              stages: Sequence[Any] = ()) -> str:
@@ -28,10 +37,10 @@ def markdown(report: dict[str, Any], where: Path | None = None,
     energy = f"; energy {report['energy_J']:g} J" if "energy_J" in report else ""
     lines = [f"# {report['model']}: viable sets", "",
              f"Grid: {axes} ({rt.grid(report['grid'])} points){energy}", "",
-             "| set | points | fraction |", "| --- | ---: | ---: |"]
+             "| set | points | fraction | what it is |", "| --- | ---: | ---: | --- |"]
     for key, share in (("Q_feas", "Q_feas/Q"), ("Q_N", "Q_N/Q"), ("Q_V", "Q_V/Q"),
                        ("S_N", "S_N/S"), ("S_V", "S_V/S")):
-        lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} |")
+        lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} | {SET_MEANING[key]} |")
     lines += ["", f"|Q| = {c['Q']}, |S| = {c['S']}; hypervolume |Q_V|/|Q| = "
               f"{rt.frac(report['hypervolume'])}", "", "Outcomes: " + ", ".join(
                   f"{k} {v:.3f}" for k, v in report["outcomes"].items()), "",

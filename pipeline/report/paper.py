@@ -102,7 +102,8 @@ def _s_r_equal_row(key, value, ours, report, ref):
         below = {float(e): f for e, f in pair["S_R_differing_fraction"].items()
                  if float(e) <= value}
         worst = max(below.values(), default=None)
-        shown = ("equal at no level" if upto is None else f"equal up to {upto:g} deg") + (
+        shown = ("identical at no level computed (their S_V differ)" if upto is None
+                 else f"equal up to {upto:g} deg") + (
             "" if worst is None else
             f"; at most {100 * worst:.1f} % of the states differ up to {value:g} deg")
     else:

@@ -18,8 +18,17 @@ def robust_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     lines = ["", "## Robust sets (paper §IV-A; the noise applied is a whole number of action "
              "nodes per side)", "", head + "| mode | noise requested | noise applied | Q_R | "
              "Q_R/Q | S_R | S_R/S |", rule + "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    empty: dict[tuple[str, str], list[str]] = {}  # the levels after the first empty one
     for label, r in rows:
         axes = reports[label].get("axes") or {}
+        key = (label, r["mode"])
+        if r["Q_R"] == 0 and r["S_R"] == 0 and key in empty:
+            empty[key].append(rt.asked(r["eta"], r["unit"]) if "half_width" in r else
+                              " x ".join(rt.asked(e, u) for e, u in zip(
+                                  r["eta"], r["eta_units"], strict=True)))
+            continue
+        if r["Q_R"] == 0 and r["S_R"] == 0:
+            empty[key] = []
         if "half_width" in r:  # one action axis
             asked, applied = rt.asked(r["eta"], r["unit"]), rt.quantity(r["eta_applied"],
                                                                          r["unit"])
@@ -30,6 +39,11 @@ def robust_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
         first = f"| {label} " if label else ""
         lines.append(f"{first}| {r['mode']} | {asked} | {applied} | {r['Q_R']} | "
                      f"{rt.frac(r['Q_R/Q'])} | {r['S_R']} | {rt.frac(r['S_R/S'])} |")
+    rest = [f"{label + ' ' if label else ''}{mode}: {', '.join(levels)}"
+            for (label, mode), levels in empty.items() if levels]
+    if rest:
+        lines += ["", "Empty at every larger level computed (not listed): " + "; ".join(rest)
+                  + "."]
     th = [(label, m, t) for label, rep in reports.items()
           for m, t in (rep.get("thresholds") or {}).items() if t]
     if th:

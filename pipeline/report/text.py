@@ -1,18 +1,15 @@
 """How report.md writes things: numbers (significant digits, angles to 2 decimals, fractions to
 4, seconds to 1), vectors, grids and units, and a reference to a section of REPRODUCTION.md
-(a relative link when the report lies inside the checkout)."""
+(a link into the explanations.md the run writes beside the report)."""
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[2]  # the checkout (REPRODUCTION.md beside pipeline/)
 
 
 def num(v: float | None, digits: int = 3) -> str:
@@ -126,22 +123,16 @@ def anchor(section: str) -> str:
 
 
 class Reproduction:
-    """References to REPRODUCTION.md's sections from a report in ``where``: a link relative to
-    the report's directory when it lies inside the checkout (outputs/runs/...), else the file
-    and section by name."""
+    """References to REPRODUCTION.md's sections from a report: a link into the report's own
+    ``explanations.md``, which the run writes beside it with every section cited
+    (:mod:`pipeline.report.explanations`), so the link works wherever the folder goes.
+    ``where`` (the report's directory) is kept for the callers; the link does not need it."""
 
     def __init__(self, where: Path | None = None):
-        self.path: str | None = None
-        target = ROOT / "REPRODUCTION.md"
-        if where is not None and target.exists():
-            here = Path(where).resolve()
-            if here == ROOT or ROOT in here.parents:
-                self.path = Path(os.path.relpath(target, here)).as_posix()
+        self.where = where
 
     def __call__(self, section: str) -> str:
-        if self.path is None:
-            return f'REPRODUCTION.md, section "{section}"'
-        return f'[REPRODUCTION.md, "{section}"]({self.path}#{anchor(section)})'
+        return f'[REPRODUCTION.md, "{section}"](explanations.md#{anchor(section)})'
 
 
 # REPRODUCTION.md's sections the report points to
@@ -150,7 +141,7 @@ CONVERGENCE = "Grid convergence"
 SWEEP = "Energy sweep (fig:stepdown)"
 MONOPED = "Monoped (paper Section V)"
 READINGS = "The paper's designs under every reading"
-OPTIMIZATION = "The optimization again (`+experiment=optimize`, default model)"
+OPTIMIZATION = "The optimization under the default (`+experiment=optimize`)"
 
 
 def action_of(op: dict[str, Any]) -> str:

@@ -139,7 +139,9 @@ def bifurcation_markdown(reports: dict[str, dict[str, Any]], ref: rt.Reproductio
         lo, hi = b["stable_action_range"] or (None, None)
         a, s = b["action"], b["state"]
         residual = b.get("max_residual")
-        text = (f"{b['fixed_points']} fixed points, {b['stable_fixed_points']} stable"
+        text = (f"{b['fixed_points']} fixed points of the passive map (P({s['name']}*, "
+                f"{a['name']}) = {s['name']}*, one per {a['name']} node and root), "
+                f"{b['stable_fixed_points']} of them stable"
                 + (f", stable for {a['name']} from {rt.quantity(lo, a['unit'])} to "
                    f"{rt.quantity(hi, a['unit'])}" if lo is not None else "")
                 + (f"; largest residual |P({s['name']}*) - {s['name']}*| {rt.num(residual, 2)}"
