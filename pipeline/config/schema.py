@@ -175,7 +175,9 @@ class FiguresConfig:
     svg: bool = False  # also write an SVG
     # printed width: paper (each figure as wide as in the paper), column (3.5 in), text (7.16)
     width: str = "paper"
-    style: str = "paper"  # the built-in settings (>= 7 pt type), or a Matplotlib style over them
+    # paper: the built-in settings (>= 7 pt type); publication: the same without titles (they go
+    # into captions.md), code names or unrounded numbers; or a Matplotlib style over paper
+    style: str = "paper"
     max_pixels: int = 1000  # maps with more nodes per axis are drawn from every k-th node
     # fig:robustNoiseLevels: the levels drawn (of robust.eta); empty: those where some
     # model's S_R is not empty, and the first where all are

@@ -205,9 +205,10 @@ def checked_figures(cfg: DictConfig) -> FiguresConfig:
     if figures.width not in figure_style.WIDTHS:
         raise ConfigError(f"figures.width: one of {', '.join(figure_style.WIDTHS)} (got "
                           f"'{figures.width}')")
-    if not (figures.style == "paper" or figures.style in matplotlib.style.available
+    if not (figures.style in ("paper", "publication")
+            or figures.style in matplotlib.style.available
             or figures.style.endswith(".mplstyle")):
-        raise ConfigError(f"figures.style: 'paper', a Matplotlib style (e.g. "
+        raise ConfigError(f"figures.style: 'paper', 'publication', a Matplotlib style (e.g. "
                           f"{', '.join(sorted(matplotlib.style.available)[:3])}) or a "
                           f".mplstyle file (got '{figures.style}')")
     if figures.style.endswith(".mplstyle"):  # read now, not after every stage has run

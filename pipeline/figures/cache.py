@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 
 from pipeline.config.schema import FiguresConfig
 from pipeline.config.spec import RunContext
+from pipeline.figures import publication
 from pipeline.figures import style as figure_style
 from pipeline.stores import cache, files
 
@@ -30,10 +31,13 @@ def formats(settings: FiguresConfig) -> tuple[str, ...]:
 
 
 def drawn_figure(context: RunContext, out: Path, label: str, draw: Draw) -> list[str]:
-    """Draw ``label`` at its printed width in the figures' style and write it into ``out``."""
+    """Draw ``label`` at its printed width in the figures' style and write it into ``out``
+    (``publication``: its titles go into ``captions.md`` beside it)."""
     settings = context.figures
     with figure_style.figure_style(settings.style):
         fig = draw(figure_style.width_inches(settings.width, label))
+        if settings.style == publication.STYLE:
+            publication.record(out, label, publication.caption(label, publication.prepare(fig)))
         return save(fig, str(out / label.replace(":", "_")), settings.dpi,
                             formats(settings))
 
@@ -57,14 +61,22 @@ def cached_figure(context: RunContext, out: Path, label: str, inputs: Any,
     name = label.replace(":", "_")
     cached = {ext: f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.{ext}" for ext in fmt}
     targets = {ext: out / f"{name}.{ext}" for ext in fmt}
+    captioned = settings.style == publication.STYLE
+    if captioned:  # the caption is part of the figure
+        cached["caption"] = f"{context.store_root.rstrip('/')}/{STAGE}/{name}-{key}.caption.md"
     found = {} if context.force else {ext: files.read_checked(url) for ext, url in cached.items()}
     if found and all(data is not None for data in found.values()):
         for ext, data in found.items():
-            targets[ext].write_bytes(data)
+            if ext == "caption":
+                publication.record(out, label, data.decode())
+            else:
+                targets[ext].write_bytes(data)
         return [str(p) for p in targets.values()], True
     paths = drawn_figure(context, out, label, draw)
     for ext, url in cached.items():  # whole or not at all: a damaged copy is never reused
-        files.write_checked(url, targets[ext].read_bytes())
+        data = (publication.entry(out, label).encode() if ext == "caption"
+                else targets[ext].read_bytes())
+        files.write_checked(url, data)
     return paths, False
 
 

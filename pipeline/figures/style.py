@@ -60,7 +60,7 @@ def width_inches(setting: str, label: str) -> float:
 def figure_style(style: str = "paper") -> Iterator[None]:
     """Matplotlib settings of the figures (``paper``, or a style laid over it) while inside."""
     with mpl.rc_context(PAPER_RC):
-        if style == "paper":
+        if style in ("paper", "publication"):  # publication: the same type, no titles
             yield
         else:
             with matplotlib.style.context(style):
