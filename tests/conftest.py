@@ -34,15 +34,19 @@ def default_cache(tmp_path, monkeypatch):
     return root
 
 
+def compose_config(store: Path, *overrides: str):
+    """``conf/config.yaml`` with overrides, the store at ``store``, threads, no bar."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=[
+            f"store.root={store}", "cluster.processes=false", "progress=false", *overrides])
+
+
 @pytest.fixture
 def make_cfg(tmp_path):
     """Compose ``conf/config.yaml`` with overrides; the store goes under tmp_path."""
 
     def make(*overrides: str, store: Path | None = None):
-        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-            return compose(config_name="config", overrides=[
-                f"store.root={store or tmp_path / 'cache'}", "cluster.processes=false",
-                "progress=false", *overrides])
+        return compose_config(store or tmp_path / "cache", *overrides)
 
     return make
 

@@ -16,6 +16,7 @@ from pipeline.run import run
 from pipeline.stages.policy.algorithm import pair_guarantee, successor_margin
 from pipeline.stages.policy.table import RobustPolicy, best_actions, cell_corners
 from pipeline.stores import cache
+from tests.conftest import compose_config
 
 
 def brute_guarantee(v: np.ndarray, n_state: int) -> np.ndarray:
@@ -75,16 +76,9 @@ def test_cell_corners_on_and_between_nodes():
 
 @pytest.fixture(scope="module")
 def slip_run(tmp_path_factory):
-    from hydra import compose, initialize_config_dir
-
-    from tests.conftest import CONF
-
     tmp = tmp_path_factory.mktemp("policy")
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[
-            f"store.root={tmp / 'cache'}", "cluster.processes=false", "progress=false",
-            "model=slip", "grid=80", "policy.enabled=true", "policy.beyond_nodes=[1,8]",
-            "robust.eta=[0,2.5,5]"])
+    cfg = compose_config(tmp / "cache", "model=slip", "grid=80", "policy.enabled=true",
+                         "policy.beyond_nodes=[1,8]", "robust.eta=[0,2.5,5]")
     return run(cfg, out_dir=tmp / "run"), tmp / "run"
 
 

@@ -13,21 +13,14 @@ from pipeline.report import standalone
 from pipeline.report import text as rt
 from pipeline.report.text import anchor
 from pipeline.run import run
+from tests.conftest import compose_config
 
 
 @pytest.fixture(scope="module")
 def slip_folder(tmp_path_factory):
-    from hydra import compose, initialize_config_dir
-
-    from tests.conftest import CONF
-
     tmp = tmp_path_factory.mktemp("standalone")
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[
-            f"store.root={tmp / 'cache'}", "cluster.processes=false", "progress=false",
-            "model=slip", "grid=40", "robust.eta=[0,2.5,5,7.5,10,12.5,15,17.5,20]",
-            "figures.dpi=30"])
-    run(cfg, out_dir=tmp / "run")
+    run(compose_config(tmp / "cache", "model=slip", "grid=40", "figures.dpi=30",
+                       "robust.eta=[0,2.5,5,7.5,10,12.5,15,17.5,20]"), out_dir=tmp / "run")
     copied = tmp / "elsewhere" / "run"
     shutil.copytree(tmp / "run", copied)  # a folder sent to a colleague
     return copied

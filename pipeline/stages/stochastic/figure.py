@@ -67,7 +67,7 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
         for level, v, c in zip(p.levels, p.value.reshape(len(p.levels), -1), shade,
                                strict=True):
             ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
-                    label=f"{level:g}{shown_unit}")
+                    label=f"{level:.3g}{shown_unit}")
         ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")  # at or beyond the horizon
         ax.set_ylim(0.5, top * 2)
         ax.set_yscale("log")
@@ -176,7 +176,7 @@ def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray
                    length=3, width=0.5, color="0.25")
     kind = "±" if noise == "uniform" else "sigma "
     unit = model_axes[1].unit
-    shown = f"{level:g}°" if unit == "deg" else f"{level:g}" + (
+    shown = f"{level:.3g}°" if unit == "deg" else f"{level:.3g}" + (
         "" if unit in ("", "1") else f" {unit}")
     ax.set(xlabel=r"total energy $E$ [J]", ylabel=labels.axis_label(model_axes[0]),
            title=f"{model_name(model)}: steps before a fall, {noise} {kind}{shown}")
