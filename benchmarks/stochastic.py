@@ -1,7 +1,7 @@
 """Stochastic robustness from a cached map (issue #17's target: the Markov chain and 9 noise
 levels in <= 20 s per model at 800 x 800 on this 2-core machine), per model and noise kind:
-the chain built once (:func:`pipeline.stages.stochastic.markov.grid_chain`), then the policy-free
-expected steps before a fall at each level (:func:`pipeline.stages.stochastic.mfpt.expected_steps`,
+the chain built once (:func:`pipeline.algorithms.markov.grid_chain`), then the policy-free
+expected steps before a fall at each level (:func:`pipeline.algorithms.mfpt.expected_steps`,
 policy iteration), side by side with the worst-case sets they generalise (|N| is checked to
 equal the invariant S_R of the same box). Run: ``python benchmarks/stochastic.py
 [--grid 800]``. The maps are simulated first (not timed).
@@ -23,10 +23,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import nslip, slip  # noqa: E402
+from pipeline.algorithms import markov, mfpt  # noqa: E402
 from pipeline.algorithms.grid import Grid  # noqa: E402
 from pipeline.algorithms.lookup import successor_corners  # noqa: E402
 from pipeline.stages.robust.algorithm import half_widths, robust_sets  # noqa: E402
-from pipeline.stages.stochastic import markov, mfpt  # noqa: E402
 from pipeline.stages.viable.algorithm import viable_sets  # noqa: E402
 
 ETAS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0)

@@ -305,7 +305,7 @@ def test_the_stochastic_key_covers_the_robust_sets_it_reads(make_cfg, tmp_path):
 
 
 def test_a_built_in_stage_is_its_folder_and_one_registry_line():
-    """The stochastic stage lives in pipeline/stages/stochastic/ (algorithm, store, report
+    """The stochastic stage lives in pipeline/stages/stochastic/ (store, report
     section, figures, config, entry): no module of the pipeline outside that folder imports
     it (its Results.chain and Results.expected_steps come through its entry's ``methods``), and
     the registry names it once. Every registered stage keeps the ModelStage protocol."""

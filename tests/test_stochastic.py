@@ -10,9 +10,9 @@ import pytest
 
 from models import slip
 from models.base import DEG
+from pipeline.algorithms import markov, mfpt
 from pipeline.algorithms.lookup import successor_corners
 from pipeline.stages.robust.algorithm import robust_sets
-from pipeline.stages.stochastic import markov, mfpt
 from pipeline.stages.viable.algorithm import viable_sets
 
 
@@ -434,9 +434,9 @@ def test_the_memory_estimate_is_what_the_stage_allocates(noise, level):
     at 300 x 300, a Gaussian four axis lengths wide among them: within 25 %."""
     import tracemalloc
 
+    from pipeline.algorithms import markov, mfpt
     from pipeline.algorithms.grid import Grid
     from pipeline.stages.robust.algorithm import half_widths
-    from pipeline.stages.stochastic import markov, mfpt
     from pipeline.stages.stochastic.store import StochasticStage
 
     n = 300

@@ -16,7 +16,7 @@ with g >= m), the action a*(x) of the table's rule (:mod:`.table`) perturbed by 
 noise of m nodes per side: within the guarantee (m <= max K*; m = 0 is S_V itself, no
 noise) no fall may occur; beyond it the falls are counted, and set beside the grid's
 Markov chain under the same policy and the same noise on the action nodes
-(:mod:`pipeline.stages.stochastic.markov`): E[min(T, N)] = sum_{k=1..N} (P_pi^k 1)(s),
+(:mod:`pipeline.algorithms.markov`): E[min(T, N)] = sum_{k=1..N} (P_pi^k 1)(s),
 T the steps taken before the fall.
 """
 
@@ -29,9 +29,9 @@ import numpy as np
 from scipy import ndimage
 
 from pipeline.algorithms.lookup import in_set
+from pipeline.algorithms.markov import GridChain, uniform_kernel
+from pipeline.algorithms.mfpt import policy_matrix
 from pipeline.stages.policy.table import RobustPolicy, cell_corners
-from pipeline.stages.stochastic.markov import GridChain, uniform_kernel
-from pipeline.stages.stochastic.mfpt import policy_matrix
 
 Step = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]  #: SI points -> next, codes
 

@@ -12,6 +12,7 @@ import numpy as np
 import zarr
 
 from pipeline.algorithms.lookup import successor_corners
+from pipeline.algorithms.markov import grid_chain
 from pipeline.stages.policy.algorithm import (
     LoopResult,
     at_nearest_node,
@@ -23,7 +24,6 @@ from pipeline.stages.policy.algorithm import (
     successor_margin,
 )
 from pipeline.stages.policy.table import RobustPolicy
-from pipeline.stages.stochastic.markov import grid_chain
 from pipeline.stores import cache
 from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.derived import Inputs

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.algorithms.lookup import in_set
-from pipeline.stages.stochastic.markov import GridChain, lands_in, least_over_cell
+from pipeline.algorithms.markov import GridChain, lands_in, least_over_cell
 
 
 def viability_measure(q: np.ndarray, n_state: int) -> np.ndarray:

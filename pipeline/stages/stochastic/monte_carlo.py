@@ -1,5 +1,5 @@
 """Monte Carlo of the steps before a fall, through the model's kernel itself (no grid): the
-check of the grid chain's expected steps (:mod:`pipeline.stages.stochastic.mfpt`; docs/method.md,
+check of the grid chain's expected steps (:mod:`pipeline.algorithms.mfpt`; docs/method.md,
 'Stochastic robustness').
 
 Runs start at a state s_0; each step takes the policy's action at the current (continuous)

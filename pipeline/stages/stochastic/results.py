@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from pipeline.stages.stochastic import markov, mfpt
+from pipeline.algorithms import markov, mfpt
 from pipeline.stores import cache
 
 #: ``results`` below is a :class:`pipeline.api.Results` (this module sits below the API)
@@ -17,7 +17,7 @@ Results = Any
 
 
 def chain(results: Results) -> Any:
-    """The grid's Markov chain (:class:`pipeline.stages.stochastic.markov.GridChain`) as the
+    """The grid's Markov chain (:class:`pipeline.algorithms.markov.GridChain`) as the
     stochastic stage stored it (``stochastic.enabled=true``)."""
     url = results.report["stores"]["stochastic"]
     g = cache.open_group(url)

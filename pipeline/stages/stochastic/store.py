@@ -19,11 +19,12 @@ import numpy as np
 import zarr
 
 from models.base import Axis
+from pipeline.algorithms import markov, mfpt
 from pipeline.config.errors import ConfigError
 from pipeline.execution.progress import Progress
 from pipeline.figures import labels
 from pipeline.stages.robust.algorithm import half_widths
-from pipeline.stages.stochastic import markov, measure, mfpt
+from pipeline.stages.stochastic import measure
 from pipeline.stores import cache
 from pipeline.stores.cache import ArraySpec, StoreRef
 from pipeline.stores.derived import Inputs

@@ -1,5 +1,5 @@
 """Expected steps before a fall (mean first-passage time to failure, MFPT) on the grid's
-Markov chain (:mod:`pipeline.stages.stochastic.markov`), policy-free and for a given
+Markov chain (:mod:`pipeline.algorithms.markov`), policy-free and for a given
 policy (beyond the paper: docs/method.md, 'Stochastic robustness').
 
 With T the number of steps taken before the first fall,
@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from pipeline.stages.stochastic.markov import (
+from pipeline.algorithms.markov import (
     GridChain,
     NoiseKernel,
     lands_in,
