@@ -7,6 +7,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -23,6 +24,9 @@ CONF = ROOT / "conf"
 
 register()
 matplotlib.use("Agg")  # figures are drawn to files, never to a screen
+# the default store root of the whole session (module fixtures too): never the user's cache;
+# each test moves it under its own tmp_path (default_cache below)
+os.environ.setdefault(CACHE_ENV, tempfile.mkdtemp(prefix="viability-sweeps-cache-"))
 
 
 @pytest.fixture(autouse=True)

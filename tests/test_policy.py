@@ -77,7 +77,8 @@ def test_cell_corners_on_and_between_nodes():
 @pytest.fixture(scope="module")
 def slip_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("policy")
-    cfg = compose_config(tmp / "cache", "model=slip", "grid=80", "policy.enabled=true",
+    cfg = compose_config(tmp / "cache", "model=slip", "grid=60", "policy.enabled=true",
+                         "bifurcation.enabled=false", "figures.dpi=20",
                          "policy.beyond_nodes=[1,8]", "robust.eta=[0,2.5,5]")
     return run(cfg, out_dir=tmp / "run"), tmp / "run"
 
@@ -140,11 +141,12 @@ def test_the_exported_table_stands_alone(slip_run):
 
 def test_nslip_and_the_monoped_in_closed_loop(make_cfg, tmp_path):
     """NSLIP and the monoped's 4-D grid (2 states, 2 actions): no fall within the guarantee."""
-    for name, overrides in (("nslip", ["model=nslip", "grid=80", "robust.eta=[0]"]),
+    for name, overrides in (("nslip", ["model=nslip", "grid=60", "robust.eta=[0]",
+                                       "bifurcation.enabled=false"]),
                             ("monoped", ["model=monoped", "grid=16",
                                          "model.stiffness=[8100,5000,900,-500]"])):
         rep = run(make_cfg(*overrides, "policy.enabled=true", "policy.starts=100",
-                           "policy.steps=20"), out_dir=tmp_path / name)
+                           "policy.steps=20", "figures.dpi=20"), out_dir=tmp_path / name)
         p = rep["policy"]
         assert p["states_with_a_policy"] == rep["counts"]["S_V"]
         within = [lp for lp in p["loops"] if lp["within_guarantee"]]

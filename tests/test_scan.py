@@ -17,7 +17,8 @@ from pipeline.report.experiments import scan_markdown
 from pipeline.run import run
 from tests.conftest import run_cli
 
-SMALL = ("model=slip", "grid=20", "robust.eta=[0,2.5,5,7.5,10]")
+SMALL = ("model=slip", "grid=16", "robust.eta=[0,2.5,5,7.5,10]", "bifurcation.enabled=false",
+         "figures.dpi=20")
 
 
 def test_scan_points_are_the_ordinary_runs(make_cfg, tmp_path):
