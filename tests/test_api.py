@@ -147,10 +147,16 @@ def test_plots_draw_the_stored_sets(cli_run):
     plot_viable_set(res.viable, ax=axs[0, 1])
     q_v = ~np.ma.getmaskarray(axs[0, 1].collections[0].get_array()).reshape(24, 24)
     assert np.array_equal(q_v, res.viable.Q_V.values)
+    assert not axs[0, 1].patches  # S_V is drawn beside the axes, not over its first column
+    bar, = axs[0, 1].child_axes
+    assert bar.get_position().x0 >= axs[0, 1].get_position().x1
+    assert len(bar.patches) == int(res.viable.S_V.sum())
     level = res.robust["one_step", 5.0]
     plot_robust_set(level, ax=axs[0, 2], viable=res.viable)
     q_r = ~np.ma.getmaskarray(axs[0, 2].collections[0].get_array()).reshape(24, 24)
     assert np.array_equal(q_r, level.Q_R.values)
+    spacing = 80 / 23  # alpha over [-10, 70] deg on 24 nodes: 5 deg asked, 1 node applied
+    assert f"±{spacing:.3g} deg on the grid" in axs[0, 2].get_title()
     th = res.thresholds["one_step"]
     plot_margin(res.margin["one_step"], ax=axs[1, 0], spacing=th["spacing"], unit=th["unit"])
     assert np.nanmax(axs[1, 0].lines[0].get_ydata()) == pytest.approx(th["last_nonempty"])

@@ -54,16 +54,21 @@ def test_noise_levels_figure_has_one_titled_panel_per_model_and_level():
     fig = robust_noise_levels_figure(S, ALPHA, q_v, q_r, "one_step")
     assert isinstance(fig, Figure)
     axes = np.array(fig.axes).reshape(2, 3)
-    assert [ax.get_title() for ax in axes[0]] == ["η = ±0°", "η = ±2.5°", "η = ±5°"]
-    assert [ax.get_title() for ax in axes[1]] == [noise_title(e) for e in etas]
+    first_lines = [[ax.get_title().split("\n")[0] for ax in row] for row in axes]
+    assert first_lines[0] == ["η = ±0°", "η = ±2.5°", "η = ±5°"]
+    assert first_lines[1] == [noise_title(e) for e in etas]
     assert "SLIP" in axes[0, 0].get_ylabel() and "NSLIP" in axes[1, 0].get_ylabel()
     assert "NSLIP" not in axes[0, 0].get_ylabel()
     assert axes[0, 1].get_ylabel() == "" and axes[0, 0].get_xlabel() == ""
     assert "[deg]" in axes[1, 2].get_xlabel()
     assert "one_step" in fig.get_suptitle()
     assert len(fig.legends) == 1
-    texts = [t.get_text() for t in axes[0, 2].texts]
-    assert any("emptyset" in t for t in texts)  # SLIP's empty Q_R is marked as empty
+    # each panel gives its share of Q_R once: in a free corner, else under its title
+    for row, model in zip(axes, ("slip", "nslip"), strict=True):
+        for ax, (_, q) in zip(row, q_r[model], strict=True):
+            share = r"$Q_R = \emptyset$" if not q.any() else f"{100 * q.mean():.2g} %"
+            said = [t.get_text() for t in ax.texts] + ax.get_title().split("\n")[1:]
+            assert said == [share]
 
 
 def test_noise_levels_panels_show_q_r_over_q_v_with_s_vertical():
@@ -88,7 +93,22 @@ def test_noise_levels_figure_stays_a_grid_for_nine_levels():
     shown = [ax for ax in fig.axes if ax.get_visible()]
     assert len(shown) == 18  # wrapped into rows of the text width, no empty panel shown
     assert fig.get_figwidth() == pytest.approx(7.16)
-    assert [ax.get_title() for ax in shown[9:]] == [noise_title(e) for e in etas]
+    assert [ax.get_title().split("\n")[0] for ax in shown[9:]] == [noise_title(e)
+                                                                   for e in etas]
+
+
+def test_noise_levels_of_a_model_ending_early_leave_no_empty_row():
+    """SLIP's levels end (at its first empty one) before NSLIP's: its row is not padded to
+    NSLIP's rows, and the panels above a missing one carry the alpha axis."""
+    etas = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
+    q_v, q_r = noise_sets(etas)
+    q_r["slip"] = q_r["slip"][:6]
+    fig = robust_noise_levels_figure(S, ALPHA, q_v, q_r, "one_step")
+    grid = np.array(fig.axes).reshape(-1, 6)
+    assert grid.shape == (3, 6)  # SLIP one row of six, NSLIP two
+    assert all(ax.get_visible() for ax in grid[0])
+    assert [ax.get_visible() for ax in grid[2]] == [True] * 3 + [False] * 3
+    assert all(ax.get_xlabel() for ax in grid[1, 3:]) and not grid[0, 0].get_xlabel()
 
 
 def test_noise_levels_figure_rejects_mismatched_shapes():
@@ -258,7 +278,7 @@ def test_drawn_levels_end_at_the_first_empty_one():
 
 def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
     """fig:rummelT draws SLIP's Q_V hatched (inside and outside unambiguous, as in the
-    paper), with a legend entry and the Q_V ratio in the corner."""
+    paper), with a legend entry that gives the Q_V ratio."""
     from matplotlib.contour import ContourSet
 
     from models.base import Axis
@@ -274,10 +294,10 @@ def test_rummel_map_hatches_the_other_models_q_v_and_writes_the_ratio():
                                                                      "|Q_V| NSLIP / SLIP = 1.36"))
     ax = fig.axes[0]
     hatched = [c for c in ax.collections if isinstance(c, ContourSet) and c.filled]
-    assert len(hatched) == 1 and list(hatched[0].hatches) == ["////"]
+    assert len(hatched) == 1 and list(hatched[0].hatches) == ["//"]  # sparse: colours show
     legend = {t.get_text() for t in fig.legends[0].get_texts()}
-    assert "SLIP Q_V" in legend
-    assert "|Q_V| NSLIP / SLIP = 1.36" in {t.get_text() for t in ax.texts}
+    assert "SLIP Q_V (|Q_V| NSLIP / SLIP = 1.36)" in legend
+    assert not ax.texts  # the ratio is in the legend, not over the map
     plt.close(fig)
 
 

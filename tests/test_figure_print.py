@@ -1,15 +1,19 @@
 """Every figure at its printed size: as wide as the page asks (IEEE column 3.5 in, text
 7.16 in), no text below 7 pt there, no two texts on top of each other, nothing cut off at the
-figure's edge. The figures are drawn from small synthetic inputs in the figures' style."""
+figure's edge, no blank band across the figure, no note or legend drawn over the data, no
+legend that takes more than a quarter of the figure's height, no unrounded number in any text.
+The figures are drawn from small synthetic inputs in the figures' style."""
 
 from __future__ import annotations
 
 import itertools
+import re
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.text import Text
 
@@ -30,6 +34,7 @@ from tests.test_bifurcation import A, S, cached, cubic_step
 from tests.test_comparison_figures import ALPHA, noise_sets, sweep
 from tests.test_comparison_figures import S as S_NODES
 
+MIN_PANEL_INCHES = 0.75  #: the shortest panel that shows more than two ticks
 WIDTHS = {"column": figure_style.COLUMN_INCHES, "text": figure_style.TEXT_INCHES}
 
 
@@ -54,6 +59,21 @@ def _noise_levels(width: float) -> Figure:
     applied = {e: e * 0.96 for e in (2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20)}
     return robust_noise_levels_figure(S_NODES, ALPHA, q_v, q_r, "invariant", applied=applied,
                                       width=width)
+
+
+def _noise_levels_uneven(width: float) -> Figure:
+    """SLIP's levels end two levels before NSLIP's (at its first empty one)."""
+    q_v, q_r = noise_sets([0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20])
+    q_r["slip"] = q_r["slip"][:6]
+    return robust_noise_levels_figure(S_NODES, ALPHA, q_v, q_r, "invariant", width=width)
+
+
+def _noise_levels_one_model(width: float) -> Figure:
+    """One model, few levels: its panels must still be tall enough to read."""
+    q_v, q_r = noise_sets([0, 2.5, 5, 7.5])
+    return robust_noise_levels_figure(S_NODES, ALPHA, {"slip": q_v["slip"]},
+                                      {"slip": q_r["slip"]}, "one_step",
+                                      applied={2.5: 2.41, 5: 4.82, 7.5: 7.23}, width=width)
 
 
 def _setsize(width: float) -> Figure:
@@ -107,10 +127,37 @@ def _measure(width: float) -> Figure:
                           width=width)
 
 
-FIGURES = {"fig:measure": _measure, "fig:stochastic": _stochastic, "fig:slipT": _transition,
-           "fig:bifurcation": _bifurcation,
-           "fig:robustNoiseLevels": _noise_levels, "fig:setsize": _setsize,
-           "fig:stepdown": _stepdown, "fig:pso": _pso}
+def _measure_no_depth(width: float) -> Figure:
+    """Every state falls at once or is viable: the capture panel says so, off its data."""
+    from pipeline.stages.stochastic.figure import measure_figure
+
+    s, a = np.linspace(0, 1, 40), np.linspace(-10, 70, 30)
+    s_m = np.clip(1 - np.abs(s - 0.5) * 3, 0, None)
+    depth = np.where(s_m > 0, np.inf, 0.0)
+    return measure_figure("nslip", s, a, np.outer(s_m, np.ones(30)), s_m,
+                          [("invariant 0", s_m), ("invariant 2.5", s_m / 2)], depth, width=width)
+
+
+def _stochastic_applied(width: float) -> Figure:
+    """Levels as applied on a grid (unrounded floats), as many as the paper's."""
+    from pipeline.stages.stochastic.figure import StochasticPanel, stochastic_figure
+
+    levels = [0.0, 2.45306, 4.90613, 7.35919, 9.81226, 12.4155, 14.7184, 17.1714, 19.6245]
+    s = np.linspace(0, 1, 50)
+    panels = [StochasticPanel(m, levels, np.array([np.full(50, 1e4) if e < top else
+                                                   10 ** (4 - e / 5) * s for e in levels]),
+                              s, s > 0.2, 1e4, top, None) for m, top in (("slip", 4.9),
+                                                                         ("nslip", 9.8))]
+    return stochastic_figure(panels, "uniform", width=width)
+
+
+FIGURES = {"fig:measure": _measure, "fig:measure no depth": _measure_no_depth,
+           "fig:stochastic": _stochastic, "fig:stochastic applied": _stochastic_applied,
+           "fig:slipT": _transition, "fig:bifurcation": _bifurcation,
+           "fig:robustNoiseLevels": _noise_levels,
+           "fig:robustNoiseLevels uneven": _noise_levels_uneven,
+           "fig:robustNoiseLevels one model": _noise_levels_one_model,
+           "fig:setsize": _setsize, "fig:stepdown": _stepdown, "fig:pso": _pso}
 
 
 def drawn(make, width: float) -> tuple[Figure, list[tuple[Text, object]]]:
@@ -137,6 +184,74 @@ def overlap(a, b) -> float:
     return max(0.0, min(min(a.x1, b.x1) - max(a.x0, b.x0), min(a.y1, b.y1) - max(a.y0, b.y0)))
 
 
+def blank_band(fig: Figure) -> float:
+    """The tallest horizontal band of the figure with nothing drawn in it, as a share of the
+    figure's height (axes with their labels, legends and figure texts count as drawn)."""
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes if ax.get_visible()]
+    boxes += [a.get_window_extent(renderer) for a in [*fig.legends, *fig.texts]
+              if a.get_visible()]
+    if fig._suptitle is not None and fig._suptitle.get_text():  # noqa: SLF001 (no API)
+        boxes.append(fig._suptitle.get_window_extent(renderer))  # noqa: SLF001
+    height = fig.bbox.height
+    covered = np.zeros(int(height) + 1, dtype=bool)
+    for box in boxes:
+        covered[max(int(box.y0), 0):max(int(np.ceil(box.y1)), 0) + 1] = True
+    free = [j - i for i, j in _runs(~covered)]
+    return max(free, default=0) / height
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    change = np.flatnonzero(np.diff(padded))
+    return list(zip(change[::2].tolist(), change[1::2].tolist(), strict=True))
+
+
+def notes_over_data(fig: Figure) -> list[str]:
+    """Notes and legends that cover drawn data inside an axes: more than 2 % of the pixels
+    under them (inside the axes' frame, grid lines aside) are not the background."""
+    renderer = fig.canvas.get_renderer()
+    items = [(a, ax) for ax in fig.axes if ax.get_visible()
+             for a in [*ax.texts, ax.get_legend()] if a is not None and a.get_visible()]
+    items += [(a, ax) for a in [*fig.legends, *fig.texts] if a.get_visible()
+              for ax in fig.axes if ax.get_visible()]
+    items = [(a, ax, a.get_window_extent(renderer)) for a, ax in items
+             if not hasattr(a, "get_text") or a.get_text().strip()]
+    hidden = [a for a, _, _ in items] + [g for ax in fig.axes
+                                         for g in ax.get_xgridlines() + ax.get_ygridlines()]
+    shown = [a.get_visible() for a in hidden]
+    for a in hidden:
+        a.set_visible(False)
+    fig.canvas.draw()
+    pixels = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+    for a, visible in zip(hidden, shown, strict=True):
+        a.set_visible(visible)
+    fig.canvas.draw()
+    rows = pixels.shape[0]
+    found = []
+    for artist, ax, box in items:
+        frame = ax.get_window_extent(renderer)
+        x0, x1 = max(box.x0, frame.x0) + 2, min(box.x1, frame.x1) - 2
+        y0, y1 = max(box.y0, frame.y0) + 2, min(box.y1, frame.y1) - 2
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            continue  # outside this axes
+        under = pixels[rows - int(y1):rows - int(y0), int(x0):int(x1)]
+        background = np.array(to_rgb(ax.get_facecolor())) * 255
+        ink = (np.abs(under - background) > 10).any(axis=-1).mean()
+        if ink > 0.02:
+            name = artist.get_text() if hasattr(artist, "get_text") else type(artist).__name__
+            found.append(f"{name!r} over {100 * ink:.0f} % data")
+    return found
+
+
+NUMBER = re.compile(r"\d+\.\d+")
+
+
+def unrounded(text: str) -> list[str]:
+    """Numbers of a text with more than 4 significant digits."""
+    return [n for n in NUMBER.findall(text) if len(n.replace(".", "").lstrip("0")) > 4]
+
+
 @pytest.fixture(autouse=True)
 def close_figures():
     yield
@@ -159,6 +274,21 @@ def test_figure_is_legible_at_its_printed_width(label, page):
     clash = [(a.get_text(), b.get_text()) for (a, box_a), (b, box_b)
              in itertools.combinations(texts, 2) if overlap(box_a, box_b) > 1.0]
     assert not clash, f"texts on top of each other: {clash}"
+    long = [n for t, _ in texts for n in unrounded(t.get_text())]
+    assert not long, f"unrounded numbers: {long}"
+    renderer = fig.canvas.get_renderer()
+    legends = [lg for lg in [*fig.legends, *(ax.get_legend() for ax in fig.axes)]
+               if lg is not None and lg.get_visible()]
+    for legend in legends:
+        box = legend.get_window_extent(renderer)
+        assert box.x0 >= -1 and box.x1 <= w + 1, "a legend wider than the figure"
+        assert box.height <= 0.25 * h, f"a legend {box.height / h:.0%} of the figure's height"
+    panels = [ax.get_window_extent(renderer).height / fig.dpi for ax in fig.axes
+              if ax.get_visible() and not hasattr(ax, "_colorbar")]
+    assert min(panels) >= MIN_PANEL_INCHES, f"a panel {min(panels):.2f} in tall"
+    assert blank_band(fig) < 0.06, f"a blank band {blank_band(fig):.0%} of the height"
+    covering = notes_over_data(fig)
+    assert not covering, f"drawn over the data: {covering}"
 
 
 def test_paper_widths_are_the_papers():

@@ -326,7 +326,7 @@ def test_the_stochastic_figures_draw_their_data():
     panel = StochasticPanel("slip", levels, value, s, s_v, 1e4, 3.6, None)
     fig = stochastic_figure([panel], "uniform")
     curves = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in
-              {f"{e:g} deg" for e in levels}]
+              {f"{e:.3g}°" for e in levels}]
     assert len(curves) == 3
     for ln, v in zip(curves, value, strict=True):
         np.testing.assert_allclose(ln.get_ydata(), np.maximum(v, 0.1))

@@ -34,7 +34,7 @@ def model_figures(result: ModelResult, out: Path) -> Status:
     """Every figure of one model's run (those its axes allow), drawn or copied from the cache."""
     t0 = time.perf_counter()
     two_d = len(result.grid.axes) == 2
-    drawn = [transition_figure(result, out)] if two_d else []
+    drawn = [transition_figure(result, out, own_outline(result))] if two_d else []
     if result.robust.rows and two_d:
         drawn += robust_figures([result], out)
     for stage in registry.stages():
@@ -62,8 +62,13 @@ def transition_figure(r: ModelResult, out: Path,
 
     return figure_cache.cached_figure(
         r.spec.context, out, r.spec.dynamics.transition_figure,
-        {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 1,
+        {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 2,
          "bifurcation": bifurcation.VERSION}, draw)
+
+
+def own_outline(r: ModelResult) -> tuple[str, str, str]:
+    """The run's own Q_V, outlined on its transition map."""
+    return r.viable.ref.url, r"$Q_V$", ""
 
 
 def _map_title(spec: RunSpec) -> str:

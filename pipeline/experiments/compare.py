@@ -11,7 +11,7 @@ from typing import Any
 
 from pipeline.algorithms import comparison
 from pipeline.config import registry
-from pipeline.engine.run_figures import robust_figures, transition_figure
+from pipeline.engine.run_figures import own_outline, robust_figures, transition_figure
 from pipeline.report import measures
 from pipeline.stages.model_run import ModelResult
 from pipeline.stores.derived import Status
@@ -41,9 +41,9 @@ def compare_pair(results: list[ModelResult], out: Path) -> dict[str, Any]:
     ref = results[0]  # the reference model (SLIP): its Q_V outlined on the others' maps
     for r in results:
         ratio = r.viable.counts["Q_V"] / max(ref.viable.counts["Q_V"], 1)
-        transition_figure(r, out, None if r is ref else (
-            ref.viable.ref.url, f"{ref.label.upper()} Q_V",
-            f"|Q_V| {r.label.upper()} / {ref.label.upper()} = {ratio:.2f}"))
+        transition_figure(r, out, own_outline(r) if r is ref else (
+            ref.viable.ref.url, rf"$Q_V$ of {ref.label.upper()}",
+            f"$|Q_V|$ {r.label.upper()} / {ref.label.upper()} = {ratio:.2f}"))
     robust_figures(results, out)
     for stage in registry.stages():
         stage.figures(results, out)

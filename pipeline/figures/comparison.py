@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.colors import ListedColormap, to_rgb
 from matplotlib.figure import Figure
+from matplotlib.legend_handler import HandlerTuple
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import MaxNLocator
@@ -28,6 +29,8 @@ MODE_NOTES = {"one_step": r"noisy actions in $Q_V$, nominal successor in $S_R$; 
               "invariant": r"every noisy successor stays in $S_R$; the strict guarantee"}
 MIN_PANEL_INCHES = 1.1  #: narrowest noise-level panel (three 7 pt alpha ticks)
 MAX_PANEL_INCHES = 2.0  #: widest noise-level panel
+MIN_PLOT_INCHES = 0.9  #: lowest noise-level panel (four s ticks)
+MAX_HEIGHT_INCHES = 9.2  #: a page with its caption
 STRIP = 0.06  #: width of the S_V / S_R strip at a panel's right edge, fraction of the axes
 GAP = 0.02  #: white gap between the data and the strip, fraction of the axes
 FALLBACK_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan")
@@ -164,12 +167,38 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
             if np.shape(q) != shape:
                 raise ValueError(f"q_r[{m!r}] at eta {e} has shape {np.shape(q)}, grid is {shape}")
 
-    most = max(counts.values())  # each model draws its own levels (to its first empty one)
+    most = max(counts.values())
     n_cols = noise_level_columns(width, most)
-    per_model = -(-most // n_cols)  # rows of panels per model
-    n_rows = len(models) * per_model
-    panel = min(width / n_cols, MAX_PANEL_INCHES)
-    fig = Figure(figsize=(width, 0.95 + 0.92 * panel * n_rows), layout="constrained")
+    rows_of = {m: -(-counts[m] // n_cols) for m in models}  # each model its own rows
+    first_row = dict(zip(models, np.cumsum([0] + [rows_of[m] for m in models[:-1]]).tolist(),
+                         strict=True))
+    n_rows = sum(rows_of.values())
+    panel_w = min(width / n_cols, MAX_PANEL_INCHES)
+    plot_h = max(0.7 * panel_w, MIN_PLOT_INCHES)
+    notes = {}  # (model, level index) -> (title, the Q_R share, its free corner or None)
+    strip = max(1, round(len(alpha) * (STRIP + GAP) / (1 - STRIP - GAP)))
+    for m in models:
+        viable = np.asarray(q_v[m], dtype=bool)
+        for k, (eta, q) in enumerate(q_r[m]):
+            robust = np.asarray(q, dtype=bool)
+            size = (r"$Q_R = \emptyset$" if not robust.any()
+                    else f"{100 * robust.mean():.2g} %")
+            title = noise_title(eta, (applied or {}).get(eta), model_axes[1].unit)
+            drawn = np.hstack([viable | robust, np.ones((len(s), strip), bool)])
+            corner = free_corner(drawn, _note_inches(size) / panel_w, NOTE_LINE_INCHES / plot_h)
+            notes[m, k] = (title if corner else f"{title}\n{size}", size, corner)
+    title_lines = max(v[0].count("\n") + 1 for v in notes.values())
+    note = MODE_NOTES.get(mode)
+    suptitle = [rf"Robust sets $Q_R$ under action noise, mode {mode}"]
+    if note:  # one line at text width, a line per clause at column width
+        suptitle += [f"({note})"] if width > 5 else [f"({part.strip()})" for part in
+                                                     note.split(";")]
+    fixed = 0.85 + 0.15 * len(suptitle) + (0.0 if width > 5 else 0.15)
+    per_row = 0.12 * title_lines + 0.12
+    plot_h = max(min(plot_h, (MAX_HEIGHT_INCHES - fixed) / n_rows - per_row),
+                 0.85 * MIN_PLOT_INCHES)  # many wrapped rows: lower panels, on one page
+    height = n_rows * (plot_h + per_row) + fixed
+    fig = Figure(figsize=(width, height), layout="constrained")
     axes = fig.subplots(n_rows, n_cols, sharex=True, sharey=True, squeeze=False)
     a_edges, s_edges = cell_edges(alpha), cell_edges(s)
     span = a_edges[-1] - a_edges[0]
@@ -181,31 +210,36 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
         cmap = ListedColormap([VIABLE_GRAY, color])
         viable = np.asarray(q_v[m], dtype=bool)
         s_v = viable.any(axis=1)
-        for k, (eta, q) in enumerate(q_r[m]):
-            row, col = index * per_model + k // n_cols, k % n_cols
-            ax = axes[row, col]
+        for k, (_, q) in enumerate(q_r[m]):
+            ax = axes[first_row[m] + k // n_cols, k % n_cols]
             robust = np.asarray(q, dtype=bool)
             image = np.ma.masked_array(robust.astype(float), mask=~(viable | robust))
             _draw_cells(ax, a_edges, s_edges, image, cmap)
             _state_strip(ax, s_edges, s_v, robust.any(axis=1), color)
-            size = (r"$Q_R = \emptyset$" if not robust.any()
-                    else f"{100 * robust.mean():.2g} %")
-            ax.text(0.04, 0.04, size, transform=ax.transAxes, ha="left", va="bottom",
-                    color="0.2", fontsize=figure_style.MIN_FONT_PT,
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "0.6", "lw": 0.4})
-            ax.set_title(noise_title(eta, (applied or {}).get(eta), model_axes[1].unit),
-                         fontsize=figure_style.MIN_FONT_PT)
+            title, size, corner = notes[m, k]
+            if corner is not None:
+                x, y = corner
+                ax.text(0.03 if x == 0 else 0.97, 0.04 if y == 0 else 0.96, size,
+                        transform=ax.transAxes, ha="left" if x == 0 else "right",
+                        va="bottom" if y == 0 else "top", color="0.2",
+                        fontsize=figure_style.MIN_FONT_PT)
+            ax.set_title(title, fontsize=figure_style.MIN_FONT_PT)
             ax.set_xlim(a_edges[0], x_right)
             ax.set_ylim(s_edges[0], s_edges[-1])
             ax.set_xticks(ticks)  # none under the strip, where there is no alpha
-            if col == 0:
+            ax.yaxis.set_major_locator(MaxNLocator(nbins=4))
+            if k % n_cols == 0:
                 ax.set_ylabel(f"{model_name(m)}: ${labels.symbol(model_axes[0])}$"
                               + labels.unit_suffix(model_axes[0].unit))
-        for k in range(counts[m], per_model * n_cols):  # unused cells of a wrapped last row
-            axes[index * per_model + k // n_cols, k % n_cols].set_visible(False)
-    for ax in axes[-1]:
-        ax.set_xlabel(f"${labels.symbol(model_axes[1])}$"
-                      + labels.unit_suffix(model_axes[1].unit))
+        for k in range(counts[m], rows_of[m] * n_cols):  # unused cells of its last row
+            axes[first_row[m] + k // n_cols, k % n_cols].set_visible(False)
+    for row in range(n_rows):  # the lowest panel of each column carries the alpha axis
+        for col in range(n_cols):
+            below = [axes[r, col].get_visible() for r in range(row + 1, n_rows)]
+            if axes[row, col].get_visible() and not any(below):
+                axes[row, col].xaxis.set_tick_params(labelbottom=True)
+                axes[row, col].set_xlabel(f"${labels.symbol(model_axes[1])}$"
+                                          + labels.unit_suffix(model_axes[1].unit))
     handles = [Patch(color=VIABLE_GRAY, label=r"$Q_V$")]
     handles += [Patch(color=model_color(m, i, colors), label=rf"$Q_R$, {model_name(m)}")
                 for i, m in enumerate(models)]
@@ -213,14 +247,33 @@ def robust_noise_levels_figure(s_values: np.ndarray, alpha_deg: np.ndarray,
                          label=r"right strip: $S_V$ (gray), $S_R$ (colour)"))
     fig.legend(handles=handles, loc="outside lower center", frameon=False,
                ncols=len(handles) if width > 5 else 2)
-    lines = [rf"Robust sets $Q_R$ under action noise, mode {mode}"]
-    note = MODE_NOTES.get(mode)
-    if note:  # one line at text width, a line per clause at column width
-        lines += [f"({note})"] if width > 5 else [f"({part.strip()})" for part in
-                                                  note.split(";")]
-    lines.append(r"corner: $|Q_R|\,/\,|Q|$")
-    fig.suptitle("\n".join(lines))
+    fig.suptitle("\n".join(suptitle) + r"; in a corner: $|Q_R|\,/\,|Q|$")
     return fig
+
+
+NOTE_LINE_INCHES = 0.16  #: height of a one-line 7 pt note with its margin
+
+
+def _note_inches(text: str) -> float:
+    """Generous width of a one-line 7 pt note (math counted as its visible characters)."""
+    visible = text.replace("$", "").replace("\\emptyset", "0").replace("\\", "")
+    return 0.06 * len(visible) + 0.08
+
+
+def free_corner(drawn: np.ndarray, width: float, height: float) -> tuple[int, int] | None:
+    """A corner of a panel whose ``width`` x ``height`` (fractions of the panel) holds no
+    drawn cell: (0 left / 1 right, 0 bottom / 1 top), lower left first; None if none is.
+    ``drawn``: (rows along y, columns along x) True where data is drawn."""
+    rows, cols = drawn.shape
+    n_x, n_y = int(np.ceil(width * cols)) + 1, int(np.ceil(height * rows)) + 1
+    if n_x > cols or n_y > rows:
+        return None
+    for x, y in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        block = drawn[:n_y] if y == 0 else drawn[rows - n_y:]
+        block = block[:, :n_x] if x == 0 else block[:, cols - n_x:]
+        if not block.any():
+            return x, y
+    return None
 
 
 def setsize_curve(margin: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -286,12 +339,26 @@ def setsize_figure(rows: dict[str, list[dict]], colors: Mapping[str, str | None]
     ax_q.set_xlabel(r"noise $\eta$ applied on the grid" + unit)
     if wide:
         ax_s.set_xlabel(ax_q.get_xlabel())
-    handles, texts = ax_s.get_legend_handles_labels()
-    if handles:
-        handles.append(Line2D([], [], color="0.4", linewidth=0.7))
-        texts.append("threshold (last non-empty level)")
+    model_colors = [model_color(m, i, colors) for i, m in enumerate(rows)]
+    modes = list(dict.fromkeys(r["mode"] for model_rows in rows.values() for r in model_rows))
+    if modes:  # a key per colour (model) and per line style and marker (mode)
+        handles = [Line2D([], [], color=c, label=model_name(m))
+                   for m, c in zip(rows, model_colors, strict=True)]
+        handles += [Line2D([], [], color="0.2", linestyle=MODE_STYLES.get(mode, ":"),
+                           marker="o", markersize=3,
+                           markerfacecolor="0.2" if mode == "one_step" else "white",
+                           label=f"{mode} ({'filled' if mode == 'one_step' else 'open'})")
+                    for mode in modes]
+        handles.append(tuple(Line2D([], [], color=c, linewidth=0.7, alpha=0.6)
+                             for c in model_colors))
+        texts = [h.get_label() for h in handles[:-1]] + ["threshold: last non-empty level"]
+        if any(r.get("half_width") for model_rows in rows.values() for r in model_rows):
+            handles.append(Line2D([], [], color="0.2", linewidth=1.2, marker="o", markersize=3,
+                                  markevery=[0]))
+            texts.append(r"$|Q_R|$ holds up to the next node")
         fig.legend(handles, texts, loc="outside lower center", frameon=False,
-                   ncols=min(3 if wide else 2, len(handles)))
+                   ncols=min(3 if wide else 2, len(handles)),
+                   handler_map={tuple: HandlerTuple(ndivide=None)})
     return fig
 
 
@@ -337,7 +404,7 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
                          for row in top])
         ax.stairs(edge, e_edges, baseline=None, color="0.1", linewidth=0.9)
         handles.append(Line2D([], [], color="0.1", linewidth=0.9,
-                              label=r"top of $S_N$ (some step does not fail)"))
+                              label=r"top of $S_N$ (a step exists)"))
     # the computed levels as ticks inside the top edge: nothing outside the axes to collide
     ax.set_xticks(energies, minor=True)
     ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="out",
@@ -352,18 +419,15 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
         keep = (y >= 0) & (y <= 1)
         ax.plot(x[keep], y[keep], linestyle="--", color="black", linewidth=0.9,
                 label=speed_label(v))
-        # label inside the axes: at the right edge, or where the line reaches s = 0.85
-        y_label = min(float(velocity_isoline(v, mass, x_hi)), 0.85)
-        x_label = min(e_zero / (1.0 - y_label), x_hi)
-        ax.annotate(speed_label(v), (x_label, y_label), xytext=(-2, -2),
-                    textcoords="offset points", ha="right", va="top",
-                    fontsize=figure_style.MIN_FONT_PT,
-                    bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none"},
-                    zorder=5)
+        # labelled beyond the right edge, where the line leaves the plot: never over the data
+        ax.annotate(speed_label(v), (1.0, float(y[keep][-1]) if keep.any() else 0.0),
+                    xycoords=("axes fraction", "data"), xytext=(2, 0),
+                    textcoords="offset points", ha="left", va="center",
+                    fontsize=figure_style.MIN_FONT_PT, annotation_clip=False)
     handles.append(Line2D([], [], linestyle="--", color="black",
-                          label=r"speed isolines $s = 1 - m v^2 / (2E)$"))
+                          label=r"speed $v$: $s = 1 - m v^2 / (2E)$"))
     handles.append(Line2D([], [], linestyle="none", marker="|", color="0.25",
-                          label="computed energies (top ticks)"))
+                          label="computed energies"))
     if nominal_energy_J is not None and x_lo <= nominal_energy_J <= x_hi:
         ax.axvline(nominal_energy_J, color="0.35", linewidth=0.8, linestyle=":",
                    label=f"nominal energy {nominal_energy_J:g} J")
@@ -375,6 +439,6 @@ def stepdown_figure(energies_J: Sequence[float] | np.ndarray, s_values: np.ndarr
     ax.set_ylabel(labels.axis_label(model_axes[0]))
     which = f", {mode}" if mode else ""
     ax.set_title(rf"{model_name(model)}: $S_R$ over energy" + f"\n{noise}{which}")
-    fig.legend(handles=handles, loc="outside lower center", ncols=2 if width > 5 else 1,
+    fig.legend(handles=handles, loc="outside lower center", ncols=3 if width > 5 else 2,
                frameon=False)
     return fig

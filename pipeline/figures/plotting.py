@@ -87,7 +87,8 @@ def plot_transition_map(transition: xr.Dataset, ax: Axes | None = None, *,
 
 def plot_viable_set(viable: xr.Dataset, ax: Axes | None = None, *,
                     color: str = "tab:blue") -> Axes:
-    """Q_V (filled) and Q_N (outline) over (action, state), S_V as a bar at the left edge."""
+    """Q_V (filled) and Q_N (outline) over (action, state), S_V as a bar beside the right
+    edge (outside the data)."""
     ax = _axes(ax)
     _grid_image(ax, viable.Q_V.where(viable.Q_V), cmap=ListedColormap([color]), alpha=0.6)
     state, action = _state_action(viable.Q_N)
@@ -95,21 +96,38 @@ def plot_viable_set(viable: xr.Dataset, ax: Axes | None = None, *,
     y, _ = _coord(viable, state)
     ax.contour(x, y, np.asarray(viable.Q_N.transpose(state, action), float), levels=[0.5],
                colors="k", linewidths=0.8)
-    _state_bar(ax, viable.S_V, color)
+    _state_bar(ax, viable.S_V, color, "$S_V$")
     ax.set_title(f"Q_V: {int(viable.Q_V.sum())} of {viable.Q_V.size} pairs; "
                  f"S_V: {int(viable.S_V.sum())} of {viable.S_V.size} states", fontsize="small")
     return ax
 
 
-def _state_bar(ax: Axes, s_set: xr.DataArray, color: str) -> None:
-    """A state set (1-D) as a bar along the left edge of the axes."""
+def _state_bar(ax: Axes, s_set: xr.DataArray, color: str, name: str) -> None:
+    """A state set (1-D) as a bar in a strip beside the right edge of the axes, on its
+    state scale, outside the data."""
     if s_set.ndim != 1:
         return
     y, _ = _coord(s_set, s_set.dims[0])
     inside = np.asarray(s_set, bool)
     step = np.diff(y).mean() if len(y) > 1 else 1.0
+    bar = ax.inset_axes((1.01, 0.0, 0.025, 1.0), sharey=ax)
+    bar.set_xticks([])
+    bar.tick_params(axis="y", left=False, labelleft=False)
+    bar.set_title(name, fontsize="small")
     for yi in y[inside]:
-        ax.axhspan(yi - step / 2, yi + step / 2, xmin=0, xmax=0.015, color=color, lw=0)
+        bar.axhspan(yi - step / 2, yi + step / 2, color=color, lw=0)
+
+
+def _applied(robust: xr.Dataset) -> list[float]:
+    """The noise applied on the grid per action axis: half-width nodes x node spacing, in
+    the axes' display units (the level asked for is rounded down to whole nodes)."""
+    actions = [d for d in robust.Q_R.dims if robust[d].attrs.get("role") == "action"]
+    widths = robust.attrs.get("half_widths", ())
+    out = []
+    for d, m in zip(actions, widths, strict=False):
+        values, _ = _coord(robust, d)
+        out.append(float(m) * float(values[1] - values[0]) if len(values) > 1 else 0.0)
+    return out
 
 
 def plot_robust_set(robust: xr.Dataset, ax: Axes | None = None, *,
@@ -123,11 +141,13 @@ def plot_robust_set(robust: xr.Dataset, ax: Axes | None = None, *,
         y, _ = _coord(viable, state)
         ax.contour(x, y, np.asarray(viable.Q_V.transpose(state, action), float),
                    levels=[0.5], colors="tab:blue", linewidths=0.8)
-    _state_bar(ax, robust.S_R, color)
+    _state_bar(ax, robust.S_R, color, "$S_R$")
     mode = robust.attrs.get("mode", "")
-    eta = ", ".join(f"{e:g} {u}" for e, u in zip(robust.attrs.get("eta", ()),
-                                                 robust.attrs.get("eta_units", ()), strict=False))
-    ax.set_title(f"Q_R ({mode}, eta {eta}): {int(robust.Q_R.sum())} pairs", fontsize="small")
+    applied = _applied(robust) or list(robust.attrs.get("eta", ()))
+    eta = ", ".join(f"{e:.3g} {u}" for e, u in zip(applied, robust.attrs.get("eta_units", ()),
+                                                    strict=False))
+    ax.set_title(f"Q_R ({mode}, noise ±{eta} on the grid): {int(robust.Q_R.sum())} pairs",
+                 fontsize="small")
     return ax
 
 

@@ -68,6 +68,29 @@ def _window(values: np.ndarray, pad: float, lo: float, hi: float) -> tuple[float
     return max(float(values.min()) - pad, lo), min(float(values.max()) + pad, hi)
 
 
+MIN_ZOOM = 3.0  #: the enlarged panel is drawn only if it magnifies the area this much
+
+
+def _zoom_window(fp: FixedPoints, a_fp: np.ndarray, s_fp: np.ndarray, basin: np.ndarray,
+                 alpha_deg: np.ndarray, s_values: np.ndarray, da: float, ds: float,
+                 main_x: tuple[float, float], main_y: tuple[float, float]
+                 ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The stable branches' window (with their basins' states), inside the main panel; None
+    if there is no stable fixed point or the window would not enlarge by ``MIN_ZOOM``."""
+    if not fp.stable.any():
+        return None
+    a_st = a_fp[fp.stable]
+    x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *main_x)
+    cols = (alpha_deg >= x_lo) & (alpha_deg <= x_hi)
+    near = (a_fp >= x_lo) & (a_fp <= x_hi)
+    s_in = np.r_[s_fp[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
+    y_lo, y_hi = _window(s_in, max(0.15 * np.ptp(s_in), 5 * ds), *main_y)
+    area = (main_x[1] - main_x[0]) * (main_y[1] - main_y[0])
+    if (x_hi - x_lo) * (y_hi - y_lo) * MIN_ZOOM > area:
+        return None
+    return (x_lo, x_hi), (y_lo, y_hi)
+
+
 def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: np.ndarray,
                        fp: FixedPoints, basin: np.ndarray, title: str = "SLIP bifurcation diagram",
                        columns: int | None = None,
@@ -98,7 +121,12 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     shade[inside] = [colour_of[int(b)] for b in label[basin[inside]]]
     status = np.where(outcome == INFEASIBLE, 1.0, np.where(outcome == OK, np.nan, 0.0))
 
-    zoom = bool(fp.stable.any())
+    a_fp, s_fp = fp.alpha * scale[0], fp.s * scale[1]
+    main_x = (_window(a_fp, max(0.1 * np.ptp(a_fp), 5 * da, 1.0), *extent[:2]) if len(fp)
+              else extent[:2])
+    window = _zoom_window(fp, a_fp, s_fp, basin, alpha_deg, s_values, da, ds, main_x,
+                          extent[2:])
+    zoom = window is not None
     wide = width > 5
     fig = Figure(figsize=(width, (0.5 if wide else 0.78) * width * (1.6 if zoom and not wide
                                                                         else 1.0)),
@@ -107,22 +135,13 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
     axes = fig.subplots(*shape, squeeze=False).ravel()
     main = axes[0]
     _draw(main, extent, status, shade, fp, label, folds, scale)
-    a_fp, s_fp = fp.alpha * scale[0], fp.s * scale[1]
-    if len(fp):
-        main.set_xlim(*_window(a_fp, max(0.1 * np.ptp(a_fp), 5 * da, 1.0), *extent[:2]))
-    else:
-        main.set_xlim(*extent[:2])
+    main.set_xlim(*main_x)
     main.set_ylim(*extent[2:])
     main.set_title(title)
-    if zoom:
+    if window is not None:
+        (x_lo, x_hi), (y_lo, y_hi) = window
         detail = axes[1]
         _draw(detail, extent, status, shade, fp, label, folds, scale)
-        a_st = a_fp[fp.stable]
-        x_lo, x_hi = _window(a_st, max(0.25 * np.ptp(a_st), 3 * da), *extent[:2])
-        cols = (alpha_deg >= x_lo) & (alpha_deg <= x_hi)
-        near = (a_fp >= x_lo) & (a_fp <= x_hi)
-        s_in = np.r_[s_fp[near], s_values[(basin[:, cols] >= 0).any(axis=1)]]
-        y_lo, y_hi = _window(s_in, max(0.15 * np.ptp(s_in), 5 * ds), *extent[2:])
         detail.set_xlim(x_lo, x_hi)
         detail.set_ylim(y_lo, y_hi)
         detail.set_title("stable range, enlarged")
@@ -133,16 +152,16 @@ def bifurcation_figure(s_values: np.ndarray, alpha_values: np.ndarray, outcome: 
         ax.set_xlabel(labels.axis_label(action_axis))
         ax.set_ylabel(labels.axis_label(state_axis, lines=1 if wide else 2))
     several = len(colour_of) > 1
-    handles = [Line2D([], [], color="red", lw=2.0, label="stable limit cycle"),
-               Line2D([], [], color="red", lw=1.4, ls="--", label="unstable limit cycle"),
-               Patch(color=BASIN_COLORS[0], label="basins (colour per stable branch)"
-                     if several else "basin of attraction"),
+    handles = [Line2D([], [], color="red", lw=2.0, label="stable"),
+               Line2D([], [], color="red", lw=1.4, ls="--", label="unstable"),
+               Patch(color=BASIN_COLORS[0], label="basins (per branch)"
+                     if several else "basin"),
                Patch(facecolor="white", edgecolor="0.6", linewidth=0.5,
-                     label="steps, but in no basin (falls later)"),
+                     label="in no basin (falls later)"),
                Patch(color=FAIL_GRAY, label="fails in one step"),
                Patch(color=INFEASIBLE_GRAY, label="infeasible")]
     if zoom:
         handles.append(Patch(facecolor="none", edgecolor="0.2", label="enlarged window"))
     fig.legend(handles=handles, loc="outside lower center", frameon=False,
-               ncols=3 if wide else 1)
+               ncols=4 if wide else 2, title="limit cycles (red) over the outcome of a step")
     return fig

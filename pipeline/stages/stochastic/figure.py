@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
 from models.base import Axis
 from pipeline.figures import labels
@@ -38,6 +39,16 @@ class StochasticPanel:
     color: str | None = None
 
 
+LEGEND_COLUMN_INCHES = 1.75  #: width of one column of the figure's key
+
+
+def _level_text(level: float, unit: str) -> str:
+    """A noise level rounded for a key: "2.45°", "0.05 m/s²"."""
+    if unit == "deg":
+        return f"{level:.3g}°"
+    return f"{level:.3g}" + ("" if unit in ("", "1") else f" {unit}")
+
+
 def best_over(panel: StochasticPanel) -> np.ndarray:
     """max over S_V of V at each level (0 where S_V is empty)."""
     v = panel.value.reshape(len(panel.levels), -1)[:, np.asarray(panel.s_v, bool).ravel()]
@@ -50,7 +61,6 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
                       state_axis: Axis = labels.PAPER_AXES[0]) -> Figure:
     """V(s) per level for each 1-D-state model (over ``state_axis``, in its config unit),
     and the best V against the noise level (in the action's ``unit``)."""
-    shown_unit = "" if unit in ("", "1") else f" {unit}"
     curves = [p for p in panels if p.s_values is not None]
     wide = width > 5
     n = len(curves) + 1
@@ -67,17 +77,13 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
         for level, v, c in zip(p.levels, p.value.reshape(len(p.levels), -1), shade,
                                strict=True):
             ax.plot(p.s_values, np.maximum(v, 1e-1), color=c, lw=1.0,
-                    label=f"{level:.3g}{shown_unit}")
+                    label=_level_text(level, unit))
         ax.axhline(p.horizon, color="0.3", lw=0.7, ls=":")  # at or beyond the horizon
         ax.set_ylim(0.5, top * 2)
         ax.set_yscale("log")
         ax.set_xlabel(labels.axis_label(state_axis))
         ax.set_ylabel("expected steps before a fall")
         ax.set_title(f"{model_name(p.label)}: $V(s)$ per noise {kind}")
-    if curves:  # under the figure: the curves fill their panels
-        handles, texts = axes[0].get_legend_handles_labels()
-        fig.legend(handles, texts, title=f"noise {kind}", loc="outside lower center",
-                   ncols=min(len(texts), 9 if wide else 3), frameon=False)
     summary = axes[len(curves)]
     handles = []
     for i, p in enumerate(panels):
@@ -102,7 +108,16 @@ def stochastic_figure(panels: Sequence[StochasticPanel], noise: str, unit: str =
     summary.set_xlabel(f"noise {kind} applied" + labels.unit_suffix(unit))
     summary.set_ylabel("expected steps before a fall")
     summary.set_title(f"{noise} action noise")
-    summary.legend(handles=handles, loc="lower left", frameon=True, framealpha=0.9)
+    texts = [h.get_label() for h in handles]
+    if curves:  # one key under the figure, off the data: the summary's, then the levels'
+        handles.append(Line2D([], [], linestyle="none"))
+        texts.append(f"$V(s)$ at noise {kind}:")
+        level_handles, level_texts = axes[0].get_legend_handles_labels()
+        handles += level_handles
+        texts += level_texts
+    per_row = max(1, int(width // LEGEND_COLUMN_INCHES))
+    fig.legend(handles, texts, loc="outside lower center", frameon=False,
+               ncols=min(len(texts), per_row))
     return fig
 
 
@@ -127,10 +142,11 @@ def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m:
     fig.colorbar(im, ax=ax_q, label=r"$Q_M$: $S_M$ of the state reached")
     ax_q.set(xlabel=a_label, ylabel=s_label,
              title=f"{model_name(label)}: $Q_M$ (white: falls or not viable)")
-    ax_m.plot(s_values, s_m, color="k", lw=1.2, label=r"$Q_V$")
     shade = colormaps["viridis"](np.linspace(0.1, 0.9, max(len(s_m_robust), 1)))
     for (name, row), c in zip(s_m_robust, shade, strict=False):
-        ax_m.plot(s_values, row, color=c, lw=0.9, label=f"$Q_R$ {name}")
+        ax_m.plot(s_values, row, color=c, lw=1.4, label=f"$Q_R$ {name}")
+    # last and dashed: visible where a robust set's curve equals it (no noise)
+    ax_m.plot(s_values, s_m, color="k", lw=0.9, ls=(0, (3, 2)), label=r"$Q_V$", zorder=5)
     ax_m.set(xlabel=s_label, ylabel=r"$S_M$: share of viable actions",
              title=r"viability measure $S_M$")
     handles, texts = ax_m.get_legend_handles_labels()
@@ -141,11 +157,14 @@ def measure_figure(label: str, s_values: np.ndarray, alpha_deg: np.ndarray, q_m:
     top = (np.nanmax(finite) if np.isfinite(finite).any() else 1.0) + 1
     ax_d.step(s_values, np.where(np.isinf(depth), top, depth), where="mid", color="k", lw=1.0)
     ax_d.axhline(top, color="0.4", lw=0.7, ls=":")
-    if not np.isfinite(finite).any() or np.nanmax(finite) == 0:
-        ax_d.text(0.5, 0.5, "every state falls at once\nor is viable (no state\ncan take "
-                  "only N steps)", transform=ax_d.transAxes, ha="center", va="center")
-    ax_d.set(xlabel=s_label, ylabel="steps that can still be taken",
-             title="N-step capturability (dotted: $S_V$)")
+    ticks = (list(range(int(top))) if top <= 5 else
+             [v for v in MaxNLocator(integer=True, nbins=4).tick_values(0, top - 1)
+              if 0 <= v < top])
+    ax_d.set_yticks([*ticks, top], [f"{v:g}" for v in ticks] + [r"$\infty$"])
+    title = "N-step capturability (dotted: $S_V$)"
+    if not np.isfinite(finite).any() or np.nanmax(finite) == 0:  # said off the data
+        title += "\nnone: each state falls at once\nor is viable"
+    ax_d.set(xlabel=s_label, ylabel="steps that can still be taken", title=title)
     return fig
 
 

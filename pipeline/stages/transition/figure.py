@@ -4,6 +4,7 @@ saving is the caller's business."""
 
 from __future__ import annotations
 
+import matplotlib as mpl
 import numpy as np
 from matplotlib.colors import ListedColormap, TwoSlopeNorm
 from matplotlib.figure import Figure
@@ -19,6 +20,7 @@ from pipeline.stages.bifurcation.branches import limit_cycle_branches
 from pipeline.stages.bifurcation.figure import draw_branches
 
 FAIL_GRAY = "0.62"
+OUTLINE_GRAY = "0.3"  #: the outlined set's edge and its sparse hatch: the colours show through
 
 
 def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarray,
@@ -28,9 +30,10 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
                           width: float = figure_style.TEXT_INCHES) -> Figure:
     """fig:slipT / fig:rummelT: s_{k+1} - s_k over (a, s), in the axes' own names and config
     units (``grid``: one state axis, one action axis); failures gray, infeasible black;
-    limit cycles (``fixed``: stable solid, unstable dashed) and another set hatched, as the
-    paper draws SLIP's Q_V on the NSLIP map (``outline`` = (bool array on the grid, label,
-    a note such as the Q_V ratio, written in the corner)).
+    limit cycles (``fixed``: stable solid, unstable dashed) and a set (its own Q_V, or another
+    model's as the paper draws SLIP's Q_V on the NSLIP map) in sparse gray lines
+    (``outline`` = (bool array on the grid, label, a note such as the Q_V ratio, given in the
+    legend)).
 
     The arrays may be a decimated map (``grid`` then is the decimated grid): ``columns`` is
     the number of action columns the fixed points were found on (default: the grid's).
@@ -63,13 +66,12 @@ def transition_map_figure(grid: Grid, outcome: np.ndarray, next_state: np.ndarra
     if outline is not None:
         mask, name, note = outline
         inside = mask.astype(float)
-        ax.contourf(alpha, s, inside, levels=[0.5, 1.5], colors="none", hatches=["////"])
-        ax.contour(alpha, s, inside, levels=[0.5], colors="0.15", linewidths=0.8)
-        handles.append(Patch(facecolor="none", edgecolor="0.15", hatch="////", label=name))
-        if note:
-            ax.text(0.02, 0.97, note, transform=ax.transAxes, ha="left", va="top",
-                    fontsize=figure_style.MIN_FONT_PT,
-                    bbox={"boxstyle": "round,pad=0.25", "fc": "white", "ec": "0.6"})
+        with mpl.rc_context({"hatch.color": OUTLINE_GRAY, "hatch.linewidth": 0.5}):
+            ax.contourf(alpha, s, inside, levels=[0.5, 1.5], colors="none", hatches=["//"])
+        ax.contour(alpha, s, inside, levels=[0.5], colors=OUTLINE_GRAY, linewidths=0.8)
+        with mpl.rc_context({"hatch.color": OUTLINE_GRAY, "hatch.linewidth": 0.5}):
+            handles.append(Patch(facecolor="none", edgecolor=OUTLINE_GRAY, hatch="//",
+                                 label=f"{name} ({note})" if note else name))
     fig.legend(handles=handles, loc="outside lower center", frameon=False,
-               ncols=min(len(handles), 3 if width < 5 else 5))
+               ncols=min(len(handles), 2 if width < 5 else 3))
     return fig
