@@ -26,6 +26,7 @@ from pipeline.figures.comparison import (
     stepdown_figure,
 )
 from pipeline.figures.pso import pso_figure
+from pipeline.figures.scan import DATA_LABEL
 from pipeline.stages.bifurcation.algorithm import fixed_points
 from pipeline.stages.bifurcation.basins import basins
 from pipeline.stages.bifurcation.figure import bifurcation_figure
@@ -151,7 +152,39 @@ def _stochastic_applied(width: float) -> Figure:
     return stochastic_figure(panels, "uniform", width=width)
 
 
-FIGURES = {"fig:measure": _measure, "fig:measure no depth": _measure_no_depth,
+def _scan(width: float, keys: int = 1) -> Figure:
+    from pipeline.figures.scan import scan_figure
+    from tests.test_scan import _row, _section
+
+    if keys == 1:
+        values = {"k": [500.0, 704.0, 900.0]}
+        rows = [_row({"k": v}, int(v / 20)) for v in values["k"]]
+    else:
+        values = {"k": [500.0, 704.0, 900.0], "e": [160.0, 170.0]}
+        rows = [_row({"k": k, "e": e}, int(k / 20 + e / 10)) for k in values["k"]
+                for e in values["e"]]
+    return scan_figure(_section(values, rows), width)
+
+
+def _monokernel(width: float) -> Figure:
+    from pipeline.stages.operating_point.figure import monokernel_figure
+    from tests.test_kernel_figure import panel
+
+    return monokernel_figure([panel(0, "baseline"), panel(1, "optimum")], width=width)
+
+
+def _stepdown_stochastic(width: float) -> Figure:
+    from pipeline.stages.stochastic.figure import stepdown_stochastic_figure
+
+    energies, _, _ = sweep()
+    value = np.outer(np.linspace(1, 3, len(energies)), np.linspace(0, 4, len(S_NODES)))
+    return stepdown_stochastic_figure(energies, S_NODES, 10 ** value, 1e4, 7.35919, "uniform",
+                                      "nslip", width=width)
+
+
+FIGURES = {"fig:scan": _scan, "fig:scan two keys": lambda w: _scan(w, 2),
+           "fig:monokernel": _monokernel, "fig:stepdown_stochastic": _stepdown_stochastic,
+           "fig:measure": _measure, "fig:measure no depth": _measure_no_depth,
            "fig:stochastic": _stochastic, "fig:stochastic applied": _stochastic_applied,
            "fig:slipT": _transition, "fig:bifurcation": _bifurcation,
            "fig:robustNoiseLevels": _noise_levels,
@@ -209,14 +242,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def notes_over_data(fig: Figure) -> list[str]:
     """Notes and legends that cover drawn data inside an axes: more than 2 % of the pixels
-    under them (inside the axes' frame, grid lines aside) are not the background."""
+    under them (inside the axes' frame, grid lines aside) are not the background. A value
+    written on its own heat-map cell is meant to be there."""
     renderer = fig.canvas.get_renderer()
     items = [(a, ax) for ax in fig.axes if ax.get_visible()
              for a in [*ax.texts, ax.get_legend()] if a is not None and a.get_visible()]
     items += [(a, ax) for a in [*fig.legends, *fig.texts] if a.get_visible()
               for ax in fig.axes if ax.get_visible()]
     items = [(a, ax, a.get_window_extent(renderer)) for a, ax in items
-             if not hasattr(a, "get_text") or a.get_text().strip()]
+             if (not hasattr(a, "get_text") or a.get_text().strip())
+             and a.get_gid() != DATA_LABEL]  # a cell's own value is meant to sit on it
     hidden = [a for a, _, _ in items] + [g for ax in fig.axes
                                          for g in ax.get_xgridlines() + ax.get_ygridlines()]
     shown = [a.get_visible() for a in hidden]

@@ -49,6 +49,9 @@ def _positions(values: list[Any]) -> tuple[np.ndarray, list[str] | None]:
     return np.arange(len(values), dtype=float), [str(v) for v in values]
 
 
+DATA_LABEL = "data label"  #: gid of a text that labels the cell it sits on (meant over data)
+
+
 def scan_figure(section: dict[str, Any], width: float) -> Figure:
     """fig:scan of a scan over one key (three panels of lines) or two (one map each)."""
     keys = section["keys"]
@@ -66,8 +69,11 @@ def _lines(section: dict[str, Any], width: float) -> Figure:
               [q for q in drawn if q[0].startswith("threshold_")],
               [q for q in drawn if "[" in q[0]]]
     groups = [g for g in groups if g]
-    fig = Figure(figsize=(width, 2.0))
-    axes = fig.subplots(1, len(groups), squeeze=False)[0]
+    wide = width > 5
+    fig = Figure(figsize=(width, 2.1 if wide else 1.7 * len(groups) + 0.2),
+                 layout="constrained")
+    axes = (fig.subplots(1, len(groups), squeeze=False)[0] if wide
+            else fig.subplots(len(groups), 1, squeeze=False)[:, 0])
     for ax, group in zip(axes, groups, strict=True):
         for var, label, values in group:
             y = np.asarray(values, float)[order]
@@ -90,7 +96,6 @@ def _lines(section: dict[str, Any], width: float) -> Figure:
         ax.set_xlabel(_axis_label(key, section["units"].get(key, "")))
         if ticks is not None:
             ax.set_xticks(x, ticks)
-    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.22, top=0.95, wspace=0.45)
     return fig
 
 
@@ -98,9 +103,9 @@ def _maps(section: dict[str, Any], width: float) -> Figure:
     rows_key, cols_key = section["keys"][:2]
     nr, nc = len(section["values"][rows_key]), len(section["values"][cols_key])
     drawn = quantities(section)
-    n_cols = min(4, len(drawn))
+    n_cols = min(4 if width > 5 else 2, len(drawn))
     n_rows = math.ceil(len(drawn) / n_cols)
-    fig = Figure(figsize=(width, 1.8 * n_rows + 0.3))
+    fig = Figure(figsize=(width, 1.75 * n_rows + 0.2), layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False).ravel()
     for i, (ax, (var, label, values)) in enumerate(zip(axes, drawn, strict=False)):
         grid = np.asarray(values, float).reshape(nr, nc)
@@ -109,8 +114,6 @@ def _maps(section: dict[str, Any], width: float) -> Figure:
             ax.set_ylabel("")
     for ax in axes[len(drawn):]:
         ax.set_visible(False)
-    fig.subplots_adjust(left=0.09, right=0.97, bottom=0.5 / fig.get_figheight(),
-                        top=1 - 0.3 / fig.get_figheight(), wspace=0.6, hspace=0.55)
     return fig
 
 
@@ -138,4 +141,4 @@ def _map(ax: Axes, grid: np.ndarray, section: dict[str, Any], rows_key: str, col
         for (i, j), v in np.ndenumerate(grid):
             dark = not math.isnan(v) and (v - lo) < 0.5 * (hi - lo)
             ax.text(j, i, "-" if math.isnan(v) else f"{v:.3g}", ha="center", va="center",
-                    fontsize=7, color="white" if dark else "black")
+                    fontsize=7, color="white" if dark else "black", gid=DATA_LABEL)
