@@ -20,7 +20,7 @@ from pipeline.figures import style as figure_style
 from pipeline.stores import cache, files
 
 STAGE = "figures"
-VERSION = "4"  # bump when any figure's drawing changes
+VERSION = "5"  # bump when any figure's drawing changes
 
 Draw = Callable[[float], Figure]  #: the printed width [in] -> the figure
 
