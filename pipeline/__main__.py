@@ -12,6 +12,7 @@ and checks its checksum (see :mod:`pipeline.stores.cache`); it prints one line p
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import signal
 import sys
@@ -41,6 +42,9 @@ def main(cfg: DictConfig) -> None:
     from pipeline.run import run
 
     try:  # the probes, before the run creates any store
+        if cfg.cluster.dry_run:  # the worker job's script, checked; nothing submitted
+            print(dry_run(cfg))
+            return
         check_scheduler(cfg.cluster.address)
         root = store_root(cfg.store.root)
         why = probe_writable(root)
@@ -58,6 +62,29 @@ def main(cfg: DictConfig) -> None:
         # contract on a worker, or never returned
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(1)
+
+
+def dry_run(cfg: DictConfig) -> str:
+    """The job script of a worker job of ``cfg.cluster`` (a batch kind), after its checks."""
+    from pipeline.engine.checks import checked_cluster
+    from pipeline.execution.batch import job_script
+
+    cluster = checked_cluster(cfg)
+    if cluster.kind not in ("slurm", "pbs", "sge"):
+        raise ConfigError("cluster.dry_run: only for batch jobs (cluster=slurm, pbs or sge)")
+    import distributed  # noqa: F401  (its import sets its loggers' levels: first, then quiet)
+
+    # the scheduler started for the script's address logs its start and stop at INFO
+    loggers = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
+               if n.split(".")[0] in ("distributed", "dask_jobqueue")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.WARNING)
+    try:
+        return job_script(cluster)
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 def os_error_line(exc: OSError) -> str:

@@ -65,7 +65,7 @@ def test_every_figure_speaks_the_models_names_and_units(thrust_run):
     assert "thrust $u$ [m/s^2]" in transition and "apex height $h$ [m]" in transition
     assert "$h_{k+1} - h_k$ [m]" in transition
     assert "thrust $u$ [m/s^2]" in drawn["fig_bifurcation"]
-    assert "η = ±0.05 m/s^2" in drawn["fig_robustNoiseLevels"]
+    assert "η = ±0.05 m/s^2" in [t.split("\n")[0] for t in drawn["fig_robustNoiseLevels"]]
     assert any("[m/s^2]" in t for t in drawn["fig_setsize"])
     assert "apex height $h$ [m]" in drawn["fig_stochastic"]
     assert "thrust $u$ [m/s^2]" in drawn["fig_measure"]

@@ -49,6 +49,10 @@ class StoreConfig:
 
 @dataclass
 class ClusterConfig:
+    # where the workers run (conf/cluster/): local = an embedded LocalCluster; address = an
+    # existing scheduler at `address`; slurm / pbs / sge = worker processes as batch jobs of
+    # that scheduler (dask-jobqueue), the Dask scheduler in this process
+    kind: str = "local"
     address: str | None = None  # tcp://HOST:PORT of an existing scheduler; null: embedded
     n_workers: int | None = None  # embedded cluster: null = one per core
     processes: bool = True  # embedded cluster: worker processes (threads if false)
@@ -58,6 +62,25 @@ class ClusterConfig:
     # a chunk task running longer than this ends the run, naming the model and the chunk (a
     # kernel stuck in a loop would hang it forever); null: no limit
     task_timeout_s: float | None = 3600.0
+    # batch jobs (kind slurm / pbs / sge); each job is one Dask worker of `cores` threads
+    queue: str | None = None  # partition (Slurm) or queue; null: the scheduler's default
+    account: str | None = None  # account (Slurm, PBS) or project (SGE); null: none given
+    walltime: str = "01:00:00"  # per job, [D-]HH:MM:SS
+    cores: int = 1  # per job
+    memory: str = "4GB"  # per job
+    job_extra_directives: list[str] = field(default_factory=list)  # e.g. ["--qos=short"]
+    job_script_prologue: list[str] = field(default_factory=list)  # e.g. ["module load gcc"]
+    minimum_jobs: int = 1  # adaptive: jobs kept while the run computes (lost ones replaced)
+    maximum_jobs: int = 4  # adaptive: jobs at most, asked for as tasks wait
+    start_timeout_s: float = 600.0  # no worker job running after this long: the run ends
+    interface: str | None = None  # network interface the workers reach the scheduler on
+    log_directory: str | None = None  # the jobs' stdout / stderr; null: the working dir
+    python: str | None = None  # the workers' Python; null: this one (sys.executable)
+    dry_run: bool = False  # print the job script a worker job would be, submit nothing
+
+
+BATCH_KINDS = ("slurm", "pbs", "sge")
+CLUSTER_KINDS = ("local", "address", *BATCH_KINDS)
 
 
 @dataclass

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import re
+import shutil
 import sys
 from dataclasses import dataclass
 from typing import Any
@@ -25,6 +26,8 @@ from omegaconf import DictConfig, OmegaConf
 from models.base import Axis, Model, ModelContractError
 from pipeline.config import model_registry, registry
 from pipeline.config.schema import (
+    BATCH_KINDS,
+    CLUSTER_KINDS,
     BlocksConfig,
     ClusterConfig,
     ConfigError,
@@ -177,6 +180,7 @@ def checked_transition(cfg: DictConfig) -> TransitionConfig:
 
 def checked_cluster(cfg: DictConfig) -> ClusterConfig:
     cluster = ClusterConfig(**OmegaConf.to_container(cfg.cluster, resolve=True))
+    check_batch(cluster)
     if cluster.n_workers is not None and cluster.n_workers < 1:
         raise ConfigError(f"cluster.n_workers: must be >= 1 (got {cluster.n_workers})")
     if cluster.address is not None and "://" not in cluster.address:
@@ -189,6 +193,57 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
         raise ConfigError(f"cluster.task_timeout_s: must be > 0 seconds, or null for no limit "
                           f"(got {timeout})")
     return cluster
+
+
+WALLTIME = re.compile(r"^(\d+-)?\d{1,3}:\d{2}:\d{2}$")
+
+
+def check_batch(cluster: ClusterConfig) -> None:
+    """The kind of cluster and its batch keys, before anything is submitted."""
+    if cluster.kind not in CLUSTER_KINDS:
+        raise ConfigError(f"cluster.kind: one of {', '.join(CLUSTER_KINDS)} (got "
+                          f"'{cluster.kind}'; choose with cluster=<kind>)")
+    if cluster.kind == "address" and not cluster.address:
+        raise ConfigError("cluster.address: cluster=address needs the scheduler's "
+                          "tcp://HOST:PORT")
+    if cluster.kind not in BATCH_KINDS:
+        defaults = ClusterConfig()
+        for name in ("queue", "account", "walltime", "cores", "memory", "job_extra_directives",
+                     "job_script_prologue", "minimum_jobs", "maximum_jobs", "dry_run"):
+            if getattr(cluster, name) != getattr(defaults, name):
+                raise ConfigError(f"cluster.{name}: only for batch jobs (cluster=slurm, pbs or "
+                                  f"sge; this run's cluster is {cluster.kind})")
+        return
+    if cluster.address:
+        raise ConfigError(f"cluster.address: not with cluster={cluster.kind} (its scheduler "
+                          "runs in this process)")
+    if cluster.n_workers is not None:
+        raise ConfigError(f"cluster.n_workers: not with cluster={cluster.kind} (the worker "
+                          "jobs are cluster.minimum_jobs to cluster.maximum_jobs)")
+    if not WALLTIME.match(cluster.walltime):
+        raise ConfigError(f"cluster.walltime: expected [D-]HH:MM:SS (got '{cluster.walltime}')")
+    if cluster.cores < 1:
+        raise ConfigError(f"cluster.cores: must be >= 1 per job (got {cluster.cores})")
+    from dask.utils import parse_bytes
+
+    try:
+        if parse_bytes(cluster.memory) <= 0:
+            raise ValueError
+    except (ValueError, TypeError):
+        raise ConfigError(f"cluster.memory: expected an amount such as 4GB (got "
+                          f"'{cluster.memory}')") from None
+    if not 0 <= cluster.minimum_jobs <= cluster.maximum_jobs or cluster.maximum_jobs < 1:
+        raise ConfigError(f"cluster.minimum_jobs, cluster.maximum_jobs: need 0 <= minimum <= "
+                          f"maximum, maximum >= 1 (got {cluster.minimum_jobs}, "
+                          f"{cluster.maximum_jobs})")
+    if not (math.isfinite(cluster.start_timeout_s) and cluster.start_timeout_s > 0):
+        raise ConfigError(f"cluster.start_timeout_s: must be > 0 seconds (got "
+                          f"{cluster.start_timeout_s})")
+    from pipeline.execution.batch import SUBMIT
+
+    if not cluster.dry_run and shutil.which(SUBMIT[cluster.kind]) is None:
+        raise ConfigError(f"cluster={cluster.kind}: '{SUBMIT[cluster.kind]}' is not on this "
+                          "machine's PATH (submit from a login node of the cluster)")
 
 
 def checked_figures(cfg: DictConfig) -> FiguresConfig:

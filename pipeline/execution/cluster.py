@@ -15,7 +15,7 @@ from urllib.parse import urlsplit
 
 from dask.system import CPU_COUNT
 
-from pipeline.config.schema import ClusterConfig, ConfigError
+from pipeline.config.schema import BATCH_KINDS, ClusterConfig, ConfigError
 
 if TYPE_CHECKING:  # distributed is imported when a run first needs a client
     from distributed import Client
@@ -25,7 +25,8 @@ log = logging.getLogger(__name__)
 
 @contextmanager
 def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
-    """Connect to ``cfg.address``, or start a LocalCluster sized to the machine."""
+    """Connect to ``cfg.address``, submit worker jobs (``cfg.kind`` slurm / pbs / sge), or
+    start a LocalCluster sized to the machine."""
     import distributed  # noqa: F401  (its import configures its loggers: first, then quiet them)
 
     # The scheduler and client log every start and stop at INFO; keep the run's log to stages.
@@ -43,6 +44,12 @@ def dask_client(cfg: ClusterConfig) -> Iterator[Client]:
 def _client(cfg: ClusterConfig) -> Iterator[Client]:
     from distributed import Client, LocalCluster
 
+    if cfg.kind in BATCH_KINDS:
+        from pipeline.execution.batch import batch_client
+
+        with batch_client(cfg) as client:
+            yield client
+        return
     if cfg.address:
         try:
             client = Client(cfg.address, timeout="10s")

@@ -1,0 +1,11 @@
+# Dask workers as SGE (Grid Engine) batch jobs (dask-jobqueue): the scheduler runs in this process, each
+# job one worker of `cores` threads, between minimum_jobs and maximum_jobs adaptively.
+# Keys and defaults: pipeline/config/schema.py (ClusterConfig); docs/hpc.md.
+#   python -m pipeline cluster=sge cluster.queue=short cluster.account=myproject \
+#       cluster.cores=8 cluster.memory=16GB cluster.walltime=02:00:00 cluster.maximum_jobs=10
+#   python -m pipeline cluster=sge cluster.dry_run=true    # print the job script only
+defaults:
+  - cluster_schema
+  - _self_
+
+kind: sge
