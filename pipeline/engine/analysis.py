@@ -18,7 +18,7 @@ from pipeline.config import registry
 from pipeline.config.spec import RunSpec
 from pipeline.engine.checks import ExtraStage
 from pipeline.execution.map_blocks import MapBlocks
-from pipeline.execution.threads import thread_pool
+from pipeline.execution.threads import interruptible, thread_pool
 from pipeline.report import measures
 from pipeline.stages.model_run import ModelResult, StageInputs
 from pipeline.stages.robust.store import SetSource, robust_sets
@@ -55,9 +55,9 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
         for stage in applied:
             if stage.background:
                 results[stage.name], statuses[stage.name] = pending[stage.name].result()
-            else:
-                results[stage.name], statuses[stage.name] = stage.run(
-                    inputs, spec.stage_settings(stage.name))
+            else:  # in a thread of its own: a long solve in it cannot delay Ctrl-C
+                results[stage.name], statuses[stage.name] = interruptible(
+                    stage.run, inputs, spec.stage_settings(stage.name))
             statuses[stage.name].log(stage.name, label)
         sections, added_stores = {}, {}
         for added in extra:
