@@ -118,6 +118,10 @@ class Model:
     #: what the report measures beside them: the noise thresholds, or the Q_V hypervolume
     paper_measure: Literal["thresholds", "hypervolume"] = "thresholds"
     color: str | None = None  #: its sets' colour in comparison figures (None: a cycle's)
+    #: whether ``step`` honours ``tol`` (smaller = more accurate). False: a fixed-step map
+    #: with no tolerance; ``transition.tol`` then is not part of its stores' keys and may not
+    #: be set
+    has_tolerance: bool = True
 
 
 class ModelContractError(TypeError):

@@ -115,3 +115,28 @@ def test_the_degrees_name_still_works_for_an_angle(make_cfg):
     assert spec.robust.eta == [2.5, 5.0] and spec.robust.eta_deg is None
     same = resolve_plan(make_cfg("model=slip", "grid=5", "robust.eta=[2.5,5]")).main[0]
     assert same.robust == spec.robust
+
+
+def test_a_model_without_tolerance_refuses_one_and_keys_none(tmp_path):
+    """thrust_hop is an exact map (``has_tolerance=False``): ``transition.tol`` is refused,
+    and its maps' keys do not depend on it (SLIP's do)."""
+    from hydra import compose, initialize_config_dir
+
+    from pipeline.config.schema import ConfigError
+    from pipeline.engine.checks import checked_spec
+    from pipeline.stages.transition.store import transition_content
+    from tests.conftest import CONF
+
+    def spec(*overrides: str):
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            cfg = compose(config_name="config", overrides=[
+                f"hydra.searchpath=[file://{HOME}]", f"store.root={tmp_path}", *overrides])
+        return checked_spec(cfg)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(HOME))
+        assert transition_content(spec("model=thrust_hop", "robust.eta=[0.05]"))["tol"] is None
+        with pytest.raises(ConfigError, match="transition.tol: model thrust_hop has no "
+                                              "tolerance"):
+            spec("model=thrust_hop", "robust.eta=[0.05]", "transition.tol=1e-6")
+    assert transition_content(spec("model=slip", "transition.tol=1e-6"))["tol"] == 1e-6

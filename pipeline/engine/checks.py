@@ -486,6 +486,10 @@ def checked_spec(cfg: DictConfig) -> RunSpec:
     context = RunContext(store_root(cfg.store.root), checked_cluster(cfg), checked_figures(cfg),
                          bool(cfg.force), show_progress(cfg.progress), provenance(cfg))
     params, transition = checked_params(cfg, model), checked_transition(cfg)
+    if not model.has_tolerance and transition.tol != TransitionConfig().tol:
+        raise ConfigError(f"transition.tol: model {name} has no tolerance (a fixed-step map, "
+                          f"has_tolerance=False); the setting would change nothing (got "
+                          f"{transition.tol})")
     if module is not None:  # a model of one's own: its kernel tried once, before any store
         checked_step(model, params, axes, transition.tol, module)
     return RunSpec(name, params, axes, transition, checked_robust(cfg, list(axes)),

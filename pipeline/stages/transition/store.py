@@ -69,7 +69,7 @@ def transition_content(spec: RunSpec) -> dict[str, Any]:
                "params": spec.params,
                "axes": [{"name": a.name, "lo": a.lo, "hi": a.hi, "n": a.n, "unit": a.unit}
                         for a in spec.axes],
-               "tol": spec.transition.tol}
+               "tol": spec.transition.tol if spec.dynamics.has_tolerance else None}
     extra = fill_of(spec).content()
     if extra is not None:  # a dense map's key is unchanged
         content.update(extra)

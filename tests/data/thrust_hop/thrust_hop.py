@@ -41,4 +41,5 @@ AXES = (Axis("h", "state", "m", 0.3, 2.25, 40, 1.0, "m", long_name="apex height"
         Axis("u", "action", "m/s^2", 0.0, 0.8, 17, 1.0, "m/s^2", long_name="thrust"))
 
 MODEL = Model("thrust_hop", "1", Params, AXES, step, check, "fig:thrustT",
-              outcome_names={**OUTCOME_NAMES, OVERSHOOT: "overshoot"})
+              outcome_names={**OUTCOME_NAMES, OVERSHOOT: "overshoot"},
+              has_tolerance=False)  # an exact map: no integrator, no tolerance
