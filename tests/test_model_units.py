@@ -140,3 +140,25 @@ def test_a_model_without_tolerance_refuses_one_and_keys_none(tmp_path):
                                               "tolerance"):
             spec("model=thrust_hop", "robust.eta=[0.05]", "transition.tol=1e-6")
     assert transition_content(spec("model=slip", "transition.tol=1e-6"))["tol"] == 1e-6
+
+
+def test_a_threshold_ended_by_the_action_range_says_so(thrust_run):
+    """thrust_hop's u has 17 nodes: a box of 9 nodes per side no longer fits, so one_step's
+    S_R (8 nodes) ends with the range; invariant's (6 nodes) ends with the dynamics."""
+    _, markdown, _ = thrust_run
+    lines = {ln.split(":")[0].strip("* "): ln for ln in markdown.splitlines()
+             if ln.startswith(("* one_step:", "* invariant:"))}
+    assert "(8 nodes of 0.05 m/s^2); empty from 0.45 m/s^2; a box that wide no longer fits " \
+           "in the action range" in lines["one_step"]
+    assert "action range" not in lines["invariant"]
+
+
+def test_the_paper_measures_are_named_by_the_action_unit():
+    from pipeline.report.measures import ours
+
+    counts = {"S_V": 5, "S": 10, "Q_V": 20, "Q": 100}
+    thresholds = {"one_step": {"last_nonempty": 0.4, "first_empty": 0.45}}
+    thrust = ours("thresholds", counts, thresholds, "m/s^2")
+    assert thrust["Q_R_empty_above"] == 0.4 and thrust["threshold_unit"] == "m/s^2"
+    assert not [k for k in thrust if k.endswith("_deg")]
+    assert ours("thresholds", counts, thresholds, "deg")["Q_R_empty_above_deg"] == 0.4

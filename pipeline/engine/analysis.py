@@ -104,7 +104,8 @@ def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, An
         "stages": {name: status.as_dict() for name, status in stages.items()},
         # ours beside the paper's values, where the paper has values for this model
         "paper": {"published": published,
-                  "ours": measures.ours(model.paper_measure, counts, robust.thresholds)
+                  "ours": measures.ours(model.paper_measure, counts, robust.thresholds,
+                                        spec.grid.action_axes[0].unit)
                   if published else {}},
     }
     if model.energy is not None:

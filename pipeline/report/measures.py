@@ -8,17 +8,21 @@ from typing import Any
 import numpy as np
 
 
-def ours(measure: str, counts: dict[str, int], thresholds: dict[str, Any]) -> dict[str, Any]:
+def ours(measure: str, counts: dict[str, int], thresholds: dict[str, Any],
+         unit: str = "deg") -> dict[str, Any]:
     """This run's values that the model's published ones are compared with: the Q_V
-    hypervolume (``measure = "hypervolume"``) or the noise thresholds and set sizes."""
+    hypervolume (``measure = "hypervolume"``) or the noise thresholds (in the first action
+    axis' ``unit``, named by it: ``_deg`` keys for angles, the paper's) and set sizes."""
     if measure == "hypervolume":
         return {"hypervolume": counts["Q_V"] / counts["Q"], "grid_points": counts["Q"],
                 "S_V/S": counts["S_V"] / counts["S"]}
     one_step = thresholds.get("one_step") or {}
     return {"S_V": counts["S_V"], "S_V/S": counts["S_V"] / counts["S"], "Q_V": counts["Q_V"],
             "Q_V/Q": counts["Q_V"] / counts["Q"],
-            "Q_R_empty_above_deg": one_step.get("last_nonempty"),
-            "Q_R_empty_from_deg": one_step.get("first_empty"),
+            **({"Q_R_empty_above_deg": one_step.get("last_nonempty"),
+                "Q_R_empty_from_deg": one_step.get("first_empty")} if unit == "deg" else
+               {"Q_R_empty_above": one_step.get("last_nonempty"),
+                "Q_R_empty_from": one_step.get("first_empty"), "threshold_unit": unit}),
             "note": "thresholds in one_step mode (the one that reproduces the paper's); the "
                     "Q_V ratio and S_V equality need both models (+experiment=paper)"}
 

@@ -80,14 +80,19 @@ def _threshold_text(t: dict[str, Any], axes: dict[str, Any]) -> str:
     if t.get("last_nonempty") is None:
         return "S_R is empty for every box of whole nodes"
     u = rt.unit(t.get("unit"))
+    n_actions = [a["n"] for _, a in _action_axes(axes, max(len(per_axis), 1))]
+    # a box of m nodes per side fits an axis of n nodes only if 2 m <= n - 1
+    beyond = (n_actions and 2 * t["first_empty_nodes"] > min(n_actions) - 1)
+    why = ("; a box that wide no longer fits in the action range: the range ends S_R here, "
+           "not the dynamics" if beyond else "")
     if len(per_axis) <= 1:  # one action axis: in its unit
         return (f"{rt.quantity(t['last_nonempty'], t.get('unit'))} "
                 f"({_nodes(t['last_nonempty_nodes'])} of {rt.num(t['spacing'])} {u}".rstrip()
-                + f"); empty from {rt.quantity(t['first_empty'], t.get('unit'))}")
+                + f"); empty from {rt.quantity(t['first_empty'], t.get('unit'))}{why}")
     units = {name: a["unit"] for name, a in axes.items()}
     box = ", ".join(f"{a} {rt.quantity(v, units.get(a))}" for a, v in per_axis.items())
     return (f"largest even box with S_R non-empty: {box} ({_nodes(t['last_nonempty_nodes'])} per "
-            f"side); empty from {_nodes(t['first_empty_nodes'])} per side")
+            f"side); empty from {_nodes(t['first_empty_nodes'])} per side{why}")
 
 
 def _nodes(n: int) -> str:
