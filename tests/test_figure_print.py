@@ -105,51 +105,34 @@ def _pso(width: float) -> Figure:
                       "PSO, 25 particles, 8x8x8x8 grid", width=width)
 
 
-def _stochastic(width: float) -> Figure:
+PAPER_LEVELS = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
+#: the same levels as applied on a grid (unrounded floats)
+APPLIED_LEVELS = [0.0, 2.45306, 4.90613, 7.35919, 9.81226, 12.4155, 14.7184, 17.1714, 19.6245]
+
+
+def _stochastic(width: float, levels: list[float] = PAPER_LEVELS,
+                tops: tuple[float, float] = (4, 6)) -> Figure:
     from pipeline.stages.stochastic.figure import StochasticPanel, stochastic_figure
 
-    levels = [0, 2.5, 5, 7.5, 10, 12.5, 15, 17.5, 20]
     s = np.linspace(0, 1, 50)
     panels = [StochasticPanel(m, levels, np.array([np.full(50, 1e4) if e < top else
                                                    10 ** (4 - e / 5) * s for e in levels]),
-                              s, s > 0.2, 1e4, top, None) for m, top in (("slip", 4),
-                                                                         ("nslip", 6))]
+                              s, s > 0.2, 1e4, top, None)
+              for m, top in zip(("slip", "nslip"), tops, strict=True)]
     return stochastic_figure(panels, "uniform", width=width)
 
 
-def _measure(width: float) -> Figure:
+def _measure(width: float, robust: tuple[float, ...] = (2.5,), steps: bool = False) -> Figure:
+    """``robust``: the noise of each robust set's curve (0: the same as Q_V's); ``steps``:
+    states outside S_V that can still take 1-3 steps (else each falls at once)."""
     from pipeline.stages.stochastic.figure import measure_figure
 
     s, a = np.linspace(0, 1, 40), np.linspace(-10, 70, 30)
     s_m = np.clip(1 - np.abs(s - 0.5) * 3, 0, None)
-    q_m = np.outer(s_m, np.ones(30))
-    depth = np.where(s_m > 0, np.inf, 0.0)
-    return measure_figure("nslip", s, a, q_m, s_m, [("invariant 2.5", s_m / 2)], depth,
+    depth = np.where(s_m > 0, np.inf, (np.arange(40) % 4) if steps else 0.0)
+    curves = [(f"invariant {e:g}", s_m / (1 + e / 2.5)) for e in robust]
+    return measure_figure("nslip", s, a, np.outer(s_m, np.ones(30)), s_m, curves, depth,
                           width=width)
-
-
-def _measure_no_depth(width: float) -> Figure:
-    """Every state falls at once or is viable: the capture panel says so, off its data."""
-    from pipeline.stages.stochastic.figure import measure_figure
-
-    s, a = np.linspace(0, 1, 40), np.linspace(-10, 70, 30)
-    s_m = np.clip(1 - np.abs(s - 0.5) * 3, 0, None)
-    depth = np.where(s_m > 0, np.inf, 0.0)
-    return measure_figure("nslip", s, a, np.outer(s_m, np.ones(30)), s_m,
-                          [("invariant 0", s_m), ("invariant 2.5", s_m / 2)], depth, width=width)
-
-
-def _stochastic_applied(width: float) -> Figure:
-    """Levels as applied on a grid (unrounded floats), as many as the paper's."""
-    from pipeline.stages.stochastic.figure import StochasticPanel, stochastic_figure
-
-    levels = [0.0, 2.45306, 4.90613, 7.35919, 9.81226, 12.4155, 14.7184, 17.1714, 19.6245]
-    s = np.linspace(0, 1, 50)
-    panels = [StochasticPanel(m, levels, np.array([np.full(50, 1e4) if e < top else
-                                                   10 ** (4 - e / 5) * s for e in levels]),
-                              s, s > 0.2, 1e4, top, None) for m, top in (("slip", 4.9),
-                                                                         ("nslip", 9.8))]
-    return stochastic_figure(panels, "uniform", width=width)
 
 
 def _scan(width: float, keys: int = 1) -> Figure:
@@ -184,8 +167,10 @@ def _stepdown_stochastic(width: float) -> Figure:
 
 FIGURES = {"fig:scan": _scan, "fig:scan two keys": lambda w: _scan(w, 2),
            "fig:monokernel": _monokernel, "fig:stepdown_stochastic": _stepdown_stochastic,
-           "fig:measure": _measure, "fig:measure no depth": _measure_no_depth,
-           "fig:stochastic": _stochastic, "fig:stochastic applied": _stochastic_applied,
+           "fig:measure": _measure, "fig:measure Q_V twice": lambda w: _measure(w, (0, 2.5)),
+           "fig:measure with steps": lambda w: _measure(w, steps=True),
+           "fig:stochastic": _stochastic,
+           "fig:stochastic applied": lambda w: _stochastic(w, APPLIED_LEVELS, (4.9, 9.8)),
            "fig:slipT": _transition, "fig:bifurcation": _bifurcation,
            "fig:robustNoiseLevels": _noise_levels,
            "fig:robustNoiseLevels uneven": _noise_levels_uneven,
