@@ -344,6 +344,12 @@ def cli() -> None:
         print(f"error: {os_error_line(exc)}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM via _terminated
+        from pipeline.execution.batch import ABORTED
+
+        if ABORTED:  # the batch cluster ended the run: its workers are gone for good
+            print(f"error: {ABORTED[0]}; complete chunks and stores are kept, rerun to "
+                  "resume", file=sys.stderr)
+            sys.exit(1)
         code = 143 if isinstance(exc, Terminated) else 130
         print("interrupted; rerun the same command to resume (complete chunks and stores are "
               "kept)", file=sys.stderr)

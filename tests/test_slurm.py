@@ -27,8 +27,16 @@ from tests.test_faults import _normalized, _stores
 #: 64 chunks of NSLIP (tests.test_faults.ARGS without the embedded cluster's worker count)
 ARGS = ["model=nslip", "grid=80", "transition.chunk_points=100", "robust.eta_deg=[2.5,5]",
         "figures.dpi=40"]
-JOBS = ["cluster=slurm", "cluster.cores=1", "cluster.minimum_jobs=2", "cluster.maximum_jobs=2",
-        "cluster.memory=2GB", "cluster.walltime=00:10:00"]
+#: 8 chunks of the monoped of about a second each: a cancelled job loses work in progress
+SLOW = ["model=monoped", "grid=16", "transition.chunk_points=8192", "figures.dpi=30"]
+
+
+def jobs(tag: str) -> list[str]:
+    """Two worker jobs of one core, tagged (their comment) as this test's: the tests run
+    side by side on one Slurm and look at their own jobs only."""
+    return ["cluster=slurm", "cluster.cores=1", "cluster.minimum_jobs=2",
+            "cluster.maximum_jobs=2", "cluster.memory=2GB", "cluster.walltime=00:10:00",
+            f"cluster.job_extra_directives=['--comment={tag}']"]
 
 
 def _slurm_conf() -> str | None:
@@ -50,27 +58,37 @@ def slurm() -> str:
     return conf
 
 
-def _queue() -> list[str]:
-    done = subprocess.run(["squeue", "-h", "-o", "%i %T %j"], capture_output=True, text=True,
+def _queue(tag: str) -> list[str]:
+    """This test's jobs in the queue: "<id> <state>"."""
+    done = subprocess.run(["squeue", "-h", "-o", "%i %T %k"], capture_output=True, text=True,
                           timeout=20)
-    return [ln for ln in done.stdout.splitlines() if ln.strip()]
+    return [ln.rsplit(" ", 1)[0] for ln in done.stdout.splitlines()
+            if ln.strip() and ln.split()[-1] == tag]
 
 
-def _wait_queue_empty(timeout: float = 60) -> None:
+def _wait_queue_empty(tag: str, timeout: float = 60) -> None:
     deadline = time.monotonic() + timeout
-    while _queue():
-        assert time.monotonic() < deadline, f"jobs left in the queue: {_queue()}"
+    while _queue(tag):
+        assert time.monotonic() < deadline, f"jobs left in the queue: {_queue(tag)}"
         time.sleep(0.5)
+
+
+def _embedded(base: Path, args: list[str]) -> Path:
+    """The stores of an embedded-cluster run of ``args``."""
+    done = run_cli(*args, f"store.root={base / 'cache'}", f"hydra.run.dir={base / 'run'}",
+                   cwd=base)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return base / "cache"
 
 
 @pytest.fixture(scope="module")
 def embedded(tmp_path_factory) -> Path:
-    """The stores of an embedded-cluster run of ARGS."""
-    base = tmp_path_factory.mktemp("embedded")
-    done = run_cli(*ARGS, f"store.root={base / 'cache'}", f"hydra.run.dir={base / 'run'}",
-                   cwd=base)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return base / "cache"
+    return _embedded(tmp_path_factory.mktemp("embedded"), ARGS)
+
+
+@pytest.fixture(scope="module")
+def embedded_slow(tmp_path_factory) -> Path:
+    return _embedded(tmp_path_factory.mktemp("embedded_slow"), SLOW)
 
 
 def _without_cluster(attrs) -> dict:
@@ -100,49 +118,91 @@ def _assert_same_stores(root: Path, reference: Path) -> None:
 
 @pytest.mark.slow
 def test_two_worker_jobs_give_the_embedded_clusters_stores(slurm, embedded, tmp_path):
-    logs = tmp_path / "jobs"
-    done = run_cli(*ARGS, *JOBS, f"cluster.log_directory={logs}",
+    logs, tag = tmp_path / "jobs", tmp_path.name
+    done = run_cli(*ARGS, *jobs(tag), f"cluster.log_directory={logs}",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
                    cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "dask: slurm jobs (2-2 of 1 cores each)" in done.stderr + done.stdout
     _assert_same_stores(tmp_path / "cache", embedded)
     assert len(list(logs.glob("*.err"))) == 2  # two worker jobs ran
-    _wait_queue_empty()  # and none is left behind
+    _wait_queue_empty(tag)  # and none is left behind
+
+
+def _chunks(root: Path) -> int:
+    return sum(1 for p in root.glob("transition/*.zarr/outcome/c/**/*") if p.is_file())
 
 
 @pytest.mark.slow
 def test_a_worker_job_cancelled_mid_run_is_replaced_and_the_stores_are_the_same(
-        slurm, embedded, tmp_path):
-    logs = tmp_path / "jobs"
-    cancelled: list[str] = []
+        slurm, embedded_slow, tmp_path):
+    logs, tag = tmp_path / "jobs", tmp_path.name
+    total = _chunks(embedded_slow)
+    cancelled: list[tuple[str, int]] = []
 
-    def cancel_one() -> None:  # once both worker jobs run and the first chunks are in
-        deadline = time.monotonic() + 120
+    def cancel_one() -> None:  # once both worker jobs run and the map is part written
+        deadline = time.monotonic() + 180
         while time.monotonic() < deadline:
-            running = [ln.split()[0] for ln in _queue() if " RUNNING " in ln]
-            chunks = list((tmp_path / "cache").glob("transition/*.zarr/outcome/c/*"))
-            if len(running) == 2 and chunks:
+            running = [ln.split()[0] for ln in _queue(tag) if ln.endswith(" RUNNING")]
+            written = _chunks(tmp_path / "cache")
+            if len(running) == 2 and 0 < written < total:
                 subprocess.run(["scancel", running[0]], check=True, timeout=20)
-                cancelled.append(running[0])
+                cancelled.append((running[0], written))
                 return
-            time.sleep(0.1)
+            time.sleep(0.05)
 
     killer = threading.Thread(target=cancel_one)
     killer.start()
-    done = run_cli(*ARGS, *JOBS, f"cluster.log_directory={logs}",
+    done = run_cli(*SLOW, *jobs(tag), f"cluster.log_directory={logs}",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
                    cwd=tmp_path)
     killer.join()
     assert done.returncode == 0, done.stderr[-3000:]
-    assert cancelled, "no worker job was running with chunks written"
-    _assert_same_stores(tmp_path / "cache", embedded)
+    assert cancelled, "no worker job was cancelled while the map was part written"
+    assert 0 < cancelled[0][1] < total
+    assert "is gone (cancelled, preempted or out of time)" in done.stdout + done.stderr
+    _assert_same_stores(tmp_path / "cache", embedded_slow)
     assert len(list(logs.glob("*.err"))) >= 3  # the cancelled job was replaced
-    _wait_queue_empty()
+    _wait_queue_empty(tag)
+
+
+@pytest.mark.slow
+@pytest.mark.soak  # minutes: pytest -m soak
+def test_worker_jobs_cancelled_again_and_again_at_random_moments(slurm, tmp_path_factory):
+    """Three cancels at random moments of a larger monoped map (up to 3 worker jobs): every
+    store bit for bit the embedded cluster's."""
+    import random
+
+    args = ["model=monoped", "grid=20", "transition.chunk_points=8192", "figures.dpi=30"]
+    reference = _embedded(tmp_path_factory.mktemp("soak_embedded"), args)
+    tmp_path = tmp_path_factory.mktemp("soak_slurm")
+    tag, rng, cancelled = tmp_path.name, random.Random(31), []
+
+    def cancel_at_random() -> None:
+        for _ in range(3):
+            time.sleep(rng.uniform(2.0, 8.0))
+            running = [ln.split()[0] for ln in _queue(tag) if ln.endswith(" RUNNING")]
+            if running:
+                subprocess.run(["scancel", rng.choice(running)], timeout=20)
+                cancelled.append(running)
+
+    killer = threading.Thread(target=cancel_at_random)
+    killer.start()
+    done = run_cli(*args, *jobs(tag)[:3], "cluster.maximum_jobs=3", "cluster.memory=2GB",
+                   "cluster.walltime=00:20:00",
+                   f"cluster.job_extra_directives=['--comment={tag}']",
+                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
+                   cwd=tmp_path, timeout=900)
+    killer.join()
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert cancelled
+    _assert_same_stores(tmp_path / "cache", reference)
+    _wait_queue_empty(tag)
 
 
 @pytest.mark.slow
 def test_a_job_the_scheduler_refuses_or_never_starts_ends_the_run_in_one_line(slurm, tmp_path):
+    tag = tmp_path.name
     refused = run_cli("model=slip", "grid=12", "cluster=slurm", "cluster.queue=no_such_queue",
                       f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'a'}",
                       cwd=tmp_path, timeout=120)
@@ -153,7 +213,7 @@ def test_a_job_the_scheduler_refuses_or_never_starts_ends_the_run_in_one_line(sl
     assert "partition" in error[0].lower()
     t0 = time.monotonic()
     pending = run_cli("model=slip", "grid=12", "cluster=slurm", "cluster.start_timeout_s=5",
-                      "cluster.job_extra_directives=['--begin=now+1hour']",
+                      f"cluster.job_extra_directives=['--begin=now+1hour','--comment={tag}']",
                       f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'b'}",
                       cwd=tmp_path, timeout=120)
     assert pending.returncode == 2
@@ -162,15 +222,27 @@ def test_a_job_the_scheduler_refuses_or_never_starts_ends_the_run_in_one_line(sl
     assert "no worker job running after 5 s (cluster.start_timeout_s)" in error[0]
     assert "PENDING (BeginTime)" in error[0]
     assert time.monotonic() - t0 < 60
-    _wait_queue_empty()  # the pending job is cancelled with the cluster
+    _wait_queue_empty(tag)  # the pending job is cancelled with the cluster
+    t0 = time.monotonic()  # a job that fails at its start: said as soon as it has left
+    broken = run_cli("model=slip", "grid=12", "cluster=slurm", "cluster.python=/bin/false",
+                     f"cluster.log_directory={tmp_path / 'jobs'}",
+                     f"cluster.job_extra_directives=['--comment={tag}']",
+                     f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'c'}",
+                     cwd=tmp_path, timeout=120)
+    assert broken.returncode == 2
+    error = broken.stderr.strip().splitlines()
+    assert len(error) == 1 and "the worker jobs ended without a worker joining" in error[0]
+    assert str(tmp_path / "jobs") in error[0]
+    assert time.monotonic() - t0 < 60  # not the 600 s of cluster.start_timeout_s
 
 
 @pytest.mark.slow
 def test_a_dry_run_prints_the_job_script_and_submits_nothing(slurm, tmp_path):
-    before = _queue()
+    tag = tmp_path.name
     done = run_cli("cluster=slurm", "cluster.dry_run=true", "cluster.queue=debug",
                    "cluster.account=lab", "cluster.cores=2", "cluster.memory=3GB",
-                   "cluster.walltime=00:30:00", "cluster.job_extra_directives=['--qos=short']",
+                   "cluster.walltime=00:30:00",
+                   f"cluster.job_extra_directives=['--qos=short','--comment={tag}']",
                    cwd=tmp_path, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     script = done.stdout
@@ -178,7 +250,8 @@ def test_a_dry_run_prints_the_job_script_and_submits_nothing(slurm, tmp_path):
                  "#SBATCH -t 00:30:00", "#SBATCH --qos=short"):
         assert line in script, script
     assert f"{sys.executable} -m distributed.cli.dask_worker" in script
-    assert _queue() == before
+    time.sleep(1)
+    assert _queue(tag) == []
     assert not list(tmp_path.rglob("*.zarr"))
 
 
@@ -187,9 +260,11 @@ def test_a_multirun_as_batch_jobs_through_the_submitit_launcher(slurm, tmp_path)
     """Two jobs, each a Slurm job running an ordinary run; they share one cache."""
     cache = tmp_path / "cache"
     env_cache = {"VIABILITY_SWEEPS_CACHE": str(cache)}
+    tag = tmp_path.name
     args = ["-m", "hydra/launcher=submitit_slurm", "model=slip", "grid=12,16",
             "hydra.launcher.timeout_min=10", "hydra.launcher.cpus_per_task=1",
-            "hydra.launcher.mem_gb=2", f"hydra.sweep.dir={tmp_path / 'multirun'}"]
+            "hydra.launcher.mem_gb=2", f"hydra.launcher.comment={tag}",
+            f"hydra.sweep.dir={tmp_path / 'multirun'}"]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true", **env_cache}
     done = subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
@@ -201,7 +276,7 @@ def test_a_multirun_as_batch_jobs_through_the_submitit_launcher(slurm, tmp_path)
     assert len(list(cache.glob("transition/*.zarr"))) == 2  # in the shared cache
     logs = list((tmp_path / "multirun" / ".submitit").rglob("*_log.out"))
     assert len(logs) == 2  # each job ran as a batch job of its own
-    _wait_queue_empty()
+    _wait_queue_empty(tag)
 
 
 def test_the_batch_keys_are_checked_before_anything_is_submitted():
@@ -221,6 +296,14 @@ def test_the_batch_keys_are_checked_before_anything_is_submitted():
     assert "not with cluster=slurm" in refused(kind="slurm", address="tcp://h:1",
                                                dry_run=True)
     assert "n_workers" in refused(kind="slurm", n_workers=2, dry_run=True)
+    assert "with its unit" in refused(kind="slurm", memory="4", dry_run=True)  # not 4 bytes
+    assert "at least 100MB" in refused(kind="slurm", memory="50MB", dry_run=True)
+    assert "expected HH:MM:SS" in refused(kind="pbs", walltime="1-00:00:00", dry_run=True)
+    assert "longer than 0" in refused(kind="slurm", walltime="00:00:00", dry_run=True)
+    for key, value in (("start_timeout_s", 5.0), ("python", "/usr/bin/python3"),
+                       ("log_directory", "/tmp"), ("interface", "ib0")):
+        assert f"cluster.{key}: only for batch jobs" in refused(**{key: value})
+    check_batch(ClusterConfig(kind="slurm", walltime="1-00:00:00", dry_run=True))
     check_batch(ClusterConfig(kind="pbs", queue="batch", account="a", dry_run=True))
     if shutil.which("qsub") is None:  # a submission needs the scheduler's submit command
         assert "'qsub' is not on this machine's PATH" in refused(kind="pbs")

@@ -196,6 +196,7 @@ def checked_cluster(cfg: DictConfig) -> ClusterConfig:
 
 
 WALLTIME = re.compile(r"^(\d+-)?\d{1,3}:\d{2}:\d{2}$")
+MIN_JOB_MEMORY = 100e6
 
 
 def check_batch(cluster: ClusterConfig) -> None:
@@ -209,7 +210,8 @@ def check_batch(cluster: ClusterConfig) -> None:
     if cluster.kind not in BATCH_KINDS:
         defaults = ClusterConfig()
         for name in ("queue", "account", "walltime", "cores", "memory", "job_extra_directives",
-                     "job_script_prologue", "minimum_jobs", "maximum_jobs", "dry_run"):
+                     "job_script_prologue", "minimum_jobs", "maximum_jobs", "start_timeout_s",
+                     "interface", "log_directory", "python", "dry_run"):
             if getattr(cluster, name) != getattr(defaults, name):
                 raise ConfigError(f"cluster.{name}: only for batch jobs (cluster=slurm, pbs or "
                                   f"sge; this run's cluster is {cluster.kind})")
@@ -220,18 +222,27 @@ def check_batch(cluster: ClusterConfig) -> None:
     if cluster.n_workers is not None:
         raise ConfigError(f"cluster.n_workers: not with cluster={cluster.kind} (the worker "
                           "jobs are cluster.minimum_jobs to cluster.maximum_jobs)")
-    if not WALLTIME.match(cluster.walltime):
-        raise ConfigError(f"cluster.walltime: expected [D-]HH:MM:SS (got '{cluster.walltime}')")
+    days = "[D-]" if cluster.kind == "slurm" else ""  # PBS and SGE take hours only
+    found = WALLTIME.match(cluster.walltime)
+    if not found or (found.group(1) and cluster.kind != "slurm"):
+        raise ConfigError(f"cluster.walltime: expected {days}HH:MM:SS (got "
+                          f"'{cluster.walltime}')")
+    if not any(c not in "0:-" for c in cluster.walltime):
+        raise ConfigError(f"cluster.walltime: must be longer than 0 (got '{cluster.walltime}')")
     if cluster.cores < 1:
         raise ConfigError(f"cluster.cores: must be >= 1 per job (got {cluster.cores})")
     from dask.utils import parse_bytes
 
     try:
-        if parse_bytes(cluster.memory) <= 0:
-            raise ValueError
-    except (ValueError, TypeError):
-        raise ConfigError(f"cluster.memory: expected an amount such as 4GB (got "
-                          f"'{cluster.memory}')") from None
+        if not re.search(r"[A-Za-z]$", cluster.memory.strip()):
+            raise ValueError  # a bare number would be bytes: never what is meant
+        amount = parse_bytes(cluster.memory)
+    except (ValueError, TypeError, AttributeError):
+        raise ConfigError(f"cluster.memory: expected an amount with its unit such as 4GB "
+                          f"(got '{cluster.memory}')") from None
+    if amount < MIN_JOB_MEMORY:
+        raise ConfigError(f"cluster.memory: at least 100MB per job (got '{cluster.memory}'; "
+                          "a worker alone needs that)")
     if not 0 <= cluster.minimum_jobs <= cluster.maximum_jobs or cluster.maximum_jobs < 1:
         raise ConfigError(f"cluster.minimum_jobs, cluster.maximum_jobs: need 0 <= minimum <= "
                           f"maximum, maximum >= 1 (got {cluster.minimum_jobs}, "
