@@ -12,7 +12,6 @@ and checks its checksum (see :mod:`pipeline.stores.cache`); it prints one line p
 from __future__ import annotations
 
 import errno
-import logging
 import os
 import signal
 import sys
@@ -27,7 +26,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from models.base import KernelOutputError
 from pipeline.config.config_dir import config_dir
-from pipeline.config.schema import ConfigError, StoreConfig, register
+from pipeline.config.schema import BATCH_KINDS, ConfigError, StoreConfig, register
 from pipeline.engine.checks import refuse_credentials, store_root
 from pipeline.execution.cluster import check_scheduler
 from pipeline.execution.fan_out import StuckTask
@@ -70,21 +69,9 @@ def dry_run(cfg: DictConfig) -> str:
     from pipeline.execution.batch import job_script
 
     cluster = checked_cluster(cfg)
-    if cluster.kind not in ("slurm", "pbs", "sge"):
+    if cluster.kind not in BATCH_KINDS:
         raise ConfigError("cluster.dry_run: only for batch jobs (cluster=slurm, pbs or sge)")
-    import distributed  # noqa: F401  (its import sets its loggers' levels: first, then quiet)
-
-    # the scheduler started for the script's address logs its start and stop at INFO
-    loggers = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
-               if n.split(".")[0] in ("distributed", "dask_jobqueue")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.WARNING)
-    try:
-        return job_script(cluster)
-    finally:
-        for lg, level in zip(loggers, levels, strict=True):
-            lg.setLevel(level)
+    return job_script(cluster)
 
 
 def os_error_line(exc: OSError) -> str:

@@ -18,7 +18,7 @@ from pipeline.execution.threads import WAIT_S, interruptible
 
 
 class Signalled(Exception):
-    pass
+    """Raised by the test's SIGUSR1 handler."""
 
 
 def _laplacian(n: int) -> scipy.sparse.csc_matrix:
@@ -56,12 +56,14 @@ def _seconds_until_signalled(call) -> float:
 
 
 def test_a_signal_ends_the_wait_for_a_long_native_solve(handler):
-    a = _laplacian(230)  # a solve of about 3 s here
-    t0 = time.perf_counter()
-    _solve(a)
-    solve_s = time.perf_counter() - t0
-    if solve_s < 1.5:
-        pytest.skip(f"the solve took only {solve_s:.2f} s on this machine")
+    for n in (230, 300, 380, 480):  # a solve of about 3 s here; larger on a faster machine
+        a = _laplacian(n)
+        t0 = time.perf_counter()
+        _solve(a)
+        solve_s = time.perf_counter() - t0
+        if solve_s >= 1.5:
+            break
+    assert solve_s >= 1.5, "no solve long enough to tell the two waits apart"
     # in the main thread the handler runs only once the native call returns
     direct = _seconds_until_signalled(lambda: _solve(a))
     assert direct > 0.8 * solve_s

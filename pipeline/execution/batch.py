@@ -8,6 +8,7 @@ writes only its own region of a store, the stores are the same as an uninterrupt
 from __future__ import annotations
 
 import _thread
+import contextlib
 import logging
 import shutil
 import subprocess
@@ -60,12 +61,27 @@ def job_cluster(cfg: ClusterConfig) -> JobQueueCluster:
 
 
 def job_script(cfg: ClusterConfig) -> str:
-    """The script each worker job would be submitted with (nothing is submitted)."""
+    """The script each worker job would be submitted with (nothing is submitted; the
+    scheduler started for the script's address starts and stops quietly)."""
+    import distributed  # noqa: F401  (its import sets its loggers' levels: first, then quiet)
+
+    loggers = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
+               if n.split(".")[0] in ("distributed", "dask_jobqueue")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.WARNING)
     cluster = job_cluster(cfg)
     try:
         return cluster.job_script()
     finally:
         cluster.close()
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
+def _job_ids(cluster: JobQueueCluster) -> list[str]:
+    """The scheduler's ids of the jobs submitted so far."""
+    return [j.job_id for j in cluster.workers.values() if getattr(j, "job_id", None)]
 
 
 def refusal(cfg: ClusterConfig, script: str) -> str | None:
@@ -141,10 +157,8 @@ class _Watch:
         self.cluster.loop.add_callback(self.callback.start)
 
     def stop(self) -> None:
-        try:
+        with contextlib.suppress(RuntimeError):  # a loop closed already (at exit)
             self.cluster.loop.add_callback(self.callback.stop)
-        except RuntimeError:  # the loop is closed already (at the interpreter's exit)
-            pass
 
     def _check(self) -> None:
         now = time.monotonic()
@@ -172,8 +186,7 @@ class _Watch:
 
 
 def _queue_words(kind: str, cluster: JobQueueCluster) -> str:
-    states = job_states(kind, [j.job_id for j in cluster.workers.values()
-                               if getattr(j, "job_id", None)])
+    states = job_states(kind, _job_ids(cluster))
     return f"; the queue says: {states}" if states else "; no job is in the queue"
 
 
@@ -189,7 +202,7 @@ def wait_for_first_worker(client: Client, cluster: JobQueueCluster, cfg: Cluster
             return
         if cfg.kind == "slurm" and time.monotonic() > next_look:
             next_look = time.monotonic() + 5.0
-            ids = [j.job_id for j in cluster.workers.values() if getattr(j, "job_id", None)]
+            ids = _job_ids(cluster)
             if ids and job_states(cfg.kind, ids) == "" and not client.scheduler_info().get(
                     "workers"):
                 where = cfg.log_directory or "the working directory"

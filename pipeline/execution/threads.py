@@ -51,8 +51,8 @@ def interruptible(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
 
     threading.Thread(target=target, name=getattr(fn, "__qualname__", "interruptible"),
                      daemon=True).start()
-    while not done.wait(WAIT_S):
-        pass
+    while not done.wait(WAIT_S):  # each wake-up lets a pending signal's handler run
+        continue
     ok, value = outcome[0]
     if not ok:
         raise value

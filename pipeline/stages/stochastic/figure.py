@@ -194,9 +194,7 @@ def stepdown_stochastic_figure(energies_J: Sequence[float], s_values: np.ndarray
     ax.tick_params(axis="x", which="minor", top=True, bottom=False, direction="in",
                    length=3, width=0.5, color="0.25")
     kind = "±" if noise == "uniform" else "sigma "
-    unit = model_axes[1].unit
-    shown = f"{level:.3g}°" if unit == "deg" else f"{level:.3g}" + (
-        "" if unit in ("", "1") else f" {unit}")
     ax.set(xlabel=r"total energy $E$ [J]", ylabel=labels.axis_label(model_axes[0]),
-           title=f"{model_name(model)}: steps before a fall, {noise} {kind}{shown}")
+           title=f"{model_name(model)}: steps before a fall, {noise} {kind}"
+                 f"{_level_text(level, model_axes[1].unit)}")
     return fig
