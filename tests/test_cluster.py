@@ -287,8 +287,17 @@ def test_the_jobs_of_a_multirun_share_one_embedded_cluster(tmp_path):
     log = r.stdout + r.stderr
     assert log.count("dask: embedded LocalCluster") == 1, log
     assert log.count("dask: the cluster of the previous job") == 2, log
+    assert not [ln for ln in log.splitlines() if "[distributed." in ln], "Dask's INFO leaks"
     reports = sorted((tmp_path / "multi").glob("*/report.json"))
     assert len(reports) == 3  # and every job computed its own stores on it
+    assert log.count("stage transition [slip]: computed") == 3, log
+    again = run_cli("-m", "model=slip", "grid=20", "model.energy=1800,1900,2000",
+                    f"store.root={tmp_path / 'cache'}", f"hydra.sweep.dir={tmp_path / 'again'}",
+                    "robust.eta_deg=[0]", "cluster.processes=false", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    text = again.stdout + again.stderr
+    assert text.count("stage transition [slip]: reused") == 3, text  # one cache for all jobs
+    assert "]: computed" not in text, text
 
 
 def _axis_length(i: int, state_values: list) -> int:

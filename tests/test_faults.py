@@ -400,6 +400,7 @@ def _assert_valid_root(root: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # a minute: pytest -m soak (CI keeps the concurrent force runs below)
 def test_two_concurrent_runs_on_one_cache(tmp_path, reference):
     """Both finish, report the same counts and stores, the stores are complete and clean and
     equal a single-process run's bit for bit; exactly one of the two creates the transition
@@ -426,6 +427,22 @@ def test_two_concurrent_runs_on_one_cache(tmp_path, reference):
     assert "starting over" not in a + b
     _same_results(ra, tiny, rb, tiny)
     _assert_valid_root(tiny)
+
+
+@pytest.mark.slow
+def test_two_concurrent_tiny_runs_on_one_cache(tmp_path):
+    """CI's share of the test above: on a tiny grid the two runs reach the template and the
+    derived stores at the same moment; exactly one creates the transition store, both
+    report the same, and every store is complete and clean."""
+    root = tmp_path / "tiny"
+    (a, ra), (b, rb) = _run_pair(root, tmp_path, "tiny", "grid=16")
+    assert "starting over" not in a + b
+    created = sum("(no store with this key" in t.split("stage transition", 1)[1].split("\n")[0]
+                  for t in (a, b))
+    assert created == 1, (a[-2000:], b[-2000:])
+    _same_results(ra, root, rb, root)
+    assert ra["stores"] == rb["stores"]
+    _assert_valid_root(root)
 
 
 def _normal_runs_during(proc: subprocess.Popen, root: Path, tmp_path: Path, tag: str,

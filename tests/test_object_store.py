@@ -157,7 +157,7 @@ def test_zarr_reaches_the_endpoint_through_fsspec_config(s3, monkeypatch):
 @pytest.mark.slow
 def test_s3_run_reuse_verify_and_no_credentials_stored(s3, tmp_path):
     root = s3.url("e2e")
-    args = ["model=slip", "grid=40", f"store.root={root}"]
+    args = ["model=slip", "grid=40", "robust.eta_deg=[2.5,5]", f"store.root={root}"]
     first = _pipeline(s3, *args, f"hydra.run.dir={tmp_path / 'run1'}", cwd=tmp_path)
     assert first.returncode == 0, first.stderr[-3000:]
     assert "computed" in _stage_line(first.stdout, "transition [slip]")

@@ -174,6 +174,7 @@ def test_override_of_physical_parameter_changes_the_map(make_cfg, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.soak  # CI: tests/test_cluster.py (a multirun shares a cluster and a cache)
 def test_multirun_shares_one_cache(tmp_path):
     args = ("-m", "model=slip,nslip", "grid=24", f"store.root={tmp_path / 'cache'}",
             f"hydra.sweep.dir={tmp_path / 'sweep'}")

@@ -27,8 +27,9 @@ from tests.test_faults import _normalized, _stores
 #: 64 chunks of NSLIP (tests.test_faults.ARGS without the embedded cluster's worker count)
 ARGS = ["model=nslip", "grid=80", "transition.chunk_points=100", "robust.eta_deg=[2.5,5]",
         "figures.dpi=40"]
-#: 8 chunks of the monoped of about a second each: a cancelled job loses work in progress
-SLOW = ["model=monoped", "grid=16", "transition.chunk_points=8192", "figures.dpi=30"]
+#: 20 chunks of the monoped of about half a second each: a cancelled job loses work in
+#: progress, and what is left outlasts the replacement of the job (3 s and its start)
+SLOW = ["model=monoped", "grid=20", "transition.chunk_points=8192", "figures.dpi=30"]
 
 
 def jobs(tag: str) -> list[str]:
@@ -140,12 +141,12 @@ def test_a_worker_job_cancelled_mid_run_is_replaced_and_the_stores_are_the_same(
     total = _chunks(embedded_slow)
     cancelled: list[tuple[str, int]] = []
 
-    def cancel_one() -> None:  # once both worker jobs run and the map is part written
+    def cancel_one() -> None:  # once both worker jobs run and a quarter at most is written
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline:
             running = [ln.split()[0] for ln in _queue(tag) if ln.endswith(" RUNNING")]
             written = _chunks(tmp_path / "cache")
-            if len(running) == 2 and 0 < written < total:
+            if len(running) == 2 and 0 < written <= total // 4:
                 subprocess.run(["scancel", running[0]], check=True, timeout=20)
                 cancelled.append((running[0], written))
                 return
@@ -159,7 +160,7 @@ def test_a_worker_job_cancelled_mid_run_is_replaced_and_the_stores_are_the_same(
     killer.join()
     assert done.returncode == 0, done.stderr[-3000:]
     assert cancelled, "no worker job was cancelled while the map was part written"
-    assert 0 < cancelled[0][1] < total
+    assert 0 < cancelled[0][1] <= total // 4
     assert "is gone (cancelled, preempted or out of time)" in done.stdout + done.stderr
     _assert_same_stores(tmp_path / "cache", embedded_slow)
     assert len(list(logs.glob("*.err"))) >= 3  # the cancelled job was replaced
