@@ -205,6 +205,13 @@ class FiguresConfig:
     # fig:robustNoiseLevels: the levels drawn (of robust.eta); empty: those where some
     # model's S_R is not empty, and the first where all are
     noise_levels: list[float] = field(default_factory=list)
+    # fig:sets / fig:outcomes (grids of other shapes than one state and one action axis): a
+    # set on the plane of two axes as the share of the hidden axes' nodes in it (project) or
+    # its slice at the nodes `at` (slice; fig:outcomes always slices)
+    reduce: str = "project"
+    # the slice's value per hidden axis, {axis name: value in its config unit} (the nearest
+    # node); an axis not named: its middle node
+    at: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass

@@ -292,6 +292,22 @@ def checked_figures(cfg: DictConfig) -> FiguresConfig:
     for e in figures.noise_levels:
         if not any(math.isclose(float(e), x) for x in levels):
             raise ConfigError(f"figures.noise_levels: {e} is not one of robust.eta {levels}")
+    if figures.reduce not in ("project", "slice"):
+        raise ConfigError(f"figures.reduce: 'project' or 'slice' (got '{figures.reduce}')")
+    axes = OmegaConf.select(cfg, "model.axes", default=None) or {}
+    for name, value in figures.at.items():
+        if name not in axes:
+            raise ConfigError(f"figures.at: no axis '{name}' (the model's axes: "
+                              f"{', '.join(axes)})")
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"figures.at.{name}: a number in the axis' unit "
+                              f"(got '{value}')") from None
+        lo, hi = (OmegaConf.select(cfg, f"model.axes.{name}.{k}", default=None)
+                  for k in ("lo", "hi"))
+        if lo is not None and hi is not None and not min(lo, hi) <= x <= max(lo, hi):
+            raise ConfigError(f"figures.at.{name}: {x:g} lies outside the axis [{lo}, {hi}]")
     return figures
 
 

@@ -22,6 +22,7 @@ from pipeline.figures import comparison as comparison_figures
 from pipeline.figures import labels
 from pipeline.figures import pso as pso_figures
 from pipeline.figures import scan as scan_figures
+from pipeline.figures import sets as sets_figures
 from pipeline.stages.bifurcation import algorithm as bifurcation
 from pipeline.stages.model_run import ModelResult, figure_grid
 from pipeline.stages.robust.algorithm import half_widths
@@ -37,6 +38,8 @@ def model_figures(result: ModelResult, out: Path) -> Status:
     drawn = [transition_figure(result, out, own_outline(result))] if two_d else []
     if result.robust.rows and two_d:
         drawn += robust_figures([result], out)
+    if not two_d:
+        drawn += shape_figures(result, out)
     for stage in registry.stages():
         drawn += stage.figures([result], out)
     reused = sum(r for _, r in drawn)
@@ -64,6 +67,66 @@ def transition_figure(r: ModelResult, out: Path,
         r.spec.context, out, r.spec.dynamics.transition_figure,
         {"transition": r.transition.url, "outline": outline and list(outline), "hatched": 2,
          "bifurcation": bifurcation.VERSION}, draw)
+
+
+def slice_nodes(r: ModelResult, steps: tuple[int, ...]) -> list[int]:
+    """The node (of the decimated grid) per axis where fig:sets / fig:outcomes slice it:
+    ``figures.at`` (the node nearest the value), else the axis' middle node."""
+    at = r.spec.context.figures.at
+    out = []
+    for a, k in zip(r.grid.axes, steps, strict=True):
+        values = a.values()[::k]
+        out.append(int(np.argmin(np.abs(values - float(at[a.name])))) if a.name in at
+                   else (len(values) - 1) // 2)
+    return out
+
+
+def shape_figures(r: ModelResult, out: Path) -> list[tuple[list[str], bool]]:
+    """fig:sets (per robust mode: Q_V and the non-empty S_R levels) and fig:outcomes of a grid
+    that is not one state and one action axis, on planes of two axes
+    (:mod:`pipeline.figures.sets`; ``figures.reduce``, ``figures.at``)."""
+    settings = r.spec.context.figures
+    steps = r.steps
+    g = decimated(r.grid, steps)
+    at = slice_nodes(r, steps)
+    name = r.spec.model
+    modes = list(r.spec.robust.modes) if r.robust.rows else [None]
+    drawn = []
+    for mode in modes:
+        rows = [row for row in r.robust.rows if row["mode"] == mode and row["S_R"] > 0]
+
+        def draw(width: float, rows=rows, mode=mode):
+            levels = [(_level_label(row, mode), read_decimated(row["store"], "Q_R", steps))
+                      for row in rows]
+            title = f"{name}: $Q_V$" + (f" and $Q_R$ ({mode.replace('_', ' ')})" if rows
+                                        else "")
+            return sets_figures.sets_figure(g.axes, read_decimated(r.viable.ref.url, "Q_V",
+                                                                   steps),
+                                            levels, settings.reduce, at, title, width=width)
+
+        label = "fig:sets" + ("" if mode in (None, "one_step") else f"_{mode}")
+        drawn.append(figure_cache.cached_figure(
+            r.spec.context, out, label,
+            {"viable": r.viable.ref.url, "robust": [row["store"] for row in rows],
+             "reduce": settings.reduce, "at": at, "steps": list(steps)}, draw))
+    drawn.append(figure_cache.cached_figure(
+        r.spec.context, out, "fig:outcomes",
+        {"transition": r.transition.url, "at": at, "steps": list(steps)},
+        lambda width: sets_figures.outcomes_figure(
+            g.axes, read_decimated(r.transition.url, "outcome", steps),
+            dict(r.spec.dynamics.outcome_names), at, f"{name}: outcome of a step",
+            width=width)))
+    return drawn
+
+
+def _level_label(row: dict[str, Any], mode: str | None) -> str:
+    """A robust level's legend entry: its S_R over the noise applied (in the axes' units)."""
+    if "eta_applied" in row:
+        applied = f"{row['eta_applied']:.3g}" + ("" if row["unit"] in ("", "1")
+                                                   else f" {row['unit']}")
+    else:
+        applied = "[" + ", ".join(f"{e:g}" for e in row["eta"]) + "]"
+    return rf"$Q_R$, noise $\pm${applied}"
 
 
 def own_outline(r: ModelResult) -> tuple[str, str, str]:

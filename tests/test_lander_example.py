@@ -1,0 +1,131 @@
+"""The second worked example, examples/lander (two state axes, one thrust action, an exact map
+with no tolerance): its viable sets against the closed-form viability kernel K of the
+continuous-time problem, and the figures a grid of that shape gets (fig:sets, fig:outcomes)
+with their projections and slices checked against numpy."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+from pipeline.figures import sets as sets_figures
+from tests.conftest import ROOT, run_cli
+
+EXAMPLE = ROOT / "examples" / "lander"
+
+
+@pytest.fixture(scope="module")
+def lander() -> ModuleType:
+    sys.path.insert(0, str(EXAMPLE))
+    try:
+        return importlib.import_module("lander")
+    finally:
+        sys.path.remove(str(EXAMPLE))
+
+
+def test_the_map_is_the_exact_zero_order_hold_flight(lander):
+    p = lander.Params()
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(10, 100, 500), rng.uniform(-12, 12, 500),
+                           rng.uniform(0, 3.24, 500)])
+    nxt, code = lander.step(p, pts, 0.0)
+    # a dense sampling of each flight decides the band independently of the closed form
+    t = np.linspace(0.0, p.period, 2001)
+    a = pts[:, 2] - p.gravity
+    path = pts[:, :1] + pts[:, 1:2] * t + 0.5 * a[:, None] * t**2
+    low, high = path.min(axis=1) < p.h_lo, path.max(axis=1) > p.h_hi
+    expected = np.where(low, 2, np.where(high, lander.CEILING, 0))
+    assert (code == expected).all()
+    ok = code == 0
+    assert np.allclose(nxt[ok, 0], path[ok, -1], rtol=0, atol=1e-12)
+    assert np.allclose(nxt[ok, 1], pts[ok, 1] + a[ok] * p.period, rtol=0, atol=1e-12)
+    assert np.isnan(nxt[~ok]).all()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, lander):
+    """The example run from its own directory on two state grids (the default, twice finer)."""
+    out = {}
+    for name, extra in (("default", []), ("fine", ["model.axes.h.n=121", "model.axes.v.n=97"])):
+        tmp = tmp_path_factory.mktemp(name)
+        done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
+                       f"store.root={tmp / 'cache'}", f"hydra.run.dir={tmp / 'run'}",
+                       "figures.dpi=40", *extra, cwd=tmp)
+        assert done.returncode == 0, done.stderr[-3000:]
+        out[name] = tmp
+    return out
+
+
+def _viable(tmp):
+    import xarray as xr
+
+    (store,) = (tmp / "cache" / "viable").glob("*.zarr")
+    return xr.open_zarr(store)
+
+
+@pytest.mark.slow
+def test_the_viable_states_lie_in_the_analytic_kernel_and_approach_it(runs, lander):
+    """S_V is inside K (a constant thrust per period is one of K's controls, and the failure
+    rule checks the whole flight); a finer state grid covers more of K (the conservative
+    lookup erodes S_V by up to a cell per step along K's braking edge)."""
+    shares = {}
+    for name, tmp in runs.items():
+        ds = _viable(tmp)
+        h, v = ds["h"].values, ds["v"].values
+        s_v = ds["S_V"].values
+        hh, vv = np.meshgrid(h, v, indexing="ij")
+        inside = lander.kernel_contains(lander.Params(), 3.24, hh, vv)
+        assert s_v.any()
+        assert not (s_v & ~inside).any(), name  # sound: never a state outside K
+        shares[name] = s_v.sum() / inside.sum()
+    assert 0.5 < shares["default"] < shares["fine"] <= 1.0, shares
+
+
+@pytest.mark.slow
+def test_a_grid_of_two_states_and_one_action_gets_its_figures(runs):
+    run = runs["default"] / "run"
+    for name in ("fig_sets.png", "fig_sets_invariant.png", "fig_outcomes.png"):
+        assert (run / name).stat().st_size > 5000, name
+    assert "none for this model" not in (run / "report.md").read_text()
+
+
+def test_projection_and_slice_on_a_plane_against_numpy():
+    rng = np.random.default_rng(1)
+    x = rng.random((5, 4, 3, 2)) > 0.5
+    # the share of the hidden axes' nodes, rows the first axis of the plane
+    assert np.allclose(sets_figures.on_plane(x, (0, 2), "project", [0] * 4),
+                       x.mean(axis=(1, 3)))
+    assert np.allclose(sets_figures.on_plane(x, (1, 3), "project", [0] * 4),
+                       x.mean(axis=(0, 2)))
+    assert (sets_figures.on_plane(x, (0, 2), "slice", [0, 3, 0, 1]) == x[:, 3, :, 1]).all()
+    assert sets_figures.on_plane(x, (2, 0), "slice", [0, 3, 0, 1]).shape == (3, 5)
+    assert sets_figures.planes(["state", "state", "action"]) == [(0, 2), (1, 2), (0, 1)]
+    assert sets_figures.planes(["state", "state", "state", "action", "action"])[-3:] == [
+        (0, 1), (0, 2), (1, 2)]
+
+
+@pytest.mark.parametrize(("arg", "says"), [
+    ("figures.reduce=mean", "figures.reduce: 'project' or 'slice'"),
+    ("+figures.at.w=1", "figures.at: no axis 'w'"),
+    ("+figures.at.h=500", "figures.at.h: 500 lies outside the axis"),
+])
+def test_bad_figure_planes_are_refused_in_one_line(tmp_path, arg, says):
+    done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
+                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}", arg,
+                   cwd=tmp_path)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert says in done.stderr, done.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_a_slice_at_a_chosen_node(tmp_path):
+    done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
+                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
+                   "figures.reduce=slice", "+figures.at.v=-3", "robust.eta=[]",
+                   "figures.dpi=40", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "run" / "fig_sets.png").exists()
