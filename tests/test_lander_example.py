@@ -6,6 +6,7 @@ with their projections and slices checked against numpy."""
 from __future__ import annotations
 
 import importlib
+import re
 import sys
 from types import ModuleType
 
@@ -50,7 +51,9 @@ def test_the_map_is_the_exact_zero_order_hold_flight(lander):
 def runs(tmp_path_factory, lander):
     """The example run from its own directory on two state grids (the default, twice finer)."""
     out = {}
-    for name, extra in (("default", []), ("fine", ["model.axes.h.n=121", "model.axes.v.n=97"])):
+    fine = ["model.axes.h.n=121", "model.axes.v.n=97", "figures.reduce=slice",
+            "+figures.at.v=-3"]  # and its figures as slices at v = -3 m/s
+    for name, extra in (("default", []), ("fine", fine)):
         tmp = tmp_path_factory.mktemp(name)
         done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
                        f"store.root={tmp / 'cache'}", f"hydra.run.dir={tmp / 'run'}",
@@ -90,6 +93,7 @@ def test_a_grid_of_two_states_and_one_action_gets_its_figures(runs):
     run = runs["default"] / "run"
     for name in ("fig_sets.png", "fig_sets_invariant.png", "fig_outcomes.png"):
         assert (run / name).stat().st_size > 5000, name
+        assert (runs["fine"] / "run" / name).stat().st_size > 5000, name  # the slices
     assert "none for this model" not in (run / "report.md").read_text()
 
 
@@ -113,19 +117,11 @@ def test_projection_and_slice_on_a_plane_against_numpy():
     ("+figures.at.w=1", "figures.at: no axis 'w'"),
     ("+figures.at.h=500", "figures.at.h: 500 lies outside the axis"),
 ])
-def test_bad_figure_planes_are_refused_in_one_line(tmp_path, arg, says):
-    done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
-                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}", arg,
-                   cwd=tmp_path)
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert says in done.stderr, done.stderr[-2000:]
+def test_bad_figure_planes_are_refused_before_anything_runs(tmp_path, arg, says):
+    from pipeline.api import compute
+    from pipeline.config.schema import ConfigError
 
-
-@pytest.mark.slow
-def test_a_slice_at_a_chosen_node(tmp_path):
-    done = run_cli(f"hydra.searchpath=[file://{EXAMPLE}]", "model=lander",
-                   f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}",
-                   "figures.reduce=slice", "+figures.at.v=-3", "robust.eta=[]",
-                   "figures.dpi=40", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert (tmp_path / "run" / "fig_sets.png").exists()
+    with pytest.raises(ConfigError, match=re.escape(says)):
+        compute("lander", overrides=[arg], store_root=tmp_path / "cache",
+                out_dir=tmp_path / "run", config_dirs=[EXAMPLE])
+    assert not list((tmp_path / "cache").glob("*/*.zarr"))  # nothing computed

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
 from pipeline.algorithms.markov import (
@@ -47,6 +48,7 @@ from pipeline.algorithms.markov import (
 
 HORIZON = 10_000  #: the cap of reported values [steps]
 MAX_ITERATIONS = 200  #: of policy iteration (it stops when no action changes)
+DIRECT_STATES = 20_000  #: policy evaluations of up to this many states: one sparse LU
 
 
 @dataclass(frozen=True)
@@ -108,8 +110,63 @@ def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
     """E[T] on ``states`` (closed under the policy, falling with probability 1)."""
     p, r = policy_matrix(chain, kernel, policy, states)
     p = p[:, states] if len(states) < chain.n_states else p
-    a = scipy.sparse.identity(len(states), format="csc") - p.tocsc()
-    return np.atleast_1d(scipy.sparse.linalg.spsolve(a, r))
+    return solve(scipy.sparse.identity(len(states), format="csr") - p.tocsr(), r)
+
+
+def solve(a: scipy.sparse.csr_matrix, r: np.ndarray) -> np.ndarray:
+    """x with a x = r, a = I - P_pi (P_pi substochastic, every state falling surely).
+
+    Up to DIRECT_STATES unknowns one sparse LU; beyond, block by block
+    (:func:`block_triangular_solve`). Iterative solvers are no option: near a noise
+    threshold a policy's E[T] reaches 1e12 steps, and so does the condition of a."""
+    if a.shape[0] <= DIRECT_STATES:
+        return np.atleast_1d(scipy.sparse.linalg.spsolve(a.tocsc(), r))
+    return block_triangular_solve(a, r)
+
+
+def block_triangular_solve(a: scipy.sparse.csr_matrix, r: np.ndarray) -> np.ndarray:
+    """x with a x = r by the strongly connected components of a's graph, successors first.
+
+    Ordered by components, a is block triangular: a component's unknowns depend on its own
+    and on those of the components it steps into. Components are solved level by level
+    (a level: those whose successors are all solved), a single state by one division, a
+    larger component by sparse LU of its own block, the solved values on the right. A policy
+    on a 2-D state grid is mostly transient (on the lander's 301 x 241 states: one component
+    of about 40,000 states and 33,000 single ones), and LU's fill-in grows faster than the
+    block (BENCHMARKS.md, 'Stochastic robustness on a 2-D state')."""
+    a = a.tocsr()
+    n = a.shape[0]
+    n_comp, label = scipy.sparse.csgraph.connected_components(a, directed=True,
+                                                              connection="strong")
+    coo = a.tocoo()
+    cross = label[coo.row] != label[coo.col]
+    succ = scipy.sparse.csr_matrix((np.ones(int(cross.sum())), (label[coo.row[cross]],
+                                                                label[coo.col[cross]])),
+                                   shape=(n_comp, n_comp))
+    succ.sum_duplicates()
+    pred = succ.T.tocsr()
+    waiting = np.diff(succ.indptr)  # successor components not yet solved
+    members = np.argsort(label, kind="stable")
+    start = np.concatenate([[0], np.cumsum(np.bincount(label, minlength=n_comp))])
+    size = np.diff(start)
+    diagonal = a.diagonal()
+    x = np.zeros(n)
+    level = np.flatnonzero(waiting == 0)
+    while len(level):
+        single = level[size[level] == 1]
+        if len(single):
+            s = members[start[single]]
+            x[s] = (r[s] - a[s] @ x) / diagonal[s]  # x[s] is still 0: the sum skips it
+        for c in level[size[level] > 1]:
+            idx = members[start[c]:start[c + 1]]
+            rows = a[idx]
+            x[idx] = scipy.sparse.linalg.spsolve(rows[:, idx].tocsc(), r[idx] - rows @ x)
+        # the predecessors of this level: each loses one unsolved successor per component
+        before = pred[level]
+        np.subtract.at(waiting, before.indices, 1)
+        touched = np.unique(before.indices)
+        level = touched[waiting[touched] == 0]
+    return x
 
 
 def _q_values(chain: GridChain, kernel: NoiseKernel, value: np.ndarray) -> np.ndarray:

@@ -1,0 +1,55 @@
+"""The stochastic stage's policy iteration on a 2-D state grid: examples/lander on 301 x 241
+states x 11 thrusts (797,951 pairs, 72,541 states), one uniform noise level after another,
+timed without the pipeline (the chain built once). Prints per level the seconds, policy
+iterations, |R| (the states that fall surely) and the largest expected steps.
+
+Run: ``python benchmarks/stochastic_2d.py [--levels 0 0.35 0.7 1.0 1.3 1.62] [--direct]``
+(``--direct``: every policy evaluation one sparse LU, as below mfpt.DIRECT_STATES states).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "examples" / "lander")]
+
+import lander  # noqa: E402
+
+from pipeline.algorithms import markov, mfpt  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--levels", type=float, nargs="+",
+                        default=[0.0, 0.35, 0.7, 1.0, 1.3, 1.62])
+    parser.add_argument("--direct", action="store_true")
+    args = parser.parse_args()
+    if args.direct:
+        mfpt.DIRECT_STATES = 10**12
+    ns, nv, nu = 301, 241, 11
+    h, v = np.linspace(10, 100, ns), np.linspace(-12, 12, nv)
+    u = np.linspace(0, 3.24, nu)
+    pts = np.stack(np.meshgrid(h, v, u, indexing="ij"), -1).reshape(-1, 3)
+    nxt, code = lander.step(lander.Params(), pts, 0.0)
+    chain = markov.grid_chain(code.reshape(ns, nv, nu), nxt.reshape(ns, nv, nu, 2), [h, v])
+    total = 0.0
+    for level in args.levels:
+        k = int(np.floor(level / (u[1] - u[0]) + 1e-9))
+        t = time.perf_counter()
+        r = mfpt.expected_steps(chain, markov.uniform_kernel([k]))
+        dt = time.perf_counter() - t
+        total += dt
+        print(f"level {level:g} m/s^2 ({k} nodes): {dt:.1f} s, {r.iterations} policy "
+              f"iterations, |R| {int((~r.reaches_safe).sum())}, max V {r.value.max():.1f}",
+              flush=True)
+    print(f"total {total:.1f} s ({'sparse LU' if args.direct else 'block triangular'})")
+
+
+if __name__ == "__main__":
+    main()
