@@ -21,6 +21,7 @@ defaults:
 
 grid: 800          # points per axis unless grid_split or model.axes.<axis>.n sets it
 force: false       # recompute every store, even complete ones
+lookup: conservative  # successor lookup: conservative (sound) or nearest (other tools' rule)
 progress: null     # progress bar: null = when stderr is a terminal and not under CI
 
 hydra:

@@ -6,6 +6,10 @@ d-D); a point on a grid node (within 1e-12 relative) needs that node only; a poi
 the grid's range is in no set. The corner indices do not depend on S_X, so they are computed
 once per transition map (:func:`successor_corners`) and every membership test afterwards is
 one gather (:func:`in_set`).
+
+The nearest-node rule (``rule="nearest"``, other tools' choice, offered to compare numbers
+with them): s' lies in S_X iff the node nearest to it does, one "corner" per successor. It is
+not a sound inner approximation: it admits successors whose cell leaves S_X.
 """
 
 from __future__ import annotations
@@ -16,8 +20,13 @@ import numpy as np
 NODE_TOLERANCE = 1e-12  #: relative tolerance for "exactly on a grid node"
 
 
-def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) -> np.ndarray:
-    """Flat state-grid indices (..., 2^d) of the cell corners around each next state.
+RULES = ("conservative", "nearest")
+
+
+def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray],
+                      rule: str = "conservative") -> np.ndarray:
+    """Flat state-grid indices (..., 2^d) of the cell corners around each next state, or
+    (..., 1) of its nearest node under ``rule="nearest"``.
 
     ``next_state`` has shape (..., d) (NaN where there is no successor); ``state_values`` are
     the d state-axis coordinate vectors (uniform). Out-of-range or NaN successors get index
@@ -29,6 +38,10 @@ def successor_corners(next_state: np.ndarray, state_values: list[np.ndarray]) ->
     first = np.array([v[0] for v in state_values], dtype=np.float64)
     spacing = np.array([v[1] - v[0] for v in state_values], dtype=np.float64)
     dims = np.array([len(v) for v in state_values], dtype=np.int64)
+    if rule == "nearest":
+        return _nearest(x, first, spacing, dims).reshape(*lead, 1)
+    if rule != "conservative":
+        raise ValueError(f"lookup rule: one of {RULES} (got {rule!r})")
     corners = np.empty((x.shape[0], 2**d), dtype=np.int64)
     _corners(x, first, spacing, dims, NODE_TOLERANCE, corners)
     return corners.reshape(*lead, 2**d)
@@ -73,6 +86,20 @@ def _corners(x: np.ndarray, first: np.ndarray, spacing: np.ndarray, dims: np.nda
                 bit = (c >> (d - 1 - k)) & 1  # itertools.product order: the last axis fastest
                 flat = flat * dims[k] + (upper[k] if bit else lower[k])
             out[i, c] = flat
+
+
+def _nearest(x: np.ndarray, first: np.ndarray, spacing: np.ndarray, dims: np.ndarray
+             ) -> np.ndarray:
+    """Flat index of the nearest node per point; ``n_S`` outside the grid's range (as the
+    conservative rule: beyond the end nodes by more than its node tolerance) or NaN."""
+    with np.errstate(invalid="ignore"):
+        u = (x - first) / spacing
+        node = first + np.rint(u) * spacing
+        slack = NODE_TOLERANCE * np.maximum(np.abs(node), spacing) / spacing
+        inside = np.all(np.isfinite(u) & (u >= -slack) & (u <= dims - 1 + slack), axis=1)
+    index = np.clip(np.rint(np.where(np.isfinite(u), u, 0.0)), 0, dims - 1).astype(np.int64)
+    flat = np.ravel_multi_index(tuple(index.T), tuple(int(n) for n in dims))
+    return np.where(inside, flat, int(np.prod(dims)))
 
 
 def in_set(corners: np.ndarray, state_set: np.ndarray) -> np.ndarray:

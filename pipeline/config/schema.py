@@ -230,6 +230,10 @@ class BaseConfig:
     # monoped's 160,000 points as 10 x 10 states x 40 x 40 actions (grid_split=states10_actions40)
     grid_split: dict[str, int] = field(default_factory=dict)
     force: bool = False  # recompute every store, even complete ones
+    # how a successor between grid nodes is looked up in a state set: conservative (every
+    # corner of its cell in the set: a sound inner approximation) or nearest (its nearest
+    # node: other tools' rule, for comparing numbers; not sound)
+    lookup: str = "conservative"
     progress: bool | None = None  # null: a bar when stderr is a terminal and not under CI
     store: StoreConfig = field(default_factory=StoreConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)

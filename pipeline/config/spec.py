@@ -50,6 +50,8 @@ class RunSpec:
     context: RunContext  # where and how it runs: shared by every spec of a plan
     #: the settings of every registered stage (pipeline.config.registry), by name, checked
     settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: the successor lookup of the sets: "conservative" (sound) or "nearest" (not sound)
+    lookup: str = "conservative"
 
     def stage_settings(self, name: str) -> Any:
         """The settings of the registered stage ``name``."""

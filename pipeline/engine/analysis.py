@@ -44,7 +44,7 @@ def analyse_model(label: str, spec: RunSpec, transition: StoreRef, status: Statu
             s.name: pool.submit(s.run, early, spec.stage_settings(s.name))
             for s in applied if s.background}
         # the map's blocks live (on the workers) until the added stages are done
-        blocks = MapBlocks(transition, spec.grid, spec.blocks.points, client)
+        blocks = MapBlocks(transition, spec.grid, spec.blocks.points, client, spec.lookup)
         viable, statuses["viable"] = ensure(ViableStage(blocks), spec.stores)
         statuses["viable"].log("viable", label)
         robust = robust_sets(spec, SetSource(blocks, viable))
@@ -96,6 +96,7 @@ def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, An
         "counts": counts,
         "fractions": measures.fractions(counts),
         "hypervolume": viable.hypervolume,
+        "lookup": spec.lookup,
         "outcomes": {name: viable.outcome_counts.get(code, 0) / counts["Q"]
                      for code, name in model.outcome_names.items()},
         "viable_iterations": viable.iterations,

@@ -24,6 +24,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from models.base import Axis, Model, ModelContractError
+from pipeline.algorithms.grid import Grid
 from pipeline.config import model_registry, registry
 from pipeline.config.schema import (
     BATCH_KINDS,
@@ -38,6 +39,7 @@ from pipeline.config.schema import (
     model_schema,
 )
 from pipeline.config.spec import RunContext, RunSpec
+from pipeline.stages.operating_point.config import applies_to as op_applies
 
 #: the smallest integrator tolerance: from 1e-14 down the SLIP / NSLIP maps agree with each
 #: other to ~1e-12 (the double-precision floor), 1e-22 takes 10^4 times longer, 1e-30 makes
@@ -519,8 +521,35 @@ def checked_spec(cfg: DictConfig) -> RunSpec:
                           f"{transition.tol})")
     if module is not None:  # a model of one's own: its kernel tried once, before any store
         checked_step(model, params, axes, transition.tol, module)
+    settings = stage_settings(cfg)
     return RunSpec(name, params, axes, transition, checked_robust(cfg, list(axes)),
-                   checked_blocks(cfg), module, context, stage_settings(cfg))
+                   checked_blocks(cfg), module, context, settings,
+                   checked_lookup(cfg, transition, settings, Grid(tuple(axes))))
+
+
+#: the stages that look successors up on their own (always conservatively)
+CONSERVATIVE_ONLY = {"stochastic": "its Markov chain", "policy": "its closed-loop check",
+                     "operating_point": "its samples"}
+
+
+def checked_lookup(cfg: DictConfig, transition: TransitionConfig, settings: dict[str, Any],
+                   grid: Grid) -> str:
+    """``lookup``: conservative, or nearest without the stages and the edge refinement
+    whose results rest on the conservative rule."""
+    rule = str(cfg.lookup)
+    if rule not in ("conservative", "nearest"):
+        raise ConfigError(f"lookup: 'conservative' or 'nearest' (got '{rule}')")
+    if rule == "nearest":
+        if transition.refine:
+            raise ConfigError("lookup=nearest: not with transition.refine (the refinement "
+                              "keeps the conservative lookup's sets); set transition.refine=0")
+        for name, what in CONSERVATIVE_ONLY.items():
+            s = settings.get(name)
+            if s is not None and getattr(s, "enabled", False) and (
+                    name != "operating_point" or op_applies(grid)):
+                raise ConfigError(f"lookup=nearest: not with {name}.enabled ({what} uses the "
+                                  f"conservative lookup); set {name}.enabled=false")
+    return rule
 
 
 def show_progress(setting: bool | None) -> bool:

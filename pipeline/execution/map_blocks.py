@@ -67,11 +67,13 @@ def _nbytes(value: Any) -> int:
     return 0
 
 
-def read_corners(rows: slice, url: str, state_values: list[np.ndarray]) -> np.ndarray:
-    """Successor corners of the rows ``rows`` of a transition store (a failing pair gets the
-    "outside" index: it looks up nothing). int32 where the state grid allows."""
+def read_corners(rows: slice, url: str, state_values: list[np.ndarray],
+                 rule: str = "conservative") -> np.ndarray:
+    """Successor corners (under the lookup ``rule``) of the rows ``rows`` of a transition
+    store (a failing pair gets the "outside" index: it looks up nothing). int32 where the
+    state grid allows."""
     group = cache.open_group(url)
-    corners = successor_corners(group["next_state"][rows], state_values)
+    corners = successor_corners(group["next_state"][rows], state_values, rule)
     corners[group["outcome"][rows] != 0] = np.prod([len(v) for v in state_values])
     return corners.astype(np.int32) if corners.max(initial=0) < 2**31 - 1 else corners
 
@@ -101,9 +103,9 @@ class MapBlocks:
     """One complete transition store as row blocks: read (on the executor) on first use."""
 
     def __init__(self, ref: StoreRef, grid: Grid, block_points: int,
-                 client: Callable[[], Client]) -> None:
+                 client: Callable[[], Client], lookup: str = "conservative") -> None:
         cache.require_complete(ref)  # never read a map that a killed run left half-written
-        self.ref, self.grid = ref, grid
+        self.ref, self.grid, self.lookup = ref, grid, lookup
         self.rows = row_blocks(grid.shape, block_points)
         self._client = client
 
@@ -115,7 +117,8 @@ class MapBlocks:
     def corners(self) -> list[Any]:
         """Successor corners of every block (failures: the outside index)."""
         values = [a.si_values() for a in self.grid.state_axes]
-        return self.ex.map(read_corners, self.rows, url=self.ref.url, state_values=values)
+        return self.ex.map(read_corners, self.rows, url=self.ref.url, state_values=values,
+                           rule=self.lookup)
 
     @functools.cached_property
     def q_n(self) -> list[Any]:

@@ -78,8 +78,8 @@ def hypervolumes(specs: list[RunSpec],
         if client is None:
             client = stack.enter_context(lazy_client(specs[0].context.cluster))
         fan_out.compute(unique, client, False, specs[0].context.cluster.task_timeout_s)
-        out = [ensure(ViableStage(MapBlocks(plan.ref, spec.grid, spec.blocks.points, client)),
-                      spec.stores)[0].hypervolume
+        out = [ensure(ViableStage(MapBlocks(plan.ref, spec.grid, spec.blocks.points, client,
+                                            spec.lookup)), spec.stores)[0].hypervolume
                for spec, plan in ((s, plans.of(s)) for s in specs)]
     return out, {"stores": len(unique), "reused": reused}
 

@@ -30,7 +30,7 @@ def resolution_study(plan: Plan, results: list[ModelResult], plans: TransitionPl
     stores: dict[str, dict[int, str]] = {lab: {} for lab in labels}
     for label, g, spec in plan.resolution:
         viable, _ = ensure(ViableStage(
-            MapBlocks(plans.of(spec).ref, spec.grid, spec.blocks.points, client)),
+            MapBlocks(plans.of(spec).ref, spec.grid, spec.blocks.points, client, spec.lookup)),
             spec.stores)
         table[label][g] = viable.hypervolume
         stores[label][g] = viable.ref.url

@@ -36,7 +36,7 @@ def energy_sweep(plan: Plan, plans: TransitionPlans, out: Path,
     for spec in plan.sweep:
         transition_plan = plans.of(spec)
         # the map's blocks are read only if a set has to be computed
-        blocks = MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client)
+        blocks = MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client, spec.lookup)
         viable, v_status = ensure(ViableStage(blocks), spec.stores)
         level, r_status = ensure(RobustLevelStage(SetSource(blocks, viable), sweep.mode,
                                                   (sweep.eta,)), spec.stores)

@@ -34,7 +34,7 @@ def switch_study(plan: Plan, results: list[ModelResult], plans: TransitionPlans,
     for label, variant, spec in plan.switches:
         transition_plan = plans.of(spec)
         viable, _ = ensure(ViableStage(
-            MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client)),
+            MapBlocks(transition_plan.ref, spec.grid, spec.blocks.points, client, spec.lookup)),
             spec.stores)
         rows.setdefault(variant, {})[label] = _switch_row(spec, viable, transition_plan.ref)
     first = results[0].label

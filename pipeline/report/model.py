@@ -27,6 +27,14 @@ SET_MEANING = {
 }
 
 
+NEAREST_Q_V = "viable pairs: non-failing, the node nearest the next state in S_V (lookup=nearest)"
+NEAREST_WARNING = ("**lookup=nearest**: a successor counts as in a set when its nearest grid "
+                   "node is; these sets are not a sound inner approximation of the true ones "
+                   "(a successor whose grid cell leaves S_V may be admitted) and are offered "
+                   "to compare numbers with tools that use this rule; the default "
+                   "(conservative) lookup needs every corner of the successor's cell.")
+
+
 def markdown(report: dict[str, Any], where: Path | None = None,
              stages: Sequence[Any] = ()) -> str:
     """report.md of one model (``where``: its directory, for the links to REPRODUCTION.md;
@@ -38,11 +46,16 @@ def markdown(report: dict[str, Any], where: Path | None = None,
     lines = [f"# {report['model']}: viable sets", "",
              f"Grid: {axes} ({rt.grid(report['grid'])} points){energy}", "",
              "| set | points | fraction | what it is |", "| --- | ---: | ---: | --- |"]
+    nearest = report.get("lookup") == "nearest"
+    meaning = dict(SET_MEANING, **({"Q_V": NEAREST_Q_V} if nearest else {}))
     for key, share in (("Q_feas", "Q_feas/Q"), ("Q_N", "Q_N/Q"), ("Q_V", "Q_V/Q"),
                        ("S_N", "S_N/S"), ("S_V", "S_V/S")):
-        lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} | {SET_MEANING[key]} |")
+        lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} | {meaning[key]} |")
     lines += ["", f"|Q| = {c['Q']}, |S| = {c['S']}; hypervolume |Q_V|/|Q| = "
-              f"{rt.frac(report['hypervolume'])}", "", "Outcomes: " + ", ".join(
+              f"{rt.frac(report['hypervolume'])}"]
+    if nearest:
+        lines += ["", NEAREST_WARNING]
+    lines += ["", "Outcomes: " + ", ".join(
                   f"{k} {v:.3f}" for k, v in report["outcomes"].items()), "",
               "## Stages", "", "| stage | action | seconds | why |", "| --- | --- | ---: | --- |"]
     for stage, st in report["stages"].items():

@@ -45,7 +45,9 @@ def refine_k(spec: RunSpec) -> int:
     """The refinement's k of ``spec``'s map (0: dense): ``transition.refine``, or when null
     the automatic choice for its grid (:func:`pipeline.stages.transition.refine.auto_k`)."""
     k = spec.transition.refine
-    return auto_k(spec.grid.shape) if k is None else k
+    if k is None:  # the refinement keeps the conservative lookup's sets, not the nearest's
+        return 0 if spec.lookup == "nearest" else auto_k(spec.grid.shape)
+    return k
 
 
 def refine_settings(spec: RunSpec) -> RefineSettings | None:

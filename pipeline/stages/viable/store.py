@@ -43,14 +43,18 @@ class ViableResult:
         return self.counts["Q_V"] / self.counts["Q"]
 
 
-def viable_inputs(transition: StoreRef) -> Inputs:
-    """What the viable sets read: the transition map."""
-    return Inputs({"transition": transition})
+def viable_inputs(transition: StoreRef, lookup: str = "conservative") -> Inputs:
+    """What the viable sets read: the transition map, and the lookup rule where it is not
+    the conservative one (whose stores keep their keys)."""
+    return Inputs({"transition": transition},
+                  {} if lookup == "conservative" else {"lookup": lookup})
 
 
-def viable_ref(at: StoreContext, transition: StoreRef) -> StoreRef:
+def viable_ref(at: StoreContext, transition: StoreRef, lookup: str = "conservative"
+               ) -> StoreRef:
     """The viable store of the transition map in ``transition``."""
-    return inputs_ref(ViableStage.name, ViableStage.version, viable_inputs(transition), at)
+    return inputs_ref(ViableStage.name, ViableStage.version, viable_inputs(transition, lookup),
+                      at)
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,7 +69,7 @@ class ViableStage:
     version: ClassVar[str] = "4"
 
     def inputs(self) -> Inputs:
-        return viable_inputs(self.blocks.ref)
+        return viable_inputs(self.blocks.ref, self.blocks.lookup)
 
     def compute(self, ref: StoreRef) -> ViableResult:
         b, grid = self.blocks, self.blocks.grid
