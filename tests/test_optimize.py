@@ -132,6 +132,8 @@ def test_checkpoint_key_ignores_max_iter_and_the_start_value(make_cfg):
     moved = optimize.with_parameter(plan.main[0], "stiffness", [1.0, 2.0, 3.0, 0.0])
     assert url == optimize.checkpoint_url(moved, plan.pso)
     assert url != optimize.checkpoint_url(plan.main[0], dataclasses.replace(plan.pso, seed=1))
+    nearest = dataclasses.replace(plan.main[0], lookup="nearest")  # another fitness
+    assert url != optimize.checkpoint_url(nearest, plan.pso)
 
 
 @pytest.mark.slow

@@ -97,6 +97,8 @@ def checkpoint_url(spec: RunSpec, pso: PSOConfig) -> str:
                "tol": spec.transition.tol,
                "pso": {k: v for k, v in vars(pso).items()
                        if k in ("parameter", "box", "particles", "seed", "tol")}}
+    if spec.lookup != "conservative":  # the fitness's Q_V rests on the lookup rule
+        content["lookup"] = spec.lookup
     key = cache.store_key(STAGE, VERSION, content)
     return f"{spec.context.store_root.rstrip('/')}/{STAGE}/{spec.model}-{key}.json"
 
