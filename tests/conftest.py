@@ -77,8 +77,3 @@ def model_version(module: ModuleType, version: str) -> Iterator[None]:
         module.MODEL = saved
         model_registry.load.cache_clear()
 
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The end-to-end (``slow``) tests first, in their collected order: xdist hands them out
-    while the quick ones fill the gaps, so no worker idles behind a long test at the end."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
