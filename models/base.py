@@ -122,6 +122,8 @@ class Model:
     #: with no tolerance; ``transition.tol`` then is not part of its stores' keys and may not
     #: be set
     has_tolerance: bool = True
+    #: what one step ends at, in the report's words ("the next apex" for the paper's models)
+    step_ends_at: str = "the next state"
 
 
 class ModelContractError(TypeError):

@@ -75,4 +75,5 @@ PARAM_UNITS = {"gravity": "m/s^2", "mass": "kg", "rest_length": "m", "stiffness"
                "energy": "J"}
 
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE, energy="energy",
-              published=published, color="tab:blue", param_units=PARAM_UNITS)
+              published=published, color="tab:blue", param_units=PARAM_UNITS,
+              step_ends_at="the next apex")

@@ -24,7 +24,7 @@ from pipeline.engine.analysis import analyse_model
 from pipeline.engine.plan import Plan, resolve_plan
 from pipeline.engine.run_figures import model_figures, pso_figure
 from pipeline.execution import fan_out
-from pipeline.execution.cluster import lazy_client
+from pipeline.execution.cluster import lazy_client, workers_for
 from pipeline.experiments import optimize
 from pipeline.experiments.compare import comparison_section
 from pipeline.experiments.resolution import resolution_study
@@ -66,7 +66,9 @@ def run(cfg: DictConfig, out_dir: Path | None = None, client: Client | None = No
     try:
         if client is not None:
             return _run(plan, out, t_start, lambda: client)
-        with lazy_client(plan.context.cluster, shared=shared_cluster) as get:
+        cluster = workers_for(plan.context.cluster,
+                              None if plan.pso is not None else plan.grid_points())
+        with lazy_client(cluster, shared=shared_cluster) as get:
             return _run(plan, out, t_start, get)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:

@@ -274,6 +274,23 @@ def test_the_embedded_dashboard_listens_on_this_machine_only():
         "0.0.0.0"}
 
 
+@pytest.mark.parametrize("processes", [False, True])
+def test_the_dashboard_link_in_the_log_answers(processes):
+    """The link the run logs is where the dashboard listens (for threads Dask's own link
+    named the host's address, where nothing listens)."""
+    import urllib.request
+
+    from pipeline.config.schema import ClusterConfig
+    from pipeline.execution.cluster import dashboard_link, dask_client
+
+    cfg = ClusterConfig(n_workers=1, processes=processes)
+    with dask_client(cfg) as client:
+        link = dashboard_link(client, cfg)
+        assert link.startswith("http://127.0.0.1:"), link
+        with urllib.request.urlopen(link.replace("/status", "/health"), timeout=10) as page:
+            assert page.read() == b"ok"
+
+
 def test_the_jobs_of_a_multirun_share_one_embedded_cluster(tmp_path):
     """Hydra runs a multirun's jobs one after another in one process: the first job that
     computes starts the embedded cluster, the next reuse it (was: one LocalCluster per job,
@@ -406,3 +423,60 @@ def test_a_chunk_task_beyond_a_workers_memory_is_refused_before_it_runs(make_cfg
     said = str(caught.value)
     assert said.startswith("transition.chunk_points: a transition chunk task needs about ") \
         and "a worker thread has" in said and "\n" not in said, said
+
+
+def test_the_stuck_task_watch_outlives_a_worker_that_leaves_mid_poll():
+    """The watch asks every worker what it runs; a worker ending while it is asked (a
+    cancelled batch job, a killed process) is not an error of the run: its tasks go
+    elsewhere. Polled without pause, the poll met a leaving worker in 5 tries of 5."""
+    import threading
+
+    from distributed import Client, LocalCluster
+
+    from pipeline.execution.fan_out import _Watch
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
+        pids = client.run(os.getpid)
+        watch, errors, stop = _Watch(client, 0.01), [], threading.Event()
+
+        def poll() -> None:
+            while not stop.is_set():
+                try:
+                    watch.checked = 0.0
+                    watch.stuck()
+                except Exception as error:  # noqa: BLE001 - the test reports any
+                    errors.append(error)
+                    return
+
+        poller = threading.Thread(target=poll)
+        poller.start()
+        time.sleep(0.3)
+        os.kill(next(iter(pids.values())), signal.SIGTERM)
+        time.sleep(1.5)
+        stop.set()
+        poller.join()
+        assert not errors, errors
+        assert poller.is_alive() is False and len(client.run(os.getpid)) >= 1
+
+
+def test_the_default_is_threads_for_a_small_run_and_processes_beyond(make_cfg):
+    """cluster.processes: null decides by the run's grid points (every distinct map it
+    plans); an optimization, of unknown size, and an explicit choice keep processes or
+    threads as asked."""
+    from pipeline.config.schema import ClusterConfig
+    from pipeline.engine.plan import resolve_plan
+    from pipeline.execution.cluster import THREADS_UP_TO_POINTS, workers_for
+
+    auto = ClusterConfig()
+    assert auto.processes is None
+    assert workers_for(auto, 2500).processes is False
+    assert workers_for(auto, THREADS_UP_TO_POINTS).processes is False
+    assert workers_for(auto, THREADS_UP_TO_POINTS + 1).processes is True
+    assert workers_for(auto, None).processes is True
+    assert workers_for(ClusterConfig(processes=True), 10).processes is True
+    assert workers_for(ClusterConfig(processes=False), 10**9).processes is False
+    assert resolve_plan(make_cfg("model=slip", "grid=40")).grid_points() == 1600
+    paper = resolve_plan(make_cfg("+experiment=paper", "grid=40"))
+    maps = {repr((s.model, s.axes, s.params)): s for s in paper.all}
+    assert len(maps) > 1 and paper.grid_points() == 1600 * len(maps)

@@ -125,3 +125,44 @@ def test_bad_figure_planes_are_refused_before_anything_runs(tmp_path, arg, says)
         compute("lander", overrides=[arg], store_root=tmp_path / "cache",
                 out_dir=tmp_path / "run", config_dirs=[EXAMPLE])
     assert not list((tmp_path / "cache").glob("*/*.zarr"))  # nothing computed
+
+
+def test_monte_carlo_of_the_lander_agrees_with_the_grid_chain_and_the_gap_shrinks(lander):
+    """The stochastic stage's check on a 2-D state: the most robust grid policy under uniform
+    thrust noise of 1.62 m/s^2, run through the lander's own map (continuous states and
+    noise, a noisy thrust outside [0, 3.24] failing as on the grid) from three states,
+    20,000 runs each. Refining every axis 4x (the noise then spans 4x the nodes) brings the
+    chain's expected steps to within 3 % (plus the runs' 95 % interval) of the runs, from
+    gaps over twice as large."""
+    from pipeline.algorithms import markov, mfpt
+    from pipeline.stages.stochastic import monte_carlo
+
+    p = lander.Params()
+    level, starts = 1.62, [(40.0, 0.0), (60.0, -4.0), (30.0, 3.0)]
+    gaps = {}
+    for ns, nv, nu in ((31, 25, 11), (121, 97, 41)):
+        h, v, u = np.linspace(10, 100, ns), np.linspace(-12, 12, nv), np.linspace(0, 3.24, nu)
+        pts = np.stack(np.meshgrid(h, v, u, indexing="ij"), -1).reshape(-1, 3)
+        nxt, code = lander.step(p, pts, 0.0)
+        chain = markov.grid_chain(code.reshape(ns, nv, nu), nxt.reshape(ns, nv, nu, 2), [h, v])
+        k = int(np.floor(level / (u[1] - u[0]) + 1e-9))
+        kernel, applied = markov.uniform_kernel([k]), k * (u[1] - u[0])
+        best = mfpt.expected_steps(chain, kernel)
+        assert np.all(np.isfinite(best.value)) and not best.capped.any()
+        policy = np.where(best.policy >= 0, best.policy, 0).ravel()  # -1: every action falls
+        act = monte_carlo.grid_policy(policy, [h, v], [u])
+
+        def noise(rng, m, applied=applied):
+            return rng.uniform(-applied, applied, (m, 1))
+
+        gaps[nu] = []
+        for s0 in starts:
+            i, j = np.argmin(abs(h - s0[0])), np.argmin(abs(v - s0[1]))
+            est = monte_carlo.steps_to_fall(
+                lambda x: lander.step(p, x, 0.0), act, noise, np.array([h[i], v[j]]),
+                np.array([h[0], v[0]]), np.array([h[-1], v[-1]]), runs=20_000, seed=1,
+                max_steps=2_000, action_range=(u[:1], u[-1:]))
+            assert est.capped == 0
+            gaps[nu].append((abs(est.mean - best.value[i, j]), est.half_width, est.mean))
+    assert all(gap <= 0.03 * mean + half for gap, half, mean in gaps[41]), gaps
+    assert np.mean([g for g, _, _ in gaps[11]]) > 2 * np.mean([g for g, _, _ in gaps[41]]), gaps

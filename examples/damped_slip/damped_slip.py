@@ -260,4 +260,5 @@ def energy(params: Params, state: np.ndarray) -> np.ndarray:
 
 
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, "fig:damped_slipT",
-              outcome_names={**OUTCOME_NAMES, NO_FLIGHT: "no_flight"}, color="tab:green")
+              outcome_names={**OUTCOME_NAMES, NO_FLIGHT: "no_flight"}, color="tab:green",
+              step_ends_at="the next apex")

@@ -102,4 +102,5 @@ AXES = (
 
 MODEL = Model(NAME, VERSION, Params, AXES, step, check, "fig:landerT",
               outcome_names={**OUTCOME_NAMES, CEILING: "ceiling"},
+              step_ends_at="the end of the control period",
               has_tolerance=False)  # an exact map: no integrator, no tolerance

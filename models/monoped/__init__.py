@@ -178,7 +178,8 @@ MODEL = Model(NAME, VERSION, Params, AXES, step, check, TRANSITION_FIGURE,
               design="stiffness", design_components=("k_v", "k11", "k22", "kij"),
               design_feasible=stiffness_positive_definite,
               radial_stiffness=radial_stiffness, published=published,
-              paper_measure="hypervolume", param_units=PARAM_UNITS)
+              paper_measure="hypervolume", param_units=PARAM_UNITS,
+              step_ends_at="the next apex")
 
 
 __all__ = [

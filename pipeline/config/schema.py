@@ -55,7 +55,10 @@ class ClusterConfig:
     kind: str = "local"
     address: str | None = None  # tcp://HOST:PORT of an existing scheduler; null: embedded
     n_workers: int | None = None  # embedded cluster: null = one per core
-    processes: bool = True  # embedded cluster: worker processes (threads if false)
+    # embedded cluster: worker processes (true) or threads (false); null: threads for a run of
+    # at most 1,000,000 grid points (no start-up, each kernel loaded once), processes beyond
+    # and for an optimization (each worker's memory watched by its nanny)
+    processes: bool | None = None
     # embedded cluster: where its dashboard listens; 127.0.0.1:0 = this machine only, any free
     # port (":0" would serve it on every interface)
     dashboard_address: str = "127.0.0.1:0"

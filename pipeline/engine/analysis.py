@@ -97,6 +97,7 @@ def model_report(result: ModelResult, stages: dict[str, Status]) -> dict[str, An
         "fractions": measures.fractions(counts),
         "hypervolume": viable.hypervolume,
         "lookup": spec.lookup,
+        "step_ends_at": model.step_ends_at,
         "outcomes": {name: viable.outcome_counts.get(code, 0) / counts["Q"]
                      for code, name in model.outcome_names.items()},
         "viable_iterations": viable.iterations,

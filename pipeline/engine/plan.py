@@ -77,6 +77,11 @@ class Plan:
                 + tuple(spec for _, _, spec in self.switches)
                 + tuple(spec for _, spec in self.scan))
 
+    def grid_points(self) -> int:
+        """The grid points of every distinct transition map this invocation plans."""
+        distinct = {repr((s.model, s.axes, s.params)): s for s in self.all}.values()
+        return sum(math.prod(spec.grid.shape) for spec in distinct)
+
     def store_bytes(self) -> int:
         """An upper bound of what this invocation's stores take, uncompressed: per distinct
         grid, the transition map (next state, outcome, diagnostics: float64 / int8 per point)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import logging
 import multiprocessing
 import socket
@@ -65,7 +66,7 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
         return
     # A daemonic process (e.g. a Hydra launcher's worker) may not have children: use threads.
     # The kernels release the GIL, so threads compute in parallel too.
-    processes = cfg.processes and not multiprocessing.current_process().daemon
+    processes = cfg.processes is not False and not multiprocessing.current_process().daemon
     n = cfg.n_workers or CPU_COUNT
     with _children_ignore_interrupts():
         cluster = LocalCluster(n_workers=n if processes else 1,
@@ -78,7 +79,7 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
                                silence_logs=logging.CRITICAL)
     client = Client(cluster)
     log.info("dask: embedded LocalCluster, %d %s; dashboard %s", n,
-             "worker processes" if processes else "threads", client.dashboard_link)
+             "worker processes" if processes else "threads", dashboard_link(client, cfg))
     try:
         yield client
     finally:
@@ -92,6 +93,18 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
             cluster.close()
         finally:
             nanny.setLevel(level)
+
+
+def dashboard_link(client: Client, cfg: ClusterConfig) -> str:
+    """Where the embedded cluster's dashboard answers. Dask formats its link from the
+    scheduler's address, which for threads is an in-process one named after the host, not
+    the address the dashboard listens on (``cfg.dashboard_address``)."""
+    server = getattr(getattr(getattr(client, "cluster", None), "scheduler", None),
+                     "http_server", None)
+    host = cfg.dashboard_address.rpartition(":")[0].strip("[]")
+    if server is None or not server.port or host in ("", "0.0.0.0", "::"):
+        return client.dashboard_link
+    return f"http://{host}:{server.port}/status"
 
 
 @contextmanager
@@ -111,6 +124,20 @@ def _children_ignore_interrupts() -> Iterator[None]:
     finally:
         for s, handler in saved.items():
             signal.signal(s, handler)
+
+
+#: grid points up to which ``cluster.processes: null`` means threads
+THREADS_UP_TO_POINTS = 1_000_000
+
+
+def workers_for(cfg: ClusterConfig, points: int | None) -> ClusterConfig:
+    """``cfg`` with ``processes`` decided where it is null: threads for a run of at most
+    THREADS_UP_TO_POINTS grid points (a worker process costs seconds to start and loads every
+    kernel again; the kernels release the GIL), processes for a larger run or one of unknown
+    size (``points`` None)."""
+    if cfg.processes is not None:
+        return cfg
+    return dataclasses.replace(cfg, processes=points is None or points > THREADS_UP_TO_POINTS)
 
 
 #: clients kept open for the process by ``lazy_client(shared=True)``, by cluster config
@@ -151,7 +178,7 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
                         _SHARED[key] = _SHARED_STACK.enter_context(dask_client(cfg))
                     else:
                         log.info("dask: the cluster of the previous job, dashboard %s",
-                                 _SHARED[key].dashboard_link)
+                                 dashboard_link(_SHARED[key], cfg))
                     opened.append(_SHARED[key])
                 else:
                     opened.append(stack.enter_context(dask_client(cfg)))

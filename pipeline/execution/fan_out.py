@@ -43,7 +43,9 @@ class _Watch:
         if self.timeout is None or now - self.checked < self.poll:
             return None
         self.checked = now
-        running = {k for keys in self.client.run(_executing).values() for k in keys}
+        # a worker leaving while it is asked (a cancelled job) is no error: its tasks move on
+        asked = self.client.run(_executing, on_error="ignore")
+        running = {k for keys in asked.values() for k in keys}
         self.since = {k: self.since.get(k, now) for k in running}
         return next((k for k, t in self.since.items() if now - t > self.timeout), None)
 

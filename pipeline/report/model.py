@@ -20,8 +20,8 @@ from pipeline.report.robust import robust_markdown
 #: what each set of the counts table is (paper §II-III)
 SET_MEANING = {
     "Q_feas": "state-action pairs that are part of Q-space (outcome not infeasible)",
-    "Q_N": "non-failing pairs: the step reaches the next apex (outcome ok)",
-    "Q_V": "viable pairs: non-failing, the next apex in S_V (conservative lookup)",
+    "Q_N": "non-failing pairs: the step reaches {end} (outcome ok)",
+    "Q_V": "viable pairs: non-failing, and the state at {end} is in S_V (conservative lookup)",
     "S_N": "states with at least one non-failing action",
     "S_V": "the viability kernel: states with at least one viable action",
 }
@@ -47,7 +47,9 @@ def markdown(report: dict[str, Any], where: Path | None = None,
              f"Grid: {axes} ({rt.grid(report['grid'])} points){energy}", "",
              "| set | points | fraction | what it is |", "| --- | ---: | ---: | --- |"]
     nearest = report.get("lookup") == "nearest"
-    meaning = dict(SET_MEANING, **({"Q_V": NEAREST_Q_V} if nearest else {}))
+    end = report.get("step_ends_at", "the next state")
+    meaning = {k: v.format(end=end) for k, v in SET_MEANING.items()}
+    meaning.update({"Q_V": NEAREST_Q_V} if nearest else {})
     for key, share in (("Q_feas", "Q_feas/Q"), ("Q_N", "Q_N/Q"), ("Q_V", "Q_V/Q"),
                        ("S_N", "S_N/S"), ("S_V", "S_V/S")):
         lines.append(f"| {key} | {c[key]} | {rt.frac(f[share])} | {meaning[key]} |")
@@ -64,7 +66,7 @@ def markdown(report: dict[str, Any], where: Path | None = None,
         lines += ["", "## Model switches", "", ", ".join(
             f"{k} = {rt.value(v)}" for k, v in report["switches"].items())]
     if report.get("diagnostics"):
-        lines += ["", "## Diagnostics (per grid point; ok: steps that reach an apex)", ""]
+        lines += ["", f"## Diagnostics (per grid point; ok: steps that reach {end})", ""]
         lines += diagnostics_markdown(report["diagnostics"])
     added = report.get("stage_results") or {}
     if added:  # the stages a run adds (stages.<label>): their summaries

@@ -31,8 +31,11 @@ class Estimate:
 
 def steps_to_fall(step: Step, policy: Policy, noise: Noise, s0: np.ndarray,
                   lo: np.ndarray, hi: np.ndarray, runs: int, seed: int = 0,
-                  max_steps: int = 10_000, ok_code: int = 0) -> Estimate:
-    """E[T | s_0] of ``policy`` under ``noise`` by ``runs`` independent runs of the model."""
+                  max_steps: int = 10_000, ok_code: int = 0,
+                  action_range: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
+    """E[T | s_0] of ``policy`` under ``noise`` by ``runs`` independent runs of the model;
+    ``lo``, ``hi``: the state grid's bounds; ``action_range``: (lo, hi) of the action axes,
+    outside which a noisy action fails (as on the grid; None: any action is stepped)."""
     rng = np.random.default_rng(seed)
     state = np.tile(np.asarray(s0, float), (runs, 1))
     steps = np.zeros(runs, dtype=np.int64)
@@ -45,6 +48,8 @@ def steps_to_fall(step: Step, policy: Policy, noise: Noise, s0: np.ndarray,
         nxt, code = step(np.concatenate([state[idx], action], axis=1))
         nxt = np.asarray(nxt, float).reshape(len(idx), -1)
         ok = (np.asarray(code) == ok_code) & np.all((nxt >= lo) & (nxt <= hi), axis=1)
+        if action_range is not None:
+            ok &= np.all((action >= action_range[0]) & (action <= action_range[1]), axis=1)
         steps[idx[ok]] += 1
         state[idx[ok]] = nxt[ok]
         alive[idx[~ok]] = False
