@@ -94,7 +94,11 @@ def test_a_grid_of_two_states_and_one_action_gets_its_figures(runs):
     for name in ("fig_sets.png", "fig_sets_invariant.png", "fig_outcomes.png"):
         assert (run / name).stat().st_size > 5000, name
         assert (runs["fine"] / "run" / name).stat().st_size > 5000, name  # the slices
-    assert "none for this model" not in (run / "report.md").read_text()
+    text = (run / "report.md").read_text()
+    assert "none for this model" not in text
+    # the set table says where the model's step ends, not the paper's "next apex"
+    assert "the step reaches the end of the control period (outcome ok)" in text, text
+    assert "apex" not in text
 
 
 def test_projection_and_slice_on_a_plane_against_numpy():
