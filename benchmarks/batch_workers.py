@@ -39,7 +39,7 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, nargs="+", default=[1, 2, 3, 4])
     opts = parser.parse_args()
     base = [f"model={opts.model}", f"grid={opts.grid}"]
-    rows = [("embedded, 2 worker processes", *run(base))]
+    rows = [("embedded, 2 worker processes", *run([*base, "cluster.processes=true"]))]
     for n in opts.jobs:
         rows.append((f"slurm, {n} job{'s' * (n > 1)} x 1 core",
                      *run([*base, "cluster=slurm", "cluster.cores=1", "cluster.memory=2GB",

@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(model: str, grid: int, work: Path, name: str, extra: list[str]) -> tuple[float, dict]:
     out = work / name
     cmd = [sys.executable, "-m", "pipeline", f"model={model}", f"grid={grid}",
-           f"store.root={work / ('cache-' + name)}", f"hydra.run.dir={out}", *extra]
+           f"store.root={work / ('cache-' + name)}", f"hydra.run.dir={out}",
+           "cluster.processes=true", *extra]  # one kind of worker at every grid
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
     t0 = time.perf_counter()
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)

@@ -30,7 +30,7 @@ def run(grid: int, work: Path, extra: list[str]) -> tuple[float, dict]:
     # benchmark, benchmarks/refine.py); an override after it wins
     cmd = [sys.executable, "-m", "pipeline", "model=nslip", f"grid={grid}",
            f"store.root={work / f'cache{grid}'}", f"hydra.run.dir={out}",
-           "transition.refine=0", *extra]
+           "transition.refine=0", "cluster.processes=true", *extra]  # one kind of worker
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
     t0 = time.perf_counter()
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)

@@ -182,6 +182,8 @@ def check_model(model: Any, where: str) -> Model:
         fail("version must be a non-empty string")
     if not (isinstance(model.params, type) and dataclasses.is_dataclass(model.params)):
         fail("params must be a dataclass")
+    if not (isinstance(model.step_ends_at, str) and model.step_ends_at.strip()):
+        fail(f"step_ends_at must be words such as 'the next apex' (got {model.step_ends_at!r})")
     for name in ("step", "check"):
         if not callable(getattr(model, name)):
             fail(f"{name} must be callable")

@@ -149,7 +149,8 @@ def write_report(rep: dict[str, Any], out: Path, t_start: float, markdown: bool 
     out.mkdir(parents=True, exist_ok=True)
     rep["timings_s"] = {k: v["seconds"] for k, v in rep.get("stages", {}).items()}
     rep["timings_s"]["total"] = time.perf_counter() - t_start
-    # the driver's own peak memory (Linux reports ru_maxrss in KiB); workers are separate
+    # the driver's own peak memory (Linux reports ru_maxrss in KiB): with the embedded
+    # cluster's threads, its workers' too; worker processes are not counted
     rep["driver_peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "report.json").write_text(json.dumps(rep, indent=2, default=str))
     if markdown:

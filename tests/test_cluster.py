@@ -275,17 +275,22 @@ def test_the_embedded_dashboard_listens_on_this_machine_only():
 
 
 @pytest.mark.parametrize("processes", [False, True])
-def test_the_dashboard_link_in_the_log_answers(processes):
+def test_the_dashboard_link_in_the_log_answers(processes, caplog):
     """The link the run logs is where the dashboard listens (for threads Dask's own link
     named the host's address, where nothing listens)."""
+    import logging
+    import re
     import urllib.request
 
     from pipeline.config.schema import ClusterConfig
-    from pipeline.execution.cluster import dashboard_link, dask_client
+    from pipeline.execution.cluster import dask_client
 
     cfg = ClusterConfig(n_workers=1, processes=processes)
-    with dask_client(cfg) as client:
-        link = dashboard_link(client, cfg)
+    with caplog.at_level(logging.INFO, logger="pipeline.execution.cluster"), \
+            dask_client(cfg):
+        said = [r.getMessage() for r in caplog.records if "dashboard" in r.getMessage()]
+        assert len(said) == 1, said
+        link = re.search(r"dashboard (\S+)", said[0]).group(1)
         assert link.startswith("http://127.0.0.1:"), link
         with urllib.request.urlopen(link.replace("/status", "/health"), timeout=10) as page:
             assert page.read() == b"ok"

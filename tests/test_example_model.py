@@ -399,7 +399,7 @@ def test_the_example_runs_from_its_own_directory(ds, tmp_path):
     shutil.copytree(EXAMPLE, home, ignore=shutil.ignore_patterns("__pycache__", "*.md"))
     out = tmp_path / "run"
     args = ["model=damped_slip", "grid=8", f"store.root={tmp_path / 'cache'}",
-            "cluster.n_workers=1"]
+            "cluster.n_workers=1", "cluster.processes=true"]
     proc = run_cli(f"hydra.searchpath=[file://{home}]", *args, f"hydra.run.dir={out}",
                    cwd=tmp_path, extra_path=home, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -613,15 +613,17 @@ def test_kills_at_moments_too_short_to_hit_at_random(make_cfg, tmp_path, monkeyp
     _assert_same_store(store, tmp_path / "cache", clean, tmp_path / "clean")
 
 
-@pytest.mark.parametrize(("sig", "code"), [
-    pytest.param(signal.SIGINT, 130, marks=pytest.mark.soak),  # Ctrl-C: under -m soak
-    (signal.SIGTERM, 143)])
-def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code):
+@pytest.mark.parametrize(("sig", "code", "processes"), [
+    pytest.param(signal.SIGINT, 130, "true", marks=pytest.mark.soak),  # Ctrl-C: -m soak
+    (signal.SIGTERM, 143, "true"), (signal.SIGTERM, 143, "false")])
+def test_an_interrupted_run_says_one_line_and_resumes(tmp_path, sig, code, processes):
     """Ctrl-C (SIGINT to the whole process group) or SIGTERM while the map is computed: one
-    line, exit 130 / 143, the workers shut down with the driver; the rerun resumes."""
+    line, exit 130 / 143, the workers (processes or threads) shut down with the driver; the
+    rerun resumes."""
     args = [sys.executable, "-m", "pipeline", "model=nslip", "grid=400",
             "transition.chunk_points=2000", f"store.root={tmp_path / 'cache'}",
-            f"hydra.run.dir={tmp_path / 'run'}", "robust.eta_deg=[]"]
+            f"hydra.run.dir={tmp_path / 'run'}", "robust.eta_deg=[]",
+            f"cluster.processes={processes}"]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "CI": "true"}
     # as a terminal's foreground job: SIGINT handled (a background shell, CI's perhaps, starts
     # its children with SIGINT ignored, and Python then keeps ignoring it)

@@ -67,6 +67,8 @@ BROKEN = {
     "a design that is no vector": dict(design="stiffness"),
     "an unknown paper measure": dict(paper_measure="basins"),
     "no version": dict(version=""),
+    "no words for where a step ends": dict(step_ends_at=None),
+    "blank words for where a step ends": dict(step_ends_at="  "),
 }
 
 

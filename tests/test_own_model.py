@@ -117,8 +117,8 @@ def test_own_model_from_the_command_line_on_worker_processes(own, tmp_path):
     out = tmp_path / "cli"
     proc = run_cli(f"hydra.searchpath=[file://{own / 'conf'}]", "model=hop", "grid=11",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={out}",
-                   "cluster.n_workers=1", "robust.eta=[0.0]", cwd=tmp_path,
-                   extra_path=own)
+                   "cluster.n_workers=1", "cluster.processes=true", "robust.eta=[0.0]",
+                   cwd=tmp_path, extra_path=own)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["model"] == "hop" and rep["counts"]["Q_V"] == 91
@@ -155,7 +155,8 @@ def test_a_module_beside_its_yaml_needs_no_pythonpath(tmp_path):
     out = tmp_path / "cli"
     proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=hop", "grid=11",
                    f"store.root={tmp_path / 'cache'}", f"hydra.run.dir={out}",
-                   "cluster.n_workers=1", "robust.eta=[0.0]", cwd=elsewhere)
+                   "cluster.n_workers=1", "cluster.processes=true", "robust.eta=[0.0]",
+                   cwd=elsewhere)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((out / "report.json").read_text())["counts"]["Q_V"] == 91
 

@@ -204,7 +204,9 @@ def test_the_set_table_says_where_the_models_step_ends(variant):
     """The paper's models step from apex to apex: their Q_N and Q_V rows say so (a model of
     one's own says its own words: tests/test_lander_example.py)."""
     _, _, out = variant
-    for path, text in reports(out).items():
-        if "| Q_N |" in text:
-            assert "the step reaches the next apex (outcome ok)" in text, path
-            assert "the state at the next apex is in S_V" in text, path
+    tables = {path: text for path, text in reports(out).items() if "| Q_N |" in text}
+    assert tables
+    for path, text in tables.items():
+        assert "the step reaches the next apex (outcome ok)" in text, path
+        assert "the state at the next apex is in S_V" in text, path
+        assert "next state" not in text, path

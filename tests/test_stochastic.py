@@ -222,7 +222,8 @@ def test_monte_carlo_of_the_model_agrees_with_the_grid_and_the_gap_shrinks():
         for s0 in (0.3, 0.5, 0.7):
             i = int(np.rint(s0 * (n - 1)))
             est = monte_carlo.steps_to_fall(step, act, noise, s[i:i + 1], np.zeros(1),
-                                            np.ones(1), runs=20_000, seed=1)
+                                            np.ones(1), runs=20_000, seed=1,
+                                            action_range=(a[:1] * DEG, a[-1:] * DEG))
             assert est.capped == 0
             gaps[n].append((abs(est.mean - grid_v[i]), est.half_width))
     assert all(gap <= half for gap, half in gaps[800]), gaps

@@ -99,12 +99,14 @@ def dashboard_link(client: Client, cfg: ClusterConfig) -> str:
     """Where the embedded cluster's dashboard answers. Dask formats its link from the
     scheduler's address, which for threads is an in-process one named after the host, not
     the address the dashboard listens on (``cfg.dashboard_address``)."""
+    from distributed.utils import format_dashboard_link
+
     server = getattr(getattr(getattr(client, "cluster", None), "scheduler", None),
                      "http_server", None)
     host = cfg.dashboard_address.rpartition(":")[0].strip("[]")
     if server is None or not server.port or host in ("", "0.0.0.0", "::"):
         return client.dashboard_link
-    return f"http://{host}:{server.port}/status"
+    return format_dashboard_link(f"[{host}]" if ":" in host else host, server.port)
 
 
 @contextmanager
@@ -135,8 +137,8 @@ def workers_for(cfg: ClusterConfig, points: int | None) -> ClusterConfig:
     THREADS_UP_TO_POINTS grid points (a worker process costs seconds to start and loads every
     kernel again; the kernels release the GIL), processes for a larger run or one of unknown
     size (``points`` None)."""
-    if cfg.processes is not None:
-        return cfg
+    if cfg.processes is not None or cfg.kind != "local" or cfg.address:
+        return cfg  # chosen, or not an embedded cluster (the key is only for one)
     return dataclasses.replace(cfg, processes=points is None or points > THREADS_UP_TO_POINTS)
 
 
@@ -171,7 +173,9 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
         def _get() -> Client:
             if not opened:
                 if shared:
-                    key = repr(cfg)
+                    # a multirun's jobs share one cluster, also where their sizes chose
+                    # threads for one and processes for another (a matter of speed only)
+                    key = repr(dataclasses.replace(cfg, processes=None))
                     if key not in _SHARED or _SHARED[key].status != "running":
                         if not _SHARED:
                             atexit.register(close_shared)

@@ -27,6 +27,25 @@ def _executing(dask_worker: Any) -> list[str]:
     return [str(ts.key) for ts in dask_worker.state.executing]
 
 
+def _ask_workers(client: Client) -> dict[str, list[str]]:
+    """What every worker executes. A worker leaving while it is asked (a cancelled batch
+    job) is no error of the run, its tasks move on: its lost connection is dropped (and the
+    scheduler's log line of it kept quiet); any other error is raised."""
+    import logging
+
+    scheduler_log = logging.getLogger("distributed.scheduler")
+    level = scheduler_log.level
+    scheduler_log.setLevel(logging.CRITICAL)
+    try:
+        answers = client.run(_executing, on_error="return")
+    finally:
+        scheduler_log.setLevel(level)
+    for answer in answers.values():
+        if isinstance(answer, BaseException) and not isinstance(answer, OSError):
+            raise answer  # CommClosedError is an OSError
+    return {w: a for w, a in answers.items() if not isinstance(a, BaseException)}
+
+
 class _Watch:
     """When each task was first seen executing on a worker: one executing past the timeout
     is stuck."""
@@ -43,9 +62,7 @@ class _Watch:
         if self.timeout is None or now - self.checked < self.poll:
             return None
         self.checked = now
-        # a worker leaving while it is asked (a cancelled job) is no error: its tasks move on
-        asked = self.client.run(_executing, on_error="ignore")
-        running = {k for keys in asked.values() for k in keys}
+        running = {k for keys in _ask_workers(self.client).values() for k in keys}
         self.since = {k: self.since.get(k, now) for k in running}
         return next((k for k, t in self.since.items() if now - t > self.timeout), None)
 

@@ -16,8 +16,10 @@ def operating_point_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
         return []
     head, rule = ("| design ", "| --- ") if any(points) else ("", "")
     first_op = next(iter(points.values()))
+    end = next(r for r in reports.values() if r.get("operating_point")).get(
+        "step_ends_at", "the next state")
     lines = ["", f"## Operating point (paper §V-D, Fig. 10): {_state(first_op)}", ""]
-    lines += [f"* {label}: {_fixed_action(op)}" if label else _fixed_action(op)
+    lines += [f"* {label}: {_fixed_action(op, end)}" if label else _fixed_action(op, end)
               for label, op in points.items()]
     lines += ["", head + "| noisy actions | samples | fail | successor in S_V |",
               rule + "| --- | ---: | ---: | ---: |"]
@@ -29,8 +31,8 @@ def operating_point_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
             lines.append(f"{first}| {what} | {n['samples']} | {n['samples'] - n['ok']} | "
                          f"{n['successor_in_S_V']} |")
     lines += ["", "Actions drawn uniformly within eta of the fixed-point action and between "
-              "eta and 2 eta (per axis); fail: the step does not reach the next apex (any outcome "
-              "but ok); successor in S_V: the next apex is in S_V (the conservative "
+              f"eta and 2 eta (per axis); fail: the step does not reach {end} (any outcome "
+              f"but ok); successor in S_V: the state at {end} is in S_V (the conservative "
               "lookup), so one noisy step keeps the robot viable. The paper draws these samples "
               "(Fig. 10) without counting them."]
     return lines
@@ -50,9 +52,9 @@ def _eta(op: dict[str, Any]) -> str:
                                                                 strict=True))
 
 
-def _fixed_action(op: dict[str, Any]) -> str:
+def _fixed_action(op: dict[str, Any], end: str) -> str:
     if op.get("fixed_action") is None:
-        return ("no fixed-point action: no action of the grid at this state reaches an apex, "
+        return (f"no fixed-point action: no action of the grid at this state reaches {end}, "
                 "so the root finding had nowhere to start and no noisy actions were drawn")
     residual = rt.num(op["residual"], 2)
     if not op.get("fixed_point_in_action_range", True):
