@@ -8,28 +8,17 @@ an empty cache; the numba cache warm). Needs a Slurm (``.ci/slurm-up`` starts on
 from __future__ import annotations
 
 import argparse
-import re
-import subprocess
 import sys
-import tempfile
-import time
+from pathlib import Path
 
-STAGE = re.compile(r"stage transition \[\w+\]: computed in ([\d.]+) s")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timed_cli import timed_run  # noqa: E402
 
 
 def run(args: list[str]) -> tuple[float, float]:
-    """(transition stage seconds, whole run seconds) of ``python -m pipeline ARGS``."""
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "pipeline", *args, f"store.root={tmp}/c",
-                               f"hydra.run.dir={tmp}/run", "robust.eta=[0]",
-                               "bifurcation.enabled=false", "transition.refine=0"],
-                              capture_output=True, text=True, cwd=tmp)
-        wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        raise SystemExit(done.stderr[-2000:])
-    found = STAGE.search(done.stdout + done.stderr)
-    return float(found.group(1)) if found else float("nan"), wall
+    """(transition stage seconds, whole run seconds) of a dense map alone."""
+    return timed_run([*args, "robust.eta=[0]", "bifurcation.enabled=false",
+                      "transition.refine=0"])
 
 
 def main() -> None:

@@ -11,33 +11,21 @@ seconds per run and the ratio threads / processes, the evidence for
 from __future__ import annotations
 
 import argparse
-import os
-import re
 import statistics
-import subprocess
 import sys
-import tempfile
-import time
+from pathlib import Path
 
-STAGE = re.compile(r"stage transition \[\w+\]: computed in ([\d.]+) s")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timed_cli import timed_run  # noqa: E402
+
 RUNS = ["slip:50", "nslip:200", "nslip:800", "monoped:14"]
 
 
 def run(model: str, grid: int, processes: bool, cold: bool) -> tuple[float, float]:
     """(transition stage seconds, whole process seconds) of one run from an empty root."""
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, **({"NUMBA_CACHE_DIR": f"{tmp}/numba"} if cold else {})}
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "pipeline", f"model={model}",
-                               f"grid={grid}", f"cluster.processes={str(processes).lower()}",
-                               f"store.root={tmp}/c", f"hydra.run.dir={tmp}/run",
-                               "progress=false"],
-                              capture_output=True, text=True, cwd=tmp, env=env)
-        wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        raise SystemExit(done.stderr[-2000:])
-    found = STAGE.search(done.stdout + done.stderr)
-    return float(found.group(1)) if found else float("nan"), wall
+    return timed_run([f"model={model}", f"grid={grid}",
+                      f"cluster.processes={str(processes).lower()}", "progress=false"],
+                     {"NUMBA_CACHE_DIR": "{tmp}/numba"} if cold else None)
 
 
 def main() -> None:
