@@ -27,9 +27,10 @@ from tests.test_faults import _normalized, _stores
 #: 64 chunks of NSLIP (tests.test_faults.ARGS without the embedded cluster's worker count)
 ARGS = ["model=nslip", "grid=80", "transition.chunk_points=100", "robust.eta_deg=[2.5,5]",
         "figures.dpi=40"]
-#: 20 chunks of the monoped of about half a second each: a cancelled job loses work in
-#: progress, and what is left outlasts the replacement of the job (3 s and its start)
-SLOW = ["model=monoped", "grid=20", "transition.chunk_points=8192", "figures.dpi=30"]
+#: 41 chunks of the monoped of about half a second each: a cancelled job loses work in
+#: progress, and what is left on the other job (about 15 s) outlasts the replacement of the
+#: job (3 s and its start: a 20^4 map, about 8 s left, ended first in one run of several)
+SLOW = ["model=monoped", "grid=24", "transition.chunk_points=8192", "figures.dpi=30"]
 
 
 def jobs(tag: str) -> list[str]:
