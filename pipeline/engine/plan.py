@@ -77,17 +77,20 @@ class Plan:
                 + tuple(spec for _, _, spec in self.switches)
                 + tuple(spec for _, spec in self.scan))
 
+    def distinct_maps(self) -> list[RunSpec]:
+        """One spec per distinct transition map (model, axes, parameters) of the plan."""
+        return list({repr((s.model, s.axes, s.params)): s for s in self.all}.values())
+
     def grid_points(self) -> int:
         """The grid points of every distinct transition map this invocation plans."""
-        distinct = {repr((s.model, s.axes, s.params)): s for s in self.all}.values()
-        return sum(math.prod(spec.grid.shape) for spec in distinct)
+        return sum(math.prod(spec.grid.shape) for spec in self.distinct_maps())
 
     def store_bytes(self) -> int:
         """An upper bound of what this invocation's stores take, uncompressed: per distinct
         grid, the transition map (next state, outcome, diagnostics: float64 / int8 per point)
         and the grid-sized derived arrays (Q_V, each robust set, each mode's margin)."""
         total = 0
-        for spec in {repr((s.model, s.axes, s.params)): s for s in self.all}.values():
+        for spec in self.distinct_maps():
             points = math.prod(spec.grid.shape)
             per_point = 8 * spec.grid.n_state + 1 + 8 * len(spec.dynamics.diagnostics)
             n_levels = len(spec.robust.eta) + len(spec.robust.boxes)
