@@ -573,7 +573,29 @@ def _crossed(i, g):
 
 
 @njit(cache=True, nogil=True)
+def _reads_force(i, C, U):
+    """Whether guard i of :func:`_guards` in mode U reads the contact force or the torques
+    (else it is a function of the state alone, and no derivative is evaluated for it)."""
+    phase = U[0]
+    if i == G_SAT0:
+        return U[4] != 2.0
+    if i == G_SAT1:
+        return U[5] != 2.0
+    if i == G_PHASE:
+        return phase == STANCE2 or phase == LIFTING
+    if i == G_AUX:
+        return phase == STANCE1 and C.contact != 1.0
+    if i == G_FRICTION:
+        contact = phase == STANCE1 or phase == STANCE2 or phase == LIFTING
+        return contact and not (C.contact == 2.0 and U[7] != 0.0)
+    return False
+
+
+@njit(cache=True, nogil=True)
 def _guard(z, C, U, i):
+    """Guard i at state z (the derivative evaluated only if the guard reads the force)."""
+    if not _reads_force(i, C, U):
+        return _guards(z, (0.0, 1.0), (0.0, 0.0), C, U)[i]
     d, f, w = _deriv(z, C, U)
     return _guards(z, f, w, C, U)[i]
 
@@ -943,7 +965,7 @@ def _golden_ratio(z, k0, z1, k1, h, a, b, C, U, loaded):
 
 
 @njit(cache=True, nogil=True)
-def _ratio_max(z, k0, fa, z1, k1, fb, h, C, U, loaded, floor):
+def _ratio_max(z, k0, fa, z1, k1, fb, h, C, U, loaded, floor, f_h, have_h):
     """The largest loaded |f_x / f_y| over a contact step's Hermite interpolant, where it lies
     (fraction of the step) and f_y at the step's midpoint: (q, th, f_y(1/2)); -1 if the foot
     is never loaded. fa, fb: the forces at the step's ends. The ratio is sampled at 0, 1/4,
@@ -953,9 +975,10 @@ def _ratio_max(z, k0, fa, z1, k1, fb, h, C, U, loaded, floor):
     golden section), or where f_y crosses the load threshold (located by bisection: the
     ratio is largest there when f_x stays finite as f_y falls). The searches run only where
     they can exceed ``floor`` (the largest ratio known so far: only the step's maximum above
-    it matters), so the samples' own maximum is returned otherwise."""
+    it matters), so the samples' own maximum is returned otherwise. ``f_h``: the force at
+    the midpoint if ``have_h`` (already evaluated by the caller)."""
     f1 = _force_at(z, k0, z1, k1, h, 0.25, C, U)
-    f2 = _force_at(z, k0, z1, k1, h, 0.5, C, U)
+    f2 = f_h if have_h else _force_at(z, k0, z1, k1, h, 0.5, C, U)
     f3 = _force_at(z, k0, z1, k1, h, 0.75, C, U)
     fys = (fa[1], f1[1], f2[1], f3[1], fb[1])
     qs = (_ratio(fa, loaded), _ratio(f1, loaded), _ratio(f2, loaded), _ratio(f3, loaded),
@@ -1135,12 +1158,15 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             G1 = _guards(z1, f, w, C, U)
         # Other guards crossed inside the step and back (checked at 1/2, 1/4 and 3/4 of it;
         # the force-based ones at 1/2 only): the step is retaken to end there.
+        mid = False  # the midpoint of the step of size mid_step evaluated: f_h, G_h there
+        mid_step, f_h, G_h = h, f, G1
         for j in range(3 if th_dip > 1.0 else 0):
             th = (0.5, 0.25, 0.75)[j]
             zm = _hermite(z, k0, z1, k1, h, th)
             if j == 0:
                 km, fm, wm = _deriv(zm, C, U)
                 Gm = _guards(zm, fm, wm, C, U)
+                mid, mid_step, f_h, G_h = True, h, fm, Gm
             else:
                 Gm = _state_guards(zm, C, U)
             double = False
@@ -1149,6 +1175,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                     double = True
             if double:
                 hs = th * h
+                mid = False
                 z1 = _rk(z, k0, hs, C, U)
                 k1, f, w = _deriv(z1, C, U)
                 G1 = _guards(z1, f, w, C, U)
@@ -1160,8 +1187,12 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         # the smaller end's, so the interpolant's minimum is searched; if the guard is crossed
         # there (on the true step), the step is retaken to end at the earliest such minimum.
         if contact:
-            km, fm, wm = _deriv(_hermite(z, k0, z1, k1, hs, 0.5), C, U)
-            Gm = _guards(_hermite(z, k0, z1, k1, hs, 0.5), fm, wm, C, U)
+            if not mid:
+                zm = _hermite(z, k0, z1, k1, hs, 0.5)
+                km, fm, wm = _deriv(zm, C, U)
+                f_h, G_h = fm, _guards(zm, fm, wm, C, U)
+                mid, mid_step = True, hs
+            Gm = G_h
             tg = 2.0
             for j in range(2 if coulomb else 1):
                 i = (G_AUX if U[0] == STANCE1 else G_PHASE) if j == 0 else G_FRICTION
@@ -1177,7 +1208,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         if (contact and mu == mu and not coulomb and not _crossed(G_FRICTION, G0[G_FRICTION])
                 and not _crossed(G_FRICTION, G1[G_FRICTION])):
             q, tq, _ = _ratio_max(z, k0, fa, z1, k1, f, hs, C, U, loaded,
-                                  mu * (1.0 - 1e-2))
+                                  mu * (1.0 - 1e-2), f_h, mid and mid_step == hs)
             tg = 2.0
             if q > mu * (1.0 - 1e-2):  # within the interpolant's error of a slip, or past it
                 tg = _guard_min(z, k0, z1, k1, hs, C, U, G_FRICTION)
@@ -1207,7 +1238,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         # diagnostics over the step as taken, [0, s]
         if contact:
             q, _, fym = _ratio_max(z, k0, fa, z1, k1, f, s, C, U, loaded,
-                                   fric if fric == fric else -1.0)
+                                   fric if fric == fric else -1.0, f_h, mid and mid_step == s)
             if q >= 0.0 and not q <= fric:  # (fric NaN: no loaded node yet)
                 fric = q
             if U[0] == STANCE1:  # before the bottom: where a bilateral contact pulls
