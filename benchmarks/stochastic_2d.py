@@ -4,7 +4,8 @@ timed without the pipeline (the chain built once). Prints per level the seconds,
 iterations, |R| (the states that fall surely) and the largest expected steps.
 
 Run: ``python benchmarks/stochastic_2d.py [--levels 0 0.35 0.7 1.0 1.3 1.62] [--direct]``
-(``--direct``: every policy evaluation one sparse LU, as below mfpt.DIRECT_STATES states).
+(``--direct``: every policy evaluation one sparse LU, as below mfpt.DIRECT_STATES states;
+``--no-iterative``: the block LU only, no certified iterative evaluations).
 """
 
 from __future__ import annotations
@@ -29,7 +30,10 @@ def main() -> None:
     parser.add_argument("--levels", type=float, nargs="+",
                         default=[0.0, 0.35, 0.7, 1.0, 1.3, 1.62])
     parser.add_argument("--direct", action="store_true")
+    parser.add_argument("--no-iterative", action="store_true")
     args = parser.parse_args()
+    if args.no_iterative:
+        mfpt.certified_iterative_solve = lambda *_: None
     if args.direct:
         mfpt.DIRECT_STATES = 10**12
     ns, nv, nu = 301, 241, 11
@@ -46,9 +50,12 @@ def main() -> None:
         dt = time.perf_counter() - t
         total += dt
         print(f"level {level:g} m/s^2 ({k} nodes): {dt:.1f} s, {r.iterations} policy "
-              f"iterations, |R| {int((~r.reaches_safe).sum())}, max V {r.value.max():.1f}",
+              f"iterations, |R| {int((~r.reaches_safe).sum())}, max V {r.value.max():.1f}, "
+              f"error bound {r.error:.3g} ({'resolved' if r.resolved else 'NOT resolved'})",
               flush=True)
-    print(f"total {total:.1f} s ({'sparse LU' if args.direct else 'block triangular'})")
+    kind = ("sparse LU" if args.direct else "block LU" if args.no_iterative
+            else "certified iterative, else block LU")
+    print(f"total {total:.1f} s ({kind})")
 
 
 if __name__ == "__main__":

@@ -169,9 +169,43 @@ def test_the_stochastic_stage_runs_in_the_pipeline_and_agrees_with_the_robust_se
     # noise beyond the threshold: nothing is safe, values finite and falling with the noise
     best = [r["best"] for r in rows]
     assert rows[-1]["reaches_safe"] == 0 and best[-1] < best[-2] <= 10_000
+    # every level's values certified (SLIP's chain is small and well conditioned here)
+    assert all(r["resolved"] and 0.0 <= r["error_bound"] < 1e-6 for r in rows)
     again = run(cfg, out_dir=tmp_path / "again")
     assert again["stages"]["stochastic"]["action"] == "reused"
     assert again["stochastic"] == rep["stochastic"]
+
+
+def test_levels_of_the_same_nodes_are_computed_once_and_agree(make_cfg, tmp_path, monkeypatch):
+    """2.5 and 2.6 deg apply the same whole number of action nodes on SLIP's 60 grid: one
+    policy iteration serves both rows, which differ only in the level asked."""
+    from pipeline.run import run
+
+    calls = []
+    real = mfpt.expected_steps
+    monkeypatch.setattr(mfpt, "expected_steps", lambda *a, **k: calls.append(1) or real(*a, **k))
+    cfg = make_cfg("model=slip", "grid=60", "stochastic.enabled=true",
+                   "stochastic.levels=[0.0,2.5,2.6]", "cluster.processes=false")
+    rows = run(cfg, out_dir=tmp_path / "run")["stochastic"]["levels"]
+    assert rows[1]["nodes"] == rows[2]["nodes"] != rows[0]["nodes"]
+    assert {k: v for k, v in rows[1].items() if k != "level"} == {
+        k: v for k, v in rows[2].items() if k != "level"}
+    assert len(calls) == 2
+
+
+def test_the_report_says_which_levels_are_not_resolved():
+    from pipeline.stages.stochastic.report import stochastic_markdown
+
+    row = {"noise": "uniform", "level": [1.0], "applied": [0.972], "never_fails": 0,
+           "reaches_safe": 0, "capped": 3, "best": 1e4, "median_over_S_V": 5.0,
+           "limit_cycle_best": 4.0, "limit_cycle_median": 2.0, "iterations": 19,
+           "resolved": False, "error_bound": None, "metastable": None}
+    rep = {"stochastic": {"horizon": 1e4, "levels": [row, {**row, "level": [1.3],
+                                                           "resolved": True}]},
+           "robust": []}
+    text = "\n".join(stochastic_markdown({"": rep}))
+    assert "Not resolved in double precision** at 1:" in text
+    assert "1.3" not in text.split("Not resolved")[1].split(":")[0]
 
 
 def zarr_s_v(url: str) -> np.ndarray:

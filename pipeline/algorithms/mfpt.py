@@ -17,20 +17,22 @@ probability that a step does not fail), improve it greedily, until no state's ac
 changes. Value iteration needs about max V iterations to converge (thousands near a
 threshold), policy iteration a few dozen.
 
-Values are reported capped at ``horizon`` (default 10^4 steps): V >= horizon (and V = inf)
-reads "at least the horizon", flagged where the cap binds.
-
-For one policy, E[T] is the same solve with the policy fixed (:func:`policy_mfpt`); its
-metastable view: the largest eigenvalue lambda of P_pi on the states that fall with
-probability 1, whose eigenvector is the quasi-stationary distribution q. Started in q, T is
-geometric: E_q[T] = sum_s q(s) V_pi(s) = lambda / (1 - lambda) (the steps taken before the
-fall) -- the check :func:`metastable` returns.
+A policy's evaluation on a large state grid is first tried iteratively (BiCGSTAB, then
+GMRES, from the previous policy's values) and kept only if its error is certified small:
+a = I - P_pi is an M-matrix (P_pi >= 0 substochastic, every state of R falling surely), so
+a^-1 >= 0 and a^-1 1 = 1 + V - a^-1 m <= 1 + V (m >= 0 the mass stepping to states that fall
+at once), hence |x - V|_inf <= (1 + max V) |r - a x|_inf, computed from x alone (the
+residual summed in double-double). Near a noise threshold V reaches 1e12 steps and so does
+the condition of a: the iterative solves rarely pass there, and a sparse LU by blocks solves it
+(:func:`block_triangular_solve`); the last evaluation's bound is reported (``error``), and a
+level whose bound is not within ITERATIVE_TOL of max V is not resolved in double precision.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
@@ -49,6 +51,11 @@ from pipeline.algorithms.markov import (
 HORIZON = 10_000  #: the cap of reported values [steps]
 MAX_ITERATIONS = 200  #: of policy iteration (it stops when no action changes)
 DIRECT_STATES = 20_000  #: policy evaluations of up to this many states: one sparse LU
+#: an iterative evaluation is kept if its certified error is at most this times max(1, max V)
+ITERATIVE_TOL = 1e-9
+BICGSTAB_ITERATIONS = 300  #: tried first (the cheapest per iteration), then GMRES
+RESTART = 100  #: GMRES's restart length (the error bound is checked after every cycle)
+ITERATIVE_CYCLES = 10  #: GMRES restart cycles before the evaluation falls back to LU
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,15 @@ class ExpectedSteps:
     iterations: int  #: of policy iteration
     residual: float  #: max |V - max_a Q(V)| / max(V, 1) on R (the Bellman equation's error)
     converged: bool = True  #: False: MAX_ITERATIONS reached (the values are the policy's)
+    #: certified bound on |value - V_pi| over R of the last policy's evaluation (inf: none
+    #: attainable in double precision, :func:`error_bound`; 0: R empty)
+    error: float = 0.0
+
+    @property
+    def resolved(self) -> bool:
+        """Whether the values are certified to ITERATIVE_TOL of the largest finite one."""
+        finite = self.value[~self.reaches_safe]
+        return self.error <= ITERATIVE_TOL * max(1.0, float(np.max(finite, initial=0.0)))
 
 
 def _pair_index(chain: GridChain, states: np.ndarray, action: np.ndarray,
@@ -106,22 +122,73 @@ def policy_matrix(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
 
 
 def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
-              states: np.ndarray) -> np.ndarray:
-    """E[T] on ``states`` (closed under the policy, falling with probability 1)."""
+              states: np.ndarray, guess: np.ndarray | None = None, iterative: bool = True
+              ) -> tuple[np.ndarray, float, bool]:
+    """(E[T] on ``states``, its :func:`error_bound`, whether an iterative solve was certified):
+    ``states`` closed under the policy, falling with probability 1; ``guess``: a start for an
+    iterative solve (e.g. the previous policy's values), tried if ``iterative``."""
     p, r = policy_matrix(chain, kernel, policy, states)
     p = p[:, states] if len(states) < chain.n_states else p
-    return solve(scipy.sparse.identity(len(states), format="csr") - p.tocsr(), r)
+    a = (scipy.sparse.identity(len(states), format="csr") - p).tocsr()
+    x, iterated = solve(a, r, guess, iterative)
+    return x, error_bound(a, r, x), iterated
 
 
-def solve(a: scipy.sparse.csr_matrix, r: np.ndarray) -> np.ndarray:
-    """x with a x = r, a = I - P_pi (P_pi substochastic, every state falling surely).
+def solve(a: scipy.sparse.csr_matrix, r: np.ndarray, guess: np.ndarray | None = None,
+          iterative: bool = True) -> tuple[np.ndarray, bool]:
+    """(x with a x = r, whether x is a certified iterative solution), a = I - P_pi (P_pi
+    substochastic, every state falling surely).
 
-    Up to DIRECT_STATES unknowns one sparse LU; beyond, block by block
-    (:func:`block_triangular_solve`). Iterative solvers are no option: near a noise
-    threshold a policy's E[T] reaches 1e12 steps, and so does the condition of a."""
+    Up to DIRECT_STATES unknowns one sparse LU; beyond, if ``iterative``, BiCGSTAB / GMRES
+    when its error is certified (:func:`certified_iterative_solve`), else block by block
+    (:func:`block_triangular_solve`)."""
     if a.shape[0] <= DIRECT_STATES:
-        return np.atleast_1d(scipy.sparse.linalg.spsolve(a.tocsc(), r))
-    return block_triangular_solve(a, r)
+        return np.atleast_1d(scipy.sparse.linalg.spsolve(a.tocsc(), r)), False
+    x = certified_iterative_solve(a, r, guess) if iterative else None
+    return (x, True) if x is not None else (block_triangular_solve(a, r), False)
+
+
+def error_bound(a: scipy.sparse.csr_matrix, r: np.ndarray, x: np.ndarray) -> float:
+    """A bound on |x - a^-1 r|_inf for a = I - P (P >= 0 substochastic, a^-1 r = V >= 0):
+    e <= (1 + max V) b with b >= |r - a x|_inf and max V <= max x + e, so
+    e <= (1 + max x) b / (1 - b) (inf if b >= 1). b is the residual of
+    :func:`accurate_residual` plus its own rounding, 2 eps |res| + gamma_2k^2 (|r| + |a| |x|)
+    (k nonzeros in a row; Ogita, Rump and Oishi's bound for Dot2)."""
+    if not len(x):
+        return 0.0
+    eps = np.finfo(float).eps
+    k = 2 * (int(np.max(np.diff(a.indptr))) + 1)
+    gamma = k * eps / (1.0 - k * eps)
+    res = np.abs(accurate_residual(a, r, x))
+    b = float(np.max((1.0 + 2.0 * eps) * res + gamma * gamma * (np.abs(r) + abs(a) @ np.abs(x))))
+    return (1.0 + float(np.max(x, initial=0.0))) * b / (1.0 - b) if b < 1.0 else np.inf
+
+
+def certified_iterative_solve(a: scipy.sparse.csr_matrix, r: np.ndarray,
+                              guess: np.ndarray | None = None) -> np.ndarray | None:
+    """x with a x = r by Jacobi-preconditioned GMRES(RESTART) from ``guess`` (or 0), once its
+    :func:`error_bound` is at most ITERATIVE_TOL max(1, max x) (checked after every restart
+    cycle, ITERATIVE_CYCLES at most); else None."""
+    x = np.zeros(len(r)) if guess is None else np.where(np.isfinite(guess), guess, 0.0)
+    jacobi = scipy.sparse.diags(1.0 / a.diagonal())
+
+    def certified(x: np.ndarray) -> bool:
+        return bool(np.all(np.isfinite(x))) and error_bound(a, r, x) <= ITERATIVE_TOL * max(
+            1.0, float(np.max(x, initial=0.0)))
+
+    y, _ = scipy.sparse.linalg.bicgstab(a, r, x0=x, rtol=1e-15, atol=0.0,
+                                        maxiter=BICGSTAB_ITERATIONS, M=jacobi)
+    if certified(y):
+        return y
+    x = y if np.all(np.isfinite(y)) else x
+    for _ in range(ITERATIVE_CYCLES):
+        x, _ = scipy.sparse.linalg.gmres(a, r, x0=x, rtol=1e-15, atol=0.0, restart=RESTART,
+                                         maxiter=1, M=jacobi)
+        if not np.all(np.isfinite(x)):
+            return None
+        if certified(x):
+            return x
+    return None
 
 
 def block_triangular_solve(a: scipy.sparse.csr_matrix, r: np.ndarray) -> np.ndarray:
@@ -169,6 +236,40 @@ def block_triangular_solve(a: scipy.sparse.csr_matrix, r: np.ndarray) -> np.ndar
     return x
 
 
+def accurate_residual(a: scipy.sparse.csr_matrix, r: np.ndarray, x: np.ndarray
+                      ) -> np.ndarray:
+    """r - a x, every row summed in double-double (Ogita, Rump and Oishi's Dot2): as
+    accurate as if computed in twice the working precision, then rounded."""
+    a = a.tocsr()
+    out = np.empty(len(r))
+    _residual_dot2(a.indptr, a.indices, a.data, np.ascontiguousarray(x, dtype=float),
+                   np.ascontiguousarray(r, dtype=float), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _residual_dot2(indptr, indices, data, x, r, out):  # pragma: no cover (compiled)
+    """out_i = r_i - sum_j a_ij x_j with TwoSum / TwoProduct (Dekker's split) error terms."""
+    split = 134217729.0  # 2^27 + 1
+    for i in range(len(r)):
+        hi, lo = r[i], 0.0
+        for j in range(indptr[i], indptr[i + 1]):
+            u, v = -data[j], x[indices[j]]
+            p = u * v
+            cu = split * u
+            uh = cu - (cu - u)
+            ul = u - uh
+            cv = split * v
+            vh = cv - (cv - v)
+            vl = v - vh
+            pe = ((uh * vh - p) + uh * vl + ul * vh) + ul * vl
+            t = hi + p
+            bb = t - hi
+            lo += ((hi - (t - bb)) + (p - bb)) + pe
+            hi = t
+        out[i] = hi + lo
+
+
 def _q_values(chain: GridChain, kernel: NoiseKernel, value: np.ndarray) -> np.ndarray:
     """Q(s, a) = sum_d w(d) ok(s, a + d) (1 + E_lambda V) for every pair (V: all states)."""
     step = chain.ok() * (1.0 + chain.expected(value))
@@ -188,12 +289,16 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
     q = _q_values(chain, kernel, np.zeros(n))  # one step: the survival probability
     policy = np.argmax(q, axis=1)
     iterations = 0
-    residual = 0.0
+    residual = error = 0.0
     converged = True
+    # once an iterative evaluation is not certified, the later ones (whose values only grow
+    # along policy iteration) go to the LU at once
+    iterative = True
     if len(rest):
         known = np.where(inf, 0.0, value)  # R never steps into A or N: their value unused
         for iterations in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported)
-            known[rest] = _evaluate(chain, kernel, policy, rest)
+            known[rest], error, iterative = _evaluate(
+                chain, kernel, policy, rest, known[rest] if iterations > 1 else None, iterative)
             q = _q_values(chain, kernel, known)[rest]
             best = q.max(axis=1)
             current = q[np.arange(len(rest)), policy[rest]]
@@ -213,7 +318,7 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
     return ExpectedSteps(np.minimum(value, horizon).reshape(chain.state_shape),
                          capped.reshape(chain.state_shape), safe,
                          inf.reshape(chain.state_shape), policy.reshape(chain.state_shape),
-                         float(horizon), iterations, residual, converged)
+                         float(horizon), iterations, residual, converged, error)
 
 
 def _safe_policy(chain: GridChain, kernel: NoiseKernel, safe: np.ndarray,
@@ -274,7 +379,7 @@ def policy_mfpt(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray) -> np
     value[policy < 0] = 0.0
     surely = acting[certain[acting]]
     if len(surely):
-        value[surely] = _evaluate(chain, kernel, np.where(policy >= 0, policy, 0), surely)
+        value[surely] = _evaluate(chain, kernel, np.where(policy >= 0, policy, 0), surely)[0]
     return value.reshape(chain.state_shape)
 
 

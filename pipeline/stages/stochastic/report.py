@@ -50,6 +50,16 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
                          f"{rt.num(row['median_over_S_V'], 4)} | "
                          f"{rt.num(row.get('limit_cycle_best'), 4)}, "
                          f"{rt.num(row.get('limit_cycle_median'), 4)} | {row['iterations']} |")
+    unresolved = [f"{label + ' ' if label else ''}{', '.join(f'{v:g}' for v in row['level'])}"
+                  for label, rep in reports.items() if rep.get("stochastic")
+                  for row in rep["stochastic"]["levels"] if row.get("resolved") is False]
+    if unresolved:
+        lines += ["", "**Not resolved in double precision** at " + "; ".join(unresolved)
+                  + ": no bound on the values' error within 1e-9 of the largest could be "
+                  "certified (a policy's expected steps reach about 1e12 or more there, and "
+                  "I - P_pi is as ill-conditioned), so the values below the horizon at these "
+                  "levels may be off by more than their digits (docs/method.md, 'Stochastic "
+                  "robustness')."]
     agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
              else "they agree at every level computed in both")
     ranked = _stochastic_ranking(reports)

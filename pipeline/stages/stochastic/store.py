@@ -79,8 +79,9 @@ class StochasticStage:
     name: ClassVar[str] = "stochastic"
     #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth; 4: the chain,
     #: the metastable check; 5: a policy on A | N that never falls or reaches N; 6: robust
-    #: levels in the order of their noise (their keys in the stage's)
-    version: ClassVar[str] = "6"
+    #: levels in the order of their noise (their keys in the stage's); 7: policy evaluations
+    #: beyond mfpt.DIRECT_STATES states by certified iterative solves where they pass
+    version: ClassVar[str] = "7"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -130,7 +131,8 @@ class StochasticStage:
         chain's entries (12 bytes for each of the 2^d corners of a cell) and the solves'
         arrays (:data:`PAIR_BYTES`), and, for a noise kernel wider than its action axis
         (applied by FFT), :data:`FFT_PAIR_BYTES` per axis length of excess; measured on SLIP
-        with ``tracemalloc`` (BENCHMARKS.md, 'Stochastic stage memory')."""
+        with ``tracemalloc`` (BENCHMARKS.md, 'Stochastic stage memory'); beyond
+        mfpt.DIRECT_STATES states, the Krylov basis of the iterative evaluations."""
         pairs = math.prod(state_shape) * math.prod(a.n for a in actions)
         spacing = [a.spacing for a in actions]
         excess = 0.0
@@ -141,7 +143,10 @@ class StochasticStage:
             excess = max(excess, sum(max(0, len(w) - a.n) / a.n
                                      for w, a in zip(kernel.weights, actions, strict=True)))
         per_pair = 12 * 2 ** len(state_shape) + PAIR_BYTES + FFT_PAIR_BYTES * excess
-        return int(pairs * per_pair)
+        states = math.prod(state_shape)
+        # the iterative evaluations' Krylov basis (GMRES's restart vectors and a few more)
+        krylov = 8 * (mfpt.RESTART + 8) * states if states > mfpt.DIRECT_STATES else 0
+        return int(pairs * per_pair) + krylov
 
     @staticmethod
     def _level(value: Any, n_actions: int) -> tuple[float, ...]:
@@ -191,7 +196,16 @@ class StochasticStage:
         results, limit_cycle, meta = [], [], []
         bar = Progress(len(self.nodes), "stochastic", self.upstream.spec.context.progress,
                        "level")
+        done: dict[tuple[float, ...], int] = {}  # levels of the same nodes: computed once
         for n in self.nodes:
+            if n in done:
+                i = done[n]
+                results.append(results[i])
+                meta.append(meta[i])
+                limit_cycle.append(limit_cycle[i])
+                bar.update(1)
+                continue
+            done[n] = len(results)
             kernel = self.kernel(n)
             results.append(mfpt.expected_steps(chain, kernel, self.horizon))
             best = results[-1]
@@ -247,6 +261,7 @@ class StochasticStage:
                  "iterations": [x.iterations for x in r.results],
                  "residual": [x.residual for x in r.results],
                  "converged": [x.converged for x in r.results],
+                 "error": [x.error if np.isfinite(x.error) else None for x in r.results],
                  "robust_levels": list(r.robust_levels),
                  "metastable": [list(m) if m else None for m in r.metastable]}
         return arrays, attrs
@@ -277,7 +292,9 @@ class StochasticStage:
                                            arrays["never_fails"][i], arrays["reaches_safe"][i],
                                            arrays["policy"][i], float(a["horizon"]),
                                            int(a["iterations"][i]), float(a["residual"][i]),
-                                           bool(a["converged"][i]))
+                                           bool(a["converged"][i]),
+                                           np.inf if a["error"][i] is None
+                                           else float(a["error"][i]))
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
                                 tuple(tuple(n) for n in a["nodes"]), results,
@@ -311,7 +328,9 @@ class StochasticStage:
                              "geometric": meta[0] / (1 - meta[0])},
                          "capped": int(x.capped.sum()), "iterations": x.iterations,
                          "converged": x.converged,
-                         "residual": x.residual})
+                         "residual": x.residual,
+                         "error_bound": x.error if np.isfinite(x.error) else None,
+                         "resolved": x.resolved})
         depth = r.capture_depth[~s_v]
         return {"horizon": self.horizon, "levels": rows,
                 "S_M_median_over_S_V": float(np.median(r.s_m[s_v])) if s_v.any() else 0.0,
