@@ -48,16 +48,21 @@ def test_the_block_solve_equals_one_lu(seed):
     assert np.allclose(x, ref, rtol=1e-10, atol=0)
 
 
-def test_expected_steps_on_a_2d_state_grid_do_not_depend_on_the_solver(monkeypatch):
+def lander_chain(n_h: int, n_v: int) -> markov.GridChain:
+    """examples/lander's chain on n_h x n_v states x 11 thrusts."""
     sys.path.insert(0, str(ROOT / "examples" / "lander"))
     try:
         lander = importlib.import_module("lander")
     finally:
         sys.path.pop(0)
-    h, v, u = np.linspace(10, 100, 31), np.linspace(-12, 12, 25), np.linspace(0, 3.24, 11)
+    h, v, u = np.linspace(10, 100, n_h), np.linspace(-12, 12, n_v), np.linspace(0, 3.24, 11)
     pts = np.stack(np.meshgrid(h, v, u, indexing="ij"), -1).reshape(-1, 3)
     nxt, code = lander.step(lander.Params(), pts, 0.0)
-    chain = markov.grid_chain(code.reshape(31, 25, 11), nxt.reshape(31, 25, 11, 2), [h, v])
+    return markov.grid_chain(code.reshape(n_h, n_v, 11), nxt.reshape(n_h, n_v, 11, 2), [h, v])
+
+
+def test_expected_steps_on_a_2d_state_grid_do_not_depend_on_the_solver(monkeypatch):
+    chain = lander_chain(31, 25)
     kernel = markov.uniform_kernel([3])
     direct = mfpt.expected_steps(chain, kernel)
     monkeypatch.setattr(mfpt, "DIRECT_STATES", 0)
@@ -137,15 +142,7 @@ def test_a_certified_solution_of_a_near_singular_ring_is_that_of_the_stored_syst
 def test_expected_steps_on_a_2d_state_grid_equal_through_every_solver(monkeypatch):
     """The lander's policy iteration: one LU per evaluation, the certified iterative solves,
     and the block LU alone (no iterative solution accepted) give the same values."""
-    sys.path.insert(0, str(ROOT / "examples" / "lander"))
-    try:
-        lander = importlib.import_module("lander")
-    finally:
-        sys.path.pop(0)
-    h, v, u = np.linspace(10, 100, 61), np.linspace(-12, 12, 49), np.linspace(0, 3.24, 11)
-    pts = np.stack(np.meshgrid(h, v, u, indexing="ij"), -1).reshape(-1, 3)
-    nxt, code = lander.step(lander.Params(), pts, 0.0)
-    chain = markov.grid_chain(code.reshape(61, 49, 11), nxt.reshape(61, 49, 11, 2), [h, v])
+    chain = lander_chain(61, 49)
     kernel = markov.uniform_kernel([4])  # every state falls surely, V up to the thousands
     direct = mfpt.expected_steps(chain, kernel)
     assert (~direct.reaches_safe).all() and direct.value.max() > 100
