@@ -56,20 +56,21 @@ def _seconds_until_signalled(call) -> float:
 
 
 def test_a_signal_ends_the_wait_for_a_long_native_solve(handler):
-    for n in (230, 300, 380, 480):  # a solve of about 3 s here; larger on a faster machine
+    for n in (230, 300, 380, 480, 600):  # a solve of about 3 s here; larger on a faster one
         a = _laplacian(n)
         t0 = time.perf_counter()
         _solve(a)
         solve_s = time.perf_counter() - t0
-        if solve_s >= 1.5:
+        if solve_s >= 2.5:
             break
-    assert solve_s >= 1.5, "no solve long enough to tell the two waits apart"
-    # in the main thread the handler runs only once the native call returns
+    assert solve_s >= 2.5, "no solve long enough to tell the two waits apart"
+    # in the main thread the handler runs only once the native call returns (the same solve
+    # varies by about a third beside the other tests' load)
     direct = _seconds_until_signalled(lambda: _solve(a))
-    assert direct > 0.8 * solve_s
+    assert direct > 0.6 * solve_s
     # through interruptible at once, the solve abandoned in its daemon thread
     waited = _seconds_until_signalled(lambda: interruptible(_solve, a))
-    assert waited < 0.3 + 5 * WAIT_S + 0.5 < 0.8 * solve_s
+    assert waited < 0.3 + 5 * WAIT_S + 0.5 < 0.6 * solve_s
 
 
 def test_interruptible_returns_and_raises_as_the_call_does():
