@@ -100,11 +100,12 @@ def test_the_error_bound_holds_for_perturbed_solutions(seed):
         assert bound <= 4.0 * (1.0 + v.max()) ** 2 * err  # |a| <= 2, |a^-1| <= 1 + max V
 
 
-def test_the_iterative_solve_is_kept_only_where_it_is_certified():
+def test_the_iterative_solve_is_kept_only_where_it_is_certified(monkeypatch):
     """A well-conditioned chain is solved iteratively to within the certified tolerance of
     the LU; on a slowly mixing walk whose E[T] is 1e12 no iterative solution is certified
     (None), and :func:`mfpt.solve` falls back to the block LU."""
-    p = _chain(30_000, 7)
+    monkeypatch.setattr(mfpt, "DIRECT_STATES", 0)  # every solve as on a large grid
+    p = _chain(5000, 7)
     a = (sp.identity(p.shape[0], format="csr") - p).tocsr()
     r = np.asarray(p.sum(axis=1)).ravel()
     ref = sla.spsolve(a.tocsc(), r)
@@ -112,7 +113,7 @@ def test_the_iterative_solve_is_kept_only_where_it_is_certified():
     assert x is not None
     assert np.max(np.abs(x - ref)) <= mfpt.ITERATIVE_TOL * max(1.0, ref.max())
     assert mfpt.solve(a, r)[1]
-    p, r = _slow_walk(25_000, 1e-12)
+    p, r = _slow_walk(5000, 1e-12)
     a = (sp.identity(p.shape[0], format="csr") - p).tocsr()
     assert mfpt.certified_iterative_solve(a, r) is None
     x, iterated = mfpt.solve(a, r)
@@ -127,7 +128,7 @@ def test_a_certified_solution_of_a_near_singular_ring_is_that_of_the_stored_syst
     stored, x = r / (1 - c) for the stored step probability c (not of the decimal 1e-12)."""
     from fractions import Fraction
 
-    n, leak = 25_000, 1e-12
+    n, leak = 5000, 1e-12
     c = 1.0 - leak
     p = sp.csr_matrix((np.full(n, c), (np.arange(n), (np.arange(n) + 1) % n)), shape=(n, n))
     a = (sp.identity(n, format="csr") - p).tocsr()
