@@ -26,6 +26,15 @@ residual summed in double-double). Near a noise threshold V reaches 1e12 steps a
 the condition of a: the iterative solves rarely pass there, and a sparse LU by blocks solves it
 (:func:`block_triangular_solve`); the last evaluation's bound is reported (``error``), and a
 level whose bound is not within ITERATIVE_TOL of max V is not resolved in double precision.
+
+Values are reported capped at ``horizon`` (default 10^4 steps): V >= horizon (and V = inf)
+reads "at least the horizon", flagged where the cap binds.
+
+For one policy, E[T] is the same solve with the policy fixed (:func:`policy_mfpt`); its
+metastable view: the largest eigenvalue lambda of P_pi on the states that fall with
+probability 1, whose eigenvector is the quasi-stationary distribution q. Started in q, T is
+geometric: E_q[T] = sum_s q(s) V_pi(s) = lambda / (1 - lambda) (the steps taken before the
+fall) -- the check :func:`metastable` returns.
 """
 
 from __future__ import annotations
@@ -74,12 +83,8 @@ class ExpectedSteps:
     #: certified bound on |value - V_pi| over R of the last policy's evaluation (inf: none
     #: attainable in double precision, :func:`error_bound`; 0: R empty)
     error: float = 0.0
-
-    @property
-    def resolved(self) -> bool:
-        """Whether the values are certified to ITERATIVE_TOL of the largest finite one."""
-        finite = self.value[~self.reaches_safe]
-        return self.error <= ITERATIVE_TOL * max(1.0, float(np.max(finite, initial=0.0)))
+    #: error <= ITERATIVE_TOL max(1, max V) (V uncapped): the values are resolved
+    resolved: bool = True
 
 
 def _pair_index(chain: GridChain, states: np.ndarray, action: np.ndarray,
@@ -166,9 +171,9 @@ def error_bound(a: scipy.sparse.csr_matrix, r: np.ndarray, x: np.ndarray) -> flo
 
 def certified_iterative_solve(a: scipy.sparse.csr_matrix, r: np.ndarray,
                               guess: np.ndarray | None = None) -> np.ndarray | None:
-    """x with a x = r by Jacobi-preconditioned GMRES(RESTART) from ``guess`` (or 0), once its
-    :func:`error_bound` is at most ITERATIVE_TOL max(1, max x) (checked after every restart
-    cycle, ITERATIVE_CYCLES at most); else None."""
+    """x with a x = r by Jacobi-preconditioned BiCGSTAB, then GMRES(RESTART), from ``guess``
+    (or 0), once its :func:`error_bound` is at most ITERATIVE_TOL max(1, max x) (checked after
+    BiCGSTAB and after every GMRES restart cycle, ITERATIVE_CYCLES at most); else None."""
     x = np.zeros(len(r)) if guess is None else np.where(np.isfinite(guess), guess, 0.0)
     jacobi = scipy.sparse.diags(1.0 / a.diagonal())
 
@@ -290,7 +295,7 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
     policy = np.argmax(q, axis=1)
     iterations = 0
     residual = error = 0.0
-    converged = True
+    converged = resolved = True
     # once an iterative evaluation is not certified, the later ones (whose values only grow
     # along policy iteration) go to the LU at once
     iterative = True
@@ -311,6 +316,7 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
                 break
             policy[rest[better]] = np.argmax(q[better], axis=1)
         value[rest] = known[rest]
+        resolved = error <= ITERATIVE_TOL * max(1.0, float(np.max(known[rest])))
         residual = float(np.max(np.abs(best - known[rest]) / np.maximum(known[rest], 1.0)))
     policy = np.where(inf, _safe_policy(chain, kernel, safe, order), policy)
     policy[~inf & (value == 0)] = -1  # every action falls at once: no policy to speak of
@@ -318,7 +324,7 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
     return ExpectedSteps(np.minimum(value, horizon).reshape(chain.state_shape),
                          capped.reshape(chain.state_shape), safe,
                          inf.reshape(chain.state_shape), policy.reshape(chain.state_shape),
-                         float(horizon), iterations, residual, converged, error)
+                         float(horizon), iterations, residual, converged, error, resolved)
 
 
 def _safe_policy(chain: GridChain, kernel: NoiseKernel, safe: np.ndarray,

@@ -262,6 +262,7 @@ class StochasticStage:
                  "residual": [x.residual for x in r.results],
                  "converged": [x.converged for x in r.results],
                  "error": [x.error if np.isfinite(x.error) else None for x in r.results],
+                 "resolved": [x.resolved for x in r.results],
                  "robust_levels": list(r.robust_levels),
                  "metastable": [list(m) if m else None for m in r.metastable]}
         return arrays, attrs
@@ -294,7 +295,7 @@ class StochasticStage:
                                            int(a["iterations"][i]), float(a["residual"][i]),
                                            bool(a["converged"][i]),
                                            np.inf if a["error"][i] is None
-                                           else float(a["error"][i]))
+                                           else float(a["error"][i]), bool(a["resolved"][i]))
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
                                 tuple(tuple(n) for n in a["nodes"]), results,
