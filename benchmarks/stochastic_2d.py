@@ -3,9 +3,11 @@ states x 11 thrusts (797,951 pairs, 72,541 states), one uniform noise level afte
 timed without the pipeline (the chain built once). Prints per level the seconds, policy
 iterations, |R| (the states that fall surely) and the largest expected steps.
 
-Run: ``python benchmarks/stochastic_2d.py [--levels 0 0.35 0.7 1.0 1.3 1.62] [--direct]``
-(``--direct``: every policy evaluation one sparse LU, as below mfpt.DIRECT_STATES states;
-``--no-iterative``: the block LU only, no certified iterative evaluations).
+Run: ``python benchmarks/stochastic_2d.py [--levels 1.62 1.3 1.0 0.7 0.35 0]
+[--start greedy] [--no-iterative]`` (levels in this order, each started from the previous
+one's policy, as the stage does: widest first; ``--start greedy``: every level from the
+one-step greedy policy; ``--no-iterative``: the refined block LU only, no certified
+iterative evaluations).
 """
 
 from __future__ import annotations
@@ -28,14 +30,14 @@ from pipeline.algorithms import markov, mfpt  # noqa: E402
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--levels", type=float, nargs="+",
-                        default=[0.0, 0.35, 0.7, 1.0, 1.3, 1.62])
-    parser.add_argument("--direct", action="store_true")
+                        default=[1.62, 1.3, 1.0, 0.7, 0.35, 0.0])
     parser.add_argument("--no-iterative", action="store_true")
+    parser.add_argument("--start", choices=["greedy", "previous"], default="previous",
+                        help="policy iteration's start: the one-step greedy policy, or the "
+                             "previous level's policy (as the stage does)")
     args = parser.parse_args()
     if args.no_iterative:
         mfpt.certified_iterative_solve = lambda *_: None
-    if args.direct:
-        mfpt.DIRECT_STATES = 10**12
     ns, nv, nu = 301, 241, 11
     h, v = np.linspace(10, 100, ns), np.linspace(-12, 12, nv)
     u = np.linspace(0, 3.24, nu)
@@ -43,18 +45,20 @@ def main() -> None:
     nxt, code = lander.step(lander.Params(), pts, 0.0)
     chain = markov.grid_chain(code.reshape(ns, nv, nu), nxt.reshape(ns, nv, nu, 2), [h, v])
     total = 0.0
+    start = None
     for level in args.levels:
         k = int(np.floor(level / (u[1] - u[0]) + 1e-9))
         t = time.perf_counter()
-        r = mfpt.expected_steps(chain, markov.uniform_kernel([k]))
+        r = mfpt.expected_steps(chain, markov.uniform_kernel([k]), start=start)
+        start = r.policy if args.start == "previous" else None
         dt = time.perf_counter() - t
         total += dt
         print(f"level {level:g} m/s^2 ({k} nodes): {dt:.1f} s, {r.iterations} policy "
               f"iterations, |R| {int((~r.reaches_safe).sum())}, max V {r.value.max():.1f}, "
               f"error bound {r.error:.3g} ({'resolved' if r.resolved else 'NOT resolved'})",
               flush=True)
-    kind = ("sparse LU" if args.direct else "block LU" if args.no_iterative
-            else "certified iterative, else block LU")
+    kind = ("refined block LU" if args.no_iterative
+            else "certified iterative, else refined block LU") + f", {args.start} start"
     print(f"total {total:.1f} s ({kind})")
 
 

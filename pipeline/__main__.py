@@ -12,6 +12,7 @@ and checks its checksum (see :mod:`pipeline.stores.cache`); it prints one line p
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import signal
 import sys
@@ -60,6 +61,12 @@ def main(cfg: DictConfig) -> None:
     except (KernelOutputError, StuckTask) as exc:  # a model's step broke the kernel
         # contract on a worker, or never returned
         print(f"error: {exc}", file=sys.stderr)
+        if getattr(exc, "left_running", False):  # a thread that never returns: exit now,
+            # not after the interpreter's exit handlers wait for it
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1)
         sys.exit(1)
 
 

@@ -16,6 +16,12 @@ from pipeline.algorithms import markov, mfpt
 from tests.conftest import ROOT
 
 
+def _system(p: sp.csr_matrix) -> mfpt.PolicySystem:
+    """The policy system of a substochastic P (the rest of each row fails)."""
+    kept = np.asarray(p.sum(axis=1)).ravel()
+    return mfpt.PolicySystem.from_transitions(p, 1.0 - kept, kept)
+
+
 def _chain(n: int, seed: int) -> sp.csr_matrix:
     """P: a few strongly connected blocks, transient states stepping into later ones, every
     row losing some mass (so every state falls with probability 1)."""
@@ -39,12 +45,11 @@ def _chain(n: int, seed: int) -> sp.csr_matrix:
 def test_the_block_solve_equals_one_lu(seed):
     n = [30, 200, 1000, 3000, 50, 5000][seed]
     p = _chain(n, seed)
-    a = (sp.identity(n, format="csr") - p).tocsr()
-    r = np.asarray(1.0 - p.sum(axis=1)).ravel()  # the chance to fall: E[T] = (I - P)^-1 r
+    system = _system(p)
     n_comp, label = sp.csgraph.connected_components(p, directed=True, connection="strong")
     assert 1 < n_comp < n  # singletons and larger components alike
-    x = mfpt.block_triangular_solve(a, r)
-    ref = sla.spsolve(a.tocsc(), r)
+    x = mfpt.BlockFactor(system).solve(system.r)
+    ref = sla.spsolve(system.matrix().tocsc(), system.r)
     assert np.allclose(x, ref, rtol=1e-10, atol=0)
 
 
@@ -72,7 +77,7 @@ def test_expected_steps_on_a_2d_state_grid_do_not_depend_on_the_solver(monkeypat
     assert (blocks.policy == direct.policy).all()
 
 
-def _slow_walk(n: int, leak: float) -> tuple[sp.csr_matrix, np.ndarray]:
+def _slow_walk(n: int, leak: float) -> mfpt.PolicySystem:
     """A lazy random walk on n states (reflecting ends) losing ``leak`` per step: E[T] is
     about 1 / leak, and Krylov solvers need about n iterations to mix it."""
     i = np.arange(n)
@@ -80,7 +85,7 @@ def _slow_walk(n: int, leak: float) -> tuple[sp.csr_matrix, np.ndarray]:
     cols = np.r_[np.maximum(i - 1, 0), np.minimum(i + 1, n - 1)]
     p = sp.csr_matrix((np.full(2 * n, 0.5 * (1.0 - leak)), (rows, cols)), shape=(n, n))
     p.sum_duplicates()
-    return p, np.asarray(p.sum(axis=1)).ravel()
+    return mfpt.PolicySystem.from_transitions(p, np.full(n, leak), np.full(n, 1.0 - leak))
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -89,13 +94,12 @@ def test_the_error_bound_holds_for_perturbed_solutions(seed):
     within a factor of the condition (1 + max V): it is neither wrong nor vacuous."""
     rng = np.random.default_rng(seed)
     p = _chain([200, 1000, 3000, 500][seed], seed)
-    a = (sp.identity(p.shape[0], format="csr") - p).tocsr()
-    r = np.asarray(p.sum(axis=1)).ravel()  # the chance a step does not fail
-    v = sla.spsolve(a.tocsc(), r)
+    system = _system(p)
+    v, _ = mfpt.refined_solve(system, sla.splu(system.matrix().tocsc()).solve)
     for scale in (1e-12, 1e-8, 1e-4):
         x = v + scale * rng.standard_normal(len(v)) * np.maximum(v, 1.0)
         err = np.max(np.abs(x - v))
-        bound = mfpt.error_bound(a, r, x)
+        bound = mfpt.error_bound(system, x)
         assert err <= bound
         assert bound <= 4.0 * (1.0 + v.max()) ** 2 * err  # |a| <= 2, |a^-1| <= 1 + max V
 
@@ -105,21 +109,35 @@ def test_the_iterative_solve_is_kept_only_where_it_is_certified(monkeypatch):
     the LU; on a slowly mixing walk whose E[T] is 1e12 no iterative solution is certified
     (None), and :func:`mfpt.solve` falls back to the block LU."""
     monkeypatch.setattr(mfpt, "DIRECT_STATES", 0)  # every solve as on a large grid
-    p = _chain(5000, 7)
-    a = (sp.identity(p.shape[0], format="csr") - p).tocsr()
-    r = np.asarray(p.sum(axis=1)).ravel()
-    ref = sla.spsolve(a.tocsc(), r)
-    x = mfpt.certified_iterative_solve(a, r)
+    system = _system(_chain(5000, 7))
+    ref = sla.spsolve(system.matrix().tocsc(), system.r)
+    x = mfpt.certified_iterative_solve(system)
     assert x is not None
     assert np.max(np.abs(x - ref)) <= mfpt.ITERATIVE_TOL * max(1.0, ref.max())
-    assert mfpt.solve(a, r)[1]
-    p, r = _slow_walk(5000, 1e-12)
-    a = (sp.identity(p.shape[0], format="csr") - p).tocsr()
-    assert mfpt.certified_iterative_solve(a, r) is None
-    x, iterated = mfpt.solve(a, r)
+    assert mfpt.solve(system)[2]
+    leak = 1e-12
+    system = _slow_walk(5000, leak)
+    assert mfpt.certified_iterative_solve(system) is None
+    x, error, iterated = mfpt.solve(system)
     assert not iterated
-    assert np.allclose(x, sla.spsolve(a.tocsc(), r), rtol=1e-6)
-    assert x.min() > 1e11
+    exact = (1.0 - leak) / leak  # every state loses the same: V = r / leak
+    assert np.max(np.abs(x - exact)) <= error <= 1e-14 * exact  # refined to rounding
+
+
+def test_the_refined_solve_resolves_what_the_floating_matrix_cannot():
+    """A walk losing 1e-12 per step: the LU of I - P in floating point is off by about
+    cond(a) eps = 1e-4 (each diagonal 1 - p_ii carries an error of 1e-16 against a leak of
+    1e-12); the refinement against the exit masses gives V to rounding, and its bound says
+    so; the plain LU's own bound does not certify it."""
+    leak = 1e-12
+    system = _slow_walk(3000, leak)
+    exact = (1.0 - leak) / leak
+    lu = sla.splu(system.matrix().tocsc())
+    plain = lu.solve(system.r)
+    assert np.max(np.abs(plain - exact)) > 1e-8 * exact
+    assert mfpt.error_bound(system, plain) >= np.max(np.abs(plain - exact))
+    x, error = mfpt.refined_solve(system, lu.solve)
+    assert np.max(np.abs(x - exact)) <= error <= 1e-14 * exact
 
 
 def test_a_certified_solution_of_a_near_singular_ring_is_that_of_the_stored_system():
@@ -131,12 +149,11 @@ def test_a_certified_solution_of_a_near_singular_ring_is_that_of_the_stored_syst
     n, leak = 5000, 1e-12
     c = 1.0 - leak
     p = sp.csr_matrix((np.full(n, c), (np.arange(n), (np.arange(n) + 1) % n)), shape=(n, n))
-    a = (sp.identity(n, format="csr") - p).tocsr()
-    r = np.full(n, c)
+    system = mfpt.PolicySystem.from_transitions(p, np.full(n, 1.0 - c), np.full(n, c))
     exact = float(Fraction(c) / (1 - Fraction(c)))
-    x = mfpt.certified_iterative_solve(a, r)
+    x = mfpt.certified_iterative_solve(system)
     assert x is not None  # its residual is tiny along the near-null direction: certified
-    assert np.max(np.abs(x - exact)) <= mfpt.error_bound(a, r, x)
+    assert np.max(np.abs(x - exact)) <= mfpt.error_bound(system, x)
     assert abs(exact / ((1 - leak) / leak) - 1) > 1e-5  # the decimal leak is another system
 
 
@@ -159,3 +176,145 @@ def test_expected_steps_on_a_2d_state_grid_equal_through_every_solver(monkeypatc
     for other in (iterative, blocks):
         assert np.allclose(other.value, direct.value, rtol=1e-9, atol=0)
         assert (other.policy == direct.policy).all()
+
+
+def _random_chain(seed: int) -> markov.GridChain:
+    """A hand-built chain: 6 states x (9 x 7) actions, a quarter of the pairs failing."""
+    rng = np.random.default_rng(seed)
+    n_states, actions = 6, (9, 7)
+    pairs = n_states * int(np.prod(actions))
+    rows, cols, data = [], [], []
+    for k in range(pairs):
+        if rng.random() < 0.25:
+            continue
+        c = rng.choice(n_states, size=2, replace=False)
+        t = rng.random()
+        rows += [k, k]
+        cols += list(c)
+        data += [t, 1.0 - t]
+    L = sp.csr_matrix((data, (rows, cols)), shape=(pairs, n_states))
+    return markov.chain_from_csr((n_states,), actions, L.data, L.indices, L.indptr)
+
+
+@pytest.mark.parametrize("kernel", [markov.uniform_kernel([2, 1]),
+                                    markov.gaussian_kernel([0.8, 0.0]),
+                                    markov.gaussian_kernel([20.0, 1.0])])  # 161 taps: FFT
+def test_the_fail_mass_is_the_weight_of_the_failing_noisy_actions(kernel):
+    """m(s, a) = sum_d w(d) [a + d off the grid or the pair fails], against the double loop;
+    0 exactly where no noisy outcome fails (not 1 - a sum of probabilities)."""
+    chain = _random_chain(3)
+    ok = chain.ok()
+    m = markov.fail_mass(chain, kernel)
+    w0, w1 = kernel.weights
+    k0, k1 = (len(w0) - 1) // 2, (len(w1) - 1) // 2
+    want = np.zeros(chain.shape)
+    for s, a, b in np.ndindex(*chain.shape):
+        for d, e in np.ndindex(len(w0), len(w1)):
+            x, y = a + d - k0, b + e - k1
+            inside = 0 <= x < chain.shape[1] and 0 <= y < chain.shape[2]
+            if not inside or not ok[s, x, y]:
+                want[s, a, b] += w0[d] * w1[e]
+    np.testing.assert_allclose(m, want, rtol=1e-12, atol=0)
+    assert ((m == 0) == (want == 0)).all()
+
+
+def test_expected_steps_of_a_ring_that_leaks_1e_13_equal_the_exact_solution():
+    """A ring of 40 states, each stepping to the next three with probabilities 0.1, 0.2,
+    0.7 (whose floating sum is 1 - 1.1e-16), one of them leaking 1e-13 into a state that
+    falls: V ~ 1e14. Against the exact rational solution of the chain as stored, the values
+    are within their certified bound and resolved; 1 - (the row sums) would have put a
+    spurious leak of 1e-16 on every state, 5 % of V."""
+    from fractions import Fraction
+
+    n = 40
+    trap = n
+    rows, cols, data = [], [], []
+    for i in range(n):
+        split = [0.1, 0.2, 0.7]
+        if i == 0:
+            split = [0.1, 0.2, 0.7 - 1e-13]
+            rows.append(i)
+            cols.append(trap)
+            data.append(1e-13)
+        for j, q in enumerate(split):
+            rows.append(i)
+            cols.append((i + 1 + j) % n)
+            data.append(q)
+    L = sp.csr_matrix((data, (rows, cols)), shape=(n + 1, n + 1))  # the trap's row fails
+    chain = markov.chain_from_csr((n + 1,), (1,), L.data, L.indices, L.indptr)
+    result = mfpt.expected_steps(chain, markov.uniform_kernel([0]), horizon=np.inf)
+    # the stored chain exactly, its rows summing to 1 (no ring state fails):
+    # sum_j!=i p_ij (V_i - V_j) = 1 on the ring, V_trap = 0
+    p = [[Fraction(0)] * (n + 1) for _ in range(n + 1)]
+    for i, j, q in zip(rows, cols, data, strict=True):
+        p[i][j] += Fraction(q)
+    a = [[sum(p[i][k] for k in range(n + 1) if k != i) if i == j else -p[i][j]
+          for j in range(n)] + [Fraction(1)] for i in range(n)]
+    for c in range(n):  # Gauss-Jordan on the ring's n unknowns
+        piv = a[c][c]
+        a[c] = [x / piv for x in a[c]]
+        for i in range(n):
+            if i != c and a[i][c]:
+                f = a[i][c]
+                a[i] = [x - f * y for x, y in zip(a[i], a[c], strict=True)]
+    exact = np.array([float(a[i][n]) for i in range(n)] + [0.0])
+    value = result.value.ravel()
+    assert exact.max() > 1e13 and result.resolved
+    assert np.max(np.abs(value - exact)) <= result.error <= 1e-12 * exact.max()
+    naive = 1.0 - np.asarray(chain.L.sum(axis=1)).ravel()[:n]
+    assert (naive > 0).sum() > 1  # what the row sums would have called a leak
+
+
+def test_values_past_the_ceiling_are_kept_and_what_reaches_them_is_a_lower_bound():
+    """A ring of 40 states leaking 1e-18 per lap (V ~ 4e19 > 2^52; its block singular in
+    floating point, 1 + 1e-18 = 1) and a state that enters it with probability 1e-16, else
+    falls: the ring's states are kept at the ceiling (capped), and the entry's value,
+    1 + 1e-16 2^52, is flagged as a lower bound; a second, short ring is neither."""
+    n = 40
+    trap, entry = n, n + 1
+    rows, cols, data = [], [], []
+
+    def add(i, j, q):
+        rows.append(i)
+        cols.append(j)
+        data.append(q)
+
+    for i in range(n):
+        if i == 0:
+            add(i, trap, 1e-18)
+            add(i, 1, 1.0 - 1e-18)
+        else:
+            add(i, (i + 1) % n, 1.0)
+    add(entry, 0, 1e-16)
+    add(entry, trap, 1.0 - 1e-16)
+    short = np.arange(n + 2, n + 6)  # a ring of 4 losing 1e-3 per lap: V ~ 4000
+    for k, i in enumerate(short):
+        if k == 0:
+            add(i, trap, 1e-3)
+            add(i, short[1], 1.0 - 1e-3)
+        else:
+            add(i, short[(k + 1) % 4], 1.0)
+    m = n + 6
+    L = sp.csr_matrix((data, (rows, cols)), shape=(m, m))
+    chain = markov.chain_from_csr((m,), (1,), L.data, L.indices, L.indptr)
+    result = mfpt.expected_steps(chain, markov.uniform_kernel([0]))
+    assert result.beyond_ceiling == n
+    assert result.capped[:n].all() and not result.capped[entry]
+    assert np.flatnonzero(result.lower_bounds).tolist() == [entry]
+    assert not result.capped[short].any() and result.resolved
+    assert result.value[entry] == pytest.approx(1.0 + 1e-16 * mfpt.CEILING)  # its bound
+
+
+def test_the_values_do_not_depend_on_where_policy_iteration_starts():
+    """The lander's 61 x 49 states at 3 nodes of noise (V up to 3e9): from the one-step
+    greedy policy and from the optimal policy of 4 nodes (as the stage starts each level
+    from the next wider one) policy iteration ends at the same values, within their bounds,
+    the warm start in a third of the iterations."""
+    chain = lander_chain(61, 49)
+    wider = mfpt.expected_steps(chain, markov.uniform_kernel([4]))
+    greedy = mfpt.expected_steps(chain, markov.uniform_kernel([3]), horizon=np.inf)
+    warm = mfpt.expected_steps(chain, markov.uniform_kernel([3]), horizon=np.inf,
+                               start=wider.policy)
+    assert greedy.value.max() > 1e9 and greedy.resolved and warm.resolved
+    assert np.max(np.abs(greedy.value - warm.value)) <= greedy.error + warm.error
+    assert 3 * warm.iterations <= greedy.iterations

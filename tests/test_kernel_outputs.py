@@ -88,13 +88,15 @@ def test_a_failed_steps_finite_next_state_is_dropped(tmp_path):
 
 def test_a_kernel_that_never_returns_ends_the_run_in_one_line(tmp_path):
     """A step stuck in a loop away from the startup's points: past cluster.task_timeout_s the
-    run ends (exit 1) with one line naming the model and the stuck chunk's place."""
+    run ends (exit 1) with one line naming the model and the stuck chunk's place, at once
+    (about 10 s here), not after the 30 s that closing a threads cluster would wait for a
+    thread that never returns."""
     home = _model_dir(tmp_path, "if mid.any():\n        import time\n        time.sleep(1e6)\n"
                       "    code = code.astype(np.int8)", False)
     proc = run_cli(f"hydra.searchpath=[file://{home}]", "model=bad_hop",
                    f"store.root={tmp_path / 'cache'}", "cluster.n_workers=1", "progress=false",
                    "robust.eta=[0.05]", "cluster.task_timeout_s=3", cwd=tmp_path,
-                   extra_path=home, timeout=120)
+                   extra_path=home, timeout=32)
     assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1, proc.stderr[-3000:]

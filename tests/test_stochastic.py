@@ -206,6 +206,10 @@ def test_the_report_says_which_levels_are_not_resolved():
     text = "\n".join(stochastic_markdown({"": rep}))
     assert "Not resolved in double precision** at 1:" in text
     assert "1.3" not in text.split("Not resolved")[1].split(":")[0]
+    assert "Lower bounds" not in text
+    rep["stochastic"]["levels"][1]["lower_bounds"] = 78
+    text = "\n".join(stochastic_markdown({"": rep}))
+    assert "**Lower bounds** at 1.3 (78 states):" in text
 
 
 def zarr_s_v(url: str) -> np.ndarray:
@@ -325,11 +329,13 @@ def test_viability_measure_and_its_successor_reading_on_slip(slip_map):
     np.testing.assert_array_equal(depth >= 1, sets.s_n)
 
 
+@pytest.mark.parametrize("direct", [False, True])
 @pytest.mark.parametrize("taps", [5, 301])
 @pytest.mark.parametrize("kind", ["box", "random"])
-def test_noisy_sums_equal_a_direct_sum_for_narrow_and_wide_kernels(taps, kind):
+def test_noisy_sums_equal_a_direct_sum_for_narrow_and_wide_kernels(taps, kind, direct):
     """sum_d w(d) x(a + d), zero off the grid: a box by running sums, other narrow kernels
-    directly, wide ones by FFT; each against the plain double loop."""
+    directly, wide ones by FFT (or every window on its own, ``direct``); each against the
+    plain double loop."""
     rng = np.random.default_rng(0)
     x = rng.random((7, 400))
     w = np.full(taps, 1.0 / taps) if kind == "box" else rng.random(taps)
@@ -338,8 +344,24 @@ def test_noisy_sums_equal_a_direct_sum_for_narrow_and_wide_kernels(taps, kind):
     want = np.array([[sum(w[d + k] * x[i, j + d] for d in range(-k, k + 1)
                           if 0 <= j + d < x.shape[1]) for j in range(x.shape[1])]
                      for i in range(x.shape[0])])
-    got = markov.noisy(x, markov.NoiseKernel((w,)), 1)
+    got = markov.noisy(x, markov.NoiseKernel((w,)), 1, direct=direct)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["box", "random"])
+def test_direct_noisy_sums_keep_a_rows_large_terms_out_of_the_other_windows(kind):
+    """A row of small gains and, at its start, actions that fall (-1e15, as -V does): the
+    direct sums give every window away from them to rounding of its own terms; a running
+    sum over the row would carry eps 1e15 into each."""
+    rng = np.random.default_rng(1)
+    x = rng.random((3, 200))
+    x[:, :5] = -1e15
+    w = np.full(7, 1.0 / 7) if kind == "box" else rng.random(7)
+    w /= w.sum()
+    got = markov.noisy(x, markov.NoiseKernel((w,)), 1, direct=True)
+    far = np.array([[sum(w[d + 3] * x[i, j + d] for d in range(-3, 4))
+                     for j in range(20, 197)] for i in range(3)])
+    np.testing.assert_allclose(got[:, 20:197], far, rtol=1e-14, atol=0)
 
 
 def test_the_stochastic_figures_draw_their_data():

@@ -35,6 +35,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
@@ -81,9 +82,12 @@ def gaussian_kernel(sigma_nodes: Sequence[float]) -> NoiseKernel:
     return NoiseKernel(tuple(out))
 
 
-def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
+def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int, direct: bool = False
+          ) -> np.ndarray:
     """sum_d w(d) x(..., a + d) over the action axes (from axis ``n_state`` on); zero where a
-    noisy action leaves the grid (it fails)."""
+    noisy action leaves the grid (it fails). A box runs as a running sum and a wide kernel
+    by FFT, whose rounding is eps times the largest |x| along the axis; ``direct``: every
+    window summed on its own, its rounding eps times its own terms (for sums that cancel)."""
     out = np.asarray(x, dtype=float)
     for j, w in enumerate(kernel.weights):
         if len(w) == 1:
@@ -91,7 +95,15 @@ def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
             continue
         axis = n_state + j
         k = (len(w) - 1) // 2
-        if np.all(w == w[0]):  # a box: a running sum, whatever its width
+        if direct and np.all(w == w[0]):  # a box: a running sum carried in double-double
+            rows = np.moveaxis(out, axis, -1)
+            flat = np.ascontiguousarray(rows).reshape(-1, rows.shape[-1])
+            summed = np.empty_like(flat)
+            _box_sums(flat, k, summed)
+            out = np.moveaxis(summed.reshape(rows.shape) * w[0], -1, axis)
+        elif direct:
+            out = correlate1d(out, w, axis=axis, mode="constant", cval=0.0)
+        elif np.all(w == w[0]):  # a box: a running sum, whatever its width
             pad = [(0, 0)] * out.ndim
             pad[axis] = (k + 1, k)
             c = np.cumsum(np.pad(out, pad), axis=axis)
@@ -106,6 +118,34 @@ def noisy(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
         else:
             out = correlate1d(out, w, axis=axis, mode="constant", cval=0.0)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _box_sums(x, k, out):  # pragma: no cover (compiled)
+    """out[i, j] = sum of x[i, j - k .. j + k] (zero off the row), the running sum kept as
+    hi + lo by TwoSum: its rounding is eps times the window's own terms, not the row's."""
+    n = x.shape[1]
+    for i in range(x.shape[0]):
+        hi, lo = 0.0, 0.0
+        for j in range(min(k, n)):
+            t = hi + x[i, j]
+            b = t - hi
+            lo += (hi - (t - b)) + (x[i, j] - b)
+            hi = t
+        for j in range(n):
+            if j + k < n:
+                v = x[i, j + k]
+                t = hi + v
+                b = t - hi
+                lo += (hi - (t - b)) + (v - b)
+                hi = t
+            if j - k - 1 >= 0:
+                v = -x[i, j - k - 1]
+                t = hi + v
+                b = t - hi
+                lo += (hi - (t - b)) + (v - b)
+                hi = t
+            out[i, j] = hi + lo
 
 
 def support(x: np.ndarray, kernel: NoiseKernel, n_state: int) -> np.ndarray:
@@ -155,6 +195,32 @@ class GridChain:
     def ok(self) -> np.ndarray:
         """The pairs whose step neither fails nor leaves the state grid."""
         return (np.diff(self.L.indptr) > 0).reshape(self.shape)
+
+
+def fail_mass(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
+    """m(s, a) = sum_d w(d) [the noisy pair (s, a + d) fails or leaves the grid], grid shape.
+
+    Summed from the failing weights themselves (per action axis: the noisy sum on the grid,
+    :func:`noisy`, plus the weight that falls off it), not as 1 - sum_c Pr(s -> c | a):
+    that difference leaves about 1e-16 of spurious leak on pairs that cannot fail, which
+    near a noise threshold outweighs the chain's true leak. 0 exactly where no noisy
+    outcome fails."""
+    n = chain.n_state_axes
+    out = (~chain.ok()).astype(float)
+    for j, w in enumerate(kernel.weights):
+        k = (len(w) - 1) // 2
+        if k == 0:
+            continue
+        m = out.shape[n + j]
+        one_axis = NoiseKernel(tuple(w if i == j else np.ones(1)
+                                     for i in range(len(kernel.weights))))
+        reach = np.arange(m)[:, None] + np.arange(-k, k + 1)[None, :]
+        off = np.where((reach < 0) | (reach >= m), w[None, :], 0.0).sum(axis=1)
+        shape = [1] * out.ndim
+        shape[n + j] = m
+        out = noisy(out, one_axis, n) + off.reshape(shape)
+    # exactly 0 where no noisy outcome fails (an FFT leaves rounding there)
+    return np.where(support(chain.ok(), kernel, n), 0.0, np.clip(out, 0.0, 1.0))
 
 
 CHAIN_GROUP = "markov"  #: the subgroup of a store that keeps a chain's L (CSR arrays)

@@ -17,6 +17,7 @@ from urllib.parse import urlsplit
 from dask.system import CPU_COUNT
 
 from pipeline.config.schema import BATCH_KINDS, ClusterConfig, ConfigError
+from pipeline.execution.fan_out import StuckTask
 
 if TYPE_CHECKING:  # distributed is imported when a run first needs a client
     from distributed import Client
@@ -80,19 +81,27 @@ def _client(cfg: ClusterConfig) -> Iterator[Client]:
     client = Client(cluster)
     log.info("dask: embedded LocalCluster, %d %s; dashboard %s", n,
              "worker processes" if processes else "threads", dashboard_link(client, cfg))
+    left = False
     try:
         yield client
+    except StuckTask as exc:
+        # a thread that never returns cannot be stopped, and closing the cluster would wait
+        # 30 s for it: the cluster is left to the end of the process (the command line
+        # ends it at once, ``exc.left_running``)
+        left = exc.left_running = not processes
+        raise
     finally:
-        # a worker still busy when the run ends (a cancelled task, a loaded host) is killed
-        # by its nanny after 4 s with a warning: the run's results are in, it is not news
-        nanny = logging.getLogger("distributed.nanny")
-        level = nanny.level
-        nanny.setLevel(logging.ERROR)
-        try:
-            client.close()
-            cluster.close()
-        finally:
-            nanny.setLevel(level)
+        if not left:
+            # a worker still busy when the run ends (a cancelled task, a loaded host) is
+            # killed by its nanny after 4 s with a warning: the run's results are in
+            nanny = logging.getLogger("distributed.nanny")
+            level = nanny.level
+            nanny.setLevel(logging.ERROR)
+            try:
+                client.close()
+                cluster.close()
+            finally:
+                nanny.setLevel(level)
 
 
 def dashboard_link(client: Client, cfg: ClusterConfig) -> str:

@@ -21,6 +21,9 @@ if TYPE_CHECKING:
 class StuckTask(RuntimeError):
     """A chunk task ran longer than ``cluster.task_timeout_s``."""
 
+    #: the task runs on in a thread of this process (an embedded threads cluster)
+    left_running: bool = False
+
 
 def _executing(dask_worker: Any) -> list[str]:
     """The keys of the tasks a worker is running now (not those queued on it)."""

@@ -138,7 +138,7 @@ def chain_steps(chain: GridChain, policy: np.ndarray, nodes: int, steps: int) ->
     n_action = len(chain.action_shape)
     flat = np.asarray(policy).ravel()
     acting = np.flatnonzero(flat >= 0)
-    p, _ = policy_matrix(chain, uniform_kernel([nodes] * n_action), np.where(flat >= 0, flat, 0),
+    p, _, _ = policy_matrix(chain, uniform_kernel([nodes] * n_action), np.where(flat >= 0, flat, 0),
                          acting)
     p = p[:, acting]
     alive = np.ones(len(acting))

@@ -56,10 +56,20 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
     if unresolved:
         lines += ["", "**Not resolved in double precision** at " + "; ".join(unresolved)
                   + ": no bound on the values' error within 1e-9 of the largest could be "
-                  "certified (a policy's expected steps reach about 1e12 or more there, and "
-                  "I - P_pi is as ill-conditioned), so the values below the horizon at these "
-                  "levels may be off by more than their digits (docs/method.md, 'Stochastic "
-                  "robustness')."]
+                  "certified, so the values below the horizon at these levels may be off by "
+                  "more than their digits (docs/method.md, 'The solves, and how exact they "
+                  "are')."]
+    bounded = [f"{label + ' ' if label else ''}{', '.join(f'{v:g}' for v in row['level'])} "
+               f"({row['lower_bounds']} states)"
+               for label, rep in reports.items() if rep.get("stochastic")
+               for row in rep["stochastic"]["levels"] if row.get("lower_bounds")]
+    if bounded:
+        lines += ["", "**Lower bounds** at " + "; ".join(bounded) + ": these states are "
+                  "below the horizon but reach, with a small probability, states expected to "
+                  "step more than 2^52 times, more than a double can count one step at a "
+                  "time; those are kept at the value reached and these values are lower "
+                  "bounds (stored as `lower_bound`; docs/method.md, 'The solves, and how "
+                  "exact they are')."]
     agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ
              else "they agree at every level computed in both")
     ranked = _stochastic_ranking(reports)

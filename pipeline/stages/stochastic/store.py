@@ -45,6 +45,8 @@ ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at
           "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite", "1"),
           "policy": ("int64", "maximising action per state (flat action index; -1: none)",
                      "1"),
+          "lower_bound": ("bool", "below the horizon, but a lower bound: it reaches states "
+                          "expected to step more than 2^52 times (docs/method.md)", "1"),
           "limit_cycle_steps": ("float64", "expected steps before a fall of the limit-cycle "
                                 "policy (the action returning closest to the state), capped",
                                 "steps")}
@@ -80,8 +82,9 @@ class StochasticStage:
     #: 2: the limit-cycle policy's expected steps; 3: S_M, Q_M, capture depth; 4: the chain,
     #: the metastable check; 5: a policy on A | N that never falls or reaches N; 6: robust
     #: levels in the order of their noise (their keys in the stage's); 7: policy evaluations
-    #: beyond mfpt.DIRECT_STATES states by certified iterative solves where they pass
-    version: ClassVar[str] = "7"
+    #: beyond mfpt.DIRECT_STATES states by certified iterative solves where they pass; 8: the
+    #: systems by their exit masses, LU solutions refined, the widest level first
+    version: ClassVar[str] = "8"
 
     def __init__(self, inputs: Any, noise: str = "uniform", levels: list[Any] | None = None,
                  horizon: float = mfpt.HORIZON) -> None:
@@ -193,31 +196,30 @@ class StochasticStage:
             cache.open_group(level.ref.url)["Q_R"][...], n_state) for _, level in robust]
             ) if robust else np.zeros((0, *s_m.shape))
         names = tuple(f"{mode} {eta}" for (mode, eta), _ in robust)
-        results, limit_cycle, meta = [], [], []
         bar = Progress(len(self.nodes), "stochastic", self.upstream.spec.context.progress,
                        "level")
-        done: dict[tuple[float, ...], int] = {}  # levels of the same nodes: computed once
-        for n in self.nodes:
-            if n in done:
-                i = done[n]
-                results.append(results[i])
-                meta.append(meta[i])
-                limit_cycle.append(limit_cycle[i])
-                bar.update(1)
-                continue
-            done[n] = len(results)
+        # levels of the same nodes are computed once; the widest noise first, each level's
+        # policy iteration started from the policy of the next wider one (a few iterations
+        # where the one-step start takes dozens near a threshold; the values do not depend
+        # on the start)
+        computed: dict[tuple[float, ...], tuple] = {}
+        start = None
+        for n in sorted(set(self.nodes), key=lambda n: (-sum(n), tuple(-k for k in n))):
             kernel = self.kernel(n)
-            results.append(mfpt.expected_steps(chain, kernel, self.horizon))
-            best = results[-1]
+            best = mfpt.expected_steps(chain, kernel, self.horizon, start)
+            start = best.policy
             finite = ~best.reaches_safe  # R: every policy falls surely (closed: no step
             # leads into A or N), so the check runs on R alone
-            meta.append(mfpt.metastable(chain, kernel, np.where(finite, best.policy, -1),
-                                        np.where(finite, best.value, np.inf))
-                        if (finite & (best.value > 0)).any() and not best.capped[finite].any()
-                        else None)
-            limit_cycle.append(np.minimum(mfpt.policy_mfpt(chain, kernel, naive),
-                                          self.horizon))
-            bar.update(1)
+            meta = (mfpt.metastable(chain, kernel, np.where(finite, best.policy, -1),
+                                    np.where(finite, best.value, np.inf))
+                    if (finite & (best.value > 0)).any() and not best.capped[finite].any()
+                    else None)
+            limit_cycle = np.minimum(mfpt.policy_mfpt(chain, kernel, naive), self.horizon)
+            computed[n] = (best, limit_cycle, meta)
+            bar.update(sum(1 for m in self.nodes if m == n))
+        results = [computed[n][0] for n in self.nodes]
+        limit_cycle = [computed[n][1] for n in self.nodes]
+        meta = [computed[n][2] for n in self.nodes]
         bar.close()
         return StochasticResult(self.levels, self.nodes, tuple(results), tuple(limit_cycle),
                                 np.asarray(s_m, float), depth, q_m, s_m_robust, names, chain,
@@ -263,6 +265,7 @@ class StochasticStage:
                  "converged": [x.converged for x in r.results],
                  "error": [x.error if np.isfinite(x.error) else None for x in r.results],
                  "resolved": [x.resolved for x in r.results],
+                 "beyond_ceiling": [x.beyond_ceiling for x in r.results],
                  "robust_levels": list(r.robust_levels),
                  "metastable": [list(m) if m else None for m in r.metastable]}
         return arrays, attrs
@@ -279,6 +282,9 @@ class StochasticStage:
                             ("never_fails", "never_fails"), ("reaches_safe", "reaches_safe"),
                             ("policy", "policy")):
             group[name][...] = np.stack([getattr(x, field) for x in r.results])
+        group["lower_bound"][...] = np.stack([
+            np.zeros(x.value.shape, bool) if x.lower_bounds is None else x.lower_bounds
+            for x in r.results])
         group["limit_cycle_steps"][...] = np.stack(r.limit_cycle)
         for name in ("data", "indices", "indptr"):
             values = getattr(r.chain.L, name)
@@ -295,7 +301,9 @@ class StochasticStage:
                                            int(a["iterations"][i]), float(a["residual"][i]),
                                            bool(a["converged"][i]),
                                            np.inf if a["error"][i] is None
-                                           else float(a["error"][i]), bool(a["resolved"][i]))
+                                           else float(a["error"][i]), bool(a["resolved"][i]),
+                                           int(a["beyond_ceiling"][i]),
+                                           arrays["lower_bound"][i])
                         for i in range(len(a["levels"])))
         return StochasticResult(tuple(tuple(v) for v in a["levels"]),
                                 tuple(tuple(n) for n in a["nodes"]), results,
@@ -331,7 +339,10 @@ class StochasticStage:
                          "converged": x.converged,
                          "residual": x.residual,
                          "error_bound": x.error if np.isfinite(x.error) else None,
-                         "resolved": x.resolved})
+                         "resolved": x.resolved,
+                         "beyond_ceiling": x.beyond_ceiling,
+                         "lower_bounds": 0 if x.lower_bounds is None
+                         else int(x.lower_bounds.sum())})
         depth = r.capture_depth[~s_v]
         return {"horizon": self.horizon, "levels": rows,
                 "S_M_median_over_S_V": float(np.median(r.s_m[s_v])) if s_v.any() else 0.0,
