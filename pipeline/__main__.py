@@ -280,7 +280,9 @@ def help_text() -> str:
     lines = ["viability-sweeps (python -m pipeline): viable and robust sets of running models",
              "(Heim & Sproewitz, T-RO 2019) as a cached Dask + Zarr pipeline.", "",
              "usage: python -m pipeline [GROUP=OPTION ...] [KEY=VALUE ...] [-m] [--cfg job]",
-             "       python -m pipeline verify [store.root=URL]", "", "Stages:", STAGE_CHAIN,
+             "       python -m pipeline verify [store.root=URL]",
+             "       python -m pipeline precompile [model=NAME[,NAME...]]", "", "Stages:",
+             STAGE_CHAIN,
              "", "Config groups (GROUP=OPTION; +experiment=NAME adds one):"]
     for g in groups:
         options = sorted(f.stem for f in (conf / g).glob("*.yaml"))
@@ -305,7 +307,9 @@ def help_text() -> str:
         lines.append(f"  model={name}: model.{{{', '.join(fields)}}}, "
                      f"model.axes.<{axes}>.{{lo,hi,n}}")
     lines += ["", "verify: read every chunk of every store under store.root and every cached",
-              "figure and checkpoint; names each damaged one, exit 1 if any.", "",
+              "figure and checkpoint; names each damaged one, exit 1 if any.",
+              "precompile: compile the models' kernels (all, or those named) into numba's",
+              "cache once, so that first runs do not (after an install).", "",
               "Print the composed config without running: --cfg job.  Documentation: README.md,"
               " docs/."]
     return "\n".join(lines)
@@ -323,6 +327,10 @@ def cli() -> None:
         sys.exit(2)
     if sys.argv[1:2] == ["verify"]:
         sys.exit(verify(sys.argv[2:]))
+    if sys.argv[1:2] == ["precompile"]:
+        from pipeline.execution.precompile import precompile
+
+        sys.exit(precompile(sys.argv[2:]))
     if {"--help", "-h"} & set(sys.argv[1:]):
         print(help_text())
         sys.exit(0)
