@@ -118,7 +118,8 @@ def test_the_iterative_solve_is_kept_only_where_it_is_certified(monkeypatch):
     leak = 1e-12
     system = _slow_walk(5000, leak)
     assert mfpt.certified_iterative_solve(system) is None
-    x, error, iterated = mfpt.solve(system)
+    x, error, iterated, unsolved = mfpt.solve(system)
+    assert not unsolved.any()
     assert not iterated
     exact = (1.0 - leak) / leak  # every state loses the same: V = r / leak
     assert np.max(np.abs(x - exact)) <= error <= 1e-14 * exact  # refined to rounding
@@ -268,8 +269,9 @@ def test_expected_steps_of_a_ring_that_leaks_1e_13_equal_the_exact_solution():
 def test_values_past_the_ceiling_are_kept_and_what_reaches_them_is_a_lower_bound():
     """A ring of 40 states leaking 1e-18 per lap (V ~ 4e19 > 2^52; its block singular in
     floating point, 1 + 1e-18 = 1) and a state that enters it with probability 1e-16, else
-    falls: the ring's states are kept at the ceiling (capped), and the entry's value,
-    1 + 1e-16 2^52, is flagged as a lower bound; a second, short ring is neither."""
+    falls: the ring's states are kept at their lower bound 1 / 1e-18 (capped), and the
+    entry's value, 1 + 1e-16 1e18, is flagged as a lower bound; a second, short ring is
+    neither."""
     n = 40
     trap, entry = n, n + 1
     rows, cols, data = [], [], []
@@ -302,7 +304,8 @@ def test_values_past_the_ceiling_are_kept_and_what_reaches_them_is_a_lower_bound
     assert result.capped[:n].all() and not result.capped[entry]
     assert np.flatnonzero(result.lower_bounds).tolist() == [entry]
     assert not result.capped[short].any() and result.resolved
-    assert result.value[entry] == pytest.approx(1.0 + 1e-16 * mfpt.CEILING)  # its bound
+    floor = (1.0 - 1e-18) / 1e-18  # the ring's lower bound: 1 / its leak a step
+    assert result.value[entry] == pytest.approx(1.0 + 1e-16 * floor)  # a bound too
 
 
 def test_the_values_do_not_depend_on_where_policy_iteration_starts():

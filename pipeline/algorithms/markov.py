@@ -201,7 +201,8 @@ def fail_mass(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
     """m(s, a) = sum_d w(d) [the noisy pair (s, a + d) fails or leaves the grid], grid shape.
 
     Summed from the failing weights themselves (per action axis: the noisy sum on the grid,
-    :func:`noisy`, plus the weight that falls off it), not as 1 - sum_c Pr(s -> c | a):
+    :func:`noisy` with every window on its own, plus the weight that falls off it), to the
+    rounding of its own terms, not as 1 - sum_c Pr(s -> c | a):
     that difference leaves about 1e-16 of spurious leak on pairs that cannot fail, which
     near a noise threshold outweighs the chain's true leak. 0 exactly where no noisy
     outcome fails."""
@@ -218,9 +219,8 @@ def fail_mass(chain: GridChain, kernel: NoiseKernel) -> np.ndarray:
         off = np.where((reach < 0) | (reach >= m), w[None, :], 0.0).sum(axis=1)
         shape = [1] * out.ndim
         shape[n + j] = m
-        out = noisy(out, one_axis, n) + off.reshape(shape)
-    # exactly 0 where no noisy outcome fails (an FFT leaves rounding there)
-    return np.where(support(chain.ok(), kernel, n), 0.0, np.clip(out, 0.0, 1.0))
+        out = noisy(out, one_axis, n, direct=True) + off.reshape(shape)  # no FFT rounding
+    return np.clip(out, 0.0, 1.0)
 
 
 CHAIN_GROUP = "markov"  #: the subgroup of a store that keeps a chain's L (CSR arrays)

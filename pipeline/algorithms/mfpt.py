@@ -46,6 +46,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -69,6 +70,8 @@ MAX_ITERATIONS = 200  #: of policy iteration (it stops when no action changes)
 DIRECT_STATES = 20_000  #: policy evaluations of up to this many states: no iterative solve tried
 #: an iterative evaluation is kept if its certified error is at most this times max(1, max V)
 ITERATIVE_TOL = 1e-9
+#: values are resolved if their certified error is at most this times max(1, max V)
+RESOLVED_TOL = 1e-9
 BICGSTAB_ITERATIONS = 300  #: tried first (the cheapest per iteration), then GMRES
 RESTART = 100  #: GMRES's restart length (the error bound is checked after every cycle)
 ITERATIVE_CYCLES = 10  #: GMRES restart cycles before the evaluation falls back to LU
@@ -96,12 +99,14 @@ class ExpectedSteps:
     #: certified bound on |value - V_pi| over R of the last policy's evaluation (inf: none
     #: attainable in double precision, :func:`error_bound`; 0: R empty)
     error: float = 0.0
-    #: error <= ITERATIVE_TOL max(1, max V) (V uncapped): the values are resolved
+    #: error <= RESOLVED_TOL max(1, max V) (V uncapped): the values are resolved
     resolved: bool = True
-    #: states whose value passed CEILING: kept there (lower bounds, reported capped)
+    #: states whose value passed CEILING or that double precision cannot solve: kept at a
+    #: lower bound (reported capped)
     beyond_ceiling: int = 0
-    #: states below the horizon that reach those with a probability > 0: their values are
-    #: lower bounds too (bool, state shape; None: none)
+    #: states below the horizon whose value is a lower bound: kept at one, or reaching such
+    #: states with a probability > 0 (bool, state shape; None: not computed, as for a
+    #: stored result of an earlier version)
     lower_bounds: np.ndarray | None = None
 
 
@@ -185,9 +190,11 @@ class PolicySystem:
 
 def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
               states: np.ndarray, guess: np.ndarray | None = None, iterative: bool = True,
-              known: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
+              known: np.ndarray | None = None
+              ) -> tuple[np.ndarray, float, bool, np.ndarray]:
     """(E[T] on ``states``, its certified error bound, whether an iterative solve was
-    certified): ``states`` fall with probability 1 under the policy, a step to any other
+    certified, where it is a lower bound only (:func:`solve`)): ``states`` fall with
+    probability 1 under the policy, a step to any other
     state has the value ``known`` there (0 by default); ``guess``: a start for an iterative
     solve (e.g. the previous policy's values), tried if ``iterative``."""
     p, fail, r = policy_matrix(chain, kernel, policy, states)
@@ -202,21 +209,22 @@ def _evaluate(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray,
 
 
 def solve(system: PolicySystem, guess: np.ndarray | None = None, iterative: bool = True
-          ) -> tuple[np.ndarray, float, bool]:
-    """(x with a x = r, its certified error bound, whether x is an iterative solution).
+          ) -> tuple[np.ndarray, float, bool, np.ndarray]:
+    """(x with a x = r, its certified error bound, whether x is an iterative solution, the
+    states double precision cannot solve: x is a lower bound there, the bound is of the
+    others given those).
 
     Beyond DIRECT_STATES unknowns, if ``iterative``, BiCGSTAB / GMRES when its error is
     certified (:func:`certified_iterative_solve`); else the LU by blocks
-    (:class:`BlockFactor`), refined (:func:`refined_solve`); a block that leaks less than
-    1 / CEILING a step is given CEILING (a lower bound), its rows left out of the bound."""
+    (:class:`BlockFactor`), refined (:func:`refined_solve`); a component it cannot solve is
+    given a lower bound of its values, its rows left out of the bound."""
     if system.n > DIRECT_STATES and iterative:
         x = certified_iterative_solve(system, guess)
         if x is not None:
-            return x, error_bound(system, x), True
+            return x, error_bound(system, x), True, np.zeros(system.n, dtype=bool)
     factor = BlockFactor(system)
-    x, error = refined_solve(system, factor.solve, factor.beyond,
-                             factor.solve(system.r, CEILING))
-    return x, error, False
+    x, error = refined_solve(system, factor.solve, factor.beyond, factor.solve(system.r, None))
+    return x, error, False, factor.beyond
 
 
 def residual(system: PolicySystem, x: np.ndarray, b: np.ndarray | None = None
@@ -363,7 +371,9 @@ class BlockFactor:
         off = system.off.tocoo()
         leaving = off.data * (label[off.row] != label[off.col])
         leak = system.exit + np.bincount(off.row, weights=leaving, minlength=self.n)
-        self.beyond = np.zeros(self.n, dtype=bool)  #: the states of unfactored components
+        self.beyond = np.zeros(self.n, dtype=bool)  #: the states of unsolved components
+        #: on them, a lower bound of V: (1 - l) / l for l the component's largest leak a step
+        self.floor = np.zeros(self.n)
         self.levels: list[tuple[np.ndarray, scipy.sparse.csr_matrix, np.ndarray, list]] = []
         level = np.flatnonzero(waiting == 0)
         while len(level):
@@ -371,11 +381,14 @@ class BlockFactor:
             blocks = []
             for c in level[size[level] > 1]:
                 idx = members[start[c]:start[c + 1]]
-                if np.max(leak[idx]) * CEILING <= 1.0:
-                    self.beyond[idx] = True
-                    continue
                 rows = a[idx]
-                blocks.append((idx, rows, scipy.sparse.linalg.splu(rows[:, idx].tocsc())))
+                lu = self._factor(system, idx, rows, leak[idx])
+                if lu is None:
+                    most = float(np.max(leak[idx]))
+                    self.beyond[idx] = True
+                    self.floor[idx] = (1.0 - most) / most if most > 0 else np.inf
+                    continue
+                blocks.append((idx, rows, lu))
             # x[s] is still 0 when its row is applied: the product skips the diagonal
             self.levels.append((s, a[s], diagonal[s], blocks))
             before = pred[level]  # each predecessor loses one unsolved successor
@@ -383,9 +396,31 @@ class BlockFactor:
             touched = np.unique(before.indices)
             level = touched[waiting[touched] == 0]
 
-    def solve(self, b: np.ndarray, beyond: float = 0.0) -> np.ndarray:
-        """x with a x = b, x = ``beyond`` on the unfactored components."""
-        x = np.where(self.beyond, beyond, 0.0)
+    @staticmethod
+    def _factor(system: PolicySystem, idx: np.ndarray, rows: scipy.sparse.csr_matrix,
+                leak: np.ndarray) -> Any:
+        """The LU of a component's block, or None where double precision cannot solve it:
+        its leak at most 1 / CEILING a step everywhere, a block singular in floating point,
+        or E[steps in it] (a^-1 1 on the block, refined) not certified within RESOLVED_TOL
+        (V there reaches about 1 / eps, e.g. a single state leaking 1e-15 in a component of
+        a thousand)."""
+        if np.max(leak) * CEILING <= 1.0:
+            return None
+        try:
+            lu = scipy.sparse.linalg.splu(rows[:, idx].tocsc())
+        except RuntimeError:  # exactly singular in floating point
+            return None
+        block = PolicySystem(system.off[idx][:, idx].tocsr(), leak, np.ones(len(idx)))
+        stay, error = refined_solve(block, lu.solve)
+        certified = (np.all(np.isfinite(stay)) and float(np.min(stay)) > 0.0
+                     and error <= RESOLVED_TOL * float(np.max(stay)))
+        return lu if certified else None
+
+    def solve(self, b: np.ndarray, beyond: float | None = 0.0) -> np.ndarray:
+        """x with a x = b; on the unsolved components ``beyond`` (0: for a correction), or
+        their lower bound (:attr:`floor`) if None."""
+        x = (self.floor.copy() if beyond is None
+             else np.where(self.beyond, beyond, 0.0))
         for s, rows, diagonal, blocks in self.levels:
             if len(s):
                 x[s] = (b[s] - rows @ x) / diagonal
@@ -515,12 +550,13 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
         known = np.where(inf, 0.0, value)  # R never steps into A or N: their value unused
         active = rest
         for iterations in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported)
-            known[active], error, iterative = _evaluate(
+            known[active], error, iterative, unsolved = _evaluate(
                 chain, kernel, policy, active, known[active] if iterations > 1 else None,
                 iterative, known)
-            # values past CEILING: kept as they are (lower bounds, values only grow), their
-            # policy too; the others go on against them
-            over = known[active] >= CEILING
+            # values past CEILING, or that double precision cannot solve: kept as they are
+            # (lower bounds: values only grow), their policy too; the others go on
+            # against them
+            over = (known[active] >= CEILING) | unsolved
             stale = bool(over.any())  # the bound was of a system with the frozen states
             if stale:
                 frozen[active[over]] = True
@@ -539,19 +575,21 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
                 break
             policy[active[better]] = actions
         if stale and len(active):  # the bound of the rest, against the frozen values
-            known[active], error, _ = _evaluate(chain, kernel, policy, active, known[active],
-                                                iterative, known)
+            known[active], error, _, _ = _evaluate(chain, kernel, policy, active,
+                                                   known[active], iterative, known)
+            best = _advantages(chain, kernel, known, fail)[0][active].max(axis=1)
         value[rest] = known[rest]
-        error = float(error)
+        error = float(error) if len(active) else 0.0
         top = float(np.max(known[active], initial=0.0))
-        resolved = bool(error <= ITERATIVE_TOL * max(1.0, top))
+        resolved = bool(error <= RESOLVED_TOL * max(1.0, top))
         if len(active):
             residual = float(np.max(np.abs(best) / np.maximum(known[active], 1.0)))
-        if frozen.any():
-            bounded = _reaching(chain, kernel, policy, active, frozen) & (value < horizon)
+        if frozen.any():  # below the horizon, a frozen value or one that depends on it
+            bounded = (frozen | _reaching(chain, kernel, policy, active, frozen)) & (
+                value < horizon)
     policy = np.where(inf, _safe_policy(chain, kernel, safe, order), policy)
     policy[~inf & (value == 0)] = -1  # every action falls at once: no policy to speak of
-    capped = (value >= horizon) | frozen
+    capped = value >= horizon
     return ExpectedSteps(np.minimum(value, horizon).reshape(chain.state_shape),
                          capped.reshape(chain.state_shape), safe,
                          inf.reshape(chain.state_shape), policy.reshape(chain.state_shape),
@@ -562,8 +600,9 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
 def _improved(gain: np.ndarray, terms: np.ndarray, current: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
     """(the states with an action surely better than ``current``, that action): better
-    beyond both gains' rounding (IMPROVEMENT_TOL times their terms); of the actions within
-    the best one's rounding of it, the first (a choice that rounding does not make).
+    beyond both gains' rounding (IMPROVEMENT_TOL times their terms); of the actions surely
+    better and within the best one's rounding of it, the first (a choice that rounding
+    does not make).
     ``terms`` is overwritten."""
     terms *= IMPROVEMENT_TOL
     at = np.arange(len(current)), current
@@ -571,7 +610,8 @@ def _improved(gain: np.ndarray, terms: np.ndarray, current: np.ndarray
     lower = np.subtract(gain, terms, out=terms)
     better = lower.max(axis=1) > upper
     floor = lower[better].max(axis=1)
-    return better, np.argmax(gain[better] >= floor[:, None], axis=1)
+    sure = (gain[better] >= floor[:, None]) & (lower[better] > upper[better, None])
+    return better, np.argmax(sure, axis=1)
 
 
 def _reaching(chain: GridChain, kernel: NoiseKernel, policy: np.ndarray, states: np.ndarray,

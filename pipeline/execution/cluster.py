@@ -199,6 +199,12 @@ def lazy_client(cfg: ClusterConfig, shared: bool = False) -> Iterator[Callable[[
 
         try:
             yield get
+        except StuckTask as exc:
+            # a multirun's shared threads cluster: its close (at exit) would wait for the
+            # stuck thread too
+            if shared and opened and getattr(opened[0].cluster, "processes", True) is False:
+                exc.left_running = True
+            raise
         finally:
             with lock:
                 closed = True

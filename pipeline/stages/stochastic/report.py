@@ -65,9 +65,10 @@ def stochastic_markdown(reports: dict[str, dict[str, Any]]) -> list[str]:
                for row in rep["stochastic"]["levels"] if row.get("lower_bounds")]
     if bounded:
         lines += ["", "**Lower bounds** at " + "; ".join(bounded) + ": these states are "
-                  "below the horizon but reach, with a small probability, states expected to "
-                  "step more than 2^52 times, more than a double can count one step at a "
-                  "time; those are kept at the value reached and these values are lower "
+                  "below the horizon, but their values, or those of states they reach with a "
+                  "small probability, lie beyond what double precision solves (more than "
+                  "2^52 steps, or a part of the chain that leaks less than rounding "
+                  "resolves); those are kept at a lower bound, and so these values are lower "
                   "bounds (stored as `lower_bound`; docs/method.md, 'The solves, and how "
                   "exact they are')."]
     agree = ("they differ at " + ", ".join(differ) + ": a defect to report" if differ

@@ -45,8 +45,9 @@ ARRAYS = {"expected_steps": ("float64", "expected steps before a fall, capped at
           "reaches_safe": ("bool", "N, or N reached with a probability > 0: infinite", "1"),
           "policy": ("int64", "maximising action per state (flat action index; -1: none)",
                      "1"),
-          "lower_bound": ("bool", "below the horizon, but a lower bound: it reaches states "
-                          "expected to step more than 2^52 times (docs/method.md)", "1"),
+          "lower_bound": ("bool", "below the horizon, but only a lower bound: itself, or "
+                          "states it reaches, beyond what double precision solves "
+                          "(docs/method.md)", "1"),
           "limit_cycle_steps": ("float64", "expected steps before a fall of the limit-cycle "
                                 "policy (the action returning closest to the state), capped",
                                 "steps")}
