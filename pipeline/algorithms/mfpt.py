@@ -575,8 +575,10 @@ def expected_steps(chain: GridChain, kernel: NoiseKernel, horizon: float = HORIZ
                 break
             policy[active[better]] = actions
         if stale and len(active):  # the bound of the rest, against the frozen values
-            known[active], error, _, _ = _evaluate(chain, kernel, policy, active,
-                                                   known[active], iterative, known)
+            known[active], error, _, unsolved = _evaluate(chain, kernel, policy, active,
+                                                          known[active], iterative, known)
+            frozen[active[unsolved]] = True  # the bound is of the others already
+            active = active[~unsolved]
             best = _advantages(chain, kernel, known, fail)[0][active].max(axis=1)
         value[rest] = known[rest]
         error = float(error) if len(active) else 0.0
