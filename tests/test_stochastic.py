@@ -60,6 +60,12 @@ def test_interpolated_successor_splits_its_probability_over_the_cell():
         assert set(np.flatnonzero(row)) == ({int(i) for i in c} - {3} if c[0] < 3 else set())
 
 
+def _q_values(chain, kernel, value):
+    """Q(s, a) = sum_d w(d) ok(s, a + d) (1 + E_lambda V), plainly: the Bellman operator."""
+    step = chain.ok() * (1.0 + chain.expected(value))
+    return markov.noisy(step, kernel, chain.n_state_axes).reshape(chain.n_states, -1)
+
+
 def test_optimal_policy_beats_every_other_and_solves_bellman():
     rng = np.random.default_rng(3)
     n, k = 30, 4
@@ -83,7 +89,7 @@ def test_optimal_policy_beats_every_other_and_solves_bellman():
     # value iteration from 0 converges to the same values
     v = np.zeros(n)
     for _ in range(20000):
-        v = mfpt._q_values(chain, kernel, v).max(axis=1)
+        v = _q_values(chain, kernel, v).max(axis=1)
     np.testing.assert_allclose(v, best.value, rtol=1e-6)
 
 

@@ -253,8 +253,12 @@ def error_bound(system: PolicySystem, x: np.ndarray) -> float:
     if not len(x):
         return 0.0
     res, rounding = residual(system, x)
-    b = float(np.max(np.abs(res) + rounding))
-    return (1.0 + float(np.max(x, initial=0.0))) * b / (1.0 - b) if b < 1.0 else np.inf
+    return _bound(float(np.max(np.abs(res) + rounding)), float(np.max(x, initial=0.0)))
+
+
+def _bound(b: float, top: float, extra: float = 0.0) -> float:
+    """e <= ((1 + max V) b + extra) with max V <= top + e: ((1 + top) b + extra) / (1 - b)."""
+    return ((1.0 + top) * b + extra) / (1.0 - b) if b < 1.0 else np.inf
 
 
 def refined_solve(system: PolicySystem, factor: Callable[[np.ndarray], np.ndarray],
@@ -282,9 +286,8 @@ def refined_solve(system: PolicySystem, factor: Callable[[np.ndarray], np.ndarra
         return np.where(free, res, 0.0), np.where(free, rounding, 0.0)
 
     res, rounding = bounded_residual(x)
-    b = float(np.max(np.abs(res) + rounding))
     top = float(np.max(x[free]))
-    error = (1.0 + top) * b / (1.0 - b) if b < 1.0 else np.inf
+    error = _bound(float(np.max(np.abs(res) + rounding)), top)
     for _ in range(REFINEMENTS):
         if error <= REFINED_TOL * max(1.0, top):
             break
@@ -293,9 +296,8 @@ def refined_solve(system: PolicySystem, factor: Callable[[np.ndarray], np.ndarra
         y = x + d
         if not np.all(np.isfinite(y)):
             break
-        b = float(np.max(np.abs(res_d) + rounding_d + rounding))
         top = float(np.max(y[free]))
-        bound = ((1.0 + top) * b + eps * top) / (1.0 - b) if b < 1.0 else np.inf
+        bound = _bound(float(np.max(np.abs(res_d) + rounding_d + rounding)), top, eps * top)
         if not bound < error:
             break
         x, error, last = y, bound, error
@@ -305,12 +307,12 @@ def refined_solve(system: PolicySystem, factor: Callable[[np.ndarray], np.ndarra
     return x, error
 
 
-def certified_iterative_solve(system: PolicySystem, guess: np.ndarray | None = None,
-                              a: scipy.sparse.csr_matrix | None = None) -> np.ndarray | None:
+def certified_iterative_solve(system: PolicySystem, guess: np.ndarray | None = None
+                              ) -> np.ndarray | None:
     """x with a x = r by Jacobi-preconditioned BiCGSTAB, then GMRES(RESTART), from ``guess``
     (or 0), once its :func:`error_bound` is at most ITERATIVE_TOL max(1, max x) (checked after
     BiCGSTAB and after every GMRES restart cycle, ITERATIVE_CYCLES at most); else None."""
-    a = system.matrix() if a is None else a
+    a = system.matrix()
     r = system.r
     x = np.zeros(len(r)) if guess is None else np.where(np.isfinite(guess), guess, 0.0)
     jacobi = scipy.sparse.diags(1.0 / a.diagonal())
@@ -461,12 +463,6 @@ def _residual_dot2(indptr, indices, data, exit, x, b, out, size):  # pragma: no 
             hi = t
         out[i] = hi + lo
         size[i] = total
-
-
-def _q_values(chain: GridChain, kernel: NoiseKernel, value: np.ndarray) -> np.ndarray:
-    """Q(s, a) = sum_d w(d) ok(s, a + d) (1 + E_lambda V) for every pair (V: all states)."""
-    step = chain.ok() * (1.0 + chain.expected(value))
-    return noisy(step, kernel, chain.n_state_axes).reshape(chain.n_states, -1)
 
 
 def _advantages(chain: GridChain, kernel: NoiseKernel, value: np.ndarray, fail: np.ndarray

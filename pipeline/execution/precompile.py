@@ -10,7 +10,6 @@ the compiled code (the kernels' types do not depend on the grid)."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tempfile
@@ -94,5 +93,4 @@ def _run_all(runs: dict[str, list[str]], tmp: Path) -> tuple[str, str] | None:
 def _start(name: str, args: list[str], tmp: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "pipeline", f"model={name}", *args,
            f"store.root={tmp / 'stores' / name}", f"hydra.run.dir={tmp / 'runs' / name}"]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=os.environ.copy())
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
