@@ -110,6 +110,9 @@ def derive() -> dict[str, tuple[list[sp.Symbol], list[sp.Expr], str]]:
         "stance_terms": ([s1, c1, s12, c12, thd, tkd], in_trig(dyn + leg + list(Jdqd) + rel),
                          "(M upper (10), h (4), J[:, 2:] row by row (4), Jdot qd (2), foot - hip"
                          " (2)) from the sines and cosines of th_H and th_H + th_K."),
+        "kinematics": ([s1, c1, s12, c12], in_trig(list(knee - hip) + rel + leg),
+                       "(knee - hip (2), foot - hip (2), J[:, 2:] row by row (4)) from the sines"
+                       " and cosines of th_H and th_H + th_K."),
         "energy": ([y, th, tk, xd, yd, thd, tkd], [sp.simplify(E)],
                    "Kinetic plus gravitational potential energy (ground y = 0)."),
     }, P

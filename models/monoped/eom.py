@@ -164,6 +164,19 @@ def stance_terms(s1, c1, s12, c12, th_Hd, th_Kd, P):
 
 
 @njit(cache=True, nogil=True)
+def kinematics(s1, c1, s12, c12, P):
+    """(knee - hip (2), foot - hip (2), J[:, 2:] row by row (4)) from the sines and cosines of th_H and th_H + th_K."""
+    g, m_B, m1, m2, l1, l2, j1, j2 = P
+    t0 = l1*s1
+    t1 = c1*l1
+    t2 = l2*s12
+    t3 = t0 + t2
+    t4 = c12*l2
+    t5 = t1 + t4
+    return (t0, -t1, t3, -t5, t5, t4, t3, t2,)
+
+
+@njit(cache=True, nogil=True)
 def energy(y, th_H, th_K, xd, yd, th_Hd, th_Kd, P):
     """Kinetic plus gravitational potential energy (ground y = 0)."""
     g, m_B, m1, m2, l1, l2, j1, j2 = P

@@ -21,7 +21,7 @@ from models import dop853
 from models.base import DEG, FALL, INFEASIBLE, OK, REVERSAL
 from models.monoped import eom
 
-VERSION = "8"  # bump whenever results change: part of every monoped transition store's key
+VERSION = "9"  # bump whenever results change: part of every monoped transition store's key
 
 #: per-point diagnostics the transition store keeps beside the map (name -> unit; "code":
 #: an integer code, named in FAILURE_CAUSES; "flag": 0 or 1)
@@ -81,7 +81,7 @@ FOOT_TOLERANCE = 1e-9
 
 DT = 0.0175  #: default integration step [s] at tol = 1e-10 (step = DT (tol / 1e-10)^(1/8))
 
-_EOM_SHA256 = "7d103c1323081919d7f45b565d3af306495433a660ca20239eca1408e0a05e42"
+_EOM_SHA256 = "8095c4fd9dce4220afa6ed8fe54264c07b2030c401b1c24b99a3a4b030399c8d"
 
 
 class Constants(NamedTuple):
@@ -133,6 +133,8 @@ EVENTS = {0: "touchdown", 1: "detach", 2: "bottom", 3: "liftoff", 4: "apex", 5: 
 # DOP853 tableau (models.dop853); fixed step, 8th-order solution only.
 _NS, _USES, _OUT = dop853.N_STAGES, dop853.USES, dop853.OUT
 _AN, _BN = dop853.A, dop853.B
+_AX = dop853.EXTRA_A
+_DD = dop853.D  # the dense output's weights of the stages dop853.DENSE
 
 
 @njit(cache=True, nogil=True)
@@ -272,14 +274,24 @@ def _deriv(z, C, U):
     (D - A^T J_l - J_l^T A + m J_l^T J_l) thdd = r_l - J_l^T r_u + (A^T - m J_l^T) Jdot qd,
     f = m b + A thdd - r_u, with r = B^T tau - h. Sliding (slip s = +-1): the foot held on the
     ground only, f = (-s mu, 1) f_n (:func:`_slide`)."""
+    return _deriv_at(z, _kin(z), C, U)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _kin(z):
+    """(sin th_H, cos th_H, sin(th_H + th_K), cos(th_H + th_K)) of state z."""
+    th, tk = z[2], z[3]
+    return math.sin(th), math.cos(th), math.sin(th + tk), math.cos(th + tk)
+
+
+@njit(cache=True, nogil=True)
+def _deriv_at(z, kin, C, U):
+    """:func:`_deriv` with the state's sines and cosines ``kin`` (:func:`_kin`) given."""
     P = C[:8]
     phase, r0, r1, s0, s1 = U[0], U[2], U[3], U[4], U[5]
     lim = C.tau
-    th, tk, thd, tkd = z[2], z[3], z[6], z[7]
-    sn1 = math.sin(th)
-    cs1 = math.cos(th)
-    sn12 = math.sin(th + tk)
-    cs12 = math.cos(th + tk)
+    thd, tkd = z[6], z[7]
+    sn1, cs1, sn12, cs12 = kin
     if phase == FLIGHT1 or phase == FLIGHT2:
         T = eom.flight_terms(sn1, cs1, sn12, cs12, thd, tkd, P)
         w0, w1 = _flight_law(z, C, r0, r1)
@@ -437,13 +449,22 @@ def _flight_flow(z, t, C, U):
             vcx - nvx, vcy - C.g * t - nvy, ed0, ed1)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _exact_flight(C, U):
+    """Whether mode U's flight is computed-torque flight with both joints unsaturated (the
+    flow is known in closed form, :func:`_flight_flow`)."""
+    return ((U[0] == FLIGHT1 or U[0] == FLIGHT2) and C.flight_control == 1.0 and U[4] == 0.0
+            and U[5] == 0.0)
+
+
 @njit(cache=True, nogil=True)
-def _rk(z, k0, h, C, U):
+def _rk_stages(z, k0, h, C, U):
     """One step of size h from z, k0 = dz/dt at z: exact in computed-torque flight with both
-    joints unsaturated (:func:`_flight_flow`), else one 8th-order step (DOP853's 12 stages)."""
-    if ((U[0] == FLIGHT1 or U[0] == FLIGHT2) and C.flight_control == 1.0 and U[4] == 0.0
-            and U[5] == 0.0):
-        return _flight_flow(z, h, C, U)
+    joints unsaturated (:func:`_flight_flow`), else one 8th-order step (DOP853's 12 stages).
+    Returns (z1, K), K the stages the 8th-order weights combine (k0, k5, ..., k11; all k0 in
+    exact flight), from which :func:`_dense` builds the step's interpolant."""
+    if _exact_flight(C, U):
+        return _flight_flow(z, h, C, U), (k0, k0, k0, k0, k0, k0, k0, k0)
     k1 = _deriv(_at(z, h, (k0,), _AN[1]), C, U)[0]
     k2 = _deriv(_at(z, h, (k0, k1), _AN[2]), C, U)[0]
     k3 = _deriv(_at(z, h, (k0, k2), _AN[3]), C, U)[0]
@@ -455,8 +476,45 @@ def _rk(z, k0, h, C, U):
     k9 = _deriv(_at(z, h, (k0, k3, k4, k5, k6, k7, k8), _AN[9]), C, U)[0]
     k10 = _deriv(_at(z, h, (k0, k3, k4, k5, k6, k7, k8, k9), _AN[10]), C, U)[0]
     k11 = _deriv(_at(z, h, (k0, k3, k4, k5, k6, k7, k8, k9, k10), _AN[11]), C, U)[0]
-    return _at(z, h, (k0, k5, k6, k7, k8, k9, k10, k11), _BN)
+    K = (k0, k5, k6, k7, k8, k9, k10, k11)
+    return _at(z, h, K, _BN), K
 
+
+@njit(cache=True, nogil=True)
+def _rk(z, k0, h, C, U):
+    """The state after one step of size h from z (:func:`_rk_stages`)."""
+    return _rk_stages(z, k0, h, C, U)[0]
+
+
+@njit(cache=True, nogil=True)
+def _dense(z, z1, K, k12, h, C, U):
+    """DOP853's 7th-order interpolant of the step z -> z1 of size h (stages K, k12 = dz/dt
+    at z1): its seven coefficient vectors F, z(x h) = z + F0 x + F1 x (1 - x) + ... (nested
+    in x and 1 - x, :func:`_dense_at`). Three more derivative evaluations."""
+    k0, k5, k6, k7, k8, k9, k10, k11 = K
+    k13 = _deriv(_at(z, h, (k0, k6, k7, k8, k9, k10, k11, k12), _AX[0]), C, U)[0]
+    k14 = _deriv(_at(z, h, (k0, k5, k6, k7, k10, k11, k12, k13), _AX[1]), C, U)[0]
+    k15 = _deriv(_at(z, h, (k0, k5, k6, k7, k8, k12, k13, k14), _AX[2]), C, U)[0]
+    ks = (k0, k5, k6, k7, k8, k9, k10, k11, k12, k13, k14, k15)
+    dz = _axpy(z1, -1.0, z)
+    f1 = _axpy(_comb((k0,), (h,)), -1.0, dz)
+    f2 = _axpy(_comb((dz,), (2.0,)), -h, _axpy(k12, 1.0, k0))
+    return (dz, f1, f2, _comb((_comb(ks, _DD[0]),), (h,)), _comb((_comb(ks, _DD[1]),), (h,)),
+            _comb((_comb(ks, _DD[2]),), (h,)), _comb((_comb(ks, _DD[3]),), (h,)))
+
+
+@njit(cache=True, nogil=True)
+def _dense_at(z, F, x):
+    """The interpolant of :func:`_dense` at fraction x of its step."""
+    y = F[6]
+    y = _comb((y,), (x,))
+    y = _comb((_axpy(y, 1.0, F[5]),), (1.0 - x,))
+    y = _comb((_axpy(y, 1.0, F[4]),), (x,))
+    y = _comb((_axpy(y, 1.0, F[3]),), (1.0 - x,))
+    y = _comb((_axpy(y, 1.0, F[2]),), (x,))
+    y = _comb((_axpy(y, 1.0, F[1]),), (1.0 - x,))
+    y = _comb((_axpy(y, 1.0, F[0]),), (x,))
+    return _axpy(z, 1.0, y)
 
 
 # guards: functions of the state that cross 0 at an event (> 0 before it); the failures from
@@ -466,8 +524,24 @@ G_PHASE, G_SAT0, G_SAT1, G_AUX, G_XDOT, G_GROUND, G_HIP, G_FLIP, G_FRICTION = ra
 
 
 @njit(cache=True, nogil=True)
+def _eval(z, C, U):
+    """(dz/dt, f, raw torques, guards) at state z in mode U (:func:`_deriv`,
+    :func:`_guards`), the sines and cosines computed once."""
+    kin = _kin(z)
+    d, f, w = _deriv_at(z, kin, C, U)
+    return d, f, w, _guards_at(z, kin, f, w, C, U)
+
+
+@njit(cache=True, nogil=True)
 def _guards(z, f, w, C, U):
-    """All guard values at state z (f, w: contact force and raw torques there).
+    """All guard values at state z (f, w: contact force and raw torques there)."""
+    return _guards_at(z, _kin(z), f, w, C, U)
+
+
+@njit(cache=True, nogil=True)
+def _guards_at(z, kin, f, w, C, U):
+    """All guard values at state z, its sines and cosines ``kin`` (:func:`_kin`; f, w:
+    contact force and raw torques there).
 
     G_PHASE: flight 1 and air foot height above the ground (touchdown); stance 1 -ydot
     (bottom); stance 2 f_y (liftoff); flight 2 ydot (apex). G_AUX: stance 1 f_y (unilateral
@@ -481,17 +555,17 @@ def _guards(z, f, w, C, U):
     phase, s0, s1 = U[0], U[4], U[5]
     lim = C.tau
     big = 1e300
+    kn = eom.kinematics(kin[0], kin[1], kin[2], kin[3], C[:8])
+    foot_y = z[1] + kn[3]
     g1 = lim - abs(w[0]) if s0 == 0.0 else (s0 * w[0] - lim if s0 != 2.0 else big)
     g2 = lim - abs(w[1]) if s1 == 0.0 else (s1 * w[1] - lim if s1 != 2.0 else big)
     if phase == FLIGHT1:
-        return (eom.foot(z[0], z[1], z[2], z[3], C[:8])[1], g1, g2, big, z[4], z[1], big, big,
-                big)
+        return (foot_y, g1, g2, big, z[4], z[1], big, big, big)
     if phase == FLIGHT2:
-        foot = eom.foot(z[0], z[1], z[2], z[3], C[:8])[1] - U[6]
-        return (z[5], g1, g2, big, z[4], min(z[1], foot), big, big, big)
-    ky = eom.knee(z[0], z[1], z[2], C[:8])[1]
+        return (z[5], g1, g2, big, z[4], min(z[1], foot_y - U[6]), big, big, big)
+    ky = z[1] + kn[1]
     if phase == AIR1 or phase == AIR2:
-        return (eom.foot(z[0], z[1], z[2], z[3], C[:8])[1] - U[6], g1, g2,
+        return (foot_y - U[6], g1, g2,
                 -z[5] if phase == AIR1 else big, z[4], ky, z[1] - C.hip_fail,
                 C.knee_sign * z[3], big)
     g0 = -z[5] if phase == STANCE1 else f[1]
@@ -501,10 +575,9 @@ def _guards(z, f, w, C, U):
         if U[7] == 0.0:
             gf = mu * f[1] - abs(f[0])
         else:
-            J = eom.foot_jacobian(z[2], z[3], C[:8])
             # half SLIP_TOL past 0: a slide that starts from rest with a rounding-sized slip
             # of the other sign does not stop at once; the stop's slip is still rest
-            gf = U[7] * (J[0] * z[4] + J[1] * z[5] + J[2] * z[6] + J[3] * z[7]) + 0.5 * SLIP_TOL
+            gf = U[7] * (z[4] + kn[4] * z[6] + kn[5] * z[7]) + 0.5 * SLIP_TOL
     else:
         gf = max(mu * f[1] - abs(f[0]), C.load - f[1]) if mu == mu else big
     return (g0, g1, g2, aux, z[4], ky, z[1] - C.hip_fail, C.knee_sign * z[3], gf)
@@ -514,18 +587,17 @@ def _guards(z, f, w, C, U):
 def _state_guards(z, C, U):
     """The guards that depend on the state alone (f-based ones, G_FRICTION and the stance
     phases' f_y, are set to +inf): cheap to check at interior points of a step."""
-    P = C[:8]
     phase, lam, r0, r1 = U[0], U[1], U[2], U[3]
     big = 1e300
+    kin = _kin(z)
     if (phase == FLIGHT1 or phase == FLIGHT2) and C.flight_control == 0.0:
-        return _guards(z, (0.0, 0.0), _flight_law(z, C, r0, r1), C, U)
+        return _guards_at(z, kin, (0.0, 0.0), _flight_law(z, C, r0, r1), C, U)
     if phase != STANCE1 and phase != STANCE2:  # foot free: no force guards
-        _, f, w = _deriv(z, C, U)
-        return _guards(z, f, w, C, U)
-    J = eom.foot_jacobian(z[2], z[3], P)
-    fx, fy = eom.foot(z[0], z[1], z[2], z[3], P)
-    w = _raw_stance(z, C, lam, r0, r1, (J[2], J[3], J[6], J[7]), fx - z[0], fy - z[1])
-    G = _guards(z, (0.0, 1.0), w, C, U)
+        _, f, w = _deriv_at(z, kin, C, U)
+        return _guards_at(z, kin, f, w, C, U)
+    kn = eom.kinematics(kin[0], kin[1], kin[2], kin[3], C[:8])
+    w = _raw_stance(z, C, lam, r0, r1, (kn[4], kn[5], kn[6], kn[7]), kn[2], kn[3])
+    G = _guards_at(z, kin, (0.0, 1.0), w, C, U)
     return (G[0] if phase == STANCE1 else big, G[1], G[2], big, G[4], G[5], G[6], G[7], big)
 
 
@@ -534,17 +606,23 @@ def _rates(z, C, U):
     """Time derivatives of the position-like guards: (touchdown foot height in flight 1 and
     air, body / foot / knee height, hip height, knee angle); 0 where not used. With xddot taken
     from the step's slopes by the caller."""
+    return _rates_at(z, _kin(z), C, U)
+
+
+@njit(cache=True, nogil=True)
+def _rates_at(z, kin, C, U):
+    """:func:`_rates` with the state's sines and cosines ``kin`` given."""
     l1, l2 = C.l1, C.l2
     phase = U[0]
     if phase == FLIGHT1 or phase == FLIGHT2:
-        fd = z[5] + l1 * math.sin(z[2]) * z[6] + l2 * math.sin(z[2] + z[3]) * (z[6] + z[7])
+        fd = z[5] + l1 * kin[0] * z[6] + l2 * kin[2] * (z[6] + z[7])
         if phase == FLIGHT1:
             return (fd, z[5], 0.0, 0.0)
-        foot = eom.foot(z[0], z[1], z[2], z[3], C[:8])[1] - U[6]
+        foot = z[1] + eom.kinematics(kin[0], kin[1], kin[2], kin[3], C[:8])[3] - U[6]
         return (0.0, fd if foot < z[1] else z[5], 0.0, 0.0)
-    kd = z[5] + l1 * math.sin(z[2]) * z[6]
+    kd = z[5] + l1 * kin[0] * z[6]
     if phase == AIR1 or phase == AIR2:
-        fd = kd + l2 * math.sin(z[2] + z[3]) * (z[6] + z[7])
+        fd = kd + l2 * kin[2] * (z[6] + z[7])
         return (fd, kd, z[5], C.knee_sign * z[7])
     return (0.0, kd, z[5], C.knee_sign * z[7])
 
@@ -596,8 +674,7 @@ def _guard(z, C, U, i):
     """Guard i at state z (the derivative evaluated only if the guard reads the force)."""
     if not _reads_force(i, C, U):
         return _guards(z, (0.0, 1.0), (0.0, 0.0), C, U)[i]
-    d, f, w = _deriv(z, C, U)
-    return _guards(z, f, w, C, U)[i]
+    return _eval(z, C, U)[3][i]
 
 
 @njit(cache=True, nogil=True)
@@ -611,52 +688,67 @@ def _hermite(z, k0, z1, k1, h, th):
 
 
 @njit(cache=True, nogil=True)
-def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
-    """Step size s in (0, h] at which guard i of the step's end state crosses 0, and that state.
+def _locate(z, k0, z1, k1, K, h, g0, g1, C, U, i):
+    """Step size s in (0, h] at which guard i crosses 0 on the step z -> z1 (stages K, k1 =
+    dz/dt at z1), and the state there.
 
-    g(0) = g0 is not crossed, g(h) = g1 is. The root is first found on the step's cubic
-    Hermite interpolant (one derivative evaluation per iteration, to 1e-9 of the step), then
-    on the true step (one step of the method per iteration): Newton with the guard's rate
-    along the flow at the step's end, dg/ds = grad g . f(z(s)) (a difference along f), aimed
-    half the tolerance past the root so that it lands on the crossed side, inside a bracket
-    that every evaluation narrows (regula falsi if a step leaves it; bisection if 40
-    iterations did not converge). The returned s is an evaluated s on the crossed side within
-    1e-13 h of the root, so the event state lies on the numerical solution itself."""
-    # 1. the interpolant: Illinois on the fraction th
+    g(0) = g0 is not crossed, g(h) = g1 is. 1. The root on the step's continuous solution:
+    DOP853's 7th-order dense output (the exact flow in computed-torque flight), by the
+    Illinois method on the fraction of the step, to 1e-8 of it. 2. The root on the true step
+    (one step of the method per iteration, from that root): Newton with the guard's rate
+    along the flow, dg/ds = grad g . f(z(s)) (a difference along f), aimed half the
+    tolerance past the root so that it lands on the crossed side, inside a bracket that every
+    evaluation narrows (regula falsi if a step leaves it; bisection if 40 iterations did not
+    converge). A Newton correction ds within 1e-6 h is taken as the Euler step z(s) + ds
+    f(z(s)) (off the true step by O(ds^2), far below its own error) rather than another step
+    of the method. The returned s is on the crossed side within 1e-13 h of the root."""
+    tol = 1e-13 * h
+    if _exact_flight(C, U):  # the flow itself: the root to the tolerance, nothing to correct
+        F = (z, z, z, z, z, z, z)
+        lim = 1e-13
+    else:
+        F = _dense(z, z1, K, k1, h, C, U)
+        lim = 1e-8  # the true step corrects the interpolant's error (about 1e-8 of a step)
     lo, hi, glo, ghi = 0.0, 1.0, g0, g1
+    zhi = z1
     side = 0
-    for _ in range(60):
-        th = hi - ghi * (hi - lo) / (ghi - glo)
-        if not (lo < th < hi):
-            th = 0.5 * (lo + hi)
-        gs = _guard(_hermite(z, k0, z1, k1, h, th), C, U, i)
-        if not _crossed(i, gs):
-            lo, glo = th, gs
-            if side == -1:
-                ghi *= 0.5
-            side = -1
+    x = 1.0
+    for it in range(100):
+        if it < 60:
+            x = hi - ghi * (hi - lo) / (ghi - glo)
+            if not (lo < x < hi):
+                x = 0.5 * (lo + hi)
         else:
-            hi, ghi = th, gs
+            x = 0.5 * (lo + hi)
+        zs = _flight_flow(z, x * h, C, U) if _exact_flight(C, U) else _dense_at(z, F, x)
+        gs = _guard(zs, C, U, i)
+        if _crossed(i, gs):
+            hi, ghi, zhi = x, gs, zs
             if side == 1:
                 glo *= 0.5
             side = 1
-        if gs == 0.0 or hi - lo <= 1e-9:
+        else:
+            lo, glo = x, gs
+            if side == -1:
+                ghi *= 0.5
+            side = -1
+        if hi - lo <= lim:
             break
-    # 2. the true step
-    s = th * h
+    if _exact_flight(C, U):
+        return hi * h, zhi
+    s = x * h
     lo, hi, glo, ghi, zhi = 0.0, h, g0, g1, z1
-    tol = 1e-13 * h
     eps = 1e-7 * h
     for it in range(100):
-        if it >= 40:  # not converged: a guard the interpolant misrepresents (e.g. a foot
-            s = 0.5 * (lo + hi)  # that bounces by nanometres), so bisect the bracket
+        if it >= 40:  # not converged: a guard the method resolves badly (e.g. a foot that
+            s = 0.5 * (lo + hi)  # bounces by nanometres), so bisect the bracket
         elif not (lo < s < hi):
             s = hi - ghi * (hi - lo) / (ghi - glo)
             if not (lo < s < hi):
                 s = 0.5 * (lo + hi)
         zs = _rk(z, k0, s, C, U)
-        d, f, w = _deriv(zs, C, U)
-        gs = _guards(zs, f, w, C, U)[i]
+        d, f, w, gs = _eval(zs, C, U)
+        gs = gs[i]
         if _crossed(i, gs):
             hi, ghi, zhi = s, gs, zs
         else:
@@ -666,8 +758,19 @@ def _locate(z, k0, z1, k1, h, g0, g1, C, U, i):
         if it >= 40:
             continue
         rate = (_guard(_axpy(zs, eps, d), C, U, i) - gs) / eps
-        s_new = s - gs / rate + 0.5 * tol if rate != 0.0 else -1.0
-        if abs(s_new - s) <= tol:  # converged
+        ds = -gs / rate + 0.5 * tol if rate != 0.0 else np.inf
+        if abs(ds) <= 1e-6 * h:  # near: Euler steps from zs
+            for _ in range(4):
+                if not (lo < s + ds <= hi):
+                    break
+                ze = _axpy(zs, ds, d)
+                ge = _guard(ze, C, U, i)
+                if _crossed(i, ge):
+                    return s + ds, ze
+                ds += tol
+            continue
+        s_new = s + ds
+        if abs(ds) <= tol:  # converged
             if hi == s:
                 break
             s_new = s + tol  # on the uncrossed side: step just across
@@ -976,9 +1079,17 @@ def _ratio_max(z, k0, fa, z1, k1, fb, h, C, U, loaded, floor, f_h, have_h):
     ratio is largest there when f_x stays finite as f_y falls). The searches run only where
     they can exceed ``floor`` (the largest ratio known so far: only the step's maximum above
     it matters), so the samples' own maximum is returned otherwise. ``f_h``: the force at
-    the midpoint if ``have_h`` (already evaluated by the caller)."""
-    f1 = _force_at(z, k0, z1, k1, h, 0.25, C, U)
+    the midpoint if ``have_h`` (already evaluated by the caller). A sliding foot's force
+    is (-s mu, 1) f_n: its ratio is mu wherever it is loaded, so a loaded end or midpoint
+    gives the maximum."""
     f2 = f_h if have_h else _force_at(z, k0, z1, k1, h, 0.5, C, U)
+    if C.contact == 2.0 and U[7] != 0.0:
+        qa, qm, qb = _ratio(fa, loaded), _ratio(f2, loaded), _ratio(fb, loaded)
+        if qm >= 0.0 and qm >= qa and qm >= qb:
+            return qm, 0.5, f2[1]
+        if qa >= 0.0 or qb >= 0.0:
+            return (qa, 0.0, f2[1]) if qa >= qb else (qb, 1.0, f2[1])
+    f1 = _force_at(z, k0, z1, k1, h, 0.25, C, U)
     f3 = _force_at(z, k0, z1, k1, h, 0.75, C, U)
     fys = (fa[1], f1[1], f2[1], f3[1], fb[1])
     qs = (_ratio(fa, loaded), _ratio(f1, loaded), _ratio(f2, loaded), _ratio(f3, loaded),
@@ -1123,8 +1234,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
     code, cause = -1, _NONE
     t, n_log = 0.0, 0
     U = _enter(z, C, FLIGHT1, 1.0, r0, r1, 0.0)
-    k0, f, w = _deriv(z, C, U)
-    G0 = _guards(z, f, w, C, U)
+    k0, f, w, G0 = _eval(z, C, U)
     fa = f  # the contact force at the step's start
     t_phase = 0.0
     n_steps, grazes, switches = 0, 0, 0
@@ -1134,9 +1244,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             code, cause = FALL, _C_STALLED
             break
         hs = h
-        z1 = _rk(z, k0, hs, C, U)
-        k1, f, w = _deriv(z1, C, U)
-        G1 = _guards(z1, f, w, C, U)
+        z1, K = _rk_stages(z, k0, hs, C, U)
+        k1, f, w, G1 = _eval(z1, C, U)
         # Position-like guards: a minimum inside the step (rate from < 0 to > 0) whose
         # interpolated value is <= 0; the step is retaken to end at that minimum.
         R0 = _rates(z, C, U)
@@ -1153,9 +1262,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 th_dip = min(th_dip, _dip(G0[i], d0, G1[i], d1, h))
         if th_dip < 1.0:
             hs = th_dip * h
-            z1 = _rk(z, k0, hs, C, U)
-            k1, f, w = _deriv(z1, C, U)
-            G1 = _guards(z1, f, w, C, U)
+            z1, K = _rk_stages(z, k0, hs, C, U)
+            k1, f, w, G1 = _eval(z1, C, U)
         # Other guards crossed inside the step and back (checked at 1/2, 1/4 and 3/4 of it;
         # the force-based ones at 1/2 only): the step is retaken to end there.
         mid = False  # the midpoint of the step of size mid_step evaluated: f_h, G_h there
@@ -1164,8 +1272,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             th = (0.5, 0.25, 0.75)[j]
             zm = _hermite(z, k0, z1, k1, h, th)
             if j == 0:
-                km, fm, wm = _deriv(zm, C, U)
-                Gm = _guards(zm, fm, wm, C, U)
+                km, fm, wm, Gm = _eval(zm, C, U)
                 mid, mid_step, f_h, G_h = True, h, fm, Gm
             else:
                 Gm = _state_guards(zm, C, U)
@@ -1176,9 +1283,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             if double:
                 hs = th * h
                 mid = False
-                z1 = _rk(z, k0, hs, C, U)
-                k1, f, w = _deriv(z1, C, U)
-                G1 = _guards(z1, f, w, C, U)
+                z1, K = _rk_stages(z, k0, hs, C, U)
+                k1, f, w, G1 = _eval(z1, C, U)
                 break
         contact = U[0] == STANCE1 or U[0] == STANCE2 or U[0] == LIFTING
         # The contact's f_y (stance 2's liftoff, stance 1's unilateral detachment) and, under
@@ -1189,8 +1295,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
         if contact:
             if not mid:
                 zm = _hermite(z, k0, z1, k1, hs, 0.5)
-                km, fm, wm = _deriv(zm, C, U)
-                f_h, G_h = fm, _guards(zm, fm, wm, C, U)
+                km, f_h, wm, G_h = _eval(zm, C, U)
                 mid, mid_step = True, hs
             Gm = G_h
             tg = 2.0
@@ -1199,9 +1304,8 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 tg = min(tg, _force_dip(z, k0, z1, k1, hs, G0[i], Gm[i], G1[i], C, U, i))
             if 0.0 < tg < 1.0:
                 hs = tg * hs
-                z1 = _rk(z, k0, hs, C, U)
-                k1, f, w = _deriv(z1, C, U)
-                G1 = _guards(z1, f, w, C, U)
+                z1, K = _rk_stages(z, k0, hs, C, U)
+                k1, f, w, G1 = _eval(z1, C, U)
         # With a friction limit: the loaded ratio's maximum inside the step above mu while
         # neither end slips is a slip crossed and back; the step is retaken to end where the
         # friction guard is smallest (inside the slip, not at its edge).
@@ -1220,21 +1324,19 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                                          C, U, G_FRICTION)
             if 0.0 < tg < 1.0:
                 hs = tg * hs
-                z1 = _rk(z, k0, hs, C, U)
-                k1, f, w = _deriv(z1, C, U)
-                G1 = _guards(z1, f, w, C, U)
+                z1, K = _rk_stages(z, k0, hs, C, U)
+                k1, f, w, G1 = _eval(z1, C, U)
         first = -1
         s = hs
         ze = z1
         for i in range(_NG):
             if _crossed(i, G1[i]) and not _crossed(i, G0[i]):
-                si, zi = _locate(z, k0, z1, k1, hs, G0[i], G1[i], C, U, i)
+                si, zi = _locate(z, k0, z1, k1, K, hs, G0[i], G1[i], C, U, i)
                 if first < 0 or si < s:
                     first, s, ze = i, si, zi
         if first >= 0:
             z1 = ze
-            k1, f, w = _deriv(z1, C, U)
-            G1 = _guards(z1, f, w, C, U)
+            k1, f, w, G1 = _eval(z1, C, U)
         # diagnostics over the step as taken, [0, s]
         if contact:
             q, _, fym = _ratio_max(z, k0, fa, z1, k1, f, s, C, U, loaded,
@@ -1279,8 +1381,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                 s1 = 2.0 if grazes >= GRAZE_REPEATS else (
                     (1.0 if w[1] > 0.0 else -1.0) if s1 == 0.0 else 0.0)
             U = (U[0], U[1], U[2], U[3], s0, s1, U[6], U[7])
-            k0, f, w = _deriv(z, C, U)
-            G0 = _guards(z, f, w, C, U)
+            k0, f, w, G0 = _eval(z, C, U)
             if not G0[first] > 0.0:  # the new mode's switch starts at |w| = lim exactly: the
                 G0 = _replace(G0, first, 1e-300)  # torque grazed the limit, may leave at once
             fa = f
@@ -1297,8 +1398,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
             if slip != SEPARATING:
                 n_log = _log_event(log, n_log, 6.0, t, z, slip, 0.0)
                 U = _with_slip(U, slip)
-                k0, f, w = _deriv(z, C, U)
-                G0 = _guards(z, f, w, C, U)
+                k0, f, w, G0 = _eval(z, C, U)
                 G0 = _replace(G0, G_FRICTION, max(G0[G_FRICTION], 1e-300))  # starts at 0
                 fa = f
                 continue
@@ -1406,8 +1506,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                     break
             else:
                 U = _enter(z, C, phase, lam, r0, r1, ground)
-            k0, f, w = _deriv(z, C, U)
-            G0 = _guards(z, f, w, C, U)
+            k0, f, w, G0 = _eval(z, C, U)
             if phase == STANCE1 or phase == STANCE2 or phase == LIFTING:
                 separates = False  # the foot leaves the ground here
                 if coulomb:
@@ -1425,8 +1524,7 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                         if slip != 0.0:
                             n_log = _log_event(log, n_log, 6.0, t, z, slip, 0.0)
                         U = _with_slip(U, slip)
-                        k0, f, w = _deriv(z, C, U)
-                        G0 = _guards(z, f, w, C, U)
+                        k0, f, w, G0 = _eval(z, C, U)
                         G0 = _replace(G0, G_FRICTION, max(G0[G_FRICTION], 1e-300))
                         i = G_AUX if phase == STANCE1 else G_PHASE  # f_y: >= 0, as chosen
                         G0 = _replace(G0, i, max(G0[i], 1e-300))
