@@ -58,9 +58,10 @@ switches the dynamics or ends the step is a *guard*, a function of the state tha
 (:func:`_guards`): the phase events, each joint's entry into / exit from torque saturation (so
 the saturation kink never falls inside a step), and the failures. A guard crossed at a step's
 end is located to the method's order: the step is re-taken with the size at which the guard
-of its end state is 0, to 1e-13 of the step (root on the step's Hermite interpolant, then
-Newton steps on the true step with the guard's rate along the flow), so events lie on the
-numerical solution itself; the earliest crossing wins.
+of its end state is 0, to 1e-13 of the step (root on the step's continuous solution, DOP853's
+7th-order dense output or the exact flight flow; then Newton on the true step with the
+guard's rate along the flow, usually one step of the method and an Euler correction of about
+1e-8 of the step), so events lie on the numerical solution itself; the earliest crossing wins.
 Crossings that leave and re-enter within one step are caught by (a) the minimum of the
 Hermite interpolant of the position-like guards (foot, knee and hip heights, knee angle,
 xdot) when their rate changes sign inside the step, (b) the guards at 1/4, 1/2 and 3/4 of the
