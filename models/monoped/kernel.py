@@ -699,9 +699,9 @@ def _locate(z, k0, z1, k1, K, h, g0, g1, C, U, i):
     along the flow, dg/ds = grad g . f(z(s)) (a difference along f), aimed half the
     tolerance past the root so that it lands on the crossed side, inside a bracket that every
     evaluation narrows (regula falsi if a step leaves it; bisection if 40 iterations did not
-    converge). A Newton correction ds within 1e-6 h is taken as the Euler step z(s) + ds
-    f(z(s)) (off the true step by O(ds^2), far below its own error) rather than another step
-    of the method. The returned s is on the crossed side within 1e-13 h of the root."""
+    converge). A Newton correction ds within 1e-7 h is taken as the Euler step z(s) + ds
+    f(z(s)) (off the true step by ds^2 |z''| / 2, below 1e-13 there) rather than another
+    step of the method. The returned s is on the crossed side within 1e-13 h of the root."""
     tol = 1e-13 * h
     if _exact_flight(C, U):  # the flow itself: the root to the tolerance, nothing to correct
         F = (z, z, z, z, z, z, z)
@@ -759,16 +759,15 @@ def _locate(z, k0, z1, k1, K, h, g0, g1, C, U, i):
             continue
         rate = (_guard(_axpy(zs, eps, d), C, U, i) - gs) / eps
         ds = -gs / rate + 0.5 * tol if rate != 0.0 else np.inf
-        if abs(ds) <= 1e-6 * h:  # near: Euler steps from zs
+        if abs(ds) <= 1e-7 * h:  # near: an Euler step from zs, off the true step by O(ds^2)
+            e = ds
             for _ in range(4):
-                if not (lo < s + ds <= hi):
+                if not (lo < s + e <= hi):
                     break
-                ze = _axpy(zs, ds, d)
-                ge = _guard(ze, C, U, i)
-                if _crossed(i, ge):
-                    return s + ds, ze
-                ds += tol
-            continue
+                ze = _axpy(zs, e, d)
+                if _crossed(i, _guard(ze, C, U, i)):
+                    return s + e, ze
+                e += tol
         s_new = s + ds
         if abs(ds) <= tol:  # converged
             if hi == s:
