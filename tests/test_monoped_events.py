@@ -68,7 +68,25 @@ def test_a_located_event_is_on_the_true_step_at_the_root(vy, th, tk):
     assert 0.0 < s < H
     assert K._guard(ze, C, U, i) <= 0.0
     assert np.allclose(ze, K._rk(z, k0, s, C, U), rtol=0, atol=1e-13)
-    assert K._guard(K._rk(z, k0, s - 1e-12 * H, C, U), C, U, i) > 0.0
+    assert K._guard(K._rk(z, k0, s - 2e-13 * H, C, U), C, U, i) > 0.0
     ref = solve_ivp(_fun(U), (0.0, H), np.array(z), method="DOP853", rtol=1e-13, atol=1e-13,
                     dense_output=True).sol
     assert abs(s - brentq(lambda t: ref(t)[5], 0.0, H, xtol=1e-16)) < 1e-9 * H
+
+
+def test_a_torque_that_enters_saturation_does_not_leave_it_in_the_rounding():
+    """At the entry into saturation the new mode's guard (s w - tau) is a few ulp of tau of
+    either sign; probing the rounding right after the entry found 'exits' 4e-16 s later,
+    and after three such the joint's torque was only clipped (its kink no longer located,
+    the saturated time lost). The step's saturated time and end agree with half the step."""
+    params = mp.Params(contact="unilateral", stiffness=(8100.0, 5000.0, 900.0, -500.0),
+                       friction_mu=0.8)
+    point = (1.4299287877176483, 2.690946918368334, 0.4511657087478311, 1.4976546651710874)
+    full = mp.trace(params, point, max_events=100)
+    half = mp.trace(params, point, dt=H / 2, max_events=100)
+    assert full["outcome"] == half["outcome"]
+    assert full["saturated_time"] > 3e-3
+    assert abs(full["saturated_time"] - half["saturated_time"]) < 1e-8
+    end, end_half = full["events"][-1], half["events"][-1]
+    assert abs(end["t"] - end_half["t"]) < 1e-9
+    assert np.max(np.abs(np.array(end["z"]) - np.array(end_half["z"]))) < 1e-8

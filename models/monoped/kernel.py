@@ -700,8 +700,11 @@ def _locate(z, k0, z1, k1, K, h, g0, g1, C, U, i):
     tolerance past the root so that it lands on the crossed side, inside a bracket that every
     evaluation narrows (regula falsi if a step leaves it; bisection if 40 iterations did not
     converge). A Newton correction ds within 1e-7 h is taken as the Euler step z(s) + ds
-    f(z(s)) (off the true step by ds^2 |z''| / 2, below 1e-13 there) rather than another
-    step of the method. The returned s is on the crossed side within 1e-13 h of the root."""
+    f(z(s)) rather than another step of the method: off the true step by ds^2 |z''| / 2 plus
+    ds times the rate at which the step's own local error changes with its size (below 1e-13,
+    and s within 1e-13 h of the true step's root, wherever the step is accurate; in a step
+    whose local error is 1e-6, up to 5e-12 and 6e-13 h). The returned s is on the crossed
+    side, within 1e-13 h of the root of the solution the simulation continues from."""
     tol = 1e-13 * h
     if _exact_flight(C, U):  # the flow itself: the root to the tolerance, nothing to correct
         F = (z, z, z, z, z, z, z)
@@ -1381,8 +1384,11 @@ def _simulate(C, y0, xd0, alpha, lam_action, h, log):
                     (1.0 if w[1] > 0.0 else -1.0) if s1 == 0.0 else 0.0)
             U = (U[0], U[1], U[2], U[3], s0, s1, U[6], U[7])
             k0, f, w, G0 = _eval(z, C, U)
-            if not G0[first] > 0.0:  # the new mode's switch starts at |w| = lim exactly: the
-                G0 = _replace(G0, first, 1e-300)  # torque grazed the limit, may leave at once
+            # the new mode's switch starts at |w| = lim: its guard there is rounding (a few ulp
+            # of lim, either sign), not a distance to the switch, so it starts at +0; the
+            # location then bisects instead of probing the rounding right after the start
+            if not G0[first] > 1e-12 * C.tau:
+                G0 = _replace(G0, first, 1e-300)
             fa = f
             continue
         touch, detach, lift = False, False, False
