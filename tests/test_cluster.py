@@ -347,6 +347,49 @@ def test_large_block_arguments_reach_every_map(processes):
         assert ex.gather(second) == [16004, 16005]
 
 
+def _first_plus(i: int, values: np.ndarray) -> float:
+    return i + float(values[0])
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:Sending large graph:UserWarning")  # the 40 MB argument
+def test_a_large_argument_survives_a_worker_killed_while_it_is_sent():
+    """A large block argument reaches the workers while one of them is SIGKILLed (a cancelled
+    batch job, an OOM kill): every map still answers, right. Sent by a broadcast scatter,
+    the broadcast raised CommClosedError or waited for the dead worker for good (on this
+    machine at a kill 35 ms into the map, with a 40 MB argument)."""
+    import threading
+
+    from distributed import Client, LocalCluster
+
+    from pipeline.execution.map_blocks import DaskExecutor
+
+    with LocalCluster(n_workers=3, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
+        for trial in range(16):
+            # a nanny whose worker is killed this often may give up on it: two suffice
+            client.wait_for_workers(2, timeout=60)
+            ex = DaskExecutor(client)
+            values = np.full(5_000_000, float(trial))  # 40 MB, distinct per trial
+            pids = list(client.run(os.getpid).values())
+            pid = pids[trial % len(pids)]
+            killer = threading.Timer(0.005 * trial, os.kill, (pid, signal.SIGKILL))
+            answers: list = []
+
+            def run(ex=ex, values=values, answers=answers) -> None:
+                try:
+                    answers.append(ex.gather(ex.map(_first_plus, range(4), values=values)))
+                except Exception as error:  # noqa: BLE001 - the test reports any
+                    answers.append(error)
+
+            mapper = threading.Thread(target=run, daemon=True)
+            killer.start()
+            mapper.start()
+            mapper.join(60)
+            killer.join()
+            assert answers == [[trial + i for i in range(4)]], (trial, answers or "no answer")
+
+
 def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
     """The driver's stage threads (robust modes, the bifurcation) wait on Dask futures: a
     failure or Ctrl-C in one must not hang on the others; a normal exit waits for all."""

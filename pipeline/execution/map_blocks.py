@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from dask.base import tokenize
 
 from pipeline.algorithms.blocks import Executor, LocalExecutor, row_blocks
 from pipeline.algorithms.grid import Grid
@@ -34,20 +35,23 @@ class DaskExecutor:
     """Blocks as Dask futures on the workers; only what is gathered reaches the driver."""
 
     client: Client
-    #: scattered arguments, held while the executor lives (a released one is lost to the
-    #: tasks still waiting for it)
+    #: the large arguments' futures, held while the executor lives (a released one is lost
+    #: to the tasks still waiting for it)
     held: list[Any] = field(default_factory=list, compare=False, repr=False)
     #: Dask's task priority (higher first): below 0 for work off the run's critical path,
     #: which then fills the gaps the set stages' round trips leave on the workers
     priority: int = 0
 
     def map(self, fn: Callable[..., Any], *blocks: Sequence[Any], **kwargs: Any) -> list[Any]:
-        # a large argument goes to the workers once, under a key of its own content: left to
-        # client.map, an argument above its size limit became a task keyed by the argument's
-        # name, and two maps with a large `state_values` (a 16000-node axis) collided there
+        # a large argument is one task of its own, keyed by its content: left to client.map,
+        # it became a task keyed by the argument's name, and two maps with a large
+        # `state_values` (a 16000-node axis) collided there. Not client.scatter: its data
+        # lives only on workers (lost with them), and a broadcast that loses a worker raises
+        # or waits for it for good; a task's value is recomputed by the scheduler instead.
         for k, v in kwargs.items():
             if _nbytes(v) > LARGE_ARGUMENT:
-                kwargs[k] = self.client.scatter(v, broadcast=True, hash=True)
+                kwargs[k] = self.client.submit(_argument, v, key=f"argument-{tokenize(v)}",
+                                               priority=self.priority)
                 self.held.append(kwargs[k])
         return self.client.map(fn, *blocks, pure=False, priority=self.priority, **kwargs)
 
@@ -55,7 +59,11 @@ class DaskExecutor:
         return self.client.gather(list(handles))
 
 
-LARGE_ARGUMENT = 32_000  #: bytes: a keyword argument above this is scattered once
+LARGE_ARGUMENT = 32_000  #: bytes: a keyword argument above this is sent once
+
+
+def _argument(value: Any) -> Any:
+    return value
 
 
 def _nbytes(value: Any) -> int:
