@@ -309,3 +309,21 @@ def test_the_batch_keys_are_checked_before_anything_is_submitted():
     check_batch(ClusterConfig(kind="pbs", queue="batch", account="a", dry_run=True))
     if shutil.which("qsub") is None:  # a submission needs the scheduler's submit command
         assert "'qsub' is not on this machine's PATH" in refused(kind="pbs")
+
+
+@pytest.mark.parametrize(("kind", "lines"), [
+    ("pbs", ("#PBS -q short", "#PBS -A lab", "ncpus=2", "#PBS -l walltime=00:30:00")),
+    ("sge", ("#$ -q short", "#$ -P lab", "#$ -l h_rt=00:30:00"))])
+def test_the_job_script_of_pbs_and_sge_says_the_keys_and_nothing_else(kind, lines, caplog):
+    """The dry run's script on a machine without their schedulers (only Slurm runs here):
+    the keys as directives, and no log line beside it (dask-jobqueue's PBS cluster says at
+    INFO which resource specification it chose, once per cluster it builds)."""
+    from pipeline.execution.batch import job_script
+
+    caplog.set_level("INFO")
+    script = job_script(ClusterConfig(kind=kind, queue="short", account="lab", cores=2,
+                                      memory="3GB", walltime="00:30:00", dry_run=True))
+    for line in lines:
+        assert line in script, script
+    assert f"{sys.executable} -m distributed.cli.dask_worker" in script
+    assert [r.getMessage() for r in caplog.records if r.levelno >= 20] == []

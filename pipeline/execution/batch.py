@@ -63,7 +63,10 @@ def job_cluster(cfg: ClusterConfig) -> JobQueueCluster:
 def job_script(cfg: ClusterConfig) -> str:
     """The script each worker job would be submitted with (nothing is submitted; the
     scheduler started for the script's address starts and stops quietly)."""
-    import distributed  # noqa: F401  (its import sets its loggers' levels: first, then quiet)
+    # their imports create and set their loggers: first, then quiet (dask_jobqueue.pbs
+    # says at INFO that it chose the resource specification)
+    import dask_jobqueue  # noqa: F401
+    import distributed  # noqa: F401
 
     loggers = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)
                if n.split(".")[0] in ("distributed", "dask_jobqueue")]
