@@ -353,41 +353,45 @@ def _first_plus(i: int, values: np.ndarray) -> float:
 
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:Sending large graph:UserWarning")  # the 40 MB argument
-def test_a_large_argument_survives_a_worker_killed_while_it_is_sent():
+@pytest.mark.parametrize("moment", [0.2, 0.4, 0.6, 0.8])
+def test_a_large_argument_survives_a_worker_killed_while_it_is_sent(moment):
     """A large block argument reaches the workers while one of them is SIGKILLed (a cancelled
-    batch job, an OOM kill): every map still answers, right. Sent by a broadcast scatter,
-    the broadcast raised CommClosedError or waited for the dead worker for good (on this
-    machine at a kill 35 ms into the map, with a 40 MB argument)."""
+    batch job, an OOM kill), at a fraction ``moment`` of the time the same map takes
+    undisturbed: the map still answers, right. Sent by a broadcast scatter, the broadcast
+    raised CommClosedError or waited for the dead worker for good. A cluster per kill: a
+    nanny whose worker is killed again and again may give up on it."""
     import threading
 
     from distributed import Client, LocalCluster
 
     from pipeline.execution.map_blocks import DaskExecutor
 
-    with LocalCluster(n_workers=3, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster, Client(cluster) as client:
-        for trial in range(16):
-            # a nanny whose worker is killed this often may give up on it: two suffice
-            client.wait_for_workers(2, timeout=60)
-            ex = DaskExecutor(client)
-            values = np.full(5_000_000, float(trial))  # 40 MB, distinct per trial
-            pids = list(client.run(os.getpid).values())
-            pid = pids[trial % len(pids)]
-            killer = threading.Timer(0.005 * trial, os.kill, (pid, signal.SIGKILL))
-            answers: list = []
+        client.wait_for_workers(2, timeout=60)
+        ex = DaskExecutor(client)
+        assert ex.gather(ex.map(_first_plus, range(3), values=np.zeros(1))) == [0, 1, 2]
+        t0 = time.perf_counter()
+        assert ex.gather(ex.map(_first_plus, range(4), values=np.ones(5_000_000))) == \
+            [1, 2, 3, 4]  # 40 MB
+        took = time.perf_counter() - t0
+        values = np.full(5_000_000, 2.0)
+        pid = list(client.run(os.getpid).values())[0]
+        killer = threading.Timer(moment * took, os.kill, (pid, signal.SIGKILL))
+        answers: list = []
 
-            def run(ex=ex, values=values, answers=answers) -> None:
-                try:
-                    answers.append(ex.gather(ex.map(_first_plus, range(4), values=values)))
-                except Exception as error:  # noqa: BLE001 - the test reports any
-                    answers.append(error)
+        def run() -> None:
+            try:
+                answers.append(ex.gather(ex.map(_first_plus, range(4), values=values)))
+            except Exception as error:  # noqa: BLE001 - the test reports any
+                answers.append(error)
 
-            mapper = threading.Thread(target=run, daemon=True)
-            killer.start()
-            mapper.start()
-            mapper.join(60)
-            killer.join()
-            assert answers == [[trial + i for i in range(4)]], (trial, answers or "no answer")
+        mapper = threading.Thread(target=run, daemon=True)
+        killer.start()
+        mapper.start()
+        mapper.join(60)
+        killer.join()
+        assert answers == [[2, 3, 4, 5]], answers or "no answer in 60 s"
 
 
 def test_a_failing_thread_pool_does_not_wait_for_its_other_threads():
