@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--points", type=int, default=16, help="ok points per design")
@@ -26,7 +27,7 @@ if args.count:
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import tests.monoped_reference as ref  # noqa: E402
 from models import monoped as mp  # noqa: E402
 from models.monoped import kernel  # noqa: E402
